@@ -1,0 +1,105 @@
+//! A link's force controller: one of the linear compensator, `slide2` or `slide3`, behind one
+//! `step`. Pure, no allocation.
+
+use serde::{Deserialize, Serialize};
+
+use super::linear::{Biquad, BiquadState, LinearParams};
+use super::sliding::{SlidingParams, SlidingState};
+use super::{ForceDiag, ForceInput};
+use crate::validate::InvalidParam;
+
+/// The selectable force controllers (`--controller`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// Chapter 3's structure, re-shaped on `vcuuv`.
+    Linear,
+    /// Eq. 3.1 as transcribed.
+    LinearThesis,
+    /// Appendix B `slide2`.
+    Slide2,
+    /// Appendix B `slide3`.
+    Slide3,
+}
+
+impl ControllerKind {
+    /// Every kind, in `--controller` spelling.
+    pub const ALL: [(&'static str, ControllerKind); 4] = [
+        ("linear", ControllerKind::Linear),
+        ("linear-thesis", ControllerKind::LinearThesis),
+        ("slide2", ControllerKind::Slide2),
+        ("slide3", ControllerKind::Slide3),
+    ];
+
+    /// Parse the `--controller` spelling.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.iter().find(|(n, _)| *n == s).map(|(_, k)| *k)
+    }
+
+    /// The `--controller` spelling.
+    pub fn name(self) -> &'static str {
+        Self::ALL.iter().find(|(_, k)| *k == self).map(|(n, _)| *n).unwrap_or("?")
+    }
+}
+
+/// A force controller, validated and discretised for its period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ForceController {
+    /// Linear compensator on the force error.
+    Linear {
+        /// Continuous design.
+        params: LinearParams,
+        /// Its discretisation.
+        biquad: Biquad,
+        /// Piston area estimate for the diagnostics, m^2.
+        area_m2: f64,
+    },
+    /// Sliding controller.
+    Sliding(SlidingParams),
+}
+
+/// Force controller state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ForceState {
+    /// Linear compensator state.
+    pub linear: BiquadState,
+    /// Sliding controller state.
+    pub sliding: SlidingState,
+}
+
+impl ForceController {
+    /// A linear controller at period `dt`.
+    pub fn linear(params: LinearParams, area_m2: f64, dt: f64) -> Result<Self, InvalidParam> {
+        params.validate()?;
+        Ok(Self::Linear {
+            params,
+            biquad: params.discretise(dt),
+            area_m2,
+        })
+    }
+
+    /// A sliding controller at period `dt`.
+    pub fn sliding(params: SlidingParams, dt: f64) -> Result<Self, InvalidParam> {
+        params.validate(dt)?;
+        Ok(Self::Sliding(params))
+    }
+
+    /// One period: command before output limits, and diagnostics.
+    #[inline]
+    pub fn step(&self, st: &mut ForceState, inp: &ForceInput, dt: f64) -> (f64, ForceDiag) {
+        match self {
+            Self::Linear {
+                biquad, area_m2, ..
+            } => {
+                let e = inp.f_ref - inp.f_meas;
+                let u = biquad.step(&mut st.linear, e);
+                let diag = ForceDiag {
+                    s: -e / area_m2,
+                    ..ForceDiag::default()
+                };
+                (u, diag)
+            }
+            Self::Sliding(p) => p.step(&mut st.sliding, inp, dt),
+        }
+    }
+}

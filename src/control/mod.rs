@@ -1,0 +1,77 @@
+//! Controllers and references (thesis ch. 3 and 4, Appendix B).
+//!
+//! Every controller is validated immutable parameters plus mutable state and a
+//! `step(&self, &mut State, input, dt)` that returns the command with its diagnostics. No I/O,
+//! no clock, no allocation in `step`. Forces in N, pressures in Pa, positions in m.
+
+pub mod force;
+pub mod limits;
+pub mod linear;
+pub mod pid;
+pub mod sliding;
+pub mod spring;
+pub mod swim;
+pub mod velocity;
+
+use serde::{Deserialize, Serialize};
+
+use crate::validate::{positive, InvalidParam};
+
+/// What a controller believes about its link's plant (data-sheet values, or Appendix B's
+/// estimates). Kept apart from the plant's truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Estimates {
+    /// Piston area `A_E`, m^2.
+    pub area_m2: f64,
+    /// Valve flow constant `KtE`, m^3/s/sqrt(Pa).
+    pub kt: f64,
+    /// Supply pressure `PsE`, Pa.
+    pub ps_pa: f64,
+    /// Fluid volume `Vt`, m^3.
+    pub volume_m3: f64,
+    /// Effective bulk modulus `Be`, Pa.
+    pub bulk_modulus_pa: f64,
+}
+
+impl Estimates {
+    /// Check every field.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        positive("area_m2", self.area_m2, 0.1)?;
+        positive("kt", self.kt, 1.0e-3)?;
+        positive("ps_pa", self.ps_pa, 35.0e6)?;
+        positive("volume_m3", self.volume_m3, 1.0)?;
+        positive("bulk_modulus_pa", self.bulk_modulus_pa, 1.0e10)
+    }
+
+    /// `B' = Vt / (4 Be)` (eq. 4.6).
+    pub fn beta_prime(&self) -> f64 {
+        self.volume_m3 / (4.0 * self.bulk_modulus_pa)
+    }
+}
+
+/// One period's input to a force controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ForceInput {
+    /// Reference force, N.
+    pub f_ref: f64,
+    /// Its time derivative, N/s.
+    pub f_ref_dot: f64,
+    /// Measured force (load cell), N.
+    pub f_meas: f64,
+    /// Estimated piston velocity, m/s.
+    pub v: f64,
+}
+
+/// A force controller's diagnostics for one period.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct ForceDiag {
+    /// Sliding surface `s = x3 - x3d`, Pa (force error / A for the linear controller).
+    pub s: f64,
+    /// Boundary-layer thickness `phi`, Pa (0 where there is none).
+    pub phi: f64,
+    /// Model-based part of the command `u_hat`.
+    pub u_hat: f64,
+    /// Switching gain `K`.
+    pub k: f64,
+}

@@ -1,0 +1,162 @@
+//! The virtual spring reference, `F_ref = -Ks (x - x0(t))` (eq. 3.2 with the sign of Appendix
+//! B's `x3d = -(Ks/A) x1`), `x0(t) = x0 + amp sin(phase)`, `phase' = 2 pi f`.
+//!
+//! Bumpless retuning: when `Ks` or `x0` change, the reference blends linearly from the old
+//! spring to the new one over `ramp_s`, and the sinusoid's phase is kept continuous across a
+//! frequency change, so neither a new `Ks` with the piston away from `x0` nor a new `x0`
+//! steps the force. Pure, no allocation.
+
+use serde::{Deserialize, Serialize};
+
+use crate::validate::{in_range, non_negative, InvalidParam};
+
+/// Spring settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpringParams {
+    /// Spring constant `Ks`, N/m.
+    pub ks_n_per_m: f64,
+    /// Rest position offset `x0`, m.
+    pub x0_m: f64,
+    /// Sinusoid amplitude on `x0`, m.
+    pub amp_m: f64,
+    /// Sinusoid frequency, Hz.
+    pub freq_hz: f64,
+}
+
+impl SpringParams {
+    /// Check every field.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        non_negative("ks_n_per_m", self.ks_n_per_m, 1.0e7)?;
+        in_range("x0_m", self.x0_m, -0.1, 0.1)?;
+        non_negative("amp_m", self.amp_m, 0.1)?;
+        non_negative("freq_hz", self.freq_hz, 20.0)
+    }
+
+    fn eval(&self, phase: f64, x: f64, v: f64) -> (f64, f64) {
+        let w = std::f64::consts::TAU * self.freq_hz;
+        let (s, c) = phase.sin_cos();
+        let x0 = self.x0_m + self.amp_m * s;
+        let x0_dot = self.amp_m * w * c;
+        (-self.ks_n_per_m * (x - x0), -self.ks_n_per_m * (v - x0_dot))
+    }
+}
+
+/// A spring reference with its blending state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VirtualSpring {
+    /// Current target.
+    pub params: SpringParams,
+    /// Blend time on a change, s.
+    pub ramp_s: f64,
+    from: Option<SpringParams>,
+    blend: f64,
+    phase: f64,
+}
+
+impl VirtualSpring {
+    /// A spring that starts at `params` with no blend.
+    pub fn new(params: SpringParams, ramp_s: f64) -> Self {
+        Self {
+            params,
+            ramp_s,
+            from: None,
+            blend: 1.0,
+            phase: 0.0,
+        }
+    }
+
+    /// Change the target; the reference blends from what it is now.
+    pub fn retarget(&mut self, params: SpringParams) {
+        if params != self.params {
+            self.from = Some(self.params);
+            self.params = params;
+            self.blend = 0.0;
+        }
+    }
+
+    /// Reference force and its derivative at piston position `x`, velocity `v`; then
+    /// advance the sinusoid's phase and the blend by `dt`.
+    pub fn step(&mut self, x: f64, v: f64, dt: f64) -> (f64, f64) {
+        let (f_new, fd_new) = self.params.eval(self.phase, x, v);
+        let out = match self.from {
+            Some(old) if self.blend < 1.0 => {
+                let (f_old, fd_old) = old.eval(self.phase, x, v);
+                let a = self.blend;
+                (
+                    (1.0 - a) * f_old + a * f_new,
+                    (1.0 - a) * fd_old + a * fd_new,
+                )
+            }
+            _ => (f_new, fd_new),
+        };
+        self.phase = (self.phase + std::f64::consts::TAU * self.params.freq_hz * dt)
+            % std::f64::consts::TAU;
+        if self.blend < 1.0 {
+            self.blend = if self.ramp_s > 0.0 {
+                (self.blend + dt / self.ramp_s).min(1.0)
+            } else {
+                1.0
+            };
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spring(ks: f64, x0: f64) -> SpringParams {
+        SpringParams {
+            ks_n_per_m: ks,
+            x0_m: x0,
+            amp_m: 0.0,
+            freq_hz: 0.0,
+        }
+    }
+
+    #[test]
+    fn sign_follows_appendix_b() {
+        // Appendix B: "x3_d = -(Ks/A)*x(1)": extension gives a negative force
+        let mut s = VirtualSpring::new(spring(3000.0, 0.0), 0.0);
+        assert_eq!(s.step(0.01, 0.2, 0.0025), (-30.0, -600.0));
+    }
+
+    #[test]
+    fn retuning_is_bumpless() {
+        let mut s = VirtualSpring::new(spring(20_000.0, 0.0), 0.25);
+        let dt = 0.0025;
+        let mut last = s.step(0.004, 0.0, dt).0;
+        s.retarget(spring(5_000.0, 0.002));
+        let mut max_jump = 0.0f64;
+        for _ in 0..200 {
+            let f = s.step(0.004, 0.0, dt).0;
+            max_jump = max_jump.max((f - last).abs());
+            last = f;
+        }
+        // 80 N -> 10 N over 100 periods: under 1 N per period, and it got there
+        assert!(max_jump < 1.0, "{max_jump}");
+        assert!((last + 5_000.0 * 0.002).abs() < 1e-9, "{last}");
+    }
+
+    #[test]
+    fn sinusoid_phase_is_continuous_across_frequency_change() {
+        let p = SpringParams {
+            ks_n_per_m: 1000.0,
+            x0_m: 0.0,
+            amp_m: 0.004,
+            freq_hz: 1.0,
+        };
+        let mut s = VirtualSpring::new(p, 0.0);
+        let mut last = s.step(0.0, 0.0, 0.0025).0;
+        for k in 0..800 {
+            if k == 100 {
+                s.retarget(SpringParams { freq_hz: 0.5, ..p });
+            }
+            let f = s.step(0.0, 0.0, 0.0025).0;
+            assert!((f - last).abs() < 0.1, "step {k}");
+            last = f;
+        }
+    }
+}

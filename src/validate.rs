@@ -1,0 +1,74 @@
+//! Parameter validation shared by every configuration type.
+//!
+//! Configuration is parsed with serde (`deny_unknown_fields`) and then validated whole; a bad
+//! value is rejected with the dotted path of its field and the allowed range, never clamped.
+//! This runs at start-up or on reload only, so it may allocate.
+
+use thiserror::Error;
+
+/// A configuration value outside its allowed range.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("{field} = {value}: must be {allowed}")]
+pub struct InvalidParam {
+    /// Dotted path of the offending field, e.g. `links[2].area_m2`.
+    pub field: String,
+    /// The rejected value, as written.
+    pub value: String,
+    /// The allowed range or set, in words.
+    pub allowed: String,
+}
+
+impl InvalidParam {
+    /// A new error for `field`.
+    pub fn new(field: impl Into<String>, value: impl ToString, allowed: impl Into<String>) -> Self {
+        Self {
+            field: field.into(),
+            value: value.to_string(),
+            allowed: allowed.into(),
+        }
+    }
+
+    /// The same error with `prefix.` put before its field.
+    pub fn within(mut self, prefix: &str) -> Self {
+        self.field = format!("{prefix}.{}", self.field);
+        self
+    }
+}
+
+/// `value` must be finite and lie in `[lo, hi]`.
+pub fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), InvalidParam> {
+    if value.is_finite() && value >= lo && value <= hi {
+        Ok(())
+    } else {
+        Err(InvalidParam::new(field, value, format!("in [{lo:e}, {hi:e}]")))
+    }
+}
+
+/// `value` must be finite and strictly positive, and at most `hi`.
+pub fn positive(field: &str, value: f64, hi: f64) -> Result<(), InvalidParam> {
+    if value.is_finite() && value > 0.0 && value <= hi {
+        Ok(())
+    } else {
+        Err(InvalidParam::new(field, value, format!("in (0, {hi:e}]")))
+    }
+}
+
+/// `value` must be finite and not negative, and at most `hi`.
+pub fn non_negative(field: &str, value: f64, hi: f64) -> Result<(), InvalidParam> {
+    in_range(field, value, 0.0, hi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_field_and_range() {
+        let e = positive("links[2].area_m2", -1.0, 1.0).unwrap_err();
+        assert_eq!(e.field, "links[2].area_m2");
+        assert!(e.to_string().contains("links[2].area_m2 = -1: must be in (0, 1e0]"), "{e}");
+        assert!(positive("x", f64::NAN, 1.0).is_err());
+        assert!(in_range("x", 0.5, 0.0, 1.0).is_ok());
+        assert_eq!(positive("a", 0.0, 1.0).unwrap_err().within("p").field, "p.a");
+    }
+}
