@@ -1,1 +1,259 @@
-fn main(){}
+//! finsim: the plant emulator and offline simulator.
+//!
+//! `finsim run` closes the loop offline (no CAN) on a named scenario; `finsim scenarios` lists
+//! them; `finsim plant NAME` prints a preset as TOML to start a `--plant FILE.toml` from.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::{Parser, Subcommand};
+use finforce::control::force::ControllerKind;
+use finforce::model::presets;
+use finforce::sim::output::{write_csv, write_plot};
+use finforce::sim::scenario::{self, Neighbor, ParamError};
+use finforce::sim::{self as fsim, Scenario};
+
+#[derive(Parser)]
+#[command(name = "finsim", version, about = "VCUUV tail plant emulator and offline simulator")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run one scenario offline and print its figures.
+    Run(RunArgs),
+    /// List the named scenarios and their settings.
+    Scenarios {
+        /// Print them as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Crossover and margins of the linear force compensators on a plant's linearised link.
+    Loop {
+        /// Plant preset name or TOML file.
+        #[arg(long, default_value = "vcuuv")]
+        plant: String,
+        /// Link, 1..=4.
+        #[arg(long, default_value_t = 3)]
+        link: usize,
+        /// Control rate, Hz.
+        #[arg(long, default_value_t = 400.0)]
+        rate: f64,
+    },
+    /// Print a plant preset as TOML (a starting point for --plant FILE.toml).
+    Plant {
+        /// Preset name.
+        name: String,
+    },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scenario name (see `finsim scenarios`).
+    #[arg(long, default_value = "spring-1.0hz")]
+    scenario: String,
+    /// Plant preset name or TOML file.
+    #[arg(long)]
+    plant: Option<String>,
+    /// Force controller: linear, linear-vcuuv, slide2 or slide3.
+    #[arg(long)]
+    controller: Option<String>,
+    /// Virtual spring constant, N/m.
+    #[arg(long = "ks")]
+    ks_n_per_m: Option<f64>,
+    /// Spring reference sinusoid amplitude, mm.
+    #[arg(long)]
+    x0_amp_mm: Option<f64>,
+    /// Spring reference sinusoid frequency, Hz.
+    #[arg(long)]
+    x0_freq: Option<f64>,
+    /// A neighbour link in motion, LINK:AMP_DEG:FREQ_HZ.
+    #[arg(long)]
+    neighbor: Option<String>,
+    /// Relative estimate errors, e.g. be=-0.3,kt=0.2 (keys be, kt, vt, a, ps).
+    #[arg(long)]
+    param_error: Option<String>,
+    /// Simulated time, s.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Metrics start after this time, s.
+    #[arg(long)]
+    settle: Option<f64>,
+    /// Control rate, Hz.
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Sensor noise seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Write every period to this CSV file.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Draw force, error and u to this PNG file.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+fn parse_neighbor(s: &str) -> Result<Neighbor> {
+    let p: Vec<&str> = s.split(':').collect();
+    let [link, amp, freq] = p[..] else {
+        bail!("--neighbor '{s}': expected LINK:AMP_DEG:FREQ_HZ, e.g. 2:8:0.5");
+    };
+    Ok(Neighbor {
+        link: link.parse().with_context(|| format!("--neighbor link '{link}'"))?,
+        amp_deg: amp.parse().with_context(|| format!("--neighbor amplitude '{amp}'"))?,
+        freq_hz: freq.parse().with_context(|| format!("--neighbor frequency '{freq}'"))?,
+    })
+}
+
+fn parse_param_error(s: &str) -> Result<ParamError> {
+    let mut pe = ParamError::default();
+    for kv in s.split(',').filter(|kv| !kv.is_empty()) {
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or_else(|| anyhow!("--param-error '{kv}': expected KEY=VALUE"))?;
+        let v: f64 = v
+            .parse()
+            .with_context(|| format!("--param-error {k}: '{v}' is not a number"))?;
+        match k {
+            "be" => pe.be = v,
+            "kt" => pe.kt = v,
+            "vt" => pe.vt = v,
+            "a" => pe.a = v,
+            "ps" => pe.ps = v,
+            _ => bail!("--param-error: unknown key '{k}' (be, kt, vt, a, ps)"),
+        }
+    }
+    Ok(pe)
+}
+
+fn scenario_from(a: &RunArgs) -> Result<Scenario> {
+    let mut s = scenario::by_name(&a.scenario).ok_or_else(|| {
+        let names: Vec<String> = scenario::all().into_iter().map(|s| s.name).collect();
+        anyhow!("unknown scenario '{}': one of {}", a.scenario, names.join(", "))
+    })?;
+    if let Some(p) = &a.plant {
+        s.plant = p.clone();
+    }
+    if let Some(c) = &a.controller {
+        s.controller = ControllerKind::parse(c).ok_or_else(|| {
+            anyhow!("unknown controller '{c}': linear, linear-vcuuv, slide2 or slide3")
+        })?;
+    }
+    if let Some(v) = a.ks_n_per_m {
+        s.ks_n_per_m = v;
+    }
+    if let Some(v) = a.x0_amp_mm {
+        s.x0_amp_m = v * 1e-3;
+    }
+    if let Some(v) = a.x0_freq {
+        s.x0_freq_hz = v;
+    }
+    if let Some(n) = &a.neighbor {
+        s.neighbor = Some(parse_neighbor(n)?);
+    }
+    if let Some(p) = &a.param_error {
+        s.param_error = parse_param_error(p)?;
+    }
+    if let Some(v) = a.duration {
+        s.duration_s = v;
+    }
+    if let Some(v) = a.settle {
+        s.settle_s = v;
+    }
+    if let Some(v) = a.rate {
+        s.rate_hz = v;
+    }
+    if let Some(v) = a.seed {
+        s.seed = v;
+    }
+    Ok(s)
+}
+
+fn run(a: &RunArgs) -> Result<()> {
+    let scn = scenario_from(a)?;
+    let r = fsim::run(&scn)?;
+    if let Some(p) = &a.csv {
+        write_csv(&r, p)?;
+    }
+    if let Some(p) = &a.plot {
+        write_plot(&r, p)?;
+    }
+    if a.json {
+        let mut v = serde_json::to_value(r.metrics)?;
+        v["settings"] = serde_json::to_value(&r.scenario)?;
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        let m = &r.metrics;
+        println!(
+            "{}: {} on {}, Ks {} N/m, {} s (figures after {} s)",
+            scn.name,
+            scn.controller.name(),
+            scn.plant,
+            scn.ks_n_per_m,
+            scn.duration_s,
+            scn.settle_s
+        );
+        println!("  RMS error      {:8.3} % ({:.3} N of {:.3} N rms)", m.rms_error_pct, m.rms_error_n, m.rms_ref_n);
+        println!("  max error      {:8.3} % ({:.0} Pa)", m.max_error_pct, m.max_abs_error_pa);
+        println!("  peak pressure  {:8.0} Pa, peak force {:.1} N", m.peak_pressure_signed_pa, m.peak_force_n);
+        println!("  u              [{:.3}, {:.3}], largest step {:.3}, saturated {:.1} %", m.u_lo, m.u_hi, m.u_max_step, 100.0 * m.saturation_fraction);
+        println!("  stable         {}   real-time factor {:.0}x", m.stable, m.realtime_factor);
+    }
+    Ok(())
+}
+
+fn loop_report(plant: &str, link: usize, rate: f64) -> Result<()> {
+    use finforce::control::design::margins;
+    use finforce::control::linear::LinearParams;
+    let p = presets::load(plant)?;
+    if !(1..=4).contains(&link) || !(50.0..=20_000.0).contains(&rate) {
+        bail!("--link must be 1..=4 and --rate 50..=20000 Hz");
+    }
+    for (name, c) in [("linear", LinearParams::THESIS), ("linear-vcuuv", LinearParams::VCUUV)] {
+        for ib0 in [0.0, 0.25] {
+        let m = margins(&c, &p, link - 1, 1.0 / rate, ib0);
+        let xo: Vec<String> = m.crossovers.iter().map(|(w, pm)| format!("{w:.1} rad/s (PM {pm:.0} deg)")).collect();
+        let pc: Vec<String> = m.phase_crossings.iter().map(|(w, gm)| format!("{w:.1} rad/s (GM {gm:.1} dB)")).collect();
+        println!("{name:13} num {:?} den {:?}, about valve opening ib0 = {ib0}", c.num, c.den);
+        println!("  gain crossovers: {}", if xo.is_empty() { "none".into() } else { xo.join(", ") });
+        println!("  -180 crossings:  {}", if pc.is_empty() { "none".into() } else { pc.join(", ") });
+        println!("  phase margin {:.0} deg, gain margin {:.1} dB", m.phase_margin_deg, m.gain_margin_db);
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let res = match cli.cmd {
+        Cmd::Run(a) => run(&a),
+        Cmd::Scenarios { json } => {
+            let all = scenario::all();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&all).unwrap_or_default());
+            } else {
+                for s in all {
+                    println!("{:22} {:14} {:7} Ks {:6} {}", s.name, s.plant, s.controller.name(), s.ks_n_per_m, s.description);
+                }
+            }
+            Ok(())
+        }
+        Cmd::Loop { plant, link, rate } => loop_report(&plant, link, rate),
+        Cmd::Plant { name } => presets::preset(&name)
+            .ok_or_else(|| anyhow!("unknown preset '{name}': one of {:?}", presets::PRESETS))
+            .and_then(|p| Ok(print!("{}", toml::to_string(&p)?))),
+    };
+    match res {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("finsim: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -12,10 +12,10 @@ use crate::validate::InvalidParam;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ControllerKind {
-    /// Chapter 3's structure, re-shaped on `vcuuv`.
-    Linear,
     /// Eq. 3.1 as transcribed.
-    LinearThesis,
+    Linear,
+    /// Chapter 3's structure, re-shaped on the `vcuuv` preset.
+    LinearVcuuv,
     /// Appendix B `slide2`.
     Slide2,
     /// Appendix B `slide3`.
@@ -26,7 +26,7 @@ impl ControllerKind {
     /// Every kind, in `--controller` spelling.
     pub const ALL: [(&'static str, ControllerKind); 4] = [
         ("linear", ControllerKind::Linear),
-        ("linear-thesis", ControllerKind::LinearThesis),
+        ("linear-vcuuv", ControllerKind::LinearVcuuv),
         ("slide2", ControllerKind::Slide2),
         ("slide3", ControllerKind::Slide3),
     ];

@@ -41,12 +41,14 @@ impl LinearParams {
         den: [3.162, 3.557, 1.0],
     };
 
-    /// The same structure, `K s / ((s + p1)(s + p2))`, shaped on the `vcuuv` preset by
-    /// `tools/thesis-report`'s loop analysis (docs/thesis-reproduction.md): lags at 1 and
-    /// 6 rad/s, gain for a crossover below the 4 Hz hydraulic mode with margin on its peak.
+    /// The same structure, `K s / ((s + p1)(s + p2))`, re-shaped on the `vcuuv` preset with
+    /// `finsim loop` ([`super::design`]): eq. 3.1 has a negative gain margin there with the valve
+    /// centred (its lags at 1.78 rad/s put -180 deg just past the 4 Hz hydraulic peak), so one
+    /// lag moves to 30 rad/s to keep the phase above -180 deg through the peak, and the gain is
+    /// set for >= 6 dB gain margin at the valve null: `0.05 s / ((s + 1)(s + 30))`.
     pub const VCUUV: LinearParams = LinearParams {
-        num: [0.0, 0.06, 0.0],
-        den: [6.0, 7.0, 1.0],
+        num: [0.0, 0.05, 0.0],
+        den: [30.0, 31.0, 1.0],
     };
 
     /// Check that the section is proper, stable and finite.

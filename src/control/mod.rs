@@ -4,6 +4,7 @@
 //! `step(&self, &mut State, input, dt)` that returns the command with its diagnostics. No I/O,
 //! no clock, no allocation in `step`. Forces in N, pressures in Pa, positions in m.
 
+pub mod design;
 pub mod force;
 pub mod limits;
 pub mod linear;

@@ -1,1 +1,11 @@
-//! Simulation.
+//! The offline simulator behind `finsim run`: named scenarios, the closed loop without CAN,
+//! metrics, and CSV/PNG output.
+
+pub mod closed_loop;
+pub mod metrics;
+pub mod output;
+pub mod scenario;
+
+pub use closed_loop::{run, run_on, Run, SimError};
+pub use metrics::{Metrics, Sample};
+pub use scenario::Scenario;

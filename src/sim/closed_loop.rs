@@ -1,0 +1,221 @@
+//! The offline closed loop: plant, sensors, estimator, controllers and limits at the control
+//! rate with zero-order hold, no CAN. The force-controlled link runs a virtual spring; every
+//! other link is position controlled (held at zero, or swinging as the scenario's neighbour).
+
+use std::time::Instant;
+
+use thiserror::Error;
+
+use super::metrics::{Metrics, Sample};
+use super::scenario::{EstimateSource, Scenario};
+use crate::control::force::{ControllerKind, ForceController, ForceState};
+use crate::control::limits::LimitState;
+use crate::control::linear::LinearParams;
+use crate::control::pid::{PidParams, PidState};
+use crate::control::sliding::{SlidingParams, SlidingState};
+use crate::control::spring::{SpringParams, VirtualSpring};
+use crate::control::velocity::VelocityState;
+use crate::control::{Estimates, ForceInput};
+use crate::model::presets::{self, PlantError};
+use crate::model::sensors::Rng;
+use crate::model::{PlantParams, N_LINKS};
+use crate::validate::InvalidParam;
+
+/// Why a run could not start.
+#[derive(Debug, Error)]
+pub enum SimError {
+    /// The plant could not be had.
+    #[error(transparent)]
+    Plant(#[from] PlantError),
+    /// A scenario or controller setting is out of range.
+    #[error("scenario: {0}")]
+    Invalid(#[from] InvalidParam),
+}
+
+/// A finished run: per-period samples and the metrics over them.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// The settings used.
+    pub scenario: Scenario,
+    /// One sample per control period.
+    pub samples: Vec<Sample>,
+    /// Figures after `settle_s`.
+    pub metrics: Metrics,
+}
+
+/// The controller's estimates of link `n` for a scenario.
+pub fn estimates(scn: &Scenario, plant: &PlantParams, n: usize) -> Estimates {
+    let base = match scn.estimates {
+        EstimateSource::Nominal => {
+            let l = &plant.links[n];
+            Estimates {
+                area_m2: l.area_m2,
+                kt: l.valve.kt,
+                ps_pa: plant.hpu.nominal_pa(),
+                volume_m3: l.volume_m3,
+                bulk_modulus_pa: l.bulk_modulus_pa,
+            }
+        }
+        EstimateSource::AppendixB => {
+            // defcons: "KtE = Kt*0.9; A_E = A; PsE = Ps; BpE = Bp;" (slide3 only; slide2 uses Kt)
+            let kt_factor = if scn.controller == ControllerKind::Slide3 {
+                0.9
+            } else {
+                1.0
+            };
+            Estimates {
+                area_m2: presets::A3_M2,
+                kt: 9.6e-9 * kt_factor,
+                ps_pa: 8.27e6,
+                volume_m3: 0.02,
+                bulk_modulus_pa: presets::BE_PA,
+            }
+        }
+    };
+    let pe = &scn.param_error;
+    Estimates {
+        area_m2: base.area_m2 * (1.0 + pe.a),
+        kt: base.kt * (1.0 + pe.kt),
+        ps_pa: base.ps_pa * (1.0 + pe.ps),
+        volume_m3: base.volume_m3 * (1.0 + pe.vt),
+        bulk_modulus_pa: base.bulk_modulus_pa * (1.0 + pe.be),
+    }
+}
+
+/// The force controller a scenario asks for.
+pub fn force_controller(
+    scn: &Scenario,
+    est: &Estimates,
+    dt: f64,
+) -> Result<(ForceController, ForceState), InvalidParam> {
+    let mut st = ForceState::default();
+    let c = match scn.controller {
+        ControllerKind::Linear => ForceController::linear(LinearParams::THESIS, est.area_m2, dt)?,
+        ControllerKind::LinearVcuuv => {
+            ForceController::linear(LinearParams::VCUUV, est.area_m2, dt)?
+        }
+        ControllerKind::Slide2 => {
+            ForceController::sliding(SlidingParams::appendix_b(*est, false), dt)?
+        }
+        ControllerKind::Slide3 => {
+            let p = SlidingParams::appendix_b(*est, true);
+            let b = p.boundary.expect("slide3 has a boundary layer");
+            st.sliding = SlidingState {
+                phi: b.initial_phi(scn.ks_n_per_m, est.area_m2, scn.initial_velocity_m_s),
+            };
+            ForceController::sliding(p, dt)?
+        }
+    };
+    Ok((c, st))
+}
+
+/// Position-loop gains for link `n` from the nominal no-load piston speed.
+pub fn position_gains(plant: &PlantParams, n: usize) -> PidParams {
+    let l = &plant.links[n];
+    let v_max = l.valve.kt * plant.hpu.nominal_pa().sqrt() / l.area_m2;
+    PidParams::for_integrator(v_max, 12.0)
+}
+
+/// Run a scenario on its named plant.
+pub fn run(scn: &Scenario) -> Result<Run, SimError> {
+    let plant = presets::load(&scn.plant)?;
+    run_on(scn, &plant)
+}
+
+/// Run a scenario on a given plant.
+pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
+    scn.validate()?;
+    let dt = 1.0 / scn.rate_hz;
+    let fl = scn.link - 1;
+    let est = estimates(scn, plant, fl);
+    est.validate().map_err(|e| e.within("estimates"))?;
+    let (ctrl, mut cst) = force_controller(scn, &est, dt)?;
+    let spring_p = SpringParams {
+        ks_n_per_m: scn.ks_n_per_m,
+        x0_m: 0.0,
+        amp_m: scn.x0_amp_m,
+        freq_hz: scn.x0_freq_hz,
+    };
+    spring_p.validate().map_err(|e| e.within("spring"))?;
+    let mut spring = VirtualSpring::new(spring_p, 0.25);
+    let pids: [PidParams; N_LINKS] = std::array::from_fn(|n| position_gains(plant, n));
+    let mut pid_st = [PidState::default(); N_LINKS];
+    let mut vel_st = [VelocityState::default(); N_LINKS];
+    let mut lim_st = LimitState::default();
+    let mut rng = Rng::new(scn.seed);
+    let mut st = plant.initial_state();
+    st.set_link(fl, 0.0, scn.initial_velocity_m_s, 0.0);
+
+    let steps = (scn.duration_s * scn.rate_hz).round() as usize;
+    let mut samples = Vec::with_capacity(steps);
+    let mut stable = true;
+    let started = Instant::now();
+    for k in 0..steps {
+        let t = k as f64 * dt;
+        let meas = plant.measure(&st, &mut rng);
+        let mut u = [0.0; N_LINKS];
+        let mut v_est = [0.0; N_LINKS];
+        for n in 0..N_LINKS {
+            v_est[n] = scn.velocity.step(&mut vel_st[n], meas.position_m[n], dt);
+        }
+        for n in (0..N_LINKS).filter(|&n| n != fl) {
+            let (th, thd) = match &scn.neighbor {
+                Some(nb) if nb.link - 1 == n => {
+                    let w = std::f64::consts::TAU * nb.freq_hz;
+                    let a = nb.amp_deg.to_radians();
+                    (a * (w * t).sin(), a * w * (w * t).cos())
+                }
+                _ => (0.0, 0.0),
+            };
+            let ka = plant.links[n].ka_rad_per_m;
+            u[n] = pids[n].step(&mut pid_st[n], th / ka, thd / ka, meas.position_m[n], dt);
+        }
+        let (f_ref, f_ref_dot) = spring.step(meas.position_m[fl], v_est[fl], dt);
+        let inp = ForceInput {
+            f_ref,
+            f_ref_dot,
+            f_meas: meas.force_n[fl],
+            v: v_est[fl],
+        };
+        let (u_raw, diag) = ctrl.step(&mut cst, &inp, dt);
+        let (u_fl, flags) = scn.limits.apply(&mut lim_st, u_raw, meas.force_n[fl], dt);
+        u[fl] = u_fl;
+        samples.push(Sample {
+            t,
+            f_ref,
+            force_n: plant.rod_force(&st, fl),
+            force_meas_n: meas.force_n[fl],
+            pu_pa: st.pu(fl),
+            x_m: st.x(fl),
+            v_est_m_s: v_est[fl],
+            u: u_fl,
+            saturated: flags.saturated,
+            s_pa: diag.s,
+            phi_pa: diag.phi,
+            supply_pa: plant.hpu.supply(&st.hpu),
+            neighbor_x_m: scn.neighbor.map_or(0.0, |nb| st.x(nb.link - 1)),
+        });
+        let rep = plant.step(&mut st, &u, dt);
+        let runaway = (0..N_LINKS).any(|n| st.pu(n).abs() > 1.5 * plant.hpu.nominal_pa());
+        if rep.diverged || runaway || rep.end_stop.iter().any(|&h| h) {
+            stable = false;
+        }
+        if rep.diverged {
+            break;
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let area = plant.links[fl].area_m2;
+    let mut metrics = Metrics::compute(&samples, scn.settle_s, area, scn.limits.u_max);
+    metrics.stable = stable && metrics.finite();
+    metrics.realtime_factor = if wall > 0.0 {
+        scn.duration_s / wall
+    } else {
+        f64::INFINITY
+    };
+    Ok(Run {
+        scenario: scn.clone(),
+        samples,
+        metrics,
+    })
+}

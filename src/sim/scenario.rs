@@ -1,0 +1,247 @@
+//! Named offline scenarios (`finsim scenarios`) and their settings, which `finsim run`'s flags
+//! override. Names and values follow the thesis: Appendix B's sliding-control runs, chapter 3's
+//! spring tracking at 0.25-1.5 Hz, and its neighbour-link tests.
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::force::ControllerKind;
+use crate::control::limits::OutputLimits;
+use crate::control::velocity::VelocityParams;
+use crate::model::N_LINKS;
+use crate::validate::{in_range, positive, InvalidParam};
+
+/// A neighbouring link moved by position control, `theta = amp sin(2 pi f t)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Neighbor {
+    /// Link number, 1..=4.
+    pub link: usize,
+    /// Amplitude, degrees.
+    pub amp_deg: f64,
+    /// Frequency, Hz.
+    pub freq_hz: f64,
+}
+
+/// Relative errors of the controller's estimates against the plant's nominal values
+/// (`--param-error be=-0.3,kt=0.2`): `estimate = nominal * (1 + error)`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParamError {
+    /// Bulk modulus.
+    pub be: f64,
+    /// Valve flow constant.
+    pub kt: f64,
+    /// Fluid volume.
+    pub vt: f64,
+    /// Piston area.
+    pub a: f64,
+    /// Supply pressure.
+    pub ps: f64,
+}
+
+/// Where the controller's estimates come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimateSource {
+    /// The chosen plant's nominal values (what a designer reads off the data sheets).
+    Nominal,
+    /// Appendix B's `defcons` for link 3 ("ballpark"), with `KtE = 0.9 Kt` for `slide3`.
+    AppendixB,
+}
+
+/// Everything one offline run needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Scenario name.
+    pub name: String,
+    /// What it reproduces.
+    pub description: String,
+    /// Plant preset or TOML file.
+    pub plant: String,
+    /// Force controller of the spring link.
+    pub controller: ControllerKind,
+    /// The force-controlled link, 1..=4.
+    pub link: usize,
+    /// Spring constant, N/m.
+    pub ks_n_per_m: f64,
+    /// Spring reference sinusoid amplitude, m.
+    pub x0_amp_m: f64,
+    /// Spring reference sinusoid frequency, Hz.
+    pub x0_freq_hz: f64,
+    /// A neighbour moved meanwhile.
+    pub neighbor: Option<Neighbor>,
+    /// Controller estimate source.
+    pub estimates: EstimateSource,
+    /// Estimate errors on top of the source.
+    pub param_error: ParamError,
+    /// Initial piston velocity of the spring link, m/s.
+    pub initial_velocity_m_s: f64,
+    /// Simulated time, s.
+    pub duration_s: f64,
+    /// Metrics start after this, s.
+    pub settle_s: f64,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Sensor noise seed.
+    pub seed: u64,
+    /// Output limits on the spring link.
+    pub limits: OutputLimits,
+    /// Velocity estimator.
+    pub velocity: VelocityParams,
+}
+
+impl Scenario {
+    /// Check every field.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        in_range("link", self.link as f64, 1.0, N_LINKS as f64)?;
+        in_range("ks_n_per_m", self.ks_n_per_m, 0.0, 1.0e7)?;
+        in_range("x0_amp_m", self.x0_amp_m, 0.0, 0.05)?;
+        in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 20.0)?;
+        if let Some(nb) = &self.neighbor {
+            in_range("neighbor.link", nb.link as f64, 1.0, N_LINKS as f64)?;
+            if nb.link == self.link {
+                return Err(InvalidParam::new(
+                    "neighbor.link",
+                    nb.link,
+                    "a link other than the force-controlled one",
+                ));
+            }
+            in_range("neighbor.amp_deg", nb.amp_deg, 0.0, 45.0)?;
+            in_range("neighbor.freq_hz", nb.freq_hz, 0.0, 5.0)?;
+        }
+        let pe = &self.param_error;
+        for (f, v) in [
+            ("be", pe.be),
+            ("kt", pe.kt),
+            ("vt", pe.vt),
+            ("a", pe.a),
+            ("ps", pe.ps),
+        ] {
+            in_range(&format!("param_error.{f}"), v, -0.9, 5.0)?;
+        }
+        in_range("initial_velocity_m_s", self.initial_velocity_m_s, -2.0, 2.0)?;
+        positive("duration_s", self.duration_s, 3600.0)?;
+        in_range("settle_s", self.settle_s, 0.0, self.duration_s * 0.99)?;
+        in_range("rate_hz", self.rate_hz, 50.0, 20_000.0)?;
+        self.limits.validate().map_err(|e| e.within("limits"))?;
+        self.velocity.validate().map_err(|e| e.within("velocity"))
+    }
+}
+
+fn base(name: &str, description: &str) -> Scenario {
+    Scenario {
+        name: name.into(),
+        description: description.into(),
+        plant: "vcuuv".into(),
+        controller: ControllerKind::Linear,
+        link: 3,
+        ks_n_per_m: 20_000.0,
+        x0_amp_m: 0.0,
+        x0_freq_hz: 0.0,
+        neighbor: None,
+        estimates: EstimateSource::Nominal,
+        param_error: ParamError::default(),
+        initial_velocity_m_s: 0.0,
+        duration_s: 20.0,
+        settle_s: 5.0,
+        rate_hz: 400.0,
+        seed: 1,
+        limits: OutputLimits {
+            u_max: 1.0,
+            slew_per_s: Some(400.0),
+            force_limit_n: Some(450.0),
+        },
+        velocity: VelocityParams {
+            cutoff_hz: Some(40.0),
+        },
+    }
+}
+
+fn thesis(name: &str, controller: ControllerKind, description: &str) -> Scenario {
+    Scenario {
+        plant: "thesis-matlab".into(),
+        controller,
+        ks_n_per_m: 3000.0,
+        estimates: EstimateSource::AppendixB,
+        initial_velocity_m_s: 0.2,
+        duration_s: 4.0,
+        settle_s: 0.5,
+        limits: OutputLimits::NONE,
+        velocity: VelocityParams { cutoff_hz: None },
+        ..base(name, description)
+    }
+}
+
+/// Every named scenario.
+pub fn all() -> Vec<Scenario> {
+    let mut v = vec![
+        thesis(
+            "thesis-slide2",
+            ControllerKind::Slide2,
+            "Appendix B slide2/show2: link 3 alone, Ks = 3000, x = [0, 0.2 m/s, 0], 4 s (fig 4-4..4-6)",
+        ),
+        thesis(
+            "thesis-slide3",
+            ControllerKind::Slide3,
+            "Appendix B slide3/show3: boundary layer, KtE = 0.9 Kt (fig 4-7, 4-8)",
+        ),
+    ];
+    for (f, tag) in [(0.25, "0.25"), (0.5, "0.5"), (1.0, "1.0"), (1.5, "1.5")] {
+        v.push(Scenario {
+            x0_amp_m: 0.00414,
+            x0_freq_hz: f,
+            ..base(
+                &format!("spring-{tag}hz"),
+                &format!("chapter 3: link 3 spring Ks = 20000, x0 4.14 mm (+-8 deg) at {f} Hz (fig 3-4..3-7)"),
+            )
+        });
+    }
+    for (link, amp, f) in [(2, 8.0, 0.5), (2, 8.0, 1.0), (4, 30.0, 0.5), (4, 30.0, 1.0)] {
+        v.push(Scenario {
+            neighbor: Some(Neighbor {
+                link,
+                amp_deg: amp,
+                freq_hz: f,
+            }),
+            ..base(
+                &format!("neighbor-link{link}-{f:.1}hz"),
+                &format!("chapter 3: link 3 stationary spring, link {link} moving +-{amp} deg at {f} Hz (fig 3-8..3-11)"),
+            )
+        });
+    }
+    v
+}
+
+/// A named scenario.
+pub fn by_name(name: &str) -> Option<Scenario> {
+    all().into_iter().find(|s| s.name == name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_the_issue_s() {
+        let names: Vec<String> = all().into_iter().map(|s| s.name).collect();
+        assert_eq!(
+            names,
+            [
+                "thesis-slide2",
+                "thesis-slide3",
+                "spring-0.25hz",
+                "spring-0.5hz",
+                "spring-1.0hz",
+                "spring-1.5hz",
+                "neighbor-link2-0.5hz",
+                "neighbor-link2-1.0hz",
+                "neighbor-link4-0.5hz",
+                "neighbor-link4-1.0hz"
+            ]
+        );
+        for s in all() {
+            s.validate().unwrap();
+        }
+    }
+}
