@@ -8,6 +8,9 @@
 //!
 //! The binaries (`finsim`, later `finforced`, `finlog`, `finctl`) are thin wiring over these.
 
+// Physics and control index arrays by link number on purpose: `u[n]`, `links[n]`.
+#![allow(clippy::needless_range_loop)]
+
 pub mod control;
 pub mod model;
 pub mod sim;

@@ -40,7 +40,11 @@ pub fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), Invalid
     if value.is_finite() && value >= lo && value <= hi {
         Ok(())
     } else {
-        Err(InvalidParam::new(field, value, format!("in [{lo:e}, {hi:e}]")))
+        Err(InvalidParam::new(
+            field,
+            value,
+            format!("in [{lo:e}, {hi:e}]"),
+        ))
     }
 }
 
@@ -66,9 +70,16 @@ mod tests {
     fn names_field_and_range() {
         let e = positive("links[2].area_m2", -1.0, 1.0).unwrap_err();
         assert_eq!(e.field, "links[2].area_m2");
-        assert!(e.to_string().contains("links[2].area_m2 = -1: must be in (0, 1e0]"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("links[2].area_m2 = -1: must be in (0, 1e0]"),
+            "{e}"
+        );
         assert!(positive("x", f64::NAN, 1.0).is_err());
         assert!(in_range("x", 0.5, 0.0, 1.0).is_ok());
-        assert_eq!(positive("a", 0.0, 1.0).unwrap_err().within("p").field, "p.a");
+        assert_eq!(
+            positive("a", 0.0, 1.0).unwrap_err().within("p").field,
+            "p.a"
+        );
     }
 }

@@ -15,7 +15,11 @@ use finforce::sim::scenario::{self, Neighbor, ParamError};
 use finforce::sim::{self as fsim, Scenario};
 
 #[derive(Parser)]
-#[command(name = "finsim", version, about = "VCUUV tail plant emulator and offline simulator")]
+#[command(
+    name = "finsim",
+    version,
+    about = "VCUUV tail plant emulator and offline simulator"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -24,7 +28,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Run one scenario offline and print its figures.
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// List the named scenarios and their settings.
     Scenarios {
         /// Print them as JSON.
@@ -105,9 +109,15 @@ fn parse_neighbor(s: &str) -> Result<Neighbor> {
         bail!("--neighbor '{s}': expected LINK:AMP_DEG:FREQ_HZ, e.g. 2:8:0.5");
     };
     Ok(Neighbor {
-        link: link.parse().with_context(|| format!("--neighbor link '{link}'"))?,
-        amp_deg: amp.parse().with_context(|| format!("--neighbor amplitude '{amp}'"))?,
-        freq_hz: freq.parse().with_context(|| format!("--neighbor frequency '{freq}'"))?,
+        link: link
+            .parse()
+            .with_context(|| format!("--neighbor link '{link}'"))?,
+        amp_deg: amp
+            .parse()
+            .with_context(|| format!("--neighbor amplitude '{amp}'"))?,
+        freq_hz: freq
+            .parse()
+            .with_context(|| format!("--neighbor frequency '{freq}'"))?,
     })
 }
 
@@ -135,7 +145,11 @@ fn parse_param_error(s: &str) -> Result<ParamError> {
 fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     let mut s = scenario::by_name(&a.scenario).ok_or_else(|| {
         let names: Vec<String> = scenario::all().into_iter().map(|s| s.name).collect();
-        anyhow!("unknown scenario '{}': one of {}", a.scenario, names.join(", "))
+        anyhow!(
+            "unknown scenario '{}': one of {}",
+            a.scenario,
+            names.join(", ")
+        )
     })?;
     if let Some(p) = &a.plant {
         s.plant = p.clone();
@@ -199,11 +213,29 @@ fn run(a: &RunArgs) -> Result<()> {
             scn.duration_s,
             scn.settle_s
         );
-        println!("  RMS error      {:8.3} % ({:.3} N of {:.3} N rms)", m.rms_error_pct, m.rms_error_n, m.rms_ref_n);
-        println!("  max error      {:8.3} % ({:.0} Pa)", m.max_error_pct, m.max_abs_error_pa);
-        println!("  peak pressure  {:8.0} Pa, peak force {:.1} N", m.peak_pressure_signed_pa, m.peak_force_n);
-        println!("  u              [{:.3}, {:.3}], largest step {:.3}, saturated {:.1} %", m.u_lo, m.u_hi, m.u_max_step, 100.0 * m.saturation_fraction);
-        println!("  stable         {}   real-time factor {:.0}x", m.stable, m.realtime_factor);
+        println!(
+            "  RMS error      {:8.3} % ({:.3} N of {:.3} N rms)",
+            m.rms_error_pct, m.rms_error_n, m.rms_ref_n
+        );
+        println!(
+            "  max error      {:8.3} % ({:.0} Pa)",
+            m.max_error_pct, m.max_abs_error_pa
+        );
+        println!(
+            "  peak pressure  {:8.0} Pa, peak force {:.1} N",
+            m.peak_pressure_signed_pa, m.peak_force_n
+        );
+        println!(
+            "  u              [{:.3}, {:.3}], largest step {:.3}, saturated {:.1} %",
+            m.u_lo,
+            m.u_hi,
+            m.u_max_step,
+            100.0 * m.saturation_fraction
+        );
+        println!(
+            "  stable         {}   real-time factor {:.0}x",
+            m.stable, m.realtime_factor
+        );
     }
     Ok(())
 }
@@ -215,15 +247,46 @@ fn loop_report(plant: &str, link: usize, rate: f64) -> Result<()> {
     if !(1..=4).contains(&link) || !(50.0..=20_000.0).contains(&rate) {
         bail!("--link must be 1..=4 and --rate 50..=20000 Hz");
     }
-    for (name, c) in [("linear", LinearParams::THESIS), ("linear-vcuuv", LinearParams::VCUUV)] {
+    for (name, c) in [
+        ("linear", LinearParams::THESIS),
+        ("linear-vcuuv", LinearParams::VCUUV),
+    ] {
         for ib0 in [0.0, 0.25] {
-        let m = margins(&c, &p, link - 1, 1.0 / rate, ib0);
-        let xo: Vec<String> = m.crossovers.iter().map(|(w, pm)| format!("{w:.1} rad/s (PM {pm:.0} deg)")).collect();
-        let pc: Vec<String> = m.phase_crossings.iter().map(|(w, gm)| format!("{w:.1} rad/s (GM {gm:.1} dB)")).collect();
-        println!("{name:13} num {:?} den {:?}, about valve opening ib0 = {ib0}", c.num, c.den);
-        println!("  gain crossovers: {}", if xo.is_empty() { "none".into() } else { xo.join(", ") });
-        println!("  -180 crossings:  {}", if pc.is_empty() { "none".into() } else { pc.join(", ") });
-        println!("  phase margin {:.0} deg, gain margin {:.1} dB", m.phase_margin_deg, m.gain_margin_db);
+            let m = margins(&c, &p, link - 1, 1.0 / rate, ib0);
+            let xo: Vec<String> = m
+                .crossovers
+                .iter()
+                .map(|(w, pm)| format!("{w:.1} rad/s (PM {pm:.0} deg)"))
+                .collect();
+            let pc: Vec<String> = m
+                .phase_crossings
+                .iter()
+                .map(|(w, gm)| format!("{w:.1} rad/s (GM {gm:.1} dB)"))
+                .collect();
+            println!(
+                "{name:13} num {:?} den {:?}, about valve opening ib0 = {ib0}",
+                c.num, c.den
+            );
+            println!(
+                "  gain crossovers: {}",
+                if xo.is_empty() {
+                    "none".into()
+                } else {
+                    xo.join(", ")
+                }
+            );
+            println!(
+                "  -180 crossings:  {}",
+                if pc.is_empty() {
+                    "none".into()
+                } else {
+                    pc.join(", ")
+                }
+            );
+            println!(
+                "  phase margin {:.0} deg, gain margin {:.1} dB",
+                m.phase_margin_deg, m.gain_margin_db
+            );
         }
     }
     Ok(())
@@ -239,7 +302,14 @@ fn main() -> ExitCode {
                 println!("{}", serde_json::to_string_pretty(&all).unwrap_or_default());
             } else {
                 for s in all {
-                    println!("{:22} {:14} {:7} Ks {:6} {}", s.name, s.plant, s.controller.name(), s.ks_n_per_m, s.description);
+                    println!(
+                        "{:22} {:14} {:7} Ks {:6} {}",
+                        s.name,
+                        s.plant,
+                        s.controller.name(),
+                        s.ks_n_per_m,
+                        s.description
+                    );
                 }
             }
             Ok(())
@@ -247,7 +317,10 @@ fn main() -> ExitCode {
         Cmd::Loop { plant, link, rate } => loop_report(&plant, link, rate),
         Cmd::Plant { name } => presets::preset(&name)
             .ok_or_else(|| anyhow!("unknown preset '{name}': one of {:?}", presets::PRESETS))
-            .and_then(|p| Ok(print!("{}", toml::to_string(&p)?))),
+            .and_then(|p| {
+                print!("{}", toml::to_string(&p)?);
+                Ok(())
+            }),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

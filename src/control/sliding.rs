@@ -9,6 +9,7 @@
 //!   `phi' = (K - Kbar) / 5e-7` if `K <= 12 phi 3.8e-7`, else `/ 3.8e-7`, integrated here by
 //!   forward Euler at the control period (the Matlab integrated it with ode23); `phi` is kept
 //!   at or above `phi_floor_pa` so `s/phi` stays defined.
+//!
 //! The estimates (`Kt`, `A`, `Ps`, `B'`) are the controller's, not the plant's. The radicand
 //! `Ps - |x3|` is floored at 1 % of `Ps` (the equations are undefined beyond the supply).
 //! Pure, no allocation.
@@ -98,7 +99,11 @@ impl SlidingParams {
         positive("h_err", self.h_err, 100.0)?;
         positive("eta", self.eta, 1.0e9)?;
         if let Some(b) = &self.boundary {
-            positive("boundary.lambda", b.lambda, 0.9 * b.slow.min(b.beta) / (b.beta * dt))?;
+            positive(
+                "boundary.lambda",
+                b.lambda,
+                0.9 * b.slow.min(b.beta) / (b.beta * dt),
+            )?;
             positive("boundary.beta", b.beta, 1.0)?;
             positive("boundary.slow", b.slow, 1.0)?;
             positive("boundary.ratio", b.ratio, 1.0e3)?;
@@ -200,7 +205,11 @@ mod tests {
         }
         // phi' = 0 when K = LAM phi beta
         let k = 5.42e-8 + 1.42e-7 * 1.0e5;
-        assert!((st.phi - k / (b.lambda * b.beta)).abs() < 1e-6 * st.phi, "{}", st.phi);
+        assert!(
+            (st.phi - k / (b.lambda * b.beta)).abs() < 1e-6 * st.phi,
+            "{}",
+            st.phi
+        );
     }
 
     #[test]

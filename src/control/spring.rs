@@ -90,8 +90,8 @@ impl VirtualSpring {
             }
             _ => (f_new, fd_new),
         };
-        self.phase = (self.phase + std::f64::consts::TAU * self.params.freq_hz * dt)
-            % std::f64::consts::TAU;
+        self.phase =
+            (self.phase + std::f64::consts::TAU * self.params.freq_hz * dt) % std::f64::consts::TAU;
         if self.blend < 1.0 {
             self.blend = if self.ramp_s > 0.0 {
                 (self.blend + dt / self.ramp_s).min(1.0)

@@ -156,7 +156,11 @@ mod tests {
         let chain = TailChain::table_2_3();
         for (n, want) in [3.67, 0.814, 0.153, 0.0134].into_iter().enumerate() {
             let got = chain.aft_inertia(n);
-            assert!((got / want - 1.0).abs() < 0.01, "link {}: {got} vs {want}", n + 1);
+            assert!(
+                (got / want - 1.0).abs() < 0.01,
+                "link {}: {got} vs {want}",
+                n + 1
+            );
         }
     }
 

@@ -185,8 +185,16 @@ impl PlantParams {
     pub fn validate(&self) -> Result<(), InvalidParam> {
         positive("p_reg_pa", self.p_reg_pa, 1.0e6)?;
         in_range("substeps", f64::from(self.substeps), 1.0, 1000.0)?;
-        non_negative("end_stop_stiffness_n_per_m", self.end_stop_stiffness_n_per_m, 1e10)?;
-        non_negative("end_stop_damping_n_s_per_m", self.end_stop_damping_n_s_per_m, 1e8)?;
+        non_negative(
+            "end_stop_stiffness_n_per_m",
+            self.end_stop_stiffness_n_per_m,
+            1e10,
+        )?;
+        non_negative(
+            "end_stop_damping_n_s_per_m",
+            self.end_stop_damping_n_s_per_m,
+            1e8,
+        )?;
         for (n, l) in self.links.iter().enumerate() {
             l.validate().map_err(|e| e.within(&format!("links[{n}]")))?;
         }
@@ -233,7 +241,10 @@ impl PlantParams {
         let Some(stroke) = self.links[n].stroke_m else {
             return 0.0;
         };
-        let (k, c) = (self.end_stop_stiffness_n_per_m, self.end_stop_damping_n_s_per_m);
+        let (k, c) = (
+            self.end_stop_stiffness_n_per_m,
+            self.end_stop_damping_n_s_per_m,
+        );
         if x > stroke {
             (-k * (x - stroke) - c * v).min(0.0)
         } else if x < -stroke {
@@ -257,7 +268,14 @@ impl PlantParams {
     fn flow(&self, y: &Y, n: usize, ps: f64) -> f64 {
         let l = &self.links[n];
         let open = l.valve.opening(y[NX * n + 3]);
-        orifice::flow(self.orifice_law, l.valve.kt, open, ps, y[NX * n + 2], self.p_reg_pa)
+        orifice::flow(
+            self.orifice_law,
+            l.valve.kt,
+            open,
+            ps,
+            y[NX * n + 2],
+            self.p_reg_pa,
+        )
     }
 
     /// Time derivative of the continuous state for commands `u` and supply `ps`.

@@ -119,7 +119,9 @@ mod tests {
     #[test]
     fn first_order_settles_to_saturated_command() {
         let v = ValveParams {
-            dynamics: SpoolDynamics::FirstOrder { bandwidth_hz: 100.0 },
+            dynamics: SpoolDynamics::FirstOrder {
+                bandwidth_hz: 100.0,
+            },
             ..valve(0.0)
         };
         let mut s = 0.0;

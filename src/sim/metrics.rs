@@ -176,7 +176,10 @@ mod tests {
         assert_eq!(m.samples, 2);
         assert!((m.rms_error_pct - 10.0).abs() < 1e-9);
         assert!((m.max_abs_error_pa - 1.0e4).abs() < 1e-6);
-        assert!((m.u_max_step - 0.8).abs() < 1e-12, "includes the step into the window");
+        assert!(
+            (m.u_max_step - 0.8).abs() < 1e-12,
+            "includes the step into the window"
+        );
         assert_eq!((m.u_lo, m.u_hi, m.peak_force_n), (-0.3, 0.1, 11.0));
     }
 }

@@ -1,0 +1,130 @@
+//! `finsim` as a user runs it: JSON output, files, and clear errors for bad input.
+
+use std::process::Command;
+
+fn finsim(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_finsim"))
+        .args(args)
+        .output()
+        .expect("run finsim")
+}
+
+#[test]
+fn json_has_the_documented_fields() {
+    let dir = std::env::temp_dir().join(format!("finsim-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (csv, png) = (dir.join("r.csv"), dir.join("r.png"));
+    let out = finsim(&[
+        "run",
+        "--scenario",
+        "spring-1.0hz",
+        "--duration",
+        "3",
+        "--settle",
+        "1",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--plot",
+        png.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for k in [
+        "rms_error_pct",
+        "max_error_pct",
+        "max_abs_error_pa",
+        "peak_pressure_pa",
+        "peak_force_n",
+        "u_max",
+        "u_max_step",
+        "saturation_fraction",
+        "stable",
+        "realtime_factor",
+    ] {
+        assert!(v.get(k).is_some(), "missing {k}");
+    }
+    assert_eq!(v["settings"]["duration_s"], 3.0);
+    assert_eq!(v["settings"]["plant"], "vcuuv");
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count();
+    assert_eq!(rows, 1 + 1200);
+    let png = std::fs::read(&png).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+#[test]
+fn flags_override_and_plant_files_load() {
+    let dir = std::env::temp_dir().join(format!("finsim-plant-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let toml = finsim(&["plant", "vcuuv"]);
+    assert!(toml.status.success());
+    let file = dir.join("p.toml");
+    std::fs::write(&file, &toml.stdout).unwrap();
+    let out = finsim(&[
+        "run",
+        "--scenario",
+        "spring-0.5hz",
+        "--plant",
+        file.to_str().unwrap(),
+        "--controller",
+        "slide3",
+        "--ks",
+        "15000",
+        "--neighbor",
+        "2:8:0.5",
+        "--param-error",
+        "be=-0.3,kt=0.2",
+        "--duration",
+        "2",
+        "--settle",
+        "0.5",
+        "--rate",
+        "500",
+        "--seed",
+        "9",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let s = &v["settings"];
+    assert_eq!(s["controller"], "slide3");
+    assert_eq!(s["ks_n_per_m"], 15000.0);
+    assert_eq!(s["neighbor"]["link"], 2);
+    assert_eq!(s["param_error"]["be"], -0.3);
+    assert_eq!(s["rate_hz"], 500.0);
+}
+
+#[test]
+fn bad_input_is_a_clear_error_not_a_panic() {
+    for (args, needle) in [
+        (vec!["run", "--scenario", "nope"], "unknown scenario 'nope'"),
+        (
+            vec!["run", "--controller", "pid"],
+            "unknown controller 'pid'",
+        ),
+        (vec!["run", "--neighbor", "2:8"], "LINK:AMP_DEG:FREQ_HZ"),
+        (vec!["run", "--param-error", "zz=1"], "unknown key 'zz'"),
+        (vec!["run", "--param-error", "be=x"], "not a number"),
+        (vec!["run", "--duration=-1"], "duration_s"),
+        (vec!["run", "--neighbor", "3:8:1"], "neighbor.link"),
+        (
+            vec!["run", "--plant", "/nonexistent.toml"],
+            "cannot read plant file",
+        ),
+        (vec!["run", "--plant", "vcuuvx"], "unknown plant"),
+    ] {
+        let out = finsim(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
