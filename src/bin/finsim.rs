@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand};
 use finforce::control::force::ControllerKind;
 use finforce::model::presets;
 use finforce::sim::output::{write_csv, write_plot};
-use finforce::sim::scenario::{self, Neighbor, ParamError};
+use finforce::sim::scenario::{self, EstimateSource, Neighbor, ParamError};
 use finforce::sim::{self as fsim, Scenario};
 
 #[derive(Parser)]
@@ -77,6 +77,9 @@ struct RunArgs {
     /// A neighbour link in motion, LINK:AMP_DEG:FREQ_HZ.
     #[arg(long)]
     neighbor: Option<String>,
+    /// Controller estimates: nominal (the plant's data-sheet values) or appendix-b.
+    #[arg(long)]
+    estimates: Option<String>,
     /// Relative estimate errors, e.g. be=-0.3,kt=0.2 (keys be, kt, vt, a, ps).
     #[arg(long)]
     param_error: Option<String>,
@@ -170,6 +173,13 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     }
     if let Some(n) = &a.neighbor {
         s.neighbor = Some(parse_neighbor(n)?);
+    }
+    if let Some(e) = &a.estimates {
+        s.estimates = match e.as_str() {
+            "nominal" => EstimateSource::Nominal,
+            "appendix-b" => EstimateSource::AppendixB,
+            _ => bail!("unknown --estimates '{e}': nominal or appendix-b"),
+        };
     }
     if let Some(p) = &a.param_error {
         s.param_error = parse_param_error(p)?;
