@@ -96,3 +96,21 @@ fn estimate_errors_degrade_slide3() {
     .metrics;
     assert!(off.max_abs_error_pa > exact.max_abs_error_pa);
 }
+
+#[test]
+fn integration_has_converged() {
+    let scn = finforce::sim::Scenario {
+        duration_s: 4.0,
+        settle_s: 1.0,
+        ..scenario("spring-1.0hz")
+    };
+    let mut fine = finforce::model::presets::vcuuv();
+    fine.substeps = 20;
+    let a = finforce::sim::run(&scn).unwrap().metrics;
+    let b = finforce::sim::run_on(&scn, &fine).unwrap().metrics;
+    assert!(
+        (a.rms_error_pct - b.rms_error_pct).abs() < 0.05 * b.rms_error_pct,
+        "{a:?} {b:?}"
+    );
+    assert!((a.peak_pressure_pa / b.peak_pressure_pa - 1.0).abs() < 0.01);
+}

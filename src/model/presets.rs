@@ -21,6 +21,9 @@
 //! - **HPU.** 1200 psi +-50 psi bang-bang, 25 psi/s decay (a 100 psi drop in 4 s), pump
 //!   recovery 200 psi/s, a 30 psi spike at pump start decaying in 80 ms, and the draw of the
 //!   valves on a 1 L accumulator.
+//! - **Integration.** RK4 at 5 substeps per 2.5 ms period (0.5 ms): the stiffest modes (60 Hz
+//!   spool, end-stop contact on link 4) stay well inside RK4's stability region, and the spring
+//!   scenarios' figures agree with 20 substeps (test `integration_has_converged`).
 //! - **Sensors.** Load cell 1 N rms noise, 0.5 N steps; DVRT 5 um rms, 2 um steps; supply
 //!   transducer 20 kPa rms, 10 kPa steps.
 
@@ -218,7 +221,7 @@ pub fn vcuuv() -> PlantParams {
         name: "vcuuv".into(),
         orifice_law: OrificeLaw::Full,
         p_reg_pa: 5.0e4,
-        substeps: 10,
+        substeps: 5,
         end_stop_stiffness_n_per_m: 2.0e7,
         end_stop_damping_n_s_per_m: 2.0e4,
         links,
