@@ -20,6 +20,12 @@ fn thesis_slide2_reproduces_figures_4_4_to_4_6() {
         m.peak_pressure_pa
     );
     assert!(m.peak_pressure_signed_pa < 0.0);
+    // the peak itself comes at t ~ 0.4 s, inside the settle window
+    assert!(
+        (m.full_peak_pressure_pa / 1.0e6 - 1.0).abs() < 0.05,
+        "{}",
+        m.full_peak_pressure_pa
+    );
     // Fig 4-5: tracking error of order 1e3 Pa (axis +-8000 Pa)
     assert!(m.max_abs_error_pa < 5000.0, "{}", m.max_abs_error_pa);
     // Fig 4-6: u chatters and reaches about -0.8
