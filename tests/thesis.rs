@@ -8,26 +8,26 @@ fn scenario(name: &str) -> finforce::sim::Scenario {
     scenario::by_name(name).expect("named scenario")
 }
 
+/// What both Appendix B runs share: stable, pressure peak within 5 % of 1e6 Pa (fig 4-4, after
+/// settle and over the whole run), error under 5000 Pa (figs 4-5, 4-8, axis +-8000 Pa).
+fn appendix_b_metrics(name: &str) -> finforce::sim::Metrics {
+    let m = run(&scenario(name)).unwrap().metrics;
+    assert!(m.stable, "{name}");
+    for peak in [m.peak_pressure_pa, m.full_peak_pressure_pa] {
+        assert!((peak / 1.0e6 - 1.0).abs() < 0.05, "{name}: {peak}");
+    }
+    assert!(m.peak_pressure_signed_pa < 0.0, "{name}");
+    assert!(
+        m.max_abs_error_pa < 5000.0,
+        "{name}: {}",
+        m.max_abs_error_pa
+    );
+    m
+}
+
 #[test]
 fn thesis_slide2_reproduces_figures_4_4_to_4_6() {
-    let r = run(&scenario("thesis-slide2")).unwrap();
-    let m = r.metrics;
-    assert!(m.stable);
-    // Fig 4-4: load pressure follows a spring-like trajectory reaching about -1e6 Pa
-    assert!(
-        (m.peak_pressure_pa / 1.0e6 - 1.0).abs() < 0.05,
-        "{}",
-        m.peak_pressure_pa
-    );
-    assert!(m.peak_pressure_signed_pa < 0.0);
-    // the peak itself comes at t ~ 0.4 s, inside the settle window
-    assert!(
-        (m.full_peak_pressure_pa / 1.0e6 - 1.0).abs() < 0.05,
-        "{}",
-        m.full_peak_pressure_pa
-    );
-    // Fig 4-5: tracking error of order 1e3 Pa (axis +-8000 Pa)
-    assert!(m.max_abs_error_pa < 5000.0, "{}", m.max_abs_error_pa);
+    let m = appendix_b_metrics("thesis-slide2");
     // Fig 4-6: u chatters and reaches about -0.8
     assert!((m.full_u_lo + 0.8).abs() < 0.1, "{}", m.full_u_lo);
     assert!(m.u_max_step > 0.05, "sgn(s) chatters: {}", m.u_max_step);
@@ -35,16 +35,7 @@ fn thesis_slide2_reproduces_figures_4_4_to_4_6() {
 
 #[test]
 fn thesis_slide3_removes_the_chatter() {
-    let r = run(&scenario("thesis-slide3")).unwrap();
-    let m = r.metrics;
-    assert!(m.stable);
-    assert!(
-        (m.peak_pressure_pa / 1.0e6 - 1.0).abs() < 0.05,
-        "{}",
-        m.peak_pressure_pa
-    );
-    // Fig 4-8: error well inside +-8000 Pa
-    assert!(m.max_abs_error_pa < 5000.0, "{}", m.max_abs_error_pa);
+    let m = appendix_b_metrics("thesis-slide3");
     // Fig 4-7: smooth u
     assert!(m.u_max_step < 0.05, "{}", m.u_max_step);
 }
