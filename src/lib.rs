@@ -11,6 +11,7 @@
 // Physics and control index arrays by link number on purpose: `u[n]`, `links[n]`.
 #![allow(clippy::needless_range_loop)]
 
+pub mod can;
 pub mod control;
 pub mod model;
 pub mod sim;
