@@ -9,3 +9,8 @@ pub mod messages;
 
 pub use codec::{decode, encode, Msg, Rx, RxError};
 pub use frame::Frame;
+pub mod bus;
+pub mod socket;
+
+pub use bus::{BusError, CanBus, RxEvent, RxFrame};
+pub use socket::SocketBus;

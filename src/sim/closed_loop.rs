@@ -18,7 +18,7 @@ use crate::control::velocity::VelocityState;
 use crate::control::{Estimates, ForceInput};
 use crate::model::presets::{self, PlantError};
 use crate::model::sensors::Rng;
-use crate::model::{PlantParams, N_LINKS};
+use crate::model::{Measurement, PlantParams, N_LINKS};
 use crate::validate::InvalidParam;
 
 /// Why a run could not start.
@@ -122,26 +122,140 @@ pub fn run(scn: &Scenario) -> Result<Run, SimError> {
     run_on(scn, &plant)
 }
 
+/// The controller half of a scenario's loop: estimator, the spring link's force controller,
+/// the other links' position loops and the output limits. The offline loop ([`run_on`]) and
+/// the loop over CAN ([`super::over_can`]) both run exactly this. No allocation per step.
+#[derive(Debug, Clone)]
+pub struct ScenarioController {
+    scn: Scenario,
+    dt: f64,
+    fl: usize,
+    ctrl: ForceController,
+    cst: ForceState,
+    spring: VirtualSpring,
+    pids: [PidParams; N_LINKS],
+    pid_st: [PidState; N_LINKS],
+    vel_st: [VelocityState; N_LINKS],
+    lim_st: LimitState,
+    ka: [f64; N_LINKS],
+}
+
+/// One control period's output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOut {
+    /// Valve commands, all links.
+    pub u: [f64; N_LINKS],
+    /// Spring link: reference force, N.
+    pub f_ref: f64,
+    /// Spring link: estimated velocity, m/s.
+    pub v_est: f64,
+    /// Spring link: the limits saturated the command.
+    pub saturated: bool,
+    /// Spring link: sliding surface (or force error / A), Pa.
+    pub s_pa: f64,
+    /// Spring link: boundary layer, Pa.
+    pub phi_pa: f64,
+}
+
+impl ScenarioController {
+    /// Validate the scenario and build its controllers for `plant`.
+    pub fn new(scn: &Scenario, plant: &PlantParams) -> Result<Self, SimError> {
+        scn.validate()?;
+        let dt = 1.0 / scn.rate_hz;
+        let fl = scn.link - 1;
+        let est = estimates(scn, plant, fl);
+        est.validate().map_err(|e| e.within("estimates"))?;
+        let (ctrl, cst) = force_controller(scn, &est, dt)?;
+        let spring_p = SpringParams {
+            ks_n_per_m: scn.ks_n_per_m,
+            x0_m: 0.0,
+            amp_m: scn.x0_amp_m,
+            freq_hz: scn.x0_freq_hz,
+        };
+        spring_p.validate().map_err(|e| e.within("spring"))?;
+        Ok(Self {
+            scn: scn.clone(),
+            dt,
+            fl,
+            ctrl,
+            cst,
+            spring: VirtualSpring::new(spring_p, 0.25),
+            pids: std::array::from_fn(|n| position_gains(plant, n)),
+            pid_st: [PidState::default(); N_LINKS],
+            vel_st: [VelocityState::default(); N_LINKS],
+            lim_st: LimitState::default(),
+            ka: std::array::from_fn(|n| plant.links[n].ka_rad_per_m),
+        })
+    }
+
+    /// Control period, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// The force-controlled link, 0-based.
+    pub fn force_link(&self) -> usize {
+        self.fl
+    }
+
+    /// Period `k`: measurements in, valve commands out.
+    pub fn step(&mut self, k: usize, meas: &Measurement) -> ControlOut {
+        let (dt, fl) = (self.dt, self.fl);
+        let t = k as f64 * dt;
+        let mut u = [0.0; N_LINKS];
+        let mut v_est = [0.0; N_LINKS];
+        for n in 0..N_LINKS {
+            v_est[n] = self
+                .scn
+                .velocity
+                .step(&mut self.vel_st[n], meas.position_m[n], dt);
+        }
+        for n in (0..N_LINKS).filter(|&n| n != fl) {
+            let (th, thd) = match &self.scn.neighbor {
+                Some(nb) if nb.link - 1 == n => {
+                    let w = std::f64::consts::TAU * nb.freq_hz;
+                    let a = nb.amp_deg.to_radians();
+                    (a * (w * t).sin(), a * w * (w * t).cos())
+                }
+                _ => (0.0, 0.0),
+            };
+            let ka = self.ka[n];
+            u[n] = self.pids[n].step(
+                &mut self.pid_st[n],
+                th / ka,
+                thd / ka,
+                meas.position_m[n],
+                dt,
+            );
+        }
+        let (f_ref, f_ref_dot) = self.spring.step(meas.position_m[fl], v_est[fl], dt);
+        let inp = ForceInput {
+            f_ref,
+            f_ref_dot,
+            f_meas: meas.force_n[fl],
+            v: v_est[fl],
+        };
+        let (u_raw, diag) = self.ctrl.step(&mut self.cst, &inp, dt);
+        let (u_fl, flags) = self
+            .scn
+            .limits
+            .apply(&mut self.lim_st, u_raw, meas.force_n[fl], dt);
+        u[fl] = u_fl;
+        ControlOut {
+            u,
+            f_ref,
+            v_est: v_est[fl],
+            saturated: flags.saturated,
+            s_pa: diag.s,
+            phi_pa: diag.phi,
+        }
+    }
+}
+
 /// Run a scenario on a given plant.
 pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
-    scn.validate()?;
-    let dt = 1.0 / scn.rate_hz;
-    let fl = scn.link - 1;
-    let est = estimates(scn, plant, fl);
-    est.validate().map_err(|e| e.within("estimates"))?;
-    let (ctrl, mut cst) = force_controller(scn, &est, dt)?;
-    let spring_p = SpringParams {
-        ks_n_per_m: scn.ks_n_per_m,
-        x0_m: 0.0,
-        amp_m: scn.x0_amp_m,
-        freq_hz: scn.x0_freq_hz,
-    };
-    spring_p.validate().map_err(|e| e.within("spring"))?;
-    let mut spring = VirtualSpring::new(spring_p, 0.25);
-    let pids: [PidParams; N_LINKS] = std::array::from_fn(|n| position_gains(plant, n));
-    let mut pid_st = [PidState::default(); N_LINKS];
-    let mut vel_st = [VelocityState::default(); N_LINKS];
-    let mut lim_st = LimitState::default();
+    let mut ctl = ScenarioController::new(scn, plant)?;
+    let (dt, fl) = (ctl.dt(), ctl.force_link());
     let mut rng = Rng::new(scn.seed);
     let mut st = plant.initial_state();
     st.set_link(fl, 0.0, scn.initial_velocity_m_s, 0.0);
@@ -151,51 +265,24 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
     let mut stable = true;
     let started = Instant::now();
     for k in 0..steps {
-        let t = k as f64 * dt;
         let meas = plant.measure(&st, &mut rng);
-        let mut u = [0.0; N_LINKS];
-        let mut v_est = [0.0; N_LINKS];
-        for n in 0..N_LINKS {
-            v_est[n] = scn.velocity.step(&mut vel_st[n], meas.position_m[n], dt);
-        }
-        for n in (0..N_LINKS).filter(|&n| n != fl) {
-            let (th, thd) = match &scn.neighbor {
-                Some(nb) if nb.link - 1 == n => {
-                    let w = std::f64::consts::TAU * nb.freq_hz;
-                    let a = nb.amp_deg.to_radians();
-                    (a * (w * t).sin(), a * w * (w * t).cos())
-                }
-                _ => (0.0, 0.0),
-            };
-            let ka = plant.links[n].ka_rad_per_m;
-            u[n] = pids[n].step(&mut pid_st[n], th / ka, thd / ka, meas.position_m[n], dt);
-        }
-        let (f_ref, f_ref_dot) = spring.step(meas.position_m[fl], v_est[fl], dt);
-        let inp = ForceInput {
-            f_ref,
-            f_ref_dot,
-            f_meas: meas.force_n[fl],
-            v: v_est[fl],
-        };
-        let (u_raw, diag) = ctrl.step(&mut cst, &inp, dt);
-        let (u_fl, flags) = scn.limits.apply(&mut lim_st, u_raw, meas.force_n[fl], dt);
-        u[fl] = u_fl;
+        let out = ctl.step(k, &meas);
         samples.push(Sample {
-            t,
-            f_ref,
+            t: k as f64 * dt,
+            f_ref: out.f_ref,
             force_n: plant.rod_force(&st, fl),
             force_meas_n: meas.force_n[fl],
             pu_pa: st.pu(fl),
             x_m: st.x(fl),
-            v_est_m_s: v_est[fl],
-            u: u_fl,
-            saturated: flags.saturated,
-            s_pa: diag.s,
-            phi_pa: diag.phi,
+            v_est_m_s: out.v_est,
+            u: out.u[fl],
+            saturated: out.saturated,
+            s_pa: out.s_pa,
+            phi_pa: out.phi_pa,
             supply_pa: plant.hpu.supply(&st.hpu),
             neighbor_x_m: scn.neighbor.map_or(0.0, |nb| st.x(nb.link - 1)),
         });
-        let rep = plant.step(&mut st, &u, dt);
+        let rep = plant.step(&mut st, &out.u, dt);
         let runaway = (0..N_LINKS).any(|n| st.pu(n).abs() > 1.5 * plant.hpu.nominal_pa());
         if rep.diverged || runaway || rep.end_stop.iter().any(|&h| h) {
             stable = false;
@@ -204,18 +291,21 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
             break;
         }
     }
-    let wall = started.elapsed().as_secs_f64();
-    let area = plant.links[fl].area_m2;
+    Ok(finish(scn, samples, stable, started.elapsed().as_secs_f64(), plant.links[fl].area_m2))
+}
+
+/// Metrics over a finished run's samples.
+pub fn finish(scn: &Scenario, samples: Vec<Sample>, stable: bool, wall_s: f64, area: f64) -> Run {
     let mut metrics = Metrics::compute(&samples, scn.settle_s, area, scn.limits.u_max);
     metrics.stable = stable && metrics.finite();
-    metrics.realtime_factor = if wall > 0.0 {
-        scn.duration_s / wall
+    metrics.realtime_factor = if wall_s > 0.0 {
+        scn.duration_s / wall_s
     } else {
         f64::INFINITY
     };
-    Ok(Run {
+    Run {
         scenario: scn.clone(),
         samples,
         metrics,
-    })
+    }
 }
