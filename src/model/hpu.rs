@@ -48,6 +48,8 @@ pub struct HpuState {
     pub pump_on: bool,
     /// Current pump-start transient, Pa.
     pub transient_pa: f64,
+    /// The pump has failed and never starts (the emulator's `hpu-loss` fault).
+    pub pump_failed: bool,
 }
 
 impl HpuParams {
@@ -89,6 +91,7 @@ impl HpuParams {
             p_pa: self.nominal_pa(),
             pump_on: false,
             transient_pa: 0.0,
+            pump_failed: false,
         }
     }
 
@@ -112,9 +115,9 @@ impl HpuParams {
         else {
             return;
         };
-        if st.pump_on && st.p_pa >= setpoint_pa + band_pa {
+        if st.pump_failed || (st.pump_on && st.p_pa >= setpoint_pa + band_pa) {
             st.pump_on = false;
-        } else if !st.pump_on && st.p_pa <= setpoint_pa - band_pa {
+        } else if !st.pump_on && !st.pump_failed && st.p_pa <= setpoint_pa - band_pa {
             st.pump_on = true;
             st.transient_pa = transient_pa;
         }

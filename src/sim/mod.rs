@@ -4,6 +4,7 @@
 pub mod closed_loop;
 pub mod metrics;
 pub mod output;
+pub mod over_can;
 pub mod scenario;
 
 pub use closed_loop::{run, run_on, Run, SimError};

@@ -1,0 +1,10 @@
+//! The plant emulator behind `finsim can`: the vehicle's CAN nodes around the simulated tail
+//! ([`emulator`]), its fault injection ([`fault`]) and the loop that serves a bus ([`serve`]).
+pub mod emulator;
+pub mod fault;
+pub mod local;
+pub mod serve;
+
+pub use emulator::{EmuConfig, EmuStats, Emulator, Watchdog};
+pub use fault::FaultSpec;
+pub use local::LocalBus;
