@@ -145,7 +145,7 @@ pub enum BusError {
         iface: IfName,
     },
     /// Any other OS error.
-    #[error("CAN interface {iface}: {op}: {source}")]
+    #[error("CAN interface {iface}: {op}")]
     Io {
         /// Interface.
         iface: IfName,
@@ -160,7 +160,8 @@ pub enum BusError {
 pub trait CanBus {
     /// Queue one frame for sending.
     fn send(&mut self, frame: &Frame) -> Result<(), BusError>;
-    /// The next frame or error frame, or `None` once `deadline` has passed without one.
+    /// The next frame or error frame, or `None` once `deadline` has passed without one (or
+    /// early, when a signal interrupted the wait, so the caller can look at its flags).
     fn recv(&mut self, deadline: Instant) -> Result<Option<RxEvent>, BusError>;
     /// Discard everything queued for receiving; returns how many frames were dropped.
     fn drain(&mut self) -> Result<usize, BusError>;

@@ -135,6 +135,8 @@ impl CanBus for SocketBus {
                         return Ok(Some(ev));
                     }
                 }
+                // a signal (SIGTERM, SIGHUP): let the caller look at its flags now
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => return Ok(None),
                 Err(e) if e.should_retry() => continue,
                 Err(e) => return Err(self.classify("receive", e)),
             }

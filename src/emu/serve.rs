@@ -53,9 +53,11 @@ pub fn serve<B: CanBus>(
             Some(RxEvent::Frame(rx)) => {
                 let at = Instant::now();
                 if let Some(reply) = emu.on_frame(&rx.frame, secs(origin, at)) {
+                    // a delay is counted from when the answer would have gone out
+                    let ready = Instant::now();
                     for out in reply.into_iter().flatten() {
                         if out.delay_s > 0.0 {
-                            late.push((at + Duration::from_secs_f64(out.delay_s), out.frame));
+                            late.push((ready + Duration::from_secs_f64(out.delay_s), out.frame));
                         } else {
                             send(bus, &out.frame, &mut stats)?;
                         }
@@ -93,5 +95,74 @@ fn send<B: CanBus>(bus: &mut B, f: &Frame, stats: &mut ServeStats) -> Result<(),
             Ok(())
         }
         Err(e) => Err(e),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can::bus::RxFrame;
+    use crate::can::codec::{self, Msg, Sync};
+    use crate::emu::{EmuConfig, Watchdog};
+    use crate::model::presets;
+
+    /// One SYNC, then silence; records when each frame went out; stops after 20 ms.
+    struct OneSync {
+        sync: Option<Frame>,
+        sent: Vec<(Instant, Frame)>,
+        start: Instant,
+        stop: std::sync::Arc<AtomicBool>,
+    }
+
+    impl CanBus for OneSync {
+        fn send(&mut self, f: &Frame) -> Result<(), BusError> {
+            self.sent.push((Instant::now(), *f));
+            Ok(())
+        }
+        fn recv(&mut self, deadline: Instant) -> Result<Option<RxEvent>, BusError> {
+            if let Some(frame) = self.sync.take() {
+                return Ok(Some(RxEvent::Frame(RxFrame {
+                    frame,
+                    rx_time: None,
+                })));
+            }
+            std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+            if self.start.elapsed() > Duration::from_millis(20) {
+                self.stop.store(true, Ordering::Relaxed);
+            }
+            Ok(None)
+        }
+        fn drain(&mut self) -> Result<usize, BusError> {
+            Ok(0)
+        }
+    }
+
+    #[test]
+    fn delayed_frames_leave_after_the_others_by_their_delay() {
+        let mut emu = Emulator::new(
+            presets::load("vcuuv").unwrap(),
+            EmuConfig {
+                lockstep: true,
+                seed: 1,
+                faults: vec!["delay:frame=valve-status,ms=3".parse().unwrap()],
+                watchdog: Watchdog::DEFAULT,
+            },
+        );
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let sync = Msg::Sync(Sync {
+            cycle: 0,
+            period_s: 2.5e-3,
+        });
+        let mut bus = OneSync {
+            sync: Some(codec::encode(&sync, 0).unwrap()),
+            sent: vec![],
+            start: Instant::now(),
+            stop: stop.clone(),
+        };
+        serve(&mut emu, &mut bus, true, &stop).unwrap();
+        let ids: Vec<u16> = bus.sent.iter().map(|(_, f)| f.id()).collect();
+        assert_eq!(ids, [0x101, 0x102, 0x103, 0x104, 0x110, 0x0B0]);
+        let gap = bus.sent[5].0 - bus.sent[4].0;
+        assert!(gap >= Duration::from_millis(3), "{gap:?}");
     }
 }

@@ -2,6 +2,10 @@
 //!
 //! `finsim run` closes the loop offline (no CAN) on a named scenario; `finsim scenarios` lists
 //! them; `finsim plant NAME` prints a preset as TOML to start a `--plant FILE.toml` from.
+//! `finsim can` emulates the vehicle's CAN nodes on an interface (vcan0 in tests) and
+//! `finsim drive` runs a scenario's controller across the bus against it.
+
+mod can;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -29,6 +33,19 @@ struct Cli {
 enum Cmd {
     /// Run one scenario offline and print its figures.
     Run(Box<RunArgs>),
+    /// Emulate the vehicle's sensor, HPU and valve-driver nodes on a CAN interface.
+    Can(can::CanArgs),
+    /// Run a scenario's controller across a CAN interface against `finsim can --lockstep`.
+    Drive {
+        /// CAN interface.
+        #[arg(long, default_value = "vcan0")]
+        iface: String,
+        /// Longest wait for the nodes' answers to a SYNC, s (detects a dead emulator only).
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+        #[command(flatten)]
+        run: Box<RunArgs>,
+    },
     /// List the named scenarios and their settings.
     Scenarios {
         /// Print them as JSON.
@@ -199,9 +216,12 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     Ok(s)
 }
 
-fn run(a: &RunArgs) -> Result<()> {
+fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
     let scn = scenario_from(a)?;
-    let r = fsim::run(&scn)?;
+    let r = match over {
+        None => fsim::run(&scn)?,
+        Some((iface, timeout)) => can::drive(&scn, iface, timeout)?,
+    };
     if let Some(p) = &a.csv {
         write_csv(&r, p)?;
     }
@@ -305,7 +325,13 @@ fn loop_report(plant: &str, link: usize, rate: f64) -> Result<()> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let res = match cli.cmd {
-        Cmd::Run(a) => run(&a),
+        Cmd::Run(a) => run(&a, None),
+        Cmd::Can(a) => can::emulate(&a),
+        Cmd::Drive {
+            iface,
+            timeout,
+            run: a,
+        } => run(&a, Some((&iface, timeout))),
         Cmd::Scenarios { json } => {
             let all = scenario::all();
             if json {
