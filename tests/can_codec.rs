@@ -87,13 +87,19 @@ fn resolutions_and_units_are_the_codecs() {
     assert_eq!((num(f.min), num(f.max)), (-4000.0, 4000.0));
     // SG_ Position : 16|16@1- (0.001,0) [-25|25] "mm" FINFORCED
     let p = signal(&dbc, 0x101, "Position");
-    assert_eq!((p.factor * 1e-3, p.unit.as_str()), (codec::POSITION_LSB_M, "mm"));
+    assert_eq!(
+        (p.factor * 1e-3, p.unit.as_str()),
+        (codec::POSITION_LSB_M, "mm")
+    );
     // SG_ Spool1 : 0|16@1- (3.0518509475997192E-005,0) [-1|1] "" VALVE_DRIVER
     let s = signal(&dbc, 0x0A0, "Spool1");
     assert!((s.factor * codec::SPOOL_FULL_SCALE - 1.0).abs() < 1e-15);
     // SG_ SupplyPressure : 0|16@1+ (1,0) [0|20000] "kPa" FINFORCED
     let h = signal(&dbc, 0x110, "SupplyPressure");
-    assert_eq!((h.factor * 1e3, h.unit.as_str()), (codec::SUPPLY_LSB_PA, "kPa"));
+    assert_eq!(
+        (h.factor * 1e3, h.unit.as_str()),
+        (codec::SUPPLY_LSB_PA, "kPa")
+    );
     assert_eq!(num(h.max) * 1e3, 20.0e6);
 }
 
@@ -155,11 +161,18 @@ fn bus_load_in_the_dbc_comment_is_the_computed_one() {
     // "Total 391050 bit/s = 39.1 % of 1 Mbit/s (limit 50 %)"
     let bps = busload::bits_per_second();
     let pct = format!("{:.1} %", 100.0 * busload::load_fraction());
-    assert!(text.contains(&format!("Total {bps} bit/s = {pct} of 1 Mbit/s")), "{bps} {pct}");
+    assert!(
+        text.contains(&format!("Total {bps} bit/s = {pct} of 1 Mbit/s")),
+        "{bps} {pct}"
+    );
     assert!(text.contains(&format!("total {} bits", busload::bits_per_cycle(400))));
     assert!(busload::load_fraction() <= 0.5);
     for m in busload::MESSAGES {
-        let rate = if m.name == "FINFORCED_STATUS" { 10 } else { 400 };
+        let rate = if m.name == "FINFORCED_STATUS" {
+            10
+        } else {
+            400
+        };
         assert_eq!(m.rate_hz, rate, "{}", m.name);
     }
 }
@@ -262,7 +275,10 @@ fn close(a: &Msg, b: &Msg) -> bool {
         (Msg::ValveCmd(x), Msg::ValveCmd(y)) => {
             x.pair == y.pair
                 && x.enable == y.enable
-                && x.spool.iter().zip(y.spool).all(|(p, q)| (p - q).abs() < 1e-12)
+                && x.spool
+                    .iter()
+                    .zip(y.spool)
+                    .all(|(p, q)| (p - q).abs() < 1e-12)
         }
         _ => a == b,
     }
@@ -316,12 +332,19 @@ fn out_of_range_values_are_refused_on_send_and_on_receive() {
     });
     assert!(matches!(
         encode(&over, 0),
-        Err(codec::EncodeError::OutOfRange { signal: "Force", .. })
+        Err(codec::EncodeError::OutOfRange {
+            signal: "Force",
+            ..
+        })
     ));
     let f = codec::encode_unchecked(&over, 0);
     assert!(matches!(
         decode(&f),
-        Err(RxError::OutOfRange { id: 0x102, signal: "Force", .. })
+        Err(RxError::OutOfRange {
+            id: 0x102,
+            signal: "Force",
+            ..
+        })
     ));
     // raw -32768 is -1.00003: outside [-1|1]
     let f: Frame = "0A0#008000000004".parse().unwrap();
@@ -329,13 +352,22 @@ fn out_of_range_values_are_refused_on_send_and_on_receive() {
     d[..5].copy_from_slice(&f.data()[..5]);
     d[5] = finforce::can::crc::frame_crc(0x0A0, &d[..5]);
     let f = Frame::new(0x0A0, &d).unwrap();
-    assert!(matches!(decode(&f), Err(RxError::OutOfRange { signal: "Spool", .. })));
+    assert!(matches!(
+        decode(&f),
+        Err(RxError::OutOfRange {
+            signal: "Spool",
+            ..
+        })
+    ));
     let v = Msg::ValveCmd(ValveCmd {
         pair: 2,
         spool: [0.0; 2],
         enable: [true; 2],
     });
-    assert!(matches!(encode(&v, 0), Err(codec::EncodeError::BadIndex { index: 2, .. })));
+    assert!(matches!(
+        encode(&v, 0),
+        Err(codec::EncodeError::BadIndex { index: 2, .. })
+    ));
 }
 
 #[test]
@@ -347,14 +379,24 @@ fn every_check_has_its_own_error() {
     let short = Frame::new(0x110, &good.data()[..3]).unwrap();
     assert!(matches!(
         decode(&short),
-        Err(RxError::Length { len: 3, expected: 4, .. })
+        Err(RxError::Length {
+            len: 3,
+            expected: 4,
+            ..
+        })
     ));
     let alien = Frame::new(0x123, &[0]).unwrap();
-    assert!(matches!(decode(&alien), Err(RxError::UnknownId { id: 0x123 })));
+    assert!(matches!(
+        decode(&alien),
+        Err(RxError::UnknownId { id: 0x123 })
+    ));
     assert_eq!(check_alive(0x110, 3, 3, Some(2)), Ok(()));
     assert_eq!(
         check_alive(0x110, 3, 4, Some(3)),
-        Err(RxError::CounterFrozen { id: 0x110, alive: 3 })
+        Err(RxError::CounterFrozen {
+            id: 0x110,
+            alive: 3
+        })
     );
     assert_eq!(
         check_alive(0x110, 5, 4, Some(3)),

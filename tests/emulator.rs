@@ -13,7 +13,10 @@ use finforce::sim::over_can::drive;
 use finforce::sim::{run_on, scenario, Sample};
 
 fn emulator(seed: u64, faults: &[&str]) -> Emulator {
-    let faults = faults.iter().map(|f| f.parse::<FaultSpec>().unwrap()).collect();
+    let faults = faults
+        .iter()
+        .map(|f| f.parse::<FaultSpec>().unwrap())
+        .collect();
     Emulator::new(
         presets::load("vcuuv").unwrap(),
         EmuConfig {
@@ -143,7 +146,10 @@ fn valve_watchdog_trips_after_eight_silent_syncs_and_recovers() {
     assert_eq!(Client::valve_status(&r).active, [false; 4]);
     assert_eq!(Client::valve_status(&r).wd_tripped, [false; 4]);
     c.cycle(Some(0.3));
-    assert_eq!(c.bus.emulator().applied(), [0.3_f64; 4].map(|u| (u * 32767.0).round() / 32767.0));
+    assert_eq!(
+        c.bus.emulator().applied(),
+        [0.3_f64; 4].map(|u| (u * 32767.0).round() / 32767.0)
+    );
     for _ in 0..8 {
         let r = c.cycle(None);
         assert_eq!(Client::valve_status(&r).wd_tripped, [false; 4]);
@@ -177,7 +183,10 @@ fn a_command_with_a_stale_counter_does_not_feed_the_watchdog() {
 }
 
 fn errors_of(r: &[(u16, Result<Rx, RxError>)], id: u16) -> Vec<Result<Rx, RxError>> {
-    r.iter().filter(|(i, _)| *i == id).map(|(_, x)| *x).collect()
+    r.iter()
+        .filter(|(i, _)| *i == id)
+        .map(|(_, x)| *x)
+        .collect()
 }
 
 #[test]
@@ -216,7 +225,13 @@ fn bad_crc_frozen_counter_out_of_range() {
                 assert_eq!(matches!(hpu[0], Err(RxError::Crc { .. })), k < 4, "{k}");
                 // frozen at cycle 2's counter
                 assert_eq!(s1[0].unwrap().alive, 2, "{k}");
-                let oor = matches!(s4[0], Err(RxError::OutOfRange { signal: "Force", .. }));
+                let oor = matches!(
+                    s4[0],
+                    Err(RxError::OutOfRange {
+                        signal: "Force",
+                        ..
+                    })
+                );
                 assert_eq!(oor, k == 2, "{k}: {:?}", s4[0]);
             }
         }
@@ -233,7 +248,9 @@ fn stuck_sensor_repeats_its_reading_with_a_live_counter() {
         let Msg::Sensor(s) = rx.msg else { panic!() };
         readings.push((rx.alive, s.force_n, s.position_m));
     }
-    assert!(readings[1..].iter().all(|r| (r.1, r.2) == (readings[1].1, readings[1].2)));
+    assert!(readings[1..]
+        .iter()
+        .all(|r| (r.1, r.2) == (readings[1].1, readings[1].2)));
     assert!(readings.windows(2).all(|w| w[1].0 == (w[0].0 + 1) % 16));
     // the piston really moves meanwhile (u = 0.05 on every link)
     let x = c.bus.emulator().plant_state().x(2);
@@ -242,7 +259,10 @@ fn stuck_sensor_repeats_its_reading_with_a_live_counter() {
 
 #[test]
 fn silence_and_hpu_loss() {
-    let mut c = Client::new(&["silence:at=0.01,for=0.005", "hpu-loss:at=0.02,to-mpa=1,tau=0.05"]);
+    let mut c = Client::new(&[
+        "silence:at=0.01,for=0.005",
+        "hpu-loss:at=0.02,to-mpa=1,tau=0.05",
+    ]);
     let mut counts = vec![];
     let mut supply = vec![];
     for _ in 0..200 {
@@ -258,7 +278,11 @@ fn silence_and_hpu_loss() {
     assert_eq!(&counts[3..7], &[6, 0, 0, 6]);
     assert!(supply[0] > 8.0e6, "{}", supply[0]);
     // 0.5 s after the loss, ten time constants: at 1 MPa
-    assert!((supply.last().unwrap() - 1.0e6).abs() < 0.05e6, "{:?}", supply.last());
+    assert!(
+        (supply.last().unwrap() - 1.0e6).abs() < 0.05e6,
+        "{:?}",
+        supply.last()
+    );
 }
 
 #[test]

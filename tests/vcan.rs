@@ -130,18 +130,27 @@ fn closed_loop_across_vcan_equals_the_offline_run() {
     let mut bus = SocketBus::open(IFACE, &LISTEN_IDS).unwrap();
     let over = drive(&scn, &plant, &mut bus, WAIT).unwrap();
     let summary = emu.stop();
-    assert!(summary.contains("1600 SYNCs, 3200 valve commands applied"), "{summary}");
+    assert!(
+        summary.contains("1600 SYNCs, 3200 valve commands applied"),
+        "{summary}"
+    );
     assert!(summary.contains("rejected 0 crc / 0 counter / 0 range / 0 other"));
     let (a, b) = (&offline.samples, &over.samples);
     assert_eq!(a.len(), b.len());
-    let max_du = a.iter().zip(b).map(|(x, y)| (x.u - y.u).abs()).fold(0.0, f64::max);
+    let max_du = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x.u - y.u).abs())
+        .fold(0.0, f64::max);
     let max_df = a
         .iter()
         .zip(b)
         .map(|(x, y)| (x.force_meas_n - y.force_meas_n).abs())
         .fold(0.0, f64::max);
     let (ra, rb) = (rms_meas_error(a, 1.0), rms_meas_error(b, 1.0));
-    eprintln!("offline vs vcan0: rms {ra:.3} N vs {rb:.3} N, max |du| {max_du:.2e}, max |dF| {max_df} N");
+    eprintln!(
+        "offline vs vcan0: rms {ra:.3} N vs {rb:.3} N, max |du| {max_du:.2e}, max |dF| {max_df} N"
+    );
     assert!(max_du < 1e-3 && max_df <= 1.0);
     assert!((ra - rb).abs() < 1e-3 * ra && ra > 1.0);
 }
@@ -158,7 +167,11 @@ fn finsim_drive_runs_a_scenario_across_the_bus() {
         .output()
         .unwrap();
     emu.stop();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["stable"], true);
     assert!(v["rms_error_pct"].as_f64().unwrap() > 0.0);
@@ -195,7 +208,11 @@ impl Client {
         self.sync_sent = std::time::SystemTime::now();
         self.bus.send(&codec::encode(&s, 0).unwrap()).unwrap();
         let mut out = vec![];
-        let quiet = if expect < 6 { Duration::from_millis(500) } else { WAIT };
+        let quiet = if expect < 6 {
+            Duration::from_millis(500)
+        } else {
+            WAIT
+        };
         while out.len() < expect {
             match self.bus.recv(Instant::now() + quiet).unwrap() {
                 Some(RxEvent::Frame(f)) => out.push((f, decode(&f.frame))),
@@ -215,7 +232,10 @@ impl Client {
 }
 
 fn of(r: &[(RxFrame, Result<Rx, RxError>)], id: u16) -> Vec<Result<Rx, RxError>> {
-    r.iter().filter(|(f, _)| f.frame.id() == id).map(|(_, x)| *x).collect()
+    r.iter()
+        .filter(|(f, _)| f.frame.id() == id)
+        .map(|(_, x)| *x)
+        .collect()
 }
 
 #[test]
@@ -258,10 +278,18 @@ fn every_fault_flag_shows_on_the_wire() {
         assert_eq!(matches!(hpu, Err(RxError::Crc { .. })), (2..4).contains(&k));
         // frozen counter from cycle 2 on
         let s1 = of(&r, 0x101)[0].unwrap();
-        assert_eq!(s1.alive, if k < 2 { alive_of(k as u16) } else { 2 }, "cycle {k}");
+        assert_eq!(
+            s1.alive,
+            if k < 2 { alive_of(k as u16) } else { 2 },
+            "cycle {k}"
+        );
         // out of range in cycle 2 only
         let s4 = of(&r, 0x104)[0];
-        assert_eq!(matches!(s4, Err(RxError::OutOfRange { .. })), k == 2, "{s4:?}");
+        assert_eq!(
+            matches!(s4, Err(RxError::OutOfRange { .. })),
+            k == 2,
+            "{s4:?}"
+        );
         // stuck from cycle 1 on: the same reading, a live counter
         let s2 = of(&r, 0x102)[0].unwrap();
         assert_eq!(s2.alive, alive_of(k as u16));
@@ -275,7 +303,13 @@ fn every_fault_flag_shows_on_the_wire() {
         let late = last.rx_time.unwrap().duration_since(c.sync_sent).unwrap();
         assert!(late >= Duration::from_millis(3), "cycle {k}: {late:?}");
         // hpu-loss from 20 ms, tau 10 ms: ~1 MPa five time constants later
-        if let (Ok(Rx { msg: Msg::Hpu(h), .. }), true) = (hpu, k >= 28) {
+        if let (
+            Ok(Rx {
+                msg: Msg::Hpu(h), ..
+            }),
+            true,
+        ) = (hpu, k >= 28)
+        {
             assert!(h.supply_pa < 1.1e6, "cycle {k}: {}", h.supply_pa);
         }
     }
@@ -288,7 +322,10 @@ fn valve_watchdog_trips_when_commands_stop() {
     let emu = Emu::start(&["--lockstep"]);
     let mut c = Client::new();
     let status = |r: &[(RxFrame, Result<Rx, RxError>)]| match of(r, 0x0B0)[0] {
-        Ok(Rx { msg: Msg::ValveStatus(v), .. }) => v,
+        Ok(Rx {
+            msg: Msg::ValveStatus(v),
+            ..
+        }) => v,
         e => panic!("{e:?}"),
     };
     for _ in 0..3 {
@@ -322,7 +359,10 @@ fn cansend_frames_are_understood() {
     let status = |bus: &mut SocketBus| loop {
         match bus.recv(Instant::now() + WAIT).unwrap() {
             Some(RxEvent::Frame(f)) if f.frame.id() == 0x0B0 => match decode(&f.frame) {
-                Ok(Rx { msg: Msg::ValveStatus(v), .. }) => return v,
+                Ok(Rx {
+                    msg: Msg::ValveStatus(v),
+                    ..
+                }) => return v,
                 e => panic!("{e:?}"),
             },
             None => panic!("no VALVE_STATUS"),
@@ -337,11 +377,17 @@ fn cansend_frames_are_understood() {
     for v in ValveCmd::pairs(&[0.5; 4], &[true; 4]) {
         cansend(&codec::encode(&Msg::ValveCmd(v), 0).unwrap());
     }
-    let sync1 = Msg::Sync(Sync { cycle: 1, period_s: 2.5e-3 });
+    let sync1 = Msg::Sync(Sync {
+        cycle: 1,
+        period_s: 2.5e-3,
+    });
     cansend(&codec::encode(&sync1, 0).unwrap());
     assert_eq!(status(&mut bus).active, [true; 4]);
     let summary = emu.stop();
-    assert!(summary.contains("2 SYNCs, 2 valve commands applied"), "{summary}");
+    assert!(
+        summary.contains("2 SYNCs, 2 valve commands applied"),
+        "{summary}"
+    );
 }
 
 /// Decode one signal straight from the DBC's definition (independent of the generated code).
@@ -423,15 +469,21 @@ fn candump_of_a_run_decodes_with_the_dbc() {
         }
         if let Msg::ValveCmd(v) = rx.msg {
             let name = if v.pair == 0 { "Spool1" } else { "Spool3" };
-            assert!((dbc_signal(&dbc, &f, name) - v.spool[0]).abs() < 1e-12, "{l}");
+            assert!(
+                (dbc_signal(&dbc, &f, name) - v.spool[0]).abs() < 1e-12,
+                "{l}"
+            );
         }
     }
     let _ = dump.kill();
+    let _ = dump.wait();
     emu.stop();
-    let want: Vec<(u16, usize)> = [0x080, 0x0A0, 0x0A1, 0x0B0, 0x101, 0x102, 0x103, 0x104, 0x110]
-        .into_iter()
-        .map(|id| (id, 100))
-        .collect();
+    let want: Vec<(u16, usize)> = [
+        0x080, 0x0A0, 0x0A1, 0x0B0, 0x101, 0x102, 0x103, 0x104, 0x110,
+    ]
+    .into_iter()
+    .map(|id| (id, 100))
+    .collect();
     assert_eq!(counts.into_iter().collect::<Vec<_>>(), want);
     assert_eq!(checked, 400);
 }
@@ -440,14 +492,22 @@ fn candump_of_a_run_decodes_with_the_dbc() {
 fn a_missing_or_down_interface_is_reported_as_such() {
     let Some(_bus) = vcan() else { return };
     let run = |iface: &str| {
-        let o = Command::new(FINSIM).args(["can", "--iface", iface]).output().unwrap();
-        (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+        let o = Command::new(FINSIM)
+            .args(["can", "--iface", iface])
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
     };
     let (code, err) = run("vcan9");
     assert_eq!(code, Some(2));
     assert!(err.contains("CAN interface vcan9 does not exist"), "{err}");
     let ip = |state: &str| {
-        let ok = Command::new("ip").args(["link", "set", IFACE, state]).status();
+        let ok = Command::new("ip")
+            .args(["link", "set", IFACE, state])
+            .status();
         ok.map(|s| s.success()).unwrap_or(false)
     };
     if !ip("down") {

@@ -12,7 +12,11 @@ const fn table() -> [u8; 256] {
         let mut c = i as u8;
         let mut b = 0;
         while b < 8 {
-            c = if c & 0x80 != 0 { (c << 1) ^ POLY } else { c << 1 };
+            c = if c & 0x80 != 0 {
+                (c << 1) ^ POLY
+            } else {
+                c << 1
+            };
             b += 1;
         }
         t[i] = c;
@@ -65,7 +69,10 @@ mod tests {
     #[test]
     fn frame_crc_covers_the_identifier_first() {
         let payload = [1, 2, 3];
-        assert_eq!(frame_crc(0x101, &payload), crc8_j1850(&[0x01, 0x01, 1, 2, 3]));
+        assert_eq!(
+            frame_crc(0x101, &payload),
+            crc8_j1850(&[0x01, 0x01, 1, 2, 3])
+        );
         assert_ne!(frame_crc(0x101, &payload), frame_crc(0x102, &payload));
     }
 }

@@ -133,19 +133,34 @@ mod tests {
         let (t, f) = Frame::parse_candump_line("(1765500000.250000) vcan0 101#0102").unwrap();
         assert_eq!(t, Some(1765500000.25));
         assert_eq!(f, Frame::new(0x101, &[1, 2]).unwrap());
-        assert_eq!(Frame::parse_candump_line("  vcan0  110#00").unwrap().0, None);
+        assert_eq!(
+            Frame::parse_candump_line("  vcan0  110#00").unwrap().0,
+            None
+        );
     }
 
     #[test]
     fn rejects_what_is_not_ours() {
-        assert!(matches!("12345678#00".parse::<Frame>(), Err(FrameParseError::BadId(_))));
-        assert!(matches!("800#00".parse::<Frame>(), Err(FrameParseError::BadId(_))));
-        assert!(matches!("101#0".parse::<Frame>(), Err(FrameParseError::BadData(_))));
+        assert!(matches!(
+            "12345678#00".parse::<Frame>(),
+            Err(FrameParseError::BadId(_))
+        ));
+        assert!(matches!(
+            "800#00".parse::<Frame>(),
+            Err(FrameParseError::BadId(_))
+        ));
+        assert!(matches!(
+            "101#0".parse::<Frame>(),
+            Err(FrameParseError::BadData(_))
+        ));
         assert!(matches!(
             "101#000102030405060708".parse::<Frame>(),
             Err(FrameParseError::BadData(_))
         ));
-        assert!(matches!("101".parse::<Frame>(), Err(FrameParseError::NoSeparator(_))));
+        assert!(matches!(
+            "101".parse::<Frame>(),
+            Err(FrameParseError::NoSeparator(_))
+        ));
         assert!(Frame::new(0x800, &[]).is_none());
         assert!(Frame::new(0x100, &[0; 9]).is_none());
     }

@@ -10,8 +10,7 @@ use std::time::{Duration, Instant};
 
 use embedded_can::{Id, StandardId};
 use socketcan::{
-    CanDataFrame, CanFilter, CanFrame, CanSocket, EmbeddedFrame, ShouldRetry, Socket,
-    SocketOptions,
+    CanDataFrame, CanFilter, CanFrame, CanSocket, EmbeddedFrame, ShouldRetry, Socket, SocketOptions,
 };
 
 use super::bus::{BusError, CanBus, ErrorFrame, IfName, RxEvent, RxFrame};

@@ -84,8 +84,7 @@ pub struct FaultParseError {
     pub what: String,
 }
 
-const KINDS: &str =
-    "drop, bad-crc, frozen-counter, stuck, out-of-range, silence, hpu-loss, delay";
+const KINDS: &str = "drop, bad-crc, frozen-counter, stuck, out-of-range, silence, hpu-loss, delay";
 
 impl FaultSpec {
     /// Is it active at emulator time `t`?
@@ -129,7 +128,9 @@ impl FromStr for FaultSpec {
         }
         let kind = match kind {
             "drop" => match (p.rate, p.count) {
-                (Some(_), Some(_)) => return Err(err("drop takes rate= or count=, not both".into())),
+                (Some(_), Some(_)) => {
+                    return Err(err("drop takes rate= or count=, not both".into()))
+                }
                 (Some(rate), None) => FaultKind::Drop { rate },
                 (None, _) => FaultKind::Drop { rate: 1.0 },
             },
@@ -172,7 +173,9 @@ struct Parsed {
 impl Parsed {
     fn set(&mut self, k: &str, v: &str) -> Result<(), String> {
         let num = |lo: f64, hi: f64| -> Result<f64, String> {
-            let x: f64 = v.parse().map_err(|_| format!("{k}={v:?} is not a number"))?;
+            let x: f64 = v
+                .parse()
+                .map_err(|_| format!("{k}={v:?} is not a number"))?;
             if (lo..=hi).contains(&x) {
                 Ok(x)
             } else {
@@ -221,11 +224,18 @@ mod tests {
         assert_eq!(f.kind, FaultKind::Drop { rate: 0.1 });
         assert_eq!(f.target, Some(Target::Link(1)));
         let f: FaultSpec = "drop:link=3,at=1.5,count=5".parse().unwrap();
-        assert_eq!((f.kind, f.at_s, f.count), (FaultKind::Drop { rate: 1.0 }, 1.5, Some(5)));
+        assert_eq!(
+            (f.kind, f.at_s, f.count),
+            (FaultKind::Drop { rate: 1.0 }, 1.5, Some(5))
+        );
         let f: FaultSpec = "bad-crc:frame=hpu,at=0.5,for=0.1".parse().unwrap();
         assert_eq!((f.target, f.for_s), (Some(Target::Hpu), Some(0.1)));
         assert!(f.window_contains(0.55) && !f.window_contains(0.6) && !f.window_contains(0.4));
-        for s in ["frozen-counter:link=1", "stuck:link=4", "out-of-range:frame=hpu"] {
+        for s in [
+            "frozen-counter:link=1",
+            "stuck:link=4",
+            "out-of-range:frame=hpu",
+        ] {
             s.parse::<FaultSpec>().unwrap();
         }
         let f: FaultSpec = "hpu-loss:at=3,to-mpa=2,tau=0.2".parse().unwrap();

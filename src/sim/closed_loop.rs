@@ -291,7 +291,13 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
             break;
         }
     }
-    Ok(finish(scn, samples, stable, started.elapsed().as_secs_f64(), plant.links[fl].area_m2))
+    Ok(finish(
+        scn,
+        samples,
+        stable,
+        started.elapsed().as_secs_f64(),
+        plant.links[fl].area_m2,
+    ))
 }
 
 /// Metrics over a finished run's samples.
