@@ -417,7 +417,8 @@ fn candump_of_a_run_decodes_with_the_dbc() {
     let dbc = Dbc::try_from(include_str!("../can-dbc/finforce.dbc")).unwrap();
     let emu = Emu::start(&["--lockstep"]);
     let mut dump = Command::new("candump")
-        .args(["-L", IFACE])
+        // a large socket buffer: candump prints slower than a lock-step run sends
+        .args(["-L", "-r", "16777216", IFACE])
         .stdout(Stdio::piped())
         .spawn()
         .expect("candump (can-utils)");
@@ -518,4 +519,56 @@ fn a_missing_or_down_interface_is_reported_as_such() {
     assert!(ip("up"), "could not bring {IFACE} back up");
     assert_eq!(code, Some(2));
     assert!(err.contains("CAN interface vcan0 is down"), "{err}");
+}
+
+#[test]
+fn error_frames_are_surfaced_with_their_class() {
+    use socketcan::{CanErrorFrame, CanFrame, CanSocket, Socket};
+    let Some(_bus) = vcan() else { return };
+    let mut bus = SocketBus::open(IFACE, &LISTEN_IDS).unwrap();
+    let raw = CanSocket::open(IFACE).unwrap();
+    // CAN_ERR_CRTL | CAN_ERR_BUSOFF, as a controller reports going bus-off
+    let e = CanErrorFrame::new_error(0x0044, &[0; 8]).unwrap();
+    raw.write_frame(&CanFrame::Error(e)).unwrap();
+    match bus.recv(Instant::now() + WAIT).unwrap() {
+        Some(RxEvent::Error(e)) => {
+            assert_eq!(e.class & 0x1FFF_FFFF, 0x0044);
+            assert_eq!(e.classes().collect::<Vec<_>>(), ["controller", "bus-off"]);
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn real_time_mode_runs_on_the_wall_clock() {
+    let Some(_bus) = vcan() else { return };
+    let emu = Emu::start(&[]);
+    let mut c = Client::new();
+    let status = |r: &[(RxFrame, Result<Rx, RxError>)]| match of(r, 0x0B0)[0] {
+        Ok(Rx {
+            msg: Msg::ValveStatus(v),
+            ..
+        }) => v,
+        e => panic!("{e:?}"),
+    };
+    c.cycle(Some(0.1), 6);
+    let s = status(&c.cycle(Some(0.1), 6));
+    if s.active != [true; 4] {
+        panic!("{s:?}: {}", emu.stop());
+    }
+    // no command for at least 200 ms of wall time (ten times the watchdog's 20 ms), and no
+    // SYNC either: the driver trips on its own clock
+    std::thread::sleep(Duration::from_millis(200));
+    let s = status(&c.cycle(None, 6));
+    assert_eq!((s.wd_tripped, s.active), ([true; 4], [false; 4]));
+    let summary = emu.stop();
+    // the plant advanced with the wall clock: at least the 200 ms slept
+    let t: f64 = summary
+        .split("stopped at t = ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(t >= 0.2, "{summary}");
+    assert!(summary.contains("1 watchdog trips") || summary.contains("2 watchdog trips"));
 }

@@ -31,6 +31,10 @@ const FORCE_OOR_N: f64 = 5000.0;
 const SUPPLY_OOR_PA: f64 = 25.0e6;
 /// Largest plant step in real-time mode, s.
 const MAX_STEP_S: f64 = 1.0e-3;
+/// Real-time mode: most simulated time one [`Emulator::advance`] integrates; beyond this
+/// the plant holds its state over the excess and [`EmuStats::lost_s`] counts it, so a machine
+/// too slow for the plant still answers every SYNC.
+const MAX_CATCH_UP_S: f64 = 0.010;
 
 /// Valve-driver watchdog limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,6 +93,8 @@ pub struct EmuStats {
     pub end_stop_periods: u64,
     /// The plant integration diverged.
     pub diverged: bool,
+    /// Real-time mode: wall time the plant could not keep up with and skipped, s.
+    pub lost_s: f64,
 }
 
 /// One frame to send, possibly late.
@@ -195,7 +201,7 @@ impl Emulator {
             Ok(rx) => match rx.msg {
                 Msg::Sync(s) => Some(self.on_sync(s, now_s)),
                 Msg::ValveCmd(v) => {
-                    self.on_valve_cmd(frame.id(), &v, rx.alive);
+                    self.on_valve_cmd(frame.id(), &v, rx.alive, now_s);
                     None
                 }
                 _ => None,
@@ -218,7 +224,7 @@ impl Emulator {
         }
     }
 
-    fn on_valve_cmd(&mut self, id: u16, v: &ValveCmd, alive: u8) {
+    fn on_valve_cmd(&mut self, id: u16, v: &ValveCmd, alive: u8, now_s: f64) {
         let p = v.pair;
         let last = self.last_cmd_alive[p].replace(alive);
         let Some(expected) = self.cycle_alive else {
@@ -233,7 +239,7 @@ impl Emulator {
         self.enable[2 * p..2 * p + 2].copy_from_slice(&v.enable);
         self.armed[p] = true;
         self.missed[p] = 0;
-        self.last_valid_s[p] = self.t;
+        self.last_valid_s[p] = now_s;
         self.tripped[p] = false;
         self.stats.valve_cmds += 1;
     }
@@ -243,17 +249,24 @@ impl Emulator {
         if self.cfg.lockstep || !self.started {
             return;
         }
+        let behind = now_s - self.t;
+        if behind > MAX_CATCH_UP_S {
+            self.stats.lost_s += behind - MAX_CATCH_UP_S;
+            self.t = now_s - MAX_CATCH_UP_S;
+        }
+        self.check_watchdog_time(now_s);
         while now_s - self.t > 1e-9 {
             let h = (now_s - self.t).min(MAX_STEP_S);
             self.step_plant(h);
-            self.check_watchdog_time();
         }
     }
 
-    fn check_watchdog_time(&mut self) {
+    /// Real-time mode: the watchdog runs on the wall clock (when commands arrived), not on the
+    /// plant's time, which may lag on a slow machine.
+    fn check_watchdog_time(&mut self, now_s: f64) {
         for p in 0..2 {
             if self.armed[p] && !self.tripped[p] {
-                let late = self.t - self.last_valid_s[p] > self.cfg.watchdog.timeout_s;
+                let late = now_s - self.last_valid_s[p] > self.cfg.watchdog.timeout_s;
                 if late {
                     self.trip(p);
                 }
@@ -319,7 +332,7 @@ impl Emulator {
                 }
             }
         } else {
-            self.check_watchdog_time();
+            self.check_watchdog_time(now_s);
         }
         let meas = self.plant.measure(&self.st, &mut self.sensor_rng);
         self.reply(&meas, alive_of(s.cycle))
@@ -448,5 +461,61 @@ impl Emulator {
             d[last] ^= 0xA5;
         }
         Some(Outgoing { frame, delay_s })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::presets;
+
+    fn sync(cycle: u16) -> Frame {
+        codec::encode(
+            &Msg::Sync(Sync {
+                cycle,
+                period_s: 2.5e-3,
+            }),
+            0,
+        )
+        .unwrap()
+    }
+
+    fn status(r: &Reply) -> ValveStatus {
+        match decode(&r[REPLY_FRAMES - 1].unwrap().frame).unwrap().msg {
+            Msg::ValveStatus(v) => v,
+            m => panic!("{m:?}"),
+        }
+    }
+
+    #[test]
+    fn real_time_watchdog_follows_the_wall_clock() {
+        let cfg = EmuConfig {
+            lockstep: false,
+            seed: 1,
+            faults: vec![],
+            watchdog: Watchdog::DEFAULT,
+        };
+        let mut e = Emulator::new(presets::load("vcuuv").unwrap(), cfg);
+        e.on_frame(&sync(0), 0.5).unwrap();
+        for v in ValveCmd::pairs(&[0.1; 4], &[true; 4]) {
+            let f = codec::encode(&Msg::ValveCmd(v), 0).unwrap();
+            assert!(e.on_frame(&f, 0.501).is_none());
+        }
+        assert_eq!(e.stats().valve_cmds, 2);
+        let r = e.on_frame(&sync(1), 0.5025).unwrap();
+        assert_eq!(status(&r).active, [true; 4]);
+        assert!((e.time() - 0.5025).abs() < 1e-12);
+        // 30 ms of wall time later without commands: tripped, however far the plant got
+        e.advance(0.5325);
+        let r = e.on_frame(&sync(2), 0.533).unwrap();
+        assert_eq!(status(&r).wd_tripped, [true; 4]);
+        // a machine too slow for the plant: the excess is skipped and counted
+        e.advance(10.0);
+        let lost = (0.030 - MAX_CATCH_UP_S) + (10.0 - 0.533 - MAX_CATCH_UP_S);
+        assert!(
+            (e.stats().lost_s - lost).abs() < 1e-9,
+            "{}",
+            e.stats().lost_s
+        );
     }
 }

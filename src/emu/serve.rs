@@ -43,6 +43,7 @@ pub fn serve<B: CanBus>(
     };
     let mut late: Vec<(Instant, Frame)> = Vec::with_capacity(64);
     let mut stats = ServeStats::default();
+    let mut warned = false;
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
         let mut deadline = now + idle;
@@ -78,6 +79,13 @@ pub fn serve<B: CanBus>(
             }
         }
         emu.advance(secs(origin, now));
+        if !warned && emu.stats().lost_s > 0.0 {
+            warned = true;
+            tracing::warn!(
+                "the plant is slower than real time on this machine (a debug build?): \
+                 the lag is skipped and counted"
+            );
+        }
     }
     stats.emu = emu.stats();
     Ok(stats)

@@ -323,6 +323,15 @@ fn loop_report(plant: &str, link: usize, rate: f64) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_target(false)
+        .without_time()
+        .init();
     let cli = Cli::parse();
     let res = match cli.cmd {
         Cmd::Run(a) => run(&a, None),
