@@ -9,8 +9,9 @@ use finforce::can::codec::{self, alive_of, Msg, Sync, ValveCmd};
 use finforce::can::{decode, Frame, Rx, RxError};
 use finforce::emu::{EmuConfig, Emulator, FaultSpec, LocalBus, Watchdog};
 use finforce::model::presets;
+use finforce::sim::metrics::rms_measured_error;
 use finforce::sim::over_can::drive;
-use finforce::sim::{run_on, scenario, Sample};
+use finforce::sim::{run_on, scenario};
 
 fn emulator(seed: u64, faults: &[&str]) -> Emulator {
     let faults = faults
@@ -26,16 +27,6 @@ fn emulator(seed: u64, faults: &[&str]) -> Emulator {
             watchdog: Watchdog::DEFAULT,
         },
     )
-}
-
-/// RMS of reference minus measured force after `settle`, N.
-fn rms_meas_error(s: &[Sample], settle: f64) -> f64 {
-    let e: Vec<f64> = s
-        .iter()
-        .filter(|x| x.t >= settle)
-        .map(|x| x.f_ref - x.force_meas_n)
-        .collect();
-    (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
 }
 
 #[test]
@@ -55,8 +46,8 @@ fn loop_over_the_dbc_reproduces_the_offline_loop() {
         max_du = max_du.max((x.u - y.u).abs());
         max_df = max_df.max((x.force_meas_n - y.force_meas_n).abs());
     }
-    let ra = rms_meas_error(a, scn.settle_s);
-    let rb = rms_meas_error(b, scn.settle_s);
+    let ra = rms_measured_error(a, scn.settle_s);
+    let rb = rms_measured_error(b, scn.settle_s);
     println!("max du {max_du:.3e} max dF {max_df:.3} N, rms {ra:.3} vs {rb:.3} N");
     // the valve command is sent in steps of 1/32767, the load cell's 0.5 N steps are exact
     // in the DBC's 0.25 N: the runs differ by the command's rounding only

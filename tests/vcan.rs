@@ -16,8 +16,9 @@ use finforce::can::bus::{CanBus, RxEvent, RxFrame};
 use finforce::can::codec::{self, alive_of, Msg, Sync, ValveCmd};
 use finforce::can::{decode, Frame, Rx, RxError, SocketBus};
 use finforce::model::presets;
+use finforce::sim::metrics::rms_measured_error;
 use finforce::sim::over_can::{drive, LISTEN_IDS};
-use finforce::sim::{run_on, scenario, Sample};
+use finforce::sim::{run_on, scenario};
 
 const IFACE: &str = "vcan0";
 const FINSIM: &str = env!("CARGO_BIN_EXE_finsim");
@@ -109,15 +110,6 @@ fn forward(r: ChildStderr) -> mpsc::Receiver<String> {
     rx
 }
 
-fn rms_meas_error(s: &[Sample], settle: f64) -> f64 {
-    let e: Vec<f64> = s
-        .iter()
-        .filter(|x| x.t >= settle)
-        .map(|x| x.f_ref - x.force_meas_n)
-        .collect();
-    (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
-}
-
 #[test]
 fn closed_loop_across_vcan_equals_the_offline_run() {
     let Some(_bus) = vcan() else { return };
@@ -147,7 +139,7 @@ fn closed_loop_across_vcan_equals_the_offline_run() {
         .zip(b)
         .map(|(x, y)| (x.force_meas_n - y.force_meas_n).abs())
         .fold(0.0, f64::max);
-    let (ra, rb) = (rms_meas_error(a, 1.0), rms_meas_error(b, 1.0));
+    let (ra, rb) = (rms_measured_error(a, 1.0), rms_measured_error(b, 1.0));
     eprintln!(
         "offline vs vcan0: rms {ra:.3} N vs {rb:.3} N, max |du| {max_du:.2e}, max |dF| {max_df} N"
     );
@@ -228,6 +220,16 @@ impl Client {
         }
         self.cycle = self.cycle.wrapping_add(1);
         out
+    }
+}
+
+fn valve_status(r: &[(RxFrame, Result<Rx, RxError>)]) -> codec::ValveStatus {
+    match of(r, 0x0B0)[0] {
+        Ok(Rx {
+            msg: Msg::ValveStatus(v),
+            ..
+        }) => v,
+        e => panic!("VALVE_STATUS: {e:?}"),
     }
 }
 
@@ -321,24 +323,17 @@ fn valve_watchdog_trips_when_commands_stop() {
     let Some(_bus) = vcan() else { return };
     let emu = Emu::start(&["--lockstep"]);
     let mut c = Client::new();
-    let status = |r: &[(RxFrame, Result<Rx, RxError>)]| match of(r, 0x0B0)[0] {
-        Ok(Rx {
-            msg: Msg::ValveStatus(v),
-            ..
-        }) => v,
-        e => panic!("{e:?}"),
-    };
     for _ in 0..3 {
         c.cycle(Some(0.2), 6);
     }
-    assert_eq!(status(&c.cycle(None, 6)).active, [true; 4]);
+    assert_eq!(valve_status(&c.cycle(None, 6)).active, [true; 4]);
     for _ in 0..7 {
-        assert_eq!(status(&c.cycle(None, 6)).wd_tripped, [false; 4]);
+        assert_eq!(valve_status(&c.cycle(None, 6)).wd_tripped, [false; 4]);
     }
-    let s = status(&c.cycle(None, 6));
+    let s = valve_status(&c.cycle(None, 6));
     assert_eq!((s.wd_tripped, s.active), ([true; 4], [false; 4]));
     c.cycle(Some(0.0), 6);
-    assert_eq!(status(&c.cycle(Some(0.0), 6)).active, [true; 4]);
+    assert_eq!(valve_status(&c.cycle(Some(0.0), 6)).active, [true; 4]);
     let summary = emu.stop();
     assert!(summary.contains("2 watchdog trips"), "{summary}");
 }
@@ -544,22 +539,15 @@ fn real_time_mode_runs_on_the_wall_clock() {
     let Some(_bus) = vcan() else { return };
     let emu = Emu::start(&[]);
     let mut c = Client::new();
-    let status = |r: &[(RxFrame, Result<Rx, RxError>)]| match of(r, 0x0B0)[0] {
-        Ok(Rx {
-            msg: Msg::ValveStatus(v),
-            ..
-        }) => v,
-        e => panic!("{e:?}"),
-    };
     c.cycle(Some(0.1), 6);
-    let s = status(&c.cycle(Some(0.1), 6));
+    let s = valve_status(&c.cycle(Some(0.1), 6));
     if s.active != [true; 4] {
         panic!("{s:?}: {}", emu.stop());
     }
     // no command for at least 200 ms of wall time (ten times the watchdog's 20 ms), and no
     // SYNC either: the driver trips on its own clock
     std::thread::sleep(Duration::from_millis(200));
-    let s = status(&c.cycle(None, 6));
+    let s = valve_status(&c.cycle(None, 6));
     assert_eq!((s.wd_tripped, s.active), ([true; 4], [false; 4]));
     let summary = emu.stop();
     // the plant advanced with the wall clock: at least the 200 ms slept

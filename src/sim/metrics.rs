@@ -77,6 +77,23 @@ pub struct Metrics {
     pub full_peak_pressure_pa: f64,
 }
 
+/// RMS of reference minus *measured* (load-cell) force after `settle_s`, N: the one tracking
+/// figure a loop across CAN can compute, where the true rod force is not on the bus.
+pub fn rms_measured_error(samples: &[Sample], settle_s: f64) -> f64 {
+    let (sum, n) = samples
+        .iter()
+        .filter(|x| x.t >= settle_s)
+        .fold((0.0, 0usize), |(s, n), x| {
+            let e = x.f_ref - x.force_meas_n;
+            (s + e * e, n + 1)
+        });
+    if n == 0 {
+        0.0
+    } else {
+        (sum / n as f64).sqrt()
+    }
+}
+
 impl Metrics {
     /// Figures over `samples` from `settle_s` on; `area` converts force error to pressure.
     pub fn compute(samples: &[Sample], settle_s: f64, area: f64, u_limit: f64) -> Self {
