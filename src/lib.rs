@@ -13,6 +13,7 @@
 
 pub mod can;
 pub mod control;
+pub mod daemon;
 pub mod emu;
 pub mod model;
 pub mod sim;

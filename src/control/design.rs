@@ -11,8 +11,29 @@ use nalgebra::Complex;
 use serde::Serialize;
 
 use super::linear::LinearParams;
+use super::pid::PidParams;
+use super::Estimates;
 use crate::model::valve::SpoolDynamics;
 use crate::model::PlantParams;
+
+/// A designer's estimates of link `n`: the plant's nominal (data-sheet) values.
+pub fn nominal_estimates(plant: &PlantParams, n: usize) -> Estimates {
+    let l = &plant.links[n];
+    Estimates {
+        area_m2: l.area_m2,
+        kt: l.valve.kt,
+        ps_pa: plant.hpu.nominal_pa(),
+        volume_m3: l.volume_m3,
+        bulk_modulus_pa: l.bulk_modulus_pa,
+    }
+}
+
+/// Position-loop gains for link `n` from the nominal no-load piston speed (crossover 12 rad/s).
+pub fn position_gains(plant: &PlantParams, n: usize) -> PidParams {
+    let l = &plant.links[n];
+    let v_max = l.valve.kt * plant.hpu.nominal_pa().sqrt() / l.area_m2;
+    PidParams::for_integrator(v_max, 12.0)
+}
 
 /// Margins of one loop.
 #[derive(Debug, Clone, PartialEq, Serialize)]

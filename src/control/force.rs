@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::linear::{Biquad, BiquadState, LinearParams};
 use super::sliding::{SlidingParams, SlidingState};
-use super::{ForceDiag, ForceInput};
+use super::{Estimates, ForceDiag, ForceInput};
 use crate::validate::InvalidParam;
 
 /// The selectable force controllers (`--controller`).
@@ -86,6 +86,32 @@ impl ForceController {
     pub fn sliding(params: SlidingParams, dt: f64) -> Result<Self, InvalidParam> {
         params.validate(dt)?;
         Ok(Self::Sliding(params))
+    }
+
+    /// The controller `kind` designed on `est` at period `dt`, with its initial state for a
+    /// spring of `ks` N/m on a piston moving at `v0` (slide3's boundary layer starts there).
+    pub fn build(
+        kind: ControllerKind,
+        est: &Estimates,
+        dt: f64,
+        ks: f64,
+        v0: f64,
+    ) -> Result<(Self, ForceState), InvalidParam> {
+        let mut st = ForceState::default();
+        let c = match kind {
+            ControllerKind::Linear => Self::linear(LinearParams::THESIS, est.area_m2, dt)?,
+            ControllerKind::LinearVcuuv => Self::linear(LinearParams::VCUUV, est.area_m2, dt)?,
+            ControllerKind::Slide2 => Self::sliding(SlidingParams::appendix_b(*est, false), dt)?,
+            ControllerKind::Slide3 => {
+                let p = SlidingParams::appendix_b(*est, true);
+                let b = p.boundary.expect("slide3 has a boundary layer");
+                st.sliding = SlidingState {
+                    phi: b.initial_phi(ks, est.area_m2, v0),
+                };
+                Self::sliding(p, dt)?
+            }
+        };
+        Ok((c, st))
     }
 
     /// One period: command before output limits, and diagnostics.

@@ -10,9 +10,7 @@ use super::metrics::{Metrics, Sample};
 use super::scenario::{EstimateSource, Scenario};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::LimitState;
-use crate::control::linear::LinearParams;
 use crate::control::pid::{PidParams, PidState};
-use crate::control::sliding::{SlidingParams, SlidingState};
 use crate::control::spring::{SpringParams, VirtualSpring};
 use crate::control::velocity::VelocityState;
 use crate::control::{Estimates, ForceInput};
@@ -46,16 +44,7 @@ pub struct Run {
 /// The controller's estimates of link `n` for a scenario.
 pub fn estimates(scn: &Scenario, plant: &PlantParams, n: usize) -> Estimates {
     let base = match scn.estimates {
-        EstimateSource::Nominal => {
-            let l = &plant.links[n];
-            Estimates {
-                area_m2: l.area_m2,
-                kt: l.valve.kt,
-                ps_pa: plant.hpu.nominal_pa(),
-                volume_m3: l.volume_m3,
-                bulk_modulus_pa: l.bulk_modulus_pa,
-            }
-        }
+        EstimateSource::Nominal => crate::control::design::nominal_estimates(plant, n),
         EstimateSource::AppendixB => {
             // defcons: "KtE = Kt*0.9; A_E = A; PsE = Ps; BpE = Bp;" (slide3 only; slide2 uses Kt)
             let kt_factor = if scn.controller == ControllerKind::Slide3 {
@@ -88,33 +77,16 @@ pub fn force_controller(
     est: &Estimates,
     dt: f64,
 ) -> Result<(ForceController, ForceState), InvalidParam> {
-    let mut st = ForceState::default();
-    let c = match scn.controller {
-        ControllerKind::Linear => ForceController::linear(LinearParams::THESIS, est.area_m2, dt)?,
-        ControllerKind::LinearVcuuv => {
-            ForceController::linear(LinearParams::VCUUV, est.area_m2, dt)?
-        }
-        ControllerKind::Slide2 => {
-            ForceController::sliding(SlidingParams::appendix_b(*est, false), dt)?
-        }
-        ControllerKind::Slide3 => {
-            let p = SlidingParams::appendix_b(*est, true);
-            let b = p.boundary.expect("slide3 has a boundary layer");
-            st.sliding = SlidingState {
-                phi: b.initial_phi(scn.ks_n_per_m, est.area_m2, scn.initial_velocity_m_s),
-            };
-            ForceController::sliding(p, dt)?
-        }
-    };
-    Ok((c, st))
+    ForceController::build(
+        scn.controller,
+        est,
+        dt,
+        scn.ks_n_per_m,
+        scn.initial_velocity_m_s,
+    )
 }
 
-/// Position-loop gains for link `n` from the nominal no-load piston speed.
-pub fn position_gains(plant: &PlantParams, n: usize) -> PidParams {
-    let l = &plant.links[n];
-    let v_max = l.valve.kt * plant.hpu.nominal_pa().sqrt() / l.area_m2;
-    PidParams::for_integrator(v_max, 12.0)
-}
+pub use crate::control::design::position_gains;
 
 /// Run a scenario on its named plant.
 pub fn run(scn: &Scenario) -> Result<Run, SimError> {

@@ -1,0 +1,415 @@
+//! finforced's configuration (`/etc/finforce/finforced.toml`; the annotated example is
+//! `systemd/finforced.toml`): TOML with unknown keys refused, then [`Config::validate`], which
+//! names the offending field and its allowed range and never clamps. Read and checked off the
+//! control thread only.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::control::force::ControllerKind;
+use crate::control::swim::SwimParams;
+use crate::control::Estimates;
+use crate::model::N_LINKS;
+use crate::validate::{in_range, positive, InvalidParam};
+
+/// What a link does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LinkMode {
+    /// Valve neutral.
+    Off,
+    /// Position control on the travelling-wave swim reference (plus `position_mm`).
+    Position,
+    /// Force control on a direct reference `force_n`.
+    Force,
+    /// Force control on a virtual spring `-Ks (x - x0(t))`.
+    Spring,
+}
+
+/// Control-thread scheduling.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtConfig {
+    /// CPU to pin the control thread to (an isolated one on the vehicle); none: any.
+    #[serde(default)]
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority, 1..=99.
+    #[serde(default = "d_priority")]
+    pub priority: u8,
+}
+
+/// The output gate's limits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Valve saturation, fraction of full opening.
+    #[serde(default = "d_u_max")]
+    pub u_max: f64,
+    /// Slew limit of the valve command, 1/s.
+    #[serde(default = "d_slew")]
+    pub slew_per_s: f64,
+    /// Soft position limit before the end stops, mm: beyond it the valve may not drive further
+    /// out.
+    #[serde(default = "d_soft_limit")]
+    pub soft_position_limit_mm: f64,
+    /// Largest |reference - measured force| in force and spring modes, N.
+    #[serde(default = "d_tracking_limit")]
+    pub tracking_limit_n: f64,
+    /// Cycles beyond the tracking limit before the link faults.
+    #[serde(default = "d_tracking_cycles")]
+    pub tracking_cycles: u32,
+}
+
+/// Input-check thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultConfig {
+    /// Consecutive cycles with failed inputs before a link faults (2 = 5 ms at 400 Hz).
+    #[serde(default = "d_fail_cycles")]
+    pub input_fail_cycles: u32,
+    /// Supply pressure below which every link faults, MPa.
+    #[serde(default = "d_hpu_min")]
+    pub hpu_min_mpa: f64,
+}
+
+/// One link.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    /// Mode at start.
+    pub mode: LinkMode,
+    /// Force controller in force and spring modes: linear, linear-vcuuv, slide2 or slide3.
+    #[serde(default = "d_controller")]
+    pub controller: ControllerKind,
+    /// Spring constant, N/m.
+    #[serde(default = "d_ks")]
+    pub ks_n_per_m: f64,
+    /// Spring rest position, mm.
+    #[serde(default)]
+    pub x0_mm: f64,
+    /// Spring rest-position sinusoid amplitude, mm.
+    #[serde(default)]
+    pub x0_amp_mm: f64,
+    /// Spring rest-position sinusoid frequency, Hz.
+    #[serde(default)]
+    pub x0_freq_hz: f64,
+    /// Force reference in force mode, N.
+    #[serde(default)]
+    pub force_n: f64,
+    /// Position offset added to the swim reference in position mode, mm.
+    #[serde(default)]
+    pub position_mm: f64,
+    /// Force limit of the output gate, N.
+    #[serde(default = "d_force_limit")]
+    pub force_limit_n: f64,
+    /// Low-pass cutoff of the velocity estimate, Hz.
+    #[serde(default = "d_vel_cutoff")]
+    pub velocity_cutoff_hz: f64,
+    /// The controller's plant estimates; default: the plant preset's nominal values.
+    #[serde(default)]
+    pub estimates: Option<Estimates>,
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// CAN interface (`can0` on the vehicle, `vcan0` on a bench).
+    pub interface: String,
+    /// Control rate, Hz.
+    #[serde(default = "d_rate")]
+    pub rate_hz: f64,
+    /// How long after SYNC the sensor frames may come, us.
+    #[serde(default = "d_deadline")]
+    pub receive_deadline_us: f64,
+    /// Plant preset or TOML file the nominal estimates and position gains come from.
+    #[serde(default = "d_plant")]
+    pub plant: String,
+    /// Control-thread scheduling.
+    #[serde(default)]
+    pub rt: RtConfig,
+    /// Output gate.
+    #[serde(default)]
+    pub safety: SafetyConfig,
+    /// Input checks.
+    #[serde(default)]
+    pub faults: FaultConfig,
+    /// Travelling-wave reference of the position-mode links.
+    #[serde(default = "d_swim")]
+    pub swim: SwimParams,
+    /// The four links, tail-root first.
+    pub link: Vec<LinkConfig>,
+}
+
+fn d_priority() -> u8 {
+    80
+}
+fn d_u_max() -> f64 {
+    1.0
+}
+fn d_slew() -> f64 {
+    400.0
+}
+fn d_soft_limit() -> f64 {
+    13.0
+}
+fn d_tracking_limit() -> f64 {
+    400.0
+}
+fn d_tracking_cycles() -> u32 {
+    40
+}
+fn d_fail_cycles() -> u32 {
+    2
+}
+fn d_hpu_min() -> f64 {
+    5.0
+}
+fn d_controller() -> ControllerKind {
+    ControllerKind::Linear
+}
+fn d_ks() -> f64 {
+    20_000.0
+}
+fn d_force_limit() -> f64 {
+    450.0
+}
+fn d_vel_cutoff() -> f64 {
+    40.0
+}
+fn d_rate() -> f64 {
+    400.0
+}
+fn d_deadline() -> f64 {
+    1500.0
+}
+fn d_plant() -> String {
+    "vcuuv".into()
+}
+fn d_swim() -> SwimParams {
+    SwimParams {
+        freq_hz: 0.0,
+        amp_deg: [0.0; N_LINKS],
+        phase_deg: [0.0; N_LINKS],
+    }
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        Self {
+            cpu: None,
+            priority: d_priority(),
+        }
+    }
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            u_max: d_u_max(),
+            slew_per_s: d_slew(),
+            soft_position_limit_mm: d_soft_limit(),
+            tracking_limit_n: d_tracking_limit(),
+            tracking_cycles: d_tracking_cycles(),
+        }
+    }
+}
+
+impl Default for FaultConfig {
+    fn default() -> Self {
+        Self {
+            input_fail_cycles: d_fail_cycles(),
+            hpu_min_mpa: d_hpu_min(),
+        }
+    }
+}
+
+/// Why a configuration is refused.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The file cannot be read.
+    #[error("{path}: {source}")]
+    Read {
+        /// File.
+        path: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Not TOML, an unknown key, or a wrong type (the message names it).
+    #[error("{path}: {message}")]
+    Parse {
+        /// File.
+        path: String,
+        /// The parser's message, with line and key.
+        message: String,
+    },
+    /// A value out of range.
+    #[error("{path}: {source}")]
+    Invalid {
+        /// File.
+        path: String,
+        /// Field, value and allowed range.
+        source: InvalidParam,
+    },
+}
+
+impl Config {
+    /// Parse and validate TOML text (`origin` names it in errors).
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.into(),
+            message: e.to_string().trim_end().replace('\n', " "),
+        })?;
+        cfg.validate().map_err(|source| ConfigError::Invalid {
+            path: origin.into(),
+            source,
+        })?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: p.clone(),
+            source,
+        })?;
+        Self::from_toml(&text, &p)
+    }
+
+    /// Control period, s.
+    pub fn period_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+
+    /// Check every field; the error names it and its allowed range.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        if crate::can::bus::IfName::new(&self.interface).is_none() {
+            return Err(InvalidParam::new(
+                "interface",
+                &self.interface,
+                "an interface name of 1-15 bytes",
+            ));
+        }
+        in_range("rate_hz", self.rate_hz, 100.0, 2000.0)?;
+        let period_us = 1e6 / self.rate_hz;
+        in_range(
+            "receive_deadline_us",
+            self.receive_deadline_us,
+            100.0,
+            0.9 * period_us,
+        )?;
+        in_range("rt.priority", f64::from(self.rt.priority), 1.0, 99.0)?;
+        if let Some(c) = self.rt.cpu {
+            in_range("rt.cpu", c as f64, 0.0, 1023.0)?;
+        }
+        let s = &self.safety;
+        positive("safety.u_max", s.u_max, 1.0)?;
+        positive("safety.slew_per_s", s.slew_per_s, 1.0e5)?;
+        positive("safety.soft_position_limit_mm", s.soft_position_limit_mm, 25.0)?;
+        positive("safety.tracking_limit_n", s.tracking_limit_n, 4000.0)?;
+        in_range("safety.tracking_cycles", f64::from(s.tracking_cycles), 1.0, 10_000.0)?;
+        let f = &self.faults;
+        in_range("faults.input_fail_cycles", f64::from(f.input_fail_cycles), 1.0, 100.0)?;
+        in_range("faults.hpu_min_mpa", f.hpu_min_mpa, 0.0, 20.0)?;
+        self.swim.validate().map_err(|e| e.within("swim"))?;
+        if self.link.len() != N_LINKS {
+            return Err(InvalidParam::new(
+                "link",
+                self.link.len(),
+                "exactly 4 [[link]] tables, tail-root first",
+            ));
+        }
+        for (n, l) in self.link.iter().enumerate() {
+            l.validate(s).map_err(|e| e.within(&format!("link[{n}]")))?;
+        }
+        Ok(())
+    }
+}
+
+impl LinkConfig {
+    fn validate(&self, s: &SafetyConfig) -> Result<(), InvalidParam> {
+        in_range("ks_n_per_m", self.ks_n_per_m, 0.0, 1.0e6)?;
+        in_range("x0_mm", self.x0_mm, -s.soft_position_limit_mm, s.soft_position_limit_mm)?;
+        in_range("x0_amp_mm", self.x0_amp_mm, 0.0, s.soft_position_limit_mm)?;
+        in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 5.0)?;
+        in_range("force_n", self.force_n, -self.force_limit_n, self.force_limit_n)?;
+        in_range(
+            "position_mm",
+            self.position_mm,
+            -s.soft_position_limit_mm,
+            s.soft_position_limit_mm,
+        )?;
+        positive("force_limit_n", self.force_limit_n, 4000.0)?;
+        positive("velocity_cutoff_hz", self.velocity_cutoff_hz, 200.0)?;
+        if let Some(e) = &self.estimates {
+            e.validate().map_err(|e| e.within("estimates"))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
+
+    fn err(text: &str) -> String {
+        Config::from_toml(text, "t.toml").unwrap_err().to_string()
+    }
+
+    fn with(line_old: &str, line_new: &str) -> String {
+        assert!(EXAMPLE.contains(line_old), "{line_old}");
+        EXAMPLE.replacen(line_old, line_new, 1)
+    }
+
+    #[test]
+    fn the_example_is_valid() {
+        let c = Config::from_toml(EXAMPLE, "finforced.toml").unwrap();
+        assert_eq!(c.link.len(), 4);
+        assert_eq!(c.link[2].mode, LinkMode::Spring);
+        assert_eq!(c.rate_hz, 400.0);
+    }
+
+    #[test]
+    fn unknown_keys_are_errors() {
+        let e = err(&with("rate_hz = 400.0", "rate_hz = 400.0\nrate = 5"));
+        assert!(e.contains("unknown field `rate`"), "{e}");
+        let e = err(&with("[safety]", "[safety]\nslew = 3"));
+        assert!(e.contains("unknown field `slew`"), "{e}");
+    }
+
+    #[test]
+    fn every_error_names_the_field_and_range() {
+        let e = err(&with("rate_hz = 400.0", "rate_hz = 50.0"));
+        assert!(e.contains("rate_hz") && e.contains("[1e2, 2e3]"), "{e}");
+        let e = err(&with("receive_deadline_us = 1500.0", "receive_deadline_us = 2400.0"));
+        assert!(e.contains("receive_deadline_us"), "{e}");
+        let e = err(&with("priority = 80", "priority = 0"));
+        assert!(e.contains("rt.priority"), "{e}");
+        let e = err(&with("ks_n_per_m = 20000.0", "ks_n_per_m = -1.0"));
+        assert!(e.contains("link[2].ks_n_per_m"), "{e}");
+        let e = err(&with("hpu_min_mpa = 5.0", "hpu_min_mpa = 30.0"));
+        assert!(e.contains("faults.hpu_min_mpa"), "{e}");
+        let e = err(&with("interface = \"vcan0\"", "interface = \"a/b\""));
+        assert!(e.contains("interface"), "{e}");
+    }
+
+    #[test]
+    fn four_links_exactly() {
+        let i = EXAMPLE.rfind("[[link]]").unwrap();
+        let e = err(&EXAMPLE[..i]);
+        assert!(e.contains("exactly 4"), "{e}");
+    }
+
+    #[test]
+    fn wrong_types_and_modes_are_named() {
+        let e = err(&with("mode = \"spring\"", "mode = \"springy\""));
+        assert!(e.contains("springy"), "{e}");
+        let e = err(&with("rate_hz = 400.0", "rate_hz = \"fast\""));
+        assert!(e.contains("rate_hz"), "{e}");
+    }
+}
