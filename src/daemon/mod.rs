@@ -2,3 +2,4 @@
 //! checks, fault state machine, output gate), the per-link controllers and the loop body.
 //! The binary `src/bin/finforced.rs` only wires these to the OS.
 pub mod config;
+pub mod fault;

@@ -1,0 +1,379 @@
+//! The daemon's fault logic, a pure state machine (issue #4's safety rules, after openpilot's
+//! panda): a link whose inputs fail `input_fail_cycles` consecutive cycles latches a fault and
+//! its valve goes neutral; HPU pressure below the threshold (or an HPU frame failing as long)
+//! faults every link; a tracking error beyond the limit for `tracking_cycles` faults the link;
+//! a tripped valve watchdog faults it at once; the e-stop blocks every link. Faults stay
+//! latched until an explicit reset, and a reset only clears a link whose inputs are healthy in
+//! that same cycle. No allocation, no clock: the caller feeds one [`CycleHealth`] per cycle.
+
+use crate::model::N_LINKS;
+
+/// Why a link is faulted (the `FaultCode` value table of `FINFORCED_STATUS` in the DBC).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum FaultCode {
+    /// A node frame did not come.
+    SensorMissing = 1,
+    /// A node frame came after the receive deadline or belongs to an earlier cycle.
+    SensorLate = 2,
+    /// CRC mismatch.
+    BadCrc = 3,
+    /// Alive counter not advancing.
+    CounterStuck = 4,
+    /// A value outside its DBC range, or flagged invalid/overloaded by the node.
+    OutOfRange = 5,
+    /// Supply pressure below the threshold (or no valid HPU frame).
+    HpuLowPressure = 6,
+    /// The valve driver's watchdog tripped.
+    ValveWatchdog = 7,
+    /// Force limit (reserved: the gate limits, it does not fault).
+    ForceLimit = 8,
+    /// Position limit (reserved: the gate limits, it does not fault).
+    PositionLimit = 9,
+    /// Reference and measured force too far apart for too long.
+    TrackingLimit = 10,
+    /// Emergency stop.
+    EStop = 11,
+    /// Control-cycle overrun (counted; reserved).
+    Overrun = 12,
+}
+
+impl FaultCode {
+    /// Lower-case name for logs and the supervisor.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::SensorMissing => "sensor-missing",
+            Self::SensorLate => "sensor-late",
+            Self::BadCrc => "bad-crc",
+            Self::CounterStuck => "counter-stuck",
+            Self::OutOfRange => "out-of-range",
+            Self::HpuLowPressure => "hpu-low-pressure",
+            Self::ValveWatchdog => "valve-watchdog",
+            Self::ForceLimit => "force-limit",
+            Self::PositionLimit => "position-limit",
+            Self::TrackingLimit => "tracking-limit",
+            Self::EStop => "e-stop",
+            Self::Overrun => "overrun",
+        }
+    }
+}
+
+/// Thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FaultParams {
+    /// Consecutive failed cycles before a link (or the HPU) faults.
+    pub input_fail_cycles: u32,
+    /// Consecutive cycles beyond the tracking limit before a link faults.
+    pub tracking_cycles: u32,
+}
+
+/// What the checks found this cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CycleHealth {
+    /// Per link: the first failed check of its sensor frame, if any.
+    pub link: [Option<FaultCode>; N_LINKS],
+    /// The HPU frame failed, or its pressure is below the threshold.
+    pub hpu: Option<FaultCode>,
+    /// Per link: tracking error beyond the limit (force and spring modes only).
+    pub tracking: [bool; N_LINKS],
+    /// Per link: the valve driver reports its watchdog tripped.
+    pub valve_watchdog: [bool; N_LINKS],
+}
+
+/// Operator requests for this cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Requests {
+    /// Latch the e-stop.
+    pub estop: bool,
+    /// Reset these links (bit n = link n); all four also clears the e-stop.
+    pub reset: u8,
+}
+
+/// One link's fault state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkFault {
+    /// Driving; `bad` consecutive failed cycles so far.
+    Healthy {
+        /// Consecutive failed input cycles.
+        bad: u32,
+        /// Consecutive cycles beyond the tracking limit.
+        tracking: u32,
+    },
+    /// Valve neutral until a reset with healthy inputs.
+    Latched(FaultCode),
+}
+
+/// What changed this cycle, for the log (handed over, never printed on the control thread).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Transitions {
+    /// Links that latched a fault this cycle.
+    pub latched: [Option<FaultCode>; N_LINKS],
+    /// Links a reset cleared.
+    pub cleared: [bool; N_LINKS],
+    /// Links a reset could not clear (inputs still failing).
+    pub refused: [bool; N_LINKS],
+    /// E-stop latched this cycle.
+    pub estop_latched: bool,
+    /// E-stop cleared this cycle.
+    pub estop_cleared: bool,
+}
+
+/// Every link's fault state, the HPU debounce and the e-stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Supervisor {
+    params: FaultParams,
+    links: [LinkFault; N_LINKS],
+    hpu_bad: u32,
+    estop: bool,
+}
+
+const HEALTHY: LinkFault = LinkFault::Healthy {
+    bad: 0,
+    tracking: 0,
+};
+
+impl Supervisor {
+    /// All links healthy, no e-stop.
+    pub fn new(params: FaultParams) -> Self {
+        Self {
+            params,
+            links: [HEALTHY; N_LINKS],
+            hpu_bad: 0,
+            estop: false,
+        }
+    }
+
+    /// New thresholds (a reloaded config); the state is kept.
+    pub fn set_params(&mut self, params: FaultParams) {
+        self.params = params;
+    }
+
+    /// Link `n`'s state.
+    pub fn link(&self, n: usize) -> LinkFault {
+        self.links[n]
+    }
+
+    /// E-stop latched.
+    pub fn estop(&self) -> bool {
+        self.estop
+    }
+
+    /// May link `n` drive its valve?
+    pub fn allowed(&self, n: usize) -> bool {
+        !self.estop && matches!(self.links[n], LinkFault::Healthy { .. })
+    }
+
+    /// The fault of link `n`, the e-stop counting as one.
+    pub fn code(&self, n: usize) -> Option<FaultCode> {
+        match self.links[n] {
+            LinkFault::Latched(c) => Some(c),
+            LinkFault::Healthy { .. } if self.estop => Some(FaultCode::EStop),
+            LinkFault::Healthy { .. } => None,
+        }
+    }
+
+    /// One cycle.
+    pub fn step(&mut self, h: &CycleHealth, req: Requests) -> Transitions {
+        let mut tr = Transitions::default();
+        self.hpu_bad = if h.hpu.is_some() { self.hpu_bad + 1 } else { 0 };
+        let hpu_fault = (self.hpu_bad >= self.params.input_fail_cycles).then_some(h.hpu).flatten();
+        for n in 0..N_LINKS {
+            let healthy_now = h.link[n].is_none() && h.hpu.is_none() && !h.valve_watchdog[n];
+            self.links[n] = match self.links[n] {
+                LinkFault::Healthy { bad, tracking } => {
+                    let bad = if h.link[n].is_some() { bad + 1 } else { 0 };
+                    let tracking = if h.tracking[n] { tracking + 1 } else { 0 };
+                    let code = if h.valve_watchdog[n] {
+                        Some(FaultCode::ValveWatchdog)
+                    } else if bad >= self.params.input_fail_cycles {
+                        h.link[n]
+                    } else if let Some(c) = hpu_fault {
+                        Some(c)
+                    } else if tracking >= self.params.tracking_cycles {
+                        Some(FaultCode::TrackingLimit)
+                    } else {
+                        None
+                    };
+                    match code {
+                        Some(c) => {
+                            tr.latched[n] = Some(c);
+                            LinkFault::Latched(c)
+                        }
+                        None => LinkFault::Healthy { bad, tracking },
+                    }
+                }
+                LinkFault::Latched(c) if req.reset & (1 << n) != 0 => {
+                    if healthy_now {
+                        tr.cleared[n] = true;
+                        HEALTHY
+                    } else {
+                        tr.refused[n] = true;
+                        LinkFault::Latched(c)
+                    }
+                }
+                latched => latched,
+            };
+        }
+        if req.estop && !self.estop {
+            self.estop = true;
+            tr.estop_latched = true;
+        } else if self.estop && req.reset == 0x0F && !req.estop {
+            self.estop = false;
+            tr.estop_cleared = true;
+        }
+        tr
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const P: FaultParams = FaultParams {
+        input_fail_cycles: 2,
+        tracking_cycles: 3,
+    };
+
+    fn bad(n: usize, c: FaultCode) -> CycleHealth {
+        let mut h = CycleHealth::default();
+        h.link[n] = Some(c);
+        h
+    }
+
+    const OK: CycleHealth = CycleHealth {
+        link: [None; N_LINKS],
+        hpu: None,
+        tracking: [false; N_LINKS],
+        valve_watchdog: [false; N_LINKS],
+    };
+    const NONE: Requests = Requests {
+        estop: false,
+        reset: 0,
+    };
+
+    #[test]
+    fn healthy_stays_healthy() {
+        let mut s = Supervisor::new(P);
+        for _ in 0..10 {
+            assert_eq!(s.step(&OK, NONE), Transitions::default());
+        }
+        assert!((0..4).all(|n| s.allowed(n)));
+    }
+
+    #[test]
+    fn one_bad_cycle_is_tolerated_and_forgotten() {
+        let mut s = Supervisor::new(P);
+        s.step(&bad(1, FaultCode::BadCrc), NONE);
+        assert_eq!(s.link(1), LinkFault::Healthy { bad: 1, tracking: 0 });
+        assert!(s.allowed(1));
+        s.step(&OK, NONE);
+        assert_eq!(s.link(1), HEALTHY);
+        s.step(&bad(1, FaultCode::BadCrc), NONE);
+        assert!(s.allowed(1), "not consecutive");
+    }
+
+    #[test]
+    fn n_consecutive_bad_cycles_latch_with_the_last_code() {
+        let mut s = Supervisor::new(P);
+        s.step(&bad(2, FaultCode::SensorMissing), NONE);
+        let tr = s.step(&bad(2, FaultCode::CounterStuck), NONE);
+        assert_eq!(tr.latched, [None, None, Some(FaultCode::CounterStuck), None]);
+        assert!(!s.allowed(2) && s.allowed(0) && s.allowed(1) && s.allowed(3));
+        assert_eq!(s.code(2), Some(FaultCode::CounterStuck));
+    }
+
+    #[test]
+    fn latched_stays_latched_without_reset_even_when_healthy() {
+        let mut s = Supervisor::new(P);
+        s.step(&bad(0, FaultCode::OutOfRange), NONE);
+        s.step(&bad(0, FaultCode::OutOfRange), NONE);
+        for _ in 0..10 {
+            s.step(&OK, NONE);
+        }
+        assert_eq!(s.link(0), LinkFault::Latched(FaultCode::OutOfRange));
+    }
+
+    #[test]
+    fn reset_clears_only_with_healthy_inputs() {
+        let mut s = Supervisor::new(P);
+        s.step(&bad(3, FaultCode::SensorLate), NONE);
+        s.step(&bad(3, FaultCode::SensorLate), NONE);
+        let r = Requests {
+            estop: false,
+            reset: 1 << 3,
+        };
+        let tr = s.step(&bad(3, FaultCode::SensorLate), r);
+        assert!(tr.refused[3] && !s.allowed(3));
+        let tr = s.step(&OK, r);
+        assert!(tr.cleared[3] && s.allowed(3));
+        assert_eq!(s.link(3), HEALTHY);
+    }
+
+    #[test]
+    fn reset_of_one_link_leaves_the_others() {
+        let mut s = Supervisor::new(P);
+        let mut h = OK;
+        h.link = [Some(FaultCode::BadCrc); N_LINKS];
+        s.step(&h, NONE);
+        s.step(&h, NONE);
+        s.step(&OK, Requests { estop: false, reset: 0b0010 });
+        assert_eq!((0..4).map(|n| s.allowed(n)).collect::<Vec<_>>(), [false, true, false, false]);
+    }
+
+    #[test]
+    fn low_hpu_pressure_faults_every_link() {
+        let mut s = Supervisor::new(P);
+        let h = CycleHealth {
+            hpu: Some(FaultCode::HpuLowPressure),
+            ..OK
+        };
+        s.step(&h, NONE);
+        assert!((0..4).all(|n| s.allowed(n)), "debounced");
+        let tr = s.step(&h, NONE);
+        assert_eq!(tr.latched, [Some(FaultCode::HpuLowPressure); N_LINKS]);
+        // a reset while the pressure is still low is refused
+        let tr = s.step(&h, Requests { estop: false, reset: 0x0F });
+        assert_eq!(tr.refused, [true; N_LINKS]);
+        s.step(&OK, Requests { estop: false, reset: 0x0F });
+        assert!((0..4).all(|n| s.allowed(n)));
+    }
+
+    #[test]
+    fn valve_watchdog_faults_at_once() {
+        let mut s = Supervisor::new(P);
+        let mut h = OK;
+        h.valve_watchdog[1] = true;
+        let tr = s.step(&h, NONE);
+        assert_eq!(tr.latched[1], Some(FaultCode::ValveWatchdog));
+    }
+
+    #[test]
+    fn tracking_error_faults_after_its_own_count() {
+        let mut s = Supervisor::new(P);
+        let mut h = OK;
+        h.tracking[2] = true;
+        s.step(&h, NONE);
+        s.step(&h, NONE);
+        assert!(s.allowed(2));
+        s.step(&OK, NONE);
+        s.step(&h, NONE);
+        s.step(&h, NONE);
+        let tr = s.step(&h, NONE);
+        assert_eq!(tr.latched[2], Some(FaultCode::TrackingLimit));
+    }
+
+    #[test]
+    fn estop_blocks_everything_and_needs_a_full_reset() {
+        let mut s = Supervisor::new(P);
+        let tr = s.step(&OK, Requests { estop: true, reset: 0 });
+        assert!(tr.estop_latched && (0..4).all(|n| !s.allowed(n)));
+        assert_eq!(s.code(0), Some(FaultCode::EStop));
+        s.step(&OK, Requests { estop: false, reset: 0b0111 });
+        assert!(s.estop(), "a partial reset does not clear the e-stop");
+        let tr = s.step(&OK, Requests { estop: false, reset: 0x0F });
+        assert!(tr.estop_cleared && (0..4).all(|n| s.allowed(n)));
+        // e-stop and reset in the same cycle: the e-stop wins
+        s.step(&OK, Requests { estop: true, reset: 0x0F });
+        assert!(s.estop());
+    }
+}
