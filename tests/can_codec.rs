@@ -143,6 +143,13 @@ fn value_tables_are_the_codecs_enums() {
         WireMode::Force,
         WireMode::Spring,
     ];
+    // VAL_ 1793 FaultCode 0 "None" 1 "SensorMissing" ... 13 "SensorStuck" ;
+    let t = table("FaultCode");
+    assert_eq!(t[0], (0, "None".to_string()));
+    assert_eq!(t.len(), 1 + finforce::daemon::fault::FaultCode::ALL.len());
+    for c in finforce::daemon::fault::FaultCode::ALL {
+        assert_eq!(t[c as usize], (c as i64, format!("{c:?}")));
+    }
     for sig in ["Mode1", "Mode2", "Mode3", "Mode4"] {
         let t = table(sig);
         for md in modes {

@@ -72,6 +72,10 @@ pub struct FaultConfig {
     /// Supply pressure below which every link faults, MPa.
     #[serde(default = "d_hpu_min")]
     pub hpu_min_mpa: f64,
+    /// Cycles of bit-identical force and position readings before a link faults as stuck
+    /// (a live load cell and DVRT never repeat that long); 0 disables (noise-free plants).
+    #[serde(default = "d_stuck")]
+    pub stuck_cycles: u32,
 }
 
 /// One link.
@@ -167,6 +171,9 @@ fn d_fail_cycles() -> u32 {
 fn d_hpu_min() -> f64 {
     5.0
 }
+fn d_stuck() -> u32 {
+    40
+}
 fn d_controller() -> ControllerKind {
     ControllerKind::Linear
 }
@@ -222,6 +229,7 @@ impl Default for FaultConfig {
         Self {
             input_fail_cycles: d_fail_cycles(),
             hpu_min_mpa: d_hpu_min(),
+            stuck_cycles: d_stuck(),
         }
     }
 }
@@ -308,12 +316,32 @@ impl Config {
         let s = &self.safety;
         positive("safety.u_max", s.u_max, 1.0)?;
         positive("safety.slew_per_s", s.slew_per_s, 1.0e5)?;
-        positive("safety.soft_position_limit_mm", s.soft_position_limit_mm, 25.0)?;
+        positive(
+            "safety.soft_position_limit_mm",
+            s.soft_position_limit_mm,
+            25.0,
+        )?;
         positive("safety.tracking_limit_n", s.tracking_limit_n, 4000.0)?;
-        in_range("safety.tracking_cycles", f64::from(s.tracking_cycles), 1.0, 10_000.0)?;
+        in_range(
+            "safety.tracking_cycles",
+            f64::from(s.tracking_cycles),
+            1.0,
+            10_000.0,
+        )?;
         let f = &self.faults;
-        in_range("faults.input_fail_cycles", f64::from(f.input_fail_cycles), 1.0, 100.0)?;
+        in_range(
+            "faults.input_fail_cycles",
+            f64::from(f.input_fail_cycles),
+            1.0,
+            100.0,
+        )?;
         in_range("faults.hpu_min_mpa", f.hpu_min_mpa, 0.0, 20.0)?;
+        in_range(
+            "faults.stuck_cycles",
+            f64::from(f.stuck_cycles),
+            0.0,
+            100_000.0,
+        )?;
         self.swim.validate().map_err(|e| e.within("swim"))?;
         if self.link.len() != N_LINKS {
             return Err(InvalidParam::new(
@@ -332,10 +360,20 @@ impl Config {
 impl LinkConfig {
     fn validate(&self, s: &SafetyConfig) -> Result<(), InvalidParam> {
         in_range("ks_n_per_m", self.ks_n_per_m, 0.0, 1.0e6)?;
-        in_range("x0_mm", self.x0_mm, -s.soft_position_limit_mm, s.soft_position_limit_mm)?;
+        in_range(
+            "x0_mm",
+            self.x0_mm,
+            -s.soft_position_limit_mm,
+            s.soft_position_limit_mm,
+        )?;
         in_range("x0_amp_mm", self.x0_amp_mm, 0.0, s.soft_position_limit_mm)?;
         in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 5.0)?;
-        in_range("force_n", self.force_n, -self.force_limit_n, self.force_limit_n)?;
+        in_range(
+            "force_n",
+            self.force_n,
+            -self.force_limit_n,
+            self.force_limit_n,
+        )?;
         in_range(
             "position_mm",
             self.position_mm,
@@ -386,7 +424,10 @@ mod tests {
     fn every_error_names_the_field_and_range() {
         let e = err(&with("rate_hz = 400.0", "rate_hz = 50.0"));
         assert!(e.contains("rate_hz") && e.contains("[1e2, 2e3]"), "{e}");
-        let e = err(&with("receive_deadline_us = 1500.0", "receive_deadline_us = 2400.0"));
+        let e = err(&with(
+            "receive_deadline_us = 1500.0",
+            "receive_deadline_us = 2400.0",
+        ));
         assert!(e.contains("receive_deadline_us"), "{e}");
         let e = err(&with("priority = 80", "priority = 0"));
         assert!(e.contains("rt.priority"), "{e}");

@@ -36,9 +36,29 @@ pub enum FaultCode {
     EStop = 11,
     /// Control-cycle overrun (counted; reserved).
     Overrun = 12,
+    /// Force and position readings bit-identical for too many cycles (a frozen sensor whose
+    /// counter still advances).
+    SensorStuck = 13,
 }
 
 impl FaultCode {
+    /// Every code, in DBC order.
+    pub const ALL: [FaultCode; 13] = [
+        Self::SensorMissing,
+        Self::SensorLate,
+        Self::BadCrc,
+        Self::CounterStuck,
+        Self::OutOfRange,
+        Self::HpuLowPressure,
+        Self::ValveWatchdog,
+        Self::ForceLimit,
+        Self::PositionLimit,
+        Self::TrackingLimit,
+        Self::EStop,
+        Self::Overrun,
+        Self::SensorStuck,
+    ];
+
     /// Lower-case name for logs and the supervisor.
     pub fn name(self) -> &'static str {
         match self {
@@ -54,6 +74,7 @@ impl FaultCode {
             Self::TrackingLimit => "tracking-limit",
             Self::EStop => "e-stop",
             Self::Overrun => "overrun",
+            Self::SensorStuck => "sensor-stuck",
         }
     }
 }
@@ -176,7 +197,9 @@ impl Supervisor {
     pub fn step(&mut self, h: &CycleHealth, req: Requests) -> Transitions {
         let mut tr = Transitions::default();
         self.hpu_bad = if h.hpu.is_some() { self.hpu_bad + 1 } else { 0 };
-        let hpu_fault = (self.hpu_bad >= self.params.input_fail_cycles).then_some(h.hpu).flatten();
+        let hpu_fault = (self.hpu_bad >= self.params.input_fail_cycles)
+            .then_some(h.hpu)
+            .flatten();
         for n in 0..N_LINKS {
             let healthy_now = h.link[n].is_none() && h.hpu.is_none() && !h.valve_watchdog[n];
             self.links[n] = match self.links[n] {
@@ -264,7 +287,13 @@ mod tests {
     fn one_bad_cycle_is_tolerated_and_forgotten() {
         let mut s = Supervisor::new(P);
         s.step(&bad(1, FaultCode::BadCrc), NONE);
-        assert_eq!(s.link(1), LinkFault::Healthy { bad: 1, tracking: 0 });
+        assert_eq!(
+            s.link(1),
+            LinkFault::Healthy {
+                bad: 1,
+                tracking: 0
+            }
+        );
         assert!(s.allowed(1));
         s.step(&OK, NONE);
         assert_eq!(s.link(1), HEALTHY);
@@ -277,7 +306,10 @@ mod tests {
         let mut s = Supervisor::new(P);
         s.step(&bad(2, FaultCode::SensorMissing), NONE);
         let tr = s.step(&bad(2, FaultCode::CounterStuck), NONE);
-        assert_eq!(tr.latched, [None, None, Some(FaultCode::CounterStuck), None]);
+        assert_eq!(
+            tr.latched,
+            [None, None, Some(FaultCode::CounterStuck), None]
+        );
         assert!(!s.allowed(2) && s.allowed(0) && s.allowed(1) && s.allowed(3));
         assert_eq!(s.code(2), Some(FaultCode::CounterStuck));
     }
@@ -316,8 +348,17 @@ mod tests {
         h.link = [Some(FaultCode::BadCrc); N_LINKS];
         s.step(&h, NONE);
         s.step(&h, NONE);
-        s.step(&OK, Requests { estop: false, reset: 0b0010 });
-        assert_eq!((0..4).map(|n| s.allowed(n)).collect::<Vec<_>>(), [false, true, false, false]);
+        s.step(
+            &OK,
+            Requests {
+                estop: false,
+                reset: 0b0010,
+            },
+        );
+        assert_eq!(
+            (0..4).map(|n| s.allowed(n)).collect::<Vec<_>>(),
+            [false, true, false, false]
+        );
     }
 
     #[test]
@@ -332,9 +373,21 @@ mod tests {
         let tr = s.step(&h, NONE);
         assert_eq!(tr.latched, [Some(FaultCode::HpuLowPressure); N_LINKS]);
         // a reset while the pressure is still low is refused
-        let tr = s.step(&h, Requests { estop: false, reset: 0x0F });
+        let tr = s.step(
+            &h,
+            Requests {
+                estop: false,
+                reset: 0x0F,
+            },
+        );
         assert_eq!(tr.refused, [true; N_LINKS]);
-        s.step(&OK, Requests { estop: false, reset: 0x0F });
+        s.step(
+            &OK,
+            Requests {
+                estop: false,
+                reset: 0x0F,
+            },
+        );
         assert!((0..4).all(|n| s.allowed(n)));
     }
 
@@ -365,15 +418,39 @@ mod tests {
     #[test]
     fn estop_blocks_everything_and_needs_a_full_reset() {
         let mut s = Supervisor::new(P);
-        let tr = s.step(&OK, Requests { estop: true, reset: 0 });
+        let tr = s.step(
+            &OK,
+            Requests {
+                estop: true,
+                reset: 0,
+            },
+        );
         assert!(tr.estop_latched && (0..4).all(|n| !s.allowed(n)));
         assert_eq!(s.code(0), Some(FaultCode::EStop));
-        s.step(&OK, Requests { estop: false, reset: 0b0111 });
+        s.step(
+            &OK,
+            Requests {
+                estop: false,
+                reset: 0b0111,
+            },
+        );
         assert!(s.estop(), "a partial reset does not clear the e-stop");
-        let tr = s.step(&OK, Requests { estop: false, reset: 0x0F });
+        let tr = s.step(
+            &OK,
+            Requests {
+                estop: false,
+                reset: 0x0F,
+            },
+        );
         assert!(tr.estop_cleared && (0..4).all(|n| s.allowed(n)));
         // e-stop and reset in the same cycle: the e-stop wins
-        s.step(&OK, Requests { estop: true, reset: 0x0F });
+        s.step(
+            &OK,
+            Requests {
+                estop: true,
+                reset: 0x0F,
+            },
+        );
         assert!(s.estop());
     }
 }

@@ -2,4 +2,10 @@
 //! checks, fault state machine, output gate), the per-link controllers and the loop body.
 //! The binary `src/bin/finforced.rs` only wires these to the OS.
 pub mod config;
+pub mod cycle;
 pub mod fault;
+pub mod gate;
+pub mod inputs;
+pub mod link;
+pub mod state;
+pub mod timing;

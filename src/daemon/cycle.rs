@@ -1,0 +1,504 @@
+//! The control cycle (issue #4) as one function, [`run_cycle`], generic over the bus, the
+//! clock and the publisher, and the loop around it, [`run`]: absolute deadlines, overruns
+//! counted and skipped (never made up in a burst), configuration swaps and operator requests
+//! applied between two cycles, and a final neutral cycle on stop.
+//!
+//! Each cycle: send `SYNC`; collect and check the node frames until all came or the receive
+//! deadline passed ([`super::inputs`]); step the fault logic ([`super::fault`]); run every
+//! link's controller and gate ([`super::link`]); send both `VALVE_CMD_*` (and the 10 Hz
+//! heartbeat); hand the cycle's [`CycleState`] to the publisher. No allocation, no logging,
+//! no blocking lock: the loop only counts and hands over.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::Mutex;
+use std::time::{Duration, Instant, SystemTime};
+
+use thiserror::Error;
+
+use super::config::{Config, LinkMode};
+use super::fault::{FaultParams, Requests, Supervisor};
+use super::inputs::Receiver;
+use super::link::{LinkOut, LinkParams, LinkState};
+use super::state::{controller_code, mode_code, CycleState, LinkSample, SCHEMA_VERSION};
+use super::timing::CycleTiming;
+use crate::can::bus::{BusError, CanBus};
+use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd, WireMode};
+use crate::control::design::{nominal_estimates, position_gains};
+use crate::control::swim::SwimParams;
+use crate::model::presets::{self, PlantError};
+use crate::model::N_LINKS;
+use crate::validate::InvalidParam;
+
+/// Heartbeat rate, Hz (`FINFORCED_STATUS`'s `FinRateHz`).
+pub const HEARTBEAT_HZ: f64 = 10.0;
+
+/// Everything a cycle needs, validated and discretised; swapped whole on a reload.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Params {
+    /// The configuration it was built from.
+    pub config: Config,
+    /// Period, s.
+    pub dt: f64,
+    /// Receive deadline after SYNC.
+    pub receive_deadline: Duration,
+    /// Supply threshold, Pa.
+    pub hpu_min_pa: f64,
+    /// Fault thresholds.
+    pub faults: FaultParams,
+    /// Swim reference.
+    pub swim: SwimParams,
+    /// Per link.
+    pub links: [LinkParams; N_LINKS],
+    /// Estimated piston areas (for the published load pressure), m^2.
+    pub area_m2: [f64; N_LINKS],
+}
+
+/// Why a configuration cannot be built into [`Params`].
+#[derive(Debug, Error)]
+pub enum BuildError {
+    /// The plant preset of `plant =` is not available.
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+    /// A controller does not validate with these settings.
+    #[error("{0}")]
+    Invalid(#[from] InvalidParam),
+}
+
+impl Params {
+    /// Build from a validated configuration.
+    pub fn build(cfg: &Config) -> Result<Self, BuildError> {
+        cfg.validate()?;
+        let plant = presets::load(&cfg.plant)?;
+        let dt = cfg.period_s();
+        let mut links = Vec::with_capacity(N_LINKS);
+        let mut area = [0.0; N_LINKS];
+        for (n, l) in cfg.link.iter().enumerate() {
+            let est = l.estimates.unwrap_or_else(|| nominal_estimates(&plant, n));
+            area[n] = est.area_m2;
+            let ka = plant.links[n].ka_rad_per_m;
+            let p = LinkParams::build(l, &cfg.safety, &est, position_gains(&plant, n), ka, dt)
+                .map_err(|e| e.within(&format!("link[{n}]")))?;
+            links.push(p);
+        }
+        Ok(Self {
+            config: cfg.clone(),
+            dt,
+            receive_deadline: Duration::from_secs_f64(cfg.receive_deadline_us * 1e-6),
+            hpu_min_pa: cfg.faults.hpu_min_mpa * 1e6,
+            faults: FaultParams {
+                input_fail_cycles: cfg.faults.input_fail_cycles,
+                tracking_cycles: cfg.safety.tracking_cycles,
+            },
+            swim: cfg.swim,
+            links: links.try_into().expect("validated: four links"),
+            area_m2: area,
+        })
+    }
+}
+
+/// Where time comes from.
+pub trait Clock {
+    /// Now (CLOCK_MONOTONIC).
+    fn now(&mut self) -> Instant;
+    /// Sleep until `t` (absolute).
+    fn sleep_until(&mut self, t: Instant);
+    /// The receive deadline of a cycle whose SYNC left at `sync`.
+    fn receive_deadline(&mut self, sync: Instant, nominal: Duration) -> Instant;
+    /// Lock-step: cycles run back to back as fast as the nodes answer (tests, benches); no
+    /// schedule, no age check, no overruns.
+    fn lockstep(&self) -> bool;
+}
+
+/// Lock-step time: no sleeping; the receive "deadline" only bounds a dead bus.
+#[derive(Debug, Clone, Copy)]
+pub struct LockstepClock {
+    /// Longest wait for the node frames.
+    pub timeout: Duration,
+}
+
+impl Clock for LockstepClock {
+    fn now(&mut self) -> Instant {
+        Instant::now()
+    }
+    fn sleep_until(&mut self, _t: Instant) {}
+    fn receive_deadline(&mut self, sync: Instant, _nominal: Duration) -> Instant {
+        sync + self.timeout
+    }
+    fn lockstep(&self) -> bool {
+        true
+    }
+}
+
+/// Where each cycle's state goes (iceoryx2 in issue #5).
+pub trait Publisher {
+    /// Hand over one cycle's state; must not block.
+    fn publish(&mut self, s: &CycleState);
+}
+
+/// Publishes nothing.
+impl Publisher for () {
+    fn publish(&mut self, _s: &CycleState) {}
+}
+
+/// Keeps every state (tests only: it allocates).
+impl Publisher for Vec<CycleState> {
+    fn publish(&mut self, s: &CycleState) {
+        self.push(*s);
+    }
+}
+
+/// What other threads ask of the loop, and what it tells them, lock-free.
+#[derive(Debug, Default)]
+pub struct Control {
+    /// Stop after a final neutral cycle.
+    pub stop: AtomicBool,
+    /// Latch the e-stop (consumed).
+    pub estop: AtomicBool,
+    /// Reset these links (bit mask, consumed).
+    pub reset: AtomicU8,
+    /// Cycles run.
+    pub cycles: AtomicU64,
+    /// Cycles in which every link's inputs were healthy.
+    pub healthy_cycles: AtomicU64,
+    /// New parameters to apply at the next cycle boundary; the loop puts the old ones back
+    /// here so that they are freed off the control thread.
+    pub reload: Mutex<Option<Box<Params>>>,
+    /// The latest state and timing, for the main thread (taken with `try_lock` only).
+    pub snapshot: Mutex<Snapshot>,
+}
+
+/// What the main thread reads for logging.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Snapshot {
+    /// Latest cycle.
+    pub state: CycleState,
+    /// Phase histograms.
+    pub timing: CycleTiming,
+}
+
+/// The daemon's loop state.
+#[derive(Debug)]
+pub struct Daemon {
+    params: Box<Params>,
+    links: [LinkState; N_LINKS],
+    sup: Supervisor,
+    rx: Receiver,
+    tracking: [bool; N_LINKS],
+    cycle: u64,
+    t: f64,
+    heartbeat_alive: u8,
+    heartbeat_every: u64,
+    supply_pa: f64,
+    ever_healthy: bool,
+    origin: Instant,
+    /// Phase histograms.
+    pub timing: CycleTiming,
+}
+
+impl Daemon {
+    /// A daemon at rest with `params`.
+    pub fn new(params: Box<Params>, origin: Instant) -> Self {
+        let links = std::array::from_fn(|n| LinkState::new(&params.links[n]));
+        let stuck_cycles = params.config.faults.stuck_cycles;
+        Self {
+            sup: Supervisor::new(params.faults),
+            heartbeat_every: ((1.0 / params.dt) / HEARTBEAT_HZ).round().max(1.0) as u64,
+            links,
+            params,
+            rx: Receiver::new(stuck_cycles),
+            tracking: [false; N_LINKS],
+            cycle: 0,
+            t: 0.0,
+            heartbeat_alive: 0,
+            supply_pa: f64::NAN,
+            ever_healthy: false,
+            origin,
+            timing: CycleTiming::default(),
+        }
+    }
+
+    /// The parameters in force.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// Cycles run.
+    pub fn cycles(&self) -> u64 {
+        self.cycle
+    }
+
+    /// The fault logic.
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.sup
+    }
+
+    /// Swap in new parameters between two cycles, bumplessly; returns the old ones.
+    pub fn apply(&mut self, new: Box<Params>) -> Box<Params> {
+        for n in 0..N_LINKS {
+            self.links[n].retune(&new.links[n]);
+        }
+        self.sup.set_params(new.faults);
+        self.rx.stuck_cycles = new.config.faults.stuck_cycles;
+        std::mem::replace(&mut self.params, new)
+    }
+
+    fn state_code(&self, neutral: bool) -> DaemonState {
+        if neutral {
+            DaemonState::Stopping
+        } else if self.sup.estop() {
+            DaemonState::EStop
+        } else if (0..N_LINKS).any(|n| self.sup.code(n).is_some()) {
+            DaemonState::Fault
+        } else if !self.ever_healthy {
+            DaemonState::Init
+        } else {
+            DaemonState::Running
+        }
+    }
+
+    fn ns(&self, t: Instant) -> u64 {
+        u64::try_from(t.saturating_duration_since(self.origin).as_nanos()).unwrap_or(u64::MAX)
+    }
+}
+
+/// What a cycle tells its caller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleReport {
+    /// Every link's inputs were healthy.
+    pub healthy: bool,
+    /// The state handed to the publisher.
+    pub state: CycleState,
+}
+
+fn send_or_count<B: CanBus>(bus: &mut B, f: &crate::can::Frame) -> Result<(), BusError> {
+    match bus.send(f) {
+        Err(BusError::TxQueueFull { .. }) => Ok(()),
+        r => r,
+    }
+}
+
+/// One control cycle. `scheduled` is when it should have started; `neutral` forces every
+/// valve to neutral (the last cycle before exit).
+pub fn run_cycle<B: CanBus, C: Clock, P: Publisher>(
+    d: &mut Daemon,
+    bus: &mut B,
+    clock: &mut C,
+    publ: &mut P,
+    req: Requests,
+    scheduled: Instant,
+    neutral: bool,
+) -> Result<CycleReport, BusError> {
+    let t_wake = clock.now();
+    let p = &*d.params;
+    let dt = p.dt;
+    let cycle16 = d.cycle as u16;
+    let alive = alive_of(cycle16);
+    let sync = Msg::Sync(Sync {
+        cycle: cycle16,
+        period_s: dt,
+    });
+    let sync_frame = codec::encode(&sync, 0).expect("a validated rate encodes");
+    let sync_sys = SystemTime::now();
+    bus.send(&sync_frame)?;
+    let t_sync = clock.now();
+    let deadline = clock.receive_deadline(t_sync, p.receive_deadline);
+    let max_age = (!clock.lockstep()).then_some(p.receive_deadline);
+    let inp =
+        d.rx.collect(bus, deadline, alive, sync_sys, max_age, p.hpu_min_pa)?;
+    let t_in = clock.now();
+    let mut health = inp.health;
+    health.tracking = d.tracking;
+    let _transitions = d.sup.step(&health, req);
+    let healthy = health.link.iter().all(Option::is_none) && health.hpu.is_none();
+    d.ever_healthy |= healthy;
+    if let Some(h) = inp.hpu {
+        d.supply_pa = h.supply_pa;
+    }
+    let mut outs = [LinkOut::default(); N_LINKS];
+    let mut enable = [false; N_LINKS];
+    for n in 0..N_LINKS {
+        let meas = inp.sensor[n].map(|s| (s.force_n, s.position_m));
+        let allowed = d.sup.allowed(n) && !neutral;
+        outs[n] = d.links[n].step(&p.links[n], &p.swim, n, d.t, meas, allowed, dt);
+        let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);
+        d.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
+        enable[n] = allowed && d.links[n].mode() != LinkMode::Off;
+    }
+    let t_computed = clock.now();
+    let u = outs.map(|o| o.u);
+    for v in ValveCmd::pairs(&u, &enable) {
+        let f = codec::encode(&Msg::ValveCmd(v), alive).unwrap_or_else(|_| {
+            let safe = ValveCmd {
+                spool: [0.0; 2],
+                enable: [false; 2],
+                ..v
+            };
+            codec::encode(&Msg::ValveCmd(safe), alive).expect("neutral encodes")
+        });
+        send_or_count(bus, &f)?;
+    }
+    let state_code = d.state_code(neutral);
+    if neutral || d.cycle % d.heartbeat_every == 0 {
+        let hb = Heartbeat {
+            state: state_code,
+            fault_code: (0..N_LINKS)
+                .find_map(|n| d.sup.code(n))
+                .map_or(0, |c| c as u8),
+            modes: std::array::from_fn(|n| wire_mode(d.links[n].mode())),
+            link_fault: std::array::from_fn(|n| d.sup.code(n).is_some()),
+        };
+        let f = codec::encode(&Msg::Heartbeat(hb), d.heartbeat_alive).expect("heartbeat encodes");
+        d.heartbeat_alive = (d.heartbeat_alive + 1) & 0x0F;
+        send_or_count(bus, &f)?;
+    }
+    let t_sent = clock.now();
+    let wake = t_wake.saturating_duration_since(scheduled);
+    if !clock.lockstep() {
+        d.timing.wake.record(wake);
+    }
+    d.timing.receive.record(t_in - t_sync);
+    d.timing.compute.record(t_computed - t_in);
+    d.timing.send.record(t_sent - t_computed);
+    let state = fill_state(d, &inp, &outs, state_code, [t_wake, t_in, t_sent], wake);
+    publ.publish(&state);
+    d.cycle += 1;
+    d.t += dt;
+    Ok(CycleReport { healthy, state })
+}
+
+fn wire_mode(m: LinkMode) -> WireMode {
+    match m {
+        LinkMode::Off => WireMode::Off,
+        LinkMode::Position => WireMode::Position,
+        LinkMode::Force => WireMode::Force,
+        LinkMode::Spring => WireMode::Spring,
+    }
+}
+
+fn fill_state(
+    d: &Daemon,
+    inp: &super::inputs::Inputs,
+    outs: &[LinkOut; N_LINKS],
+    code: DaemonState,
+    [t_wake, t_in, t_sent]: [Instant; 3],
+    wake: Duration,
+) -> CycleState {
+    let p = &d.params;
+    let links = std::array::from_fn(|n| {
+        let o = &outs[n];
+        let mode = d.links[n].mode();
+        let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
+        LinkSample {
+            mode: mode_code(mode),
+            controller: controller_code(p.links[n].kind),
+            fault: d.sup.code(n).map_or(0, |c| c as u8),
+            gate: o.flags.bits(),
+            input_ok: u8::from(inp.sensor[n].is_some()),
+            _pad: [0; 3],
+            force_n: o.meas.0,
+            position_m: o.meas.1,
+            velocity_m_s: o.v_est,
+            load_pressure_pa: o.meas.0 / p.area_m2[n],
+            reference: o.reference,
+            error_n: if force_mode {
+                o.reference - o.meas.0
+            } else {
+                0.0
+            },
+            u: o.u,
+            s_pa: o.diag.s,
+            phi_pa: o.diag.phi,
+            checks: d.rx.counters.link[n],
+        }
+    });
+    CycleState {
+        schema: SCHEMA_VERSION,
+        state: code as u8,
+        estop: u8::from(d.sup.estop()),
+        hpu_ok: u8::from(inp.hpu.is_some()),
+        _pad: 0,
+        cycle: d.cycle,
+        t_wake_ns: d.ns(t_wake),
+        t_inputs_ns: d.ns(t_in),
+        t_sent_ns: d.ns(t_sent),
+        links,
+        supply_pa: d.supply_pa,
+        wake_latency_ns: u64::try_from(wake.as_nanos()).unwrap_or(u64::MAX),
+        compute_ns: u64::try_from((t_sent - t_in).as_nanos()).unwrap_or(u64::MAX),
+        overruns: d.timing.overruns,
+        hpu_checks: d.rx.counters.hpu,
+        error_frames: d.rx.counters.error_frames,
+        valve_status_ok: d.rx.counters.valve.ok,
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunSummary {
+    /// Cycles run (the final neutral one included).
+    pub cycles: u64,
+    /// Overruns.
+    pub overruns: u64,
+    /// The last state.
+    pub last: CycleState,
+}
+
+/// The loop: run cycles on absolute deadlines until `ctl.stop` (or `max_cycles`), then one
+/// neutral cycle. Overruns are counted and the missed deadlines skipped.
+pub fn run<B: CanBus, C: Clock, P: Publisher>(
+    d: &mut Daemon,
+    bus: &mut B,
+    clock: &mut C,
+    publ: &mut P,
+    ctl: &Control,
+    max_cycles: Option<u64>,
+) -> Result<RunSummary, BusError> {
+    let period = Duration::from_secs_f64(d.params.dt);
+    let mut next = clock.now();
+    let mut last = CycleState::default();
+    while !ctl.stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| d.cycle < m) {
+        if let Ok(mut slot) = ctl.reload.try_lock() {
+            if let Some(new) = slot.take() {
+                *slot = Some(d.apply(new));
+            }
+        }
+        let req = Requests {
+            estop: ctl.estop.swap(false, Ordering::Relaxed),
+            reset: ctl.reset.swap(0, Ordering::Relaxed),
+        };
+        if !clock.lockstep() {
+            clock.sleep_until(next);
+        }
+        let rep = run_cycle(d, bus, clock, publ, req, next, false)?;
+        last = rep.state;
+        ctl.cycles.store(d.cycle, Ordering::Relaxed);
+        if rep.healthy {
+            ctl.healthy_cycles.fetch_add(1, Ordering::Relaxed);
+        }
+        if d.cycle % d.heartbeat_every == 0 {
+            if let Ok(mut s) = ctl.snapshot.try_lock() {
+                s.state = rep.state;
+                s.timing = d.timing;
+            }
+        }
+        next += period;
+        let now = clock.now();
+        if !clock.lockstep() && now > next {
+            let behind = (now - next).as_nanos() / period.as_nanos() + 1;
+            d.timing.overruns += behind as u64;
+            next += period * behind as u32;
+        }
+    }
+    let now = clock.now();
+    let rep = run_cycle(d, bus, clock, publ, Requests::default(), now, true)?;
+    ctl.cycles.store(d.cycle, Ordering::Relaxed);
+    if let Ok(mut s) = ctl.snapshot.try_lock() {
+        s.state = rep.state;
+        s.timing = d.timing;
+    }
+    Ok(RunSummary {
+        cycles: d.cycle,
+        overruns: d.timing.overruns,
+        last: if d.cycle > 0 { rep.state } else { last },
+    })
+}

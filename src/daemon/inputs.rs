@@ -1,0 +1,274 @@
+//! Collecting and checking one cycle's node frames (`SENSOR_L1..L4`, `HPU_STATUS`,
+//! `VALVE_STATUS`) until all have come or the receive deadline passes. Each frame is decoded
+//! and checked for CRC, range, alive counter (this cycle's, and advancing) and age (kernel
+//! receive time against the SYNC's send time); each failure is counted per source and check,
+//! and reported as a [`FaultCode`] for the fault logic. A frame of an earlier cycle is late;
+//! a node's own invalid/overload bits count as out of range. No allocation.
+
+use std::time::{Duration, Instant, SystemTime};
+
+use super::fault::{CycleHealth, FaultCode};
+use crate::can::bus::{BusError, CanBus, RxEvent, RxFrame};
+use crate::can::codec::{check_alive, id, Hpu, Msg, Sensor, ValveStatus};
+use crate::can::{decode, RxError};
+use crate::model::N_LINKS;
+
+/// Failed checks of one source, cumulative (a stuck reading counts under `range`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(C)]
+pub struct CheckCounts {
+    /// Not received by the deadline.
+    pub missing: u32,
+    /// From an earlier cycle, or older than the deadline.
+    pub late: u32,
+    /// CRC mismatch or malformed.
+    pub crc: u32,
+    /// Alive counter frozen or wrong.
+    pub counter: u32,
+    /// Outside the DBC range, or flagged invalid by the node.
+    pub range: u32,
+    /// Received and good.
+    pub ok: u32,
+}
+
+/// Every source's counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct InputCounters {
+    /// `SENSOR_L1..L4`.
+    pub link: [CheckCounts; N_LINKS],
+    /// `HPU_STATUS`.
+    pub hpu: CheckCounts,
+    /// `VALVE_STATUS`.
+    pub valve: CheckCounts,
+    /// Error frames from the controller.
+    pub error_frames: u32,
+    /// Frames of other identifiers.
+    pub foreign: u32,
+}
+
+/// One cycle's checked inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Inputs {
+    /// Per link, when its frame passed every check.
+    pub sensor: [Option<Sensor>; N_LINKS],
+    /// The HPU frame, when it passed.
+    pub hpu: Option<Hpu>,
+    /// The valve driver's status, when it passed.
+    pub valve: Option<ValveStatus>,
+    /// Per-source failures for the fault logic.
+    pub health: CycleHealth,
+    /// Last error frame's class bits seen this cycle (0: none).
+    pub error_class: u32,
+}
+
+/// The receiving side's memory: last alive counter per source and the counters.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Receiver {
+    last_alive: [Option<u8>; N_LINKS + 2],
+    late_seen: [bool; N_LINKS + 2],
+    last_reading: [Option<(f64, f64)>; N_LINKS],
+    same: [u32; N_LINKS],
+    /// Cycles of identical readings before a link counts as stuck (0: off).
+    pub stuck_cycles: u32,
+    /// Cumulative counts.
+    pub counters: InputCounters,
+}
+
+const HPU: usize = N_LINKS;
+const VALVE: usize = N_LINKS + 1;
+
+fn source(frame_id: u16) -> Option<usize> {
+    match frame_id {
+        0x101..=0x104 => Some(usize::from(frame_id - 0x101)),
+        id::HPU_STATUS => Some(HPU),
+        id::VALVE_STATUS => Some(VALVE),
+        _ => None,
+    }
+}
+
+/// The identifiers the daemon receives.
+pub const LISTEN_IDS: [u16; 6] = [
+    id::SENSOR[0],
+    id::SENSOR[1],
+    id::SENSOR[2],
+    id::SENSOR[3],
+    id::HPU_STATUS,
+    id::VALVE_STATUS,
+];
+
+impl Receiver {
+    /// A receiver that has seen nothing; `stuck_cycles` as in the configuration.
+    pub fn new(stuck_cycles: u32) -> Self {
+        Self {
+            stuck_cycles,
+            ..Self::default()
+        }
+    }
+
+    fn counts(&mut self, src: usize) -> &mut CheckCounts {
+        match src {
+            HPU => &mut self.counters.hpu,
+            VALVE => &mut self.counters.valve,
+            n => &mut self.counters.link[n],
+        }
+    }
+
+    /// Gather this cycle's frames. `alive` is this cycle's counter, `sync_sent` when the SYNC
+    /// went out, `max_age` the oldest a frame may be relative to it (`None`: no age check, as
+    /// in lock-step), `hpu_min_pa` the supply threshold.
+    pub fn collect<B: CanBus>(
+        &mut self,
+        bus: &mut B,
+        deadline: Instant,
+        alive: u8,
+        sync_sent: SystemTime,
+        max_age: Option<Duration>,
+        hpu_min_pa: f64,
+    ) -> Result<Inputs, BusError> {
+        let mut inp = Inputs::default();
+        let mut got = [false; N_LINKS + 2];
+        let mut fail: [Option<FaultCode>; N_LINKS + 2] = [None; N_LINKS + 2];
+        self.late_seen = [false; N_LINKS + 2];
+        while got.iter().any(|g| !g) {
+            let Some(ev) = bus.recv(deadline)? else {
+                if Instant::now() >= deadline {
+                    break;
+                }
+                continue;
+            };
+            let rx = match ev {
+                RxEvent::Frame(f) => f,
+                RxEvent::Error(e) => {
+                    self.counters.error_frames += 1;
+                    inp.error_class = e.class;
+                    continue;
+                }
+            };
+            let Some(src) = source(rx.frame.id()) else {
+                self.counters.foreign += 1;
+                continue;
+            };
+            if got[src] {
+                // a duplicate within the cycle: the first one counts
+                continue;
+            }
+            match self.check(src, &rx, alive, sync_sent, max_age) {
+                Ok(msg) => {
+                    got[src] = true;
+                    self.accept(src, msg, hpu_min_pa, &mut inp, &mut fail);
+                }
+                Err(Some(code)) => {
+                    got[src] = true;
+                    fail[src] = Some(code);
+                }
+                Err(None) => {} // late frame of an earlier cycle; this cycle's may still come
+            }
+        }
+        for src in 0..N_LINKS + 2 {
+            if !got[src] {
+                let late = self.late_seen[src];
+                let c = self.counts(src);
+                if late {
+                    fail[src] = Some(FaultCode::SensorLate);
+                } else {
+                    c.missing += 1;
+                    fail[src] = Some(FaultCode::SensorMissing);
+                }
+            }
+        }
+        inp.health.link.copy_from_slice(&fail[..N_LINKS]);
+        inp.health.hpu = fail[HPU].map(|_| FaultCode::HpuLowPressure);
+        Ok(inp)
+    }
+
+    fn accept(
+        &mut self,
+        src: usize,
+        msg: Msg,
+        hpu_min_pa: f64,
+        inp: &mut Inputs,
+        fail: &mut [Option<FaultCode>; N_LINKS + 2],
+    ) {
+        match msg {
+            Msg::Sensor(s) => {
+                let st = s.status;
+                let bad = !st.force_valid || !st.position_valid;
+                let reading = (s.force_n, s.position_m);
+                let same = self.last_reading[src].replace(reading) == Some(reading);
+                self.same[src] = if same { self.same[src] + 1 } else { 0 };
+                if bad || st.force_overload || st.position_overload {
+                    self.counts(src).range += 1;
+                    fail[src] = Some(FaultCode::OutOfRange);
+                } else if self.stuck_cycles > 0 && self.same[src] >= self.stuck_cycles {
+                    self.counts(src).range += 1;
+                    fail[src] = Some(FaultCode::SensorStuck);
+                } else {
+                    self.counts(src).ok += 1;
+                    inp.sensor[s.link] = Some(s);
+                }
+            }
+            Msg::Hpu(h) => {
+                if !h.pressure_valid {
+                    self.counts(src).range += 1;
+                    fail[src] = Some(FaultCode::OutOfRange);
+                } else {
+                    self.counts(src).ok += 1;
+                    inp.hpu = Some(h);
+                    if h.supply_pa < hpu_min_pa {
+                        fail[src] = Some(FaultCode::HpuLowPressure);
+                    }
+                }
+            }
+            Msg::ValveStatus(v) => {
+                self.counts(src).ok += 1;
+                inp.valve = Some(v);
+                inp.health.valve_watchdog = v.wd_tripped;
+            }
+            _ => {}
+        }
+    }
+
+    /// `Ok(msg)`: good. `Err(Some(code))`: this cycle's frame, failed. `Err(None)`: a frame
+    /// of an earlier cycle (counted late).
+    fn check(
+        &mut self,
+        src: usize,
+        rx: &RxFrame,
+        alive: u8,
+        sync_sent: SystemTime,
+        max_age: Option<Duration>,
+    ) -> Result<Msg, Option<FaultCode>> {
+        let r = match decode(&rx.frame) {
+            Ok(r) => r,
+            Err(RxError::OutOfRange { .. }) => {
+                self.counts(src).range += 1;
+                return Err(Some(FaultCode::OutOfRange));
+            }
+            Err(_) => {
+                self.counts(src).crc += 1;
+                return Err(Some(FaultCode::BadCrc));
+            }
+        };
+        let last = self.last_alive[src].replace(r.alive);
+        let previous = alive.wrapping_sub(1) & 0x0F;
+        match check_alive(rx.frame.id(), r.alive, alive, last) {
+            Ok(()) => {}
+            Err(RxError::CounterUnexpected { got, .. }) if got == previous => {
+                self.counts(src).late += 1;
+                self.late_seen[src] = true;
+                return Err(None);
+            }
+            Err(_) => {
+                self.counts(src).counter += 1;
+                return Err(Some(FaultCode::CounterStuck));
+            }
+        }
+        if let (Some(max), Some(t)) = (max_age, rx.rx_time) {
+            if t.duration_since(sync_sent).is_ok_and(|age| age > max) {
+                self.counts(src).late += 1;
+                return Err(Some(FaultCode::SensorLate));
+            }
+        }
+        Ok(r.msg)
+    }
+}

@@ -1,0 +1,243 @@
+//! One link's controller in the daemon: `off` (neutral), `position` (PID on the
+//! travelling-wave swim reference, thesis 1.2), `force` (direct reference) or `spring`
+//! (virtual spring `-Ks (x - x0(t))`), each force mode with the `linear` or a sliding
+//! controller (thesis ch. 3, 4 and Appendix B), the velocity estimate, and the output gate.
+//!
+//! Bumpless: a change of `Ks`/`x0` blends the spring reference ([`VirtualSpring::retarget`]);
+//! a change of mode, or a link coming back from a fault, restarts the new controller from
+//! fresh state and fades its command in from the last one over [`BLEND_S`]. Pure: validated
+//! parameters ([`LinkParams`]), separate state ([`LinkState`]), no allocation in `step`.
+
+use super::config::{LinkConfig, LinkMode, SafetyConfig};
+use super::gate::{Gate, GateFlags};
+use crate::control::force::{ControllerKind, ForceController, ForceState};
+use crate::control::limits::{LimitState, OutputLimits};
+use crate::control::pid::{PidParams, PidState};
+use crate::control::spring::{SpringParams, VirtualSpring};
+use crate::control::swim::SwimParams;
+use crate::control::velocity::{VelocityParams, VelocityState};
+use crate::control::{Estimates, ForceDiag, ForceInput};
+use crate::validate::InvalidParam;
+
+/// Fade-in time of a new mode's command, s.
+pub const BLEND_S: f64 = 0.25;
+
+/// A link's validated, discretised controllers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkParams {
+    /// Mode.
+    pub mode: LinkMode,
+    /// Force controller kind.
+    pub kind: ControllerKind,
+    /// The force controller for this period.
+    pub force: ForceController,
+    /// Its initial state.
+    pub force_init: ForceState,
+    /// Spring target.
+    pub spring: SpringParams,
+    /// Force reference in force mode, N.
+    pub force_ref_n: f64,
+    /// Position offset in position mode, m.
+    pub position_offset_m: f64,
+    /// Position loop.
+    pub pid: PidParams,
+    /// Velocity estimate.
+    pub velocity: VelocityParams,
+    /// Joint angle per piston displacement, rad/m.
+    pub ka_rad_per_m: f64,
+    /// Output gate.
+    pub gate: Gate,
+}
+
+impl LinkParams {
+    /// Build from the configuration, the controller's estimates, the position gains and the
+    /// link's kinematics, at period `dt`.
+    pub fn build(
+        c: &LinkConfig,
+        safety: &SafetyConfig,
+        est: &Estimates,
+        pid: PidParams,
+        ka_rad_per_m: f64,
+        dt: f64,
+    ) -> Result<Self, InvalidParam> {
+        let (force, force_init) = ForceController::build(c.controller, est, dt, c.ks_n_per_m, 0.0)?;
+        pid.validate().map_err(|e| e.within("position_gains"))?;
+        let spring = SpringParams {
+            ks_n_per_m: c.ks_n_per_m,
+            x0_m: c.x0_mm * 1e-3,
+            amp_m: c.x0_amp_mm * 1e-3,
+            freq_hz: c.x0_freq_hz,
+        };
+        spring.validate()?;
+        let velocity = VelocityParams {
+            cutoff_hz: Some(c.velocity_cutoff_hz),
+        };
+        velocity.validate()?;
+        Ok(Self {
+            mode: c.mode,
+            kind: c.controller,
+            force,
+            force_init,
+            spring,
+            force_ref_n: c.force_n,
+            position_offset_m: c.position_mm * 1e-3,
+            pid,
+            velocity,
+            ka_rad_per_m,
+            gate: Gate {
+                limits: OutputLimits {
+                    u_max: safety.u_max,
+                    slew_per_s: Some(safety.slew_per_s),
+                    force_limit_n: Some(c.force_limit_n),
+                },
+                soft_limit_m: safety.soft_position_limit_mm * 1e-3,
+                tracking_limit_n: safety.tracking_limit_n,
+            },
+        })
+    }
+}
+
+/// A link's controller state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkState {
+    mode: LinkMode,
+    kind: ControllerKind,
+    force: ForceState,
+    spring: VirtualSpring,
+    pid: PidState,
+    vel: VelocityState,
+    gate: LimitState,
+    /// Driving last cycle (allowed and not off).
+    active: bool,
+    blend: f64,
+    u_from: f64,
+    last_meas: (f64, f64),
+}
+
+/// One cycle's result for a link.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LinkOut {
+    /// Gated valve command.
+    pub u: f64,
+    /// Reference force (force and spring modes), N; position reference (position mode), m.
+    pub reference: f64,
+    /// Estimated velocity, m/s.
+    pub v_est: f64,
+    /// Force controller diagnostics.
+    pub diag: ForceDiag,
+    /// What the gate did.
+    pub flags: GateFlags,
+    /// Measured force and position used, N and m.
+    pub meas: (f64, f64),
+}
+
+impl LinkState {
+    /// State for `p`, at rest.
+    pub fn new(p: &LinkParams) -> Self {
+        Self {
+            mode: p.mode,
+            kind: p.kind,
+            force: p.force_init,
+            spring: VirtualSpring::new(p.spring, BLEND_S),
+            pid: PidState::default(),
+            vel: VelocityState::default(),
+            gate: LimitState::default(),
+            active: false,
+            blend: 1.0,
+            u_from: 0.0,
+            last_meas: (0.0, 0.0),
+        }
+    }
+
+    /// The mode it runs.
+    pub fn mode(&self) -> LinkMode {
+        self.mode
+    }
+
+    /// Take new parameters (a reloaded config or a supervisor command) at a cycle boundary,
+    /// bumplessly.
+    pub fn retune(&mut self, p: &LinkParams) {
+        self.spring.retarget(p.spring);
+        if p.mode != self.mode || p.kind != self.kind {
+            self.mode = p.mode;
+            self.kind = p.kind;
+            self.restart(p);
+        }
+    }
+
+    fn restart(&mut self, p: &LinkParams) {
+        self.force = p.force_init;
+        self.pid = PidState::default();
+        self.u_from = self.gate.last_u;
+        self.blend = 0.0;
+    }
+
+    /// One cycle at time `t`. `meas` is this cycle's (force N, position m) or `None` when its
+    /// frame failed (the last good one is held; the fault logic decides how long).
+    pub fn step(
+        &mut self,
+        p: &LinkParams,
+        swim: &SwimParams,
+        n: usize,
+        t: f64,
+        meas: Option<(f64, f64)>,
+        allowed: bool,
+        dt: f64,
+    ) -> LinkOut {
+        let (f, x) = meas.unwrap_or(self.last_meas);
+        self.last_meas = (f, x);
+        let drive = allowed && self.mode != LinkMode::Off;
+        if drive && !self.active {
+            self.vel = VelocityState::default();
+            self.restart(p);
+            self.u_from = 0.0;
+        }
+        self.active = drive;
+        let v = p.velocity.step(&mut self.vel, x, dt);
+        let mut out = LinkOut {
+            v_est: v,
+            meas: (f, x),
+            ..LinkOut::default()
+        };
+        let (u_raw, f_ref) = match self.mode {
+            LinkMode::Off => (0.0, None),
+            LinkMode::Position => {
+                let (th, thd) = swim.angle(n, t);
+                let x_ref = p.position_offset_m + th / p.ka_rad_per_m;
+                out.reference = x_ref;
+                let u = p
+                    .pid
+                    .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, dt);
+                (u, None)
+            }
+            LinkMode::Force | LinkMode::Spring => {
+                let (r, rd) = if self.mode == LinkMode::Spring {
+                    self.spring.step(x, v, dt)
+                } else {
+                    (p.force_ref_n, 0.0)
+                };
+                let inp = ForceInput {
+                    f_ref: r,
+                    f_ref_dot: rd,
+                    f_meas: f,
+                    v,
+                };
+                let (u, diag) = p.force.step(&mut self.force, &inp, dt);
+                out.reference = r;
+                out.diag = diag;
+                (u, Some(r))
+            }
+        };
+        let u_cmd = if self.blend < 1.0 && drive {
+            self.blend = (self.blend + dt / BLEND_S).min(1.0);
+            let a = self.blend;
+            (1.0 - a) * self.u_from + a * u_raw
+        } else {
+            u_raw
+        };
+        let (u, flags) = p.gate.apply(&mut self.gate, u_cmd, f, x, f_ref, drive, dt);
+        out.u = u;
+        out.flags = flags;
+        out
+    }
+}

@@ -1,0 +1,107 @@
+//! The state of one control cycle as the daemon hands it over (to the publisher of issue #5,
+//! and to tests): fixed-size, `#[repr(C)]`, `Copy`, SI units. Versioned by
+//! [`SCHEMA_VERSION`].
+
+use super::config::LinkMode;
+use super::inputs::CheckCounts;
+use crate::control::force::ControllerKind;
+use crate::model::N_LINKS;
+
+/// Bumped on every layout change.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// One link in one cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct LinkSample {
+    /// Mode (0 off, 1 position, 2 force, 3 spring: the DBC's `Mode` table).
+    pub mode: u8,
+    /// Controller (index in `ControllerKind::ALL`).
+    pub controller: u8,
+    /// Latched fault code (the DBC's `FaultCode` table), 0 when none.
+    pub fault: u8,
+    /// Gate flags (`GateFlags::bits`).
+    pub gate: u8,
+    /// Sensor frame good this cycle.
+    pub input_ok: u8,
+    /// Padding.
+    pub _pad: [u8; 3],
+    /// Measured force, N.
+    pub force_n: f64,
+    /// Measured piston position, m.
+    pub position_m: f64,
+    /// Estimated velocity, m/s.
+    pub velocity_m_s: f64,
+    /// Load pressure, force / estimated area, Pa.
+    pub load_pressure_pa: f64,
+    /// Reference: force (N) in force/spring mode, position (m) in position mode.
+    pub reference: f64,
+    /// Reference minus measured (force modes), N.
+    pub error_n: f64,
+    /// Valve command sent.
+    pub u: f64,
+    /// Sliding surface (or -error/A for the linear controller), Pa.
+    pub s_pa: f64,
+    /// Boundary layer, Pa.
+    pub phi_pa: f64,
+    /// Input-check counters of its sensor frame.
+    pub checks: CheckCounts,
+}
+
+/// One control cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct CycleState {
+    /// [`SCHEMA_VERSION`].
+    pub schema: u32,
+    /// Daemon state (the DBC's `State` table).
+    pub state: u8,
+    /// E-stop latched.
+    pub estop: u8,
+    /// HPU frame good this cycle.
+    pub hpu_ok: u8,
+    /// Padding.
+    pub _pad: u8,
+    /// Cycle counter since start.
+    pub cycle: u64,
+    /// Monotonic time of the wake-up, ns since the daemon's start.
+    pub t_wake_ns: u64,
+    /// Monotonic time the last node frame came (or the deadline passed), ns.
+    pub t_inputs_ns: u64,
+    /// Monotonic time the valve commands were sent, ns.
+    pub t_sent_ns: u64,
+    /// Per link.
+    pub links: [LinkSample; N_LINKS],
+    /// Supply pressure, Pa (last good).
+    pub supply_pa: f64,
+    /// Wake-up latency this cycle, ns.
+    pub wake_latency_ns: u64,
+    /// Compute time this cycle, ns.
+    pub compute_ns: u64,
+    /// Overruns so far.
+    pub overruns: u64,
+    /// HPU frame check counters.
+    pub hpu_checks: CheckCounts,
+    /// Error frames so far.
+    pub error_frames: u32,
+    /// Valve-driver status frames good so far.
+    pub valve_status_ok: u32,
+}
+
+/// The wire code of a mode.
+pub fn mode_code(m: LinkMode) -> u8 {
+    match m {
+        LinkMode::Off => 0,
+        LinkMode::Position => 1,
+        LinkMode::Force => 2,
+        LinkMode::Spring => 3,
+    }
+}
+
+/// The index of a controller kind.
+pub fn controller_code(k: ControllerKind) -> u8 {
+    ControllerKind::ALL
+        .iter()
+        .position(|(_, c)| *c == k)
+        .unwrap_or(0) as u8
+}

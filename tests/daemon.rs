@@ -1,0 +1,301 @@
+//! The daemon's loop in-process against the lock-step emulator ([`LocalBus`]): tracking equal
+//! to the offline simulator's, and each emulator fault answered by the documented reaction.
+//! Across a real vcan0 and as a process: `tests/vcan.rs`.
+
+use std::time::{Duration, Instant};
+
+use finforce::can::codec::Msg;
+use finforce::can::decode;
+use finforce::daemon::config::Config;
+use finforce::daemon::cycle::{run, run_cycle, Control, Daemon, LockstepClock, Params};
+use finforce::daemon::fault::{FaultCode, Requests};
+use finforce::daemon::state::CycleState;
+use finforce::emu::{EmuConfig, Emulator, FaultSpec, LocalBus, Watchdog};
+use finforce::model::presets;
+use finforce::sim::{run_on, scenario};
+
+const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
+
+/// The example configuration with the neighbours held still (as `finsim run`'s scenarios).
+fn still_config() -> Config {
+    let text = EXAMPLE.replace(
+        "amp_deg = [4.0, 6.0, 0.0, 12.0]",
+        "amp_deg = [0.0, 0.0, 0.0, 0.0]",
+    );
+    Config::from_toml(&text, "test").unwrap()
+}
+
+fn emulator(seed: u64, faults: &[&str]) -> Emulator {
+    Emulator::new(
+        presets::load("vcuuv").unwrap(),
+        EmuConfig {
+            lockstep: true,
+            seed,
+            faults: faults
+                .iter()
+                .map(|f| f.parse::<FaultSpec>().unwrap())
+                .collect(),
+            watchdog: Watchdog::DEFAULT,
+        },
+    )
+}
+
+fn run_daemon(cfg: &Config, faults: &[&str], cycles: u64) -> (Vec<CycleState>, LocalBus) {
+    let mut bus = LocalBus::new(emulator(1, faults));
+    bus.record = true;
+    let mut d = Daemon::new(Box::new(Params::build(cfg).unwrap()), Instant::now());
+    let mut clock = LockstepClock {
+        timeout: Duration::from_millis(1),
+    };
+    let mut states: Vec<CycleState> = vec![];
+    let ctl = Control::default();
+    run(
+        &mut d,
+        &mut bus,
+        &mut clock,
+        &mut states,
+        &ctl,
+        Some(cycles),
+    )
+    .unwrap();
+    (states, bus)
+}
+
+#[test]
+fn daemon_spring_tracks_as_the_offline_simulator() {
+    let mut scn = scenario::by_name("spring-1.0hz").unwrap();
+    scn.duration_s = 8.0;
+    scn.settle_s = 3.0;
+    let plant = presets::load(&scn.plant).unwrap();
+    let off = run_on(&scn, &plant).unwrap();
+    let (states, _) = run_daemon(&still_config(), &[], 3200);
+    let settle = 1200;
+    let mut se_off = 0.0;
+    let mut se_d = 0.0;
+    let mut max_du = 0.0f64;
+    for k in settle..3200 {
+        let o = &off.samples[k];
+        let s = &states[k].links[2];
+        se_off += (o.f_ref - o.force_meas_n).powi(2);
+        se_d += (s.reference - s.force_n).powi(2);
+        max_du = max_du.max((o.u - s.u).abs());
+    }
+    let n = (3200 - settle) as f64;
+    let (r_off, r_d) = ((se_off / n).sqrt(), (se_d / n).sqrt());
+    println!("offline {r_off:.3} N, daemon {r_d:.3} N, max du {max_du:.2e}");
+    // the daemon soft-starts (its commands fade in over 0.25 s) and then converges onto the
+    // offline trajectory: after the settle time the two differ by the command's rounding
+    assert!((r_d - r_off).abs() < 5e-3 * r_off, "{r_off} {r_d}");
+    assert!(max_du < 1e-3, "{max_du}");
+}
+
+/// The daemon's cycle driven by hand, with the emulator in lock-step behind a LocalBus.
+struct Rig {
+    d: Daemon,
+    bus: LocalBus,
+    clock: LockstepClock,
+    states: Vec<CycleState>,
+}
+
+impl Rig {
+    fn new(cfg: &Config, faults: &[&str]) -> Self {
+        let mut bus = LocalBus::new(emulator(1, faults));
+        bus.record = true;
+        Self {
+            d: Daemon::new(Box::new(Params::build(cfg).unwrap()), Instant::now()),
+            bus,
+            clock: LockstepClock {
+                timeout: Duration::from_millis(1),
+            },
+            states: vec![],
+        }
+    }
+
+    fn step(&mut self, req: Requests) -> CycleState {
+        let now = Instant::now();
+        let r = run_cycle(
+            &mut self.d,
+            &mut self.bus,
+            &mut self.clock,
+            &mut self.states,
+            req,
+            now,
+            false,
+        )
+        .unwrap();
+        self.bus.trace.retain(|f| matches!(f.id(), 0x0A0 | 0x0A1));
+        r.state
+    }
+
+    fn run(&mut self, cycles: usize) {
+        for _ in 0..cycles {
+            self.step(Requests::default());
+        }
+    }
+
+    /// The last valve command for link `n` on the wire: (spool, enabled).
+    fn wire(&self, n: usize) -> (f64, bool) {
+        let want = if n < 2 { 0x0A0 } else { 0x0A1 };
+        let f = self
+            .bus
+            .trace
+            .iter()
+            .rev()
+            .find(|f| f.id() == want)
+            .unwrap();
+        match decode(f).unwrap().msg {
+            Msg::ValveCmd(v) => (v.spool[n % 2], v.enable[n % 2]),
+            m => panic!("{m:?}"),
+        }
+    }
+
+    /// First cycle at which link `n` reports a fault.
+    fn fault_cycle(&self, n: usize) -> Option<(usize, u8)> {
+        self.states
+            .iter()
+            .position(|s| s.links[n].fault != 0)
+            .map(|k| (k, self.states[k].links[n].fault))
+    }
+}
+
+/// Each fault starts at t = 1 s (cycle 400); its reaction must come within the documented
+/// number of cycles, and the link's valve command on the wire is neutral from then on.
+#[test]
+fn each_emulator_fault_gets_its_documented_reaction() {
+    let cfg = still_config();
+    let fail = cfg.faults.input_fail_cycles as usize;
+    let stuck = cfg.faults.stuck_cycles as usize;
+    let cases: [(&str, &[usize], FaultCode, usize); 7] = [
+        (
+            "drop:link=3,at=1.0,count=2",
+            &[2],
+            FaultCode::SensorMissing,
+            fail,
+        ),
+        ("bad-crc:link=2,at=1.0", &[1], FaultCode::BadCrc, fail),
+        // the first frozen frame still carries its own cycle's counter
+        (
+            "frozen-counter:link=1,at=1.0",
+            &[0],
+            FaultCode::CounterStuck,
+            fail + 1,
+        ),
+        (
+            "out-of-range:link=4,at=1.0",
+            &[3],
+            FaultCode::OutOfRange,
+            fail,
+        ),
+        (
+            "stuck:link=3,at=1.0",
+            &[2],
+            FaultCode::SensorStuck,
+            stuck + 1,
+        ),
+        (
+            "silence:at=1.0",
+            &[0, 1, 2, 3],
+            FaultCode::SensorMissing,
+            fail,
+        ),
+        (
+            "bad-crc:frame=hpu,at=1.0",
+            &[0, 1, 2, 3],
+            FaultCode::HpuLowPressure,
+            fail,
+        ),
+    ];
+    for (spec, links, code, within) in cases {
+        let mut rig = Rig::new(&cfg, &[spec]);
+        rig.run(400 + within + 60);
+        for &n in links {
+            let (k, c) = rig
+                .fault_cycle(n)
+                .unwrap_or_else(|| panic!("{spec}: no fault"));
+            assert_eq!(c, code as u8, "{spec}: link {}", n + 1);
+            // t = 1 s is SYNC 400 or 401 by the emulator's accumulated float time
+            assert!((400..=401 + within).contains(&k), "{spec}: at cycle {k}");
+            assert_eq!(rig.wire(n), (0.0, false), "{spec}: neutral on the wire");
+            assert!(
+                rig.states[k..].iter().all(|s| s.links[n].u == 0.0),
+                "{spec}"
+            );
+        }
+        for n in (0..4).filter(|n| !links.contains(n)) {
+            assert_eq!(
+                rig.fault_cycle(n),
+                None,
+                "{spec}: link {} unaffected",
+                n + 1
+            );
+            assert!(rig.wire(n).1, "{spec}: link {} still driving", n + 1);
+        }
+    }
+}
+
+#[test]
+fn one_lost_frame_is_tolerated() {
+    let mut rig = Rig::new(&still_config(), &["drop:link=3,at=1.0,count=1"]);
+    rig.run(600);
+    assert_eq!(rig.fault_cycle(2), None);
+    assert_eq!(rig.states[401].links[2].checks.missing, 1);
+}
+
+#[test]
+fn hpu_pressure_loss_faults_every_link() {
+    let mut rig = Rig::new(&still_config(), &["hpu-loss:at=1.0,to-mpa=1,tau=0.05"]);
+    rig.run(700);
+    let below = rig.states.iter().position(|s| s.supply_pa < 5.0e6).unwrap();
+    for n in 0..4 {
+        let (k, c) = rig.fault_cycle(n).unwrap();
+        assert_eq!(c, FaultCode::HpuLowPressure as u8);
+        assert!((below..=below + 2).contains(&k), "{k} vs {below}");
+        assert_eq!(rig.wire(n), (0.0, false));
+    }
+}
+
+#[test]
+fn a_reset_brings_the_link_back_only_once_the_fault_has_cleared() {
+    let mut rig = Rig::new(&still_config(), &["bad-crc:link=3,at=1.0,for=0.1"]);
+    rig.run(420);
+    assert_eq!(rig.states[419].links[2].fault, FaultCode::BadCrc as u8);
+    let reset = Requests {
+        estop: false,
+        reset: 1 << 2,
+    };
+    // during the fault: refused
+    let s = rig.step(reset);
+    assert_eq!(s.links[2].fault, FaultCode::BadCrc as u8);
+    rig.run(100);
+    assert_eq!(
+        rig.wire(2),
+        (0.0, false),
+        "latched although the inputs are good again"
+    );
+    let s = rig.step(reset);
+    assert_eq!(s.links[2].fault, 0);
+    rig.run(200);
+    let (u, en) = rig.wire(2);
+    assert!(en && u != 0.0, "driving again: {u}");
+}
+
+#[test]
+fn estop_neutralises_every_link_until_a_full_reset() {
+    let mut rig = Rig::new(&still_config(), &[]);
+    rig.run(100);
+    let s = rig.step(Requests {
+        estop: true,
+        reset: 0,
+    });
+    assert_eq!(s.estop, 1);
+    for n in 0..4 {
+        assert_eq!(rig.wire(n), (0.0, false));
+    }
+    rig.run(10);
+    rig.step(Requests {
+        estop: false,
+        reset: 0x0F,
+    });
+    rig.run(100);
+    assert!((0..4).all(|n| rig.wire(n).1));
+}
