@@ -73,9 +73,8 @@ fn daemon_spring_tracks_as_the_offline_simulator() {
     let mut se_off = 0.0;
     let mut se_d = 0.0;
     let mut max_du = 0.0f64;
-    for k in settle..3200 {
-        let o = &off.samples[k];
-        let s = &states[k].links[2];
+    for (o, st) in off.samples.iter().zip(&states).skip(settle) {
+        let s = &st.links[2];
         se_off += (o.f_ref - o.force_meas_n).powi(2);
         se_d += (s.reference - s.force_n).powi(2);
         max_du = max_du.max((o.u - s.u).abs());

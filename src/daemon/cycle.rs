@@ -18,7 +18,7 @@ use thiserror::Error;
 use super::config::{Config, LinkMode};
 use super::fault::{FaultParams, Requests, Supervisor};
 use super::inputs::Receiver;
-use super::link::{LinkOut, LinkParams, LinkState};
+use super::link::{LinkInput, LinkOut, LinkParams, LinkState};
 use super::state::{controller_code, mode_code, CycleState, LinkSample, SCHEMA_VERSION};
 use super::timing::CycleTiming;
 use crate::can::bus::{BusError, CanBus};
@@ -319,7 +319,12 @@ pub fn run_cycle<B: CanBus, C: Clock, P: Publisher>(
     for n in 0..N_LINKS {
         let meas = inp.sensor[n].map(|s| (s.force_n, s.position_m));
         let allowed = d.sup.allowed(n) && !neutral;
-        outs[n] = d.links[n].step(&p.links[n], &p.swim, n, d.t, meas, allowed, dt);
+        let li = LinkInput {
+            t: d.t,
+            meas,
+            allowed,
+        };
+        outs[n] = d.links[n].step(&p.links[n], &p.swim, n, li, dt);
         let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);
         d.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
         enable[n] = allowed && d.links[n].mode() != LinkMode::Off;
@@ -338,7 +343,7 @@ pub fn run_cycle<B: CanBus, C: Clock, P: Publisher>(
         send_or_count(bus, &f)?;
     }
     let state_code = d.state_code(neutral);
-    if neutral || d.cycle % d.heartbeat_every == 0 {
+    if neutral || d.cycle.is_multiple_of(d.heartbeat_every) {
         let hb = Heartbeat {
             state: state_code,
             fault_code: (0..N_LINKS)
@@ -475,7 +480,7 @@ pub fn run<B: CanBus, C: Clock, P: Publisher>(
         if rep.healthy {
             ctl.healthy_cycles.fetch_add(1, Ordering::Relaxed);
         }
-        if d.cycle % d.heartbeat_every == 0 {
+        if d.cycle.is_multiple_of(d.heartbeat_every) {
             if let Ok(mut s) = ctl.snapshot.try_lock() {
                 s.state = rep.state;
                 s.timing = d.timing;

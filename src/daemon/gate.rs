@@ -52,19 +52,31 @@ impl GateFlags {
     }
 }
 
+/// One command through the gate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GateInput {
+    /// The controller's command.
+    pub u: f64,
+    /// Measured force, N.
+    pub f_meas: f64,
+    /// Measured position, m.
+    pub x: f64,
+    /// Reference force when force controlled, N.
+    pub f_ref: Option<f64>,
+    /// May the link drive (no fault, no e-stop, not off)?
+    pub allowed: bool,
+}
+
 impl Gate {
-    /// Gate command `u` given measured force and position, and the reference force when the
-    /// link is force controlled. `allowed == false` gives neutral.
-    pub fn apply(
-        &self,
-        st: &mut LimitState,
-        u: f64,
-        f_meas: f64,
-        x: f64,
-        f_ref: Option<f64>,
-        allowed: bool,
-        dt: f64,
-    ) -> (f64, GateFlags) {
+    /// Gate one command; `allowed == false` gives neutral.
+    pub fn apply(&self, st: &mut LimitState, g: GateInput, dt: f64) -> (f64, GateFlags) {
+        let GateInput {
+            u,
+            f_meas,
+            x,
+            f_ref,
+            allowed,
+        } = g;
         let mut flags = GateFlags {
             tracking: f_ref.is_some_and(|r| (r - f_meas).abs() > self.tracking_limit_n),
             ..GateFlags::default()
@@ -102,32 +114,42 @@ mod tests {
     };
     const DT: f64 = 2.5e-3;
 
+    fn gi(u: f64, f_meas: f64, x: f64, f_ref: Option<f64>, allowed: bool) -> GateInput {
+        GateInput {
+            u,
+            f_meas,
+            x,
+            f_ref,
+            allowed,
+        }
+    }
+
     #[test]
     fn soft_position_limit_stops_outward_motion_only() {
         let mut st = LimitState::default();
-        let (u, f) = G.apply(&mut st, 0.1, 0.0, 0.014, None, true, DT);
+        let (u, f) = G.apply(&mut st, gi(0.1, 0.0, 0.014, None, true), DT);
         assert_eq!((u, f.position_limited), (0.0, true));
-        let (u, f) = G.apply(&mut st, -0.1, 0.0, 0.014, None, true, DT);
+        let (u, f) = G.apply(&mut st, gi(-0.1, 0.0, 0.014, None, true), DT);
         assert!(u < 0.0 && !f.position_limited);
-        let (u, _) = G.apply(&mut st, -0.1, 0.0, -0.014, None, true, DT);
+        let (u, _) = G.apply(&mut st, gi(-0.1, 0.0, -0.014, None, true), DT);
         assert_eq!(u, 0.0);
     }
 
     #[test]
     fn force_limit_saturation_slew() {
         let mut st = LimitState::default();
-        let (u, f) = G.apply(&mut st, 0.5, 500.0, 0.0, None, true, DT);
+        let (u, f) = G.apply(&mut st, gi(0.5, 500.0, 0.0, None, true), DT);
         assert_eq!((u, f.force_limited), (0.0, true));
-        let (u, f) = G.apply(&mut st, 5.0, 0.0, 0.0, None, true, DT);
+        let (u, f) = G.apply(&mut st, gi(5.0, 0.0, 0.0, None, true), DT);
         assert!(f.saturated && f.slewed && (u - 0.25).abs() < 1e-12, "{u}");
-        let (u, _) = G.apply(&mut st, f64::NAN, 0.0, 0.0, None, true, DT);
+        let (u, _) = G.apply(&mut st, gi(f64::NAN, 0.0, 0.0, None, true), DT);
         assert_eq!(u, 0.0, "not finite: neutral (through the slew limit)");
     }
 
     #[test]
     fn blocked_is_neutral_at_once_and_tracking_is_flagged() {
         let mut st = LimitState { last_u: 0.7 };
-        let (u, f) = G.apply(&mut st, 0.7, 0.0, 0.0, Some(500.0), false, DT);
+        let (u, f) = G.apply(&mut st, gi(0.7, 0.0, 0.0, Some(500.0), false), DT);
         assert_eq!((u, f.blocked, f.tracking), (0.0, true, true));
         assert_eq!(st.last_u, 0.0);
         assert_eq!(f.bits(), 0b11_0000);

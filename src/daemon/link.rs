@@ -9,7 +9,7 @@
 //! parameters ([`LinkParams`]), separate state ([`LinkState`]), no allocation in `step`.
 
 use super::config::{LinkConfig, LinkMode, SafetyConfig};
-use super::gate::{Gate, GateFlags};
+use super::gate::{Gate, GateFlags, GateInput};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::{LimitState, OutputLimits};
 use crate::control::pid::{PidParams, PidState};
@@ -114,6 +114,18 @@ pub struct LinkState {
     last_meas: (f64, f64),
 }
 
+/// One cycle's input to a link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkInput {
+    /// Time since start, s.
+    pub t: f64,
+    /// This cycle's (force N, position m), or `None` when its frame failed (the last good
+    /// one is held; the fault logic decides for how long).
+    pub meas: Option<(f64, f64)>,
+    /// The fault logic lets it drive.
+    pub allowed: bool,
+}
+
 /// One cycle's result for a link.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LinkOut {
@@ -172,18 +184,16 @@ impl LinkState {
         self.blend = 0.0;
     }
 
-    /// One cycle at time `t`. `meas` is this cycle's (force N, position m) or `None` when its
-    /// frame failed (the last good one is held; the fault logic decides how long).
+    /// One cycle of link `n` (0-based).
     pub fn step(
         &mut self,
         p: &LinkParams,
         swim: &SwimParams,
         n: usize,
-        t: f64,
-        meas: Option<(f64, f64)>,
-        allowed: bool,
+        inp: LinkInput,
         dt: f64,
     ) -> LinkOut {
+        let LinkInput { t, meas, allowed } = inp;
         let (f, x) = meas.unwrap_or(self.last_meas);
         self.last_meas = (f, x);
         let drive = allowed && self.mode != LinkMode::Off;
@@ -235,7 +245,14 @@ impl LinkState {
         } else {
             u_raw
         };
-        let (u, flags) = p.gate.apply(&mut self.gate, u_cmd, f, x, f_ref, drive, dt);
+        let g = GateInput {
+            u: u_cmd,
+            f_meas: f,
+            x,
+            f_ref,
+            allowed: drive,
+        };
+        let (u, flags) = p.gate.apply(&mut self.gate, g, dt);
         out.u = u;
         out.flags = flags;
         out

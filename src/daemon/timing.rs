@@ -69,11 +69,7 @@ impl Histogram {
 
     /// Mean, ns.
     pub fn mean_ns(&self) -> u64 {
-        if self.n == 0 {
-            0
-        } else {
-            self.sum_ns / self.n
-        }
+        self.sum_ns.checked_div(self.n).unwrap_or(0)
     }
 }
 
