@@ -1,6 +1,291 @@
-//! finforced: the real-time control daemon. Not built yet: issue #4 fills it; until then it says so and exits 2.
+//! finforced: the real-time control daemon (issue #4). Thin wiring: configuration, the CAN
+//! socket, memory locking, the SCHED_FIFO control thread running `daemon::cycle::run`, and the
+//! main thread's duties: signals (SIGTERM/SIGINT stop after a neutral cycle, SIGHUP reloads,
+//! SIGUSR1 e-stops), systemd notification (READY after the first healthy cycle, WATCHDOG only
+//! while the cycle counter advances) and logging of what the loop hands over.
 
-fn main() -> std::process::ExitCode {
-    eprintln!("finforced: the real-time control daemon is not implemented yet (issue #4); finsim run is the offline simulator");
-    std::process::ExitCode::from(2)
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Parser;
+use finforce::can::SocketBus;
+use finforce::daemon::config::Config;
+use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, RunSummary};
+use finforce::daemon::fault::FaultCode;
+use finforce::daemon::inputs::LISTEN_IDS;
+use finforce::daemon::rt::{self, WallClock};
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1};
+use signal_hook::iterator::Signals;
+use tracing::{error, info, warn};
+
+#[derive(Parser)]
+#[command(name = "finforced", version, about = "VCUUV tail force-control daemon")]
+struct Args {
+    /// Configuration file (on the vehicle /etc/finforce/finforced.toml).
+    #[arg(long)]
+    config: PathBuf,
+    /// CAN interface, overriding the configuration's.
+    #[arg(long)]
+    iface: Option<String>,
+    /// Validate the configuration and exit.
+    #[arg(long)]
+    check_config: bool,
+    /// Run even when SCHED_FIFO or memory locking is refused (warns once, loudly).
+    #[arg(long)]
+    allow_non_rt: bool,
+    /// Benches and tests: run cycles back to back as fast as the nodes answer (with
+    /// `finsim can --lockstep`), no schedule; implies --allow-non-rt.
+    #[arg(long)]
+    lockstep: bool,
+    /// Stop after this many cycles (tests).
+    #[arg(long)]
+    cycles: Option<u64>,
+}
+
+fn load(args: &Args) -> Result<Config> {
+    let mut cfg = Config::load(&args.config)?;
+    if let Some(i) = &args.iface {
+        cfg.interface = i.clone();
+        cfg.validate()
+            .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
+    }
+    Ok(cfg)
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .with_target(false)
+        .without_time()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    let args = Args::parse();
+    match daemon(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("{e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn daemon(args: &Args) -> Result<()> {
+    let cfg = load(args)?;
+    let params = Box::new(Params::build(&cfg)?);
+    if args.check_config {
+        println!(
+            "{}: valid: {} at {} Hz, links {:?}",
+            args.config.display(),
+            cfg.interface,
+            cfg.rate_hz,
+            cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
+        );
+        return Ok(());
+    }
+    let allow_non_rt = args.allow_non_rt || args.lockstep;
+    let mut bus = SocketBus::open(&cfg.interface, &LISTEN_IDS)?;
+    if let Err(e) = rt::lock_memory() {
+        if !allow_non_rt {
+            bail!("{e} (or run with --allow-non-rt)");
+        }
+        warn!("NOT REAL-TIME: {e}; continuing because of --allow-non-rt");
+    }
+    let ctl = Arc::new(Control::default());
+    // the control thread must not take signals: block them before spawning it (it inherits
+    // the mask), then let signal-hook handle them here
+    let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1]).context("signals")?;
+    block_signals(true);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Option<String>>(1);
+    let thread_ctl = Arc::clone(&ctl);
+    let (rt_cfg, lockstep, max_cycles) = (cfg.rt, args.lockstep, args.cycles);
+    let handle = std::thread::Builder::new()
+        .name("finforced-rt".into())
+        .spawn(move || -> Result<RunSummary> {
+            let refused = if lockstep {
+                None
+            } else {
+                rt::make_realtime(rt_cfg.priority, rt_cfg.cpu)
+                    .err()
+                    .map(|e| e.to_string())
+            };
+            let fatal = refused.is_some() && !allow_non_rt;
+            let _ = tx.send(refused);
+            if fatal {
+                bail!("control thread not started");
+            }
+            rt::prefault_stack(256 * 1024);
+            let mut d = Daemon::new(params, Instant::now());
+            let s = if lockstep {
+                let mut clock = LockstepClock {
+                    timeout: Duration::from_secs(5),
+                };
+                run(&mut d, &mut bus, &mut clock, &mut (), &thread_ctl, max_cycles)
+            } else {
+                run(&mut d, &mut bus, &mut WallClock::new(), &mut (), &thread_ctl, max_cycles)
+            };
+            thread_ctl.stop.store(true, Ordering::Relaxed);
+            Ok(s?)
+        })
+        .context("spawn the control thread")?;
+    block_signals(false);
+    match rx.recv() {
+        Ok(Some(e)) if !allow_non_rt => {
+            let _ = handle.join();
+            bail!("{e} (or run with --allow-non-rt)");
+        }
+        Ok(Some(e)) => warn!("NOT REAL-TIME: {e}; continuing because of --allow-non-rt"),
+        _ => {}
+    }
+    info!(
+        "running on {} at {} Hz{}: links {:?}",
+        cfg.interface,
+        cfg.rate_hz,
+        if args.lockstep { " (lock-step)" } else { "" },
+        cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
+    );
+    supervise(args, &cfg, &ctl, &mut signals, &handle);
+    let summary = handle
+        .join()
+        .map_err(|_| anyhow!("the control thread panicked"))??;
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    info!(
+        "stopped after {} cycles, {} overruns; last valve commands neutral",
+        summary.cycles, summary.overruns
+    );
+    Ok(())
+}
+
+/// Block (or unblock) the signals the main thread handles, for the calling thread.
+fn block_signals(block: bool) {
+    // SAFETY: sigset_t is plain data, filled by sigemptyset/sigaddset before use; the mask
+    // change only affects the calling thread.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        for s in [SIGTERM, SIGINT, SIGHUP, SIGUSR1] {
+            libc::sigaddset(&mut set, s);
+        }
+        let how = if block {
+            libc::SIG_BLOCK
+        } else {
+            libc::SIG_UNBLOCK
+        };
+        libc::pthread_sigmask(how, &set, std::ptr::null_mut());
+    }
+}
+
+/// The main thread until the control thread ends.
+fn supervise(
+    args: &Args,
+    cfg: &Config,
+    ctl: &Control,
+    signals: &mut Signals,
+    handle: &std::thread::JoinHandle<Result<RunSummary>>,
+) {
+    let watchdog = sd_notify::watchdog_enabled();
+    let mut ready = false;
+    let mut fed_at = 0u64;
+    let mut last_feed = Instant::now();
+    let mut last_log = Instant::now();
+    let mut faults = [0u8; 4];
+    let mut estop = 0u8;
+    while !handle.is_finished() {
+        for sig in signals.pending() {
+            match sig {
+                SIGTERM | SIGINT => {
+                    info!("signal {sig}: valves to neutral, stopping");
+                    ctl.stop.store(true, Ordering::Relaxed);
+                }
+                SIGUSR1 => {
+                    warn!("SIGUSR1: E-STOP");
+                    ctl.estop.store(true, Ordering::Relaxed);
+                }
+                SIGHUP => reload(args, cfg, ctl),
+                _ => {}
+            }
+        }
+        let cycles = ctl.cycles.load(Ordering::Relaxed);
+        if !ready && ctl.healthy_cycles.load(Ordering::Relaxed) > 0 {
+            ready = true;
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+            info!("first healthy cycle: READY");
+        }
+        if let Some(w) = watchdog {
+            if cycles > fed_at && last_feed.elapsed() >= w / 4 {
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+                fed_at = cycles;
+                last_feed = Instant::now();
+            }
+        }
+        if let Ok(snap) = ctl.snapshot.try_lock().map(|s| *s) {
+            for (n, l) in snap.state.links.iter().enumerate() {
+                if l.fault != faults[n] {
+                    match code_name(l.fault) {
+                        Some(c) => warn!("link {}: FAULT {c} (valve neutral)", n + 1),
+                        None => info!("link {}: fault cleared", n + 1),
+                    }
+                    faults[n] = l.fault;
+                }
+            }
+            if snap.state.estop != estop {
+                estop = snap.state.estop;
+                warn!("e-stop {}", if estop == 1 { "LATCHED" } else { "cleared" });
+            }
+            if last_log.elapsed() >= Duration::from_secs(10) && snap.state.cycle > 0 {
+                last_log = Instant::now();
+                let t = &snap.timing;
+                info!(
+                    "cycle {}: overruns {}, wake p99 {} us, compute p99 {} us, receive p99 {} us",
+                    snap.state.cycle,
+                    t.overruns,
+                    t.wake.quantile_ns(0.99) / 1000,
+                    t.compute.quantile_ns(0.99) / 1000,
+                    t.receive.quantile_ns(0.99) / 1000
+                );
+            }
+        }
+        if let Ok(mut old) = ctl.retired.try_lock() {
+            old.take(); // freed here, off the control thread
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn code_name(c: u8) -> Option<&'static str> {
+    FaultCode::ALL
+        .iter()
+        .find(|f| **f as u8 == c)
+        .map(|f| f.name())
+}
+
+/// SIGHUP: re-read and validate the whole file; hand it to the loop or keep running as is.
+fn reload(args: &Args, running: &Config, ctl: &Control) {
+    let res = load(args).and_then(|c| {
+        if c.interface != running.interface {
+            bail!(
+                "interface cannot change on reload ({} -> {}): restart the service",
+                running.interface,
+                c.interface
+            );
+        }
+        Ok(Params::build(&c)?)
+    });
+    match res {
+        Ok(p) => match ctl.reload.lock() {
+            Ok(mut slot) => {
+                *slot = Some(Box::new(p));
+                info!("SIGHUP: configuration reloaded, applied at the next cycle");
+            }
+            Err(_) => error!("SIGHUP: reload slot poisoned"),
+        },
+        Err(e) => warn!("SIGHUP: configuration REJECTED, nothing changed: {e:#}"),
+    }
 }

@@ -238,12 +238,12 @@ impl Default for FaultConfig {
 #[derive(Debug, Error)]
 pub enum ConfigError {
     /// The file cannot be read.
-    #[error("{path}: {source}")]
+    #[error("{path}: {err}")]
     Read {
         /// File.
         path: String,
         /// OS error.
-        source: std::io::Error,
+        err: std::io::Error,
     },
     /// Not TOML, an unknown key, or a wrong type (the message names it).
     #[error("{path}: {message}")]
@@ -254,12 +254,12 @@ pub enum ConfigError {
         message: String,
     },
     /// A value out of range.
-    #[error("{path}: {source}")]
+    #[error("{path}: {err}")]
     Invalid {
         /// File.
         path: String,
         /// Field, value and allowed range.
-        source: InvalidParam,
+        err: InvalidParam,
     },
 }
 
@@ -270,9 +270,9 @@ impl Config {
             path: origin.into(),
             message: e.to_string().trim_end().replace('\n', " "),
         })?;
-        cfg.validate().map_err(|source| ConfigError::Invalid {
+        cfg.validate().map_err(|err| ConfigError::Invalid {
             path: origin.into(),
-            source,
+            err,
         })?;
         Ok(cfg)
     }
@@ -280,9 +280,9 @@ impl Config {
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(path).map_err(|err| ConfigError::Read {
             path: p.clone(),
-            source,
+            err,
         })?;
         Self::from_toml(&text, &p)
     }

@@ -160,9 +160,10 @@ pub struct Control {
     pub cycles: AtomicU64,
     /// Cycles in which every link's inputs were healthy.
     pub healthy_cycles: AtomicU64,
-    /// New parameters to apply at the next cycle boundary; the loop puts the old ones back
-    /// here so that they are freed off the control thread.
+    /// New parameters to apply at the next cycle boundary.
     pub reload: Mutex<Option<Box<Params>>>,
+    /// The parameters a reload replaced, to be freed off the control thread.
+    pub retired: Mutex<Option<Box<Params>>>,
     /// The latest state and timing, for the main thread (taken with `try_lock` only).
     pub snapshot: Mutex<Snapshot>,
 }
@@ -462,9 +463,11 @@ pub fn run<B: CanBus, C: Clock, P: Publisher>(
     let mut next = clock.now();
     let mut last = CycleState::default();
     while !ctl.stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| d.cycle < m) {
-        if let Ok(mut slot) = ctl.reload.try_lock() {
-            if let Some(new) = slot.take() {
-                *slot = Some(d.apply(new));
+        let new = ctl.reload.try_lock().ok().and_then(|mut s| s.take());
+        if let Some(new) = new {
+            let old = d.apply(new);
+            if let Ok(mut r) = ctl.retired.try_lock() {
+                *r = Some(old);
             }
         }
         let req = Requests {

@@ -7,5 +7,6 @@ pub mod fault;
 pub mod gate;
 pub mod inputs;
 pub mod link;
+pub mod rt;
 pub mod state;
 pub mod timing;

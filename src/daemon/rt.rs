@@ -1,0 +1,221 @@
+//! The OS side of real time, the only module of the daemon that touches libc: memory locking
+//! (`mlockall`), SCHED_FIFO and CPU affinity for the control thread (`thread-priority`,
+//! `sched_setaffinity`), stack pre-faulting, and [`WallClock`], absolute sleeps on
+//! CLOCK_MONOTONIC with `clock_nanosleep(TIMER_ABSTIME)`. Errors say which limit to raise.
+
+use std::time::{Duration, Instant};
+
+use thiserror::Error;
+use thread_priority::{
+    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
+    ThreadPriority, ThreadSchedulePolicy,
+};
+
+use super::cycle::Clock;
+
+/// Why real-time operation was refused.
+#[derive(Debug, Error)]
+pub enum RtError {
+    /// `mlockall` failed.
+    #[error(
+        "mlockall refused ({0}): raise the locked-memory limit (LimitMEMLOCK=infinity in the \
+         unit, `ulimit -l unlimited`, or CAP_IPC_LOCK)"
+    )]
+    MemLock(std::io::Error),
+    /// SCHED_FIFO refused.
+    #[error(
+        "SCHED_FIFO priority {priority} refused ({why}): raise the real-time priority limit \
+         (LimitRTPRIO={priority} in the unit, `ulimit -r {priority}`, or CAP_SYS_NICE)"
+    )]
+    Sched {
+        /// Asked priority.
+        priority: u8,
+        /// The OS's answer.
+        why: String,
+    },
+    /// Pinning to the CPU failed.
+    #[error("pinning the control thread to CPU {cpu} refused ({err}): is the CPU online and allowed (cpuset, AllowedCPUs=)?")]
+    Affinity {
+        /// Asked CPU.
+        cpu: usize,
+        /// The OS error.
+        err: std::io::Error,
+    },
+}
+
+/// Lock all current and future memory of the process.
+pub fn lock_memory() -> Result<(), RtError> {
+    // SAFETY: mlockall has no memory-safety preconditions; it only changes paging.
+    let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(RtError::MemLock(std::io::Error::last_os_error()))
+    }
+}
+
+/// Touch `bytes` of stack so that the control thread never page-faults on it.
+#[inline(never)]
+pub fn prefault_stack(bytes: usize) {
+    const CHUNK: usize = 4096;
+    let mut buf = [0u8; CHUNK];
+    for _ in 0..bytes / CHUNK {
+        std::hint::black_box(&mut buf);
+    }
+    fn deep(n: usize) -> u8 {
+        let page = std::hint::black_box([1u8; 4096]);
+        if n == 0 {
+            page[0]
+        } else {
+            deep(n - 1).wrapping_add(page[4095])
+        }
+    }
+    std::hint::black_box(deep(bytes / 4096));
+}
+
+/// Make the calling thread SCHED_FIFO at `priority`, pinned to `cpu` when given.
+pub fn make_realtime(priority: u8, cpu: Option<usize>) -> Result<(), RtError> {
+    if let Some(cpu) = cpu {
+        pin_to(cpu)?;
+    }
+    let p = ThreadPriority::Crossplatform(priority.try_into().map_err(|why: String| {
+        RtError::Sched { priority, why }
+    })?);
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        p,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| RtError::Sched {
+        priority,
+        why: match e {
+            thread_priority::Error::OS(libc::EPERM) => "EPERM, not permitted".into(),
+            e => e.to_string(),
+        },
+    })
+}
+
+fn pin_to(cpu: usize) -> Result<(), RtError> {
+    // SAFETY: cpu_set_t is plain data; zeroed is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    if cpu >= 8 * std::mem::size_of::<libc::cpu_set_t>() {
+        return Err(RtError::Affinity {
+            cpu,
+            err: std::io::Error::from_raw_os_error(libc::EINVAL),
+        });
+    }
+    // SAFETY: cpu is within the set's size (checked above); `set` is a valid cpu_set_t.
+    unsafe { libc::CPU_SET(cpu, &mut set) };
+    // SAFETY: pid 0 is the calling thread; the pointer and size describe `set`.
+    let r = unsafe { libc::sched_setaffinity(0, std::mem::size_of_val(&set), &set) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(RtError::Affinity {
+            cpu,
+            err: std::io::Error::last_os_error(),
+        })
+    }
+}
+
+/// Real time: `Instant` (CLOCK_MONOTONIC on Linux) with absolute sleeps on the same clock.
+#[derive(Debug, Clone, Copy)]
+pub struct WallClock {
+    base: Instant,
+    base_ns: i128,
+}
+
+fn monotonic_ns() -> i128 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    i128::from(ts.tv_sec) * 1_000_000_000 + i128::from(ts.tv_nsec)
+}
+
+impl WallClock {
+    /// A clock whose `Instant`s map onto CLOCK_MONOTONIC.
+    pub fn new() -> Self {
+        Self {
+            base: Instant::now(),
+            base_ns: monotonic_ns(),
+        }
+    }
+}
+
+impl Default for WallClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Clock for WallClock {
+    fn now(&mut self) -> Instant {
+        Instant::now()
+    }
+
+    fn sleep_until(&mut self, t: Instant) {
+        let ns = match t.checked_duration_since(self.base) {
+            Some(d) => self.base_ns + d.as_nanos() as i128,
+            None => return,
+        };
+        let ts = libc::timespec {
+            tv_sec: (ns / 1_000_000_000) as libc::time_t,
+            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+        };
+        loop {
+            // SAFETY: `ts` is a valid absolute time; the remainder pointer may be null with
+            // TIMER_ABSTIME.
+            let r = unsafe {
+                libc::clock_nanosleep(
+                    libc::CLOCK_MONOTONIC,
+                    libc::TIMER_ABSTIME,
+                    &ts,
+                    std::ptr::null_mut(),
+                )
+            };
+            if r != libc::EINTR {
+                return;
+            }
+        }
+    }
+
+    fn receive_deadline(&mut self, sync: Instant, nominal: Duration) -> Instant {
+        sync + nominal
+    }
+
+    fn lockstep(&self) -> bool {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn absolute_sleeps_never_wake_early() {
+        let mut c = WallClock::new();
+        for _ in 0..20 {
+            let t = c.now() + Duration::from_micros(500);
+            c.sleep_until(t);
+            assert!(Instant::now() >= t);
+        }
+        // a deadline in the past returns at once
+        let past = c.now() - Duration::from_millis(5);
+        c.sleep_until(past);
+    }
+
+    #[test]
+    fn refusals_name_the_limit() {
+        let e = RtError::Sched {
+            priority: 80,
+            why: "EPERM".into(),
+        };
+        assert!(e.to_string().contains("LimitRTPRIO=80"));
+        let e = RtError::MemLock(std::io::Error::from_raw_os_error(libc::ENOMEM));
+        assert!(e.to_string().contains("LimitMEMLOCK"));
+    }
+}
