@@ -1,7 +1,7 @@
 //! finforced: the real-time control daemon (issue #4). Thin wiring: configuration, the CAN
 //! socket, memory locking, the SCHED_FIFO control thread running `daemon::cycle::run`, and the
 //! main thread's duties: signals (SIGTERM/SIGINT stop after a neutral cycle, SIGHUP reloads,
-//! SIGUSR1 e-stops), systemd notification (READY after the first healthy cycle, WATCHDOG only
+//! SIGUSR1 e-stops, SIGUSR2 resets every link and the e-stop), systemd notification (READY after the first healthy cycle, WATCHDOG only
 //! while the cycle counter advances) and logging of what the loop hands over.
 
 use std::path::PathBuf;
@@ -18,7 +18,7 @@ use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, RunSu
 use finforce::daemon::fault::FaultCode;
 use finforce::daemon::inputs::LISTEN_IDS;
 use finforce::daemon::rt::{self, WallClock};
-use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1};
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1, SIGUSR2};
 use signal_hook::iterator::Signals;
 use tracing::{error, info, warn};
 
@@ -101,7 +101,7 @@ fn daemon(args: &Args) -> Result<()> {
     let ctl = Arc::new(Control::default());
     // the control thread must not take signals: block them before spawning it (it inherits
     // the mask), then let signal-hook handle them here
-    let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1]).context("signals")?;
+    let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1, SIGUSR2]).context("signals")?;
     block_signals(true);
     let (tx, rx) = std::sync::mpsc::sync_channel::<Option<String>>(1);
     let thread_ctl = Arc::clone(&ctl);
@@ -160,6 +160,19 @@ fn daemon(args: &Args) -> Result<()> {
         "stopped after {} cycles, {} overruns; last valve commands neutral",
         summary.cycles, summary.overruns
     );
+    for (n, l) in summary.last.links.iter().enumerate() {
+        let c = &l.checks;
+        info!(
+            "link {} inputs: {} ok, {} missing, {} late, {} crc, {} counter, {} range",
+            n + 1,
+            c.ok,
+            c.missing,
+            c.late,
+            c.crc,
+            c.counter,
+            c.range
+        );
+    }
     Ok(())
 }
 
@@ -170,7 +183,7 @@ fn block_signals(block: bool) {
     unsafe {
         let mut set: libc::sigset_t = std::mem::zeroed();
         libc::sigemptyset(&mut set);
-        for s in [SIGTERM, SIGINT, SIGHUP, SIGUSR1] {
+        for s in [SIGTERM, SIGINT, SIGHUP, SIGUSR1, SIGUSR2] {
             libc::sigaddset(&mut set, s);
         }
         let how = if block {
@@ -207,6 +220,10 @@ fn supervise(
                 SIGUSR1 => {
                     warn!("SIGUSR1: E-STOP");
                     ctl.estop.store(true, Ordering::Relaxed);
+                }
+                SIGUSR2 => {
+                    info!("SIGUSR2: reset of every link (and the e-stop)");
+                    ctl.reset.store(0x0F, Ordering::Relaxed);
                 }
                 SIGHUP => reload(args, cfg, ctl),
                 _ => {}

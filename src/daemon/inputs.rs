@@ -2,8 +2,9 @@
 //! `VALVE_STATUS`) until all have come or the receive deadline passes. Each frame is decoded
 //! and checked for CRC, range, alive counter (this cycle's, and advancing) and age (kernel
 //! receive time against the SYNC's send time); each failure is counted per source and check,
-//! and reported as a [`FaultCode`] for the fault logic. A frame of an earlier cycle is late;
-//! a node's own invalid/overload bits count as out of range. No allocation.
+//! and reported as a [`FaultCode`] for the fault logic. A frame of another cycle is late and
+//! skipped (so a backlog drains within one cycle); a counter that repeats is stuck; a node's
+//! own invalid/overload bits count as out of range. No allocation.
 
 use std::time::{Duration, Instant, SystemTime};
 
@@ -229,7 +230,7 @@ impl Receiver {
     }
 
     /// `Ok(msg)`: good. `Err(Some(code))`: this cycle's frame, failed. `Err(None)`: a frame
-    /// of an earlier cycle (counted late).
+    /// of another cycle (counted late; the search for this cycle's goes on).
     fn check(
         &mut self,
         src: usize,
@@ -250,17 +251,18 @@ impl Receiver {
             }
         };
         let last = self.last_alive[src].replace(r.alive);
-        let previous = alive.wrapping_sub(1) & 0x0F;
         match check_alive(rx.frame.id(), r.alive, alive, last) {
             Ok(()) => {}
-            Err(RxError::CounterUnexpected { got, .. }) if got == previous => {
+            Err(RxError::CounterFrozen { .. }) => {
+                self.counts(src).counter += 1;
+                return Err(Some(FaultCode::CounterStuck));
+            }
+            Err(_) => {
+                // another cycle's frame (a backlog after a slow cycle): late; keep reading,
+                // this cycle's may be queued behind it
                 self.counts(src).late += 1;
                 self.late_seen[src] = true;
                 return Err(None);
-            }
-            Err(_) => {
-                self.counts(src).counter += 1;
-                return Err(Some(FaultCode::CounterStuck));
             }
         }
         if let (Some(max), Some(t)) = (max_age, rx.rx_time) {

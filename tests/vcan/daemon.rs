@@ -1,0 +1,1 @@
+//! finforced on vcan0 against `finsim can`.
