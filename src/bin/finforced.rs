@@ -101,7 +101,8 @@ fn daemon(args: &Args) -> Result<()> {
     let ctl = Arc::new(Control::default());
     // the control thread must not take signals: block them before spawning it (it inherits
     // the mask), then let signal-hook handle them here
-    let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1, SIGUSR2]).context("signals")?;
+    let mut signals =
+        Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1, SIGUSR2]).context("signals")?;
     block_signals(true);
     let (tx, rx) = std::sync::mpsc::sync_channel::<Option<String>>(1);
     let thread_ctl = Arc::clone(&ctl);
@@ -127,9 +128,23 @@ fn daemon(args: &Args) -> Result<()> {
                 let mut clock = LockstepClock {
                     timeout: Duration::from_secs(5),
                 };
-                run(&mut d, &mut bus, &mut clock, &mut (), &thread_ctl, max_cycles)
+                run(
+                    &mut d,
+                    &mut bus,
+                    &mut clock,
+                    &mut (),
+                    &thread_ctl,
+                    max_cycles,
+                )
             } else {
-                run(&mut d, &mut bus, &mut WallClock::new(), &mut (), &thread_ctl, max_cycles)
+                run(
+                    &mut d,
+                    &mut bus,
+                    &mut WallClock::new(),
+                    &mut (),
+                    &thread_ctl,
+                    max_cycles,
+                )
             };
             thread_ctl.stop.store(true, Ordering::Relaxed);
             Ok(s?)

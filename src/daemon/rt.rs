@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 use thread_priority::{
-    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
-    ThreadPriority, ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadPriority,
+    ThreadSchedulePolicy,
 };
 
 use super::cycle::Clock;
@@ -78,9 +78,11 @@ pub fn make_realtime(priority: u8, cpu: Option<usize>) -> Result<(), RtError> {
     if let Some(cpu) = cpu {
         pin_to(cpu)?;
     }
-    let p = ThreadPriority::Crossplatform(priority.try_into().map_err(|why: String| {
-        RtError::Sched { priority, why }
-    })?);
+    let p = ThreadPriority::Crossplatform(
+        priority
+            .try_into()
+            .map_err(|why: String| RtError::Sched { priority, why })?,
+    );
     set_thread_priority_and_policy(
         thread_native_id(),
         p,

@@ -1,1 +1,321 @@
-//! finforced on vcan0 against `finsim can`.
+//! finforced as a process on vcan0 against `finsim can`: the spring tracks as offline, fault
+//! reactions and resets on the wire, SIGTERM's neutral command and the watchdog after it,
+//! configuration errors and SIGHUP reloads. Lock-step wherever a result is asserted.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use finforce::can::bus::{CanBus, RxEvent};
+use finforce::can::codec::{self, Heartbeat, Msg, Sync, WireMode};
+use finforce::can::{decode, Frame, Rx, SocketBus};
+use finforce::model::presets;
+use finforce::sim::{run_on, scenario};
+
+use super::{vcan, Proc, Tap, IFACE, WAIT};
+
+const FINFORCED: &str = env!("CARGO_BIN_EXE_finforced");
+const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
+
+fn config_file(name: &str, text: &str) -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The example with the neighbours held still (the offline scenarios' setting).
+fn still() -> String {
+    EXAMPLE.replace(
+        "amp_deg = [4.0, 6.0, 0.0, 12.0]",
+        "amp_deg = [0.0, 0.0, 0.0, 0.0]",
+    )
+}
+
+fn daemon(cfg: &PathBuf, extra: &[&str]) -> Proc {
+    let c = cfg.to_str().unwrap();
+    let mut a = vec!["--config", c, "--iface", IFACE];
+    a.extend_from_slice(extra);
+    Proc::spawn(FINFORCED, &a, "running on")
+}
+
+/// Per cycle (from the SYNCs in a capture): link `n`'s sensor reading and valve command.
+#[derive(Default, Clone, Copy)]
+struct Cycle {
+    force: [f64; 4],
+    position: [f64; 4],
+    spool: [f64; 4],
+    enable: [bool; 4],
+    heartbeat: Option<Heartbeat>,
+}
+
+fn cycles(frames: &[Frame]) -> Vec<Cycle> {
+    let mut out: Vec<Cycle> = vec![];
+    // a capture that starts mid-cycle: from the first SYNC on
+    let start = frames
+        .iter()
+        .position(|f| f.id() == codec::id::SYNC)
+        .unwrap_or(0);
+    for f in &frames[start..] {
+        let Ok(Rx { msg, .. }) = decode(f) else {
+            continue;
+        };
+        match msg {
+            Msg::Sync(_) => out.push(Cycle::default()),
+            Msg::Sensor(s) => {
+                let c = out.last_mut().unwrap();
+                c.force[s.link] = s.force_n;
+                c.position[s.link] = s.position_m;
+            }
+            Msg::ValveCmd(v) => {
+                let c = out.last_mut().unwrap();
+                c.spool[2 * v.pair..2 * v.pair + 2].copy_from_slice(&v.spool);
+                c.enable[2 * v.pair..2 * v.pair + 2].copy_from_slice(&v.enable);
+            }
+            Msg::Heartbeat(h) => out.last_mut().unwrap().heartbeat = Some(h),
+            _ => {}
+        }
+    }
+    out
+}
+
+#[test]
+fn daemon_holds_the_spring_with_the_offline_tracking() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("still.toml", &still());
+    let emu = Proc::emu(&["--lockstep", "--seed", "1"]);
+    let rec = Tap::start();
+    let d = daemon(&cfg, &["--lockstep", "--cycles", "3200"]);
+    d.expect_line("stopped after 3201 cycles");
+    d.wait_success();
+    let frames = rec.finish();
+    emu.stop();
+    let cyc = cycles(&frames);
+    assert_eq!(cyc.len(), 3201);
+    let mut scn = scenario::by_name("spring-1.0hz").unwrap();
+    scn.duration_s = 8.0;
+    scn.settle_s = 3.0;
+    let off = run_on(&scn, &presets::load(&scn.plant).unwrap()).unwrap();
+    // the daemon's reference, from the wire: F_ref = -Ks (x - 4.14 mm sin(2 pi 1 Hz t))
+    let f_ref = |k: usize, x: f64| {
+        let t = k as f64 * 2.5e-3;
+        -20_000.0 * (x - 4.14e-3 * (std::f64::consts::TAU * t).sin())
+    };
+    let (mut se_off, mut se_d, mut max_du) = (0.0, 0.0, 0.0f64);
+    for k in 1200..3200 {
+        let o = &off.samples[k];
+        se_off += (o.f_ref - o.force_meas_n).powi(2);
+        se_d += (f_ref(k, cyc[k].position[2]) - cyc[k].force[2]).powi(2);
+        max_du = max_du.max((o.u - cyc[k].spool[2]).abs());
+    }
+    let (r_off, r_d) = ((se_off / 2000.0).sqrt(), (se_d / 2000.0).sqrt());
+    eprintln!(
+        "spring over vcan0: offline {r_off:.3} N rms, daemon {r_d:.3} N rms, max |du| {max_du:.2e}"
+    );
+    assert!((r_d - r_off).abs() < 5e-3 * r_off, "{r_off} {r_d}");
+    assert!(max_du < 1e-3, "{max_du}");
+    // the last cycle is neutral, announced as Stopping
+    let last = cyc.last().unwrap();
+    assert_eq!((last.spool, last.enable), ([0.0; 4], [false; 4]));
+    assert_eq!(
+        last.heartbeat.map(|h| h.state),
+        Some(codec::DaemonState::Stopping)
+    );
+}
+
+/// The first cycle from `from` on where link `n`'s enable bit is `want`.
+fn first(cyc: &[Cycle], n: usize, from: usize, want: bool) -> Option<usize> {
+    (from..cyc.len()).find(|&k| cyc[k].enable[n] == want)
+}
+
+#[test]
+fn fault_reactions_and_reset_on_the_wire() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("still-faults.toml", &still());
+    let emu = Proc::emu(&[
+        "--lockstep",
+        "--fault",
+        "bad-crc:link=3,at=1.0,for=0.1",
+        "--fault",
+        "frozen-counter:link=1,at=1.5",
+        "--fault",
+        "out-of-range:link=4,at=2.0,for=0.05",
+    ]);
+    let rec = Tap::start();
+    let mut syncs = SocketBus::open(IFACE, &[codec::id::SYNC]).unwrap();
+    let d = daemon(&cfg, &["--lockstep", "--cycles", "2400"]);
+    // reset (SIGUSR2) once the daemon is past cycle 1000, every fault window long over
+    let end = Instant::now() + WAIT;
+    loop {
+        assert!(Instant::now() < end, "the daemon never reached cycle 1000");
+        if let Some(RxEvent::Frame(f)) = syncs.recv(Instant::now() + WAIT).unwrap() {
+            if let Ok(Rx {
+                msg: Msg::Sync(Sync { cycle, .. }),
+                ..
+            }) = decode(&f.frame)
+            {
+                if cycle >= 1000 {
+                    break;
+                }
+            }
+        }
+    }
+    d.signal(libc::SIGUSR2);
+    d.expect_line("link 3: FAULT bad-crc");
+    d.expect_line("stopped after 2401 cycles");
+    d.wait_success();
+    let cyc = cycles(&rec.finish());
+    emu.stop();
+    assert_eq!(cyc.len(), 2401);
+    // every link drives before the faults
+    assert!((1..4).all(|n| cyc[390].enable[n]) && cyc[390].enable[0]);
+    // link 3: CRC from t = 1 s (cycle 400/401), neutral within 2 failed cycles
+    let off3 = first(&cyc, 2, 300, false).unwrap();
+    assert!((400..=403).contains(&off3), "{off3}");
+    assert!(cyc[off3..1000]
+        .iter()
+        .all(|c| !c.enable[2] && c.spool[2] == 0.0));
+    // link 1: frozen counter from 1.5 s, never recovers (a reset is refused)
+    let off1 = first(&cyc, 0, 300, false).unwrap();
+    assert!((600..=604).contains(&off1), "{off1}");
+    assert!(cyc[off1..]
+        .iter()
+        .all(|c| !c.enable[0] && c.spool[0] == 0.0));
+    // link 4: out of range from 2 s
+    let off4 = first(&cyc, 3, 300, false).unwrap();
+    assert!((800..=803).contains(&off4), "{off4}");
+    // link 2: never touched (but for the final neutral cycle)
+    assert!(cyc[..2400].iter().all(|c| c.enable[1]));
+    // the reset brought links 3 and 4 back, and the heartbeat says link 1 is still faulted
+    let back3 = first(&cyc, 2, off3, true).unwrap();
+    let back4 = first(&cyc, 3, off4, true).unwrap();
+    assert!(back3 >= 1000 && back4 >= 1000, "{back3} {back4}");
+    assert!(cyc[back3..2400].iter().all(|c| c.enable[2] && c.enable[3]));
+    let hb = cyc[2000..2400]
+        .iter()
+        .rev()
+        .find_map(|c| c.heartbeat)
+        .unwrap();
+    assert_eq!(hb.link_fault, [true, false, false, false]);
+    assert_eq!(hb.fault_code, 4, "CounterStuck");
+}
+
+#[test]
+fn sigterm_leaves_neutral_commands_and_the_watchdog_trips_on_the_silence() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("still-rt.toml", &still());
+    // both on the wall clock: the watchdog that trips on silence is a real-time one
+    let emu = Proc::emu(&[]);
+    let rec = Tap::start();
+    let d = daemon(&cfg, &["--allow-non-rt"]);
+    d.expect_line("READY");
+    std::thread::sleep(Duration::from_millis(300));
+    d.signal(libc::SIGTERM);
+    d.expect_line("last valve commands neutral");
+    d.wait_success();
+    // 200 ms of silence: ten times the watchdog's 20 ms
+    std::thread::sleep(Duration::from_millis(200));
+    let mut bus = SocketBus::open(IFACE, &[codec::id::VALVE_STATUS]).unwrap();
+    let s = Msg::Sync(Sync {
+        cycle: 0,
+        period_s: 2.5e-3,
+    });
+    bus.send(&codec::encode(&s, 0).unwrap()).unwrap();
+    let status = loop {
+        match bus.recv(Instant::now() + WAIT).unwrap() {
+            Some(RxEvent::Frame(f)) => match decode(&f.frame) {
+                Ok(Rx {
+                    msg: Msg::ValveStatus(v),
+                    ..
+                }) => break v,
+                _ => continue,
+            },
+            None => panic!("no VALVE_STATUS"),
+            _ => {}
+        }
+    };
+    let cyc = cycles(&rec.finish());
+    emu.stop();
+    // the daemon's last cycle (before the test's own SYNC): neutral, announced as Stopping
+    let fin = &cyc[cyc.len() - 2];
+    assert_eq!((fin.spool, fin.enable), ([0.0; 4], [false; 4]));
+    assert_eq!(
+        fin.heartbeat.map(|h| h.state),
+        Some(codec::DaemonState::Stopping)
+    );
+    assert_eq!(status.wd_tripped, [true; 4]);
+    assert_eq!(status.active, [false; 4]);
+}
+
+#[test]
+fn bad_configs_name_their_field_and_a_bad_reload_changes_nothing() {
+    let Some(_bus) = vcan() else { return };
+    for (old, new, field) in [
+        ("rate_hz = 400.0", "rate_hz = 40.0", "rate_hz"),
+        ("priority = 80", "priority = 100", "rt.priority"),
+        ("x0_amp_mm = 4.14", "x0_amp_mm = 40.0", "link[2].x0_amp_mm"),
+        ("[safety]", "[safety]\nfoo = 1", "unknown field `foo`"),
+    ] {
+        let p = config_file("bad.toml", &EXAMPLE.replace(old, new));
+        let o = std::process::Command::new(FINFORCED)
+            .args(["--config", p.to_str().unwrap(), "--check-config"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{new}");
+        assert!(err.contains(field), "{new}: {err}");
+    }
+    let cfg = config_file("reload.toml", &still());
+    let emu = Proc::emu(&["--lockstep"]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    let mut hb = SocketBus::open(IFACE, &[codec::id::FINFORCED_STATUS]).unwrap();
+    let next_heartbeat = |hb: &mut SocketBus| loop {
+        match hb.recv(Instant::now() + WAIT).unwrap() {
+            Some(RxEvent::Frame(f)) => match decode(&f.frame) {
+                Ok(Rx {
+                    msg: Msg::Heartbeat(h),
+                    ..
+                }) => return h,
+                r => panic!("{r:?}"),
+            },
+            None => panic!("no heartbeat"),
+            _ => {}
+        }
+    };
+    std::fs::write(&cfg, still().replace("rate_hz = 400.0", "rate_hz = 4.0")).unwrap();
+    d.signal(libc::SIGHUP);
+    let l = d.expect_line("SIGHUP");
+    assert!(l.contains("REJECTED") && l.contains("rate_hz"), "{l}");
+    hb.drain().unwrap();
+    // heartbeats after the rejection: nothing changed
+    for _ in 0..3 {
+        assert_eq!(next_heartbeat(&mut hb).modes[3], WireMode::Position);
+    }
+    // a good reload: link 4 off, visible in the heartbeat and the valve command
+    let text = still();
+    let i = text.rfind("mode = \"position\"").unwrap();
+    let off = format!("{}mode = \"off\"{}", &text[..i], &text[i + 17..]);
+    std::fs::write(&cfg, off).unwrap();
+    let rec = Tap::start();
+    d.signal(libc::SIGHUP);
+    d.expect_line("configuration reloaded");
+    let end = Instant::now() + WAIT;
+    while next_heartbeat(&mut hb).modes[3] != WireMode::Off {
+        assert!(Instant::now() < end, "the reload never took effect");
+    }
+    let h = next_heartbeat(&mut hb);
+    let want = [
+        WireMode::Position,
+        WireMode::Position,
+        WireMode::Spring,
+        WireMode::Off,
+    ];
+    assert_eq!(h.modes, want);
+    d.signal(libc::SIGTERM);
+    d.expect_line("stopped after");
+    d.wait_success();
+    let cyc = cycles(&rec.finish());
+    emu.stop();
+    // the cycle before the final neutral one: link 4 off, link 3 still driving
+    let c = &cyc[cyc.len() - 2];
+    assert!(!c.enable[3] && c.enable[2]);
+}

@@ -16,7 +16,7 @@ use finforce::sim::metrics::rms_measured_error;
 use finforce::sim::over_can::{drive, LISTEN_IDS};
 use finforce::sim::{run_on, scenario};
 
-use super::{vcan, Emu, FINSIM, IFACE, WAIT};
+use super::{vcan, Proc, FINSIM, IFACE, WAIT};
 
 #[test]
 fn closed_loop_across_vcan_equals_the_offline_run() {
@@ -26,7 +26,7 @@ fn closed_loop_across_vcan_equals_the_offline_run() {
     scn.settle_s = 1.0;
     let plant = presets::load(&scn.plant).unwrap();
     let offline = run_on(&scn, &plant).unwrap();
-    let emu = Emu::start(&["--lockstep", "--seed", &scn.seed.to_string()]);
+    let emu = Proc::emu(&["--lockstep", "--seed", &scn.seed.to_string()]);
     let mut bus = SocketBus::open(IFACE, &LISTEN_IDS).unwrap();
     let over = drive(&scn, &plant, &mut bus, WAIT).unwrap();
     let summary = emu.stop();
@@ -58,7 +58,7 @@ fn closed_loop_across_vcan_equals_the_offline_run() {
 #[test]
 fn finsim_drive_runs_a_scenario_across_the_bus() {
     let Some(_bus) = vcan() else { return };
-    let emu = Emu::start(&["--lockstep"]);
+    let emu = Proc::emu(&["--lockstep"]);
     let csv = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("drive.csv");
     let out = Command::new(FINSIM)
         .args(["drive", "--iface", IFACE, "--scenario", "spring-0.5hz"])
@@ -151,7 +151,7 @@ fn of(r: &[(RxFrame, Result<Rx, RxError>)], id: u16) -> Vec<Result<Rx, RxError>>
 #[test]
 fn every_fault_flag_shows_on_the_wire() {
     let Some(_bus) = vcan() else { return };
-    let emu = Emu::start(&[
+    let emu = Proc::emu(&[
         "--lockstep",
         "--fault",
         "drop:link=3,at=0.0125,count=3",
@@ -229,7 +229,7 @@ fn every_fault_flag_shows_on_the_wire() {
 #[test]
 fn valve_watchdog_trips_when_commands_stop() {
     let Some(_bus) = vcan() else { return };
-    let emu = Emu::start(&["--lockstep"]);
+    let emu = Proc::emu(&["--lockstep"]);
     let mut c = Client::new();
     for _ in 0..3 {
         c.cycle(Some(0.2), 6);
@@ -257,7 +257,7 @@ fn cansend(frame: &Frame) {
 #[test]
 fn cansend_frames_are_understood() {
     let Some(_bus) = vcan() else { return };
-    let emu = Emu::start(&["--lockstep"]);
+    let emu = Proc::emu(&["--lockstep"]);
     let mut bus = SocketBus::open(IFACE, &LISTEN_IDS).unwrap();
     let status = |bus: &mut SocketBus| loop {
         match bus.recv(Instant::now() + WAIT).unwrap() {
@@ -318,7 +318,7 @@ fn dbc_signal(dbc: &Dbc, f: &Frame, name: &str) -> f64 {
 fn candump_of_a_run_decodes_with_the_dbc() {
     let Some(_bus) = vcan() else { return };
     let dbc = Dbc::try_from(include_str!("../../can-dbc/finforce.dbc")).unwrap();
-    let emu = Emu::start(&["--lockstep"]);
+    let emu = Proc::emu(&["--lockstep"]);
     let mut dump = Command::new("candump")
         // a large socket buffer: candump prints slower than a lock-step run sends
         .args(["-L", "-r", "16777216", IFACE])
@@ -445,7 +445,7 @@ fn error_frames_are_surfaced_with_their_class() {
 #[test]
 fn real_time_mode_runs_on_the_wall_clock() {
     let Some(_bus) = vcan() else { return };
-    let emu = Emu::start(&[]);
+    let emu = Proc::emu(&[]);
     let mut c = Client::new();
     c.cycle(Some(0.1), 6);
     let s = valve_status(&c.cycle(Some(0.1), 6));

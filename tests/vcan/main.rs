@@ -43,26 +43,35 @@ pub fn vcan() -> Option<MutexGuard<'static, ()>> {
     }
 }
 
-/// `finsim can` running until dropped (SIGTERM, then it must exit 0).
-pub struct Emu {
+/// A child process (`finsim can`, `finforced`) whose stderr is forwarded and watched; killed
+/// when dropped.
+pub struct Proc {
     child: Child,
     lines: mpsc::Receiver<String>,
 }
 
-impl Emu {
-    pub fn start(args: &[&str]) -> Self {
-        let mut child = Command::new(FINSIM)
-            .args(["can", "--iface", IFACE])
+impl Proc {
+    /// Start `bin args` and wait for a stderr line containing `ready`.
+    pub fn spawn(bin: &str, args: &[&str], ready: &str) -> Self {
+        let mut child = Command::new(bin)
             .args(args)
             .stderr(Stdio::piped())
             .spawn()
-            .expect("spawn finsim can");
+            .unwrap_or_else(|e| panic!("spawn {bin}: {e}"));
         let lines = forward(child.stderr.take().unwrap());
-        let emu = Self { child, lines };
-        emu.expect_line("ready on");
-        emu
+        let p = Self { child, lines };
+        p.expect_line(ready);
+        p
     }
 
+    /// `finsim can --iface vcan0 ARGS`, once it listens.
+    pub fn emu(args: &[&str]) -> Self {
+        let mut a = vec!["can", "--iface", IFACE];
+        a.extend_from_slice(args);
+        Self::spawn(FINSIM, &a, "ready on")
+    }
+
+    /// The next stderr line containing `what` (panics after [`WAIT`]).
     pub fn expect_line(&self, what: &str) -> String {
         let end = Instant::now() + WAIT;
         loop {
@@ -70,23 +79,33 @@ impl Emu {
             match self.lines.recv_timeout(left) {
                 Ok(l) if l.contains(what) => return l,
                 Ok(_) => {}
-                Err(_) => panic!("finsim can never said {what:?}"),
+                Err(_) => panic!("never said {what:?}"),
             }
         }
     }
 
-    /// SIGTERM; returns the exit summary line.
-    pub fn stop(mut self) -> String {
+    /// Send a signal.
+    pub fn signal(&self, sig: i32) {
         // SAFETY: kill(2) on our own child's pid; no memory is touched.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let line = self.expect_line("stopped at");
+        unsafe { libc::kill(self.child.id() as i32, sig) };
+    }
+
+    /// Wait for the exit; it must be a success.
+    pub fn wait_success(mut self) {
         let st = self.child.wait().unwrap();
-        assert!(st.success(), "finsim can exit status {st}");
+        assert!(st.success(), "exit status {st}");
+    }
+
+    /// SIGTERM, wait for the exit summary line (`finsim can`'s "stopped at"), exit 0.
+    pub fn stop(self) -> String {
+        self.signal(libc::SIGTERM);
+        let line = self.expect_line("stopped at");
+        self.wait_success();
         line
     }
 }
 
-impl Drop for Emu {
+impl Drop for Proc {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
@@ -104,3 +123,55 @@ pub fn forward(r: ChildStderr) -> mpsc::Receiver<String> {
     rx
 }
 
+/// Every frame on vcan0 from [`Tap::start`] to [`Tap::finish`], read by a thread on its
+/// own socket with a 64 MB receive buffer (a lock-step run floods the bus faster than
+/// `candump` prints).
+pub struct Tap {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    handle: std::thread::JoinHandle<Vec<finforce::can::Frame>>,
+}
+
+impl Tap {
+    /// Listening when this returns.
+    pub fn start() -> Self {
+        use socketcan::{CanFrame, CanSocket, EmbeddedFrame, ShouldRetry, Socket, SocketOptions};
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let sock = CanSocket::open(IFACE).expect("tap socket");
+        // SO_RCVBUFFORCE needs CAP_NET_ADMIN (root in the VM); else the default buffer
+        let _ = sock.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, 64 << 20);
+        sock.set_read_timeout(Duration::from_millis(200)).unwrap();
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let handle = std::thread::spawn(move || {
+            let mut frames = Vec::with_capacity(100_000);
+            loop {
+                match sock.read_frame() {
+                    Ok(CanFrame::Data(d)) => {
+                        let id = match d.id() {
+                            embedded_can::Id::Standard(i) => i.as_raw(),
+                            embedded_can::Id::Extended(_) => continue,
+                        };
+                        if let Some(f) = finforce::can::Frame::new(id, d.data()) {
+                            frames.push(f);
+                        }
+                    }
+                    Ok(_) => {}
+                    Err(e) if e.should_retry() => {
+                        if flag.load(Ordering::Relaxed) {
+                            break;
+                        }
+                    }
+                    Err(e) => panic!("tap: {e}"),
+                }
+            }
+            frames
+        });
+        Self { stop, handle }
+    }
+
+    /// Everything so far, once the bus has been quiet for 200 ms.
+    pub fn finish(self) -> Vec<finforce::can::Frame> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.handle.join().expect("tap thread")
+    }
+}
