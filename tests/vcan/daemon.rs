@@ -2,7 +2,7 @@
 //! reactions and resets on the wire, SIGTERM's neutral command and the watchdog after it,
 //! configuration errors and SIGHUP reloads. Lock-step wherever a result is asserted.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use finforce::can::bus::{CanBus, RxEvent};
@@ -30,7 +30,7 @@ fn still() -> String {
     )
 }
 
-fn daemon(cfg: &PathBuf, extra: &[&str]) -> Proc {
+fn daemon(cfg: &Path, extra: &[&str]) -> Proc {
     let c = cfg.to_str().unwrap();
     let mut a = vec!["--config", c, "--iface", IFACE];
     a.extend_from_slice(extra);
@@ -100,11 +100,10 @@ fn daemon_holds_the_spring_with_the_offline_tracking() {
         -20_000.0 * (x - 4.14e-3 * (std::f64::consts::TAU * t).sin())
     };
     let (mut se_off, mut se_d, mut max_du) = (0.0, 0.0, 0.0f64);
-    for k in 1200..3200 {
-        let o = &off.samples[k];
+    for (k, (o, c)) in off.samples.iter().zip(&cyc).enumerate().skip(1200) {
         se_off += (o.f_ref - o.force_meas_n).powi(2);
-        se_d += (f_ref(k, cyc[k].position[2]) - cyc[k].force[2]).powi(2);
-        max_du = max_du.max((o.u - cyc[k].spool[2]).abs());
+        se_d += (f_ref(k, c.position[2]) - c.force[2]).powi(2);
+        max_du = max_du.max((o.u - c.spool[2]).abs());
     }
     let (r_off, r_d) = ((se_off / 2000.0).sqrt(), (se_d / 2000.0).sqrt());
     eprintln!(
