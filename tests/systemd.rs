@@ -13,7 +13,11 @@ const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 /// `systemd-analyze verify` on `unit` (with ExecStart pointing at the built binary); its
 /// stderr, or `None` where systemd-analyze is not installed.
 fn verify(name: &str, unit: &str) -> Option<(bool, String)> {
-    if Command::new("systemd-analyze").arg("--version").output().is_err() {
+    if Command::new("systemd-analyze")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
         eprintln!("!!!! systemd-analyze not installed: unit files not verified !!!!");
         return None;
     }
@@ -55,7 +59,10 @@ fn the_unit_is_a_notify_service_with_watchdog_rt_limits_and_hardening() {
     assert_eq!(key(UNIT, "WatchdogSec").len(), 1);
     assert_eq!(key(UNIT, "User"), ["finforce"]);
     assert_eq!(key(UNIT, "LimitMEMLOCK"), ["infinity"]);
-    assert_eq!(key(UNIT, "AmbientCapabilities"), ["CAP_SYS_NICE CAP_IPC_LOCK"]);
+    assert_eq!(
+        key(UNIT, "AmbientCapabilities"),
+        ["CAP_SYS_NICE CAP_IPC_LOCK"]
+    );
     for k in ["NoNewPrivileges", "ProtectHome", "ProtectKernelModules"] {
         assert_eq!(key(UNIT, k), ["yes"], "{k}");
     }

@@ -92,11 +92,12 @@ fn daemon(args: &Args) -> Result<()> {
     }
     let allow_non_rt = args.allow_non_rt || args.lockstep;
     let mut bus = SocketBus::open(&cfg.interface, &LISTEN_IDS)?;
+    let mut refused: Vec<String> = vec![];
     if let Err(e) = rt::lock_memory() {
         if !allow_non_rt {
             bail!("{e} (or run with --allow-non-rt)");
         }
-        warn!("NOT REAL-TIME: {e}; continuing because of --allow-non-rt");
+        refused.push(e.to_string());
     }
     let ctl = Arc::new(Control::default());
     // the control thread must not take signals: block them before spawning it (it inherits
@@ -109,6 +110,7 @@ fn daemon(args: &Args) -> Result<()> {
     let (rt_cfg, lockstep, max_cycles) = (cfg.rt, args.lockstep, args.cycles);
     let handle = std::thread::Builder::new()
         .name("finforced-rt".into())
+        .stack_size(2 << 20)
         .spawn(move || -> Result<RunSummary> {
             let refused = if lockstep {
                 None
@@ -156,8 +158,14 @@ fn daemon(args: &Args) -> Result<()> {
             let _ = handle.join();
             bail!("{e} (or run with --allow-non-rt)");
         }
-        Ok(Some(e)) => warn!("NOT REAL-TIME: {e}; continuing because of --allow-non-rt"),
+        Ok(Some(e)) => refused.push(e),
         _ => {}
+    }
+    if !refused.is_empty() {
+        warn!(
+            "NOT REAL-TIME: {}; continuing because of --allow-non-rt",
+            refused.join("; ")
+        );
     }
     info!(
         "running on {} at {} Hz{}: links {:?}",

@@ -22,6 +22,18 @@ pub enum RtError {
          unit, `ulimit -l unlimited`, or CAP_IPC_LOCK)"
     )]
     MemLock(std::io::Error),
+    /// The locked-memory limit is too small for everything to stay locked (a later thread
+    /// or allocation would fail).
+    #[error(
+        "the locked-memory limit is {have_kib} KiB, finforced needs {need_mib} MiB locked: raise \
+         it (LimitMEMLOCK=infinity in the unit, `ulimit -l unlimited`, or CAP_IPC_LOCK)"
+    )]
+    MemLockLimit {
+        /// RLIMIT_MEMLOCK, KiB.
+        have_kib: u64,
+        /// What is needed, MiB.
+        need_mib: u64,
+    },
     /// SCHED_FIFO refused.
     #[error(
         "SCHED_FIFO priority {priority} refused ({why}): raise the real-time priority limit \
@@ -43,8 +55,32 @@ pub enum RtError {
     },
 }
 
-/// Lock all current and future memory of the process.
+/// Locked memory the daemon needs: its threads' stacks, heap, the socket and (issue #5) the
+/// shared-memory services, with room to spare.
+pub const LOCKED_MIB: u64 = 64;
+
+/// Lock all current and future memory of the process, after checking that the limit leaves
+/// room for what comes later (with MCL_FUTURE a too-small limit makes later thread creation
+/// and allocation fail).
 pub fn lock_memory() -> Result<(), RtError> {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: `lim` is a valid rlimit to write.
+    let r = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) };
+    // SAFETY: geteuid has no preconditions.
+    let privileged = unsafe { libc::geteuid() } == 0;
+    if r == 0
+        && !privileged
+        && lim.rlim_cur != libc::RLIM_INFINITY
+        && lim.rlim_cur < LOCKED_MIB << 20
+    {
+        return Err(RtError::MemLockLimit {
+            have_kib: lim.rlim_cur >> 10,
+            need_mib: LOCKED_MIB,
+        });
+    }
     // SAFETY: mlockall has no memory-safety preconditions; it only changes paging.
     let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if r == 0 {

@@ -318,3 +318,40 @@ fn bad_configs_name_their_field_and_a_bad_reload_changes_nothing() {
     let c = &cyc[cyc.len() - 2];
     assert!(!c.enable[3] && c.enable[2]);
 }
+
+#[test]
+fn refused_real_time_names_the_limit_to_raise() {
+    let Some(_bus) = vcan() else { return };
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: cannot drop to an unprivileged user here; not checked");
+        return;
+    }
+    let cfg = config_file("nobody.toml", &still());
+    std::fs::set_permissions(&cfg, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
+    let as_nobody = |extra: &[&str]| {
+        let mut c = std::process::Command::new("setpriv");
+        c.args([
+            "--reuid=65534",
+            "--regid=65534",
+            "--clear-groups",
+            FINFORCED,
+        ]);
+        c.args(["--config", cfg.to_str().unwrap(), "--cycles", "40"]);
+        c.args(extra).output().expect("setpriv (util-linux)")
+    };
+    let o = as_nobody(&[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("LimitRTPRIO") || err.contains("LimitMEMLOCK"),
+        "names the limit: {err}"
+    );
+    assert!(err.contains("--allow-non-rt"), "{err}");
+    // allowed: it warns once, loudly, and runs
+    let emu = Proc::emu(&[]);
+    let o = as_nobody(&["--allow-non-rt"]);
+    emu.stop();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert_eq!(err.matches("NOT REAL-TIME").count(), 1, "{err}");
+}
