@@ -15,6 +15,7 @@ pub mod can;
 pub mod control;
 pub mod daemon;
 pub mod emu;
+pub mod ipc;
 pub mod model;
 pub mod sim;
 pub mod units;

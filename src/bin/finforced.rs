@@ -18,6 +18,7 @@ use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, RunSu
 use finforce::daemon::fault::FaultCode;
 use finforce::daemon::inputs::LISTEN_IDS;
 use finforce::daemon::rt::{self, WallClock};
+use finforce::ipc;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1, SIGUSR2};
 use signal_hook::iterator::Signals;
 use tracing::{error, info, warn};
@@ -125,6 +126,8 @@ fn daemon(args: &Args) -> Result<()> {
                 bail!("control thread not started");
             }
             rt::prefault_stack(256 * 1024);
+            // iceoryx2 ports are not Send: the publisher is made on the thread that uses it
+            let mut publ = ipc::StatePublisher::create()?;
             let mut d = Daemon::new(params, Instant::now());
             let s = if lockstep {
                 let mut clock = LockstepClock {
@@ -134,16 +137,17 @@ fn daemon(args: &Args) -> Result<()> {
                     &mut d,
                     &mut bus,
                     &mut clock,
-                    &mut (),
+                    &mut publ,
                     &thread_ctl,
                     max_cycles,
                 )
             } else {
+                let mut clock = WallClock::new();
                 run(
                     &mut d,
                     &mut bus,
-                    &mut WallClock::new(),
-                    &mut (),
+                    &mut clock,
+                    &mut publ,
                     &thread_ctl,
                     max_cycles,
                 )

@@ -8,6 +8,8 @@
 
 use std::time::{Duration, Instant, SystemTime};
 
+use iceoryx2::prelude::ZeroCopySend;
+
 use super::fault::{CycleHealth, FaultCode};
 use crate::can::bus::{BusError, CanBus, RxEvent, RxFrame};
 use crate::can::codec::{check_alive, id, Hpu, Msg, Sensor, ValveStatus};
@@ -15,7 +17,7 @@ use crate::can::{decode, RxError};
 use crate::model::N_LINKS;
 
 /// Failed checks of one source, cumulative (a stuck reading counts under `range`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
 pub struct CheckCounts {
     /// Not received by the deadline.

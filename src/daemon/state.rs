@@ -2,6 +2,8 @@
 //! and to tests): fixed-size, `#[repr(C)]`, `Copy`, SI units. Versioned by
 //! [`SCHEMA_VERSION`].
 
+use iceoryx2::prelude::ZeroCopySend;
+
 use super::config::LinkMode;
 use super::inputs::CheckCounts;
 use crate::control::force::ControllerKind;
@@ -11,7 +13,7 @@ use crate::model::N_LINKS;
 pub const SCHEMA_VERSION: u32 = 1;
 
 /// One link in one cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
 pub struct LinkSample {
     /// Mode (0 off, 1 position, 2 force, 3 spring: the DBC's `Mode` table).
@@ -48,9 +50,10 @@ pub struct LinkSample {
     pub checks: CheckCounts,
 }
 
-/// One control cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// One control cycle: the payload of the `finforce/state` service (`src/ipc`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
+#[type_name("finforce::CycleState")]
 pub struct CycleState {
     /// [`SCHEMA_VERSION`].
     pub schema: u32,

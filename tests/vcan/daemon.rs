@@ -3,7 +3,7 @@
 //! configuration errors and SIGHUP reloads. Lock-step wherever a result is asserted.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use finforce::can::bus::{CanBus, RxEvent};
 use finforce::can::codec::{self, Heartbeat, Msg, Sync, WireMode};
@@ -200,48 +200,57 @@ fn fault_reactions_and_reset_on_the_wire() {
 #[test]
 fn sigterm_leaves_neutral_commands_and_the_watchdog_trips_on_the_silence() {
     let Some(_bus) = vcan() else { return };
-    let cfg = config_file("still-rt.toml", &still());
-    // both on the wall clock: the watchdog that trips on silence is a real-time one
-    let emu = Proc::emu(&[]);
+    let cfg = config_file("still-term.toml", &still());
+    let emu = Proc::emu(&["--lockstep"]);
     let rec = Tap::start();
-    let d = daemon(&cfg, &["--allow-non-rt"]);
+    let d = daemon(&cfg, &["--lockstep"]);
     d.expect_line("READY");
-    std::thread::sleep(Duration::from_millis(300));
     d.signal(libc::SIGTERM);
     d.expect_line("last valve commands neutral");
     d.wait_success();
-    // 200 ms of silence: ten times the watchdog's 20 ms
-    std::thread::sleep(Duration::from_millis(200));
+    // silence from the daemon: the nodes see only SYNCs (ours), no valve command; the
+    // lock-step watchdog trips after 8 of them
     let mut bus = SocketBus::open(IFACE, &[codec::id::VALVE_STATUS]).unwrap();
-    let s = Msg::Sync(Sync {
-        cycle: 0,
-        period_s: 2.5e-3,
-    });
-    bus.send(&codec::encode(&s, 0).unwrap()).unwrap();
-    let status = loop {
-        match bus.recv(Instant::now() + WAIT).unwrap() {
-            Some(RxEvent::Frame(f)) => match decode(&f.frame) {
-                Ok(Rx {
-                    msg: Msg::ValveStatus(v),
-                    ..
-                }) => break v,
-                _ => continue,
-            },
-            None => panic!("no VALVE_STATUS"),
-            _ => {}
+    let mut status = vec![];
+    for cycle in 0..10u16 {
+        let s = Msg::Sync(Sync {
+            cycle: 0x8000 + cycle,
+            period_s: 2.5e-3,
+        });
+        bus.send(&codec::encode(&s, 0).unwrap()).unwrap();
+        loop {
+            match bus.recv(Instant::now() + WAIT).unwrap() {
+                Some(RxEvent::Frame(f)) => match decode(&f.frame) {
+                    Ok(Rx {
+                        msg: Msg::ValveStatus(v),
+                        ..
+                    }) => {
+                        status.push(v);
+                        break;
+                    }
+                    _ => continue,
+                },
+                None => panic!("no VALVE_STATUS"),
+                _ => {}
+            }
         }
-    };
+    }
     let cyc = cycles(&rec.finish());
-    emu.stop();
-    // the daemon's last cycle (before the test's own SYNC): neutral, announced as Stopping
-    let fin = &cyc[cyc.len() - 2];
+    let summary = emu.stop();
+    // the daemon's last cycle (before our SYNCs): neutral, announced as Stopping
+    let fin = &cyc[cyc.len() - 11];
     assert_eq!((fin.spool, fin.enable), ([0.0; 4], [false; 4]));
     assert_eq!(
         fin.heartbeat.map(|h| h.state),
         Some(codec::DaemonState::Stopping)
     );
-    assert_eq!(status.wd_tripped, [true; 4]);
-    assert_eq!(status.active, [false; 4]);
+    assert!(
+        status[..8].iter().all(|s| s.wd_tripped == [false; 4]),
+        "{status:?}"
+    );
+    assert_eq!(status[8].wd_tripped, [true; 4], "{status:?}");
+    assert!(status.iter().all(|s| s.active == [false; 4]));
+    assert!(summary.contains("2 watchdog trips"), "{summary}");
 }
 
 #[test]
@@ -347,11 +356,65 @@ fn refused_real_time_names_the_limit_to_raise() {
         "names the limit: {err}"
     );
     assert!(err.contains("--allow-non-rt"), "{err}");
-    // allowed: it warns once, loudly, and runs
+    // allowed: it warns once, loudly, and goes on (here it then stops at the shared memory,
+    // which root's earlier daemons own: another user may not attach, as it should be)
     let emu = Proc::emu(&[]);
     let o = as_nobody(&["--allow-non-rt"]);
     emu.stop();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
     assert_eq!(err.matches("NOT REAL-TIME").count(), 1, "{err}");
+    assert!(err.contains("running on"), "{err}");
+    assert!(o.status.success() || err.contains("as that user"), "{err}");
+}
+
+fn finctl(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_finctl"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn finctl_attaches_to_the_running_daemon_and_only_as_its_user() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("finctl.toml", &still());
+    let emu = Proc::emu(&["--lockstep"]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    let o = finctl(&["status", "--json"]);
+    assert!(
+        o.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["schema"], 1);
+    assert_eq!(v["links"][2]["mode_name"], "spring");
+    assert_eq!(v["links"][2]["controller_name"], "linear");
+    assert_eq!(v["links"][0]["mode_name"], "position");
+    assert!(v["cycle"].as_u64().unwrap() > 0);
+    let o = finctl(&["hz", "--seconds", "1"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success() && out.contains("Hz"), "{out}");
+    // another user can neither read the state nor attach
+    if unsafe { libc::geteuid() } == 0 {
+        let o = std::process::Command::new("setpriv")
+            .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .arg(env!("CARGO_BIN_EXE_finctl"))
+            .arg("status")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains("as that user"), "{err}");
+    }
+    d.signal(libc::SIGTERM);
+    d.expect_line("stopped after");
+    d.wait_success();
+    emu.stop();
+    let o = finctl(&["status"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.contains("no finforced is running"), "{err}");
 }

@@ -447,11 +447,10 @@ fn real_time_mode_runs_on_the_wall_clock() {
     let Some(_bus) = vcan() else { return };
     let emu = Proc::emu(&[]);
     let mut c = Client::new();
+    // commands for two cycles (whether they keep the driver active here depends on how fast
+    // this machine is: not asserted)
     c.cycle(Some(0.1), 6);
-    let s = valve_status(&c.cycle(Some(0.1), 6));
-    if s.active != [true; 4] {
-        panic!("{s:?}: {}", emu.stop());
-    }
+    c.cycle(Some(0.1), 6);
     // no command for at least 200 ms of wall time (ten times the watchdog's 20 ms), and no
     // SYNC either: the driver trips on its own clock
     std::thread::sleep(Duration::from_millis(200));
@@ -466,5 +465,12 @@ fn real_time_mode_runs_on_the_wall_clock() {
         .and_then(|t| t.parse().ok())
         .unwrap_or_else(|| panic!("{summary}"));
     assert!(t >= 0.2, "{summary}");
-    assert!(summary.contains("1 watchdog trips") || summary.contains("2 watchdog trips"));
+    // both command pairs tripped (more trips if this machine was too slow before the silence)
+    let trips: u32 = summary
+        .split(" watchdog trips")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(trips >= 2, "{summary}");
 }

@@ -1,0 +1,255 @@
+//! The iceoryx2 contract between finforced and the processes that attach to it (finlog,
+//! finctl). Every service name is here:
+//!
+//! | service | pattern | payload | who |
+//! |---|---|---|---|
+//! | `finforce/state` | publish-subscribe | [`CycleState`] (schema [`SCHEMA_VERSION`]) | finforced publishes every cycle |
+//!
+//! iceoryx2 creates its shared memory 0600: only processes of the daemon's own user can
+//! attach (on the vehicle `sudo -u finforce finctl ...`). Nodes are created with signal
+//! handling disabled (iceoryx2 would otherwise take SIGTERM from signal-hook). The publisher
+//! never blocks: a subscriber that does not keep up loses its oldest samples (safe overflow),
+//! which it sees as a gap in the cycle counter.
+
+pub mod view;
+
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::prelude::*;
+use thiserror::Error;
+
+use crate::daemon::cycle::Publisher;
+pub use crate::daemon::state::{CycleState, SCHEMA_VERSION};
+
+/// The state service.
+pub const STATE_SERVICE: &str = "finforce/state";
+/// Samples a subscriber can hold (1 s at 400 Hz).
+pub const STATE_BUFFER: usize = 400;
+/// Where iceoryx2 keeps its node files (its default configuration).
+pub const IOX_NODES: &str = "/tmp/iceoryx2/nodes";
+/// Subscribers the state service admits.
+pub const MAX_SUBSCRIBERS: usize = 8;
+
+/// What went wrong with the shared memory.
+#[derive(Debug, Error)]
+pub enum IpcError {
+    /// No daemon publishes.
+    #[error(
+        "no finforced is running for this user (no {STATE_SERVICE} service); on the vehicle the \
+         daemon runs as user finforce: attach as that user (`sudo -u finforce ...`)"
+    )]
+    NoDaemon,
+    /// A daemon runs, but as another user: its shared memory is 0600.
+    #[error(
+        "finforced runs as another user and its shared memory is private to it (0600): attach \
+         as that user (`sudo -u finforce ...`)"
+    )]
+    OtherUser,
+    /// Any other iceoryx2 failure.
+    #[error("iceoryx2: {what}: {detail}")]
+    Iceoryx {
+        /// What was being done.
+        what: &'static str,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+}
+
+fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError::Iceoryx {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// A node named `name`, with iceoryx2's own signal handling off and its logging quiet.
+pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let name = NodeName::new(name).map_err(iox("node name"))?;
+    NodeBuilder::new()
+        .name(&name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| {
+            // another user's iceoryx2 directories (0750, files 0600) refuse even a new node;
+            // iceoryx2 reports that as an internal error, so look for ourselves
+            let denied = std::fs::read_dir(IOX_NODES)
+                .is_err_and(|e| e.kind() == std::io::ErrorKind::PermissionDenied);
+            if denied || format!("{e:?}").contains("Permission") {
+                IpcError::OtherUser
+            } else {
+                iox("create node")(e)
+            }
+        })
+}
+
+type StateService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, CycleState, ()>;
+
+fn state_builder(
+    node: &Node<ipc::Service>,
+) -> Result<
+    iceoryx2::service::builder::publish_subscribe::Builder<CycleState, (), ipc::Service>,
+    IpcError,
+> {
+    let name = ServiceName::new(STATE_SERVICE).map_err(iox("service name"))?;
+    Ok(node
+        .service_builder(&name)
+        .publish_subscribe::<CycleState>()
+        .max_publishers(1)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(STATE_BUFFER)
+        .history_size(1)
+        .enable_safe_overflow(true))
+}
+
+/// finforced's side: publishes each cycle's state; never blocks.
+pub struct StatePublisher {
+    _node: Node<ipc::Service>,
+    _service: StateService,
+    publisher: IoxPublisher<ipc::Service, CycleState, ()>,
+    /// Samples that could not be loaned or sent.
+    pub failed: u64,
+    /// Samples sent.
+    pub sent: u64,
+}
+
+impl StatePublisher {
+    /// Create the service and its publisher (on the thread that will publish: iceoryx2's
+    /// ports are not `Send`).
+    pub fn create() -> Result<Self, IpcError> {
+        let node = node("finforced")?;
+        let service = state_builder(&node)?
+            .open_or_create()
+            .map_err(iox("create finforce/state"))?;
+        let publisher = service
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(iox("create publisher"))?;
+        Ok(Self {
+            _node: node,
+            _service: service,
+            publisher,
+            failed: 0,
+            sent: 0,
+        })
+    }
+}
+
+impl Publisher for StatePublisher {
+    fn publish(&mut self, s: &CycleState) {
+        match self.publisher.loan_uninit() {
+            Ok(sample) => match sample.write_payload(*s).send() {
+                Ok(_) => self.sent += 1,
+                Err(_) => self.failed += 1,
+            },
+            Err(_) => self.failed += 1,
+        }
+    }
+}
+
+/// An attached process's side.
+pub struct StateSubscriber {
+    node: Node<ipc::Service>,
+    _service: StateService,
+    sub: IoxSubscriber<ipc::Service, CycleState, ()>,
+}
+
+impl StateSubscriber {
+    /// Attach to a running daemon's state (an error that says so when there is none).
+    pub fn open(name: &str) -> Result<Self, IpcError> {
+        let node = node(name)?;
+        let service = state_builder(&node)?.open().map_err(|e| {
+            use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
+            match e {
+                E::DoesNotExist => IpcError::NoDaemon,
+                E::InsufficientPermissions => IpcError::OtherUser,
+                e => IpcError::Iceoryx {
+                    what: "open finforce/state",
+                    detail: format!("{e:?}"),
+                },
+            }
+        })?;
+        let sub = service
+            .subscriber_builder()
+            .create()
+            .map_err(iox("create subscriber"))?;
+        Ok(Self {
+            node,
+            _service: service,
+            sub,
+        })
+    }
+
+    /// The next sample, if one is queued.
+    pub fn next(&self) -> Result<Option<CycleState>, IpcError> {
+        Ok(self
+            .sub
+            .receive()
+            .map_err(iox("receive"))?
+            .map(|s| *s.payload()))
+    }
+
+    /// Wait up to `timeout` for a sample (polling every millisecond).
+    pub fn wait(&self, timeout: std::time::Duration) -> Result<Option<CycleState>, IpcError> {
+        let end = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.next()? {
+                return Ok(Some(s));
+            }
+            if std::time::Instant::now() >= end {
+                return Ok(None);
+            }
+            let _ = self.node.wait(std::time::Duration::from_millis(1));
+        }
+    }
+
+    /// Everything queued; the newest last.
+    pub fn drain(&self, out: &mut Vec<CycleState>) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(s) = self.next()? {
+            out.push(s);
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn published_states_arrive_in_order_and_a_slow_reader_sees_gaps_only() {
+        // the only test of this binary that creates the service (it admits one publisher)
+        let mut p = StatePublisher::create().unwrap();
+        let sub = StateSubscriber::open("finforce-test").unwrap();
+        for k in 0..10u64 {
+            p.publish(&CycleState {
+                cycle: k,
+                schema: SCHEMA_VERSION,
+                ..CycleState::default()
+            });
+        }
+        let mut got = vec![];
+        sub.drain(&mut got).unwrap();
+        assert_eq!(
+            got.iter().map(|s| s.cycle).collect::<Vec<_>>(),
+            (0..10).collect::<Vec<_>>()
+        );
+        // more than the buffer without reading: the publisher never blocks; the oldest go
+        for k in 10..(10 + 2 * STATE_BUFFER as u64) {
+            p.publish(&CycleState {
+                cycle: k,
+                ..CycleState::default()
+            });
+        }
+        assert_eq!(p.failed, 0);
+        got.clear();
+        sub.drain(&mut got).unwrap();
+        assert_eq!(got.len(), STATE_BUFFER);
+        assert_eq!(got.last().unwrap().cycle, 9 + 2 * STATE_BUFFER as u64);
+        assert!(got.windows(2).all(|w| w[1].cycle == w[0].cycle + 1));
+    }
+}

@@ -1,0 +1,103 @@
+//! Human and JSON views of a [`CycleState`] for finctl: the raw sample plus the names of its
+//! codes (mode, controller, fault, daemon state) from the DBC's value tables.
+
+use serde_json::{json, Value};
+
+use super::CycleState;
+use crate::control::force::ControllerKind;
+use crate::daemon::fault::FaultCode;
+
+const MODES: [&str; 4] = ["off", "position", "force", "spring"];
+const STATES: [&str; 5] = ["init", "running", "fault", "e-stop", "stopping"];
+
+/// Name of a mode code.
+pub fn mode_name(c: u8) -> &'static str {
+    MODES.get(usize::from(c)).copied().unwrap_or("?")
+}
+
+/// Name of a fault code (`None` for 0).
+pub fn fault_name(c: u8) -> Option<&'static str> {
+    FaultCode::ALL
+        .iter()
+        .find(|f| **f as u8 == c)
+        .map(|f| f.name())
+}
+
+/// Name of a daemon state code.
+pub fn state_name(c: u8) -> &'static str {
+    STATES.get(usize::from(c)).copied().unwrap_or("?")
+}
+
+/// Name of a controller code.
+pub fn controller_name(c: u8) -> &'static str {
+    ControllerKind::ALL
+        .get(usize::from(c))
+        .map(|(n, _)| *n)
+        .unwrap_or("?")
+}
+
+/// The sample as JSON, with names beside the codes.
+pub fn to_json(s: &CycleState) -> Value {
+    let mut v = serde_json::to_value(s).unwrap_or(Value::Null);
+    v["state_name"] = json!(state_name(s.state));
+    if let Some(links) = v["links"].as_array_mut() {
+        for (l, raw) in links.iter_mut().zip(&s.links) {
+            l["mode_name"] = json!(mode_name(raw.mode));
+            l["controller_name"] = json!(controller_name(raw.controller));
+            l["fault_name"] = json!(fault_name(raw.fault));
+        }
+    }
+    v
+}
+
+/// A short multi-line status for a terminal.
+pub fn to_text(s: &CycleState) -> String {
+    let mut out = format!(
+        "finforced: {} at cycle {}, supply {:.2} MPa, e-stop {}, overruns {}\n",
+        state_name(s.state),
+        s.cycle,
+        s.supply_pa / 1e6,
+        if s.estop == 1 { "LATCHED" } else { "no" },
+        s.overruns
+    );
+    out.push_str("link  mode      controller    force N  pos mm   ref        u       fault\n");
+    for (n, l) in s.links.iter().enumerate() {
+        out.push_str(&format!(
+            "{:<5} {:<9} {:<13} {:>8.1} {:>6.2} {:>9.2} {:>7.3}  {}\n",
+            n + 1,
+            mode_name(l.mode),
+            controller_name(l.controller),
+            l.force_n,
+            l.position_m * 1e3,
+            if l.mode == 1 {
+                l.reference * 1e3
+            } else {
+                l.reference
+            },
+            l.u,
+            fault_name(l.fault).unwrap_or("-")
+        ));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_beside_codes() {
+        let mut s = CycleState {
+            state: 2,
+            ..CycleState::default()
+        };
+        s.links[2].mode = 3;
+        s.links[2].fault = FaultCode::BadCrc as u8;
+        let v = to_json(&s);
+        assert_eq!(v["state_name"], "fault");
+        assert_eq!(v["links"][2]["mode_name"], "spring");
+        assert_eq!(v["links"][2]["fault_name"], "bad-crc");
+        assert_eq!(v["links"][0]["fault_name"], Value::Null);
+        assert!(to_text(&s).contains("bad-crc"));
+    }
+}
