@@ -1,6 +1,199 @@
-//! finlog: the state logger. Not built yet: issue #5 fills it; until then it says so and exits 2.
+//! finlog: the logger (issue #5). A separate process that subscribes to finforced's
+//! `finforce/state` and writes every sample to MCAP (JSON schema + JSON, chunked, zstd,
+//! rotated by size) or CSV, counting gaps through the cycle counter. It starts before or after
+//! the daemon and follows a restart; SIGTERM/SIGINT finish the file properly.
+//! `finlog export FILE.mcap --csv OUT.csv` converts a log.
 
-fn main() -> std::process::ExitCode {
-    eprintln!("finlog: the state logger is not implemented yet (issue #5); finsim run is the offline simulator");
-    std::process::ExitCode::from(2)
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use finforce::ipc::log::{flatten, read, McapLog};
+use finforce::ipc::{view, StateSubscriber};
+
+#[derive(Parser)]
+#[command(name = "finlog", version, about = "Log every finforced state sample")]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
+    /// Directory for the log files.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// mcap (default) or csv.
+    #[arg(long, default_value = "mcap")]
+    format: String,
+    /// Start a new file after this many MB (0: never).
+    #[arg(long, default_value_t = 256)]
+    rotate_mb: u64,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Convert an MCAP log to CSV.
+    Export {
+        /// The MCAP file.
+        file: PathBuf,
+        /// The CSV to write.
+        #[arg(long)]
+        csv: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match (&cli.cmd, &cli.out) {
+        (Some(Cmd::Export { file, csv }), _) => export(file, csv),
+        (None, Some(out)) => log(out, &cli.format, cli.rotate_mb),
+        (None, None) => Err(anyhow::anyhow!("--out DIR is required (or: finlog export)")),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("finlog: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Where samples go.
+enum Sink {
+    Mcap(Box<McapLog>),
+    Csv {
+        w: std::io::BufWriter<std::fs::File>,
+        path: PathBuf,
+        header: bool,
+        written: u64,
+    },
+}
+
+impl Sink {
+    fn write(&mut self, s: &finforce::ipc::CycleState) -> Result<()> {
+        match self {
+            Sink::Mcap(l) => Ok(l.write(s, now_ns())?),
+            Sink::Csv {
+                w, header, written, ..
+            } => {
+                let mut cols = vec![];
+                flatten(&view::to_json(s), "", &mut cols);
+                if !*header {
+                    let names: Vec<&str> = cols.iter().map(|(k, _)| k.as_str()).collect();
+                    writeln!(w, "{}", names.join(","))?;
+                    *header = true;
+                }
+                let vals: Vec<&str> = cols.iter().map(|(_, v)| v.as_str()).collect();
+                writeln!(w, "{}", vals.join(","))?;
+                *written += 1;
+                Ok(())
+            }
+        }
+    }
+
+    fn finish(&mut self) -> Result<String> {
+        match self {
+            Sink::Mcap(l) => {
+                l.finish_file()?;
+                let s = l.stats;
+                Ok(format!(
+                    "{} samples in {} file(s) ({}), {} missed cycles, {} daemon restart(s)",
+                    s.written,
+                    s.files,
+                    l.paths
+                        .iter()
+                        .map(|p| p.display().to_string())
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    s.gaps,
+                    s.restarts
+                ))
+            }
+            Sink::Csv {
+                w, path, written, ..
+            } => {
+                w.flush()?;
+                Ok(format!("{written} samples in {}", path.display()))
+            }
+        }
+    }
+}
+
+fn log(out: &Path, format: &str, rotate_mb: u64) -> Result<()> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
+    }
+    let mut sink = match format {
+        "mcap" => Sink::Mcap(Box::new(McapLog::new(out, rotate_mb)?)),
+        "csv" => {
+            std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
+            let path = out.join(format!("finforce-{}.csv", now_ns() / 1_000_000_000));
+            let f = std::fs::File::create(&path).with_context(|| path.display().to_string())?;
+            Sink::Csv {
+                w: std::io::BufWriter::new(f),
+                path,
+                header: false,
+                written: 0,
+            }
+        }
+        f => bail!("--format {f}: mcap or csv"),
+    };
+    eprintln!("finlog: logging to {}", out.display());
+    // the subscriber holds the service open: it exists before the daemon's first cycle and
+    // across a daemon restart, so every cycle of every run is received
+    let sub = StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()))?;
+    eprintln!("finlog: subscribed to finforce/state, waiting for finforced");
+    let mut attached = false;
+    let mut last = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        match sub.next()? {
+            Some(s) => {
+                if !attached {
+                    eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
+                    attached = true;
+                }
+                sink.write(&s)?;
+                last = Instant::now();
+            }
+            None => {
+                if attached && last.elapsed() > Duration::from_secs(1) {
+                    eprintln!("finlog: no sample for 1 s: waiting for finforced");
+                    attached = false;
+                }
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        }
+    }
+    eprintln!("finlog: stopped: {}", sink.finish()?);
+    Ok(())
+}
+
+fn export(file: &Path, csv: &Path) -> Result<()> {
+    let msgs = read(file)?;
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(csv).with_context(|| csv.display().to_string())?,
+    );
+    for (i, m) in msgs.iter().enumerate() {
+        let mut cols = vec![];
+        flatten(m, "", &mut cols);
+        if i == 0 {
+            let names: Vec<&str> = cols.iter().map(|(k, _)| k.as_str()).collect();
+            writeln!(w, "{}", names.join(","))?;
+        }
+        let vals: Vec<&str> = cols.iter().map(|(_, v)| v.as_str()).collect();
+        writeln!(w, "{}", vals.join(","))?;
+    }
+    w.flush()?;
+    eprintln!("finlog: {} samples to {}", msgs.len(), csv.display());
+    Ok(())
 }

@@ -11,6 +11,7 @@
 //! never blocks: a subscriber that does not keep up loses its oldest samples (safe overflow),
 //! which it sees as a gap in the cycle counter.
 
+pub mod log;
 pub mod view;
 
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
@@ -171,6 +172,24 @@ impl StateSubscriber {
                 },
             }
         })?;
+        let sub = service
+            .subscriber_builder()
+            .create()
+            .map_err(iox("create subscriber"))?;
+        Ok(Self {
+            node,
+            _service: service,
+            sub,
+        })
+    }
+
+    /// Attach, creating the service when no daemon has yet (finlog, started before the daemon:
+    /// its subscriber then exists from the daemon's very first cycle).
+    pub fn open_or_create(name: &str) -> Result<Self, IpcError> {
+        let node = node(name)?;
+        let service = state_builder(&node)?
+            .open_or_create()
+            .map_err(iox("open or create finforce/state"))?;
         let sub = service
             .subscriber_builder()
             .create()

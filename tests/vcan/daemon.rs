@@ -3,7 +3,7 @@
 //! configuration errors and SIGHUP reloads. Lock-step wherever a result is asserted.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use finforce::can::bus::{CanBus, RxEvent};
 use finforce::can::codec::{self, Heartbeat, Msg, Sync, WireMode};
@@ -417,4 +417,58 @@ fn finctl_attaches_to_the_running_daemon_and_only_as_its_user() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2));
     assert!(err.contains("no finforced is running"), "{err}");
+}
+
+#[test]
+fn finlog_records_every_cycle_and_follows_a_daemon_restart() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("finlog.toml", &still());
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finlog-vcan");
+    let _ = std::fs::remove_dir_all(&dir);
+    let emu = Proc::emu(&["--lockstep"]);
+    let log = Proc::spawn(
+        env!("CARGO_BIN_EXE_finlog"),
+        &["--out", dir.to_str().unwrap()],
+        "subscribed",
+    );
+    let rec = Tap::start();
+    for run in 0..2 {
+        let d = daemon(&cfg, &["--lockstep", "--cycles", "600"]);
+        log.expect_line("attached");
+        d.expect_line("stopped after 601 cycles");
+        d.wait_success();
+        if run == 0 {
+            log.expect_line("waiting for finforced");
+        }
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    log.signal(libc::SIGTERM);
+    let line = log.expect_line("stopped:");
+    log.wait_success();
+    let wire = cycles(&rec.finish());
+    emu.stop();
+    assert!(
+        line.contains("1202 samples") && line.contains(" 0 missed"),
+        "{line}"
+    );
+    assert!(line.contains("1 daemon restart"), "{line}");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let msgs = finforce::ipc::log::read(&files[0]).unwrap();
+    assert_eq!(msgs.len(), 1202);
+    // the logged state is what went over the wire: link 3's load cell, cycle by cycle
+    let logged: Vec<f64> = msgs
+        .iter()
+        .map(|m| m["links"][2]["force_n"].as_f64().unwrap())
+        .collect();
+    let on_wire: Vec<f64> = wire.iter().map(|c| c.force[2]).collect();
+    assert_eq!(logged.len(), on_wire.len());
+    assert_eq!(logged, on_wire);
+    assert!(msgs[..601]
+        .iter()
+        .enumerate()
+        .all(|(k, m)| m["cycle"] == k as u64));
 }

@@ -1,0 +1,280 @@
+//! finlog's file side: every [`CycleState`] as one JSON message in MCAP (`jsonschema` schema
+//! plus `json` messages, which Foxglove and PlotJuggler open without ROS), chunked and
+//! zstd-compressed, rotated by size, with gaps in the cycle counter counted. Not real time:
+//! the logger is its own process and allocates freely.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use serde_json::{json, Map, Value};
+use thiserror::Error;
+
+use super::view;
+use super::CycleState;
+
+/// The MCAP topic of the state samples.
+pub const TOPIC: &str = "/finforce/state";
+/// Chunk size, bytes: with a flush per chunk, a killed logger loses at most the last one.
+pub const CHUNK_BYTES: u64 = 256 * 1024;
+
+/// Why logging failed.
+#[derive(Debug, Error)]
+pub enum LogError {
+    /// File system.
+    #[error("{path}: {err}")]
+    Io {
+        /// File or directory.
+        path: PathBuf,
+        /// OS error.
+        err: std::io::Error,
+    },
+    /// The MCAP library.
+    #[error("{path}: mcap: {err}")]
+    Mcap {
+        /// File.
+        path: PathBuf,
+        /// Its error.
+        err: mcap::McapError,
+    },
+}
+
+/// A JSON schema (draft 2020-12 subset) describing `v`'s shape.
+pub fn schema_of(v: &Value) -> Value {
+    match v {
+        Value::Object(m) => {
+            let props: Map<String, Value> =
+                m.iter().map(|(k, x)| (k.clone(), schema_of(x))).collect();
+            json!({ "type": "object", "properties": props })
+        }
+        Value::Array(a) => {
+            json!({ "type": "array", "items": a.first().map_or(json!({}), schema_of) })
+        }
+        Value::Number(n) if n.is_f64() => json!({ "type": "number" }),
+        Value::Number(_) => json!({ "type": "integer" }),
+        Value::Bool(_) => json!({ "type": "boolean" }),
+        Value::String(_) => json!({ "type": "string" }),
+        Value::Null => json!({ "type": ["null", "string"] }),
+    }
+}
+
+/// Counters of a logging run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LogStats {
+    /// Samples written.
+    pub written: u64,
+    /// Cycles missing between consecutive samples.
+    pub gaps: u64,
+    /// Times the cycle counter went back (a daemon restart).
+    pub restarts: u64,
+    /// Files finished.
+    pub files: u32,
+}
+
+/// A rotating MCAP writer.
+pub struct McapLog {
+    dir: PathBuf,
+    stem: String,
+    rotate_bytes: u64,
+    current: Option<(PathBuf, mcap::Writer<BufWriter<File>>, u16)>,
+    bytes: u64,
+    last_cycle: Option<u64>,
+    /// Counters.
+    pub stats: LogStats,
+    /// Every file written, in order.
+    pub paths: Vec<PathBuf>,
+}
+
+impl McapLog {
+    /// Log into `dir` (created), new files after `rotate_mb` MB of messages (0: never).
+    pub fn new(dir: &Path, rotate_mb: u64) -> Result<Self, LogError> {
+        std::fs::create_dir_all(dir).map_err(|err| LogError::Io {
+            path: dir.into(),
+            err,
+        })?;
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        Ok(Self {
+            dir: dir.into(),
+            stem: format!("finforce-{stamp}"),
+            rotate_bytes: rotate_mb.saturating_mul(1 << 20),
+            current: None,
+            bytes: 0,
+            last_cycle: None,
+            stats: LogStats::default(),
+            paths: vec![],
+        })
+    }
+
+    fn open(&mut self, first: &Value) -> Result<(), LogError> {
+        let path = self
+            .dir
+            .join(format!("{}-{:03}.mcap", self.stem, self.paths.len()));
+        let mk = |err| LogError::Io {
+            path: path.clone(),
+            err,
+        };
+        let file = File::create(&path).map_err(mk)?;
+        let mcap_err = |err| LogError::Mcap {
+            path: path.clone(),
+            err,
+        };
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(CHUNK_BYTES))
+            .profile("")
+            .create(BufWriter::new(file))
+            .map_err(mcap_err)?;
+        let schema = serde_json::to_vec(&schema_of(first)).expect("a JSON value serialises");
+        let sid = w
+            .add_schema("finforce.CycleState", "jsonschema", &schema)
+            .map_err(mcap_err)?;
+        let mut meta = BTreeMap::new();
+        meta.insert("schema_version".into(), super::SCHEMA_VERSION.to_string());
+        let cid = w.add_channel(sid, TOPIC, "json", &meta).map_err(mcap_err)?;
+        self.paths.push(path.clone());
+        self.current = Some((path, w, cid));
+        self.bytes = 0;
+        Ok(())
+    }
+
+    /// Append one sample (`log_time_ns`: wall clock at receipt, ns since the epoch).
+    pub fn write(&mut self, s: &CycleState, log_time_ns: u64) -> Result<(), LogError> {
+        if let Some(l) = self.last_cycle {
+            if s.cycle <= l {
+                self.stats.restarts += 1;
+            } else {
+                self.stats.gaps += s.cycle - l - 1;
+            }
+        }
+        self.last_cycle = Some(s.cycle);
+        let v = view::to_json(s);
+        if self.current.is_none() || (self.rotate_bytes > 0 && self.bytes >= self.rotate_bytes) {
+            self.finish_file()?;
+            self.open(&v)?;
+        }
+        let data = serde_json::to_vec(&v).expect("a JSON value serialises");
+        let (path, w, cid) = self.current.as_mut().expect("opened above");
+        let header = mcap::records::MessageHeader {
+            channel_id: *cid,
+            sequence: s.cycle as u32,
+            log_time: log_time_ns,
+            publish_time: s.t_wake_ns,
+        };
+        w.write_to_known_channel(&header, &data)
+            .map_err(|err| LogError::Mcap {
+                path: path.clone(),
+                err,
+            })?;
+        self.bytes += data.len() as u64;
+        self.stats.written += 1;
+        Ok(())
+    }
+
+    /// Finish the current file (summary, index, footer).
+    pub fn finish_file(&mut self) -> Result<(), LogError> {
+        if let Some((path, mut w, _)) = self.current.take() {
+            w.finish().map_err(|err| LogError::Mcap { path, err })?;
+            self.stats.files += 1;
+        }
+        Ok(())
+    }
+}
+
+/// Every state message of an MCAP file, as JSON, in order (the readable part of a file
+/// whose writer was killed, too).
+pub fn read(path: &Path) -> Result<Vec<Value>, LogError> {
+    let bytes = std::fs::read(path).map_err(|err| LogError::Io {
+        path: path.into(),
+        err,
+    })?;
+    let mut out = vec![];
+    for m in mcap::MessageStream::new(&bytes).map_err(|err| LogError::Mcap {
+        path: path.into(),
+        err,
+    })? {
+        match m {
+            Ok(m) if m.channel.topic == TOPIC => {
+                if let Ok(v) = serde_json::from_slice(&m.data) {
+                    out.push(v);
+                }
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    Ok(out)
+}
+
+/// Flatten a JSON sample into `(column, value)` pairs: `links.2.force_n` and so on.
+pub fn flatten(v: &Value, prefix: &str, out: &mut Vec<(String, String)>) {
+    match v {
+        Value::Object(m) => {
+            for (k, x) in m {
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(x, &p, out);
+            }
+        }
+        Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                flatten(x, &format!("{prefix}.{i}"), out);
+            }
+        }
+        Value::String(s) => out.push((prefix.into(), s.clone())),
+        Value::Null => out.push((prefix.into(), String::new())),
+        x => out.push((prefix.into(), x.to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(cycle: u64) -> CycleState {
+        let mut s = CycleState {
+            cycle,
+            t_wake_ns: cycle * 2_500_000,
+            ..CycleState::default()
+        };
+        s.links[2].force_n = cycle as f64 * 0.25;
+        s
+    }
+
+    #[test]
+    fn every_sample_is_read_back_with_gaps_and_rotation() {
+        let dir = std::env::temp_dir().join(format!("finlog-unit-{}", std::process::id()));
+        let mut log = McapLog::new(&dir, 1).unwrap();
+        for k in (0..6000).filter(|&k| k != 100) {
+            log.write(&sample(k), k).unwrap();
+        }
+        log.finish_file().unwrap();
+        assert_eq!(log.stats.gaps, 1);
+        assert!(log.paths.len() >= 2, "rotated at 1 MB: {:?}", log.paths);
+        let mut all = vec![];
+        for p in &log.paths {
+            all.extend(read(p).unwrap());
+        }
+        assert_eq!(all.len(), 5999);
+        assert_eq!(all[200]["cycle"], 201);
+        assert_eq!(all[200]["links"][2]["force_n"], 50.25);
+        assert_eq!(all[0]["links"][0]["mode_name"], "off");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_schema_follows_the_sample() {
+        let v = view::to_json(&sample(3));
+        let s = schema_of(&v);
+        assert_eq!(s["properties"]["cycle"]["type"], "integer");
+        assert_eq!(
+            s["properties"]["links"]["items"]["properties"]["force_n"]["type"],
+            "number"
+        );
+    }
+}

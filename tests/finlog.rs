@@ -1,0 +1,164 @@
+//! finlog as a process against an in-test publisher of `finforce/state` (iceoryx2 works on
+//! any Linux host; no CAN needed): every sample in the MCAP file, no gaps, values as
+//! published, readable by an independent reader (Python `mcap`), exportable to CSV; after
+//! SIGKILL everything but the last chunk still reads. With the daemon across vcan0:
+//! `tests/vcan/`.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use finforce::daemon::cycle::Publisher;
+use finforce::ipc::log::read;
+use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
+
+const FINLOG: &str = env!("CARGO_BIN_EXE_finlog");
+
+fn sample(k: u64) -> CycleState {
+    let mut s = CycleState {
+        schema: SCHEMA_VERSION,
+        cycle: k,
+        t_wake_ns: k * 2_500_000,
+        ..CycleState::default()
+    };
+    s.links[2].force_n = 0.25 * k as f64;
+    s.links[2].mode = 3;
+    s
+}
+
+fn start(dir: &Path) -> (Child, mpsc::Receiver<String>) {
+    let mut c = Command::new(FINLOG)
+        .args(["--out", dir.to_str().unwrap()])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = mpsc::channel();
+    let err = c.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            eprintln!("  [finlog] {l}");
+            let _ = tx.send(l);
+        }
+    });
+    (c, rx)
+}
+
+fn wait_for(rx: &mpsc::Receiver<String>, what: &str) -> String {
+    loop {
+        let l = rx
+            .recv_timeout(Duration::from_secs(30))
+            .unwrap_or_else(|_| panic!("finlog never said {what:?}"));
+        if l.contains(what) {
+            return l;
+        }
+    }
+}
+
+/// At 1 kHz, 2.5 times the daemon's rate (the subscriber buffer holds 1 s of samples).
+fn publish(p: &mut StatePublisher, range: std::ops::Range<u64>) {
+    for k in range {
+        p.publish(&sample(k));
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn files(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    v.sort();
+    v
+}
+
+fn python_mcap_count(file: &Path) -> Option<usize> {
+    let code = "import sys\nfrom mcap.reader import make_reader\n\
+                r = make_reader(open(sys.argv[1], 'rb'))\n\
+                print(sum(1 for _ in r.iter_messages(topics=['/finforce/state'])))";
+    let o = Command::new("python3")
+        .args(["-c", code])
+        .arg(file)
+        .output()
+        .ok()?;
+    if !o.status.success() {
+        let err = String::from_utf8_lossy(&o.stderr);
+        if err.contains("No module named 'mcap'") {
+            eprintln!("!!!! Python mcap not installed (pip install mcap): independent reader skipped !!!!");
+            return None;
+        }
+        panic!("python mcap reader refused {}: {err}", file.display());
+    }
+    String::from_utf8_lossy(&o.stdout).trim().parse().ok()
+}
+
+/// One test, serially: the service admits a single publisher.
+#[test]
+fn finlog_keeps_every_sample_and_survives_sigkill() {
+    let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finlog");
+    let _ = std::fs::remove_dir_all(&base);
+    let mut p = StatePublisher::create().unwrap();
+
+    // a clean run, finished by SIGTERM
+    let dir = base.join("clean");
+    let (c, rx) = start(&dir);
+    wait_for(&rx, "subscribed");
+    publish(&mut p, 0..2000);
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: kill(2) on our own child; no memory is touched.
+    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    let line = wait_for(&rx, "stopped:");
+    let mut c = c;
+    assert!(c.wait().unwrap().success());
+    assert!(
+        line.contains("2000 samples") && line.contains(" 0 missed"),
+        "{line}"
+    );
+    let f = files(&dir);
+    assert_eq!(f.len(), 1);
+    let msgs = read(&f[0]).unwrap();
+    assert_eq!(msgs.len(), 2000);
+    for (k, m) in msgs.iter().enumerate() {
+        assert_eq!(m["cycle"], k as u64);
+        assert_eq!(m["links"][2]["force_n"], 0.25 * k as f64);
+    }
+    assert_eq!(msgs[7]["links"][2]["mode_name"], "spring");
+    if let Some(n) = python_mcap_count(&f[0]) {
+        assert_eq!(n, 2000, "the independent reader");
+    }
+    let csv = dir.join("out.csv");
+    let o = Command::new(FINLOG)
+        .args([
+            "export",
+            f[0].to_str().unwrap(),
+            "--csv",
+            csv.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().count(), 2001);
+    assert!(text.lines().next().unwrap().contains("links.2.force_n"));
+
+    // SIGKILL mid-run: all but the last chunk can still be read
+    let dir = base.join("killed");
+    let (mut c, rx) = start(&dir);
+    wait_for(&rx, "subscribed");
+    publish(&mut p, 2000..5000);
+    std::thread::sleep(Duration::from_millis(500));
+    c.kill().unwrap();
+    c.wait().unwrap();
+    let f = files(&dir);
+    let msgs = read(&f[0]).unwrap();
+    assert!(msgs.len() >= 2000, "only {} of 3000 readable", msgs.len());
+    // a new subscriber first gets the service's history sample (the last one, 1999)
+    let first = msgs[0]["cycle"].as_u64().unwrap();
+    assert!(first == 1999 || first == 2000, "{first}");
+    assert!(msgs
+        .iter()
+        .enumerate()
+        .all(|(i, m)| m["cycle"] == first + i as u64));
+}
