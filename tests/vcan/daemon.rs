@@ -472,3 +472,124 @@ fn finlog_records_every_cycle_and_follows_a_daemon_restart() {
         .enumerate()
         .all(|(k, m)| m["cycle"] == k as u64));
 }
+
+/// iceoryx2's files of this user.
+fn iox_files() -> Vec<String> {
+    let mut v = vec![];
+    for d in ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
+        if let Ok(rd) = std::fs::read_dir(d) {
+            for e in rd.flatten() {
+                let n = e.file_name().to_string_lossy().into_owned();
+                // iceoryx2's global management segment (one per version and user) stays by
+                // design, after clean exits too: not a resource of ours
+                if n.ends_with(".global_mgmt") {
+                    continue;
+                }
+                if n.starts_with("iox2_") || d != "/dev/shm" {
+                    v.push(format!("{d}/{n}"));
+                }
+            }
+        }
+    }
+    v
+}
+
+#[test]
+fn a_daemon_killed_with_sigkill_restarts_and_leaves_nothing_stale() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("sigkill.toml", &still());
+    let emu = Proc::emu(&["--lockstep"]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    d.signal(libc::SIGKILL);
+    drop(d);
+    // the dead daemon's publisher must not block the next one (the service admits one)
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    let o = finctl(&["status", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    d.signal(libc::SIGTERM);
+    d.expect_line("stopped after");
+    d.wait_success();
+    emu.stop();
+    // a fresh node cleans what the killed one left; then nothing of ours remains
+    let o = finctl(&["status"]);
+    assert_eq!(o.status.code(), Some(2));
+    let left = iox_files();
+    assert!(left.is_empty(), "stale iceoryx2 resources: {left:?}");
+}
+
+#[test]
+fn killing_finlog_and_finctl_mid_run_leaves_the_loop_untouched() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("kill-clients.toml", &still());
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finlog-kill");
+    let _ = std::fs::remove_dir_all(&dir);
+    let emu = Proc::emu(&["--lockstep"]);
+    let rec = Tap::start();
+    let mut syncs = SocketBus::open(IFACE, &[codec::id::SYNC]).unwrap();
+    let d = daemon(&cfg, &["--lockstep", "--cycles", "3000"]);
+    d.expect_line("READY");
+    let log = Proc::spawn(
+        env!("CARGO_BIN_EXE_finlog"),
+        &["--out", dir.to_str().unwrap()],
+        "subscribed",
+    );
+    let mut echo = std::process::Command::new(env!("CARGO_BIN_EXE_finctl"))
+        .arg("echo")
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let wait_cycle = |syncs: &mut SocketBus, at: u16| loop {
+        if let Some(RxEvent::Frame(f)) = syncs.recv(Instant::now() + WAIT).unwrap() {
+            if let Ok(Rx {
+                msg: Msg::Sync(Sync { cycle, .. }),
+                ..
+            }) = decode(&f.frame)
+            {
+                if cycle >= at {
+                    return;
+                }
+            }
+        }
+    };
+    wait_cycle(&mut syncs, 1000);
+    log.signal(libc::SIGKILL);
+    echo.kill().unwrap();
+    echo.wait().unwrap();
+    drop(log);
+    wait_cycle(&mut syncs, 1500);
+    // restarted, they attach again
+    let log = Proc::spawn(
+        env!("CARGO_BIN_EXE_finlog"),
+        &["--out", dir.to_str().unwrap()],
+        "subscribed",
+    );
+    log.expect_line("attached");
+    let o = finctl(&["status", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    d.expect_line("stopped after 3001 cycles");
+    d.wait_success();
+    log.signal(libc::SIGTERM);
+    let line = log.expect_line("stopped:");
+    log.wait_success();
+    emu.stop();
+    assert!(line.contains(" 0 missed"), "{line}");
+    // the daemon's cycles on the wire: every one of them, in order, through the kills
+    let frames = rec.finish();
+    let sync_cycles: Vec<u16> = frames
+        .iter()
+        .filter_map(|f| match decode(f) {
+            Ok(Rx {
+                msg: Msg::Sync(s), ..
+            }) => Some(s.cycle),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(sync_cycles, (0..=3000).collect::<Vec<u16>>());
+    // and no link faulted meanwhile
+    let all = cycles(&frames);
+    assert!(all
+        .iter()
+        .all(|c| c.heartbeat.is_none_or(|h| h.link_fault == [false; 4])));
+}
