@@ -14,7 +14,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use finforce::can::SocketBus;
 use finforce::daemon::config::Config;
-use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, RunSummary};
+use finforce::daemon::cycle::{run, Clock, Control, Daemon, LockstepClock, Params, RunSummary};
 use finforce::daemon::fault::FaultCode;
 use finforce::daemon::inputs::LISTEN_IDS;
 use finforce::daemon::rt::{self, WallClock};
@@ -129,28 +129,15 @@ fn daemon(args: &Args) -> Result<()> {
             // iceoryx2 ports are not Send: the publisher is made on the thread that uses it
             let mut publ = ipc::StatePublisher::create()?;
             let mut d = Daemon::new(params, Instant::now());
+            let mut go = |clock: &mut dyn Clock| {
+                run(&mut d, &mut bus, clock, &mut publ, &thread_ctl, max_cycles)
+            };
             let s = if lockstep {
-                let mut clock = LockstepClock {
+                go(&mut LockstepClock {
                     timeout: Duration::from_secs(5),
-                };
-                run(
-                    &mut d,
-                    &mut bus,
-                    &mut clock,
-                    &mut publ,
-                    &thread_ctl,
-                    max_cycles,
-                )
+                })
             } else {
-                let mut clock = WallClock::new();
-                run(
-                    &mut d,
-                    &mut bus,
-                    &mut clock,
-                    &mut publ,
-                    &thread_ctl,
-                    max_cycles,
-                )
+                go(&mut WallClock::new())
             };
             thread_ctl.stop.store(true, Ordering::Relaxed);
             Ok(s?)

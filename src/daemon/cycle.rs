@@ -280,7 +280,7 @@ fn send_or_count<B: CanBus>(bus: &mut B, f: &crate::can::Frame) -> Result<(), Bu
 
 /// One control cycle. `scheduled` is when it should have started; `neutral` forces every
 /// valve to neutral (the last cycle before exit).
-pub fn run_cycle<B: CanBus, C: Clock, P: Publisher>(
+pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     d: &mut Daemon,
     bus: &mut B,
     clock: &mut C,
@@ -451,7 +451,7 @@ pub struct RunSummary {
 
 /// The loop: run cycles on absolute deadlines until `ctl.stop` (or `max_cycles`), then one
 /// neutral cycle. Overruns are counted and the missed deadlines skipped.
-pub fn run<B: CanBus, C: Clock, P: Publisher>(
+pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     d: &mut Daemon,
     bus: &mut B,
     clock: &mut C,

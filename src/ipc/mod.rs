@@ -172,15 +172,7 @@ impl StateSubscriber {
                 },
             }
         })?;
-        let sub = service
-            .subscriber_builder()
-            .create()
-            .map_err(iox("create subscriber"))?;
-        Ok(Self {
-            node,
-            _service: service,
-            sub,
-        })
+        Self::subscribe(node, service)
     }
 
     /// Attach, creating the service when no daemon has yet (finlog, started before the daemon:
@@ -190,6 +182,10 @@ impl StateSubscriber {
         let service = state_builder(&node)?
             .open_or_create()
             .map_err(iox("open or create finforce/state"))?;
+        Self::subscribe(node, service)
+    }
+
+    fn subscribe(node: Node<ipc::Service>, service: StateService) -> Result<Self, IpcError> {
         let sub = service
             .subscriber_builder()
             .create()
