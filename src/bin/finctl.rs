@@ -1,14 +1,20 @@
 //! finctl: the supervisor CLI that attaches to a running finforced through iceoryx2 (issue #5).
-//! Now: `status`, `echo`, `hz` on the `finforce/state` service. Commands (`set`, `swim`,
-//! `estop`, `reset`) and the live view (`attach`) follow; until then SIGUSR1 (e-stop) and
-//! SIGUSR2 (reset) to finforced do the safety ones.
+//! `status`, `echo`, `hz` read the `finforce/state` service; `set`, `swim`, `estop`, `reset`
+//! are requests on `finforce/command`, each answered by the daemon: exit 0 when accepted
+//! (and, for `set`/`swim`, once the loop runs with it), 1 with the daemon's reason when
+//! rejected, 2 when there is no daemon or no answer.
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Result};
-use clap::{Parser, Subcommand};
-use finforce::ipc::{view, StateSubscriber};
+use clap::{Args, Parser, Subcommand};
+use finforce::control::force::ControllerKind;
+use finforce::daemon::command::{Command, LinkChange, SwimChange};
+use finforce::daemon::config::LinkMode;
+use finforce::ipc::command::{CommandClient, CommandReply};
+use finforce::ipc::{view, CycleState, StateSubscriber};
+use finforce::model::N_LINKS;
 
 #[derive(Parser)]
 #[command(name = "finctl", version, about = "Attach to a running finforced")]
@@ -40,20 +46,242 @@ enum Cmd {
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
     },
+    /// Change one link: mode, controller, spring, force or position reference.
+    Set(SetArgs),
+    /// Change the travelling-wave swim reference of the position-mode links.
+    Swim(SwimArgs),
+    /// Latch the e-stop: every valve neutral until `finctl reset` (of all links).
+    Estop {
+        /// Longest wait for the daemon's answer, s.
+        #[arg(long, default_value_t = 2.0)]
+        timeout: f64,
+    },
+    /// Reset latched faults (and, for all links, the e-stop).
+    Reset {
+        /// Links to reset (1..4; repeat or comma-separate); default all, which also clears
+        /// the e-stop.
+        #[arg(long, value_delimiter = ',')]
+        link: Vec<usize>,
+        /// Longest wait for the daemon's answer, s.
+        #[arg(long, default_value_t = 2.0)]
+        timeout: f64,
+    },
 }
+
+#[derive(Args)]
+struct SetArgs {
+    /// Link, 1 (tail root) to 4.
+    #[arg(long)]
+    link: usize,
+    /// off | position | force | spring.
+    #[arg(long, value_parser = parse_mode)]
+    mode: Option<LinkMode>,
+    /// Force controller: linear | linear-vcuuv | slide2 | slide3.
+    #[arg(long, value_parser = parse_controller)]
+    controller: Option<ControllerKind>,
+    /// Virtual spring constant, N/m.
+    #[arg(long)]
+    ks: Option<f64>,
+    /// Spring rest position, mm.
+    #[arg(long, allow_hyphen_values = true)]
+    x0: Option<f64>,
+    /// Rest-position sinusoid amplitude, mm.
+    #[arg(long)]
+    x0_amp_mm: Option<f64>,
+    /// Rest-position sinusoid frequency, Hz.
+    #[arg(long)]
+    x0_freq: Option<f64>,
+    /// Force reference (force mode), N.
+    #[arg(long, allow_hyphen_values = true)]
+    force: Option<f64>,
+    /// Position offset on the swim wave (position mode), mm.
+    #[arg(long, allow_hyphen_values = true)]
+    position: Option<f64>,
+    /// Longest wait for the daemon to apply it, s.
+    #[arg(long, default_value_t = 2.0)]
+    timeout: f64,
+}
+
+#[derive(Args)]
+struct SwimArgs {
+    /// Frequency, Hz.
+    #[arg(long)]
+    freq: Option<f64>,
+    /// Amplitude of each link, deg: four values, tail root first.
+    #[arg(long, value_delimiter = ',', num_args = 4, allow_hyphen_values = true)]
+    amp_deg: Option<Vec<f64>>,
+    /// Phase of each link, deg: four values.
+    #[arg(long, value_delimiter = ',', num_args = 4, allow_hyphen_values = true)]
+    phase_deg: Option<Vec<f64>>,
+    /// Longest wait for the daemon to apply it, s.
+    #[arg(long, default_value_t = 2.0)]
+    timeout: f64,
+}
+
+fn parse_mode(s: &str) -> Result<LinkMode, String> {
+    match s {
+        "off" => Ok(LinkMode::Off),
+        "position" => Ok(LinkMode::Position),
+        "force" => Ok(LinkMode::Force),
+        "spring" => Ok(LinkMode::Spring),
+        _ => Err("one of off, position, force, spring".into()),
+    }
+}
+
+fn parse_controller(s: &str) -> Result<ControllerKind, String> {
+    ControllerKind::parse(s).ok_or_else(|| "one of linear, linear-vcuuv, slide2, slide3".into())
+}
+
+/// The daemon said no.
+#[derive(Debug)]
+struct Refused(String);
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "rejected by finforced: {}", self.0)
+    }
+}
+
+impl std::error::Error for Refused {}
 
 fn main() -> ExitCode {
     match run(Cli::parse().cmd) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("finctl: {e:#}");
-            ExitCode::from(2)
+            if e.is::<Refused>() {
+                ExitCode::from(1)
+            } else {
+                ExitCode::from(2)
+            }
         }
     }
 }
 
+fn me() -> String {
+    format!("finctl-{}", std::process::id())
+}
+
 fn run(cmd: Cmd) -> Result<()> {
-    let sub = StateSubscriber::open(&format!("finctl-{}", std::process::id()))?;
+    match cmd {
+        Cmd::Set(a) => {
+            // unknown links go to the daemon too, which names them (1-based)
+            let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
+            let change = LinkChange {
+                mode: a.mode,
+                controller: a.controller,
+                ks_n_per_m: a.ks,
+                x0_mm: a.x0,
+                x0_amp_mm: a.x0_amp_mm,
+                x0_freq_hz: a.x0_freq,
+                force_n: a.force,
+                position_mm: a.position,
+            };
+            let r = command(&Command::SetLink { link, change }, a.timeout)?;
+            show_applied(&r, Some(a.link))
+        }
+        Cmd::Swim(a) => {
+            let four = |v: Option<Vec<f64>>| {
+                let v = v.unwrap_or_default();
+                std::array::from_fn(|n| v.get(n).copied())
+            };
+            let s = SwimChange {
+                freq_hz: a.freq,
+                amp_deg: four(a.amp_deg),
+                phase_deg: four(a.phase_deg),
+            };
+            let r = command(&Command::Swim(s), a.timeout)?;
+            show_applied(&r, None)
+        }
+        Cmd::Estop { timeout } => {
+            let r = command(&Command::EStop, timeout)?;
+            println!("E-STOP latched at cycle {}: {}", r.cycle, r.reason());
+            Ok(())
+        }
+        Cmd::Reset { link, timeout } => reset(&link, timeout),
+        state => observe(state),
+    }
+}
+
+/// Send one command; a rejection is a [`Refused`] error.
+fn command(c: &Command, timeout: f64) -> Result<CommandReply> {
+    let client = CommandClient::open(&me())?;
+    let r = client.call(c, Duration::from_secs_f64(timeout))?;
+    if !r.is_accepted() {
+        return Err(Refused(r.reason().to_string()).into());
+    }
+    Ok(r)
+}
+
+/// The first state that runs with the accepted change, printed.
+fn show_applied(r: &CommandReply, link: Option<usize>) -> Result<()> {
+    println!(
+        "accepted: configuration generation {} from cycle {} ({})",
+        r.generation,
+        r.cycle,
+        r.reason()
+    );
+    let s = state_where(|s| s.generation >= r.generation)?;
+    for (n, l) in s.links.iter().enumerate() {
+        if link.is_none_or(|k| k == n + 1) {
+            println!(
+                "link {}: {} {}",
+                n + 1,
+                view::mode_name(l.mode),
+                view::setpoint_text(l, s.swim_freq_hz)
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Wait for a published state that satisfies `ok`.
+fn state_where(ok: impl Fn(&CycleState) -> bool) -> Result<CycleState> {
+    let sub = StateSubscriber::open(&me())?;
+    let end = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < end {
+        if let Some(s) = sub.wait(Duration::from_millis(100))? {
+            if ok(&s) {
+                return Ok(s);
+            }
+        }
+    }
+    bail!("accepted, but no state sample shows it within 2 s")
+}
+
+fn reset(links: &[usize], timeout: f64) -> Result<()> {
+    let mut mask = 0u8;
+    for &l in links {
+        if !(1..=N_LINKS).contains(&l) {
+            // the daemon names it
+            mask |= 0x80;
+        } else {
+            mask |= 1 << (l - 1);
+        }
+    }
+    if links.is_empty() {
+        mask = 0x0F;
+    }
+    let r = command(&Command::Reset { mask }, timeout)?;
+    let s = state_where(|s| s.cycle > r.cycle)?;
+    let still: Vec<String> = (0..N_LINKS)
+        .filter(|n| mask & (1 << n) != 0)
+        .filter_map(|n| view::fault_name(s.links[n].fault).map(|f| format!("link {} ({f})", n + 1)))
+        .collect();
+    if still.is_empty() {
+        println!("reset at cycle {}: the links are healthy", s.cycle);
+        return Ok(());
+    }
+    Err(Refused(format!(
+        "still in fault after the reset: {}; a reset clears a link only when its inputs are \
+         healthy in that cycle",
+        still.join(", ")
+    ))
+    .into())
+}
+
+fn observe(cmd: Cmd) -> Result<()> {
+    let sub = StateSubscriber::open(&me())?;
     match cmd {
         Cmd::Status { json, timeout } => {
             let Some(mut s) = sub.wait(Duration::from_secs_f64(timeout))? else {
@@ -98,6 +326,7 @@ fn run(cmd: Cmd) -> Result<()> {
                 n as f64 / dt
             );
         }
+        _ => unreachable!("commands are handled in run"),
     }
     Ok(())
 }

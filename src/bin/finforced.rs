@@ -1,8 +1,10 @@
-//! finforced: the real-time control daemon (issue #4). Thin wiring: configuration, the CAN
-//! socket, memory locking, the SCHED_FIFO control thread running `daemon::cycle::run`, and the
-//! main thread's duties: signals (SIGTERM/SIGINT stop after a neutral cycle, SIGHUP reloads,
-//! SIGUSR1 e-stops, SIGUSR2 resets every link and the e-stop), systemd notification (READY after the first healthy cycle, WATCHDOG only
-//! while the cycle counter advances) and logging of what the loop hands over.
+//! finforced: the real-time control daemon (issues #4, #5). Thin wiring: configuration, the
+//! CAN socket, memory locking, the SCHED_FIFO control thread running `daemon::cycle::run`
+//! (which publishes `finforce/state`), and the main thread's duties: the operator desk on
+//! `finforce/command` (`daemon::operator`, polled every 10 ms), signals (SIGTERM/SIGINT stop
+//! after a neutral cycle, SIGHUP reloads, SIGUSR1 e-stops, SIGUSR2 resets every link and the
+//! e-stop), systemd notification (READY after the first healthy cycle, WATCHDOG only while
+//! the cycle counter advances) and logging of what the loop hands over.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -17,6 +19,7 @@ use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Clock, Control, Daemon, LockstepClock, Params, RunSummary};
 use finforce::daemon::fault::FaultCode;
 use finforce::daemon::inputs::LISTEN_IDS;
+use finforce::daemon::operator::{Decision, Desk};
 use finforce::daemon::rt::{self, WallClock};
 use finforce::ipc;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1, SIGUSR2};
@@ -165,7 +168,10 @@ fn daemon(args: &Args) -> Result<()> {
         if args.lockstep { " (lock-step)" } else { "" },
         cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
     );
-    supervise(args, &cfg, &ctl, &mut signals, &handle);
+    let server = ipc::command::CommandServer::create().context("finforce/command")?;
+    let mut desk = Desk::new(cfg.clone(), Some(server));
+    supervise(args, &mut desk, &ctl, &mut signals, &handle);
+    desk.close(&ctl);
     let summary = handle
         .join()
         .map_err(|_| anyhow!("the control thread panicked"))??;
@@ -212,7 +218,7 @@ fn block_signals(block: bool) {
 /// The main thread until the control thread ends.
 fn supervise(
     args: &Args,
-    cfg: &Config,
+    desk: &mut Desk,
     ctl: &Control,
     signals: &mut Signals,
     handle: &std::thread::JoinHandle<Result<RunSummary>>,
@@ -239,9 +245,13 @@ fn supervise(
                     info!("SIGUSR2: reset of every link (and the e-stop)");
                     ctl.reset.store(0x0F, Ordering::Relaxed);
                 }
-                SIGHUP => reload(args, cfg, ctl),
+                SIGHUP => reload(args, desk, ctl),
                 _ => {}
             }
+        }
+        match desk.poll(ctl) {
+            Ok(decisions) => decisions.iter().for_each(log_decision),
+            Err(e) => warn!("finforce/command: {e}"),
         }
         let cycles = ctl.cycles.load(Ordering::Relaxed);
         if !ready && ctl.healthy_cycles.load(Ordering::Relaxed) > 0 {
@@ -283,9 +293,6 @@ fn supervise(
                 );
             }
         }
-        if let Ok(mut old) = ctl.retired.try_lock() {
-            old.take(); // freed here, off the control thread
-        }
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -297,8 +304,22 @@ fn code_name(c: u8) -> Option<&'static str> {
         .map(|f| f.name())
 }
 
+fn log_decision(d: &Decision) {
+    match d {
+        Decision::Applied {
+            command,
+            generation,
+            cycle,
+        } => info!("command {command:?}: accepted, generation {generation} from cycle {cycle}"),
+        Decision::Rejected { command, reason } => {
+            warn!("command {command:?}: REJECTED, nothing changed: {reason}")
+        }
+    }
+}
+
 /// SIGHUP: re-read and validate the whole file; hand it to the loop or keep running as is.
-fn reload(args: &Args, running: &Config, ctl: &Control) {
+fn reload(args: &Args, desk: &mut Desk, ctl: &Control) {
+    let running = desk.running();
     let res = load(args).and_then(|c| {
         if c.interface != running.interface {
             bail!(
@@ -307,16 +328,14 @@ fn reload(args: &Args, running: &Config, ctl: &Control) {
                 c.interface
             );
         }
-        Ok(Params::build(&c)?)
+        let p = Params::build(&c)?;
+        Ok((c, p))
     });
     match res {
-        Ok(p) => match ctl.reload.lock() {
-            Ok(mut slot) => {
-                *slot = Some(Box::new(p));
-                info!("SIGHUP: configuration reloaded, applied at the next cycle");
-            }
-            Err(_) => error!("SIGHUP: reload slot poisoned"),
-        },
+        Ok((c, p)) => {
+            let g = desk.reload(c, p, ctl);
+            info!("SIGHUP: configuration reloaded as generation {g}, applied at the next cycle");
+        }
         Err(e) => warn!("SIGHUP: configuration REJECTED, nothing changed: {e:#}"),
     }
 }

@@ -60,6 +60,9 @@ pub struct SafetyConfig {
     /// Cycles beyond the tracking limit before the link faults.
     #[serde(default = "d_tracking_cycles")]
     pub tracking_cycles: u32,
+    /// Stiffest virtual spring a link may be given (file or `finctl set`), N/m.
+    #[serde(default = "d_ks_max")]
+    pub ks_max_n_per_m: f64,
 }
 
 /// Input-check thresholds.
@@ -165,6 +168,9 @@ fn d_tracking_limit() -> f64 {
 fn d_tracking_cycles() -> u32 {
     40
 }
+fn d_ks_max() -> f64 {
+    100_000.0
+}
 fn d_fail_cycles() -> u32 {
     2
 }
@@ -220,6 +226,7 @@ impl Default for SafetyConfig {
             soft_position_limit_mm: d_soft_limit(),
             tracking_limit_n: d_tracking_limit(),
             tracking_cycles: d_tracking_cycles(),
+            ks_max_n_per_m: d_ks_max(),
         }
     }
 }
@@ -322,6 +329,7 @@ impl Config {
             25.0,
         )?;
         positive("safety.tracking_limit_n", s.tracking_limit_n, 4000.0)?;
+        positive("safety.ks_max_n_per_m", s.ks_max_n_per_m, 1.0e6)?;
         in_range(
             "safety.tracking_cycles",
             f64::from(s.tracking_cycles),
@@ -359,14 +367,20 @@ impl Config {
 
 impl LinkConfig {
     fn validate(&self, s: &SafetyConfig) -> Result<(), InvalidParam> {
-        in_range("ks_n_per_m", self.ks_n_per_m, 0.0, 1.0e6)?;
+        in_range("ks_n_per_m", self.ks_n_per_m, 0.0, s.ks_max_n_per_m)?;
         in_range(
             "x0_mm",
             self.x0_mm,
             -s.soft_position_limit_mm,
             s.soft_position_limit_mm,
         )?;
-        in_range("x0_amp_mm", self.x0_amp_mm, 0.0, s.soft_position_limit_mm)?;
+        // the rest position's whole swing stays inside the soft limit
+        in_range(
+            "x0_amp_mm",
+            self.x0_amp_mm,
+            0.0,
+            s.soft_position_limit_mm - self.x0_mm.abs(),
+        )?;
         in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 5.0)?;
         in_range(
             "force_n",

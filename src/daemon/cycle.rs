@@ -19,7 +19,9 @@ use super::config::{Config, LinkMode};
 use super::fault::{FaultParams, Requests, Supervisor};
 use super::inputs::Receiver;
 use super::link::{LinkInput, LinkOut, LinkParams, LinkState};
-use super::state::{controller_code, mode_code, CycleState, LinkSample, SCHEMA_VERSION};
+use super::state::{
+    controller_code, mode_code, CycleState, LinkSample, LinkSetpoint, SCHEMA_VERSION,
+};
 use super::timing::CycleTiming;
 use crate::can::bus::{BusError, CanBus};
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd, WireMode};
@@ -51,6 +53,9 @@ pub struct Params {
     pub links: [LinkParams; N_LINKS],
     /// Estimated piston areas (for the published load pressure), m^2.
     pub area_m2: [f64; N_LINKS],
+    /// Which configuration this is: 0 at start, then one more per applied reload or
+    /// accepted command (published in every state, returned in command replies).
+    pub generation: u64,
 }
 
 /// Why a configuration cannot be built into [`Params`].
@@ -76,6 +81,9 @@ impl Params {
             let est = l.estimates.unwrap_or_else(|| nominal_estimates(&plant, n));
             area[n] = est.area_m2;
             let ka = plant.links[n].ka_rad_per_m;
+            if l.mode == LinkMode::Position {
+                check_excursion(cfg, n, ka)?;
+            }
             let p = LinkParams::build(l, &cfg.safety, &est, position_gains(&plant, n), ka, dt)
                 .map_err(|e| e.within(&format!("link[{n}]")))?;
             links.push(p);
@@ -92,7 +100,30 @@ impl Params {
             swim: cfg.swim,
             links: links.try_into().expect("validated: four links"),
             area_m2: area,
+            generation: 0,
         })
+    }
+}
+
+/// A position-mode link's piston swing, `|position_mm|` plus the swim amplitude through the
+/// link's kinematics, stays inside the soft position limit.
+fn check_excursion(cfg: &Config, n: usize, ka_rad_per_m: f64) -> Result<(), InvalidParam> {
+    let soft = cfg.safety.soft_position_limit_mm;
+    let swing_mm = cfg.swim.amp_deg[n].to_radians() / ka_rad_per_m * 1e3;
+    let room = soft - cfg.link[n].position_mm.abs();
+    if swing_mm <= room {
+        Ok(())
+    } else {
+        Err(InvalidParam::new(
+            format!("swim.amp_deg[{n}]"),
+            cfg.swim.amp_deg[n],
+            format!(
+                "at most {:.2} deg on link {}: its swing {swing_mm:.2} mm plus |position_mm| \
+                 must stay inside the soft position limit {soft} mm",
+                (room.max(0.0) * 1e-3 * ka_rad_per_m).to_degrees(),
+                n + 1
+            ),
+        ))
     }
 }
 
@@ -162,8 +193,13 @@ pub struct Control {
     pub healthy_cycles: AtomicU64,
     /// New parameters to apply at the next cycle boundary.
     pub reload: Mutex<Option<Box<Params>>>,
-    /// The parameters a reload replaced, to be freed off the control thread.
+    /// The parameters a reload replaced, to be freed off the control thread. The loop only
+    /// takes a reload when this is empty, so it never frees memory itself.
     pub retired: Mutex<Option<Box<Params>>>,
+    /// The generation of the parameters in force (set when the loop applies a reload).
+    pub applied_gen: AtomicU64,
+    /// The first cycle that ran with them.
+    pub applied_cycle: AtomicU64,
     /// The latest state and timing, for the main thread (taken with `try_lock` only).
     pub snapshot: Mutex<Snapshot>,
 }
@@ -415,6 +451,7 @@ fn fill_state(
             s_pa: o.diag.s,
             phi_pa: o.diag.phi,
             checks: d.rx.counters.link[n],
+            setpoint: setpoint(p, n),
         }
     });
     CycleState {
@@ -435,6 +472,22 @@ fn fill_state(
         hpu_checks: d.rx.counters.hpu,
         error_frames: d.rx.counters.error_frames,
         valve_status_ok: d.rx.counters.valve.ok,
+        generation: p.generation,
+        swim_freq_hz: p.swim.freq_hz,
+    }
+}
+
+fn setpoint(p: &Params, n: usize) -> LinkSetpoint {
+    let l = &p.links[n];
+    LinkSetpoint {
+        ks_n_per_m: l.spring.ks_n_per_m,
+        x0_m: l.spring.x0_m,
+        x0_amp_m: l.spring.amp_m,
+        x0_freq_hz: l.spring.freq_hz,
+        force_n: l.force_ref_n,
+        position_m: l.position_offset_m,
+        swim_amp_rad: p.swim.amp_deg[n].to_radians(),
+        swim_phase_rad: p.swim.phase_deg[n].to_radians(),
     }
 }
 
@@ -447,6 +500,22 @@ pub struct RunSummary {
     pub overruns: u64,
     /// The last state.
     pub last: CycleState,
+}
+
+/// Apply a pending reload at this cycle boundary, if the previous parameters have been freed.
+fn take_reload(d: &mut Daemon, ctl: &Control) {
+    let Ok(mut retired) = ctl.retired.try_lock() else {
+        return;
+    };
+    if retired.is_some() {
+        return;
+    }
+    if let Some(new) = ctl.reload.try_lock().ok().and_then(|mut s| s.take()) {
+        let generation = new.generation;
+        *retired = Some(d.apply(new));
+        ctl.applied_cycle.store(d.cycle, Ordering::Relaxed);
+        ctl.applied_gen.store(generation, Ordering::Release);
+    }
 }
 
 /// The loop: run cycles on absolute deadlines until `ctl.stop` (or `max_cycles`), then one
@@ -463,13 +532,7 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     let mut next = clock.now();
     let mut last = CycleState::default();
     while !ctl.stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| d.cycle < m) {
-        let new = ctl.reload.try_lock().ok().and_then(|mut s| s.take());
-        if let Some(new) = new {
-            let old = d.apply(new);
-            if let Ok(mut r) = ctl.retired.try_lock() {
-                *r = Some(old);
-            }
-        }
+        take_reload(d, ctl);
         let req = Requests {
             estop: ctl.estop.swap(false, Ordering::Relaxed),
             reset: ctl.reset.swap(0, Ordering::Relaxed),

@@ -1,12 +1,14 @@
 //! finforced, the real-time control daemon: configuration, the pure safety logic (input
 //! checks, fault state machine, output gate), the per-link controllers and the loop body.
 //! The binary `src/bin/finforced.rs` only wires these to the OS.
+pub mod command;
 pub mod config;
 pub mod cycle;
 pub mod fault;
 pub mod gate;
 pub mod inputs;
 pub mod link;
+pub mod operator;
 pub mod rt;
 pub mod state;
 pub mod timing;

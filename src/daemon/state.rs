@@ -10,7 +10,32 @@ use crate::control::force::ControllerKind;
 use crate::model::N_LINKS;
 
 /// Bumped on every layout change.
-pub const SCHEMA_VERSION: u32 = 1;
+///
+/// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency and the
+/// configuration generation (issue #5's commands).
+pub const SCHEMA_VERSION: u32 = 2;
+
+/// What a link was told to do: the parameters in force this cycle, SI.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct LinkSetpoint {
+    /// Virtual spring constant, N/m.
+    pub ks_n_per_m: f64,
+    /// Spring rest position, m.
+    pub x0_m: f64,
+    /// Rest-position sinusoid amplitude, m.
+    pub x0_amp_m: f64,
+    /// Rest-position sinusoid frequency, Hz.
+    pub x0_freq_hz: f64,
+    /// Force reference of force mode, N.
+    pub force_n: f64,
+    /// Position offset of position mode, m.
+    pub position_m: f64,
+    /// Swim amplitude, rad.
+    pub swim_amp_rad: f64,
+    /// Swim phase, rad.
+    pub swim_phase_rad: f64,
+}
 
 /// One link in one cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
@@ -48,6 +73,8 @@ pub struct LinkSample {
     pub phi_pa: f64,
     /// Input-check counters of its sensor frame.
     pub checks: CheckCounts,
+    /// The setpoints in force.
+    pub setpoint: LinkSetpoint,
 }
 
 /// One control cycle: the payload of the `finforce/state` service (`src/ipc`).
@@ -89,6 +116,10 @@ pub struct CycleState {
     pub error_frames: u32,
     /// Valve-driver status frames good so far.
     pub valve_status_ok: u32,
+    /// Configuration generation in force (0 at start, +1 per reload or accepted command).
+    pub generation: u64,
+    /// Swim frequency, Hz.
+    pub swim_freq_hz: f64,
 }
 
 /// The wire code of a mode.

@@ -4,6 +4,7 @@
 //! | service | pattern | payload | who |
 //! |---|---|---|---|
 //! | `finforce/state` | publish-subscribe | [`CycleState`] (schema [`SCHEMA_VERSION`]) | finforced publishes every cycle |
+//! | `finforce/command` | request-response | [`command::CommandRequest`] -> [`command::CommandReply`] (version [`command::COMMAND_VERSION`]) | finctl asks, finforced's main thread answers |
 //!
 //! iceoryx2 creates its shared memory 0600: only processes of the daemon's own user can
 //! attach (on the vehicle `sudo -u finforce finctl ...`). Nodes are created with signal
@@ -11,6 +12,7 @@
 //! never blocks: a subscriber that does not keep up loses its oldest samples (safe overflow),
 //! which it sees as a gap in the cycle counter.
 
+pub mod command;
 pub mod log;
 pub mod view;
 
@@ -20,7 +22,7 @@ use iceoryx2::prelude::*;
 use thiserror::Error;
 
 use crate::daemon::cycle::Publisher;
-pub use crate::daemon::state::{CycleState, SCHEMA_VERSION};
+pub use crate::daemon::state::{CycleState, LinkSample, SCHEMA_VERSION};
 
 /// The state service.
 pub const STATE_SERVICE: &str = "finforce/state";
@@ -36,7 +38,7 @@ pub const MAX_SUBSCRIBERS: usize = 8;
 pub enum IpcError {
     /// No daemon publishes.
     #[error(
-        "no finforced is running for this user (no {STATE_SERVICE} service); on the vehicle the \
+        "no finforced is running for this user (no finforce/* service); on the vehicle the \
          daemon runs as user finforce: attach as that user (`sudo -u finforce ...`)"
     )]
     NoDaemon,
@@ -46,6 +48,12 @@ pub enum IpcError {
          as that user (`sudo -u finforce ...`)"
     )]
     OtherUser,
+    /// The daemon did not answer a command in time.
+    #[error("finforced did not answer within {seconds} s (is its control loop running?)")]
+    Timeout {
+        /// How long we waited.
+        seconds: f64,
+    },
     /// Any other iceoryx2 failure.
     #[error("iceoryx2: {what}: {detail}")]
     Iceoryx {

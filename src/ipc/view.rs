@@ -50,20 +50,48 @@ pub fn to_json(s: &CycleState) -> Value {
     v
 }
 
+/// What a link was told, in the operator's units (mm, deg), by its mode.
+pub fn setpoint_text(l: &super::LinkSample, swim_freq_hz: f64) -> String {
+    let sp = &l.setpoint;
+    match l.mode {
+        1 => format!(
+            "swim {:.1} deg at {:.2} Hz, phase {:.0} deg, offset {:.2} mm",
+            sp.swim_amp_rad.to_degrees(),
+            swim_freq_hz,
+            sp.swim_phase_rad.to_degrees(),
+            sp.position_m * 1e3
+        ),
+        2 => format!("force {:.1} N", sp.force_n),
+        3 => format!(
+            "Ks {:.0} N/m, x0 {:.2} mm + {:.2} mm at {:.2} Hz",
+            sp.ks_n_per_m,
+            sp.x0_m * 1e3,
+            sp.x0_amp_m * 1e3,
+            sp.x0_freq_hz
+        ),
+        _ => "-".into(),
+    }
+}
+
 /// A short multi-line status for a terminal.
 pub fn to_text(s: &CycleState) -> String {
     let mut out = format!(
-        "finforced: {} at cycle {}, supply {:.2} MPa, e-stop {}, overruns {}\n",
+        "finforced: {} at cycle {}, supply {:.2} MPa, e-stop {}, overruns {}, configuration \
+         generation {}\n",
         state_name(s.state),
         s.cycle,
         s.supply_pa / 1e6,
         if s.estop == 1 { "LATCHED" } else { "no" },
-        s.overruns
+        s.overruns,
+        s.generation
     );
-    out.push_str("link  mode      controller    force N  pos mm   ref        u       fault\n");
+    out.push_str(
+        "link  mode      controller    force N  pos mm   ref        u       fault            \
+         setpoint\n",
+    );
     for (n, l) in s.links.iter().enumerate() {
         out.push_str(&format!(
-            "{:<5} {:<9} {:<13} {:>8.1} {:>6.2} {:>9.2} {:>7.3}  {}\n",
+            "{:<5} {:<9} {:<13} {:>8.1} {:>6.2} {:>9.2} {:>7.3}  {:<16} {}\n",
             n + 1,
             mode_name(l.mode),
             controller_name(l.controller),
@@ -75,7 +103,8 @@ pub fn to_text(s: &CycleState) -> String {
                 l.reference
             },
             l.u,
-            fault_name(l.fault).unwrap_or("-")
+            fault_name(l.fault).unwrap_or("-"),
+            setpoint_text(l, s.swim_freq_hz)
         ));
     }
     out
@@ -99,5 +128,8 @@ mod tests {
         assert_eq!(v["links"][2]["fault_name"], "bad-crc");
         assert_eq!(v["links"][0]["fault_name"], Value::Null);
         assert!(to_text(&s).contains("bad-crc"));
+        s.links[2].setpoint.ks_n_per_m = 35_000.0;
+        s.links[2].setpoint.x0_amp_m = 2e-3;
+        assert!(to_text(&s).contains("Ks 35000 N/m, x0 0.00 mm + 2.00 mm"));
     }
 }

@@ -389,7 +389,7 @@ fn finctl_attaches_to_the_running_daemon_and_only_as_its_user() {
         String::from_utf8_lossy(&o.stdout)
     );
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v["schema"], 1);
+    assert_eq!(v["schema"], finforce::ipc::SCHEMA_VERSION);
     assert_eq!(v["links"][2]["mode_name"], "spring");
     assert_eq!(v["links"][2]["controller_name"], "linear");
     assert_eq!(v["links"][0]["mode_name"], "position");

@@ -1,0 +1,337 @@
+//! Operator commands (issue #5: `finctl set`, `swim`, `estop`, `reset`) and how the daemon
+//! decides on them. Pure: a command is applied to a copy of the running [`Config`], the copy
+//! is validated whole against the configuration's own bounds (the same `validate()` a file
+//! gets, plus the swim excursion check of [`Params::build`]) and built into new [`Params`],
+//! or it is rejected with the reason and nothing changes. The e-stop is always accepted.
+//! Runs on the daemon's main thread, never on the control thread: it allocates.
+
+use thiserror::Error;
+
+use super::config::{Config, LinkMode};
+use super::cycle::{BuildError, Params};
+use crate::control::force::ControllerKind;
+use crate::model::N_LINKS;
+use crate::validate::InvalidParam;
+
+/// What may change on one link; `None` keeps the running value.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LinkChange {
+    /// Mode.
+    pub mode: Option<LinkMode>,
+    /// Force controller.
+    pub controller: Option<ControllerKind>,
+    /// Spring constant, N/m.
+    pub ks_n_per_m: Option<f64>,
+    /// Spring rest position, mm.
+    pub x0_mm: Option<f64>,
+    /// Rest-position sinusoid amplitude, mm.
+    pub x0_amp_mm: Option<f64>,
+    /// Rest-position sinusoid frequency, Hz.
+    pub x0_freq_hz: Option<f64>,
+    /// Force reference (force mode), N.
+    pub force_n: Option<f64>,
+    /// Position offset (position mode), mm.
+    pub position_mm: Option<f64>,
+}
+
+/// What may change in the swim wave; `None` keeps the running value.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SwimChange {
+    /// Frequency, Hz.
+    pub freq_hz: Option<f64>,
+    /// Amplitude per link, deg.
+    pub amp_deg: [Option<f64>; N_LINKS],
+    /// Phase per link, deg.
+    pub phase_deg: [Option<f64>; N_LINKS],
+}
+
+/// One operator command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command {
+    /// Change link `link` (0-based).
+    SetLink {
+        /// Link, 0-based.
+        link: usize,
+        /// The change.
+        change: LinkChange,
+    },
+    /// Change the swim wave.
+    Swim(SwimChange),
+    /// Latch the e-stop: every valve neutral until a reset of all links.
+    EStop,
+    /// Reset the links of the mask (bit n = link n); all four also clears the e-stop.
+    Reset {
+        /// Link mask, 1..=0x0F.
+        mask: u8,
+    },
+}
+
+/// Why a command is refused.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum Rejected {
+    /// No such link.
+    #[error("unknown link {link}: links are 1..=4")]
+    UnknownLink {
+        /// As the operator numbered it (1-based).
+        link: usize,
+    },
+    /// A reset that names no link.
+    #[error("reset mask {mask:#010b} names no link, or one beyond 4: links are 1..=4")]
+    EmptyReset {
+        /// The mask.
+        mask: u8,
+    },
+    /// A change that changes nothing.
+    #[error("nothing to change: give at least one value")]
+    Empty,
+    /// The changed configuration leaves the configuration's bounds.
+    #[error("{0}")]
+    OutOfBounds(InvalidParam),
+    /// The changed configuration does not build (a controller refuses the values).
+    #[error("{0}")]
+    Build(String),
+    /// The request itself is not a command (a wrong version, an unknown code).
+    #[error("malformed command: {0}")]
+    Malformed(String),
+}
+
+impl LinkChange {
+    fn is_empty(&self) -> bool {
+        *self == Self::default()
+    }
+
+    fn apply(&self, l: &mut super::config::LinkConfig) {
+        let set = |dst: &mut f64, v: Option<f64>| {
+            if let Some(v) = v {
+                *dst = v;
+            }
+        };
+        if let Some(m) = self.mode {
+            l.mode = m;
+        }
+        if let Some(k) = self.controller {
+            l.controller = k;
+        }
+        set(&mut l.ks_n_per_m, self.ks_n_per_m);
+        set(&mut l.x0_mm, self.x0_mm);
+        set(&mut l.x0_amp_mm, self.x0_amp_mm);
+        set(&mut l.x0_freq_hz, self.x0_freq_hz);
+        set(&mut l.force_n, self.force_n);
+        set(&mut l.position_mm, self.position_mm);
+    }
+}
+
+impl SwimChange {
+    fn is_empty(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// Operator numbering in messages: `link[2].ks_n_per_m` (the file's) reads `link 3: ks_n_per_m`.
+fn operator_field(mut e: InvalidParam) -> InvalidParam {
+    for n in 0..N_LINKS {
+        if let Some(rest) = e.field.strip_prefix(&format!("link[{n}].")) {
+            e.field = format!("link {}: {rest}", n + 1);
+            break;
+        }
+    }
+    e
+}
+
+impl Command {
+    /// The running configuration with this command applied, validated; `Ok(None)` for
+    /// the e-stop and resets, which change no configuration.
+    pub fn apply_to(&self, running: &Config) -> Result<Option<Config>, Rejected> {
+        let mut cfg = running.clone();
+        match *self {
+            Command::EStop => return Ok(None),
+            Command::Reset { mask } => {
+                return if mask & 0x0F == 0 || mask & !0x0F != 0 {
+                    Err(Rejected::EmptyReset { mask })
+                } else {
+                    Ok(None)
+                };
+            }
+            Command::SetLink { link, change } => {
+                if link >= N_LINKS {
+                    return Err(Rejected::UnknownLink { link: link + 1 });
+                }
+                if change.is_empty() {
+                    return Err(Rejected::Empty);
+                }
+                change.apply(&mut cfg.link[link]);
+            }
+            Command::Swim(s) => {
+                if s.is_empty() {
+                    return Err(Rejected::Empty);
+                }
+                if let Some(f) = s.freq_hz {
+                    cfg.swim.freq_hz = f;
+                }
+                for n in 0..N_LINKS {
+                    if let Some(a) = s.amp_deg[n] {
+                        cfg.swim.amp_deg[n] = a;
+                    }
+                    if let Some(p) = s.phase_deg[n] {
+                        cfg.swim.phase_deg[n] = p;
+                    }
+                }
+            }
+        }
+        cfg.validate()
+            .map_err(|e| Rejected::OutOfBounds(operator_field(e)))?;
+        Ok(Some(cfg))
+    }
+
+    /// Decide: the new parameters to hand to the loop (`None`: nothing to rebuild), or why not.
+    pub fn decide(&self, running: &Config) -> Result<Option<Params>, Rejected> {
+        let Some(cfg) = self.apply_to(running)? else {
+            return Ok(None);
+        };
+        Params::build(&cfg).map(Some).map_err(|e| match e {
+            BuildError::Invalid(i) => Rejected::OutOfBounds(operator_field(i)),
+            e => Rejected::Build(e.to_string()),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example() -> Config {
+        Config::from_toml(include_str!("../../systemd/finforced.toml"), "t").unwrap()
+    }
+
+    fn set(link: usize, change: LinkChange) -> Command {
+        Command::SetLink { link, change }
+    }
+
+    #[test]
+    fn a_spring_change_touches_that_link_only() {
+        let run = example();
+        let c = set(
+            2,
+            LinkChange {
+                ks_n_per_m: Some(35_000.0),
+                x0_mm: Some(-2.0),
+                ..LinkChange::default()
+            },
+        );
+        let new = c.apply_to(&run).unwrap().unwrap();
+        assert_eq!(new.link[2].ks_n_per_m, 35_000.0);
+        assert_eq!(new.link[2].x0_mm, -2.0);
+        assert_eq!(new.link[2].x0_amp_mm, run.link[2].x0_amp_mm);
+        let mut back = new.clone();
+        back.link[2] = run.link[2];
+        assert_eq!(back, run);
+        let p = c.decide(&run).unwrap().unwrap();
+        assert_eq!(p.links[2].spring.ks_n_per_m, 35_000.0);
+    }
+
+    #[test]
+    fn out_of_bounds_values_are_named_with_the_operators_link_number() {
+        let run = example();
+        let e = set(
+            2,
+            LinkChange {
+                ks_n_per_m: Some(5.0e6),
+                ..LinkChange::default()
+            },
+        )
+        .decide(&run)
+        .unwrap_err();
+        assert!(
+            e.to_string().starts_with("link 3: ks_n_per_m = 5000000"),
+            "{e}"
+        );
+        let e = set(
+            0,
+            LinkChange {
+                force_n: Some(2500.0),
+                ..LinkChange::default()
+            },
+        )
+        .decide(&run)
+        .unwrap_err();
+        assert!(e.to_string().contains("link 1: force_n"), "{e}");
+        let e = Command::Swim(SwimChange {
+            freq_hz: Some(9.0),
+            ..SwimChange::default()
+        })
+        .decide(&run)
+        .unwrap_err();
+        assert!(e.to_string().contains("swim.freq_hz"), "{e}");
+        let e = set(
+            1,
+            LinkChange {
+                x0_mm: Some(f64::NAN),
+                ..LinkChange::default()
+            },
+        )
+        .decide(&run)
+        .unwrap_err();
+        assert!(e.to_string().contains("link 2: x0_mm = NaN"), "{e}");
+    }
+
+    #[test]
+    fn unknown_links_empty_changes_and_empty_resets_are_refused() {
+        let run = example();
+        let e = set(
+            4,
+            LinkChange {
+                ks_n_per_m: Some(1.0),
+                ..LinkChange::default()
+            },
+        )
+        .decide(&run)
+        .unwrap_err();
+        assert_eq!(e, Rejected::UnknownLink { link: 5 });
+        assert_eq!(
+            set(0, LinkChange::default()).decide(&run),
+            Err(Rejected::Empty)
+        );
+        assert_eq!(
+            Command::Swim(SwimChange::default()).decide(&run),
+            Err(Rejected::Empty)
+        );
+        assert!(Command::Reset { mask: 0 }.decide(&run).is_err());
+        assert!(Command::Reset { mask: 0x10 }.decide(&run).is_err());
+        assert_eq!(Command::Reset { mask: 0x0F }.decide(&run), Ok(None));
+        assert_eq!(Command::EStop.decide(&run), Ok(None));
+    }
+
+    #[test]
+    fn a_swim_change_keeps_the_other_links() {
+        let run = example();
+        let mut s = SwimChange {
+            freq_hz: Some(0.5),
+            ..SwimChange::default()
+        };
+        s.amp_deg[1] = Some(3.0);
+        let new = Command::Swim(s).apply_to(&run).unwrap().unwrap();
+        assert_eq!(new.swim.freq_hz, 0.5);
+        assert_eq!(new.swim.amp_deg, [4.0, 3.0, 0.0, 12.0]);
+        assert_eq!(new.swim.phase_deg, run.swim.phase_deg);
+    }
+
+    #[test]
+    fn a_mode_and_controller_change_builds() {
+        let run = example();
+        let p = set(
+            2,
+            LinkChange {
+                mode: Some(LinkMode::Force),
+                controller: Some(ControllerKind::Slide3),
+                force_n: Some(-100.0),
+                ..LinkChange::default()
+            },
+        )
+        .decide(&run)
+        .unwrap()
+        .unwrap();
+        assert_eq!(p.links[2].mode, LinkMode::Force);
+        assert_eq!(p.links[2].kind, ControllerKind::Slide3);
+        assert_eq!(p.links[2].force_ref_n, -100.0);
+    }
+}

@@ -1,0 +1,190 @@
+//! The operator desk: finforced's main thread answering `finforce/command` (issue #5). Each
+//! poll takes the queued requests without blocking and decides on each ([`Command::decide`]):
+//! a rejected one is answered at once with the reason and changes nothing; the e-stop and
+//! resets go to the loop through [`Control`]'s atomics and are answered at once (the e-stop
+//! always accepted); a configuration change is built here into new [`Params`], put in the
+//! reload slot, and answered once the loop has applied it, with the first cycle that ran
+//! with it. SIGHUP reloads go through the same desk, so generations count every change.
+//! Main thread only: it allocates and may take the reload lock.
+
+use std::sync::atomic::Ordering;
+
+use super::command::{Command, Rejected};
+use super::config::Config;
+use super::cycle::{Control, Params};
+use crate::ipc::command::{CommandReply, CommandServer, Incoming};
+use crate::ipc::IpcError;
+
+/// What happened to one request (for the daemon's log).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decision {
+    /// Accepted; applies from `cycle` with configuration `generation`.
+    Applied {
+        /// The command.
+        command: Command,
+        /// Generation in force.
+        generation: u64,
+        /// First cycle it applies to.
+        cycle: u64,
+    },
+    /// Refused; nothing changed.
+    Rejected {
+        /// The command, when the request decoded.
+        command: Option<Command>,
+        /// Why.
+        reason: Rejected,
+    },
+}
+
+/// The desk's state: the running configuration and the requests awaiting their cycle.
+pub struct Desk {
+    server: Option<CommandServer>,
+    running: Config,
+    generation: u64,
+    pending: Vec<(Incoming, Command, u64)>,
+}
+
+impl Desk {
+    /// A desk over `running` (the configuration the loop started with, generation 0); with
+    /// `server` `None` it only serves reloads.
+    pub fn new(running: Config, server: Option<CommandServer>) -> Self {
+        Self {
+            server,
+            running,
+            generation: 0,
+            pending: Vec::new(),
+        }
+    }
+
+    /// The configuration in force (or about to be: after an accepted change).
+    pub fn running(&self) -> &Config {
+        &self.running
+    }
+
+    /// Hand `params` (built from `cfg`) to the loop as the next generation.
+    fn hand_over(&mut self, cfg: Config, mut params: Params, ctl: &Control) -> u64 {
+        self.generation += 1;
+        params.generation = self.generation;
+        // a change not yet taken by the loop is superseded: `cfg` already contains it
+        let old = ctl
+            .reload
+            .lock()
+            .map(|mut slot| slot.replace(Box::new(params)))
+            .unwrap_or(None);
+        drop(old);
+        self.running = cfg;
+        self.generation
+    }
+
+    /// A whole new configuration (SIGHUP), already built; returns its generation.
+    pub fn reload(&mut self, cfg: Config, params: Params, ctl: &Control) -> u64 {
+        self.hand_over(cfg, params, ctl)
+    }
+
+    /// Decide on one command. `Ok(None)`: done now; `Ok(Some(g))`: answered once generation
+    /// `g` is applied.
+    pub fn submit(&mut self, cmd: &Command, ctl: &Control) -> Result<Option<u64>, Rejected> {
+        let params = cmd.decide(&self.running)?;
+        match (*cmd, params) {
+            (Command::EStop, _) => {
+                ctl.estop.store(true, Ordering::Relaxed);
+                Ok(None)
+            }
+            (Command::Reset { mask }, _) => {
+                ctl.reset.fetch_or(mask, Ordering::Relaxed);
+                Ok(None)
+            }
+            (_, Some(p)) => {
+                let cfg = p.config.clone();
+                Ok(Some(self.hand_over(cfg, p, ctl)))
+            }
+            (_, None) => Ok(None),
+        }
+    }
+
+    /// Free what the loop replaced, answer what it has applied, then take every queued
+    /// request. Never blocks on the loop; returns what was decided, for the log.
+    pub fn poll(&mut self, ctl: &Control) -> Result<Vec<Decision>, IpcError> {
+        if let Ok(mut old) = ctl.retired.try_lock() {
+            old.take(); // the parameters the loop replaced, freed here
+        }
+        let mut out = Vec::new();
+        self.settle(ctl, &mut out);
+        while let Some(inc) = self
+            .server
+            .as_ref()
+            .map(CommandServer::receive)
+            .transpose()?
+        {
+            let Some(inc) = inc else { break };
+            let now = ctl.cycles.load(Ordering::Relaxed);
+            let applied = ctl.applied_gen.load(Ordering::Acquire);
+            let cmd = inc.request().decode();
+            match cmd
+                .clone()
+                .and_then(|c| self.submit(&c, ctl).map(|g| (c, g)))
+            {
+                Ok((c, None)) => {
+                    let note = match c {
+                        Command::EStop => "e-stop latched: every valve neutral",
+                        _ => "reset requested: links come back if their inputs are healthy",
+                    };
+                    let _ = inc.reply(&CommandReply::accepted(applied, now, note));
+                    out.push(Decision::Applied {
+                        command: c,
+                        generation: applied,
+                        cycle: now,
+                    });
+                }
+                Ok((c, Some(g))) => self.pending.push((inc, c, g)),
+                Err(reason) => {
+                    let _ = inc.reply(&CommandReply::rejected(
+                        applied,
+                        now,
+                        &format!("{reason}; nothing changed"),
+                    ));
+                    out.push(Decision::Rejected {
+                        command: cmd.ok(),
+                        reason,
+                    });
+                }
+            }
+        }
+        self.settle(ctl, &mut out);
+        Ok(out)
+    }
+
+    fn settle(&mut self, ctl: &Control, out: &mut Vec<Decision>) {
+        let applied = ctl.applied_gen.load(Ordering::Acquire);
+        let cycle = ctl.applied_cycle.load(Ordering::Relaxed);
+        let (done, wait): (Vec<_>, Vec<_>) =
+            self.pending.drain(..).partition(|(_, _, g)| *g <= applied);
+        self.pending = wait;
+        for (inc, command, g) in done {
+            let note = if g == applied {
+                "applied"
+            } else {
+                "applied, together with a later change"
+            };
+            let _ = inc.reply(&CommandReply::accepted(applied, cycle, note));
+            out.push(Decision::Applied {
+                command,
+                generation: g,
+                cycle,
+            });
+        }
+    }
+
+    /// The loop has ended: answer what it never applied.
+    pub fn close(&mut self, ctl: &Control) {
+        let mut out = Vec::new();
+        self.settle(ctl, &mut out);
+        for (inc, _, _) in self.pending.drain(..) {
+            let _ = inc.reply(&CommandReply::rejected(
+                ctl.applied_gen.load(Ordering::Acquire),
+                ctl.cycles.load(Ordering::Relaxed),
+                "finforced stopped before applying it",
+            ));
+        }
+    }
+}

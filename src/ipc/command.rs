@@ -1,0 +1,484 @@
+//! `finforce/command`: operator commands over iceoryx2 request-response, one explicit reply per
+//! request (accepted, with the configuration generation and the first cycle it applies to; or
+//! rejected, with the reason). The wire types are fixed-size `#[repr(C)]` ([`CommandRequest`],
+//! [`CommandReply`]); [`Command`] is the typed form the daemon decides on
+//! (`daemon::command`). The daemon's main thread polls the [`CommandServer`] without blocking;
+//! the control thread never sees a request, only the parameters it produces.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::active_request::ActiveRequest;
+use iceoryx2::port::client::Client;
+use iceoryx2::port::server::Server;
+use iceoryx2::prelude::*;
+
+use super::{iox, node, IpcError};
+use crate::control::force::ControllerKind;
+use crate::daemon::command::{Command, LinkChange, Rejected, SwimChange};
+use crate::daemon::config::LinkMode;
+use crate::daemon::state::{controller_code, mode_code};
+use crate::model::N_LINKS;
+
+/// The command service.
+pub const COMMAND_SERVICE: &str = "finforce/command";
+/// Bumped on every change of the wire types.
+pub const COMMAND_VERSION: u32 = 1;
+/// Clients the service admits at once.
+pub const MAX_CLIENTS: usize = 8;
+/// "Keep the running value" in the `mode` and `controller` fields.
+pub const KEEP: u8 = 0xFF;
+
+const KIND_SET: u8 = 1;
+const KIND_SWIM: u8 = 2;
+const KIND_ESTOP: u8 = 3;
+const KIND_RESET: u8 = 4;
+
+/// Indices into [`CommandRequest::values`] of a set-link request.
+const SET_FIELDS: usize = 6;
+
+/// A request on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("finforce::CommandRequest")]
+pub struct CommandRequest {
+    /// [`COMMAND_VERSION`].
+    pub version: u32,
+    /// 1 set link, 2 swim, 3 e-stop, 4 reset.
+    pub kind: u8,
+    /// Set: the link, 1-based. Reset: the link mask.
+    pub link: u8,
+    /// Set: the mode code (the DBC's `Mode` table) or [`KEEP`].
+    pub mode: u8,
+    /// Set: the controller index (`ControllerKind::ALL`) or [`KEEP`].
+    pub controller: u8,
+    /// Bit i: `values[i]` is given.
+    pub present: u32,
+    /// Padding.
+    pub _pad: u32,
+    /// Set: ks N/m, x0 mm, x0 amplitude mm, x0 frequency Hz, force N, position mm.
+    /// Swim: frequency Hz, amplitude deg x4, phase deg x4.
+    pub values: [f64; 9],
+}
+
+/// Longest reason a reply carries, bytes.
+pub const REASON_LEN: usize = 240;
+
+/// A reply on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("finforce::CommandReply")]
+pub struct CommandReply {
+    /// [`COMMAND_VERSION`].
+    pub version: u32,
+    /// 1 accepted, 0 rejected.
+    pub accepted: u8,
+    /// Padding.
+    pub _pad: [u8; 3],
+    /// Configuration generation in force once it applied.
+    pub generation: u64,
+    /// The first cycle it applies to.
+    pub cycle: u64,
+    /// Bytes of `reason` used.
+    pub reason_len: u32,
+    /// Why it was rejected (UTF-8), or a note on acceptance.
+    pub reason: [u8; REASON_LEN],
+}
+
+impl CommandReply {
+    /// Accepted: applies from `cycle` with configuration `generation`.
+    pub fn accepted(generation: u64, cycle: u64, note: &str) -> Self {
+        Self::new(true, generation, cycle, note)
+    }
+
+    /// Rejected: nothing changed.
+    pub fn rejected(generation: u64, cycle: u64, reason: &str) -> Self {
+        Self::new(false, generation, cycle, reason)
+    }
+
+    fn new(accepted: bool, generation: u64, cycle: u64, text: &str) -> Self {
+        let mut reason = [0u8; REASON_LEN];
+        // cut at a character boundary
+        let mut n = text.len().min(REASON_LEN);
+        while !text.is_char_boundary(n) {
+            n -= 1;
+        }
+        reason[..n].copy_from_slice(&text.as_bytes()[..n]);
+        Self {
+            version: COMMAND_VERSION,
+            accepted: u8::from(accepted),
+            _pad: [0; 3],
+            generation,
+            cycle,
+            reason_len: n as u32,
+            reason,
+        }
+    }
+
+    /// Was it accepted?
+    pub fn is_accepted(&self) -> bool {
+        self.accepted == 1
+    }
+
+    /// The reason or note.
+    pub fn reason(&self) -> &str {
+        let n = (self.reason_len as usize).min(REASON_LEN);
+        std::str::from_utf8(&self.reason[..n]).unwrap_or("(reason not UTF-8)")
+    }
+}
+
+fn opt(present: u32, i: usize, v: &[f64]) -> Option<f64> {
+    (present & (1 << i) != 0).then(|| v[i])
+}
+
+impl CommandRequest {
+    /// The wire form of a command.
+    pub fn encode(c: &Command) -> Self {
+        let mut r = Self {
+            version: COMMAND_VERSION,
+            mode: KEEP,
+            controller: KEEP,
+            ..Self::default()
+        };
+        let mut put = |i: usize, v: Option<f64>| {
+            if let Some(v) = v {
+                r.values[i] = v;
+                r.present |= 1 << i;
+            }
+        };
+        match c {
+            Command::SetLink { link, change: ch } => {
+                for (i, v) in [
+                    ch.ks_n_per_m,
+                    ch.x0_mm,
+                    ch.x0_amp_mm,
+                    ch.x0_freq_hz,
+                    ch.force_n,
+                    ch.position_mm,
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    put(i, v);
+                }
+                r.kind = KIND_SET;
+                r.link = u8::try_from(link + 1).unwrap_or(u8::MAX);
+                r.mode = ch.mode.map_or(KEEP, mode_code);
+                r.controller = ch.controller.map_or(KEEP, controller_code);
+            }
+            Command::Swim(s) => {
+                put(0, s.freq_hz);
+                for n in 0..N_LINKS {
+                    put(1 + n, s.amp_deg[n]);
+                    put(1 + N_LINKS + n, s.phase_deg[n]);
+                }
+                r.kind = KIND_SWIM;
+            }
+            Command::EStop => r.kind = KIND_ESTOP,
+            Command::Reset { mask } => {
+                r.kind = KIND_RESET;
+                r.link = *mask;
+            }
+        }
+        r
+    }
+
+    /// The typed command, or why it cannot be one.
+    pub fn decode(&self) -> Result<Command, Rejected> {
+        let bad = |what: String| Err(Rejected::Malformed(what));
+        if self.version != COMMAND_VERSION {
+            return bad(format!(
+                "command version {} (this finforced speaks {COMMAND_VERSION}): use the finctl \
+                 of the same release",
+                self.version
+            ));
+        }
+        let v = &self.values;
+        let p = self.present;
+        match self.kind {
+            KIND_SET => {
+                if self.link == 0 || usize::from(self.link) > N_LINKS {
+                    return Err(Rejected::UnknownLink {
+                        link: usize::from(self.link),
+                    });
+                }
+                if p >> SET_FIELDS != 0 {
+                    return bad(format!("set: unknown value bits {p:#x}"));
+                }
+                let mode = match self.mode {
+                    KEEP => None,
+                    0 => Some(LinkMode::Off),
+                    1 => Some(LinkMode::Position),
+                    2 => Some(LinkMode::Force),
+                    3 => Some(LinkMode::Spring),
+                    m => return bad(format!("unknown mode code {m}")),
+                };
+                let controller = match self.controller {
+                    KEEP => None,
+                    c => match ControllerKind::ALL.get(usize::from(c)) {
+                        Some((_, k)) => Some(*k),
+                        None => return bad(format!("unknown controller code {c}")),
+                    },
+                };
+                Ok(Command::SetLink {
+                    link: usize::from(self.link) - 1,
+                    change: LinkChange {
+                        mode,
+                        controller,
+                        ks_n_per_m: opt(p, 0, v),
+                        x0_mm: opt(p, 1, v),
+                        x0_amp_mm: opt(p, 2, v),
+                        x0_freq_hz: opt(p, 3, v),
+                        force_n: opt(p, 4, v),
+                        position_mm: opt(p, 5, v),
+                    },
+                })
+            }
+            KIND_SWIM => Ok(Command::Swim(SwimChange {
+                freq_hz: opt(p, 0, v),
+                amp_deg: std::array::from_fn(|n| opt(p, 1 + n, v)),
+                phase_deg: std::array::from_fn(|n| opt(p, 1 + N_LINKS + n, v)),
+            })),
+            KIND_ESTOP => Ok(Command::EStop),
+            KIND_RESET => Ok(Command::Reset { mask: self.link }),
+            k => bad(format!("unknown command kind {k}")),
+        }
+    }
+}
+
+type CommandService = iceoryx2::service::port_factory::request_response::PortFactory<
+    ipc::Service,
+    CommandRequest,
+    (),
+    CommandReply,
+    (),
+>;
+
+fn command_builder(
+    node: &Node<ipc::Service>,
+) -> Result<
+    iceoryx2::service::builder::request_response::Builder<
+        CommandRequest,
+        (),
+        CommandReply,
+        (),
+        ipc::Service,
+    >,
+    IpcError,
+> {
+    let name = ServiceName::new(COMMAND_SERVICE).map_err(iox("service name"))?;
+    Ok(node
+        .service_builder(&name)
+        .request_response::<CommandRequest, CommandReply>()
+        .max_servers(1)
+        .max_clients(MAX_CLIENTS)
+        .max_active_requests_per_client(2)
+        .enable_fire_and_forget_requests(false))
+}
+
+/// finforced's side, polled by its main thread.
+pub struct CommandServer {
+    _node: Node<ipc::Service>,
+    _service: CommandService,
+    server: Server<ipc::Service, CommandRequest, (), CommandReply, ()>,
+}
+
+/// A received request that still owes its reply.
+pub struct Incoming {
+    req: ActiveRequest<ipc::Service, CommandRequest, (), CommandReply, ()>,
+}
+
+impl Incoming {
+    /// The request as sent.
+    pub fn request(&self) -> &CommandRequest {
+        self.req.payload()
+    }
+
+    /// Is the client still waiting?
+    pub fn is_connected(&self) -> bool {
+        self.req.is_connected()
+    }
+
+    /// Answer it.
+    pub fn reply(self, r: &CommandReply) -> Result<(), IpcError> {
+        self.req.send_copy(*r).map_err(iox("reply"))
+    }
+}
+
+impl CommandServer {
+    /// Create the service and its one server (finforced, on the thread that polls it).
+    pub fn create() -> Result<Self, IpcError> {
+        let node = node("finforced-command")?;
+        let service = command_builder(&node)?
+            .open_or_create()
+            .map_err(iox("create finforce/command"))?;
+        let server = service
+            .server_builder()
+            .create()
+            .map_err(iox("create server"))?;
+        Ok(Self {
+            _node: node,
+            _service: service,
+            server,
+        })
+    }
+
+    /// The next request, if one is queued; never blocks.
+    pub fn receive(&self) -> Result<Option<Incoming>, IpcError> {
+        Ok(self
+            .server
+            .receive()
+            .map_err(iox("receive a command"))?
+            .map(|req| Incoming { req }))
+    }
+}
+
+/// finctl's side.
+pub struct CommandClient {
+    node: Node<ipc::Service>,
+    _service: CommandService,
+    client: Client<ipc::Service, CommandRequest, (), CommandReply, ()>,
+}
+
+impl CommandClient {
+    /// Connect to a running daemon's command service.
+    pub fn open(name: &str) -> Result<Self, IpcError> {
+        let node = node(name)?;
+        let service = command_builder(&node)?.open().map_err(|e| {
+            use iceoryx2::service::builder::request_response::RequestResponseOpenError as E;
+            match e {
+                E::DoesNotExist => IpcError::NoDaemon,
+                E::InsufficientPermissions => IpcError::OtherUser,
+                E::IncompatibleRequestOrResponseType => IpcError::Iceoryx {
+                    what: "open finforce/command",
+                    detail: "finctl and finforced are different releases".into(),
+                },
+                e => IpcError::Iceoryx {
+                    what: "open finforce/command",
+                    detail: format!("{e:?}"),
+                },
+            }
+        })?;
+        let client = service
+            .client_builder()
+            .create()
+            .map_err(iox("create client"))?;
+        Ok(Self {
+            node,
+            _service: service,
+            client,
+        })
+    }
+
+    /// Send one command and wait up to `timeout` for the daemon's reply.
+    pub fn call(&self, cmd: &Command, timeout: Duration) -> Result<CommandReply, IpcError> {
+        self.call_raw(&CommandRequest::encode(cmd), timeout)
+    }
+
+    /// Send a wire request as is (tests send malformed ones).
+    pub fn call_raw(
+        &self,
+        req: &CommandRequest,
+        timeout: Duration,
+    ) -> Result<CommandReply, IpcError> {
+        let end = Instant::now() + timeout;
+        // a server that just started may not be connected yet
+        let pending = loop {
+            let p = self.client.send_copy(*req).map_err(iox("send a command"))?;
+            if p.number_of_server_connections() > 0 || Instant::now() >= end {
+                break p;
+            }
+            let _ = self.node.wait(Duration::from_millis(10));
+        };
+        if pending.number_of_server_connections() == 0 {
+            return Err(IpcError::NoDaemon);
+        }
+        loop {
+            if let Some(r) = pending.receive().map_err(iox("receive the reply"))? {
+                return Ok(*r.payload());
+            }
+            if Instant::now() >= end {
+                return Err(IpcError::Timeout {
+                    seconds: timeout.as_secs_f64(),
+                });
+            }
+            let _ = self.node.wait(Duration::from_millis(1));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn roundtrip(c: Command) {
+        assert_eq!(CommandRequest::encode(&c).decode(), Ok(c));
+    }
+
+    #[test]
+    fn every_command_survives_the_wire() {
+        roundtrip(Command::EStop);
+        roundtrip(Command::Reset { mask: 0b0100 });
+        roundtrip(Command::SetLink {
+            link: 2,
+            change: LinkChange {
+                mode: Some(LinkMode::Spring),
+                controller: Some(ControllerKind::Slide2),
+                ks_n_per_m: Some(20_000.0),
+                x0_amp_mm: Some(4.0),
+                x0_freq_hz: Some(1.5),
+                ..LinkChange::default()
+            },
+        });
+        roundtrip(Command::SetLink {
+            link: 0,
+            change: LinkChange {
+                position_mm: Some(-3.0),
+                force_n: Some(12.5),
+                x0_mm: Some(1.0),
+                ..LinkChange::default()
+            },
+        });
+        let mut s = SwimChange {
+            freq_hz: Some(0.8),
+            ..SwimChange::default()
+        };
+        s.amp_deg = [Some(1.0), None, Some(3.0), Some(4.0)];
+        s.phase_deg[3] = Some(-90.0);
+        roundtrip(Command::Swim(s));
+    }
+
+    #[test]
+    fn malformed_requests_are_named() {
+        let mut r = CommandRequest::encode(&Command::EStop);
+        r.version = 7;
+        assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("version 7")));
+        let mut r = CommandRequest::encode(&Command::EStop);
+        r.kind = 9;
+        assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("kind 9")));
+        let mut r = CommandRequest::encode(&Command::SetLink {
+            link: 0,
+            change: LinkChange::default(),
+        });
+        r.link = 0;
+        assert_eq!(r.decode(), Err(Rejected::UnknownLink { link: 0 }));
+        r.link = 5;
+        assert_eq!(r.decode(), Err(Rejected::UnknownLink { link: 5 }));
+        r.link = 1;
+        r.mode = 4;
+        assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("mode code 4")));
+        r.mode = KEEP;
+        r.controller = 4;
+        assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("controller")));
+    }
+
+    #[test]
+    fn replies_carry_their_reason_cut_at_a_character() {
+        let r = CommandReply::rejected(3, 10, "link 3: ks_n_per_m = 5e6: must be in [0, 1e5]");
+        assert!(!r.is_accepted());
+        assert_eq!(r.reason(), "link 3: ks_n_per_m = 5e6: must be in [0, 1e5]");
+        let long = "é".repeat(200);
+        let r = CommandReply::accepted(1, 2, &long);
+        assert!(r.is_accepted());
+        assert_eq!(r.reason(), "é".repeat(REASON_LEN / 2));
+    }
+}

@@ -1,0 +1,210 @@
+//! Operator commands end to end in one process: finctl's [`CommandClient`] on its own thread,
+//! the daemon's [`Desk`] on the "main" thread, both over real iceoryx2 `finforce/command`, and
+//! the daemon's loop on a third thread against the lock-step emulator ([`LocalBus`]).
+//! Accepted changes apply at exactly the cycle the reply names; rejected ones change nothing
+//! and say why. Across vcan0 with the real binaries: `tests/vcan/commands.rs`.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use finforce::daemon::command::{Command, LinkChange, SwimChange};
+use finforce::daemon::config::Config;
+use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, Publisher};
+use finforce::daemon::operator::{Decision, Desk};
+use finforce::daemon::state::CycleState;
+use finforce::emu::{EmuConfig, Emulator, LocalBus, Watchdog};
+use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest, CommandServer};
+use finforce::model::presets;
+
+const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
+
+/// What the test keeps of each cycle (the loop runs fast; a whole state each would be large).
+#[derive(Debug, Clone, Copy)]
+struct Seen {
+    cycle: u64,
+    generation: u64,
+    ks3: f64,
+    x0_3: f64,
+    amp2_rad: f64,
+    estop: bool,
+    u: [f64; 4],
+}
+
+#[derive(Default)]
+struct Keep(Vec<Seen>);
+
+impl Publisher for Keep {
+    fn publish(&mut self, s: &CycleState) {
+        self.0.push(Seen {
+            cycle: s.cycle,
+            generation: s.generation,
+            ks3: s.links[2].setpoint.ks_n_per_m,
+            x0_3: s.links[2].setpoint.x0_m,
+            amp2_rad: s.links[1].setpoint.swim_amp_rad,
+            estop: s.estop == 1,
+            u: s.links.map(|l| l.u),
+        });
+    }
+}
+
+fn set3(change: LinkChange) -> Command {
+    Command::SetLink { link: 2, change }
+}
+
+fn malformed() -> CommandRequest {
+    let mut r = CommandRequest::encode(&Command::EStop);
+    r.version = 9;
+    r
+}
+
+#[test]
+fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
+    let cfg = Config::from_toml(EXAMPLE, "example").unwrap();
+    let ctl = Arc::new(Control::default());
+    let params = Box::new(Params::build(&cfg).unwrap());
+    let loop_ctl = Arc::clone(&ctl);
+    let control = std::thread::spawn(move || {
+        let emu = Emulator::new(
+            presets::load("vcuuv").unwrap(),
+            EmuConfig {
+                lockstep: true,
+                seed: 1,
+                faults: vec![],
+                watchdog: Watchdog::DEFAULT,
+            },
+        );
+        let mut bus = LocalBus::new(emu);
+        let mut d = Daemon::new(params, Instant::now());
+        let mut clock = LockstepClock {
+            timeout: Duration::from_millis(1),
+        };
+        let mut keep = Keep::default();
+        run(&mut d, &mut bus, &mut clock, &mut keep, &loop_ctl, None).unwrap();
+        keep.0
+    });
+    let mut desk = Desk::new(cfg.clone(), Some(CommandServer::create().unwrap()));
+    let spring = set3(LinkChange {
+        ks_n_per_m: Some(35_000.0),
+        x0_mm: Some(1.0),
+        ..LinkChange::default()
+    });
+    let too_stiff = set3(LinkChange {
+        ks_n_per_m: Some(5.0e6),
+        ..LinkChange::default()
+    });
+    let no_link = Command::SetLink {
+        link: 4,
+        change: LinkChange {
+            ks_n_per_m: Some(1.0),
+            ..LinkChange::default()
+        },
+    };
+    let mut wide = SwimChange::default();
+    wide.amp_deg[0] = Some(40.0);
+    let mut narrow = SwimChange::default();
+    narrow.amp_deg[1] = Some(3.0);
+    let script = vec![
+        CommandRequest::encode(&spring),
+        CommandRequest::encode(&too_stiff),
+        CommandRequest::encode(&no_link),
+        CommandRequest::encode(&Command::Swim(wide)),
+        malformed(),
+        CommandRequest::encode(&Command::Swim(narrow)),
+        CommandRequest::encode(&Command::EStop),
+        CommandRequest::encode(&Command::Reset { mask: 0x0F }),
+    ];
+    let operator = std::thread::spawn(move || {
+        let c = CommandClient::open("finforce-test-operator").unwrap();
+        let mut replies: Vec<CommandReply> = vec![];
+        for r in &script {
+            replies.push(c.call_raw(r, Duration::from_secs(10)).unwrap());
+            // let the loop run between commands
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        replies
+    });
+    let mut decisions = vec![];
+    while !operator.is_finished() {
+        decisions.extend(desk.poll(&ctl).unwrap());
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let replies = operator.join().unwrap();
+    // a few more cycles after the reset, then stop
+    let after = ctl.cycles.load(Ordering::Relaxed) + 50;
+    while ctl.cycles.load(Ordering::Relaxed) < after {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    ctl.stop.store(true, Ordering::Relaxed);
+    desk.close(&ctl);
+    let seen = control.join().unwrap();
+
+    let [sp, stiff, nolink, wide, bad, narrow, estop, reset] = replies.try_into().unwrap();
+    for (r, what) in [(&stiff, "stiff"), (&nolink, "no link"), (&wide, "wide")] {
+        assert!(!r.is_accepted(), "{what}: {}", r.reason());
+        assert!(r.reason().ends_with("nothing changed"), "{}", r.reason());
+        assert_eq!(r.generation, 1, "{what}: the generation stays");
+    }
+    assert!(
+        stiff.reason().starts_with("link 3: ks_n_per_m = 5000000"),
+        "{}",
+        stiff.reason()
+    );
+    assert!(stiff.reason().contains("1e5"), "{}", stiff.reason());
+    assert!(
+        nolink.reason().contains("unknown link 5"),
+        "{}",
+        nolink.reason()
+    );
+    assert!(
+        wide.reason().contains("swim.amp_deg[0]") && wide.reason().contains("soft position"),
+        "{}",
+        wide.reason()
+    );
+    assert!(!bad.is_accepted() && bad.reason().contains("version 9"));
+    assert!(sp.is_accepted() && narrow.is_accepted() && estop.is_accepted() && reset.is_accepted());
+    assert_eq!((sp.generation, narrow.generation), (1, 2));
+
+    // each change applies at exactly the cycle its reply names, and never before
+    for g in 0..=2 {
+        assert!(seen.iter().any(|s| s.generation == g), "generation {g} ran");
+    }
+    for s in &seen {
+        let g = if s.cycle >= narrow.cycle {
+            2
+        } else if s.cycle >= sp.cycle {
+            1
+        } else {
+            0
+        };
+        assert_eq!(s.generation, g, "cycle {}", s.cycle);
+        let (ks, x0) = if g >= 1 {
+            (35_000.0, 1e-3)
+        } else {
+            (20_000.0, 0.0)
+        };
+        assert_eq!((s.ks3, s.x0_3), (ks, x0), "cycle {}", s.cycle);
+        let amp = if g >= 2 { 3.0 } else { 6.0 };
+        assert!((s.amp2_rad - f64::to_radians(amp)).abs() < 1e-12);
+    }
+    // the e-stop puts every valve neutral from the cycle after its reply, until the reset
+    let stopped: Vec<&Seen> = seen
+        .iter()
+        .filter(|s| s.cycle > estop.cycle && s.cycle <= reset.cycle)
+        .collect();
+    assert!(!stopped.is_empty());
+    assert!(stopped.iter().all(|s| s.estop && s.u == [0.0; 4]));
+    let last = seen.last().unwrap();
+    assert!(!last.estop, "the reset of all links clears the e-stop");
+    // the desk's running configuration holds the two accepted changes only
+    let mut expect = cfg.clone();
+    expect.link[2].ks_n_per_m = 35_000.0;
+    expect.link[2].x0_mm = 1.0;
+    expect.swim.amp_deg[1] = 3.0;
+    assert_eq!(desk.running(), &expect);
+    let rejected = decisions
+        .iter()
+        .filter(|d| matches!(d, Decision::Rejected { .. }))
+        .count();
+    assert_eq!(rejected, 4);
+}
