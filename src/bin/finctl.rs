@@ -108,10 +108,10 @@ struct SwimArgs {
     #[arg(long)]
     freq: Option<f64>,
     /// Amplitude of each link, deg: four values, tail root first.
-    #[arg(long, value_delimiter = ',', num_args = 4, allow_hyphen_values = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     amp_deg: Option<Vec<f64>>,
     /// Phase of each link, deg: four values.
-    #[arg(long, value_delimiter = ',', num_args = 4, allow_hyphen_values = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     phase_deg: Option<Vec<f64>>,
     /// Longest wait for the daemon to apply it, s.
     #[arg(long, default_value_t = 2.0)]
@@ -181,14 +181,17 @@ fn run(cmd: Cmd) -> Result<()> {
             show_applied(&r, Some(a.link))
         }
         Cmd::Swim(a) => {
-            let four = |v: Option<Vec<f64>>| {
-                let v = v.unwrap_or_default();
-                std::array::from_fn(|n| v.get(n).copied())
+            let four = |what: &str, v: Option<Vec<f64>>| -> Result<[Option<f64>; N_LINKS]> {
+                match v {
+                    None => Ok([None; N_LINKS]),
+                    Some(v) if v.len() == N_LINKS => Ok(std::array::from_fn(|n| Some(v[n]))),
+                    Some(v) => bail!("--{what} takes 4 values (tail root first), not {}", v.len()),
+                }
             };
             let s = SwimChange {
                 freq_hz: a.freq,
-                amp_deg: four(a.amp_deg),
-                phase_deg: four(a.phase_deg),
+                amp_deg: four("amp-deg", a.amp_deg)?,
+                phase_deg: four("phase-deg", a.phase_deg)?,
             };
             let r = command(&Command::Swim(s), a.timeout)?;
             show_applied(&r, None)

@@ -310,9 +310,10 @@ fn log_decision(d: &Decision) {
             command,
             generation,
             cycle,
-        } => info!("command {command:?}: accepted, generation {generation} from cycle {cycle}"),
+        } => info!("command {command}: accepted, generation {generation} from cycle {cycle}"),
         Decision::Rejected { command, reason } => {
-            warn!("command {command:?}: REJECTED, nothing changed: {reason}")
+            let c = command.map_or_else(|| "(undecodable)".into(), |c| c.to_string());
+            warn!("command {c}: REJECTED, nothing changed: {reason}")
         }
     }
 }

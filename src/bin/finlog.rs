@@ -109,11 +109,11 @@ impl Sink {
                     "{} samples in {} file(s) ({}), {} missed cycles, {} daemon restart(s)",
                     s.written,
                     s.files,
-                    l.paths
-                        .iter()
-                        .map(|p| p.display().to_string())
-                        .collect::<Vec<_>>()
-                        .join(", "),
+                    match l.paths.as_slice() {
+                        [] => String::new(),
+                        [one] => one.display().to_string(),
+                        [first, .., last] => format!("{} .. {}", first.display(), last.display()),
+                    },
                     s.gaps,
                     s.restarts
                 ))

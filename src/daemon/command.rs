@@ -138,6 +138,43 @@ fn operator_field(mut e: InvalidParam) -> InvalidParam {
     e
 }
 
+impl std::fmt::Display for Command {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let num = |f: &mut std::fmt::Formatter<'_>, k: &str, v: Option<f64>| match v {
+            Some(v) => write!(f, " {k}={v}"),
+            None => Ok(()),
+        };
+        match self {
+            Command::SetLink { link, change: c } => {
+                write!(f, "set link {}:", link + 1)?;
+                if let Some(m) = c.mode {
+                    write!(f, " mode={m:?}")?;
+                }
+                if let Some(k) = c.controller {
+                    write!(f, " controller={}", k.name())?;
+                }
+                num(f, "ks_n_per_m", c.ks_n_per_m)?;
+                num(f, "x0_mm", c.x0_mm)?;
+                num(f, "x0_amp_mm", c.x0_amp_mm)?;
+                num(f, "x0_freq_hz", c.x0_freq_hz)?;
+                num(f, "force_n", c.force_n)?;
+                num(f, "position_mm", c.position_mm)
+            }
+            Command::Swim(s) => {
+                write!(f, "swim:")?;
+                num(f, "freq_hz", s.freq_hz)?;
+                for n in 0..N_LINKS {
+                    num(f, &format!("amp_deg[{n}]"), s.amp_deg[n])?;
+                    num(f, &format!("phase_deg[{n}]"), s.phase_deg[n])?;
+                }
+                Ok(())
+            }
+            Command::EStop => write!(f, "e-stop"),
+            Command::Reset { mask } => write!(f, "reset mask {mask:#06b}"),
+        }
+    }
+}
+
 impl Command {
     /// The running configuration with this command applied, validated; `Ok(None)` for
     /// the e-stop and resets, which change no configuration.

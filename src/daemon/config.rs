@@ -374,13 +374,21 @@ impl LinkConfig {
             -s.soft_position_limit_mm,
             s.soft_position_limit_mm,
         )?;
+        in_range("x0_amp_mm", self.x0_amp_mm, 0.0, s.soft_position_limit_mm)?;
         // the rest position's whole swing stays inside the soft limit
-        in_range(
-            "x0_amp_mm",
-            self.x0_amp_mm,
-            0.0,
-            s.soft_position_limit_mm - self.x0_mm.abs(),
-        )?;
+        if self.x0_mm.abs() + self.x0_amp_mm > s.soft_position_limit_mm {
+            return Err(InvalidParam::new(
+                "x0_amp_mm",
+                self.x0_amp_mm,
+                format!(
+                    "at most {} mm with x0_mm = {}: |x0_mm| + x0_amp_mm must stay inside \
+                     safety.soft_position_limit_mm = {}",
+                    s.soft_position_limit_mm - self.x0_mm.abs(),
+                    self.x0_mm,
+                    s.soft_position_limit_mm
+                ),
+            ));
+        }
         in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 5.0)?;
         in_range(
             "force_n",

@@ -16,21 +16,21 @@ use super::{vcan, Proc, Tap, IFACE, WAIT};
 const FINFORCED: &str = env!("CARGO_BIN_EXE_finforced");
 const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
 
-fn config_file(name: &str, text: &str) -> PathBuf {
+pub(super) fn config_file(name: &str, text: &str) -> PathBuf {
     let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
     std::fs::write(&p, text).unwrap();
     p
 }
 
 /// The example with the neighbours held still (the offline scenarios' setting).
-fn still() -> String {
+pub(super) fn still() -> String {
     EXAMPLE.replace(
         "amp_deg = [4.0, 6.0, 0.0, 12.0]",
         "amp_deg = [0.0, 0.0, 0.0, 0.0]",
     )
 }
 
-fn daemon(cfg: &Path, extra: &[&str]) -> Proc {
+pub(super) fn daemon(cfg: &Path, extra: &[&str]) -> Proc {
     let c = cfg.to_str().unwrap();
     let mut a = vec!["--config", c, "--iface", IFACE];
     a.extend_from_slice(extra);
@@ -367,7 +367,7 @@ fn refused_real_time_names_the_limit_to_raise() {
     assert!(o.status.success() || err.contains("as that user"), "{err}");
 }
 
-fn finctl(args: &[&str]) -> std::process::Output {
+pub(super) fn finctl(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_finctl"))
         .args(args)
         .output()

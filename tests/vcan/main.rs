@@ -5,6 +5,7 @@
 //! depends on wall-clock timing: the closed loops run in lock-step and every wait is only a
 //! bound on a dead process.
 
+mod commands;
 mod daemon;
 mod emulator;
 
@@ -73,12 +74,23 @@ impl Proc {
 
     /// The next stderr line containing `what` (panics after [`WAIT`]).
     pub fn expect_line(&self, what: &str) -> String {
+        self.lines_until(what).pop().unwrap()
+    }
+
+    /// Every stderr line up to and including the next one containing `what`.
+    pub fn lines_until(&self, what: &str) -> Vec<String> {
         let end = Instant::now() + WAIT;
+        let mut seen = vec![];
         loop {
             let left = end.saturating_duration_since(Instant::now());
             match self.lines.recv_timeout(left) {
-                Ok(l) if l.contains(what) => return l,
-                Ok(_) => {}
+                Ok(l) => {
+                    let done = l.contains(what);
+                    seen.push(l);
+                    if done {
+                        return seen;
+                    }
+                }
                 Err(_) => panic!("never said {what:?}"),
             }
         }
