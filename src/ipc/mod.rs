@@ -14,6 +14,7 @@
 
 pub mod command;
 pub mod log;
+pub mod monitor;
 pub mod view;
 
 use iceoryx2::port::publisher::Publisher as IoxPublisher;

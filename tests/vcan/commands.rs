@@ -155,3 +155,103 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
         assert_eq!(ks, want, "cycle {k}");
     }
 }
+
+/// A child killed when the test ends, passed or not (it holds the state service open).
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Wait (bounded) until `finctl status --json` satisfies `ok`.
+fn status_until(what: &str, ok: impl Fn(&Value) -> bool) -> Value {
+    let end = std::time::Instant::now() + super::WAIT;
+    loop {
+        let s = status();
+        if ok(&s) {
+            return s;
+        }
+        assert!(std::time::Instant::now() < end, "never: {what}: {s}");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn finctl_attach_on_a_terminal_e_stops_and_resets_by_key_and_prints_status_without_one() {
+    use std::io::{Read, Write};
+    use std::process::{Command, Stdio};
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("attach.toml", &still());
+    let emu = Proc::emu(&["--lockstep"]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    // no terminal: status blocks
+    let o = finctl(&["attach", "--duration", "1.5", "--interval", "0.5"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        out.matches("finforced: running at cycle").count() >= 2,
+        "{out}"
+    );
+    assert!(
+        out.contains("event cycle") && out.contains("attached: running"),
+        "{out}"
+    );
+    assert!(out.contains("samples") && out.contains("missed 0"), "{out}");
+    // a terminal (util-linux `script` gives it a pty): keys e, r, q
+    let cmd = format!(
+        "stty cols 140 rows 40; {} attach --duration 60",
+        env!("CARGO_BIN_EXE_finctl")
+    );
+    let mut tui = Command::new("script")
+        .args(["-qec", &cmd, "/dev/null"])
+        .env("TERM", "xterm")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("script (util-linux)");
+    let mut screen = tui.stdout.take().unwrap();
+    let mut keys = tui.stdin.take().unwrap();
+    let mut tui = Killed(tui);
+    let (tx, rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = screen.read(&mut buf) {
+            if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                break;
+            }
+        }
+    });
+    let mut seen = Vec::new();
+    let end = std::time::Instant::now() + super::WAIT;
+    while !String::from_utf8_lossy(&seen).contains("reset") {
+        let tail = String::from_utf8_lossy(&seen[seen.len().saturating_sub(2000)..]).into_owned();
+        assert!(std::time::Instant::now() < end, "no screen: {tail:?}");
+        if let Ok(b) = rx.recv_timeout(std::time::Duration::from_millis(100)) {
+            seen.extend(b);
+        }
+    }
+    keys.write_all(b"e").unwrap();
+    keys.flush().unwrap();
+    status_until("e-stop by key", |s| s["estop"] == 1);
+    keys.write_all(b"r").unwrap();
+    keys.flush().unwrap();
+    status_until("reset by key", |s| s["estop"] == 0);
+    keys.write_all(b"q").unwrap();
+    keys.flush().unwrap();
+    let st = tui.0.wait().unwrap();
+    assert!(st.success(), "finctl attach under script: {st}");
+    while let Ok(b) = rx.recv_timeout(std::time::Duration::from_millis(500)) {
+        seen.extend(b);
+    }
+    let screen = String::from_utf8_lossy(&seen);
+    assert!(screen.contains("accepted"), "the key's answer on screen");
+    assert!(screen.contains("\x1b[?1049l"), "the terminal is restored");
+    d.signal(libc::SIGTERM);
+    d.expect_line("stopped after");
+    d.wait_success();
+    emu.stop();
+}

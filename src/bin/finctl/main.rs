@@ -1,8 +1,11 @@
 //! finctl: the supervisor CLI that attaches to a running finforced through iceoryx2 (issue #5).
-//! `status`, `echo`, `hz` read the `finforce/state` service; `set`, `swim`, `estop`, `reset`
+//! `status`, `echo`, `hz` and `attach` (the live view, `attach.rs`) read the
+//! `finforce/state` service; `set`, `swim`, `estop`, `reset`
 //! are requests on `finforce/command`, each answered by the daemon: exit 0 when accepted
 //! (and, for `set`/`swim`, once the loop runs with it), 1 with the daemon's reason when
 //! rejected, 2 when there is no daemon or no answer.
+
+mod attach;
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -25,6 +28,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Live view: links, force traces, faults, timing; keys for e-stop and reset (a status
+    /// block every second when there is no terminal).
+    Attach(attach::AttachArgs),
     /// One snapshot: modes, forces, faults, timing, counters.
     Status {
         /// Print JSON.
@@ -202,7 +208,10 @@ fn run(cmd: Cmd) -> Result<()> {
             Ok(())
         }
         Cmd::Reset { link, timeout } => reset(&link, timeout),
-        state => observe(state),
+        Cmd::Status { json, timeout } => status(json, timeout),
+        Cmd::Echo { count } => echo(count),
+        Cmd::Hz { seconds } => hz(seconds),
+        Cmd::Attach(a) => attach::attach(&a, &me()),
     }
 }
 
@@ -283,53 +292,53 @@ fn reset(links: &[usize], timeout: f64) -> Result<()> {
     .into())
 }
 
-fn observe(cmd: Cmd) -> Result<()> {
+fn status(json: bool, timeout: f64) -> Result<()> {
     let sub = StateSubscriber::open(&me())?;
-    match cmd {
-        Cmd::Status { json, timeout } => {
-            let Some(mut s) = sub.wait(Duration::from_secs_f64(timeout))? else {
-                bail!("finforced publishes nothing (stopped, or stuck): no sample in {timeout} s");
-            };
-            // the newest queued sample
-            while let Some(n) = sub.next()? {
-                s = n;
-            }
-            if json {
-                println!("{}", serde_json::to_string_pretty(&view::to_json(&s))?);
-            } else {
-                print!("{}", view::to_text(&s));
-            }
-        }
-        Cmd::Echo { count } => {
-            let mut n = 0;
-            while count.is_none_or(|c| n < c) {
-                if let Some(s) = sub.wait(Duration::from_secs(5))? {
-                    println!("{}", view::to_json(&s));
-                    n += 1;
-                } else {
-                    bail!("no sample for 5 s");
-                }
-            }
-        }
-        Cmd::Hz { seconds } => {
-            let start = Instant::now();
-            let (mut n, mut gaps, mut last) = (0u64, 0u64, None::<u64>);
-            while start.elapsed().as_secs_f64() < seconds {
-                if let Some(s) = sub.wait(Duration::from_millis(100))? {
-                    if let Some(l) = last {
-                        gaps += s.cycle.saturating_sub(l + 1);
-                    }
-                    last = Some(s.cycle);
-                    n += 1;
-                }
-            }
-            let dt = start.elapsed().as_secs_f64();
-            println!(
-                "finforce/state: {:.1} Hz over {dt:.1} s, {n} samples, {gaps} missed",
-                n as f64 / dt
-            );
-        }
-        _ => unreachable!("commands are handled in run"),
+    let Some(mut s) = sub.wait(Duration::from_secs_f64(timeout))? else {
+        bail!("finforced publishes nothing (stopped, or stuck): no sample in {timeout} s");
+    };
+    // the newest queued sample
+    while let Some(n) = sub.next()? {
+        s = n;
     }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&view::to_json(&s))?);
+    } else {
+        print!("{}", view::to_text(&s));
+    }
+    Ok(())
+}
+
+fn echo(count: Option<u64>) -> Result<()> {
+    let sub = StateSubscriber::open(&me())?;
+    let mut n = 0;
+    while count.is_none_or(|c| n < c) {
+        let Some(s) = sub.wait(Duration::from_secs(5))? else {
+            bail!("no sample for 5 s");
+        };
+        println!("{}", view::to_json(&s));
+        n += 1;
+    }
+    Ok(())
+}
+
+fn hz(seconds: f64) -> Result<()> {
+    let sub = StateSubscriber::open(&me())?;
+    let start = Instant::now();
+    let (mut n, mut gaps, mut last) = (0u64, 0u64, None::<u64>);
+    while start.elapsed().as_secs_f64() < seconds {
+        if let Some(s) = sub.wait(Duration::from_millis(100))? {
+            if let Some(l) = last {
+                gaps += s.cycle.saturating_sub(l + 1);
+            }
+            last = Some(s.cycle);
+            n += 1;
+        }
+    }
+    let dt = start.elapsed().as_secs_f64();
+    println!(
+        "finforce/state: {:.1} Hz over {dt:.1} s, {n} samples, {gaps} missed",
+        n as f64 / dt
+    );
     Ok(())
 }

@@ -1,0 +1,449 @@
+//! `finctl attach`: the live view of a running finforced. On a terminal, a ratatui screen:
+//! the daemon line, the per-link table, reference against measured force of the selected
+//! link, the event list (faults, e-stop, generations, gaps) and histograms of the published
+//! wake-up latency and compute time; keys for the e-stop and the reset. Without a terminal
+//! (a pipe, a journal), a status block every `--interval` seconds. The state comes from
+//! [`finforce::ipc::monitor::Monitor`]; this file only draws and reads keys.
+
+use std::io::IsTerminal;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use finforce::daemon::command::Command;
+use finforce::ipc::command::CommandClient;
+use finforce::ipc::monitor::{Monitor, BIN_EDGES_US};
+use finforce::ipc::view::{controller_name, fault_name, mode_name, setpoint_text, state_name};
+use finforce::ipc::{view, StateSubscriber};
+use finforce::model::N_LINKS;
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Color, Modifier, Style};
+use ratatui::symbols::Marker;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{
+    Axis, BarChart, Block, Borders, Chart, Dataset, GraphType, List, ListItem, Paragraph, Row,
+    Table,
+};
+use ratatui::Frame;
+
+/// Options of `finctl attach`.
+#[derive(clap::Args)]
+pub struct AttachArgs {
+    /// Seconds of force trace on screen.
+    #[arg(long, default_value_t = 4.0)]
+    window: f64,
+    /// Without a terminal: seconds between status blocks.
+    #[arg(long, default_value_t = 1.0)]
+    interval: f64,
+    /// Detach after this many seconds (default: until q, Ctrl-C or SIGTERM).
+    #[arg(long)]
+    duration: Option<f64>,
+}
+
+/// What the screen shows besides the state.
+#[derive(Debug, Clone, Default)]
+pub struct Ui {
+    /// Link whose force trace is drawn (0-based).
+    pub link: usize,
+    /// The answer to the last key command.
+    pub message: String,
+}
+
+/// Attach until told to stop.
+pub fn attach(args: &AttachArgs, me: &str) -> Result<()> {
+    let sub = StateSubscriber::open(me)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))?;
+    }
+    let end = args
+        .duration
+        .map(|d| Instant::now() + Duration::from_secs_f64(d));
+    let done = || stop.load(Ordering::Relaxed) || end.is_some_and(|e| Instant::now() >= e);
+    let mut m = Monitor::new(Duration::from_secs_f64(args.window), 400.0);
+    if !std::io::stdout().is_terminal() {
+        return periodic(&sub, &mut m, args.interval, done);
+    }
+    let mut term = ratatui::init();
+    let mut ui = Ui::default();
+    let res = (|| -> Result<()> {
+        while !done() {
+            while let Some(s) = sub.next()? {
+                m.push(&s);
+            }
+            term.draw(|f| draw(f, &m, &ui))?;
+            if event::poll(Duration::from_millis(50))? {
+                if let Event::Key(k) = event::read()? {
+                    if k.kind != KeyEventKind::Press {
+                        continue;
+                    }
+                    let ctrl_c =
+                        k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                    match k.code {
+                        _ if ctrl_c => break,
+                        KeyCode::Char('q') | KeyCode::Esc => break,
+                        KeyCode::Char('e') | KeyCode::Char(' ') => {
+                            ui.message = send(me, &Command::EStop)
+                        }
+                        KeyCode::Char('r') => ui.message = send(me, &Command::Reset { mask: 0x0F }),
+                        KeyCode::Char(c @ '1'..='4') => ui.link = usize::from(c as u8 - b'1'),
+                        _ => {}
+                    }
+                }
+            }
+        }
+        Ok(())
+    })();
+    ratatui::restore();
+    res
+}
+
+/// A command from a key, answered in one line.
+fn send(me: &str, c: &Command) -> String {
+    let r =
+        CommandClient::open(&format!("{me}-key")).and_then(|cl| cl.call(c, Duration::from_secs(2)));
+    match r {
+        Ok(r) if r.is_accepted() => format!("{c}: accepted at cycle {}: {}", r.cycle, r.reason()),
+        Ok(r) => format!("{c}: REJECTED: {}", r.reason()),
+        Err(e) => format!("{c}: {e}"),
+    }
+}
+
+fn periodic(
+    sub: &StateSubscriber,
+    m: &mut Monitor,
+    interval: f64,
+    done: impl Fn() -> bool,
+) -> Result<()> {
+    let mut next = Instant::now();
+    let mut shown = 0;
+    while !done() {
+        if let Some(s) = sub.wait(Duration::from_millis(50))? {
+            m.push(&s);
+            while let Some(s) = sub.next()? {
+                m.push(&s);
+            }
+        }
+        if Instant::now() >= next {
+            next += Duration::from_secs_f64(interval);
+            if let Some(s) = &m.latest {
+                let ev: Vec<&String> = m.events().skip(shown).collect();
+                shown += ev.len();
+                ev.iter().for_each(|e| println!("event {e}"));
+                print!("{}", view::to_text(s));
+                println!(
+                    "samples {}, missed {}, wake p99 {} us, compute p99 {} us\n",
+                    m.samples,
+                    m.missed,
+                    m.wake.quantile_ns(0.99) / 1000,
+                    m.compute.quantile_ns(0.99) / 1000
+                );
+            } else {
+                println!("attached: no state yet");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The whole screen.
+pub fn draw(f: &mut Frame, m: &Monitor, ui: &Ui) {
+    let [head, table, middle, bottom, help] = Layout::vertical([
+        Constraint::Length(2),
+        Constraint::Length(N_LINKS as u16 + 3),
+        Constraint::Min(8),
+        Constraint::Length(9),
+        Constraint::Length(1),
+    ])
+    .areas(f.area());
+    f.render_widget(header(m), head);
+    f.render_widget(link_table(m), table);
+    let [chart, events] =
+        Layout::horizontal([Constraint::Percentage(65), Constraint::Percentage(35)]).areas(middle);
+    draw_trace(f, m, ui.link, chart);
+    f.render_widget(event_list(m, events.height), events);
+    let [wake, compute] =
+        Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(bottom);
+    draw_bins(f, m, 0, "wake-up latency", wake);
+    draw_bins(f, m, 1, "compute", compute);
+    let help_line = if ui.message.is_empty() {
+        "e/space E-STOP   r reset all   1-4 force trace of link   q quit".to_string()
+    } else {
+        ui.message.clone()
+    };
+    f.render_widget(Paragraph::new(help_line), help);
+}
+
+fn header(m: &Monitor) -> Paragraph<'static> {
+    let Some(s) = &m.latest else {
+        return Paragraph::new("finforced: attached, waiting for state");
+    };
+    let estop = if s.estop == 1 {
+        Span::styled(
+            " E-STOP ",
+            Style::new()
+                .fg(Color::White)
+                .bg(Color::Red)
+                .add_modifier(Modifier::BOLD),
+        )
+    } else {
+        Span::raw("e-stop no")
+    };
+    Paragraph::new(vec![
+        Line::from(vec![
+            Span::styled(
+                format!("finforced {} ", state_name(s.state)),
+                Style::new().add_modifier(Modifier::BOLD),
+            ),
+            Span::raw(format!(
+                "cycle {}  supply {:.2} MPa  ",
+                s.cycle,
+                s.supply_pa / 1e6
+            )),
+            estop,
+        ]),
+        Line::from(format!(
+            "generation {}  swim {:.2} Hz  overruns {}  samples {}  missed {}  error frames {}",
+            s.generation, s.swim_freq_hz, s.overruns, m.samples, m.missed, s.error_frames
+        )),
+    ])
+}
+
+fn link_table(m: &Monitor) -> Table<'static> {
+    let head = Row::new([
+        "link", "mode", "ctrl", "force N", "ref", "err N", "pos mm", "u", "fault", "setpoint",
+    ])
+    .style(Style::new().add_modifier(Modifier::BOLD));
+    let rows = m.latest.iter().flat_map(|s| {
+        s.links.iter().enumerate().map(move |(n, l)| {
+            let fault = fault_name(l.fault);
+            let style = if fault.is_some() {
+                Style::new().fg(Color::Red)
+            } else {
+                Style::new()
+            };
+            let reference = if l.mode == 1 {
+                format!("{:.2} mm", l.reference * 1e3)
+            } else {
+                format!("{:.1} N", l.reference)
+            };
+            Row::new([
+                (n + 1).to_string(),
+                mode_name(l.mode).into(),
+                controller_name(l.controller).into(),
+                format!("{:.1}", l.force_n),
+                reference,
+                format!("{:.1}", l.error_n),
+                format!("{:.2}", l.position_m * 1e3),
+                format!("{:.3}", l.u),
+                fault.unwrap_or("-").into(),
+                setpoint_text(l, s.swim_freq_hz),
+            ])
+            .style(style)
+        })
+    });
+    let widths = [
+        Constraint::Length(4),
+        Constraint::Length(8),
+        Constraint::Length(12),
+        Constraint::Length(8),
+        Constraint::Length(10),
+        Constraint::Length(7),
+        Constraint::Length(7),
+        Constraint::Length(6),
+        Constraint::Length(14),
+        Constraint::Min(20),
+    ];
+    Table::new(rows.collect::<Vec<_>>(), widths)
+        .header(head)
+        .block(Block::default().borders(Borders::ALL).title("links"))
+}
+
+fn draw_trace(f: &mut Frame, m: &Monitor, link: usize, area: Rect) {
+    let meas: Vec<(f64, f64)> = m.trace(link).map(|p| (p.t_s, p.measured_n)).collect();
+    let reference: Vec<(f64, f64)> = m
+        .trace(link)
+        .filter(|p| p.reference_n.is_finite())
+        .map(|p| (p.t_s, p.reference_n))
+        .collect();
+    let (t0, t1) = match (meas.first(), meas.last()) {
+        (Some(a), Some(b)) if b.0 > a.0 => (a.0, b.0),
+        (Some(a), _) => (a.0, a.0 + 1.0),
+        _ => (0.0, 1.0),
+    };
+    let (lo, hi) = meas
+        .iter()
+        .chain(&reference)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.1), hi.max(p.1))
+        });
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        let pad = 0.1 * (hi - lo);
+        (lo - pad, hi + pad)
+    } else {
+        (-1.0, 1.0)
+    };
+    let chart = Chart::new(vec![
+        Dataset::default()
+            .name("reference")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::new().fg(Color::Yellow))
+            .data(&reference),
+        Dataset::default()
+            .name("measured")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::new().fg(Color::Cyan))
+            .data(&meas),
+    ])
+    .block(
+        Block::default()
+            .borders(Borders::ALL)
+            .title(format!("link {} force, N (keys 1-4)", link + 1)),
+    )
+    .x_axis(
+        Axis::default()
+            .bounds([t0, t1])
+            .labels([format!("{t0:.1} s"), format!("{t1:.1} s")]),
+    )
+    .y_axis(
+        Axis::default()
+            .bounds([lo, hi])
+            .labels([format!("{lo:.0}"), format!("{hi:.0}")]),
+    );
+    f.render_widget(chart, area);
+}
+
+fn event_list(m: &Monitor, height: u16) -> List<'static> {
+    let n = usize::from(height.saturating_sub(2));
+    let mut items: Vec<ListItem> = m
+        .events()
+        .rev()
+        .take(n)
+        .map(|e| {
+            let style = if e.contains("FAULT") || e.contains("E-STOP") {
+                Style::new().fg(Color::Red)
+            } else {
+                Style::new()
+            };
+            ListItem::new(e.clone()).style(style)
+        })
+        .collect();
+    items.reverse();
+    List::new(items).block(Block::default().borders(Borders::ALL).title("events"))
+}
+
+fn bin_labels() -> [String; BIN_EDGES_US.len() + 1] {
+    std::array::from_fn(|i| match i {
+        0 => format!("<{}", BIN_EDGES_US[0]),
+        i if i == BIN_EDGES_US.len() => format!(">{}", BIN_EDGES_US[i - 1]),
+        i => format!("<{}", BIN_EDGES_US[i]),
+    })
+}
+
+fn draw_bins(f: &mut Frame, m: &Monitor, which: usize, title: &str, area: Rect) {
+    let labels = bin_labels();
+    let data: Vec<(&str, u64)> = labels
+        .iter()
+        .zip(m.bins[which])
+        .map(|(l, c)| (l.as_str(), c))
+        .collect();
+    let h = if which == 0 { &m.wake } else { &m.compute };
+    let title = format!(
+        "{title} us: p50 {} p99 {} max {}",
+        h.quantile_ns(0.5) / 1000,
+        h.quantile_ns(0.99) / 1000,
+        if h.n == 0 { 0 } else { h.max_ns / 1000 }
+    );
+    let chart = BarChart::default()
+        .block(Block::default().borders(Borders::ALL).title(title))
+        .data(data.as_slice())
+        .bar_width(5)
+        .bar_gap(1);
+    f.render_widget(chart, area);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use finforce::daemon::fault::FaultCode;
+    use finforce::ipc::CycleState;
+    use ratatui::backend::TestBackend;
+    use ratatui::Terminal;
+
+    fn screen(m: &Monitor, ui: &Ui) -> String {
+        let mut t = Terminal::new(TestBackend::new(140, 40)).unwrap();
+        t.draw(|f| draw(f, m, ui)).unwrap();
+        let buf = t.backend().buffer().clone();
+        let mut out = String::new();
+        for y in 0..buf.area.height {
+            for x in 0..buf.area.width {
+                out.push_str(buf[(x, y)].symbol());
+            }
+            out.push('\n');
+        }
+        out
+    }
+
+    #[test]
+    fn the_screen_shows_links_faults_estop_and_timing() {
+        let mut m = Monitor::new(Duration::from_secs(1), 400.0);
+        for k in 0..400u64 {
+            let mut s = CycleState {
+                cycle: k,
+                state: 1,
+                t_wake_ns: k * 2_500_000,
+                wake_latency_ns: 30_000,
+                compute_ns: 5_000,
+                supply_pa: 8.27e6,
+                generation: 1,
+                ..CycleState::default()
+            };
+            s.links[2].mode = 3;
+            s.links[2].setpoint.ks_n_per_m = 35_000.0;
+            s.links[2].reference = 100.0 * (k as f64 * 0.05).sin();
+            s.links[2].force_n = 95.0 * (k as f64 * 0.05).sin();
+            if k >= 300 {
+                s.links[1].fault = FaultCode::SensorLate as u8;
+                s.estop = 1;
+                s.state = 3;
+            }
+            m.push(&s);
+        }
+        let ui = Ui {
+            link: 2,
+            message: String::new(),
+        };
+        let out = screen(&m, &ui);
+        for want in [
+            "finforced e-stop",
+            "cycle 399",
+            "8.27 MPa",
+            "E-STOP",
+            "spring",
+            "Ks 35000 N/m",
+            "sensor-late",
+            "link 2: FAULT sensor-late",
+            "link 3 force, N",
+            "wake-up latency us: p50 30 p99 30",
+            "compute us: p50 5 p99 5",
+            "e/space E-STOP",
+        ] {
+            assert!(out.contains(want), "{want:?} not on screen:\n{out}");
+        }
+        // the trace is drawn (braille cells in the chart)
+        assert!(
+            out.chars().any(|c| ('\u{2801}'..='\u{28ff}').contains(&c)),
+            "{out}"
+        );
+        let ui = Ui {
+            link: 0,
+            message: "e-stop: accepted at cycle 12".into(),
+        };
+        let out = screen(&m, &ui);
+        assert!(out.contains("link 1 force") && out.contains("accepted at cycle 12"));
+    }
+}
