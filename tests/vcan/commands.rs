@@ -3,12 +3,11 @@
 //! cycle the reply names), rejected ones change nothing and exit 1 with the daemon's reason,
 //! another user can command nothing, and the rotated MCAP files hold every cycle.
 
-use std::path::PathBuf;
 use std::process::Output;
 
 use serde_json::Value;
 
-use super::daemon::{config_file, daemon, finctl, still};
+use super::daemon::{config_file, daemon, finctl, finlog, log_files, still};
 use super::{vcan, Proc};
 
 fn text(o: &Output) -> String {
@@ -51,14 +50,8 @@ fn from_cycle(out: &str) -> u64 {
 fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     let Some(_bus) = vcan() else { return };
     let cfg = config_file("commands.toml", &still());
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finlog-commands");
-    let _ = std::fs::remove_dir_all(&dir);
     let emu = Proc::emu(&["--lockstep"]);
-    let log = Proc::spawn(
-        env!("CARGO_BIN_EXE_finlog"),
-        &["--out", dir.to_str().unwrap(), "--rotate-mb", "1"],
-        "subscribed",
-    );
+    let (dir, log) = finlog("finlog-commands", &["--rotate-mb", "1"]);
     let d = daemon(&cfg, &["--lockstep"]);
     let mut daemon_log = d.lines_until("READY");
 
@@ -135,11 +128,7 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     emu.stop();
     assert!(line.contains(" 0 missed"), "{line}");
 
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
+    let files = log_files(&dir);
     assert!(files.len() >= 2, "rotated at 1 MB: {files:?}");
     let mut msgs = vec![];
     for f in &files {

@@ -423,14 +423,8 @@ fn finctl_attaches_to_the_running_daemon_and_only_as_its_user() {
 fn finlog_records_every_cycle_and_follows_a_daemon_restart() {
     let Some(_bus) = vcan() else { return };
     let cfg = config_file("finlog.toml", &still());
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finlog-vcan");
-    let _ = std::fs::remove_dir_all(&dir);
     let emu = Proc::emu(&["--lockstep"]);
-    let log = Proc::spawn(
-        env!("CARGO_BIN_EXE_finlog"),
-        &["--out", dir.to_str().unwrap()],
-        "subscribed",
-    );
+    let (dir, log) = finlog("finlog-vcan", &[]);
     let rec = Tap::start();
     for run in 0..2 {
         let d = daemon(&cfg, &["--lockstep", "--cycles", "600"]);
@@ -452,11 +446,7 @@ fn finlog_records_every_cycle_and_follows_a_daemon_restart() {
         "{line}"
     );
     assert!(line.contains("1 daemon restart"), "{line}");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
+    let files = log_files(&dir);
     let msgs = finforce::ipc::log::read(&files[0]).unwrap();
     assert_eq!(msgs.len(), 1202);
     // the logged state is what went over the wire: link 3's load cell, cycle by cycle
@@ -471,6 +461,26 @@ fn finlog_records_every_cycle_and_follows_a_daemon_restart() {
         .iter()
         .enumerate()
         .all(|(k, m)| m["cycle"] == k as u64));
+}
+
+/// `finlog --out DIR extra...` into a fresh `DIR` under the target's temporary directory.
+pub(super) fn finlog(name: &str, extra: &[&str]) -> (PathBuf, Proc) {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut a = vec!["--out", dir.to_str().unwrap()];
+    a.extend_from_slice(extra);
+    let p = Proc::spawn(env!("CARGO_BIN_EXE_finlog"), &a, "subscribed");
+    (dir, p)
+}
+
+/// The files finlog wrote, in order.
+pub(super) fn log_files(dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files
 }
 
 /// iceoryx2's files of this user.
