@@ -118,7 +118,10 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         let c = CommandClient::open("finforce-test-operator").unwrap();
         let mut replies: Vec<CommandReply> = vec![];
         for r in &script {
+            let t = Instant::now();
             replies.push(c.call_raw(r, Duration::from_secs(10)).unwrap());
+            // a figure, not a check: the desk polls every 1 ms here (10 ms in finforced)
+            eprintln!("command kind {}: answered in {:?}", r.kind, t.elapsed());
             // let the loop run between commands
             std::thread::sleep(Duration::from_millis(20));
         }

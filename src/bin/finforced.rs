@@ -103,6 +103,21 @@ fn daemon(args: &Args) -> Result<()> {
         }
         refused.push(e.to_string());
     }
+    // held open for the whole run: closing it lifts the request
+    let _wakeup = match cfg.rt.cpu_wakeup_latency_us {
+        Some(us) if !args.lockstep => match rt::hold_cpu_wakeup_latency(us) {
+            Ok(f) => Some(f),
+            Err(e) => {
+                warn!(
+                    "CPU wake-up latency of {us} us not requested (/dev/cpu_dma_latency: {e}): \
+                     wake-ups pay deep idle exits; install systemd/60-finforce.rules or set \
+                     rt.cpu_wakeup_latency_us off"
+                );
+                None
+            }
+        },
+        _ => None,
+    };
     let ctl = Arc::new(Control::default());
     // the control thread must not take signals: block them before spawning it (it inherits
     // the mask), then let signal-hook handle them here

@@ -1,7 +1,8 @@
 //! finlog: the logger (issue #5). A separate process that subscribes to finforced's
 //! `finforce/state` and writes every sample to MCAP (JSON schema + JSON, chunked, zstd,
 //! rotated by size) or CSV, counting gaps through the cycle counter. It starts before or after
-//! the daemon and follows a restart; SIGTERM/SIGINT finish the file properly.
+//! the daemon and follows a restart; SIGTERM/SIGINT finish the file properly and report the
+//! samples, gaps, restarts and the publish-to-receive latency.
 //! `finlog export FILE.mcap --csv OUT.csv` converts a log.
 
 use std::io::Write;
@@ -13,6 +14,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
+use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::log::{flatten, read, McapLog};
 use finforce::ipc::{view, StateSubscriber};
 
@@ -31,6 +33,10 @@ struct Cli {
     /// Start a new file after this many MB (0: never).
     #[arg(long, default_value_t = 256)]
     rotate_mb: u64,
+    /// Sleep between polls when nothing is queued, us: the receive latency's floor, traded
+    /// against the CPU finlog takes beside the control thread.
+    #[arg(long, default_value_t = 500)]
+    poll_us: u64,
 }
 
 #[derive(Subcommand)]
@@ -49,7 +55,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match (&cli.cmd, &cli.out) {
         (Some(Cmd::Export { file, csv }), _) => export(file, csv),
-        (None, Some(out)) => log(out, &cli.format, cli.rotate_mb),
+        (None, Some(out)) => log(out, &cli.format, cli.rotate_mb, cli.poll_us),
         (None, None) => Err(anyhow::anyhow!("--out DIR is required (or: finlog export)")),
     };
     match r {
@@ -128,7 +134,7 @@ impl Sink {
     }
 }
 
-fn log(out: &Path, format: &str, rotate_mb: u64) -> Result<()> {
+fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
@@ -155,9 +161,11 @@ fn log(out: &Path, format: &str, rotate_mb: u64) -> Result<()> {
     eprintln!("finlog: subscribed to finforce/state, waiting for finforced");
     let mut attached = false;
     let mut last = Instant::now();
+    let mut latency = LatencyHist::default();
     while !stop.load(Ordering::Relaxed) {
         match sub.next()? {
             Some(s) => {
+                latency.record_since(s.published_mono_ns);
                 if !attached {
                     eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
                     attached = true;
@@ -170,11 +178,15 @@ fn log(out: &Path, format: &str, rotate_mb: u64) -> Result<()> {
                     eprintln!("finlog: no sample for 1 s: waiting for finforced");
                     attached = false;
                 }
-                std::thread::sleep(Duration::from_micros(500));
+                std::thread::sleep(Duration::from_micros(poll_us));
             }
         }
     }
-    eprintln!("finlog: stopped: {}", sink.finish()?);
+    eprintln!(
+        "finlog: stopped: {}; receive latency {}",
+        sink.finish()?,
+        latency.summary()
+    );
     Ok(())
 }
 

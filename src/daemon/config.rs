@@ -38,6 +38,10 @@ pub struct RtConfig {
     /// SCHED_FIFO priority, 1..=99.
     #[serde(default = "d_priority")]
     pub priority: u8,
+    /// Longest CPU wake-up latency to ask of the kernel while running, us
+    /// (`/dev/cpu_dma_latency`; 0 keeps the CPUs out of deep idle states); none: don't ask.
+    #[serde(default = "d_wakeup")]
+    pub cpu_wakeup_latency_us: Option<u32>,
 }
 
 /// The output gate's limits.
@@ -153,6 +157,9 @@ pub struct Config {
 fn d_priority() -> u8 {
     80
 }
+fn d_wakeup() -> Option<u32> {
+    Some(0)
+}
 fn d_u_max() -> f64 {
     1.0
 }
@@ -214,6 +221,7 @@ impl Default for RtConfig {
         Self {
             cpu: None,
             priority: d_priority(),
+            cpu_wakeup_latency_us: d_wakeup(),
         }
     }
 }
@@ -319,6 +327,9 @@ impl Config {
         in_range("rt.priority", f64::from(self.rt.priority), 1.0, 99.0)?;
         if let Some(c) = self.rt.cpu {
             in_range("rt.cpu", c as f64, 0.0, 1023.0)?;
+        }
+        if let Some(us) = self.rt.cpu_wakeup_latency_us {
+            in_range("rt.cpu_wakeup_latency_us", f64::from(us), 0.0, 1000.0)?;
         }
         let s = &self.safety;
         positive("safety.u_max", s.u_max, 1.0)?;

@@ -474,6 +474,7 @@ fn fill_state(
         valve_status_ok: d.rx.counters.valve.ok,
         generation: p.generation,
         swim_freq_hz: p.swim.freq_hz,
+        published_mono_ns: 0,
     }
 }
 

@@ -1,6 +1,7 @@
 //! The OS side of real time, the only module of the daemon that touches libc: memory locking
 //! (`mlockall`), SCHED_FIFO and CPU affinity for the control thread (`thread-priority`,
-//! `sched_setaffinity`), stack pre-faulting, and [`WallClock`], absolute sleeps on
+//! `sched_setaffinity`), stack pre-faulting, the CPU wake-up latency request
+//! (`/dev/cpu_dma_latency`, as cyclictest does), and [`WallClock`], absolute sleeps on
 //! CLOCK_MONOTONIC with `clock_nanosleep(TIMER_ABSTIME)`. Errors say which limit to raise.
 
 use std::time::{Duration, Instant};
@@ -53,6 +54,20 @@ pub enum RtError {
         /// The OS error.
         err: std::io::Error,
     },
+}
+
+/// Ask the kernel's PM QoS to keep every CPU's wake-up latency at most `us` (0: no deep idle
+/// states) for as long as the returned file stays open: `/dev/cpu_dma_latency`, what
+/// cyclictest does. Without it an idle CPU sleeps deep and every wake-up of the control
+/// thread pays the exit (tens of us on this project's machines, see docs/bench.md).
+pub fn hold_cpu_wakeup_latency(us: u32) -> Result<std::fs::File, std::io::Error> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")?;
+    let v = i32::try_from(us).unwrap_or(i32::MAX);
+    f.write_all(&v.to_ne_bytes())?;
+    Ok(f)
 }
 
 /// Locked memory the daemon needs: its threads' stacks, heap, the socket and (issue #5) the
@@ -161,6 +176,11 @@ fn pin_to(cpu: usize) -> Result<(), RtError> {
 pub struct WallClock {
     base: Instant,
     base_ns: i128,
+}
+
+/// CLOCK_MONOTONIC now, ns (the clock every finforce process shares: cross-process latency).
+pub fn monotonic_now_ns() -> u64 {
+    u64::try_from(monotonic_ns()).unwrap_or(0)
 }
 
 fn monotonic_ns() -> i128 {

@@ -11,8 +11,8 @@ use crate::model::N_LINKS;
 
 /// Bumped on every layout change.
 ///
-/// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency and the
-/// configuration generation (issue #5's commands).
+/// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency, the
+/// configuration generation (issue #5's commands) and the publish time on CLOCK_MONOTONIC.
 pub const SCHEMA_VERSION: u32 = 2;
 
 /// What a link was told to do: the parameters in force this cycle, SI.
@@ -120,6 +120,9 @@ pub struct CycleState {
     pub generation: u64,
     /// Swim frequency, Hz.
     pub swim_freq_hz: f64,
+    /// CLOCK_MONOTONIC when the publisher sent it, ns (0 when not published): a subscriber's
+    /// receive latency is its own CLOCK_MONOTONIC minus this.
+    pub published_mono_ns: u64,
 }
 
 /// The wire code of a mode.

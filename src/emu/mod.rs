@@ -3,8 +3,10 @@
 pub mod emulator;
 pub mod fault;
 pub mod local;
+pub mod replay;
 pub mod serve;
 
 pub use emulator::{EmuConfig, EmuStats, Emulator, Watchdog};
 pub use fault::FaultSpec;
 pub use local::LocalBus;
+pub use replay::ReplayBus;

@@ -13,6 +13,7 @@
 //! which it sees as a gap in the cycle counter.
 
 pub mod command;
+pub mod latency;
 pub mod log;
 pub mod monitor;
 pub mod view;
@@ -150,10 +151,16 @@ impl StatePublisher {
 impl Publisher for StatePublisher {
     fn publish(&mut self, s: &CycleState) {
         match self.publisher.loan_uninit() {
-            Ok(sample) => match sample.write_payload(*s).send() {
-                Ok(_) => self.sent += 1,
-                Err(_) => self.failed += 1,
-            },
+            Ok(sample) => {
+                let stamped = CycleState {
+                    published_mono_ns: crate::daemon::rt::monotonic_now_ns(),
+                    ..*s
+                };
+                match sample.write_payload(stamped).send() {
+                    Ok(_) => self.sent += 1,
+                    Err(_) => self.failed += 1,
+                }
+            }
             Err(_) => self.failed += 1,
         }
     }

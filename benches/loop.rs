@@ -1,0 +1,367 @@
+//! The daemon loop's benchmark harness (issue #6), run by `tools/bench`, which writes
+//! `docs/bench.md`. Each mode prints one JSON line of figures; nothing here asserts.
+//!
+//! - `compute --cycles N [--publish]`: `run_cycle` (SYNC encode, decode and check six node
+//!   frames, fault logic, four links' estimate and control, gate, encode two valve frames;
+//!   with `--publish` also the iceoryx2 publish) against a recorded bus ([`ReplayBus`]), timed
+//!   per cycle, with heap allocations counted.
+//! - `loop --seconds S [--priority P] [--finlog EXE] [--busy]`: the real loop (`run` with the
+//!   CLOCK_MONOTONIC wall clock at SCHED_FIFO, memory locked, CPU wake-up latency held at 0 as
+//!   finforced does) against the recorded bus,
+//!   publishing `finforce/state` through iceoryx2: wake-up latency per cycle, overruns,
+//!   allocations on the control thread after start-up; with `--finlog`, a real finlog process
+//!   subscribed (its stop line: samples, gaps, receive latency); with `--busy`, a busy-polling
+//!   subscriber thread measuring the transport's own latency; `--raw FILE` writes each
+//!   cycle's wake-up latency, ns, a line each.
+//! - `busload`: the DBC's worst-case bus load.
+//!
+//! Allocations are counted by a global allocator on the control thread only, from the 100th
+//! cycle on (start-up, the first publish and iceoryx2's port set-up are before).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use finforce::daemon::config::Config;
+use finforce::daemon::cycle::{run, run_cycle, Control, Daemon, LockstepClock, Params, Publisher};
+use finforce::daemon::fault::Requests;
+use finforce::daemon::rt::{self, WallClock};
+use finforce::daemon::state::CycleState;
+use finforce::emu::{EmuConfig, Emulator, ReplayBus, Watchdog};
+use finforce::ipc::latency::LatencyHist;
+use finforce::ipc::{StatePublisher, StateSubscriber};
+use finforce::model::presets;
+use serde_json::json;
+
+struct Counting;
+
+thread_local! {
+    static COUNT: Cell<bool> = const { Cell::new(false) };
+}
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+fn counted() {
+    if COUNT.try_with(Cell::get).unwrap_or(false) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        counted();
+        // SAFETY: the caller's layout, passed on.
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: `p` came from `System.alloc` with this layout.
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        counted();
+        // SAFETY: as for `dealloc`, and `n` is the caller's.
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const WARMUP: u64 = 100;
+const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
+
+fn setup() -> (Params, ReplayBus) {
+    let cfg = Config::from_toml(EXAMPLE, "systemd/finforced.toml").unwrap();
+    let params = Params::build(&cfg).unwrap();
+    let emu = Emulator::new(
+        presets::load("vcuuv").unwrap(),
+        EmuConfig {
+            lockstep: true,
+            seed: 1,
+            faults: vec![],
+            watchdog: Watchdog::DEFAULT,
+        },
+    );
+    // 10 s of the example's motion: spring on link 3, the others swimming
+    let bus = ReplayBus::record(emu, &params, 4000);
+    (params, bus)
+}
+
+fn quantiles_us(v: &mut [u64]) -> serde_json::Value {
+    v.sort_unstable();
+    let q = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1] as f64 / 1e3;
+    json!({ "p50_us": q(0.5), "p99_us": q(0.99), "max_us": q(1.0), "n": v.len() })
+}
+
+fn compute(cycles: usize, publish: bool) {
+    let (params, mut bus) = setup();
+    let mut publ = publish.then(|| StatePublisher::create().unwrap());
+    let mut d = Daemon::new(Box::new(params), Instant::now());
+    let mut clock = LockstepClock {
+        timeout: Duration::from_millis(1),
+    };
+    let mut ns = Vec::with_capacity(cycles);
+    let t0 = Instant::now();
+    for k in 0..(WARMUP as usize + cycles) {
+        if k == WARMUP as usize {
+            ALLOCS.store(0, Ordering::Relaxed);
+            COUNT.set(true);
+        }
+        let t = Instant::now();
+        match publ.as_mut() {
+            Some(p) => run_cycle(
+                &mut d,
+                &mut bus,
+                &mut clock,
+                p,
+                Requests::default(),
+                t0,
+                false,
+            ),
+            None => run_cycle(
+                &mut d,
+                &mut bus,
+                &mut clock,
+                &mut (),
+                Requests::default(),
+                t0,
+                false,
+            ),
+        }
+        .unwrap();
+        let dt = t.elapsed().as_nanos() as u64;
+        if k >= WARMUP as usize {
+            ns.push(dt);
+        }
+    }
+    COUNT.set(false);
+    let allocs = ALLOCS.load(Ordering::Relaxed);
+    println!(
+        "{}",
+        json!({
+            "mode": "compute",
+            "cycles": cycles,
+            "publish": publish,
+            "run_cycle": quantiles_us(&mut ns),
+            "allocations": allocs,
+            "allocations_per_cycle": allocs as f64 / cycles as f64,
+        })
+    );
+}
+
+/// Publishes through iceoryx2 and keeps each cycle's wake-up latency; turns the allocation
+/// count on after the warm-up.
+struct Recorder {
+    inner: StatePublisher,
+    wake_ns: Vec<u64>,
+}
+
+impl Publisher for Recorder {
+    fn publish(&mut self, s: &CycleState) {
+        self.inner.publish(s);
+        if s.cycle == WARMUP {
+            ALLOCS.store(0, Ordering::Relaxed);
+            COUNT.set(true);
+        }
+        if s.cycle >= WARMUP && self.wake_ns.len() < self.wake_ns.capacity() {
+            self.wake_ns.push(s.wake_latency_ns);
+        }
+    }
+}
+
+struct LoopArgs {
+    seconds: f64,
+    priority: u8,
+    finlog: Option<String>,
+    busy: bool,
+    raw: Option<String>,
+}
+
+fn busy_subscriber(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<LatencyHist> {
+    std::thread::spawn(move || {
+        let sub = StateSubscriber::open_or_create("finforce-bench-busy").unwrap();
+        let mut h = LatencyHist::default();
+        while !stop.load(Ordering::Relaxed) {
+            while let Some(s) = sub.next().unwrap() {
+                h.record_since(s.published_mono_ns);
+            }
+            std::hint::spin_loop();
+        }
+        h
+    })
+}
+
+fn finlog_proc(exe: &str) -> std::process::Child {
+    let dir = std::env::temp_dir().join(format!("finforce-bench-{}", std::process::id()));
+    let mut c = Command::new(exe)
+        .args(["--out", dir.to_str().unwrap()])
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("finlog");
+    // wait until it has subscribed, so it has every cycle
+    let err = c.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for l in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    loop {
+        let l = rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("finlog subscribes");
+        if l.contains("subscribed") {
+            break;
+        }
+    }
+    FINLOG_LINES.with(|s| *s.borrow_mut() = Some(rx));
+    c
+}
+
+thread_local! {
+    static FINLOG_LINES: std::cell::RefCell<Option<std::sync::mpsc::Receiver<String>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+fn finlog_stop(mut c: std::process::Child) -> String {
+    // SAFETY: kill(2) on our own child; no memory is touched.
+    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    let _ = c.wait();
+    FINLOG_LINES.with(|s| {
+        let rx = s.borrow_mut().take().unwrap();
+        rx.iter()
+            .find(|l| l.contains("stopped:"))
+            .unwrap_or_default()
+    })
+}
+
+fn realtime_loop(a: &LoopArgs) {
+    let (params, bus) = setup();
+    let rate = params.config.rate_hz;
+    let cycles = (a.seconds * rate) as u64;
+    let mem = rt::lock_memory().err().map(|e| e.to_string());
+    // as finforced does with `rt.cpu_wakeup_latency_us = 0` (and cyclictest by default)
+    let qos = rt::hold_cpu_wakeup_latency(0);
+    let qos_refused = qos.as_ref().err().map(|e| e.to_string());
+    let finlog = a.finlog.as_deref().map(finlog_proc);
+    let stop = Arc::new(AtomicBool::new(false));
+    let busy = a.busy.then(|| busy_subscriber(Arc::clone(&stop)));
+    let prio = a.priority;
+    let h = std::thread::Builder::new()
+        .stack_size(2 << 20)
+        .spawn(move || {
+            let refused = rt::make_realtime(prio, None).err().map(|e| e.to_string());
+            rt::prefault_stack(256 * 1024);
+            let mut bus = bus;
+            let mut publ = Recorder {
+                inner: StatePublisher::create().unwrap(),
+                wake_ns: Vec::with_capacity(cycles as usize),
+            };
+            let mut d = Daemon::new(Box::new(params), Instant::now());
+            let ctl = Control::default();
+            let t = Instant::now();
+            let s = run(
+                &mut d,
+                &mut bus,
+                &mut WallClock::new(),
+                &mut publ,
+                &ctl,
+                Some(cycles + WARMUP),
+            )
+            .unwrap();
+            COUNT.set(false);
+            let wall = t.elapsed().as_secs_f64();
+            let allocs = ALLOCS.load(Ordering::Relaxed);
+            let sent = (publ.inner.sent, publ.inner.failed);
+            (s, publ.wake_ns, sent, allocs, refused, wall)
+        })
+        .unwrap();
+    let (s, mut wake_ns, (sent, failed), allocs, refused, wall) = h.join().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    stop.store(true, Ordering::Relaxed);
+    let busy = busy.map(|b| b.join().unwrap());
+    let finlog_line = finlog.map(finlog_stop);
+    if let Some(path) = &a.raw {
+        let lines: Vec<String> = wake_ns.iter().map(u64::to_string).collect();
+        std::fs::write(path, lines.join("\n") + "\n").unwrap();
+    }
+    println!(
+        "{}",
+        json!({
+            "mode": "loop",
+            "rate_hz": rate,
+            "priority": prio,
+            "cycles": s.cycles,
+            "wall_s": wall,
+            "overruns": s.overruns,
+            "wake": quantiles_us(&mut wake_ns),
+            "allocations": allocs,
+            "allocations_per_cycle": allocs as f64 / cycles as f64,
+            "published": sent,
+            "publish_failed": failed,
+            "realtime_refused": refused,
+            "memory_lock_refused": mem,
+            "cpu_wakeup_latency_refused": qos_refused,
+            "busy_subscriber": busy.map(|h| json!({
+                "n": h.n,
+                "p50_us": h.quantile_us(0.5),
+                "p99_us": h.quantile_us(0.99),
+                "max_us": h.max_ns as f64 / 1e3,
+            })),
+            "finlog": finlog_line,
+        })
+    );
+}
+
+fn busload() {
+    use finforce::can::busload;
+    println!(
+        "{}",
+        json!({
+            "mode": "busload",
+            "bits_per_cycle": busload::bits_per_cycle(400),
+            "bits_per_second": busload::bits_per_second(),
+            "load_fraction": busload::load_fraction(),
+        })
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    // `cargo bench` passes `--bench`; ignore it
+    let args: Vec<&str> = args
+        .iter()
+        .map(String::as_str)
+        .filter(|a| *a != "--bench")
+        .collect();
+    let val = |name: &str| {
+        args.iter()
+            .position(|a| *a == name)
+            .and_then(|i| args.get(i + 1).copied())
+    };
+    match args.first().copied() {
+        Some("compute") => compute(
+            val("--cycles").map_or(20_000, |v| v.parse().unwrap()),
+            args.contains(&"--publish"),
+        ),
+        Some("loop") => realtime_loop(&LoopArgs {
+            seconds: val("--seconds").map_or(10.0, |v| v.parse().unwrap()),
+            priority: val("--priority").map_or(80, |v| v.parse().unwrap()),
+            finlog: val("--finlog").map(String::from),
+            busy: args.contains(&"--busy"),
+            raw: val("--raw").map(String::from),
+        }),
+        Some("busload") => busload(),
+        _ => {
+            eprintln!(
+                "usage: loop compute [--cycles N] | loop [--seconds S] [--priority P] \
+                 [--finlog EXE] [--busy] [--raw FILE] | busload"
+            );
+            std::process::exit(2);
+        }
+    }
+}
