@@ -244,3 +244,38 @@ fn finctl_attach_on_a_terminal_e_stops_and_resets_by_key_and_prints_status_witho
     d.wait_success();
     emu.stop();
 }
+
+#[test]
+fn the_demo_runs_tunes_logs_and_stops_cleanly() {
+    let Some(_bus) = vcan() else { return };
+    let o = std::process::Command::new(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/demo-run"))
+        .args(["--duration", "3", "--lockstep"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    for want in [
+        "finforced READY",
+        "accepted: configuration generation 2",
+        "link 3: spring Ks 60000 N/m",
+        "finforced: running at cycle",
+        "last valve commands neutral",
+        " 0 missed cycles",
+        "the log is in target/demo/",
+    ] {
+        assert!(out.contains(want), "{want:?} not in:\n{out}");
+    }
+    let i = out.find("the log is in ").unwrap() + "the log is in ".len();
+    let dir = out[i..].split_whitespace().next().unwrap();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
+    let files = log_files(&dir);
+    let mcap: Vec<_> = files
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    assert_eq!(mcap.len(), 1, "{files:?}");
+    let msgs = finforce::ipc::log::read(mcap[0]).unwrap();
+    assert!(msgs.len() > 100);
+    assert_eq!(msgs.last().unwrap()["generation"], 2);
+}
