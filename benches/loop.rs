@@ -330,6 +330,41 @@ fn busload() {
     );
 }
 
+/// `plot DIR OUT.png`: tools/bench's wake-up rounds (`wake-*.raw`, ns) against cyclictest's
+/// histograms (`cyclictest-*.txt`, 1 us buckets) as exceedance curves.
+fn plot(dir: Option<&str>, out: Option<&str>) {
+    let (Some(dir), Some(out)) = (dir, out) else {
+        eprintln!("usage: loop plot DIR OUT.png");
+        std::process::exit(2);
+    };
+    let mut ours = vec![];
+    let mut theirs = vec![];
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        let text = std::fs::read_to_string(&p).unwrap_or_default();
+        if name.starts_with("wake-") && name.ends_with(".raw") {
+            ours.extend(
+                text.split_whitespace()
+                    .map(|x| x.parse::<f64>().unwrap() / 1e3),
+            );
+        } else if name.starts_with("cyclictest-") {
+            for l in text.lines().filter(|l| !l.starts_with('#')) {
+                let mut it = l.split_whitespace().map(|x| x.parse::<u64>());
+                if let (Some(Ok(us)), Some(Ok(n))) = (it.next(), it.next()) {
+                    theirs.extend(std::iter::repeat_n(us as f64 + 0.5, n as usize));
+                }
+            }
+        }
+    }
+    finforce::sim::output::write_latency_plot(
+        &[("finforced loop", ours), ("cyclictest", theirs)],
+        "wake-up latency at 400 Hz, SCHED_FIFO 80",
+        std::path::Path::new(out),
+    )
+    .unwrap();
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     // `cargo bench` passes `--bench`; ignore it
@@ -356,6 +391,7 @@ fn main() {
             raw: val("--raw").map(String::from),
         }),
         Some("busload") => busload(),
+        Some("plot") => plot(args.get(1).copied(), args.get(2).copied()),
         _ => {
             eprintln!(
                 "usage: loop compute [--cycles N] | loop [--seconds S] [--priority P] \

@@ -183,3 +183,69 @@ pub fn write_plot(run: &Run, path: &Path) -> Result<(), OutputError> {
     }
     root.present().map_err(|e| err(&e))
 }
+/// Latency distributions as exceedance curves (the fraction of samples above each latency, log
+/// scales), one line per named series of microsecond values: `tools/bench`'s wake-up plot.
+pub fn write_latency_plot(
+    series: &[(&str, Vec<f64>)],
+    title: &str,
+    path: &Path,
+) -> Result<(), OutputError> {
+    ensure_font()?;
+    let draw = |e: &dyn std::fmt::Display| OutputError::Plot {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw(&e))?;
+    let hi = series
+        .iter()
+        .flat_map(|(_, v)| v.iter().copied())
+        .fold(10.0f64, f64::max)
+        * 1.5;
+    let n_max = series
+        .iter()
+        .map(|(_, v)| v.len())
+        .max()
+        .unwrap_or(1)
+        .max(2) as f64;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d((1.0f64..hi).log_scale(), (0.5 / n_max..1.0f64).log_scale())
+        .map_err(|e| draw(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("latency, us")
+        .y_desc("fraction of wake-ups above")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| draw(&e))?;
+    let colors = [BLUE, RED, GREEN, BLACK];
+    for (k, (name, v)) in series.iter().enumerate() {
+        let mut v = v.clone();
+        v.sort_by(f64::total_cmp);
+        let n = v.len() as f64;
+        let pts: Vec<(f64, f64)> = v
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| (x.max(1.0), (n - i as f64) / n))
+            .collect();
+        let c = colors[k % colors.len()];
+        chart
+            .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+            .map_err(|e| draw(&e))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| draw(&e))?;
+    root.present().map_err(|e| draw(&e))?;
+    Ok(())
+}
