@@ -30,7 +30,7 @@ use finforce::daemon::cycle::{run, run_cycle, Control, Daemon, LockstepClock, Pa
 use finforce::daemon::fault::Requests;
 use finforce::daemon::rt::{self, WallClock};
 use finforce::daemon::state::CycleState;
-use finforce::emu::{EmuConfig, Emulator, ReplayBus, Watchdog};
+use finforce::emu::{EmuConfig, Emulator, ReplayBus};
 use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::{StatePublisher, StateSubscriber};
 use finforce::model::presets;
@@ -76,15 +76,7 @@ const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 fn setup() -> (Params, ReplayBus) {
     let cfg = Config::from_toml(EXAMPLE, "systemd/finforced.toml").unwrap();
     let params = Params::build(&cfg).unwrap();
-    let emu = Emulator::new(
-        presets::load("vcuuv").unwrap(),
-        EmuConfig {
-            lockstep: true,
-            seed: 1,
-            faults: vec![],
-            watchdog: Watchdog::DEFAULT,
-        },
-    );
+    let emu = Emulator::new(presets::load("vcuuv").unwrap(), EmuConfig::lockstep(1));
     // 10 s of the example's motion: spring on link 3, the others swimming
     let bus = ReplayBus::record(emu, &params, 4000);
     (params, bus)

@@ -13,7 +13,7 @@ use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, Publisher};
 use finforce::daemon::operator::{Decision, Desk};
 use finforce::daemon::state::CycleState;
-use finforce::emu::{EmuConfig, Emulator, LocalBus, Watchdog};
+use finforce::emu::{EmuConfig, Emulator, LocalBus};
 use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest, CommandServer};
 use finforce::model::presets;
 
@@ -65,15 +65,7 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
     let params = Box::new(Params::build(&cfg).unwrap());
     let loop_ctl = Arc::clone(&ctl);
     let control = std::thread::spawn(move || {
-        let emu = Emulator::new(
-            presets::load("vcuuv").unwrap(),
-            EmuConfig {
-                lockstep: true,
-                seed: 1,
-                faults: vec![],
-                watchdog: Watchdog::DEFAULT,
-            },
-        );
+        let emu = Emulator::new(presets::load("vcuuv").unwrap(), EmuConfig::lockstep(1));
         let mut bus = LocalBus::new(emu);
         let mut d = Daemon::new(params, Instant::now());
         let mut clock = LockstepClock {

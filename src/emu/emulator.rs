@@ -66,6 +66,18 @@ pub struct EmuConfig {
     pub watchdog: Watchdog,
 }
 
+impl EmuConfig {
+    /// Lock-step, no faults, the default watchdog, noise seeded with `seed`.
+    pub fn lockstep(seed: u64) -> Self {
+        Self {
+            lockstep: true,
+            seed,
+            faults: vec![],
+            watchdog: Watchdog::DEFAULT,
+        }
+    }
+}
+
 /// Counters, for the exit summary and tests.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EmuStats {

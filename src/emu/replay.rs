@@ -110,20 +110,12 @@ mod tests {
     use crate::daemon::config::Config;
     use crate::daemon::cycle::run_cycle;
     use crate::daemon::fault::Requests;
-    use crate::emu::{EmuConfig, Watchdog};
+    use crate::emu::EmuConfig;
     use crate::model::presets;
 
     fn setup() -> (Params, Emulator) {
         let cfg = Config::from_toml(include_str!("../../systemd/finforced.toml"), "t").unwrap();
-        let emu = Emulator::new(
-            presets::load("vcuuv").unwrap(),
-            EmuConfig {
-                lockstep: true,
-                seed: 1,
-                faults: vec![],
-                watchdog: Watchdog::DEFAULT,
-            },
-        );
+        let emu = Emulator::new(presets::load("vcuuv").unwrap(), EmuConfig::lockstep(1));
         (Params::build(&cfg).unwrap(), emu)
     }
 
