@@ -161,7 +161,10 @@ impl CommandRequest {
                     put(i, v);
                 }
                 r.kind = KIND_SET;
-                r.link = u8::try_from(link + 1).unwrap_or(u8::MAX);
+                // out-of-range links go as 0 or 255: the daemon names them
+                r.link = link
+                    .checked_add(1)
+                    .map_or(0, |l| u8::try_from(l).unwrap_or(u8::MAX));
                 r.mode = ch.mode.map_or(KEEP, mode_code);
                 r.controller = ch.controller.map_or(KEEP, controller_code);
             }
@@ -463,6 +466,12 @@ mod tests {
         assert_eq!(r.decode(), Err(Rejected::UnknownLink { link: 0 }));
         r.link = 5;
         assert_eq!(r.decode(), Err(Rejected::UnknownLink { link: 5 }));
+        // finctl sends `--link 0` as usize::MAX: no overflow, named by the daemon
+        let zero = CommandRequest::encode(&Command::SetLink {
+            link: usize::MAX,
+            change: LinkChange::default(),
+        });
+        assert_eq!(zero.decode(), Err(Rejected::UnknownLink { link: 0 }));
         r.link = 1;
         r.mode = 4;
         assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("mode code 4")));
