@@ -110,48 +110,54 @@ impl Desk {
         }
         let mut out = Vec::new();
         self.settle(ctl, &mut out);
-        while let Some(inc) = self
-            .server
-            .as_ref()
-            .map(CommandServer::receive)
-            .transpose()?
-        {
-            let Some(inc) = inc else { break };
-            let now = ctl.cycles.load(Ordering::Relaxed);
-            let applied = ctl.applied_gen.load(Ordering::Acquire);
-            let cmd = inc.request().decode();
-            match cmd
-                .clone()
-                .and_then(|c| self.submit(&c, ctl).map(|g| (c, g)))
-            {
-                Ok((c, None)) => {
-                    let note = match c {
-                        Command::EStop => "e-stop latched: every valve neutral",
-                        _ => "reset requested: links come back if their inputs are healthy",
-                    };
-                    let _ = inc.reply(&CommandReply::accepted(applied, now, note));
-                    out.push(Decision::Applied {
-                        command: c,
-                        generation: applied,
-                        cycle: now,
-                    });
-                }
-                Ok((c, Some(g))) => self.pending.push((inc, c, g)),
-                Err(reason) => {
-                    let _ = inc.reply(&CommandReply::rejected(
-                        applied,
-                        now,
-                        &format!("{reason}; nothing changed"),
-                    ));
-                    out.push(Decision::Rejected {
-                        command: cmd.ok(),
-                        reason,
-                    });
-                }
+        while let Some(server) = &self.server {
+            let Some(inc) = server.receive()? else { break };
+            if let Some(d) = self.answer(inc, ctl) {
+                out.push(d);
             }
         }
         self.settle(ctl, &mut out);
         Ok(out)
+    }
+
+    /// Decide on one request: answered now (the decision returned), or kept until the loop
+    /// has applied it (`None`).
+    fn answer(&mut self, inc: Incoming, ctl: &Control) -> Option<Decision> {
+        let now = ctl.cycles.load(Ordering::Relaxed);
+        let applied = ctl.applied_gen.load(Ordering::Acquire);
+        let cmd = inc.request().decode();
+        match cmd
+            .clone()
+            .and_then(|c| self.submit(&c, ctl).map(|g| (c, g)))
+        {
+            Ok((c, None)) => {
+                let note = match c {
+                    Command::EStop => "e-stop latched: every valve neutral",
+                    _ => "reset requested: links come back if their inputs are healthy",
+                };
+                let _ = inc.reply(&CommandReply::accepted(applied, now, note));
+                Some(Decision::Applied {
+                    command: c,
+                    generation: applied,
+                    cycle: now,
+                })
+            }
+            Ok((c, Some(g))) => {
+                self.pending.push((inc, c, g));
+                None
+            }
+            Err(reason) => {
+                let _ = inc.reply(&CommandReply::rejected(
+                    applied,
+                    now,
+                    &format!("{reason}; nothing changed"),
+                ));
+                Some(Decision::Rejected {
+                    command: cmd.ok(),
+                    reason,
+                })
+            }
+        }
     }
 
     fn settle(&mut self, ctl: &Control, out: &mut Vec<Decision>) {
