@@ -114,6 +114,16 @@ pub enum RxEvent {
     Error(ErrorFrame),
 }
 
+impl RxEvent {
+    /// A data frame without a kernel receive time (the in-process buses: no age check).
+    pub fn untimed(frame: Frame) -> Self {
+        RxEvent::Frame(RxFrame {
+            frame,
+            rx_time: None,
+        })
+    }
+}
+
 /// Why the bus failed.
 #[derive(Debug, Error)]
 pub enum BusError {

@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use super::emulator::Emulator;
-use crate::can::bus::{BusError, CanBus, RxEvent, RxFrame};
+use crate::can::bus::{BusError, CanBus, RxEvent};
 use crate::can::Frame;
 
 /// The emulator as a bus.
@@ -56,12 +56,7 @@ impl CanBus for LocalBus {
     }
 
     fn recv(&mut self, _deadline: Instant) -> Result<Option<RxEvent>, BusError> {
-        Ok(self.rx.pop_front().map(|frame| {
-            RxEvent::Frame(RxFrame {
-                frame,
-                rx_time: None,
-            })
-        }))
+        Ok(self.rx.pop_front().map(RxEvent::untimed))
     }
 
     fn drain(&mut self) -> Result<usize, BusError> {

@@ -8,7 +8,7 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use crate::can::bus::{BusError, CanBus, RxEvent, RxFrame};
+use crate::can::bus::{BusError, CanBus, RxEvent};
 use crate::can::codec::id;
 use crate::can::Frame;
 use crate::daemon::cycle::{run, Control, Daemon, LockstepClock, Params};
@@ -89,12 +89,7 @@ impl CanBus for ReplayBus {
     }
 
     fn recv(&mut self, _deadline: Instant) -> Result<Option<RxEvent>, BusError> {
-        Ok(self.queue.pop_front().map(|frame| {
-            RxEvent::Frame(RxFrame {
-                frame,
-                rx_time: None,
-            })
-        }))
+        Ok(self.queue.pop_front().map(RxEvent::untimed))
     }
 
     fn drain(&mut self) -> Result<usize, BusError> {

@@ -109,7 +109,6 @@ fn send<B: CanBus>(bus: &mut B, f: &Frame, stats: &mut ServeStats) -> Result<(),
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::can::bus::RxFrame;
     use crate::can::codec::{self, Msg, Sync};
     use crate::emu::{EmuConfig, Watchdog};
     use crate::model::presets;
@@ -129,10 +128,7 @@ mod tests {
         }
         fn recv(&mut self, deadline: Instant) -> Result<Option<RxEvent>, BusError> {
             if let Some(frame) = self.sync.take() {
-                return Ok(Some(RxEvent::Frame(RxFrame {
-                    frame,
-                    rx_time: None,
-                })));
+                return Ok(Some(RxEvent::untimed(frame)));
             }
             std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
             if self.start.elapsed() > Duration::from_millis(20) {

@@ -150,17 +150,15 @@ impl StatePublisher {
 
 impl Publisher for StatePublisher {
     fn publish(&mut self, s: &CycleState) {
-        match self.publisher.loan_uninit() {
-            Ok(sample) => {
-                let stamped = CycleState {
-                    published_mono_ns: crate::daemon::rt::monotonic_now_ns(),
-                    ..*s
-                };
-                match sample.write_payload(stamped).send() {
-                    Ok(_) => self.sent += 1,
-                    Err(_) => self.failed += 1,
-                }
-            }
+        let Ok(sample) = self.publisher.loan_uninit() else {
+            self.failed += 1;
+            return;
+        };
+        // one copy, into shared memory; the stamp is written in place just before the send
+        let mut sample = sample.write_payload(*s);
+        sample.payload_mut().published_mono_ns = crate::daemon::rt::monotonic_now_ns();
+        match sample.send() {
+            Ok(_) => self.sent += 1,
             Err(_) => self.failed += 1,
         }
     }

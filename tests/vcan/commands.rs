@@ -7,8 +7,8 @@ use std::process::Output;
 
 use serde_json::Value;
 
-use super::daemon::{config_file, daemon, finctl, finlog, log_files, still};
-use super::{vcan, Proc};
+use super::daemon::{config_file, daemon, finctl, finlog, lockstep_pair, log_files, still};
+use super::{as_nobody, vcan, Proc};
 
 fn text(o: &Output) -> String {
     format!(
@@ -92,12 +92,10 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
 
     // another user can command nothing
     if unsafe { libc::geteuid() } == 0 {
-        let o = std::process::Command::new("setpriv")
-            .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
-            .arg(env!("CARGO_BIN_EXE_finctl"))
-            .args(["set", "--link", "3", "--ks", "1000"])
-            .output()
-            .unwrap();
+        let o = as_nobody(
+            env!("CARGO_BIN_EXE_finctl"),
+            &["set", "--link", "3", "--ks", "1000"],
+        );
         assert_eq!(o.status.code(), Some(2), "{}", text(&o));
         assert!(text(&o).contains("as that user"), "{}", text(&o));
         assert_eq!(status()["links"][2]["setpoint"]["ks_n_per_m"], 35000.0);
@@ -173,10 +171,7 @@ fn finctl_attach_on_a_terminal_e_stops_and_resets_by_key_and_prints_status_witho
     use std::io::{Read, Write};
     use std::process::{Command, Stdio};
     let Some(_bus) = vcan() else { return };
-    let cfg = config_file("attach.toml", &still());
-    let emu = Proc::emu(&["--lockstep"]);
-    let d = daemon(&cfg, &["--lockstep"]);
-    d.expect_line("READY");
+    let (emu, d, _cfg) = lockstep_pair("attach.toml");
     // no terminal: status blocks
     let o = finctl(&["attach", "--duration", "1.5", "--interval", "0.5"]);
     let out = String::from_utf8_lossy(&o.stdout);

@@ -11,7 +11,7 @@ use finforce::can::{decode, Frame, Rx, SocketBus};
 use finforce::model::presets;
 use finforce::sim::{run_on, scenario};
 
-use super::{vcan, Proc, Tap, IFACE, WAIT};
+use super::{as_nobody, vcan, Proc, Tap, IFACE, WAIT};
 
 const FINFORCED: &str = env!("CARGO_BIN_EXE_finforced");
 const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
@@ -35,6 +35,16 @@ pub(super) fn daemon(cfg: &Path, extra: &[&str]) -> Proc {
     let mut a = vec!["--config", c, "--iface", IFACE];
     a.extend_from_slice(extra);
     Proc::spawn(FINFORCED, &a, "running on")
+}
+
+/// `finsim can --lockstep` and `finforced --lockstep` on the still example (saved as `name`),
+/// once the daemon is READY.
+pub(super) fn lockstep_pair(name: &str) -> (Proc, Proc, PathBuf) {
+    let cfg = config_file(name, &still());
+    let emu = Proc::emu(&["--lockstep"]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    (emu, d, cfg)
 }
 
 /// Per cycle (from the SYNCs in a capture): link `n`'s sensor reading and valve command.
@@ -271,10 +281,7 @@ fn bad_configs_name_their_field_and_a_bad_reload_changes_nothing() {
         assert_eq!(o.status.code(), Some(2), "{new}");
         assert!(err.contains(field), "{new}: {err}");
     }
-    let cfg = config_file("reload.toml", &still());
-    let emu = Proc::emu(&["--lockstep"]);
-    let d = daemon(&cfg, &["--lockstep"]);
-    d.expect_line("READY");
+    let (emu, d, cfg) = lockstep_pair("reload.toml");
     let mut hb = SocketBus::open(IFACE, &[codec::id::FINFORCED_STATUS]).unwrap();
     let next_heartbeat = |hb: &mut SocketBus| loop {
         match hb.recv(Instant::now() + WAIT).unwrap() {
@@ -338,15 +345,9 @@ fn refused_real_time_names_the_limit_to_raise() {
     let cfg = config_file("nobody.toml", &still());
     std::fs::set_permissions(&cfg, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
     let as_nobody = |extra: &[&str]| {
-        let mut c = std::process::Command::new("setpriv");
-        c.args([
-            "--reuid=65534",
-            "--regid=65534",
-            "--clear-groups",
-            FINFORCED,
-        ]);
-        c.args(["--config", cfg.to_str().unwrap(), "--cycles", "40"]);
-        c.args(extra).output().expect("setpriv (util-linux)")
+        let mut a = vec!["--config", cfg.to_str().unwrap(), "--cycles", "40"];
+        a.extend_from_slice(extra);
+        as_nobody(FINFORCED, &a)
     };
     let o = as_nobody(&[]);
     let err = String::from_utf8_lossy(&o.stderr);
@@ -377,10 +378,7 @@ pub(super) fn finctl(args: &[&str]) -> std::process::Output {
 #[test]
 fn finctl_attaches_to_the_running_daemon_and_only_as_its_user() {
     let Some(_bus) = vcan() else { return };
-    let cfg = config_file("finctl.toml", &still());
-    let emu = Proc::emu(&["--lockstep"]);
-    let d = daemon(&cfg, &["--lockstep"]);
-    d.expect_line("READY");
+    let (emu, d, _cfg) = lockstep_pair("finctl.toml");
     let o = finctl(&["status", "--json"]);
     assert!(
         o.status.success(),
@@ -399,12 +397,7 @@ fn finctl_attaches_to_the_running_daemon_and_only_as_its_user() {
     assert!(o.status.success() && out.contains("Hz"), "{out}");
     // another user can neither read the state nor attach
     if unsafe { libc::geteuid() } == 0 {
-        let o = std::process::Command::new("setpriv")
-            .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
-            .arg(env!("CARGO_BIN_EXE_finctl"))
-            .arg("status")
-            .output()
-            .unwrap();
+        let o = as_nobody(env!("CARGO_BIN_EXE_finctl"), &["status"]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{err}");
         assert!(err.contains("as that user"), "{err}");
@@ -507,10 +500,7 @@ fn iox_files() -> Vec<String> {
 #[test]
 fn a_daemon_killed_with_sigkill_restarts_and_leaves_nothing_stale() {
     let Some(_bus) = vcan() else { return };
-    let cfg = config_file("sigkill.toml", &still());
-    let emu = Proc::emu(&["--lockstep"]);
-    let d = daemon(&cfg, &["--lockstep"]);
-    d.expect_line("READY");
+    let (emu, d, cfg) = lockstep_pair("sigkill.toml");
     d.signal(libc::SIGKILL);
     drop(d);
     // the dead daemon's publisher must not block the next one (the service admits one)

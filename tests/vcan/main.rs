@@ -44,6 +44,15 @@ pub fn vcan() -> Option<MutexGuard<'static, ()>> {
     }
 }
 
+/// `bin args` run as user and group 65534 (nobody), no supplementary groups: another user.
+pub fn as_nobody(bin: &str, args: &[&str]) -> std::process::Output {
+    Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", bin])
+        .args(args)
+        .output()
+        .expect("setpriv (util-linux)")
+}
+
 /// A child process (`finsim can`, `finforced`) whose stderr is forwarded and watched; killed
 /// when dropped.
 pub struct Proc {
