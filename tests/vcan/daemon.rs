@@ -130,6 +130,52 @@ fn daemon_holds_the_spring_with_the_offline_tracking() {
     );
 }
 
+/// Read SYNCs until one of cycle `at` or later; its cycle number. Panics after [`WAIT`].
+fn wait_cycle(syncs: &mut SocketBus, at: u16) -> u16 {
+    next_sync(syncs, |cycle, _| cycle >= at)
+}
+
+/// The cycle the daemon is in now: that of the first SYNC the kernel received after this
+/// call (the socket's backlog of older ones skipped).
+fn current_cycle(syncs: &mut SocketBus) -> u16 {
+    let now = std::time::SystemTime::now();
+    next_sync(syncs, |_, t| t.is_some_and(|t| t >= now))
+}
+
+fn next_sync(
+    syncs: &mut SocketBus,
+    done: impl Fn(u16, Option<std::time::SystemTime>) -> bool,
+) -> u16 {
+    let end = Instant::now() + WAIT;
+    loop {
+        assert!(Instant::now() < end, "no such SYNC within {WAIT:?}");
+        if let Some(RxEvent::Frame(f)) = syncs.recv(Instant::now() + WAIT).unwrap() {
+            if let Ok(Rx {
+                msg: Msg::Sync(Sync { cycle, .. }),
+                ..
+            }) = decode(&f.frame)
+            {
+                if done(cycle, f.rx_time) {
+                    return cycle;
+                }
+            }
+        }
+    }
+}
+
+/// SIGTERM a running daemon and wait for its exit; the number of cycles it says it ran
+/// (the last one neutral).
+fn stop_daemon(d: Proc) -> usize {
+    d.signal(libc::SIGTERM);
+    let line = d.expect_line("stopped after");
+    d.wait_success();
+    line.split("stopped after ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("no cycle count in {line:?}"))
+}
+
 /// The first cycle from `from` on where link `n`'s enable bit is `want`.
 fn first(cyc: &[Cycle], n: usize, from: usize, want: bool) -> Option<usize> {
     (from..cyc.len()).find(|&k| cyc[k].enable[n] == want)
@@ -150,31 +196,26 @@ fn fault_reactions_and_reset_on_the_wire() {
     ]);
     let rec = Tap::start();
     let mut syncs = SocketBus::open(IFACE, &[codec::id::SYNC]).unwrap();
-    let d = daemon(&cfg, &["--lockstep", "--cycles", "2400"]);
+    // runs until the test stops it: nothing here races the daemon's run length
+    let d = daemon(&cfg, &["--lockstep"]);
     // reset (SIGUSR2) once the daemon is past cycle 1000, every fault window long over
-    let end = Instant::now() + WAIT;
-    loop {
-        assert!(Instant::now() < end, "the daemon never reached cycle 1000");
-        if let Some(RxEvent::Frame(f)) = syncs.recv(Instant::now() + WAIT).unwrap() {
-            if let Ok(Rx {
-                msg: Msg::Sync(Sync { cycle, .. }),
-                ..
-            }) = decode(&f.frame)
-            {
-                if cycle >= 1000 {
-                    break;
-                }
-            }
-        }
-    }
+    wait_cycle(&mut syncs, 1000);
     d.signal(libc::SIGUSR2);
-    d.expect_line("link 3: FAULT bad-crc");
-    d.expect_line("stopped after 2401 cycles");
-    d.wait_success();
+    let mut cleared = [false; 2];
+    while cleared != [true; 2] {
+        let l = d.expect_line("fault cleared");
+        cleared[0] |= l.contains("link 3:");
+        cleared[1] |= l.contains("link 4:");
+    }
+    // 400 cycles of tracking after the reset, and at least 2400 in all
+    let now = current_cycle(&mut syncs);
+    wait_cycle(&mut syncs, (now + 400).max(2400));
+    let n = stop_daemon(d);
     let cyc = cycles(&rec.finish());
     emu.stop();
-    assert_eq!(cyc.len(), 2401);
-    // every link drives before the faults
+    assert_eq!(cyc.len(), n);
+    let last = n - 1; // the final neutral cycle
+                      // every link drives before the faults
     assert!((1..4).all(|n| cyc[390].enable[n]) && cyc[390].enable[0]);
     // link 3: CRC from t = 1 s (cycle 400/401), neutral within 2 failed cycles
     let off3 = first(&cyc, 2, 300, false).unwrap();
@@ -192,13 +233,13 @@ fn fault_reactions_and_reset_on_the_wire() {
     let off4 = first(&cyc, 3, 300, false).unwrap();
     assert!((800..=803).contains(&off4), "{off4}");
     // link 2: never touched (but for the final neutral cycle)
-    assert!(cyc[..2400].iter().all(|c| c.enable[1]));
+    assert!(cyc[..last].iter().all(|c| c.enable[1]));
     // the reset brought links 3 and 4 back, and the heartbeat says link 1 is still faulted
     let back3 = first(&cyc, 2, off3, true).unwrap();
     let back4 = first(&cyc, 3, off4, true).unwrap();
     assert!(back3 >= 1000 && back4 >= 1000, "{back3} {back4}");
-    assert!(cyc[back3..2400].iter().all(|c| c.enable[2] && c.enable[3]));
-    let hb = cyc[2000..2400]
+    assert!(cyc[back3..last].iter().all(|c| c.enable[2] && c.enable[3]));
+    let hb = cyc[last - 400..last]
         .iter()
         .rev()
         .find_map(|c| c.heartbeat)
@@ -528,7 +569,8 @@ fn killing_finlog_and_finctl_mid_run_leaves_the_loop_untouched() {
     let emu = Proc::emu(&["--lockstep"]);
     let rec = Tap::start();
     let mut syncs = SocketBus::open(IFACE, &[codec::id::SYNC]).unwrap();
-    let d = daemon(&cfg, &["--lockstep", "--cycles", "3000"]);
+    // runs until the test stops it: nothing here races the daemon's run length
+    let d = daemon(&cfg, &["--lockstep"]);
     d.expect_line("READY");
     let log = Proc::spawn(
         env!("CARGO_BIN_EXE_finlog"),
@@ -540,19 +582,6 @@ fn killing_finlog_and_finctl_mid_run_leaves_the_loop_untouched() {
         .stdout(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let wait_cycle = |syncs: &mut SocketBus, at: u16| loop {
-        if let Some(RxEvent::Frame(f)) = syncs.recv(Instant::now() + WAIT).unwrap() {
-            if let Ok(Rx {
-                msg: Msg::Sync(Sync { cycle, .. }),
-                ..
-            }) = decode(&f.frame)
-            {
-                if cycle >= at {
-                    return;
-                }
-            }
-        }
-    };
     wait_cycle(&mut syncs, 1000);
     log.signal(libc::SIGKILL);
     echo.kill().unwrap();
@@ -568,8 +597,7 @@ fn killing_finlog_and_finctl_mid_run_leaves_the_loop_untouched() {
     log.expect_line("attached");
     let o = finctl(&["status", "--json"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    d.expect_line("stopped after 3001 cycles");
-    d.wait_success();
+    let n = stop_daemon(d);
     log.signal(libc::SIGTERM);
     let line = log.expect_line("stopped:");
     log.wait_success();
@@ -586,7 +614,8 @@ fn killing_finlog_and_finctl_mid_run_leaves_the_loop_untouched() {
             _ => None,
         })
         .collect();
-    assert_eq!(sync_cycles, (0..=3000).collect::<Vec<u16>>());
+    assert!(n > 1500, "{n}");
+    assert_eq!(sync_cycles, (0..n as u16).collect::<Vec<u16>>());
     // and no link faulted meanwhile
     let all = cycles(&frames);
     assert!(all
