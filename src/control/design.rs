@@ -10,6 +10,7 @@
 use nalgebra::Complex;
 use serde::Serialize;
 
+use super::arc::ArcModel;
 use super::linear::LinearParams;
 use super::pid::PidParams;
 use super::Estimates;
@@ -25,6 +26,32 @@ pub fn nominal_estimates(plant: &PlantParams, n: usize) -> Estimates {
         ps_pa: plant.hpu.nominal_pa(),
         volume_m3: l.volume_m3,
         bulk_modulus_pa: l.bulk_modulus_pa,
+    }
+}
+
+/// What `arc` knows of link `n` beyond the estimates, read off the plant description: the
+/// load's effective mass and drag, seal friction, spool overlap and dynamics, sensor noise.
+pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
+    let l = &plant.links[n];
+    let (spool_hz, spool_damping) = match l.valve.dynamics {
+        // an ideal spool is modelled as a fast one
+        SpoolDynamics::Ideal => (400.0, 0.7),
+        SpoolDynamics::FirstOrder { bandwidth_hz } => (bandwidth_hz, 0.5),
+        SpoolDynamics::SecondOrder {
+            bandwidth_hz,
+            damping,
+        } => (bandwidth_hz, damping),
+    };
+    ArcModel {
+        meff_kg: plant.meff(n),
+        viscous_n_s_per_m: l.load_viscous_n_s_per_m,
+        coulomb_n: l.seal_coulomb_n,
+        dead_zone: l.valve.dead_zone,
+        spool_hz,
+        spool_damping: spool_damping.clamp(0.1, 2.0),
+        force_noise_n: plant.sensors.force.noise_std,
+        position_noise_m: plant.sensors.position.noise_std,
+        position_lsb_m: plant.sensors.position.lsb,
     }
 }
 

@@ -1,8 +1,9 @@
-//! A link's force controller: one of the linear compensator, `slide2` or `slide3`, behind one
-//! `step`. Pure, no allocation.
+//! A link's force controller: one of the linear compensator, `slide2`, `slide3` or `arc`
+//! (`super::arc`), behind one `step`. Pure, no allocation.
 
 use serde::{Deserialize, Serialize};
 
+use super::arc::{ArcModel, ArcParams, ArcState, ArcTuning};
 use super::linear::{Biquad, BiquadState, LinearParams};
 use super::sliding::{SlidingParams, SlidingState};
 use super::{Estimates, ForceDiag, ForceInput};
@@ -20,15 +21,18 @@ pub enum ControllerKind {
     Slide2,
     /// Appendix B `slide3`.
     Slide3,
+    /// Adaptive robust control (`../shared/design/force-control.md`).
+    Arc,
 }
 
 impl ControllerKind {
     /// Every kind, in `--controller` spelling.
-    pub const ALL: [(&'static str, ControllerKind); 4] = [
+    pub const ALL: [(&'static str, ControllerKind); 5] = [
         ("linear", ControllerKind::Linear),
         ("linear-vcuuv", ControllerKind::LinearVcuuv),
         ("slide2", ControllerKind::Slide2),
         ("slide3", ControllerKind::Slide3),
+        ("arc", ControllerKind::Arc),
     ];
 
     /// Parse the `--controller` spelling.
@@ -60,6 +64,8 @@ pub enum ForceController {
     },
     /// Sliding controller.
     Sliding(SlidingParams),
+    /// Adaptive robust controller.
+    Arc(ArcParams),
 }
 
 /// Force controller state.
@@ -69,6 +75,8 @@ pub struct ForceState {
     pub linear: BiquadState,
     /// Sliding controller state.
     pub sliding: SlidingState,
+    /// `arc` state.
+    pub arc: ArcState,
 }
 
 impl ForceController {
@@ -88,11 +96,13 @@ impl ForceController {
         Ok(Self::Sliding(params))
     }
 
-    /// The controller `kind` designed on `est` at period `dt`, with its initial state for a
-    /// spring of `ks` N/m on a piston moving at `v0` (slide3's boundary layer starts there).
+    /// The controller `kind` designed on `est` (and, for `arc`, `model`) at period `dt`, with
+    /// its initial state for a spring of `ks` N/m on a piston moving at `v0` (slide3's
+    /// boundary layer starts there).
     pub fn build(
         kind: ControllerKind,
         est: &Estimates,
+        model: &ArcModel,
         dt: f64,
         ks: f64,
         v0: f64,
@@ -109,6 +119,11 @@ impl ForceController {
                     phi: b.initial_phi(ks, est.area_m2, v0),
                 };
                 Self::sliding(p, dt)?
+            }
+            ControllerKind::Arc => {
+                let p = ArcParams::new(est, model, ArcTuning::DESIGN, dt)?;
+                st.arc = p.init();
+                Self::Arc(p)
             }
         };
         Ok((c, st))
@@ -130,6 +145,15 @@ impl ForceController {
                 (u, diag)
             }
             Self::Sliding(p) => p.step(&mut st.sliding, inp, dt),
+            Self::Arc(p) => {
+                let (u, arc) = p.step(&mut st.arc, &inp.arc);
+                let diag = ForceDiag {
+                    u_hat: arc.u_ff,
+                    arc,
+                    ..ForceDiag::default()
+                };
+                (u, diag)
+            }
         }
     }
 }

@@ -4,10 +4,13 @@
 //! `step(&self, &mut State, input, dt)` that returns the command with its diagnostics. No I/O,
 //! no clock, no allocation in `step`. Forces in N, pressures in Pa, positions in m.
 
+pub mod arc;
+pub mod coupling;
 pub mod design;
 pub mod force;
 pub mod limits;
 pub mod linear;
+pub mod observer;
 pub mod pid;
 pub mod sliding;
 pub mod spring;
@@ -62,6 +65,9 @@ pub struct ForceInput {
     pub f_meas: f64,
     /// Estimated piston velocity, m/s.
     pub v: f64,
+    /// What `arc` reads beyond these: the reference's preview, the position and supply
+    /// readings and the command applied last sample.
+    pub arc: arc::ArcInput,
 }
 
 /// A force controller's diagnostics for one period.
@@ -75,4 +81,6 @@ pub struct ForceDiag {
     pub u_hat: f64,
     /// Switching gain `K`.
     pub k: f64,
+    /// `arc`'s diagnostics (zero for the others).
+    pub arc: arc::ArcDiag,
 }

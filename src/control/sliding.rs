@@ -129,6 +129,7 @@ impl SlidingParams {
             phi: 0.0,
             u_hat,
             k,
+            ..ForceDiag::default()
         };
         let u = match &self.boundary {
             None => u_hat - k * s.signum(),
@@ -181,6 +182,7 @@ mod tests {
             f_ref_dot: -ks * x2,
             f_meas: a * x3,
             v: x2,
+            ..ForceInput::default()
         };
         let (u, d) = c.step(&mut SlidingState::default(), &inp, 0.0025);
         assert!((u - want).abs() < 1e-12 * want.abs(), "{u} {want}");
@@ -197,6 +199,7 @@ mod tests {
             f_ref_dot: 0.0,
             f_meas: 1.11e-4 * (1.0e5 + 100.0),
             v: 0.0,
+            ..ForceInput::default()
         };
         let (u, _) = c.step(&mut st, &inp, 0.0025);
         assert!((u + b.lambda * b.beta * 100.0).abs() < 1e-9, "{u}");

@@ -8,6 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::arc::RefPreview;
 use crate::validate::{in_range, non_negative, InvalidParam};
 
 /// Spring settings.
@@ -31,6 +32,18 @@ impl SpringParams {
         in_range("x0_m", self.x0_m, -0.1, 0.1)?;
         non_negative("amp_m", self.amp_m, 0.1)?;
         non_negative("freq_hz", self.freq_hz, 20.0)
+    }
+
+    /// `(k, c, c'')` of `F = -k x + c` at `phase`.
+    fn affine(&self, phase: f64) -> (f64, f64, f64) {
+        let w = std::f64::consts::TAU * self.freq_hz;
+        let k = self.ks_n_per_m;
+        let s = phase.sin();
+        (
+            k,
+            k * (self.x0_m + self.amp_m * s),
+            -k * self.amp_m * w * w * s,
+        )
     }
 
     fn eval(&self, phase: f64, x: f64, v: f64) -> (f64, f64) {
@@ -72,6 +85,41 @@ impl VirtualSpring {
             self.from = Some(self.params);
             self.params = params;
             self.blend = 0.0;
+        }
+    }
+
+    /// The reference this period and the next as affine functions of the position (for
+    /// `arc`'s one-sample preview); call before [`VirtualSpring::step`].
+    pub fn preview(&self, dt: f64) -> RefPreview {
+        let at = |phase: f64, blend: f64| {
+            let (k, c, cdd) = self.params.affine(phase);
+            match self.from {
+                Some(old) if blend < 1.0 => {
+                    let (ko, co, cddo) = old.affine(phase);
+                    let a = blend;
+                    (
+                        (1.0 - a) * ko + a * k,
+                        (1.0 - a) * co + a * c,
+                        (1.0 - a) * cddo + a * cdd,
+                    )
+                }
+                _ => (k, c, cdd),
+            }
+        };
+        let (k, c, c_ddot) = at(self.phase, self.blend);
+        let next_phase = self.phase + std::f64::consts::TAU * self.params.freq_hz * dt;
+        let next_blend = if self.blend < 1.0 && self.ramp_s > 0.0 {
+            (self.blend + dt / self.ramp_s).min(1.0)
+        } else {
+            1.0
+        };
+        let (k_next, c_next, _) = at(next_phase, next_blend);
+        RefPreview {
+            k,
+            c,
+            k_next,
+            c_next,
+            c_ddot,
         }
     }
 

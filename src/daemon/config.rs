@@ -150,10 +150,17 @@ pub struct Config {
     /// Travelling-wave reference of the position-mode links.
     #[serde(default = "d_swim")]
     pub swim: SwimParams,
+    /// Feed the chain's inertia coupling (the neighbours' measured accelerations) forward into
+    /// every `arc` link's load observer.
+    #[serde(default = "d_true")]
+    pub coupling_feedforward: bool,
     /// The four links, tail-root first.
     pub link: Vec<LinkConfig>,
 }
 
+fn d_true() -> bool {
+    true
+}
 fn d_priority() -> u8 {
     80
 }

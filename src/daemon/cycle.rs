@@ -25,7 +25,9 @@ use super::state::{
 use super::timing::CycleTiming;
 use crate::can::bus::{BusError, CanBus};
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd, WireMode};
-use crate::control::design::{nominal_estimates, position_gains};
+use crate::control::arc::ArcTuning;
+use crate::control::coupling::{CouplingParams, CouplingState};
+use crate::control::design::{arc_model, nominal_estimates, position_gains};
 use crate::control::swim::SwimParams;
 use crate::model::presets::{self, PlantError};
 use crate::model::N_LINKS;
@@ -53,6 +55,8 @@ pub struct Params {
     pub links: [LinkParams; N_LINKS],
     /// Estimated piston areas (for the published load pressure), m^2.
     pub area_m2: [f64; N_LINKS],
+    /// The inertia coupling between the links, when fed forward.
+    pub coupling: Option<CouplingParams>,
     /// Which configuration this is: 0 at start, then one more per applied reload or
     /// accepted command (published in every state, returned in command replies).
     pub generation: u64,
@@ -84,8 +88,16 @@ impl Params {
             if l.mode == LinkMode::Position {
                 check_excursion(cfg, n, ka)?;
             }
-            let p = LinkParams::build(l, &cfg.safety, &est, position_gains(&plant, n), ka, dt)
-                .map_err(|e| e.within(&format!("link[{n}]")))?;
+            let p = LinkParams::build(
+                l,
+                &cfg.safety,
+                &est,
+                &arc_model(&plant, n),
+                position_gains(&plant, n),
+                ka,
+                dt,
+            )
+            .map_err(|e| e.within(&format!("link[{n}]")))?;
             links.push(p);
         }
         Ok(Self {
@@ -100,6 +112,10 @@ impl Params {
             swim: cfg.swim,
             links: links.try_into().expect("validated: four links"),
             area_m2: area,
+            coupling: cfg.coupling_feedforward.then(|| {
+                let models = std::array::from_fn(|n| arc_model(&plant, n));
+                CouplingParams::new(&plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
+            }),
             generation: 0,
         })
     }
@@ -226,6 +242,7 @@ pub struct Daemon {
     heartbeat_alive: u8,
     heartbeat_every: u64,
     supply_pa: f64,
+    coupling: CouplingState,
     ever_healthy: bool,
     origin: Instant,
     /// Phase histograms.
@@ -248,6 +265,7 @@ impl Daemon {
             t: 0.0,
             heartbeat_alive: 0,
             supply_pa: f64::NAN,
+            coupling: CouplingState::default(),
             ever_healthy: false,
             origin,
             timing: CycleTiming::default(),
@@ -353,6 +371,15 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     }
     let mut outs = [LinkOut::default(); N_LINKS];
     let mut enable = [false; N_LINKS];
+    let f_couple = match &p.coupling {
+        Some(c) => {
+            let held = |n: usize| d.links[n].last_meas();
+            let force = std::array::from_fn(|n| inp.sensor[n].map_or(held(n).0, |s| s.force_n));
+            let pos = std::array::from_fn(|n| inp.sensor[n].map_or(held(n).1, |s| s.position_m));
+            c.step(&mut d.coupling, &force, &pos)
+        }
+        None => [0.0; N_LINKS],
+    };
     for n in 0..N_LINKS {
         let meas = inp.sensor[n].map(|s| (s.force_n, s.position_m));
         let allowed = d.sup.allowed(n) && !neutral;
@@ -360,6 +387,8 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             t: d.t,
             meas,
             allowed,
+            supply_pa: d.supply_pa,
+            f_couple: f_couple[n],
         };
         outs[n] = d.links[n].step(&p.links[n], &p.swim, n, li, dt);
         let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);

@@ -10,6 +10,7 @@
 
 use super::config::{LinkConfig, LinkMode, SafetyConfig};
 use super::gate::{Gate, GateFlags, GateInput};
+use crate::control::arc::{ArcInput, ArcModel, RefPreview};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::{LimitState, OutputLimits};
 use crate::control::pid::{PidParams, PidState};
@@ -56,11 +57,13 @@ impl LinkParams {
         c: &LinkConfig,
         safety: &SafetyConfig,
         est: &Estimates,
+        arc_model: &ArcModel,
         pid: PidParams,
         ka_rad_per_m: f64,
         dt: f64,
     ) -> Result<Self, InvalidParam> {
-        let (force, force_init) = ForceController::build(c.controller, est, dt, c.ks_n_per_m, 0.0)?;
+        let (force, force_init) =
+            ForceController::build(c.controller, est, arc_model, dt, c.ks_n_per_m, 0.0)?;
         pid.validate().map_err(|e| e.within("position_gains"))?;
         let spring = SpringParams {
             ks_n_per_m: c.ks_n_per_m,
@@ -124,6 +127,11 @@ pub struct LinkInput {
     pub meas: Option<(f64, f64)>,
     /// The fault logic lets it drive.
     pub allowed: bool,
+    /// Supply pressure, Pa (last good reading; 0 when none yet).
+    pub supply_pa: f64,
+    /// The force the neighbours' accelerations put on this link's load, N (0 without the
+    /// coupling feedforward).
+    pub f_couple: f64,
 }
 
 /// One cycle's result for a link.
@@ -161,6 +169,11 @@ impl LinkState {
         }
     }
 
+    /// The last (force N, position m) it used.
+    pub fn last_meas(&self) -> (f64, f64) {
+        self.last_meas
+    }
+
     /// The mode it runs.
     pub fn mode(&self) -> LinkMode {
         self.mode
@@ -193,7 +206,13 @@ impl LinkState {
         inp: LinkInput,
         dt: f64,
     ) -> LinkOut {
-        let LinkInput { t, meas, allowed } = inp;
+        let LinkInput {
+            t,
+            meas,
+            allowed,
+            supply_pa,
+            f_couple,
+        } = inp;
         let (f, x) = meas.unwrap_or(self.last_meas);
         self.last_meas = (f, x);
         let drive = allowed && self.mode != LinkMode::Off;
@@ -221,16 +240,24 @@ impl LinkState {
                 (u, None)
             }
             LinkMode::Force | LinkMode::Spring => {
-                let (r, rd) = if self.mode == LinkMode::Spring {
-                    self.spring.step(x, v, dt)
+                let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
+                    (self.spring.preview(dt), self.spring.step(x, v, dt))
                 } else {
-                    (p.force_ref_n, 0.0)
+                    (RefPreview::constant(p.force_ref_n), (p.force_ref_n, 0.0))
                 };
                 let inp = ForceInput {
                     f_ref: r,
                     f_ref_dot: rd,
                     f_meas: f,
                     v,
+                    arc: ArcInput {
+                        reference: preview,
+                        f_meas: f,
+                        x_meas: x,
+                        ps_pa: supply_pa,
+                        u_applied: self.gate.last_u,
+                        f_couple_n: f_couple,
+                    },
                 };
                 let (u, diag) = p.force.step(&mut self.force, &inp, dt);
                 out.reference = r;

@@ -8,6 +8,8 @@ use thiserror::Error;
 
 use super::metrics::{Metrics, Sample};
 use super::scenario::{EstimateSource, Scenario};
+use crate::control::arc::{ArcInput, ArcModel, ArcTuning};
+use crate::control::coupling::{CouplingParams, CouplingState};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::LimitState;
 use crate::control::pid::{PidParams, PidState};
@@ -75,11 +77,13 @@ pub fn estimates(scn: &Scenario, plant: &PlantParams, n: usize) -> Estimates {
 pub fn force_controller(
     scn: &Scenario,
     est: &Estimates,
+    model: &ArcModel,
     dt: f64,
 ) -> Result<(ForceController, ForceState), InvalidParam> {
     ForceController::build(
         scn.controller,
         est,
+        model,
         dt,
         scn.ks_n_per_m,
         scn.initial_velocity_m_s,
@@ -110,6 +114,8 @@ pub struct ScenarioController {
     vel_st: [VelocityState; N_LINKS],
     lim_st: LimitState,
     ka: [f64; N_LINKS],
+    coupling: Option<CouplingParams>,
+    coupling_st: CouplingState,
 }
 
 /// One control period's output.
@@ -127,6 +133,8 @@ pub struct ControlOut {
     pub s_pa: f64,
     /// Spring link: boundary layer, Pa.
     pub phi_pa: f64,
+    /// Spring link: the force controller's diagnostics.
+    pub diag: crate::control::ForceDiag,
 }
 
 impl ScenarioController {
@@ -137,7 +145,8 @@ impl ScenarioController {
         let fl = scn.link - 1;
         let est = estimates(scn, plant, fl);
         est.validate().map_err(|e| e.within("estimates"))?;
-        let (ctrl, cst) = force_controller(scn, &est, dt)?;
+        let model = crate::control::design::arc_model(plant, fl);
+        let (ctrl, cst) = force_controller(scn, &est, &model, dt)?;
         let spring_p = SpringParams {
             ks_n_per_m: scn.ks_n_per_m,
             x0_m: 0.0,
@@ -157,6 +166,11 @@ impl ScenarioController {
             vel_st: [VelocityState::default(); N_LINKS],
             lim_st: LimitState::default(),
             ka: std::array::from_fn(|n| plant.links[n].ka_rad_per_m),
+            coupling: scn.coupling.then(|| {
+                let models = std::array::from_fn(|n| crate::control::design::arc_model(plant, n));
+                CouplingParams::new(plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
+            }),
+            coupling_st: CouplingState::default(),
         })
     }
 
@@ -200,12 +214,25 @@ impl ScenarioController {
                 dt,
             );
         }
+        let f_couple = match &self.coupling {
+            Some(c) => c.step(&mut self.coupling_st, &meas.force_n, &meas.position_m)[fl],
+            None => 0.0,
+        };
+        let preview = self.spring.preview(dt);
         let (f_ref, f_ref_dot) = self.spring.step(meas.position_m[fl], v_est[fl], dt);
         let inp = ForceInput {
             f_ref,
             f_ref_dot,
             f_meas: meas.force_n[fl],
             v: v_est[fl],
+            arc: ArcInput {
+                reference: preview,
+                f_meas: meas.force_n[fl],
+                x_meas: meas.position_m[fl],
+                ps_pa: meas.supply_pa,
+                u_applied: self.lim_st.last_u,
+                f_couple_n: f_couple,
+            },
         };
         let (u_raw, diag) = self.ctrl.step(&mut self.cst, &inp, dt);
         let (u_fl, flags) = self
@@ -220,6 +247,7 @@ impl ScenarioController {
             saturated: flags.saturated,
             s_pa: diag.s,
             phi_pa: diag.phi,
+            diag,
         }
     }
 }

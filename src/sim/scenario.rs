@@ -89,6 +89,13 @@ pub struct Scenario {
     pub limits: OutputLimits,
     /// Velocity estimator.
     pub velocity: VelocityParams,
+    /// Feed the neighbours' inertia coupling forward (`arc` only).
+    #[serde(default = "yes")]
+    pub coupling: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl Scenario {
@@ -155,6 +162,7 @@ fn base(name: &str, description: &str) -> Scenario {
         velocity: VelocityParams {
             cutoff_hz: Some(40.0),
         },
+        coupling: true,
     }
 }
 

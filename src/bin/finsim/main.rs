@@ -79,9 +79,12 @@ struct RunArgs {
     /// Plant preset name or TOML file.
     #[arg(long)]
     plant: Option<String>,
-    /// Force controller: linear, linear-vcuuv, slide2 or slide3.
+    /// Force controller: linear, linear-vcuuv, slide2, slide3 or arc.
     #[arg(long)]
     controller: Option<String>,
+    /// The chain's inertia coupling fed forward into `arc`'s observer: on or off.
+    #[arg(long)]
+    coupling: Option<String>,
     /// Virtual spring constant, N/m.
     #[arg(long = "ks")]
     ks_n_per_m: Option<f64>,
@@ -176,8 +179,16 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     }
     if let Some(c) = &a.controller {
         s.controller = ControllerKind::parse(c).ok_or_else(|| {
-            anyhow!("unknown controller '{c}': linear, linear-vcuuv, slide2 or slide3")
+            let names: Vec<&str> = ControllerKind::ALL.iter().map(|(n, _)| *n).collect();
+            anyhow!("unknown --controller '{c}': one of {}", names.join(", "))
         })?;
+    }
+    if let Some(c) = &a.coupling {
+        s.coupling = match c.as_str() {
+            "on" => true,
+            "off" => false,
+            _ => bail!("unknown --coupling '{c}': on or off"),
+        };
     }
     if let Some(v) = a.ks_n_per_m {
         s.ks_n_per_m = v;

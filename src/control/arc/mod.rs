@@ -1,0 +1,530 @@
+//! `arc`: adaptive robust force control of one link (`../shared/design/force-control.md`, in
+//! the sense of Yao's adaptive robust control): a steady-state Kalman velocity observer, recursive
+//! least squares on the hydraulic gains with projection, a force disturbance observer, a
+//! one-sample reference preview with a smooth dead-zone inverse and friction feedforward, and
+//! pole placement through a second-order spool model.
+//!
+//! Force model (the design note's): `dF/dt = th1 ue sqrt(Ps - sgn(ue) F/A) - th2 v + dF`,
+//! `th1 = rho1 A Kt / Bp`, `th2 = rho2 A^2 / Bp`, `Bp = Vt / (4 Be)`; `rho1`, `rho2` adapted.
+//!
+//! Every gain (observer Riccati solution, spool discretisation, Ackermann placement) is computed
+//! in [`ArcParams::new`]; [`ArcParams::step`] is a few hundred flops on fixed-size state: no
+//! allocation, no I/O, no clock. Forces in N, positions in m, the spool in units of full stroke.
+
+use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
+
+use super::observer::{expm, LoadEstimate, ObserverParams, ObserverState};
+use serde::{Deserialize, Serialize};
+
+use super::Estimates;
+use crate::validate::{in_range, non_negative, positive, InvalidParam};
+
+/// Points inside one sample at which the modelled spool is evaluated for the mean opening.
+const NSUB: usize = 4;
+
+/// What `arc` knows of its link beyond [`Estimates`]: the load, friction, valve and sensors
+/// (data-sheet or identified values; [`crate::control::design::arc_model`] reads them off a
+/// plant description).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArcModel {
+    /// Effective load mass seen by the piston, kg.
+    pub meff_kg: f64,
+    /// Viscous drag on the load, N s/m.
+    pub viscous_n_s_per_m: f64,
+    /// Coulomb seal friction, N (starting value of its adaptation).
+    pub coulomb_n: f64,
+    /// Spool overlap, fraction of full stroke.
+    pub dead_zone: f64,
+    /// Spool bandwidth, Hz (second order).
+    pub spool_hz: f64,
+    /// Spool damping ratio.
+    pub spool_damping: f64,
+    /// Load-cell noise, N rms.
+    pub force_noise_n: f64,
+    /// Position-sensor noise, m rms.
+    pub position_noise_m: f64,
+    /// Position-sensor resolution, m.
+    pub position_lsb_m: f64,
+}
+
+impl ArcModel {
+    /// Check every field.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        positive("meff_kg", self.meff_kg, 1.0e5)?;
+        non_negative("viscous_n_s_per_m", self.viscous_n_s_per_m, 1.0e6)?;
+        non_negative("coulomb_n", self.coulomb_n, 1.0e4)?;
+        in_range("dead_zone", self.dead_zone, 0.0, 0.3)?;
+        positive("spool_hz", self.spool_hz, 2000.0)?;
+        in_range("spool_damping", self.spool_damping, 0.1, 2.0)?;
+        non_negative("force_noise_n", self.force_noise_n, 1.0e3)?;
+        non_negative("position_noise_m", self.position_noise_m, 1.0e-2)?;
+        non_negative("position_lsb_m", self.position_lsb_m, 1.0e-2)
+    }
+}
+
+/// The design's tuning, in Hz and physical units (never per-sample numbers: the gains follow
+/// the period).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArcTuning {
+    /// Closed-loop poles of the force error and the spool, Hz.
+    pub poles_hz: [f64; 3],
+    /// Disturbance-observer bandwidth, Hz.
+    pub observer_hz: f64,
+    /// Random-walk intensity of the Kalman observer's load force, N^2/s.
+    pub kalman_qd: f64,
+    /// RLS forgetting factor per sample at 400 Hz (scaled to the period).
+    pub forgetting_400hz: f64,
+    /// Low-pass of the adaptation's signals, Hz.
+    pub adapt_lp_hz: f64,
+    /// Projection bounds of both adapted factors.
+    pub rho_range: (f64, f64),
+    /// Velocity scale of the modelled Coulomb friction, m/s.
+    pub friction_vs: f64,
+    /// Normalised-LMS step of the friction adaptation.
+    pub friction_mu: f64,
+    /// Largest command change per sample.
+    pub rate_limit: f64,
+}
+
+impl ArcTuning {
+    /// The design note's values for the hard case (second-order spool with friction).
+    pub const DESIGN: Self = Self {
+        poles_hz: [30.0, 80.0, 150.0],
+        observer_hz: 30.0,
+        kalman_qd: 10000.0,
+        forgetting_400hz: 0.9995,
+        adapt_lp_hz: 10.0,
+        rho_range: (0.3, 200.0),
+        friction_vs: 1.25e-3,
+        friction_mu: 0.05,
+        rate_limit: 0.25,
+    };
+}
+
+/// The spool model over one sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SpoolZoh {
+    phi: Matrix2<f64>,
+    gam: Vector2<f64>,
+    /// The sample mean of `s`: `mcs s + mcd s' + mcu u`.
+    mean: [f64; 3],
+    /// `s` at the interior points, as rows `[s, s', u]`.
+    sub: [[f64; 3]; NSUB],
+}
+
+/// `arc`, validated and discretised for one period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArcParams {
+    t: f64,
+    area: f64,
+    ps: f64,
+    th1n: f64,
+    th2n: f64,
+    dz: f64,
+    eps_dz: f64,
+    fc0: f64,
+    tune: ArcTuning,
+    obs: ObserverParams,
+    spool: SpoolZoh,
+    /// Placement gains `[K1n, K2, K3]` on `[e / (g T), s~, s~']`.
+    k: [f64; 3],
+    /// Ramp feedforward per unit of `sdot`: spool velocity and input lead.
+    rv: f64,
+    rdl: f64,
+    /// Disturbance observer gains.
+    l1: f64,
+    l2: f64,
+    /// RLS forgetting and the adaptation low-pass coefficient.
+    lam: f64,
+    lp: f64,
+}
+
+/// `arc`'s state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ArcState {
+    started: bool,
+    obs: ObserverState,
+    fm_prev: f64,
+    xm_prev: f64,
+    v_prev: f64,
+    /// Modelled spool `[s, s']`.
+    q: [f64; 2],
+    fh: f64,
+    dfh: f64,
+    fc: f64,
+    rho: [f64; 2],
+    p: [[f64; 2]; 2],
+    /// Low-passed `y`, `r1`, `r2`.
+    f: [f64; 3],
+}
+
+/// The reference as an affine function of the piston position, now and one sample ahead:
+/// `F_ref = -k x + c` (a spring: `k = Ks`, `c = Ks x0(t)`; force mode: `k = 0`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RefPreview {
+    /// Stiffness now, N/m.
+    pub k: f64,
+    /// Offset now, N.
+    pub c: f64,
+    /// Stiffness one sample ahead, N/m.
+    pub k_next: f64,
+    /// Offset one sample ahead, N.
+    pub c_next: f64,
+    /// Second time derivative of the offset, N/s^2.
+    pub c_ddot: f64,
+}
+
+impl RefPreview {
+    /// A constant force.
+    pub fn constant(f: f64) -> Self {
+        Self {
+            c: f,
+            c_next: f,
+            ..Self::default()
+        }
+    }
+}
+
+/// One sample's input to `arc`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ArcInput {
+    /// The reference and its preview.
+    pub reference: RefPreview,
+    /// Load-cell reading, N.
+    pub f_meas: f64,
+    /// Position reading, m.
+    pub x_meas: f64,
+    /// Supply pressure reading, Pa (0: use the estimate).
+    pub ps_pa: f64,
+    /// The command actually applied over the last sample (after every limit).
+    pub u_applied: f64,
+    /// The force the neighbours' accelerations put on this link's load over the last sample,
+    /// N ([`super::coupling`]; 0 without the coupling feedforward).
+    pub f_couple_n: f64,
+}
+
+/// `arc`'s diagnostics for one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct ArcDiag {
+    /// Observer velocity, m/s.
+    pub v: f64,
+    /// Observer acceleration, m/s^2.
+    pub acc: f64,
+    /// Disturbance-observer force rate `dFh`, N/s.
+    pub dist_n_s: f64,
+    /// Adapted factors on `th1` and `th2`.
+    pub rho: [f64; 2],
+    /// Adapted Coulomb friction, N.
+    pub coulomb_n: f64,
+    /// Feedforward part of the command.
+    pub u_ff: f64,
+    /// Feedback part of the command.
+    pub u_fb: f64,
+    /// Reference force now, N.
+    pub f_ref: f64,
+    /// Force estimate, N.
+    pub f_hat: f64,
+}
+
+fn dz_open(s: f64, dz: f64) -> f64 {
+    if s.abs() <= dz {
+        0.0
+    } else {
+        (s - s.signum() * dz) / (1.0 - dz)
+    }
+}
+
+impl ArcParams {
+    /// Design for a link at period `dt`: every gain is computed here.
+    pub fn new(
+        est: &Estimates,
+        model: &ArcModel,
+        tune: ArcTuning,
+        dt: f64,
+    ) -> Result<Self, InvalidParam> {
+        est.validate()?;
+        model.validate()?;
+        positive("dt", dt, 0.1)?;
+        let bp = est.beta_prime();
+        let wn = std::f64::consts::TAU * model.spool_hz;
+        let spool = spool_zoh(wn, model.spool_damping, dt);
+        let obs = ObserverParams::new(model, tune.kalman_qd, dt);
+        let k = place(&spool, tune.poles_hz, dt);
+        let m2 = Matrix2::new(
+            spool.phi[(0, 1)],
+            spool.gam[0],
+            spool.phi[(1, 1)] - 1.0,
+            spool.gam[1],
+        );
+        let r = m2
+            .try_inverse()
+            .map(|i| i * Vector2::new(dt, 0.0))
+            .ok_or_else(|| InvalidParam::new("spool_hz", model.spool_hz, "a spool model"))?;
+        let p = (-std::f64::consts::TAU * tune.observer_hz * dt).exp();
+        let out = Self {
+            t: dt,
+            area: est.area_m2,
+            ps: est.ps_pa,
+            th1n: est.area_m2 * est.kt / bp,
+            th2n: est.area_m2 * est.area_m2 / bp,
+            dz: model.dead_zone,
+            eps_dz: 0.5 * model.dead_zone,
+            fc0: model.coulomb_n,
+            tune,
+            obs,
+            spool,
+            k,
+            rv: r[0],
+            rdl: r[1],
+            l1: 1.0 - p * p,
+            l2: (1.0 - p) * (1.0 - p) / dt,
+            lam: tune.forgetting_400hz.powf(400.0 * dt),
+            lp: (-std::f64::consts::TAU * tune.adapt_lp_hz * dt).exp(),
+        };
+        let finite = k.iter().all(|v| v.is_finite())
+            && obs.is_finite()
+            && out.rv.is_finite()
+            && out.rdl.is_finite();
+        if !finite {
+            return Err(InvalidParam::new("dt", dt, "a period the design can place"));
+        }
+        Ok(out)
+    }
+
+    /// Fresh state (the first [`ArcParams::step`] initialises it from the readings).
+    pub fn init(&self) -> ArcState {
+        ArcState::default()
+    }
+
+    fn sq(&self, ps: f64, f: f64, dir: f64) -> f64 {
+        (ps - dir.signum() * f / self.area).max(0.1 * ps).sqrt()
+    }
+
+    /// The modelled mean of `DZ(s) sqrt(Ps - sgn F/A)` over the last sample, and the spool
+    /// propagated to now, from the command applied over it.
+    fn propagate_spool(&self, st: &mut ArcState, u: f64, ps: f64) -> f64 {
+        let [s, sd] = st.q;
+        let mut acc = 0.0;
+        for row in &self.spool.sub {
+            let sj = row[0] * s + row[1] * sd + row[2] * u;
+            let o = dz_open(sj, self.dz);
+            acc += o * self.sq(ps, st.fh, o);
+        }
+        let qn = self.spool.phi * Vector2::new(s, sd) + self.spool.gam * u;
+        st.q = [qn[0], qn[1]];
+        acc / NSUB as f64
+    }
+
+    fn rls(&self, st: &mut ArcState, y: f64, r1: f64, r2: f64) {
+        let a = self.lp;
+        st.f[0] = a * st.f[0] + (1.0 - a) * y;
+        st.f[1] = a * st.f[1] + (1.0 - a) * r1;
+        st.f[2] = a * st.f[2] + (1.0 - a) * r2;
+        let r = Vector2::new(st.f[1], st.f[2]);
+        let p = Matrix2::new(st.p[0][0], st.p[0][1], st.p[1][0], st.p[1][1]);
+        let pr = p * r;
+        let den = self.lam + r.dot(&pr);
+        let gain = pr / den;
+        let err = st.f[0] - (st.rho[0] * r[0] + st.rho[1] * r[1]);
+        let (lo, hi) = self.tune.rho_range;
+        st.rho[0] = (st.rho[0] + gain[0] * err).clamp(lo, hi);
+        st.rho[1] = (st.rho[1] + gain[1] * err).clamp(lo, hi);
+        let mut pn = (p - gain * pr.transpose()) / self.lam;
+        let tr = pn.trace();
+        if tr > 4.0 {
+            pn *= 4.0 / tr;
+        }
+        let sym = 0.5 * (pn[(0, 1)] + pn[(1, 0)]);
+        st.p = [[pn[(0, 0)], sym], [sym, pn[(1, 1)]]];
+    }
+
+    fn start(&self, st: &mut ArcState, inp: &ArcInput) {
+        *st = ArcState {
+            started: true,
+            obs: ObserverState::default(),
+            fm_prev: inp.f_meas,
+            xm_prev: inp.x_meas,
+            v_prev: 0.0,
+            q: [inp.u_applied, 0.0],
+            fh: inp.f_meas,
+            dfh: 0.0,
+            fc: self.fc0,
+            rho: [1.0, 1.0],
+            p: [[1.0, 0.0], [0.0, 1.0]],
+            f: [0.0; 3],
+        };
+    }
+
+    /// One sample: the command (saturated at +-1 and rate limited) and its diagnostics.
+    pub fn step(&self, st: &mut ArcState, inp: &ArcInput) -> (f64, ArcDiag) {
+        let t = self.t;
+        let ps = if inp.ps_pa > 0.0 { inp.ps_pa } else { self.ps };
+        let (fm, xm) = (inp.f_meas, inp.x_meas);
+        if !st.started {
+            self.start(st, inp);
+            let est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n);
+            return self.command(st, inp, ps, est);
+        }
+        let est = {
+            // 6 (for the sample just past): the spool model under the command applied
+            let phibar = self.propagate_spool(st, inp.u_applied, ps);
+            // 1: the load observer, input the mean measured force over the sample
+            let est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n);
+            let v = est.v;
+            let vs = self.tune.friction_vs;
+            let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
+            let dff = st.fc * dtq;
+            // 2: adaptation on the model integrated over the sample
+            let y = fm - st.fm_prev + dff;
+            let r1 = t * phibar * self.th1n;
+            let r2 = -(xm - st.xm_prev) * self.th2n;
+            self.rls(st, y, r1, r2);
+            // 3: force disturbance observer, and the friction level
+            let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
+            let vbar = 0.5 * (st.v_prev + v);
+            let fpred = st.fh + t * (th1 * phibar - th2 * vbar + st.dfh) - dff;
+            let eps = fm - fpred;
+            st.fh = fpred + self.l1 * eps;
+            st.dfh += self.l2 * eps;
+            let mu = self.tune.friction_mu;
+            st.fc = (st.fc - mu * eps * dtq / (0.05 + dtq * dtq)).clamp(0.0, 3.0 * self.fc0);
+            st.fm_prev = fm;
+            st.xm_prev = xm;
+            st.v_prev = v;
+            est
+        };
+        self.command(st, inp, ps, est)
+    }
+
+    /// Steps 4 and 5: preview feedforward, dead-zone inverse, placement through the spool.
+    fn command(&self, st: &ArcState, inp: &ArcInput, ps: f64, est: LoadEstimate) -> (f64, ArcDiag) {
+        let t = self.t;
+        let LoadEstimate { x, v, acc, .. } = est;
+        let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
+        let r = &inp.reference;
+        let fr = -r.k * x + r.c;
+        let frn = -r.k_next * (x + v * t + 0.5 * acc * t * t) + r.c_next;
+        let vs = self.tune.friction_vs;
+        let vc = v + acc * t;
+        let vn = vc + acc * t;
+        let wff = (frn - fr) / t + th2 * (v + 0.5 * acc * t) - st.dfh
+            + st.fc * ((vn / vs).tanh() - (vc / vs).tanh()) / t;
+        let sq = self.sq(ps, st.fh, wff);
+        let ueff = wff / (th1 * sq);
+        let (dz, e_dz) = (self.dz, self.eps_dz);
+        let inner = e_dz > 0.0 && (ueff / e_dz).abs() < 1.0;
+        let spff = (1.0 - dz) * ueff
+            + if e_dz > 0.0 {
+                dz * (ueff / e_dz).clamp(-1.0, 1.0)
+            } else {
+                0.0
+            };
+        let slope = (1.0 - dz) + if inner { dz / e_dz } else { 0.0 };
+        let fr_ddot = -r.k * acc + r.c_ddot;
+        let sdot = slope * (fr_ddot + th2 * acc) / (th1 * sq);
+        let vs_star = self.rv * sdot;
+        let dl = self.rdl * sdot;
+        let [_, mcd, mcu] = self.spool.mean;
+        let s_star = spff - (mcd * vs_star + mcu * dl);
+        let g = th1 * sq / (1.0 - dz);
+        let e = st.fh - fr;
+        let [k1n, k2, k3] = self.k;
+        let u_ff = s_star + dl;
+        let u_fb = -k1n / (g * t) * e - k2 * (st.q[0] - s_star) - k3 * (st.q[1] - vs_star);
+        let rl = self.tune.rate_limit;
+        let u = (u_ff + u_fb)
+            .clamp(inp.u_applied - rl, inp.u_applied + rl)
+            .clamp(-1.0, 1.0);
+        let diag = ArcDiag {
+            v,
+            acc,
+            dist_n_s: st.dfh,
+            rho: st.rho,
+            coulomb_n: st.fc,
+            u_ff,
+            u_fb,
+            f_ref: fr,
+            f_hat: st.fh,
+        };
+        (u, diag)
+    }
+}
+
+/// Exact zero-order hold of `s'' = wn^2 (u - s) - 2 zeta wn s'` over `t`, its sample mean and
+/// the interior points.
+fn spool_zoh(wn: f64, zeta: f64, t: f64) -> SpoolZoh {
+    // augmented [s, s', u] with u' = 0
+    let a = SMatrix::<f64, 3, 3>::new(
+        0.0,
+        1.0,
+        0.0,
+        -wn * wn,
+        -2.0 * zeta * wn,
+        wn * wn,
+        0.0,
+        0.0,
+        0.0,
+    );
+    let at = |tau: f64| expm(a * tau);
+    let e = at(t);
+    // sample mean by Simpson's rule on the exact solution (build time only)
+    let n = 64;
+    let mut mean = [0.0; 3];
+    for j in 0..=n {
+        let w = if j == 0 || j == n {
+            1.0
+        } else if j % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        };
+        let ej = at(t * j as f64 / n as f64);
+        for (c, m) in mean.iter_mut().enumerate() {
+            *m += w * ej[(0, c)] / (3.0 * n as f64);
+        }
+    }
+    let sub = std::array::from_fn(|j| {
+        let ej = at(t * (j as f64 + 0.5) / NSUB as f64);
+        [ej[(0, 0)], ej[(0, 1)], ej[(0, 2)]]
+    });
+    SpoolZoh {
+        phi: Matrix2::new(e[(0, 0)], e[(0, 1)], e[(1, 0)], e[(1, 1)]),
+        gam: Vector2::new(e[(0, 2)], e[(1, 2)]),
+        mean,
+        sub,
+    }
+}
+
+/// Ackermann's placement for the scaled one-sample error system of the force and the spool.
+fn place(sp: &SpoolZoh, poles_hz: [f64; 3], t: f64) -> [f64; 3] {
+    let [mcs, mcd, mcu] = sp.mean;
+    let a = Matrix3::new(
+        1.0,
+        mcs,
+        mcd,
+        0.0,
+        sp.phi[(0, 0)],
+        sp.phi[(0, 1)],
+        0.0,
+        sp.phi[(1, 0)],
+        sp.phi[(1, 1)],
+    );
+    let b = Vector3::new(mcu, sp.gam[0], sp.gam[1]);
+    let c = Matrix3::from_columns(&[b, a * b, a * a * b]);
+    let i = Matrix3::identity();
+    let mut phi = i;
+    for f in poles_hz {
+        phi *= a - i * (-std::f64::consts::TAU * f * t).exp();
+    }
+    match c.try_inverse() {
+        Some(ci) => {
+            let k = Vector3::new(0.0, 0.0, 1.0).transpose() * ci * phi;
+            [k[0], k[1], k[2]]
+        }
+        None => [f64::NAN; 3],
+    }
+}
+
+#[cfg(test)]
+mod tests;

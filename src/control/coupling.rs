@@ -1,0 +1,94 @@
+//! The coupling feedforward between the four links (the thesis's "poor when neighbour links
+//! move", issue 11's MIMO item): link `n`'s load obeys row `n` of the chain's
+//! `M(theta) theta'' + c = tau` (thesis 2.4, Table 2.3, [`crate::model::chain`]); with
+//! `theta_j = Ka_j x_j` and `tau_n = F_n d_n` that row reads, in piston coordinates,
+//! `m_n x_n'' = F_n - sum_{j != n} (M_nj Ka_j / d_n) x_j''`. The sum is the force the
+//! neighbours' accelerations put on link `n`. Each link's acceleration comes from its own load
+//! observer ([`super::observer`], fed by its load cell, its random-walk force absorbing the
+//! coupling it feels, so that the four observers form no loop), one sample old. `M` is taken
+//! with the tail straight. Fixed-size state, no allocation.
+
+use super::arc::ArcModel;
+use super::observer::{ObserverParams, ObserverState};
+use crate::model::plant::LoadParams;
+use crate::model::{PlantParams, N_LINKS};
+
+/// Coupling coefficients and the four load observers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CouplingParams {
+    /// `c[n][j] = M_nj Ka_j / d_n`, kg; zero on the diagonal.
+    pub c: [[f64; N_LINKS]; N_LINKS],
+    obs: [ObserverParams; N_LINKS],
+}
+
+/// Observer states and the last accelerations.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CouplingState {
+    obs: [ObserverState; N_LINKS],
+    acc: [f64; N_LINKS],
+}
+
+impl CouplingParams {
+    /// From the plant description (its chain; an independent load has no coupling), each
+    /// link's `arc` model, the observers' random-walk intensity `qd` and the period `t`.
+    pub fn new(plant: &PlantParams, models: &[ArcModel; N_LINKS], qd: f64, t: f64) -> Self {
+        let mut c = [[0.0; N_LINKS]; N_LINKS];
+        if let LoadParams::Chain { chain } = &plant.load {
+            let z = nalgebra::Vector4::zeros();
+            let (m, _) = chain.dynamics(&z, &z);
+            for (n, row) in c.iter_mut().enumerate() {
+                for (j, cj) in row.iter_mut().enumerate() {
+                    if j != n {
+                        *cj = m[(n, j)] * plant.links[j].ka_rad_per_m / plant.links[n].crank_m;
+                    }
+                }
+            }
+        }
+        Self {
+            c,
+            obs: std::array::from_fn(|n| ObserverParams::new(&models[n], qd, t)),
+        }
+    }
+
+    /// One sample: every link's force and position reading in; per link, the coupling force
+    /// over the sample just past (from the accelerations one sample old), N.
+    #[inline]
+    pub fn step(
+        &self,
+        st: &mut CouplingState,
+        force_n: &[f64; N_LINKS],
+        position_m: &[f64; N_LINKS],
+    ) -> [f64; N_LINKS] {
+        let fc: [f64; N_LINKS] =
+            std::array::from_fn(|n| -(0..N_LINKS).map(|j| self.c[n][j] * st.acc[j]).sum::<f64>());
+        for n in 0..N_LINKS {
+            // each observer's own random-walk force absorbs its coupling: no loop between them
+            let e = self.obs[n].step(&mut st.obs[n], force_n[n], position_m[n], 0.0);
+            st.acc[n] = if e.acc.is_finite() { e.acc } else { 0.0 };
+        }
+        fc
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::design::arc_model;
+    use crate::model::presets;
+
+    #[test]
+    fn the_chain_couples_neighbours_and_an_independent_load_does_not() {
+        let p = presets::vcuuv();
+        let models = std::array::from_fn(|n| arc_model(&p, n));
+        let c = CouplingParams::new(&p, &models, 1e4, 0.0025);
+        for n in 0..N_LINKS {
+            assert_eq!(c.c[n][n], 0.0);
+        }
+        // link 3 feels link 4 and link 2
+        assert!(c.c[2][3].abs() > 0.0 && c.c[2][1].abs() > 0.0);
+        let q = presets::thesis_matlab();
+        let models = std::array::from_fn(|n| arc_model(&q, n));
+        let c = CouplingParams::new(&q, &models, 1e4, 0.0025);
+        assert!(c.c.iter().flatten().all(|&v| v == 0.0));
+    }
+}
