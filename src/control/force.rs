@@ -52,6 +52,7 @@ impl ControllerKind {
 
 /// A force controller, validated and discretised for its period.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(clippy::large_enum_variant)] // fixed-size and Copy on purpose: no heap on a reload
 pub enum ForceController {
     /// Linear compensator on the force error.
     Linear {

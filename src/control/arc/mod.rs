@@ -138,6 +138,8 @@ pub struct ArcParams {
     /// RLS forgetting and the adaptation low-pass coefficient.
     lam: f64,
     lp: f64,
+    /// Below this regressor size (N, low-passed) the sample is noise: no update.
+    excitation_n: f64,
 }
 
 /// `arc`'s state.
@@ -262,12 +264,17 @@ impl ArcParams {
             .map(|i| i * Vector2::new(dt, 0.0))
             .ok_or_else(|| InvalidParam::new("spool_hz", model.spool_hz, "a spool model"))?;
         let p = (-std::f64::consts::TAU * tune.observer_hz * dt).exp();
+        let lp = (-std::f64::consts::TAU * tune.adapt_lp_hz * dt).exp();
+        // rms of the position noise in the low-passed regressor r2, N
+        let sx = (model.position_noise_m.powi(2) + model.position_lsb_m.powi(2) / 12.0).sqrt();
+        let th2n = est.area_m2 * est.area_m2 / bp;
+        let noise = (2.0 * (1.0 - lp) / (1.0 + lp)).sqrt() * th2n * sx;
         let out = Self {
             t: dt,
             area: est.area_m2,
             ps: est.ps_pa,
             th1n: est.area_m2 * est.kt / bp,
-            th2n: est.area_m2 * est.area_m2 / bp,
+            th2n,
             dz: model.dead_zone,
             eps_dz: 0.5 * model.dead_zone,
             fc0: model.coulomb_n,
@@ -280,7 +287,8 @@ impl ArcParams {
             l1: 1.0 - p * p,
             l2: (1.0 - p) * (1.0 - p) / dt,
             lam: tune.forgetting_400hz.powf(400.0 * dt),
-            lp: (-std::f64::consts::TAU * tune.adapt_lp_hz * dt).exp(),
+            lp,
+            excitation_n: 4.0 * noise,
         };
         let finite = k.iter().all(|v| v.is_finite())
             && obs.is_finite()
@@ -322,6 +330,10 @@ impl ArcParams {
         st.f[1] = a * st.f[1] + (1.0 - a) * r1;
         st.f[2] = a * st.f[2] + (1.0 - a) * r2;
         let r = Vector2::new(st.f[1], st.f[2]);
+        if r.amax() < self.excitation_n {
+            // a still link excites nothing: hold the estimate and its covariance
+            return;
+        }
         let p = Matrix2::new(st.p[0][0], st.p[0][1], st.p[1][0], st.p[1][1]);
         let pr = p * r;
         let den = self.lam + r.dot(&pr);

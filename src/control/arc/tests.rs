@@ -1,31 +1,113 @@
-//! `arc` on the `vcuuv` plant, offline: the design's main goals with a margin.
+//! `arc` on the `vcuuv` plant, offline, in closed loop: the design's main goals with a margin
+//! (the figures themselves are `tools/control-report`'s), and the adaptation's convergence.
 
+use crate::control::force::ControllerKind;
 use crate::model::presets;
 use crate::model::sensors::Rng;
 use crate::sim::closed_loop::ScenarioController;
-use crate::sim::scenario;
+use crate::sim::scenario::{self, EstimateSource, ParamError, Scenario};
+use crate::sim::{run, Metrics};
+
+fn arc(name: &str) -> Scenario {
+    let mut s = scenario::by_name(name).unwrap();
+    s.controller = ControllerKind::Arc;
+    s
+}
+
+fn metrics(s: &Scenario) -> Metrics {
+    let m = run(s).unwrap().metrics;
+    assert!(m.stable, "{}: unstable", s.name);
+    m
+}
+
+/// Adapted factors every period of a run.
+fn rho_trace(s: &Scenario) -> Vec<[f64; 2]> {
+    let plant = presets::load(&s.plant).unwrap();
+    let mut ctl = ScenarioController::new(s, &plant).unwrap();
+    let mut rng = Rng::new(s.seed);
+    let mut st = plant.initial_state();
+    let steps = (s.duration_s * s.rate_hz) as usize;
+    (0..steps)
+        .map(|k| {
+            let meas = plant.measure(&st, &mut rng);
+            let out = ctl.step(k, &meas);
+            plant.step(&mut st, &out.u, ctl.dt());
+            out.diag.arc.rho
+        })
+        .collect()
+}
 
 #[test]
-#[ignore]
-fn debug_trace() {
-    let mut scn = scenario::by_name("spring-1.5hz").unwrap();
-    scn.controller = crate::control::force::ControllerKind::Arc;
-    let plant = presets::load(&scn.plant).unwrap();
-    let mut ctl = ScenarioController::new(&scn, &plant).unwrap();
-    let fl = 2;
-    let mut rng = Rng::new(1);
-    let mut st = plant.initial_state();
-    let dt = ctl.dt();
-    for k in 0..8000 {
-        let meas = plant.measure(&st, &mut rng);
-        let out = ctl.step(k, &meas);
-        let a = out.diag.arc;
-        if k % 40 == 0 || (k > 6000 && k < 6200) {
-            println!(
-                "{k} t={:.3} fref={:8.2} f={:8.2} fh={:8.2} u={:7.4} ff={:7.4} fb={:7.4} rho={:.3},{:.3} fc={:.2} v={:.4} vtrue={:.4}",
-                k as f64 * dt, out.f_ref, plant.rod_force(&st, fl), a.f_hat, out.u[fl], a.u_ff, a.u_fb, a.rho[0], a.rho[1], a.coulomb_n, a.v, st.v(fl)
-            );
-        }
-        plant.step(&mut st, &out.u, dt);
+fn holds_the_1_5_hz_spring() {
+    let m = metrics(&arc("spring-1.5hz"));
+    // measured 0.88 % (the goal is 0.6 %)
+    assert!(m.rms_error_pct < 1.2, "{}", m.rms_error_pct);
+    assert!(m.saturation_fraction < 0.01);
+}
+
+#[test]
+fn a_moving_neighbour_with_the_coupling_fed_forward() {
+    let s = arc("neighbor-link4-1.0hz");
+    let on = metrics(&s).rms_error_pct;
+    let off = metrics(&Scenario {
+        coupling: false,
+        ..s
+    })
+    .rms_error_pct;
+    // measured 1.27 % with, 2.29 % without
+    assert!(on < 1.8 && on < off, "{on} {off}");
+}
+
+#[test]
+fn estimates_far_off_cost_little() {
+    let s = Scenario {
+        param_error: ParamError {
+            be: 0.5,
+            kt: 0.3,
+            a: 0.15,
+            vt: -0.3,
+            ps: 0.0,
+        },
+        ..arc("spring-1.5hz")
+    };
+    let m = metrics(&s);
+    // measured 1.03 %
+    assert!(m.rms_error_pct < 1.5, "{}", m.rms_error_pct);
+    // the thesis's failure: Appendix B's ballpark (Vt 127 times the vehicle's)
+    let b = metrics(&Scenario {
+        estimates: EstimateSource::AppendixB,
+        ..arc("spring-1.5hz")
+    });
+    assert!(b.rms_error_pct < 2.0, "{}", b.rms_error_pct);
+    assert!(b.saturation_fraction < 0.01, "{}", b.saturation_fraction);
+}
+
+#[test]
+fn adaptation_converges_and_stays_bounded_when_still() {
+    // Be estimated 50 % low: both hydraulic factors are truly 2
+    let s = Scenario {
+        param_error: ParamError {
+            be: -0.5,
+            ..ParamError::default()
+        },
+        duration_s: 10.0,
+        ..arc("spring-1.5hz")
+    };
+    let tr = rho_trace(&s);
+    let at5 = tr[(5.0 * s.rate_hz) as usize];
+    eprintln!("rho at 5 s {at5:?}, at 10 s {:?}", tr.last().unwrap());
+    for r in at5 {
+        assert!((r / 2.0 - 1.0).abs() < 0.2, "{at5:?}");
+    }
+    // the link still: nothing drifts
+    let still = Scenario {
+        x0_amp_m: 0.0,
+        duration_s: 30.0,
+        ..arc("spring-1.5hz")
+    };
+    let tr = rho_trace(&still);
+    eprintln!("still: rho at 30 s {:?}", tr.last().unwrap());
+    for r in tr.iter().flatten() {
+        assert!((0.7..1.3).contains(r), "{r}");
     }
 }
