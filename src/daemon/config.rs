@@ -91,7 +91,7 @@ pub struct FaultConfig {
 pub struct LinkConfig {
     /// Mode at start.
     pub mode: LinkMode,
-    /// Force controller in force and spring modes: linear, linear-vcuuv, slide2 or slide3.
+    /// Force controller in force and spring modes: linear, linear-vcuuv, slide2, slide3 or arc.
     #[serde(default = "d_controller")]
     pub controller: ControllerKind,
     /// Spring constant, N/m.

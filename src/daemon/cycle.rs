@@ -20,7 +20,7 @@ use super::fault::{FaultParams, Requests, Supervisor};
 use super::inputs::Receiver;
 use super::link::{LinkInput, LinkOut, LinkParams, LinkState};
 use super::state::{
-    controller_code, mode_code, CycleState, LinkSample, LinkSetpoint, SCHEMA_VERSION,
+    controller_code, mode_code, ArcSample, CycleState, LinkSample, LinkSetpoint, SCHEMA_VERSION,
 };
 use super::timing::CycleTiming;
 use crate::can::bus::{BusError, CanBus};
@@ -481,6 +481,16 @@ fn fill_state(
             phi_pa: o.diag.phi,
             checks: d.rx.counters.link[n],
             setpoint: setpoint(p, n),
+            arc: ArcSample {
+                v_obs_m_s: o.diag.arc.v,
+                disturbance_n_s: o.diag.arc.dist_n_s,
+                rho1: o.diag.arc.rho[0],
+                rho2: o.diag.arc.rho[1],
+                coulomb_n: o.diag.arc.coulomb_n,
+                coupling_n: o.f_couple,
+                u_ff: o.diag.arc.u_ff,
+                u_fb: o.diag.arc.u_fb,
+            },
         }
     });
     CycleState {

@@ -149,6 +149,8 @@ pub struct LinkOut {
     pub flags: GateFlags,
     /// Measured force and position used, N and m.
     pub meas: (f64, f64),
+    /// The coupling force fed forward, N.
+    pub f_couple: f64,
 }
 
 impl LinkState {
@@ -226,6 +228,7 @@ impl LinkState {
         let mut out = LinkOut {
             v_est: v,
             meas: (f, x),
+            f_couple,
             ..LinkOut::default()
         };
         let (u_raw, f_ref) = match self.mode {

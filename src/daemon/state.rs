@@ -13,7 +13,30 @@ use crate::model::N_LINKS;
 ///
 /// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency, the
 /// configuration generation (issue #5's commands) and the publish time on CLOCK_MONOTONIC.
-pub const SCHEMA_VERSION: u32 = 2;
+/// 3: `arc`'s diagnostics per link ([`ArcSample`]).
+pub const SCHEMA_VERSION: u32 = 3;
+
+/// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct ArcSample {
+    /// Observer velocity, m/s.
+    pub v_obs_m_s: f64,
+    /// Disturbance-observer force rate, N/s.
+    pub disturbance_n_s: f64,
+    /// Adapted factor on the flow gain `th1`.
+    pub rho1: f64,
+    /// Adapted factor on the velocity gain `th2`.
+    pub rho2: f64,
+    /// Adapted Coulomb friction, N.
+    pub coulomb_n: f64,
+    /// The coupling force fed forward from the neighbours, N.
+    pub coupling_n: f64,
+    /// Feedforward part of the command.
+    pub u_ff: f64,
+    /// Feedback part of the command.
+    pub u_fb: f64,
+}
 
 /// What a link was told to do: the parameters in force this cycle, SI.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
@@ -75,6 +98,8 @@ pub struct LinkSample {
     pub checks: CheckCounts,
     /// The setpoints in force.
     pub setpoint: LinkSetpoint,
+    /// `arc`'s diagnostics.
+    pub arc: ArcSample,
 }
 
 /// One control cycle: the payload of the `finforce/state` service (`src/ipc`).

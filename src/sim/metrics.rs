@@ -32,6 +32,8 @@ pub struct Sample {
     pub supply_pa: f64,
     /// Neighbour piston extension, m (0 without one).
     pub neighbor_x_m: f64,
+    /// `arc`'s adapted factors on `th1`, `th2` (0 for the other controllers).
+    pub rho: [f64; 2],
 }
 
 /// Figures after the settle time.
@@ -61,6 +63,8 @@ pub struct Metrics {
     pub u_hi: f64,
     /// Largest |u_k - u_(k-1)|.
     pub u_max_step: f64,
+    /// RMS of u_k - u_(k-1).
+    pub u_rms_step: f64,
     /// Fraction of periods at the valve limit.
     pub saturation_fraction: f64,
     /// No divergence, no end-stop hit.
@@ -115,6 +119,7 @@ impl Metrics {
             return m;
         }
         let (mut se, mut sr, mut max_e, mut max_r, mut sat) = (0.0, 0.0, 0.0f64, 0.0f64, 0);
+        let mut du2 = 0.0;
         for (i, s) in w.iter().enumerate() {
             let e = s.force_n - s.f_ref;
             se += e * e;
@@ -132,12 +137,14 @@ impl Metrics {
             if i > 0 || first > 0 {
                 let prev = samples[first + i - 1].u;
                 m.u_max_step = m.u_max_step.max((s.u - prev).abs());
+                du2 += (s.u - prev).powi(2);
             }
             if s.saturated || s.u.abs() >= u_limit {
                 sat += 1;
             }
         }
         let n = w.len() as f64;
+        m.u_rms_step = (du2 / n).sqrt();
         m.rms_error_n = (se / n).sqrt();
         m.rms_ref_n = (sr / n).sqrt();
         m.rms_error_pct = 100.0 * m.rms_error_n / m.rms_ref_n.max(1e-12);
@@ -179,6 +186,7 @@ mod tests {
             phi_pa: 0.0,
             supply_pa: 0.0,
             neighbor_x_m: 0.0,
+            rho: [0.0; 2],
         }
     }
 

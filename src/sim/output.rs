@@ -68,13 +68,13 @@ pub fn write_csv(run: &Run, path: &Path) -> Result<(), OutputError> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
     writeln!(
         w,
-        "t_s,f_ref_n,force_n,force_meas_n,pu_pa,x_m,v_est_m_s,u,saturated,s_pa,phi_pa,supply_pa,neighbor_x_m"
+        "t_s,f_ref_n,force_n,force_meas_n,pu_pa,x_m,v_est_m_s,u,saturated,s_pa,phi_pa,supply_pa,neighbor_x_m,rho1,rho2"
     )
     .map_err(io)?;
     for s in &run.samples {
         writeln!(
             w,
-            "{:.4},{:.4},{:.4},{:.4},{:.1},{:.7},{:.6},{:.6},{},{:.1},{:.1},{:.0},{:.7}",
+            "{:.4},{:.4},{:.4},{:.4},{:.1},{:.7},{:.6},{:.6},{},{:.1},{:.1},{:.0},{:.7},{:.5},{:.5}",
             s.t,
             s.f_ref,
             s.force_n,
@@ -87,7 +87,9 @@ pub fn write_csv(run: &Run, path: &Path) -> Result<(), OutputError> {
             s.s_pa,
             s.phi_pa,
             s.supply_pa,
-            s.neighbor_x_m
+            s.neighbor_x_m,
+            s.rho[0],
+            s.rho[1]
         )
         .map_err(io)?;
     }

@@ -138,6 +138,7 @@ pub fn drive<B: CanBus>(
             phi_pa: out.phi_pa,
             supply_pa: meas.supply_pa,
             neighbor_x_m: scn.neighbor.map_or(0.0, |nb| meas.position_m[nb.link - 1]),
+            rho: out.diag.arc.rho,
         });
     }
     let wall = started.elapsed().as_secs_f64();

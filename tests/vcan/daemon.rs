@@ -101,6 +101,8 @@ fn daemon_holds_the_spring_with_the_offline_tracking() {
     let cyc = cycles(&frames);
     assert_eq!(cyc.len(), 3201);
     let mut scn = scenario::by_name("spring-1.0hz").unwrap();
+    // the example configuration's controller
+    scn.controller = finforce::control::force::ControllerKind::Arc;
     scn.duration_s = 8.0;
     scn.settle_s = 3.0;
     let off = run_on(&scn, &presets::load(&scn.plant).unwrap()).unwrap();
@@ -119,8 +121,12 @@ fn daemon_holds_the_spring_with_the_offline_tracking() {
     eprintln!(
         "spring over vcan0: offline {r_off:.3} N rms, daemon {r_d:.3} N rms, max |du| {max_du:.2e}"
     );
-    assert!((r_d - r_off).abs() < 5e-3 * r_off, "{r_off} {r_d}");
-    assert!(max_du < 1e-3, "{max_du}");
+    // the bound: the daemon over vcan0 and the offline loop agree to 1 %
+    assert!((r_d - r_off).abs() < 1e-2 * r_off, "{r_off} {r_d}");
+    // arc's observer and adaptation integrate what differs between the two (the valve
+    // command's 1/32767 quantisation on the wire, the daemon's fade-in at start): the
+    // commands stay within a few hundredths of each other
+    assert!(max_du < 0.05, "{max_du}");
     // the last cycle is neutral, announced as Stopping
     let last = cyc.last().unwrap();
     assert_eq!((last.spool, last.enable), ([0.0; 4], [false; 4]));
@@ -430,7 +436,7 @@ fn finctl_attaches_to_the_running_daemon_and_only_as_its_user() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["schema"], finforce::ipc::SCHEMA_VERSION);
     assert_eq!(v["links"][2]["mode_name"], "spring");
-    assert_eq!(v["links"][2]["controller_name"], "linear");
+    assert_eq!(v["links"][2]["controller_name"], "arc");
     assert_eq!(v["links"][0]["mode_name"], "position");
     assert!(v["cycle"].as_u64().unwrap() > 0);
     let o = finctl(&["hz", "--seconds", "1"]);

@@ -211,9 +211,28 @@ fn header(m: &Monitor) -> Paragraph<'static> {
     ])
 }
 
+/// `arc`'s adapted hydraulic factors, or a dash for the other controllers.
+fn adapted(l: &finforce::ipc::LinkSample) -> String {
+    if controller_name(l.controller) == "arc" && l.arc.rho1 > 0.0 {
+        format!("{:.2}/{:.2}", l.arc.rho1, l.arc.rho2)
+    } else {
+        "-".into()
+    }
+}
+
 fn link_table(m: &Monitor) -> Table<'static> {
     let head = Row::new([
-        "link", "mode", "ctrl", "force N", "ref", "err N", "pos mm", "u", "fault", "setpoint",
+        "link",
+        "mode",
+        "ctrl",
+        "force N",
+        "ref",
+        "err N",
+        "pos mm",
+        "u",
+        "rho1/rho2",
+        "fault",
+        "setpoint",
     ])
     .style(Style::new().add_modifier(Modifier::BOLD));
     let rows = m.latest.iter().flat_map(|s| {
@@ -238,6 +257,7 @@ fn link_table(m: &Monitor) -> Table<'static> {
                 format!("{:.1}", l.error_n),
                 format!("{:.2}", l.position_m * 1e3),
                 format!("{:.3}", l.u),
+                adapted(l),
                 fault.unwrap_or("-").into(),
                 setpoint_text(l, s.swim_freq_hz),
             ])
@@ -253,6 +273,7 @@ fn link_table(m: &Monitor) -> Table<'static> {
         Constraint::Length(7),
         Constraint::Length(7),
         Constraint::Length(6),
+        Constraint::Length(10),
         Constraint::Length(14),
         Constraint::Min(20),
     ];
@@ -403,6 +424,9 @@ mod tests {
                 ..CycleState::default()
             };
             s.links[2].mode = 3;
+            s.links[2].controller = 4;
+            s.links[2].arc.rho1 = 1.23;
+            s.links[2].arc.rho2 = 0.87;
             s.links[2].setpoint.ks_n_per_m = 35_000.0;
             s.links[2].reference = 100.0 * (k as f64 * 0.05).sin();
             s.links[2].force_n = 95.0 * (k as f64 * 0.05).sin();
@@ -425,6 +449,8 @@ mod tests {
             "E-STOP",
             "spring",
             "Ks 35000 N/m",
+            "arc",
+            "1.23/0.87",
             "sensor-late",
             "link 2: FAULT sensor-late",
             "link 3 force, N",

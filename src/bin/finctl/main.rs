@@ -82,7 +82,7 @@ struct SetArgs {
     /// off | position | force | spring.
     #[arg(long, value_parser = parse_mode)]
     mode: Option<LinkMode>,
-    /// Force controller: linear | linear-vcuuv | slide2 | slide3.
+    /// Force controller: linear | linear-vcuuv | slide2 | slide3 | arc.
     #[arg(long, value_parser = parse_controller)]
     controller: Option<ControllerKind>,
     /// Virtual spring constant, N/m.
@@ -135,7 +135,8 @@ fn parse_mode(s: &str) -> Result<LinkMode, String> {
 }
 
 fn parse_controller(s: &str) -> Result<ControllerKind, String> {
-    ControllerKind::parse(s).ok_or_else(|| "one of linear, linear-vcuuv, slide2, slide3".into())
+    ControllerKind::parse(s)
+        .ok_or_else(|| "one of linear, linear-vcuuv, slide2, slide3, arc".into())
 }
 
 /// The daemon said no.

@@ -85,6 +85,9 @@ struct RunArgs {
     /// The chain's inertia coupling fed forward into `arc`'s observer: on or off.
     #[arg(long)]
     coupling: Option<String>,
+    /// The force-controlled link, 1-4 (the others hold their position).
+    #[arg(long)]
+    link: Option<usize>,
     /// Virtual spring constant, N/m.
     #[arg(long = "ks")]
     ks_n_per_m: Option<f64>,
@@ -189,6 +192,9 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
             "off" => false,
             _ => bail!("unknown --coupling '{c}': on or off"),
         };
+    }
+    if let Some(v) = a.link {
+        s.link = v;
     }
     if let Some(v) = a.ks_n_per_m {
         s.ks_n_per_m = v;

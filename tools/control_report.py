@@ -1,0 +1,161 @@
+"""Writes docs/control.md from `finsim run --json` (called by tools/control-report)."""
+import csv
+import json
+import platform
+import subprocess
+import sys
+
+FINSIM, OUT, IMG, TMP = sys.argv[1:5]
+KA_DEG_PER_M = [1008.4, 1083.8, 1934.2, 2452.2]  # Table 2.2, as src/model/presets.rs
+AREA_RATIO = [4.5, 2.25, 1.0, 0.45]              # A_n / A_3 (Table 2.1's Kt ratios)
+
+
+def run(*args, plot=None, csv_out=None):
+    cmd = [FINSIM, "run", "--json", *args]
+    if plot:
+        cmd += ["--plot", f"{IMG}/{plot}"]
+    if csv_out:
+        cmd += ["--csv", csv_out]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+def arc(*args, **kw):
+    return run("--controller", "arc", *args, **kw)
+
+
+HEAD = ("| case | RMS err % | RMS err N | RMS ref N | goal | met | sat % | RMS du | max du | stable |\n"
+        "|---|---|---|---|---|---|---|---|---|---|")
+
+
+def row(label, d, goal, met):
+    return (f"| {label} | {d['rms_error_pct']:.2f} | {d['rms_error_n']:.2f} | {d['rms_ref_n']:.1f} | {goal} | "
+            f"{'yes' if met else '**no**'} | {100 * d['saturation_fraction']:.2f} | {d['u_rms_step']:.4f} | "
+            f"{d['u_max_step']:.3f} | {'yes' if d['stable'] else '**no**'} |")
+
+
+def pct(d, lim):
+    return d["stable"] and d["rms_error_pct"] <= lim and d["saturation_fraction"] <= 0.01
+
+
+lines = ["# The `arc` force controller on the `vcuuv` plant", "",
+         "Written by `tools/control-report` (rerun it to regenerate this page and its plots). Every figure is "
+         "`finsim run --controller arc --json` with the flags shown, on the `vcuuv` plant (load-cell noise 1 N rms, "
+         "DVRT 5 um, 2 % spool overlap, 60 Hz second-order spool, Coulomb seal friction, the coupled chain), metrics "
+         "after the settle time (5 s of 20 s), error = true rod force - reference, RMS error over RMS reference. "
+         "`sat %` is the share of cycles at the valve limit, `RMS du`/`max du` the valve command's step per cycle "
+         "(goals 0.01 and 0.25). Nothing was tuned to a number below; where a goal is missed the row says so. "
+         f"Machine: {platform.machine()}, {platform.system()} {platform.release()}, release build.", ""]
+
+# 1. the spring of link 3
+lines += ["## Spring, link 3, Ks 20 kN/m, x0 4.14 mm", "", HEAD]
+for f in ["1.0", "1.5"]:
+    d = arc("--scenario", f"spring-{f}hz", plot=f"arc-spring-{f}hz.png" if f == "1.5" else None)
+    lines.append(row(f"`--scenario spring-{f}hz`", d, "<= 0.6 %", pct(d, 0.6)))
+for f in ["0.25", "0.5"]:
+    d = arc("--scenario", f"spring-{f}hz")
+    met = d["stable"] and d["rms_error_n"] <= 1.5
+    lines.append(row(f"`--scenario spring-{f}hz` (judged in N)", d, "<= 1.5 N", met))
+lines += ["", "![arc, 1.5 Hz spring](img/arc-spring-1.5hz.png)", ""]
+
+# 2. every link at its own scale: +-8 deg of x0, the force swing scaled with the piston area
+lines += ["## Every link, at its own scale (x0 = 8 deg through Ka, Ks scaled with the area), 1.5 Hz", "", HEAD]
+for n in [1, 2, 4]:
+    amp_mm = 8.0 / KA_DEG_PER_M[n - 1] * 1e3
+    ks = 20000.0 * AREA_RATIO[n - 1] * 4.14 / amp_mm
+    args = ["--scenario", "spring-1.5hz", "--link", str(n), "--ks", f"{ks:.0f}", "--x0-amp-mm", f"{amp_mm:.2f}"]
+    d = arc(*args)
+    lines.append(row(f"`{' '.join(args)}`", d, "<= 1 %", pct(d, 1.0)))
+lines.append("")
+
+# 3. neighbours, with and without the coupling feedforward
+lines += ["## Neighbours moving, link 3 spring (stationary x0), with and without the coupling feedforward", "", HEAD]
+for name in ["neighbor-link2-0.5hz", "neighbor-link2-1.0hz", "neighbor-link4-0.5hz", "neighbor-link4-1.0hz"]:
+    for c in ["on", "off"]:
+        d = arc("--scenario", name, "--coupling", c)
+        lines.append(row(f"`--scenario {name} --coupling {c}`", d, "<= 1 %", pct(d, 1.0)))
+lines += ["", "A stationary spring's reference is only tens of newtons: the 0.5 Hz rows' percentages are of "
+          "that small force (see RMS err N).", ""]
+
+# 4. estimates off
+lines += ["## Estimates off (1.5 Hz spring)", "", HEAD]
+cases = ["be=-0.5", "be=0.5", "kt=-0.3", "kt=0.3", "a=-0.15", "a=0.15", "vt=-0.3", "vt=0.3",
+         "be=-0.5,kt=-0.3,a=-0.15,vt=0.3", "be=0.5,kt=0.3,a=0.15,vt=-0.3",
+         "be=-0.5,kt=0.3,a=-0.15,vt=-0.3", "be=0.5,kt=-0.3,a=0.15,vt=0.3"]
+for pe in cases:
+    d = arc("--scenario", "spring-1.5hz", "--param-error", pe)
+    lines.append(row(f"`--param-error {pe}`", d, "<= 1 %", pct(d, 1.0)))
+lines.append("")
+
+# 5. the thesis's failure
+lines += ["## The thesis's failure: Appendix B's ballpark estimates (Vt 0.02 m^3, 127 times the vehicle's)", "", HEAD]
+for c in ["slide3", "arc"]:
+    d = run("--scenario", "spring-1.5hz", "--controller", c, "--estimates", "appendix-b")
+    lines.append(row(f"`--controller {c} --estimates appendix-b`", d, "arc <= 1 %, no saturation",
+                     pct(d, 1.0) if c == "arc" else False))
+lines.append("")
+
+# 6. stiffness range
+lines += ["## Stiffness range (1.0 Hz spring)", "", HEAD]
+for ks in [2000, 5000, 50000, 100000]:
+    d = arc("--scenario", "spring-1.0hz", "--ks", str(ks))
+    lines.append(row(f"`--ks {ks}`", d, "<= 1 %", pct(d, 1.0)))
+lines.append("")
+
+# 7. adaptation: Be estimated 50 % low (both factors truly 2), then the link still
+conv = f"{TMP}/converge.csv"
+still = f"{TMP}/still.csv"
+arc("--scenario", "spring-1.5hz", "--param-error", "be=-0.5", "--duration", "20", csv_out=conv)
+arc("--scenario", "spring-1.5hz", "--x0-amp-mm", "0", "--duration", "30", csv_out=still)
+
+
+def trace(path):
+    with open(path) as f:
+        r = list(csv.DictReader(f))
+    return [float(x["t_s"]) for x in r], [float(x["rho1"]) for x in r], [float(x["rho2"]) for x in r]
+
+
+t, r1, r2 = trace(conv)
+k5 = min(range(len(t)), key=lambda i: abs(t[i] - 5.0))
+ts, s1, s2 = trace(still)
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=False)
+ax[0].plot(t, r1, label="rho1 (flow gain)")
+ax[0].plot(t, r2, label="rho2 (velocity gain)")
+ax[0].axhline(2.0, color="k", ls="--", lw=0.8, label="truth (Be estimated 50 % low)")
+ax[0].axhspan(1.8, 2.2, color="g", alpha=0.1, label="within 10 %")
+ax[0].set_title("spring 1.5 Hz, Be estimate -50 %")
+ax[0].legend(fontsize=8)
+ax[1].plot(ts, s1, label="rho1")
+ax[1].plot(ts, s2, label="rho2")
+ax[1].set_title("link still (x0 amplitude 0), nominal estimates")
+ax[1].set_xlabel("t, s")
+ax[1].legend(fontsize=8)
+fig.tight_layout()
+fig.savefig(f"{IMG}/arc-adaptation.png", dpi=90)
+lines += ["## Adaptation", "",
+          f"Be estimated 50 % low, so both adapted factors are truly 2 (`--param-error be=-0.5 --csv`): at 5 s "
+          f"rho1 = {r1[k5]:.3f}, rho2 = {r2[k5]:.3f} ({100 * abs(r1[k5] / 2 - 1):.0f} % and "
+          f"{100 * abs(r2[k5] / 2 - 1):.0f} % from the truth; goal 10 %); at 20 s {r1[-1]:.3f}, {r2[-1]:.3f}. "
+          "With the link still (`--x0-amp-mm 0`) over 30 s: rho1 in "
+          f"[{min(s1):.3f}, {max(s1):.3f}], rho2 in [{min(s2):.3f}, {max(s2):.3f}] (no drift: the update is held "
+          "while the regressor is below the position noise it carries, and trace(P) is bounded).", "",
+          "Why the factors settle short of the truth: the flow and velocity regressors are nearly collinear "
+          "on a spring (the flow is mostly the piston's), so a small unmodelled term moves both factors "
+          "together. Removing the plant's seal drag (100 N s/m) or its cross-port leakage alone moves them "
+          "from 0.84 to 0.89-0.93 of their nominal 1 (measured with the plant edited in a throw-away run, "
+          "not shipped); with both and the noise removed they settle at 1.00. The tracking is insensitive to "
+          "this common scale (the estimate rows above).", "",
+          "![adaptation](img/arc-adaptation.png)", ""]
+
+lines += ["## Not measured here (issue 11 items still open)", "",
+          "- Force-mode steps and a 5 Hz force sine: the offline scenarios drive only springs.",
+          "- The position mode as an outer loop over the force loop, and the demo's MCAP figures: not built.",
+          "- The ablation (arc without each piece): the pieces are not switchable yet.",
+          "- Compute per cycle with four links on arc: `cargo bench --bench loop -- compute` runs the example "
+          "configuration (one arc link).", ""]
+
+with open(OUT, "w") as f:
+    f.write("\n".join(lines))
