@@ -476,7 +476,7 @@ mod tests {
         r.mode = 4;
         assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("mode code 4")));
         r.mode = KEEP;
-        r.controller = 4;
+        r.controller = ControllerKind::ALL.len() as u8;
         assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("controller")));
     }
 
