@@ -182,13 +182,25 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         let amp = if g >= 2 { 3.0 } else { 6.0 };
         assert!((s.amp2_rad - f64::to_radians(amp)).abs() < 1e-12);
     }
-    // the e-stop puts every valve neutral from the cycle after its reply, until the reset
+    // the e-stop and the reset are answered at once with the loop's cycle counter, which the
+    // loop may be in the middle of: each takes effect within one cycle of the one named (the
+    // e-stop latched from the second cycle after its reply at the latest, until the reset)
     let stopped: Vec<&Seen> = seen
         .iter()
-        .filter(|s| s.cycle > estop.cycle && s.cycle <= reset.cycle)
+        .filter(|s| s.cycle > estop.cycle + 1 && s.cycle < reset.cycle)
         .collect();
     assert!(!stopped.is_empty());
-    assert!(stopped.iter().all(|s| s.estop && s.u == [0.0; 4]));
+    for s in &stopped {
+        assert!(
+            s.estop && s.u == [0.0; 4],
+            "cycle {} (e-stop reply {}, reset reply {}) estop {} u {:?}",
+            s.cycle,
+            estop.cycle,
+            reset.cycle,
+            s.estop,
+            s.u
+        );
+    }
     let last = seen.last().unwrap();
     assert!(!last.estop, "the reset of all links clears the e-stop");
     // the desk's running configuration holds the two accepted changes only

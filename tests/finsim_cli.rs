@@ -108,7 +108,7 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         (vec!["run", "--scenario", "nope"], "unknown scenario 'nope'"),
         (
             vec!["run", "--controller", "pid"],
-            "unknown controller 'pid'",
+            "unknown --controller 'pid'",
         ),
         (vec!["run", "--neighbor", "2:8"], "LINK:AMP_DEG:FREQ_HZ"),
         (vec!["run", "--param-error", "zz=1"], "unknown key 'zz'"),
