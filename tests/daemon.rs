@@ -64,6 +64,8 @@ fn run_daemon(cfg: &Config, faults: &[&str], cycles: u64) -> (Vec<CycleState>, L
 #[test]
 fn daemon_spring_tracks_as_the_offline_simulator() {
     let mut scn = scenario::by_name("spring-1.0hz").unwrap();
+    // the example configuration's controller
+    scn.controller = finforce::control::force::ControllerKind::Arc;
     scn.duration_s = 8.0;
     scn.settle_s = 3.0;
     let plant = presets::load(&scn.plant).unwrap();
@@ -82,10 +84,11 @@ fn daemon_spring_tracks_as_the_offline_simulator() {
     let n = (3200 - settle) as f64;
     let (r_off, r_d) = ((se_off / n).sqrt(), (se_d / n).sqrt());
     println!("offline {r_off:.3} N, daemon {r_d:.3} N, max du {max_du:.2e}");
-    // the daemon soft-starts (its commands fade in over 0.25 s) and then converges onto the
-    // offline trajectory: after the settle time the two differ by the command's rounding
-    assert!((r_d - r_off).abs() < 5e-3 * r_off, "{r_off} {r_d}");
-    assert!(max_du < 1e-3, "{max_du}");
+    // the daemon soft-starts (its commands fade in over 0.25 s) and rounds its commands to
+    // the wire's 1/32767, which arc's observer and adaptation carry on: the two agree to 1 %
+    // (the bound) and their commands within a few hundredths
+    assert!((r_d - r_off).abs() < 1e-2 * r_off, "{r_off} {r_d}");
+    assert!(max_du < 0.05, "{max_du}");
 }
 
 /// The daemon's cycle driven by hand, with the emulator in lock-step behind a LocalBus.
