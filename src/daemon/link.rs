@@ -48,6 +48,9 @@ pub struct LinkParams {
     pub ka_rad_per_m: f64,
     /// Output gate.
     pub gate: Gate,
+    /// Fade-in of a new mode's command, s ([`BLEND_S`] in the daemon; 0: none, as the
+    /// thesis's runs start).
+    pub fade_in_s: f64,
 }
 
 impl LinkParams {
@@ -96,6 +99,7 @@ impl LinkParams {
                 soft_limit_m: safety.soft_position_limit_mm * 1e-3,
                 tracking_limit_n: safety.tracking_limit_n,
             },
+            fade_in_s: BLEND_S,
         })
     }
 }
@@ -269,7 +273,11 @@ impl LinkState {
             }
         };
         let u_cmd = if self.blend < 1.0 && drive {
-            self.blend = (self.blend + dt / BLEND_S).min(1.0);
+            self.blend = if p.fade_in_s > 0.0 {
+                (self.blend + dt / p.fade_in_s).min(1.0)
+            } else {
+                1.0
+            };
             let a = self.blend;
             (1.0 - a) * self.u_from + a * u_raw
         } else {

@@ -1,6 +1,7 @@
-//! The offline closed loop: plant, sensors, estimator, controllers and limits at the control
-//! rate with zero-order hold, no CAN. The force-controlled link runs a virtual spring; every
-//! other link is position controlled (held at zero, or swinging as the scenario's neighbour).
+//! The offline closed loop: plant, sensors and the daemon's per-link code (`daemon::link`) at
+//! the control rate with zero-order hold, no CAN. The force-controlled link runs a virtual
+//! spring; every other link is position controlled (held at zero, or swinging as the
+//! scenario's neighbour).
 
 use std::time::Instant;
 
@@ -8,14 +9,16 @@ use thiserror::Error;
 
 use super::metrics::{Metrics, Sample};
 use super::scenario::{EstimateSource, Scenario};
-use crate::control::arc::{ArcInput, ArcModel, ArcTuning};
+use crate::control::arc::{ArcModel, ArcTuning};
 use crate::control::coupling::{CouplingParams, CouplingState};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
-use crate::control::limits::LimitState;
-use crate::control::pid::{PidParams, PidState};
-use crate::control::spring::{SpringParams, VirtualSpring};
-use crate::control::velocity::VelocityState;
-use crate::control::{Estimates, ForceInput};
+use crate::control::limits::OutputLimits;
+use crate::control::spring::SpringParams;
+use crate::control::swim::SwimParams;
+use crate::control::Estimates;
+use crate::daemon::config::LinkMode;
+use crate::daemon::gate::Gate;
+use crate::daemon::link::{LinkInput, LinkOut, LinkParams, LinkState};
 use crate::model::presets::{self, PlantError};
 use crate::model::sensors::Rng;
 use crate::model::{Measurement, PlantParams, N_LINKS};
@@ -98,22 +101,19 @@ pub fn run(scn: &Scenario) -> Result<Run, SimError> {
     run_on(scn, &plant)
 }
 
-/// The controller half of a scenario's loop: estimator, the spring link's force controller,
-/// the other links' position loops and the output limits. The offline loop ([`run_on`]) and
-/// the loop over CAN ([`super::over_can`]) both run exactly this. No allocation per step.
+/// The controller half of a scenario's loop: the daemon's own per-link code
+/// ([`LinkState::step`]: velocity estimate, spring, force controller, position loop, output
+/// gate) on all four links, the force-controlled one in spring mode and the others holding
+/// their position (or swinging, as the scenario's neighbour), plus the coupling feedforward.
+/// The offline loop ([`run_on`]) and the loop over CAN ([`super::over_can`]) both run exactly
+/// this. No allocation per step.
 #[derive(Debug, Clone)]
 pub struct ScenarioController {
-    scn: Scenario,
     dt: f64,
     fl: usize,
-    ctrl: ForceController,
-    cst: ForceState,
-    spring: VirtualSpring,
-    pids: [PidParams; N_LINKS],
-    pid_st: [PidState; N_LINKS],
-    vel_st: [VelocityState; N_LINKS],
-    lim_st: LimitState,
-    ka: [f64; N_LINKS],
+    params: [LinkParams; N_LINKS],
+    links: [LinkState; N_LINKS],
+    swim: SwimParams,
     coupling: Option<CouplingParams>,
     coupling_st: CouplingState,
 }
@@ -137,6 +137,15 @@ pub struct ControlOut {
     pub diag: crate::control::ForceDiag,
 }
 
+/// A gate that only saturates (the thesis's neighbours and runs without limits).
+fn open_gate(limits: OutputLimits) -> Gate {
+    Gate {
+        limits,
+        soft_limit_m: f64::INFINITY,
+        tracking_limit_n: f64::INFINITY,
+    }
+}
+
 impl ScenarioController {
     /// Validate the scenario and build its controllers for `plant`.
     pub fn new(scn: &Scenario, plant: &PlantParams) -> Result<Self, SimError> {
@@ -147,25 +156,51 @@ impl ScenarioController {
         est.validate().map_err(|e| e.within("estimates"))?;
         let model = crate::control::design::arc_model(plant, fl);
         let (ctrl, cst) = force_controller(scn, &est, &model, dt)?;
-        let spring_p = SpringParams {
+        let spring = SpringParams {
             ks_n_per_m: scn.ks_n_per_m,
             x0_m: 0.0,
             amp_m: scn.x0_amp_m,
             freq_hz: scn.x0_freq_hz,
         };
-        spring_p.validate().map_err(|e| e.within("spring"))?;
+        spring.validate().map_err(|e| e.within("spring"))?;
+        scn.velocity.validate().map_err(|e| e.within("velocity"))?;
+        let params: [LinkParams; N_LINKS] = std::array::from_fn(|n| LinkParams {
+            mode: if n == fl {
+                LinkMode::Spring
+            } else {
+                LinkMode::Position
+            },
+            kind: scn.controller,
+            force: ctrl,
+            force_init: cst,
+            spring,
+            force_ref_n: 0.0,
+            position_offset_m: 0.0,
+            pid: position_gains(plant, n),
+            velocity: scn.velocity,
+            ka_rad_per_m: plant.links[n].ka_rad_per_m,
+            gate: open_gate(if n == fl {
+                scn.limits
+            } else {
+                OutputLimits::NONE
+            }),
+            fade_in_s: 0.0,
+        });
+        let mut swim = SwimParams {
+            freq_hz: 0.0,
+            amp_deg: [0.0; N_LINKS],
+            phase_deg: [0.0; N_LINKS],
+        };
+        if let Some(nb) = &scn.neighbor {
+            swim.freq_hz = nb.freq_hz;
+            swim.amp_deg[nb.link - 1] = nb.amp_deg;
+        }
         Ok(Self {
-            scn: scn.clone(),
             dt,
             fl,
-            ctrl,
-            cst,
-            spring: VirtualSpring::new(spring_p, 0.25),
-            pids: std::array::from_fn(|n| position_gains(plant, n)),
-            pid_st: [PidState::default(); N_LINKS],
-            vel_st: [VelocityState::default(); N_LINKS],
-            lim_st: LimitState::default(),
-            ka: std::array::from_fn(|n| plant.links[n].ka_rad_per_m),
+            links: std::array::from_fn(|n| LinkState::new(&params[n])),
+            params,
+            swim,
             coupling: scn.coupling.then(|| {
                 let models = std::array::from_fn(|n| crate::control::design::arc_model(plant, n));
                 CouplingParams::new(plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
@@ -186,68 +221,30 @@ impl ScenarioController {
 
     /// Period `k`: measurements in, valve commands out.
     pub fn step(&mut self, k: usize, meas: &Measurement) -> ControlOut {
-        let (dt, fl) = (self.dt, self.fl);
-        let t = k as f64 * dt;
-        let mut u = [0.0; N_LINKS];
-        let mut v_est = [0.0; N_LINKS];
-        for n in 0..N_LINKS {
-            v_est[n] = self
-                .scn
-                .velocity
-                .step(&mut self.vel_st[n], meas.position_m[n], dt);
-        }
-        for n in (0..N_LINKS).filter(|&n| n != fl) {
-            let (th, thd) = match &self.scn.neighbor {
-                Some(nb) if nb.link - 1 == n => {
-                    let w = std::f64::consts::TAU * nb.freq_hz;
-                    let a = nb.amp_deg.to_radians();
-                    (a * (w * t).sin(), a * w * (w * t).cos())
-                }
-                _ => (0.0, 0.0),
-            };
-            let ka = self.ka[n];
-            u[n] = self.pids[n].step(
-                &mut self.pid_st[n],
-                th / ka,
-                thd / ka,
-                meas.position_m[n],
-                dt,
-            );
-        }
+        let t = k as f64 * self.dt;
         let f_couple = match &self.coupling {
-            Some(c) => c.step(&mut self.coupling_st, &meas.force_n, &meas.position_m)[fl],
-            None => 0.0,
+            Some(c) => c.step(&mut self.coupling_st, &meas.force_n, &meas.position_m),
+            None => [0.0; N_LINKS],
         };
-        let preview = self.spring.preview(dt);
-        let (f_ref, f_ref_dot) = self.spring.step(meas.position_m[fl], v_est[fl], dt);
-        let inp = ForceInput {
-            f_ref,
-            f_ref_dot,
-            f_meas: meas.force_n[fl],
-            v: v_est[fl],
-            arc: ArcInput {
-                reference: preview,
-                f_meas: meas.force_n[fl],
-                x_meas: meas.position_m[fl],
-                ps_pa: meas.supply_pa,
-                u_applied: self.lim_st.last_u,
-                f_couple_n: f_couple,
-            },
-        };
-        let (u_raw, diag) = self.ctrl.step(&mut self.cst, &inp, dt);
-        let (u_fl, flags) = self
-            .scn
-            .limits
-            .apply(&mut self.lim_st, u_raw, meas.force_n[fl], dt);
-        u[fl] = u_fl;
+        let outs: [LinkOut; N_LINKS] = std::array::from_fn(|n| {
+            let inp = LinkInput {
+                t,
+                meas: Some((meas.force_n[n], meas.position_m[n])),
+                allowed: true,
+                supply_pa: meas.supply_pa,
+                f_couple: f_couple[n],
+            };
+            self.links[n].step(&self.params[n], &self.swim, n, inp, self.dt)
+        });
+        let o = &outs[self.fl];
         ControlOut {
-            u,
-            f_ref,
-            v_est: v_est[fl],
-            saturated: flags.saturated,
-            s_pa: diag.s,
-            phi_pa: diag.phi,
-            diag,
+            u: outs.map(|o| o.u),
+            f_ref: o.reference,
+            v_est: o.v_est,
+            saturated: o.flags.saturated,
+            s_pa: o.diag.s,
+            phi_pa: o.diag.phi,
+            diag: o.diag,
         }
     }
 }
