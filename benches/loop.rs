@@ -25,11 +25,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use finforce::contract::CycleState;
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, run_cycle, Control, Daemon, LockstepClock, Params, Publisher};
 use finforce::daemon::fault::Requests;
 use finforce::daemon::rt::{self, WallClock};
-use finforce::daemon::state::CycleState;
 use finforce::emu::{EmuConfig, Emulator, ReplayBus};
 use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::{StatePublisher, StateSubscriber};

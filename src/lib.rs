@@ -12,6 +12,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod can;
+pub mod contract;
 pub mod control;
 pub mod daemon;
 pub mod emu;

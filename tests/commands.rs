@@ -8,13 +8,13 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use finforce::contract::CycleState;
 use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, Publisher};
-use finforce::daemon::operator::{Decision, Desk};
-use finforce::daemon::state::CycleState;
 use finforce::emu::{EmuConfig, Emulator, LocalBus};
 use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest, CommandServer};
+use finforce::ipc::desk::{Decision, Desk};
 use finforce::model::presets;
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");

@@ -6,10 +6,10 @@ use std::time::{Duration, Instant};
 
 use finforce::can::codec::Msg;
 use finforce::can::decode;
+use finforce::contract::CycleState;
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, run_cycle, Control, Daemon, LockstepClock, Params};
 use finforce::daemon::fault::{FaultCode, Requests};
-use finforce::daemon::state::CycleState;
 use finforce::emu::{EmuConfig, Emulator, FaultSpec, LocalBus, Watchdog};
 use finforce::model::presets;
 use finforce::sim::{run_on, scenario};

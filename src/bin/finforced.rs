@@ -1,7 +1,7 @@
 //! finforced: the real-time control daemon (issues #4, #5). Thin wiring: configuration, the
 //! CAN socket, memory locking, the SCHED_FIFO control thread running `daemon::cycle::run`
 //! (which publishes `finforce/state`), and the main thread's duties: the operator desk on
-//! `finforce/command` (`daemon::operator`, polled every 10 ms), signals (SIGTERM/SIGINT stop
+//! `finforce/command` (`ipc::desk`, polled every 10 ms), signals (SIGTERM/SIGINT stop
 //! after a neutral cycle, SIGHUP reloads, SIGUSR1 e-stops, SIGUSR2 resets every link and the
 //! e-stop), systemd notification (READY after the first healthy cycle, WATCHDOG only while
 //! the cycle counter advances) and logging of what the loop hands over.
@@ -17,11 +17,10 @@ use clap::Parser;
 use finforce::can::SocketBus;
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Clock, Control, Daemon, LockstepClock, Params, RunSummary};
-use finforce::daemon::fault::FaultCode;
 use finforce::daemon::inputs::LISTEN_IDS;
-use finforce::daemon::operator::{Decision, Desk};
 use finforce::daemon::rt::{self, WallClock};
 use finforce::ipc;
+use finforce::ipc::desk::{Decision, Desk};
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1, SIGUSR2};
 use signal_hook::iterator::Signals;
 use tracing::{error, info, warn};
@@ -284,7 +283,7 @@ fn supervise(
         if let Ok(snap) = ctl.snapshot.try_lock().map(|s| *s) {
             for (n, l) in snap.state.links.iter().enumerate() {
                 if l.fault != faults[n] {
-                    match code_name(l.fault) {
+                    match finforce::contract::fault_name(l.fault) {
                         Some(c) => warn!("link {}: FAULT {c} (valve neutral)", n + 1),
                         None => info!("link {}: fault cleared", n + 1),
                     }
@@ -310,13 +309,6 @@ fn supervise(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-}
-
-fn code_name(c: u8) -> Option<&'static str> {
-    FaultCode::ALL
-        .iter()
-        .find(|f| **f as u8 == c)
-        .map(|f| f.name())
 }
 
 fn log_decision(d: &Decision) {

@@ -14,19 +14,7 @@ use crate::control::Estimates;
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
 
-/// What a link does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum LinkMode {
-    /// Valve neutral.
-    Off,
-    /// Position control on the travelling-wave swim reference (plus `position_mm`).
-    Position,
-    /// Force control on a direct reference `force_n`.
-    Force,
-    /// Force control on a virtual spring `-Ks (x - x0(t))`.
-    Spring,
-}
+pub use crate::contract::LinkMode;
 
 /// Control-thread scheduling.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

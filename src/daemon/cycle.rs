@@ -19,12 +19,12 @@ use super::config::{Config, LinkMode};
 use super::fault::{FaultParams, Requests, Supervisor};
 use super::inputs::Receiver;
 use super::link::{LinkInput, LinkOut, LinkParams, LinkState};
-use super::state::{
-    controller_code, mode_code, ArcSample, CycleState, LinkSample, LinkSetpoint, SCHEMA_VERSION,
-};
 use super::timing::CycleTiming;
 use crate::can::bus::{BusError, CanBus};
-use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd, WireMode};
+use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
+use crate::contract::{
+    controller_code, ArcSample, CycleState, LinkSample, LinkSetpoint, SCHEMA_VERSION,
+};
 use crate::control::arc::ArcTuning;
 use crate::control::coupling::{CouplingParams, CouplingState};
 use crate::control::design::{arc_model, nominal_estimates, position_gains};
@@ -415,7 +415,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             fault_code: (0..N_LINKS)
                 .find_map(|n| d.sup.code(n))
                 .map_or(0, |c| c as u8),
-            modes: std::array::from_fn(|n| wire_mode(d.links[n].mode())),
+            modes: std::array::from_fn(|n| LinkMode::wire(d.links[n].mode())),
             link_fault: std::array::from_fn(|n| d.sup.code(n).is_some()),
         };
         let f = codec::encode(&Msg::Heartbeat(hb), d.heartbeat_alive).expect("heartbeat encodes");
@@ -437,15 +437,6 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     Ok(CycleReport { healthy, state })
 }
 
-fn wire_mode(m: LinkMode) -> WireMode {
-    match m {
-        LinkMode::Off => WireMode::Off,
-        LinkMode::Position => WireMode::Position,
-        LinkMode::Force => WireMode::Force,
-        LinkMode::Spring => WireMode::Spring,
-    }
-}
-
 fn fill_state(
     d: &Daemon,
     inp: &super::inputs::Inputs,
@@ -460,7 +451,7 @@ fn fill_state(
         let mode = d.links[n].mode();
         let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
         LinkSample {
-            mode: mode_code(mode),
+            mode: mode.code(),
             controller: controller_code(p.links[n].kind),
             fault: d.sup.code(n).map_or(0, |c| c as u8),
             gate: o.flags.bits(),

@@ -8,76 +8,7 @@
 
 use crate::model::N_LINKS;
 
-/// Why a link is faulted (the `FaultCode` value table of `FINFORCED_STATUS` in the DBC).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum FaultCode {
-    /// A node frame did not come.
-    SensorMissing = 1,
-    /// A node frame came after the receive deadline or belongs to an earlier cycle.
-    SensorLate = 2,
-    /// CRC mismatch.
-    BadCrc = 3,
-    /// Alive counter not advancing.
-    CounterStuck = 4,
-    /// A value outside its DBC range, or flagged invalid/overloaded by the node.
-    OutOfRange = 5,
-    /// Supply pressure below the threshold (or no valid HPU frame).
-    HpuLowPressure = 6,
-    /// The valve driver's watchdog tripped.
-    ValveWatchdog = 7,
-    /// Force limit (reserved: the gate limits, it does not fault).
-    ForceLimit = 8,
-    /// Position limit (reserved: the gate limits, it does not fault).
-    PositionLimit = 9,
-    /// Reference and measured force too far apart for too long.
-    TrackingLimit = 10,
-    /// Emergency stop.
-    EStop = 11,
-    /// Control-cycle overrun (counted; reserved).
-    Overrun = 12,
-    /// Force and position readings bit-identical for too many cycles (a frozen sensor whose
-    /// counter still advances).
-    SensorStuck = 13,
-}
-
-impl FaultCode {
-    /// Every code, in DBC order.
-    pub const ALL: [FaultCode; 13] = [
-        Self::SensorMissing,
-        Self::SensorLate,
-        Self::BadCrc,
-        Self::CounterStuck,
-        Self::OutOfRange,
-        Self::HpuLowPressure,
-        Self::ValveWatchdog,
-        Self::ForceLimit,
-        Self::PositionLimit,
-        Self::TrackingLimit,
-        Self::EStop,
-        Self::Overrun,
-        Self::SensorStuck,
-    ];
-
-    /// Lower-case name for logs and the supervisor.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::SensorMissing => "sensor-missing",
-            Self::SensorLate => "sensor-late",
-            Self::BadCrc => "bad-crc",
-            Self::CounterStuck => "counter-stuck",
-            Self::OutOfRange => "out-of-range",
-            Self::HpuLowPressure => "hpu-low-pressure",
-            Self::ValveWatchdog => "valve-watchdog",
-            Self::ForceLimit => "force-limit",
-            Self::PositionLimit => "position-limit",
-            Self::TrackingLimit => "tracking-limit",
-            Self::EStop => "e-stop",
-            Self::Overrun => "overrun",
-            Self::SensorStuck => "sensor-stuck",
-        }
-    }
-}
+pub use crate::contract::FaultCode;
 
 /// Thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -8,31 +8,13 @@
 
 use std::time::{Duration, Instant, SystemTime};
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use super::fault::{CycleHealth, FaultCode};
 use crate::can::bus::{BusError, CanBus, RxEvent, RxFrame};
 use crate::can::codec::{check_alive, id, Hpu, Msg, Sensor, ValveStatus};
 use crate::can::{decode, RxError};
 use crate::model::N_LINKS;
 
-/// Failed checks of one source, cumulative (a stuck reading counts under `range`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize)]
-#[repr(C)]
-pub struct CheckCounts {
-    /// Not received by the deadline.
-    pub missing: u32,
-    /// From an earlier cycle, or older than the deadline.
-    pub late: u32,
-    /// CRC mismatch or malformed.
-    pub crc: u32,
-    /// Alive counter frozen or wrong.
-    pub counter: u32,
-    /// Outside the DBC range, or flagged invalid by the node.
-    pub range: u32,
-    /// Received and good.
-    pub ok: u32,
-}
+pub use crate::contract::CheckCounts;
 
 /// Every source's counts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

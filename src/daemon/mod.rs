@@ -8,7 +8,5 @@ pub mod fault;
 pub mod gate;
 pub mod inputs;
 pub mod link;
-pub mod operator;
 pub mod rt;
-pub mod state;
 pub mod timing;

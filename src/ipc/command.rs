@@ -13,10 +13,9 @@ use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 
 use super::{iox, node, IpcError};
-use crate::control::force::ControllerKind;
+use crate::contract::controller_of;
 use crate::daemon::command::{Command, LinkChange, Rejected, SwimChange};
 use crate::daemon::config::LinkMode;
-use crate::daemon::state::{controller_code, mode_code};
 use crate::model::N_LINKS;
 
 /// The command service.
@@ -165,8 +164,8 @@ impl CommandRequest {
                 r.link = link
                     .checked_add(1)
                     .map_or(0, |l| u8::try_from(l).unwrap_or(u8::MAX));
-                r.mode = ch.mode.map_or(KEEP, mode_code);
-                r.controller = ch.controller.map_or(KEEP, controller_code);
+                r.mode = ch.mode.map_or(KEEP, LinkMode::code);
+                r.controller = ch.controller.map_or(KEEP, crate::contract::controller_code);
             }
             Command::Swim(s) => {
                 put(0, s.freq_hz);
@@ -209,16 +208,15 @@ impl CommandRequest {
                 }
                 let mode = match self.mode {
                     KEEP => None,
-                    0 => Some(LinkMode::Off),
-                    1 => Some(LinkMode::Position),
-                    2 => Some(LinkMode::Force),
-                    3 => Some(LinkMode::Spring),
-                    m => return bad(format!("unknown mode code {m}")),
+                    m => match LinkMode::from_code(m) {
+                        Some(m) => Some(m),
+                        None => return bad(format!("unknown mode code {m}")),
+                    },
                 };
                 let controller = match self.controller {
                     KEEP => None,
-                    c => match ControllerKind::ALL.get(usize::from(c)) {
-                        Some((_, k)) => Some(*k),
+                    c => match controller_of(c) {
+                        Some(k) => Some(k),
                         None => return bad(format!("unknown controller code {c}")),
                     },
                 };
@@ -412,6 +410,7 @@ impl CommandClient {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::force::ControllerKind;
 
     fn roundtrip(c: Command) {
         assert_eq!(CommandRequest::encode(&c).decode(), Ok(c));

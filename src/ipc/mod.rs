@@ -13,6 +13,7 @@
 //! which it sees as a gap in the cycle counter.
 
 pub mod command;
+pub mod desk;
 pub mod latency;
 pub mod log;
 pub mod monitor;
@@ -23,8 +24,8 @@ use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
+pub use crate::contract::{CycleState, LinkSample, SCHEMA_VERSION};
 use crate::daemon::cycle::Publisher;
-pub use crate::daemon::state::{CycleState, LinkSample, SCHEMA_VERSION};
 
 /// The state service.
 pub const STATE_SERVICE: &str = "finforce/state";

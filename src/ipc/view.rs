@@ -1,40 +1,12 @@
 //! Human and JSON views of a [`CycleState`] for finctl: the raw sample plus the names of its
-//! codes (mode, controller, fault, daemon state) from the DBC's value tables.
+//! codes (mode, controller, fault, daemon state) from the contract's one table
+//! ([`crate::contract`]).
 
 use serde_json::{json, Value};
 
 use super::CycleState;
-use crate::control::force::ControllerKind;
-use crate::daemon::fault::FaultCode;
 
-const MODES: [&str; 4] = ["off", "position", "force", "spring"];
-const STATES: [&str; 5] = ["init", "running", "fault", "e-stop", "stopping"];
-
-/// Name of a mode code.
-pub fn mode_name(c: u8) -> &'static str {
-    MODES.get(usize::from(c)).copied().unwrap_or("?")
-}
-
-/// Name of a fault code (`None` for 0).
-pub fn fault_name(c: u8) -> Option<&'static str> {
-    FaultCode::ALL
-        .iter()
-        .find(|f| **f as u8 == c)
-        .map(|f| f.name())
-}
-
-/// Name of a daemon state code.
-pub fn state_name(c: u8) -> &'static str {
-    STATES.get(usize::from(c)).copied().unwrap_or("?")
-}
-
-/// Name of a controller code.
-pub fn controller_name(c: u8) -> &'static str {
-    ControllerKind::ALL
-        .get(usize::from(c))
-        .map(|(n, _)| *n)
-        .unwrap_or("?")
-}
+pub use crate::contract::{controller_name, fault_name, mode_name, state_name};
 
 /// The sample as JSON, with names beside the codes.
 pub fn to_json(s: &CycleState) -> Value {
@@ -113,6 +85,7 @@ pub fn to_text(s: &CycleState) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::contract::FaultCode;
 
     #[test]
     fn names_beside_codes() {

@@ -125,18 +125,21 @@ struct SwimArgs {
 }
 
 fn parse_mode(s: &str) -> Result<LinkMode, String> {
-    match s {
-        "off" => Ok(LinkMode::Off),
-        "position" => Ok(LinkMode::Position),
-        "force" => Ok(LinkMode::Force),
-        "spring" => Ok(LinkMode::Spring),
-        _ => Err("one of off, position, force, spring".into()),
-    }
+    LinkMode::ALL
+        .iter()
+        .find(|(n, _, _)| *n == s)
+        .map(|(_, m, _)| *m)
+        .ok_or_else(|| {
+            let names: Vec<&str> = LinkMode::ALL.iter().map(|(n, _, _)| *n).collect();
+            format!("one of {}", names.join(", "))
+        })
 }
 
 fn parse_controller(s: &str) -> Result<ControllerKind, String> {
-    ControllerKind::parse(s)
-        .ok_or_else(|| "one of linear, linear-vcuuv, slide2, slide3, arc".into())
+    ControllerKind::parse(s).ok_or_else(|| {
+        let names: Vec<&str> = ControllerKind::ALL.iter().map(|(n, _)| *n).collect();
+        format!("one of {}", names.join(", "))
+    })
 }
 
 /// The daemon said no.

@@ -9,11 +9,11 @@
 
 use std::sync::atomic::Ordering;
 
-use super::command::{Command, Rejected};
-use super::config::Config;
-use super::cycle::{Control, Params};
-use crate::ipc::command::{CommandReply, CommandServer, Incoming};
-use crate::ipc::IpcError;
+use super::command::{CommandReply, CommandServer, Incoming};
+use super::IpcError;
+use crate::daemon::command::{Command, Rejected};
+use crate::daemon::config::Config;
+use crate::daemon::cycle::{Control, Params};
 
 /// What happened to one request (for the daemon's log).
 #[derive(Debug, Clone, PartialEq)]

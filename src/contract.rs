@@ -1,0 +1,366 @@
+//! The published contract between finforced and its clients: the `finforce/state` payload
+//! ([`CycleState`], `#[repr(C)]`, versioned by [`SCHEMA_VERSION`]) and the one table of the codes
+//! it carries and their names: link mode, controller, fault, daemon state (the DBC's value
+//! tables, `can-dbc/finforce.dbc`; the controller index is [`ControllerKind::ALL`]'s). The
+//! daemon fills it, `ipc` publishes it, finlog and finctl read it; nothing here does I/O.
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+use crate::can::codec::{DaemonState, WireMode};
+pub use crate::control::force::ControllerKind;
+use crate::model::N_LINKS;
+
+/// What a link does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LinkMode {
+    /// Valve neutral.
+    Off,
+    /// Position control on the travelling-wave swim reference (plus `position_mm`).
+    Position,
+    /// Force control on a direct reference `force_n`.
+    Force,
+    /// Force control on a virtual spring `-Ks (x - x0(t))`.
+    Spring,
+}
+
+impl LinkMode {
+    /// Every mode: its name (as in the configuration) and its DBC code.
+    pub const ALL: [(&'static str, LinkMode, WireMode); 4] = [
+        ("off", LinkMode::Off, WireMode::Off),
+        ("position", LinkMode::Position, WireMode::Position),
+        ("force", LinkMode::Force, WireMode::Force),
+        ("spring", LinkMode::Spring, WireMode::Spring),
+    ];
+
+    /// The DBC's `Mode` value.
+    pub fn wire(self) -> WireMode {
+        Self::ALL
+            .iter()
+            .find(|(_, m, _)| *m == self)
+            .map_or(WireMode::Off, |(_, _, w)| *w)
+    }
+
+    /// Its code in the state and on the wire.
+    pub fn code(self) -> u8 {
+        self.wire() as u8
+    }
+
+    /// The mode of a code.
+    pub fn from_code(c: u8) -> Option<Self> {
+        Self::ALL
+            .iter()
+            .find(|(_, _, w)| *w as u8 == c)
+            .map(|(_, m, _)| *m)
+    }
+
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        Self::ALL
+            .iter()
+            .find(|(_, m, _)| *m == self)
+            .map_or("?", |(n, _, _)| n)
+    }
+}
+
+/// Why a link is faulted (the `FaultCode` value table of `FINFORCED_STATUS` in the DBC).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum FaultCode {
+    /// A node frame did not come.
+    SensorMissing = 1,
+    /// A node frame came after the receive deadline or belongs to an earlier cycle.
+    SensorLate = 2,
+    /// CRC mismatch.
+    BadCrc = 3,
+    /// Alive counter not advancing.
+    CounterStuck = 4,
+    /// A value outside its DBC range, or flagged invalid/overloaded by the node.
+    OutOfRange = 5,
+    /// Supply pressure below the threshold (or no valid HPU frame).
+    HpuLowPressure = 6,
+    /// The valve driver's watchdog tripped.
+    ValveWatchdog = 7,
+    /// Force limit (reserved: the gate limits, it does not fault).
+    ForceLimit = 8,
+    /// Position limit (reserved: the gate limits, it does not fault).
+    PositionLimit = 9,
+    /// Reference and measured force too far apart for too long.
+    TrackingLimit = 10,
+    /// Emergency stop.
+    EStop = 11,
+    /// Control-cycle overrun (counted; reserved).
+    Overrun = 12,
+    /// Force and position readings bit-identical for too many cycles (a frozen sensor whose
+    /// counter still advances).
+    SensorStuck = 13,
+}
+
+impl FaultCode {
+    /// Every code, in DBC order.
+    pub const ALL: [FaultCode; 13] = [
+        Self::SensorMissing,
+        Self::SensorLate,
+        Self::BadCrc,
+        Self::CounterStuck,
+        Self::OutOfRange,
+        Self::HpuLowPressure,
+        Self::ValveWatchdog,
+        Self::ForceLimit,
+        Self::PositionLimit,
+        Self::TrackingLimit,
+        Self::EStop,
+        Self::Overrun,
+        Self::SensorStuck,
+    ];
+
+    /// Lower-case name for logs and the supervisor.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::SensorMissing => "sensor-missing",
+            Self::SensorLate => "sensor-late",
+            Self::BadCrc => "bad-crc",
+            Self::CounterStuck => "counter-stuck",
+            Self::OutOfRange => "out-of-range",
+            Self::HpuLowPressure => "hpu-low-pressure",
+            Self::ValveWatchdog => "valve-watchdog",
+            Self::ForceLimit => "force-limit",
+            Self::PositionLimit => "position-limit",
+            Self::TrackingLimit => "tracking-limit",
+            Self::EStop => "e-stop",
+            Self::Overrun => "overrun",
+            Self::SensorStuck => "sensor-stuck",
+        }
+    }
+}
+
+/// The daemon states of `FINFORCED_STATUS.State`, with their names.
+pub const DAEMON_STATES: [(&str, DaemonState); 5] = [
+    ("init", DaemonState::Init),
+    ("running", DaemonState::Running),
+    ("fault", DaemonState::Fault),
+    ("e-stop", DaemonState::EStop),
+    ("stopping", DaemonState::Stopping),
+];
+
+/// Name of a mode code.
+pub fn mode_name(c: u8) -> &'static str {
+    LinkMode::from_code(c).map_or("?", LinkMode::name)
+}
+
+/// Name of a fault code (`None` for 0 and unknown codes).
+pub fn fault_name(c: u8) -> Option<&'static str> {
+    FaultCode::ALL
+        .iter()
+        .find(|f| **f as u8 == c)
+        .map(|f| f.name())
+}
+
+/// Name of a daemon state code.
+pub fn state_name(c: u8) -> &'static str {
+    DAEMON_STATES
+        .iter()
+        .find(|(_, s)| *s as u8 == c)
+        .map_or("?", |(n, _)| n)
+}
+
+/// The code of a controller kind (its index in [`ControllerKind::ALL`]).
+pub fn controller_code(k: ControllerKind) -> u8 {
+    ControllerKind::ALL
+        .iter()
+        .position(|(_, c)| *c == k)
+        .unwrap_or(0) as u8
+}
+
+/// The controller kind of a code.
+pub fn controller_of(c: u8) -> Option<ControllerKind> {
+    ControllerKind::ALL.get(usize::from(c)).map(|(_, k)| *k)
+}
+
+/// Name of a controller code.
+pub fn controller_name(c: u8) -> &'static str {
+    ControllerKind::ALL
+        .get(usize::from(c))
+        .map_or("?", |(n, _)| n)
+}
+
+/// Failed checks of one source, cumulative (a stuck reading counts under `range`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct CheckCounts {
+    /// Not received by the deadline.
+    pub missing: u32,
+    /// From an earlier cycle, or older than the deadline.
+    pub late: u32,
+    /// CRC mismatch or malformed.
+    pub crc: u32,
+    /// Alive counter frozen or wrong.
+    pub counter: u32,
+    /// Outside the DBC range, or flagged invalid by the node.
+    pub range: u32,
+    /// Received and good.
+    pub ok: u32,
+}
+
+/// Bumped on every layout change.
+///
+/// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency, the
+/// configuration generation (issue #5's commands) and the publish time on CLOCK_MONOTONIC.
+/// 3: `arc`'s diagnostics per link ([`ArcSample`]).
+pub const SCHEMA_VERSION: u32 = 3;
+
+/// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct ArcSample {
+    /// Observer velocity, m/s.
+    pub v_obs_m_s: f64,
+    /// Disturbance-observer force rate, N/s.
+    pub disturbance_n_s: f64,
+    /// Adapted factor on the flow gain `th1`.
+    pub rho1: f64,
+    /// Adapted factor on the velocity gain `th2`.
+    pub rho2: f64,
+    /// Adapted Coulomb friction, N.
+    pub coulomb_n: f64,
+    /// The coupling force fed forward from the neighbours, N.
+    pub coupling_n: f64,
+    /// Feedforward part of the command.
+    pub u_ff: f64,
+    /// Feedback part of the command.
+    pub u_fb: f64,
+}
+
+/// What a link was told to do: the parameters in force this cycle, SI.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct LinkSetpoint {
+    /// Virtual spring constant, N/m.
+    pub ks_n_per_m: f64,
+    /// Spring rest position, m.
+    pub x0_m: f64,
+    /// Rest-position sinusoid amplitude, m.
+    pub x0_amp_m: f64,
+    /// Rest-position sinusoid frequency, Hz.
+    pub x0_freq_hz: f64,
+    /// Force reference of force mode, N.
+    pub force_n: f64,
+    /// Position offset of position mode, m.
+    pub position_m: f64,
+    /// Swim amplitude, rad.
+    pub swim_amp_rad: f64,
+    /// Swim phase, rad.
+    pub swim_phase_rad: f64,
+}
+
+/// One link in one cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct LinkSample {
+    /// Mode (0 off, 1 position, 2 force, 3 spring: the DBC's `Mode` table).
+    pub mode: u8,
+    /// Controller (index in `ControllerKind::ALL`).
+    pub controller: u8,
+    /// Latched fault code (the DBC's `FaultCode` table), 0 when none.
+    pub fault: u8,
+    /// Gate flags (`GateFlags::bits`).
+    pub gate: u8,
+    /// Sensor frame good this cycle.
+    pub input_ok: u8,
+    /// Padding.
+    pub _pad: [u8; 3],
+    /// Measured force, N.
+    pub force_n: f64,
+    /// Measured piston position, m.
+    pub position_m: f64,
+    /// Estimated velocity, m/s.
+    pub velocity_m_s: f64,
+    /// Load pressure, force / estimated area, Pa.
+    pub load_pressure_pa: f64,
+    /// Reference: force (N) in force/spring mode, position (m) in position mode.
+    pub reference: f64,
+    /// Reference minus measured (force modes), N.
+    pub error_n: f64,
+    /// Valve command sent.
+    pub u: f64,
+    /// Sliding surface (or -error/A for the linear controller), Pa.
+    pub s_pa: f64,
+    /// Boundary layer, Pa.
+    pub phi_pa: f64,
+    /// Input-check counters of its sensor frame.
+    pub checks: CheckCounts,
+    /// The setpoints in force.
+    pub setpoint: LinkSetpoint,
+    /// `arc`'s diagnostics.
+    pub arc: ArcSample,
+}
+
+/// One control cycle: the payload of the `finforce/state` service (`src/ipc`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+#[type_name("finforce::CycleState")]
+pub struct CycleState {
+    /// [`SCHEMA_VERSION`].
+    pub schema: u32,
+    /// Daemon state (the DBC's `State` table).
+    pub state: u8,
+    /// E-stop latched.
+    pub estop: u8,
+    /// HPU frame good this cycle.
+    pub hpu_ok: u8,
+    /// Padding.
+    pub _pad: u8,
+    /// Cycle counter since start.
+    pub cycle: u64,
+    /// Monotonic time of the wake-up, ns since the daemon's start.
+    pub t_wake_ns: u64,
+    /// Monotonic time the last node frame came (or the deadline passed), ns.
+    pub t_inputs_ns: u64,
+    /// Monotonic time the valve commands were sent, ns.
+    pub t_sent_ns: u64,
+    /// Per link.
+    pub links: [LinkSample; N_LINKS],
+    /// Supply pressure, Pa (last good).
+    pub supply_pa: f64,
+    /// Wake-up latency this cycle, ns.
+    pub wake_latency_ns: u64,
+    /// Compute time this cycle, ns.
+    pub compute_ns: u64,
+    /// Overruns so far.
+    pub overruns: u64,
+    /// HPU frame check counters.
+    pub hpu_checks: CheckCounts,
+    /// Error frames so far.
+    pub error_frames: u32,
+    /// Valve-driver status frames good so far.
+    pub valve_status_ok: u32,
+    /// Configuration generation in force (0 at start, +1 per reload or accepted command).
+    pub generation: u64,
+    /// Swim frequency, Hz.
+    pub swim_freq_hz: f64,
+    /// CLOCK_MONOTONIC when the publisher sent it, ns (0 when not published): a subscriber's
+    /// receive latency is its own CLOCK_MONOTONIC minus this.
+    pub published_mono_ns: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_code_round_trips_through_its_name() {
+        for (name, m, w) in LinkMode::ALL {
+            assert_eq!(LinkMode::from_code(m.code()), Some(m));
+            assert_eq!(mode_name(w as u8), name);
+        }
+        assert_eq!(mode_name(9), "?");
+        for (name, k) in ControllerKind::ALL {
+            assert_eq!(controller_of(controller_code(k)), Some(k));
+            assert_eq!(controller_name(controller_code(k)), name);
+        }
+        assert_eq!(state_name(DaemonState::EStop as u8), "e-stop");
+        assert_eq!(fault_name(FaultCode::SensorLate as u8), Some("sensor-late"));
+        assert_eq!(fault_name(0), None);
+    }
+}
