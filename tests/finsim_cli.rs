@@ -2,6 +2,8 @@
 
 use std::process::Command;
 
+const EXAMPLE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/systemd/finforced.toml");
+
 fn finsim(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_finsim"))
         .args(args)
@@ -120,11 +122,70 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "cannot read plant file",
         ),
         (vec!["run", "--plant", "vcuuvx"], "unknown plant"),
+        (
+            vec!["run", "--coupling", "maybe"],
+            "unknown --coupling 'maybe'",
+        ),
+        (vec!["run", "--link", "5"], "link = 5"),
+        (
+            vec!["config", "--config", "/nonexistent.toml"],
+            "/nonexistent.toml",
+        ),
+        (
+            vec!["config", "--config", EXAMPLE, "--duration=-1"],
+            "--duration -1",
+        ),
+        (
+            vec![
+                "config",
+                "--config",
+                EXAMPLE,
+                "--duration",
+                "2",
+                "--settle",
+                "3",
+            ],
+            "--settle 3",
+        ),
     ] {
         let out = finsim(&args);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(needle), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn config_runs_the_example_configuration_offline() {
+    let out = finsim(&[
+        "config",
+        "--config",
+        EXAMPLE,
+        "--duration",
+        "4",
+        "--settle",
+        "2",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["stable"], true);
+    let modes: Vec<&str> = (0..4)
+        .map(|n| v["links"][n]["mode"].as_str().unwrap())
+        .collect();
+    assert_eq!(modes, ["position", "position", "spring", "position"]);
+    for n in 0..4 {
+        let l = &v["links"][n];
+        let (e, r) = (
+            l["rms_error"].as_f64().unwrap(),
+            l["rms_reference"].as_f64().unwrap(),
+        );
+        // every link follows its reference (position links in m, the spring in N)
+        assert!(r > 0.0 && e.is_finite() && e < r, "link {}: {l}", n + 1);
     }
 }

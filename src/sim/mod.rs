@@ -2,6 +2,7 @@
 //! metrics, and CSV/PNG output.
 
 pub mod closed_loop;
+pub mod config_run;
 pub mod metrics;
 pub mod output;
 pub mod over_can;

@@ -29,9 +29,24 @@ fn closed_loop_across_vcan_equals_the_offline_run() {
     let emu = Proc::emu(&["--lockstep", "--seed", &scn.seed.to_string()]);
     let mut bus = SocketBus::open(IFACE, &LISTEN_IDS).unwrap();
     let over = drive(&scn, &plant, &mut bus, WAIT).unwrap();
+    // a barrier before the stop: the emulator reads its socket in order, so once it answers
+    // one more SYNC it has applied the run's last valve commands (a SIGTERM right after
+    // `drive` raced them)
+    let barrier = Msg::Sync(Sync {
+        cycle: 1600,
+        period_s: 2.5e-3,
+    });
+    bus.send(&codec::encode(&barrier, 0).unwrap()).unwrap();
+    assert!(
+        matches!(
+            bus.recv(Instant::now() + WAIT).unwrap(),
+            Some(RxEvent::Frame(_))
+        ),
+        "no answer to the barrier SYNC"
+    );
     let summary = emu.stop();
     assert!(
-        summary.contains("1600 SYNCs, 3200 valve commands applied"),
+        summary.contains("1601 SYNCs, 3200 valve commands applied"),
         "{summary}"
     );
     assert!(summary.contains("rejected 0 crc / 0 counter / 0 range / 0 other"));

@@ -46,6 +46,25 @@ enum Cmd {
         #[command(flatten)]
         run: Box<RunArgs>,
     },
+    /// Run a finforced configuration's four links offline against its plant (the daemon's own
+    /// per-link code, no CAN) and print each link's tracking figures.
+    Config {
+        /// finforced configuration file (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        /// Simulated time, s.
+        #[arg(long, default_value_t = 20.0)]
+        duration: f64,
+        /// Figures start after this time, s.
+        #[arg(long, default_value_t = 5.0)]
+        settle: f64,
+        /// Sensor noise seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// List the named scenarios and their settings.
     Scenarios {
         /// Print them as JSON.
@@ -233,6 +252,46 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     Ok(s)
 }
 
+fn config_run(
+    path: &std::path::Path,
+    duration: f64,
+    settle: f64,
+    seed: u64,
+    json: bool,
+) -> Result<()> {
+    if !(duration.is_finite() && duration > 0.0 && duration <= 3600.0) {
+        bail!("--duration {duration}: must be in (0, 3600] s");
+    }
+    if !(settle.is_finite() && (0.0..duration).contains(&settle)) {
+        bail!("--settle {settle}: must be in [0, --duration) s");
+    }
+    let cfg = finforce::daemon::config::Config::load(path)?;
+    let r = finforce::sim::config_run::run_config(&cfg, duration, settle, seed)?;
+    if !r.stable {
+        bail!("{}: the run diverged; no figure is valid", path.display());
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        for (n, l) in r.links.iter().enumerate() {
+            let unit = if l.mode == "position" { "mm" } else { "N" };
+            let k = if unit == "mm" { 1e3 } else { 1.0 };
+            println!(
+                "link {} {:8} RMS error {:.3} {unit} of {:.3} ({:.2} %), rod force peak/RMS {:.2}, saturated {:.1} %, RMS du {:.4}",
+                n + 1,
+                l.mode,
+                l.rms_error * k,
+                l.rms_reference * k,
+                l.rms_error_pct,
+                l.force_peak_over_rms,
+                100.0 * l.saturation_fraction,
+                l.u_rms_step
+            );
+        }
+    }
+    Ok(())
+}
+
 fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
     let scn = scenario_from(a)?;
     let r = match over {
@@ -358,6 +417,13 @@ fn main() -> ExitCode {
             timeout,
             run: a,
         } => run(&a, Some((&iface, timeout))),
+        Cmd::Config {
+            config,
+            duration,
+            settle,
+            seed,
+            json,
+        } => config_run(&config, duration, settle, seed, json),
         Cmd::Scenarios { json } => {
             let all = scenario::all();
             if json {

@@ -1,0 +1,153 @@
+//! A finforced configuration run offline: the daemon's own [`Params`] (its four
+//! [`LinkParams`], the swim wave, the coupling feedforward) and [`LinkState::step`] against the
+//! plant with zero-order hold, every link driving, no CAN and no fault logic (`finsim config`,
+//! `tools/control-report`'s position rows). Position links are judged by their piston position
+//! against the swim reference, force and spring links by their rod force against theirs; both
+//! by the true plant values after `settle_s`.
+
+use serde::Serialize;
+
+use super::SimError;
+use crate::contract::LinkMode;
+use crate::control::coupling::CouplingState;
+use crate::daemon::config::Config;
+use crate::daemon::cycle::{BuildError, Params};
+use crate::daemon::link::{LinkInput, LinkState};
+use crate::model::presets;
+use crate::model::sensors::Rng;
+use crate::model::N_LINKS;
+
+/// One link's figures over a run.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct LinkFigures {
+    /// Mode name.
+    pub mode: &'static str,
+    /// RMS of reference minus true value (m for position, N for force modes).
+    pub rms_error: f64,
+    /// RMS of the reference (same unit).
+    pub rms_reference: f64,
+    /// `rms_error / rms_reference`, %.
+    pub rms_error_pct: f64,
+    /// Largest |true rod force|, N.
+    pub peak_force_n: f64,
+    /// RMS true rod force, N.
+    pub rms_force_n: f64,
+    /// Peak over RMS rod force (a sine: 1.41).
+    pub force_peak_over_rms: f64,
+    /// Share of cycles the gate saturated the valve.
+    pub saturation_fraction: f64,
+    /// RMS valve step per cycle.
+    pub u_rms_step: f64,
+    /// Largest valve step per cycle.
+    pub u_max_step: f64,
+}
+
+/// A configuration's run.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConfigRun {
+    /// Per link, tail root first.
+    pub links: [LinkFigures; N_LINKS],
+    /// No divergence.
+    pub stable: bool,
+}
+
+#[derive(Default, Clone, Copy)]
+struct Acc {
+    se: f64,
+    sr: f64,
+    sf: f64,
+    peak_f: f64,
+    sat: usize,
+    du2: f64,
+    du_max: f64,
+    n: usize,
+}
+
+/// Run `cfg` for `duration_s` (figures after `settle_s`), sensor noise from `seed`.
+pub fn run_config(
+    cfg: &Config,
+    duration_s: f64,
+    settle_s: f64,
+    seed: u64,
+) -> Result<ConfigRun, SimError> {
+    let params = Params::build(cfg).map_err(|e| match e {
+        BuildError::Plant(p) => SimError::Plant(p),
+        BuildError::Invalid(i) => SimError::Invalid(i),
+    })?;
+    let plant = presets::load(&cfg.plant)?;
+    let dt = params.dt;
+    let mut links: [LinkState; N_LINKS] = std::array::from_fn(|n| LinkState::new(&params.links[n]));
+    let mut coupling = CouplingState::default();
+    let mut rng = Rng::new(seed);
+    let mut st = plant.initial_state();
+    let mut acc = [Acc::default(); N_LINKS];
+    let mut last_u = [0.0; N_LINKS];
+    let steps = (duration_s / dt).round() as usize;
+    let mut stable = true;
+    for k in 0..steps {
+        let t = k as f64 * dt;
+        let meas = plant.measure(&st, &mut rng);
+        let fc = params.coupling.as_ref().map_or([0.0; N_LINKS], |c| {
+            c.step(&mut coupling, &meas.force_n, &meas.position_m)
+        });
+        let outs: [_; N_LINKS] = std::array::from_fn(|n| {
+            let inp = LinkInput {
+                t,
+                meas: Some((meas.force_n[n], meas.position_m[n])),
+                allowed: true,
+                supply_pa: meas.supply_pa,
+                f_couple: fc[n],
+            };
+            links[n].step(&params.links[n], &params.swim, n, inp, dt)
+        });
+        if t >= settle_s {
+            for n in 0..N_LINKS {
+                let o = &outs[n];
+                let a = &mut acc[n];
+                let f = plant.rod_force(&st, n);
+                let truth = if links[n].mode() == LinkMode::Position {
+                    st.x(n)
+                } else {
+                    f
+                };
+                a.se += (o.reference - truth).powi(2);
+                a.sr += o.reference.powi(2);
+                a.sf += f * f;
+                a.peak_f = a.peak_f.max(f.abs());
+                a.sat += usize::from(o.flags.saturated);
+                let du = (o.u - last_u[n]).abs();
+                a.du2 += du * du;
+                a.du_max = a.du_max.max(du);
+                a.n += 1;
+            }
+        }
+        last_u = outs.map(|o| o.u);
+        let rep = plant.step(&mut st, &last_u, dt);
+        if rep.diverged {
+            stable = false;
+            break;
+        }
+    }
+    let figures = std::array::from_fn(|n| {
+        let a = acc[n];
+        let m = a.n.max(1) as f64;
+        let (rms_e, rms_r, rms_f) = ((a.se / m).sqrt(), (a.sr / m).sqrt(), (a.sf / m).sqrt());
+        LinkFigures {
+            mode: links[n].mode().name(),
+            rms_error: rms_e,
+            rms_reference: rms_r,
+            rms_error_pct: 100.0 * rms_e / rms_r.max(1e-12),
+            peak_force_n: a.peak_f,
+            rms_force_n: rms_f,
+            force_peak_over_rms: a.peak_f / rms_f.max(1e-12),
+            saturation_fraction: a.sat as f64 / m,
+            u_rms_step: (a.du2 / m).sqrt(),
+            u_max_step: a.du_max,
+        }
+    });
+    let stable = stable && figures.iter().all(|f| f.rms_error.is_finite());
+    Ok(ConfigRun {
+        links: figures,
+        stable,
+    })
+}
