@@ -150,10 +150,93 @@ lines += ["## Adaptation", "",
           "this common scale (the estimate rows above).", "",
           "![adaptation](img/arc-adaptation.png)", ""]
 
+# 8. ablation: arc without each piece, 1.5 Hz spring, nominal and Kt -30 %
+lines += ["## Ablation: arc without each piece (1.5 Hz spring)", "", HEAD]
+for pe in [None, "kt=-0.3"]:
+    for piece in [None, "preview", "adaptation", "disturbance-observer", "adaptation,disturbance-observer",
+                  "kalman-velocity", "dead-zone-inverse", "friction"]:
+        args = ["--scenario", "spring-1.5hz"]
+        if pe:
+            args += ["--param-error", pe]
+        if piece:
+            args += ["--arc-without", piece]
+        d = arc(*args)
+        lines.append(row(f"`{' '.join(args[2:]) or 'the whole design'}`", d, "-", True))
+lines += ["", "The goal column does not apply here; `met` is always yes. Adaptation and the disturbance "
+          "observer cover each other: with nominal estimates either can go, at Kt -30 % removing both costs "
+          "15 %.", ""]
+
+# 9. position mode, as deployed (the position PID), through the daemon's own configuration
+import re
+import tomllib
+EXAMPLE = "systemd/finforced.toml"
+with open(EXAMPLE) as f:
+    example = f.read()
+
+
+def config_variant(name, freq, amps, link3_position):
+    t = example
+    t = re.sub(r"(?m)^freq_hz = .*$", f"freq_hz = {freq}", t, count=1)
+    t = re.sub(r"(?m)^amp_deg = .*$", "amp_deg = [" + ", ".join(f"{a:.1f}" for a in amps) + "]", t, count=1)
+    if link3_position:
+        # link 3 as a position link, with the position links' force limit (not the spring's 450 N)
+        t = t.replace('mode = "spring"', 'mode = "position"')
+        t = re.sub(r"(?m)^force_limit_n = 450.0.*$", "force_limit_n = 2000.0", t, count=1)
+    tomllib.loads(t)
+    path = f"{TMP}/{name}.toml"
+    with open(path, "w") as f:
+        f.write(t)
+    return path
+
+
+def config_run(path):
+    out = subprocess.run([FINSIM, "config", "--config", path, "--json"], check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+PHEAD = ("| case | link | mode | RMS error | RMS reference | error % | goal | met | rod force peak/RMS | sat % | RMS du |\n"
+         "|---|---|---|---|---|---|---|---|---|---|---|")
+
+
+def prow(label, n, l):
+    pos = l["mode"] == "position"
+    k, unit = (1e3, "mm") if pos else (1.0, "N")
+    goal = "<= 3 %, peak/RMS <= 2" if pos else "<= 1 %"
+    met = (l["rms_error_pct"] <= 3.0 and l["force_peak_over_rms"] <= 2.0) if pos else l["rms_error_pct"] <= 1.0
+    return (f"| {label} | {n + 1} | {l['mode']} | {l['rms_error'] * k:.3f} {unit} | {l['rms_reference'] * k:.3f} {unit} | "
+            f"{l['rms_error_pct']:.2f} | {goal} | {'yes' if met else '**no**'} | {l['force_peak_over_rms']:.2f} | "
+            f"{100 * l['saturation_fraction']:.2f} | {l['u_rms_step']:.4f} |")
+
+
+lines += ["## Position mode and the example configuration (`finsim config`)", "",
+          "`finsim config --config FILE --json` runs a finforced configuration's four links offline: the daemon's "
+          "own `Params` and per-link code, the swim wave and the coupling feedforward, against the plant, no CAN "
+          "and no fault logic. Position links are judged by the piston position against the swim reference, the "
+          "rest by the rod force. Position mode is the deployed one: the position PID straight to the valve "
+          "(an outer loop over arc was tried and chattered on every link: not shipped, see the issue note).", "",
+          PHEAD]
+d = config_run(EXAMPLE)
+for n, l in enumerate(d["links"]):
+    lines.append(prow("`systemd/finforced.toml` as shipped", n, l))
+ex = tomllib.loads(example)
+amps = list(ex["swim"]["amp_deg"])
+amps4 = [a if a > 0 else 8.0 for a in amps]
+for freq in [1.0, 2.0]:
+    path = config_variant(f"swim-all-{freq}", freq, amps4, True)
+    for n, l in enumerate(config_run(path)["links"]):
+        lines.append(prow(f"all four swimming {amps4} deg at {freq} Hz", n, l))
+for n in range(4):
+    alone = [a if i == n else 0.0 for i, a in enumerate(amps4)]
+    path = config_variant(f"swim-alone-{n + 1}", 1.0, alone, True)
+    l = config_run(path)["links"][n]
+    lines.append(prow(f"link {n + 1} alone, {amps4[n]} deg at 1 Hz", n, l))
+lines.append("")
+
 lines += ["## Not measured here (issue 11 items still open)", "",
-          "- Force-mode steps and a 5 Hz force sine: the offline scenarios drive only springs.",
-          "- The position mode as an outer loop over the force loop, and the demo's MCAP figures: not built.",
-          "- The ablation (arc without each piece): the pieces are not switchable yet.",
+          "- Force-mode steps and a 5 Hz force sine: force mode holds a constant reference today.",
+          "- Position mode as an outer loop over arc: tried, chattered, not shipped; the demo's own MCAP log "
+          "is not read here (the rows above run the same configuration offline).",
           "- Compute per cycle with four links on arc: `cargo bench --bench loop -- compute` runs the example "
           "configuration (one arc link).", ""]
 

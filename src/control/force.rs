@@ -108,6 +108,19 @@ impl ForceController {
         ks: f64,
         v0: f64,
     ) -> Result<(Self, ForceState), InvalidParam> {
+        Self::build_tuned(kind, est, model, ArcTuning::DESIGN, dt, ks, v0)
+    }
+
+    /// [`ForceController::build`] with `arc`'s tuning given (the ablation's).
+    pub fn build_tuned(
+        kind: ControllerKind,
+        est: &Estimates,
+        model: &ArcModel,
+        tune: ArcTuning,
+        dt: f64,
+        ks: f64,
+        v0: f64,
+    ) -> Result<(Self, ForceState), InvalidParam> {
         let mut st = ForceState::default();
         let c = match kind {
             ControllerKind::Linear => Self::linear(LinearParams::THESIS, est.area_m2, dt)?,
@@ -122,7 +135,7 @@ impl ForceController {
                 Self::sliding(p, dt)?
             }
             ControllerKind::Arc => {
-                let p = ArcParams::new(est, model, ArcTuning::DESIGN, dt)?;
+                let p = ArcParams::new(est, model, tune, dt)?;
                 st.arc = p.init();
                 Self::Arc(p)
             }

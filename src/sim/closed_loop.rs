@@ -83,10 +83,15 @@ pub fn force_controller(
     model: &ArcModel,
     dt: f64,
 ) -> Result<(ForceController, ForceState), InvalidParam> {
-    ForceController::build(
+    let tune = ArcTuning {
+        pieces: scn.arc_pieces,
+        ..ArcTuning::DESIGN
+    };
+    ForceController::build_tuned(
         scn.controller,
         est,
         model,
+        tune,
         dt,
         scn.ks_n_per_m,
         scn.initial_velocity_m_s,

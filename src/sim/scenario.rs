@@ -4,6 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::control::arc::ArcPieces;
 use crate::control::force::ControllerKind;
 use crate::control::limits::OutputLimits;
 use crate::control::velocity::VelocityParams;
@@ -92,6 +93,9 @@ pub struct Scenario {
     /// Feed the neighbours' inertia coupling forward (`arc` only).
     #[serde(default = "yes")]
     pub coupling: bool,
+    /// `arc`'s pieces (all on but for the ablation).
+    #[serde(default)]
+    pub arc_pieces: ArcPieces,
 }
 
 fn yes() -> bool {
@@ -163,6 +167,7 @@ fn base(name: &str, description: &str) -> Scenario {
             cutoff_hz: Some(40.0),
         },
         coupling: true,
+        arc_pieces: ArcPieces::ALL_ON,
     }
 }
 

@@ -12,6 +12,7 @@ use std::process::ExitCode;
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
+use finforce::control::arc::ArcPieces;
 use finforce::control::force::ControllerKind;
 use finforce::model::presets;
 use finforce::sim::output::{write_csv, write_plot};
@@ -104,6 +105,10 @@ struct RunArgs {
     /// The chain's inertia coupling fed forward into `arc`'s observer: on or off.
     #[arg(long)]
     coupling: Option<String>,
+    /// `arc` without these pieces (the ablation), comma-separated: preview, adaptation,
+    /// disturbance-observer, kalman-velocity, dead-zone-inverse, friction.
+    #[arg(long)]
+    arc_without: Option<String>,
     /// The force-controlled link, 1-4 (the others hold their position).
     #[arg(long)]
     link: Option<usize>,
@@ -204,6 +209,16 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
             let names: Vec<&str> = ControllerKind::ALL.iter().map(|(n, _)| *n).collect();
             anyhow!("unknown --controller '{c}': one of {}", names.join(", "))
         })?;
+    }
+    if let Some(list) = &a.arc_without {
+        for name in list.split(',').map(str::trim) {
+            s.arc_pieces = s.arc_pieces.without(name).ok_or_else(|| {
+                anyhow!(
+                    "unknown --arc-without piece '{name}': {}",
+                    ArcPieces::NAMES.join(", ")
+                )
+            })?;
+        }
     }
     if let Some(c) = &a.coupling {
         s.coupling = match c.as_str() {

@@ -85,6 +85,69 @@ pub struct ArcTuning {
     pub friction_mu: f64,
     /// Largest command change per sample.
     pub rate_limit: f64,
+    /// Which pieces run (all in the design; the ablation switches them off one at a time).
+    pub pieces: ArcPieces,
+}
+
+/// The design's pieces, each switchable for the ablation (`finsim run --arc-without`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArcPieces {
+    /// The one-sample reference preview (off: the backward difference of the reference).
+    pub preview: bool,
+    /// Least-squares adaptation of rho1, rho2 (off: both held at 1).
+    pub adaptation: bool,
+    /// The force disturbance observer (off: the load-cell reading, no disturbance rate).
+    pub disturbance_observer: bool,
+    /// The Kalman load observer's velocity (off: the differentiated position).
+    pub kalman_velocity: bool,
+    /// The smooth dead-zone inverse (off: the effective opening commanded as it is).
+    pub dead_zone_inverse: bool,
+    /// Friction feedforward and its adaptation (off: none).
+    pub friction: bool,
+}
+
+impl ArcPieces {
+    /// Every piece on.
+    pub const ALL_ON: Self = Self {
+        preview: true,
+        adaptation: true,
+        disturbance_observer: true,
+        kalman_velocity: true,
+        dead_zone_inverse: true,
+        friction: true,
+    };
+
+    /// The names, as `--arc-without` takes them.
+    pub const NAMES: [&'static str; 6] = [
+        "preview",
+        "adaptation",
+        "disturbance-observer",
+        "kalman-velocity",
+        "dead-zone-inverse",
+        "friction",
+    ];
+
+    /// These pieces with the one named `name` switched off; `None` for an unknown name.
+    pub fn without(mut self, name: &str) -> Option<Self> {
+        let flag = match name {
+            "preview" => &mut self.preview,
+            "adaptation" => &mut self.adaptation,
+            "disturbance-observer" => &mut self.disturbance_observer,
+            "kalman-velocity" => &mut self.kalman_velocity,
+            "dead-zone-inverse" => &mut self.dead_zone_inverse,
+            "friction" => &mut self.friction,
+            _ => return None,
+        };
+        *flag = false;
+        Some(self)
+    }
+}
+
+impl Default for ArcPieces {
+    fn default() -> Self {
+        Self::ALL_ON
+    }
 }
 
 impl ArcTuning {
@@ -99,6 +162,7 @@ impl ArcTuning {
         friction_vs: 1.25e-3,
         friction_mu: 0.05,
         rate_limit: 0.25,
+        pieces: ArcPieces::ALL_ON,
     };
 }
 
@@ -159,6 +223,8 @@ pub struct ArcState {
     p: [[f64; 2]; 2],
     /// Low-passed `y`, `r1`, `r2`.
     f: [f64; 3],
+    /// Last sample's reference, N (for the ablation without preview).
+    fr_prev: f64,
 }
 
 /// The reference as an affine function of the piston position, now and one sample ahead:
@@ -361,52 +427,75 @@ impl ArcParams {
             q: [inp.u_applied, 0.0],
             fh: inp.f_meas,
             dfh: 0.0,
-            fc: self.fc0,
+            fc: if self.tune.pieces.friction {
+                self.fc0
+            } else {
+                0.0
+            },
             rho: [1.0, 1.0],
             p: [[1.0, 0.0], [0.0, 1.0]],
             f: [0.0; 3],
+            fr_prev: f64::NAN,
         };
     }
 
     /// One sample: the command (saturated at +-1 and rate limited) and its diagnostics.
     pub fn step(&self, st: &mut ArcState, inp: &ArcInput) -> (f64, ArcDiag) {
         let t = self.t;
+        let on = self.tune.pieces;
         let ps = if inp.ps_pa > 0.0 { inp.ps_pa } else { self.ps };
         let (fm, xm) = (inp.f_meas, inp.x_meas);
-        if !st.started {
+        let est = if !st.started {
             self.start(st, inp);
-            let est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n);
-            return self.command(st, inp, ps, est);
-        }
-        let est = {
+            self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n)
+        } else {
             // 6 (for the sample just past): the spool model under the command applied
             let phibar = self.propagate_spool(st, inp.u_applied, ps);
             // 1: the load observer, input the mean measured force over the sample
-            let est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n);
+            let mut est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n);
+            if !on.kalman_velocity {
+                let v = (xm - st.xm_prev) / t;
+                est = LoadEstimate {
+                    x: xm,
+                    v,
+                    d: 0.0,
+                    acc: (v - st.v_prev) / t,
+                };
+            }
             let v = est.v;
             let vs = self.tune.friction_vs;
             let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
             let dff = st.fc * dtq;
             // 2: adaptation on the model integrated over the sample
-            let y = fm - st.fm_prev + dff;
-            let r1 = t * phibar * self.th1n;
-            let r2 = -(xm - st.xm_prev) * self.th2n;
-            self.rls(st, y, r1, r2);
+            if on.adaptation {
+                let y = fm - st.fm_prev + dff;
+                let r1 = t * phibar * self.th1n;
+                let r2 = -(xm - st.xm_prev) * self.th2n;
+                self.rls(st, y, r1, r2);
+            }
             // 3: force disturbance observer, and the friction level
             let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
             let vbar = 0.5 * (st.v_prev + v);
             let fpred = st.fh + t * (th1 * phibar - th2 * vbar + st.dfh) - dff;
             let eps = fm - fpred;
-            st.fh = fpred + self.l1 * eps;
-            st.dfh += self.l2 * eps;
-            let mu = self.tune.friction_mu;
-            st.fc = (st.fc - mu * eps * dtq / (0.05 + dtq * dtq)).clamp(0.0, 3.0 * self.fc0);
+            if on.disturbance_observer {
+                st.fh = fpred + self.l1 * eps;
+                st.dfh += self.l2 * eps;
+            } else {
+                st.fh = fm;
+            }
+            if on.friction {
+                let mu = self.tune.friction_mu;
+                st.fc = (st.fc - mu * eps * dtq / (0.05 + dtq * dtq)).clamp(0.0, 3.0 * self.fc0);
+            }
             st.fm_prev = fm;
             st.xm_prev = xm;
             st.v_prev = v;
             est
         };
-        self.command(st, inp, ps, est)
+        let (u, diag) = self.command(st, inp, ps, est);
+        st.fr_prev = diag.f_ref;
+        (u, diag)
     }
 
     /// Steps 4 and 5: preview feedforward, dead-zone inverse, placement through the spool.
@@ -416,7 +505,12 @@ impl ArcParams {
         let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
         let r = &inp.reference;
         let fr = -r.k * x + r.c;
-        let frn = -r.k_next * (x + v * t + 0.5 * acc * t * t) + r.c_next;
+        let frn = if self.tune.pieces.preview || !st.fr_prev.is_finite() {
+            -r.k_next * (x + v * t + 0.5 * acc * t * t) + r.c_next
+        } else {
+            // without the preview: the reference keeps its last sample's rate
+            2.0 * fr - st.fr_prev
+        };
         let vs = self.tune.friction_vs;
         let vc = v + acc * t;
         let vn = vc + acc * t;
@@ -424,7 +518,11 @@ impl ArcParams {
             + st.fc * ((vn / vs).tanh() - (vc / vs).tanh()) / t;
         let sq = self.sq(ps, st.fh, wff);
         let ueff = wff / (th1 * sq);
-        let (dz, e_dz) = (self.dz, self.eps_dz);
+        let (dz, e_dz) = if self.tune.pieces.dead_zone_inverse {
+            (self.dz, self.eps_dz)
+        } else {
+            (0.0, 0.0)
+        };
         let inner = e_dz > 0.0 && (ueff / e_dz).abs() < 1.0;
         let spff = (1.0 - dz) * ueff
             + if e_dz > 0.0 {
