@@ -1,7 +1,7 @@
 //! The daemon loop's benchmark harness (issue #6), run by `tools/bench`, which writes
 //! `docs/bench.md`. Each mode prints one JSON line of figures; nothing here asserts.
 //!
-//! - `compute --cycles N [--publish]`: `run_cycle` (SYNC encode, decode and check six node
+//! - `compute --cycles N [--publish] [--all-arc]`: `run_cycle` (SYNC encode, decode and check six node
 //!   frames, fault logic, four links' estimate and control, gate, encode two valve frames;
 //!   with `--publish` also the iceoryx2 publish) against a recorded bus ([`ReplayBus`]), timed
 //!   per cycle, with heap allocations counted.
@@ -73,8 +73,24 @@ static GLOBAL: Counting = Counting;
 const WARMUP: u64 = 100;
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
-fn setup() -> (Params, ReplayBus) {
-    let cfg = Config::from_toml(EXAMPLE, "systemd/finforced.toml").unwrap();
+/// The example configuration, or (`all_arc`) with every link a virtual spring on `arc`: the
+/// costliest controller on all four links.
+fn setup(all_arc: bool) -> (Params, ReplayBus) {
+    let text = if all_arc {
+        EXAMPLE.replace(
+            "mode = \"position\"\n",
+            "mode = \"spring\"\ncontroller = \"arc\"\nks_n_per_m = 20000.0\n",
+        )
+    } else {
+        EXAMPLE.to_string()
+    };
+    let cfg = Config::from_toml(&text, "systemd/finforced.toml").unwrap();
+    if all_arc {
+        assert!(cfg
+            .link
+            .iter()
+            .all(|l| l.controller == finforce::control::force::ControllerKind::Arc));
+    }
     let params = Params::build(&cfg).unwrap();
     let emu = Emulator::new(presets::load("vcuuv").unwrap(), EmuConfig::lockstep(1));
     // 10 s of the example's motion: spring on link 3, the others swimming
@@ -88,8 +104,8 @@ fn quantiles_us(v: &mut [u64]) -> serde_json::Value {
     json!({ "p50_us": q(0.5), "p99_us": q(0.99), "max_us": q(1.0), "n": v.len() })
 }
 
-fn compute(cycles: usize, publish: bool) {
-    let (params, mut bus) = setup();
+fn compute(cycles: usize, publish: bool, all_arc: bool) {
+    let (params, mut bus) = setup(all_arc);
     let mut publ = publish.then(|| StatePublisher::create().unwrap());
     let mut d = Daemon::new(Box::new(params), Instant::now());
     let mut clock = LockstepClock {
@@ -135,6 +151,7 @@ fn compute(cycles: usize, publish: bool) {
         "{}",
         json!({
             "mode": "compute",
+            "links_on_arc": if all_arc { 4 } else { 1 },
             "cycles": cycles,
             "publish": publish,
             "run_cycle": quantiles_us(&mut ns),
@@ -232,7 +249,7 @@ fn finlog_stop(mut c: std::process::Child) -> String {
 }
 
 fn realtime_loop(a: &LoopArgs) {
-    let (params, bus) = setup();
+    let (params, bus) = setup(false);
     let rate = params.config.rate_hz;
     let cycles = (a.seconds * rate) as u64;
     let mem = rt::lock_memory().err().map(|e| e.to_string());
@@ -374,6 +391,7 @@ fn main() {
         Some("compute") => compute(
             val("--cycles").map_or(20_000, |v| v.parse().unwrap()),
             args.contains(&"--publish"),
+            args.contains(&"--all-arc"),
         ),
         Some("loop") => realtime_loop(&LoopArgs {
             seconds: val("--seconds").map_or(10.0, |v| v.parse().unwrap()),
@@ -386,7 +404,7 @@ fn main() {
         Some("plot") => plot(args.get(1).copied(), args.get(2).copied()),
         _ => {
             eprintln!(
-                "usage: loop compute [--cycles N] | loop [--seconds S] [--priority P] \
+                "usage: loop compute [--cycles N] [--publish] [--all-arc] | loop [--seconds S] [--priority P] \
                  [--finlog EXE] [--busy] [--raw FILE] | busload"
             );
             std::process::exit(2);

@@ -111,3 +111,28 @@ fn adaptation_converges_and_stays_bounded_when_still() {
         assert!((0.7..1.3).contains(r), "{r}");
     }
 }
+
+#[test]
+fn the_ablation_shows_what_each_piece_is_worth() {
+    assert_eq!(super::ArcPieces::ALL_ON.without("nope"), None);
+    let all = super::ArcPieces::ALL_ON;
+    let no_both = all
+        .without("adaptation")
+        .and_then(|p| p.without("disturbance-observer"))
+        .unwrap();
+    let kt_low = Scenario {
+        param_error: ParamError {
+            kt: -0.3,
+            ..ParamError::default()
+        },
+        ..arc("spring-1.5hz")
+    };
+    let whole = metrics(&kt_low).rms_error_pct;
+    let without = metrics(&Scenario {
+        arc_pieces: no_both,
+        ..kt_low
+    })
+    .rms_error_pct;
+    // measured 0.88 % and 15.2 %: adaptation and disturbance observer carry a Kt error
+    assert!(whole < 1.2 && without > 5.0, "{whole} {without}");
+}
