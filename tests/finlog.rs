@@ -86,6 +86,11 @@ fn python_mcap_count(file: &Path) -> Option<usize> {
     if !o.status.success() {
         let err = String::from_utf8_lossy(&o.stderr);
         if err.contains("No module named 'mcap'") {
+            // tools/test installs it and sets FINFORCE_REQUIRE_TOOLS: there a missing tool fails
+            assert!(
+                std::env::var_os("FINFORCE_REQUIRE_TOOLS").is_none(),
+                "the Python mcap reader is not installed (pip install mcap==1.6.0)"
+            );
             eprintln!("!!!! Python mcap not installed (pip install mcap): independent reader skipped !!!!");
             return None;
         }

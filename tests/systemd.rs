@@ -18,6 +18,11 @@ fn verify(name: &str, unit: &str) -> Option<(bool, String)> {
         .output()
         .is_err()
     {
+        // tools/test installs it and sets FINFORCE_REQUIRE_TOOLS: there a missing tool fails
+        assert!(
+            std::env::var_os("FINFORCE_REQUIRE_TOOLS").is_none(),
+            "systemd-analyze (Debian package systemd) is not installed"
+        );
         eprintln!("!!!! systemd-analyze not installed: unit files not verified !!!!");
         return None;
     }
