@@ -31,14 +31,14 @@ use ratatui::Frame;
 /// Options of `finctl attach`.
 #[derive(clap::Args)]
 pub struct AttachArgs {
-    /// Seconds of force trace on screen.
-    #[arg(long, default_value_t = 4.0)]
+    /// Seconds of force trace on screen (at most 600).
+    #[arg(long, default_value_t = 4.0, value_parser = |s: &str| crate::bounded_seconds(s, 600.0))]
     window: f64,
     /// Without a terminal: seconds between status blocks.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = crate::parse_seconds)]
     interval: f64,
     /// Detach after this many seconds (default: until q, Ctrl-C or SIGTERM).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::parse_seconds)]
     duration: Option<f64>,
 }
 

@@ -37,7 +37,7 @@ enum Cmd {
         #[arg(long)]
         json: bool,
         /// Longest wait for a sample, s.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
         timeout: f64,
     },
     /// Print every state sample as a JSON line.
@@ -49,7 +49,7 @@ enum Cmd {
     /// Rate of the state service and gaps in its cycle counter.
     Hz {
         /// Measure this long, s.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
         seconds: f64,
     },
     /// Change one link: mode, controller, spring, force or position reference.
@@ -59,7 +59,7 @@ enum Cmd {
     /// Latch the e-stop: every valve neutral until `finctl reset` (of all links).
     Estop {
         /// Longest wait for the daemon's answer, s.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
         timeout: f64,
     },
     /// Reset latched faults (and, for all links, the e-stop).
@@ -69,7 +69,7 @@ enum Cmd {
         #[arg(long, value_delimiter = ',')]
         link: Vec<usize>,
         /// Longest wait for the daemon's answer, s.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
         timeout: f64,
     },
 }
@@ -104,7 +104,7 @@ struct SetArgs {
     #[arg(long, allow_hyphen_values = true)]
     position: Option<f64>,
     /// Longest wait for the daemon to apply it, s.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
     timeout: f64,
 }
 
@@ -120,8 +120,26 @@ struct SwimArgs {
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     phase_deg: Option<Vec<f64>>,
     /// Longest wait for the daemon to apply it, s.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
     timeout: f64,
+}
+
+/// A duration flag in seconds: a finite number in (0, 1 day], checked before anything is sent.
+pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
+    bounded_seconds(s, 86_400.0)
+}
+
+/// Seconds in (0, `max`].
+pub(crate) fn bounded_seconds(s: &str, max: f64) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number of seconds"))?;
+    if v.is_finite() && v > 0.0 && v <= max {
+        Ok(v)
+    } else {
+        Err(format!("{s} s: must be more than 0 and at most {max} s"))
+    }
 }
 
 fn parse_mode(s: &str) -> Result<LinkMode, String> {

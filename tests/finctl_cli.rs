@@ -1,0 +1,39 @@
+//! `finctl` under bad input, as a careless user types it: every duration and size flag is
+//! checked before anything is sent, with a clean exit 2 naming the flag, never a panic.
+
+use std::process::Command;
+
+#[test]
+fn bad_durations_and_names_are_refused_before_anything_is_sent() {
+    for (args, flag) in [
+        (vec!["estop", "--timeout=-1"], "--timeout"),
+        (vec!["status", "--timeout", "nan"], "--timeout"),
+        (vec!["reset", "--timeout", "inf"], "--timeout"),
+        (
+            vec!["set", "--link", "1", "--ks", "1", "--timeout", "0"],
+            "--timeout",
+        ),
+        (
+            vec!["swim", "--freq", "1", "--timeout", "1e99"],
+            "--timeout",
+        ),
+        (vec!["hz", "--seconds=-2"], "--seconds"),
+        (vec!["attach", "--window", "1e9"], "--window"),
+        (vec!["attach", "--interval", "inf"], "--interval"),
+        (vec!["attach", "--duration=-3"], "--duration"),
+        (
+            vec!["set", "--link", "1", "--controller", "pid"],
+            "--controller",
+        ),
+        (vec!["set", "--link", "1", "--mode", "fly"], "--mode"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_finctl"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(flag), "{args:?} does not name {flag}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
