@@ -33,9 +33,9 @@ struct Cli {
     /// Start a new file after this many MB (0: never).
     #[arg(long, default_value_t = 256)]
     rotate_mb: u64,
-    /// Sleep between polls when nothing is queued, us: the receive latency's floor, traded
-    /// against the CPU finlog takes beside the control thread.
-    #[arg(long, default_value_t = 500)]
+    /// Sleep between polls when nothing is queued, us (10 to 100000): the receive latency's
+    /// floor, traded against the CPU finlog takes beside the control thread.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=100_000))]
     poll_us: u64,
 }
 
@@ -143,8 +143,12 @@ fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
         "mcap" => Sink::Mcap(Box::new(McapLog::new(out, rotate_mb)?)),
         "csv" => {
             std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
-            let path = out.join(format!("finforce-{}.csv", now_ns() / 1_000_000_000));
-            let f = std::fs::File::create(&path).with_context(|| path.display().to_string())?;
+            let path = out.join(format!(
+                "finforce-{}-{}.csv",
+                now_ns() / 1_000_000_000,
+                std::process::id()
+            ));
+            let f = std::fs::File::create_new(&path).with_context(|| path.display().to_string())?;
             Sink::Csv {
                 w: std::io::BufWriter::new(f),
                 path,

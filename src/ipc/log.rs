@@ -98,7 +98,8 @@ impl McapLog {
             .map_or(0, |d| d.as_secs());
         Ok(Self {
             dir: dir.into(),
-            stem: format!("finforce-{stamp}"),
+            // two loggers started in the same second must not share a name
+            stem: format!("finforce-{stamp}-{}", std::process::id()),
             rotate_bytes: rotate_mb.saturating_mul(1 << 20),
             current: None,
             bytes: 0,
@@ -116,7 +117,8 @@ impl McapLog {
             path: path.clone(),
             err,
         };
-        let file = File::create(&path).map_err(mk)?;
+        // never over an existing file
+        let file = File::create_new(&path).map_err(mk)?;
         let mcap_err = |err| LogError::Mcap {
             path: path.clone(),
             err,
@@ -264,6 +266,22 @@ mod tests {
         assert_eq!(all[200]["cycle"], 201);
         assert_eq!(all[200]["links"][2]["force_n"], 50.25);
         assert_eq!(all[0]["links"][0]["mode_name"], "off");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_second_log_never_writes_over_the_first() {
+        let dir = std::env::temp_dir().join(format!("finlog-twice-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut a = McapLog::new(&dir, 0).unwrap();
+        a.write(&sample(1), 1).unwrap();
+        a.finish_file().unwrap();
+        // the same process in the same second: the same name, refused rather than truncated
+        let mut b = McapLog::new(&dir, 0).unwrap();
+        if b.stem == a.stem {
+            assert!(b.write(&sample(2), 2).is_err());
+        }
+        assert_eq!(read(&a.paths[0]).unwrap().len(), 1);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
