@@ -586,9 +586,13 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         next += period;
         let now = clock.now();
         if !clock.lockstep() && now > next {
-            let behind = (now - next).as_nanos() / period.as_nanos() + 1;
-            d.timing.overruns += behind as u64;
-            next += period * behind as u32;
+            let behind = (now - next).as_nanos() / period.as_nanos().max(1) + 1;
+            let behind = u32::try_from(behind).unwrap_or(u32::MAX);
+            d.timing.overruns = d.timing.overruns.saturating_add(u64::from(behind));
+            // the skipped periods, or (after an absurd stall) the next period from now
+            next = period
+                .checked_mul(behind)
+                .map_or(now + period, |skip| next + skip);
         }
     }
     let now = clock.now();

@@ -16,6 +16,12 @@ use crate::model::N_LINKS;
 
 pub use crate::contract::CheckCounts;
 
+/// One more, saturating at the type's largest value (a counter never panics or wraps).
+#[inline]
+fn bump(c: &mut u32) {
+    *c = c.saturating_add(1);
+}
+
 /// Every source's counts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct InputCounters {
@@ -124,13 +130,13 @@ impl Receiver {
             let rx = match ev {
                 RxEvent::Frame(f) => f,
                 RxEvent::Error(e) => {
-                    self.counters.error_frames += 1;
+                    bump(&mut self.counters.error_frames);
                     inp.error_class = e.class;
                     continue;
                 }
             };
             let Some(src) = source(rx.frame.id()) else {
-                self.counters.foreign += 1;
+                bump(&mut self.counters.foreign);
                 continue;
             };
             if got[src] {
@@ -156,7 +162,7 @@ impl Receiver {
                 if late {
                     fail[src] = Some(FaultCode::SensorLate);
                 } else {
-                    c.missing += 1;
+                    bump(&mut c.missing);
                     fail[src] = Some(FaultCode::SensorMissing);
                 }
             }
@@ -182,22 +188,22 @@ impl Receiver {
                 let same = self.last_reading[src].replace(reading) == Some(reading);
                 self.same[src] = if same { self.same[src] + 1 } else { 0 };
                 if bad || st.force_overload || st.position_overload {
-                    self.counts(src).range += 1;
+                    bump(&mut self.counts(src).range);
                     fail[src] = Some(FaultCode::OutOfRange);
                 } else if self.stuck_cycles > 0 && self.same[src] >= self.stuck_cycles {
-                    self.counts(src).range += 1;
+                    bump(&mut self.counts(src).range);
                     fail[src] = Some(FaultCode::SensorStuck);
                 } else {
-                    self.counts(src).ok += 1;
+                    bump(&mut self.counts(src).ok);
                     inp.sensor[s.link] = Some(s);
                 }
             }
             Msg::Hpu(h) => {
                 if !h.pressure_valid {
-                    self.counts(src).range += 1;
+                    bump(&mut self.counts(src).range);
                     fail[src] = Some(FaultCode::OutOfRange);
                 } else {
-                    self.counts(src).ok += 1;
+                    bump(&mut self.counts(src).ok);
                     inp.hpu = Some(h);
                     if h.supply_pa < hpu_min_pa {
                         fail[src] = Some(FaultCode::HpuLowPressure);
@@ -205,7 +211,7 @@ impl Receiver {
                 }
             }
             Msg::ValveStatus(v) => {
-                self.counts(src).ok += 1;
+                bump(&mut self.counts(src).ok);
                 inp.valve = Some(v);
                 inp.health.valve_watchdog = v.wd_tripped;
             }
@@ -226,11 +232,11 @@ impl Receiver {
         let r = match decode(&rx.frame) {
             Ok(r) => r,
             Err(RxError::OutOfRange { .. }) => {
-                self.counts(src).range += 1;
+                bump(&mut self.counts(src).range);
                 return Err(Some(FaultCode::OutOfRange));
             }
             Err(_) => {
-                self.counts(src).crc += 1;
+                bump(&mut self.counts(src).crc);
                 return Err(Some(FaultCode::BadCrc));
             }
         };
@@ -238,20 +244,20 @@ impl Receiver {
         match check_alive(rx.frame.id(), r.alive, alive, last) {
             Ok(()) => {}
             Err(RxError::CounterFrozen { .. }) => {
-                self.counts(src).counter += 1;
+                bump(&mut self.counts(src).counter);
                 return Err(Some(FaultCode::CounterStuck));
             }
             Err(_) => {
                 // another cycle's frame (a backlog after a slow cycle): late; keep reading,
                 // this cycle's may be queued behind it
-                self.counts(src).late += 1;
+                bump(&mut self.counts(src).late);
                 self.late_seen[src] = true;
                 return Err(None);
             }
         }
         if let (Some(max), Some(t)) = (max_age, rx.rx_time) {
             if t.duration_since(sync_sent).is_ok_and(|age| age > max) {
-                self.counts(src).late += 1;
+                bump(&mut self.counts(src).late);
                 return Err(Some(FaultCode::SensorLate));
             }
         }
