@@ -264,3 +264,16 @@ impl Receiver {
         Ok(r.msg)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counters_saturate_instead_of_wrapping() {
+        let mut c = u32::MAX - 1;
+        bump(&mut c);
+        bump(&mut c);
+        assert_eq!(c, u32::MAX);
+    }
+}
