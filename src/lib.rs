@@ -16,6 +16,7 @@ pub mod contract;
 pub mod control;
 pub mod daemon;
 pub mod emu;
+pub mod files;
 pub mod ipc;
 pub mod model;
 pub mod sim;

@@ -287,14 +287,22 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Read, parse and validate a file.
+    /// Read (a regular file of at most 1 MiB), parse and validate a file. A relative `plant`
+    /// path is taken relative to the file's directory (systemd starts the service in `/`).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|err| ConfigError::Read {
+        let text = crate::files::read_text(path).map_err(|err| ConfigError::Read {
             path: p.clone(),
             err,
         })?;
-        Self::from_toml(&text, &p)
+        let mut cfg = Self::from_toml(&text, &p)?;
+        let plant = Path::new(&cfg.plant);
+        if crate::model::presets::preset(&cfg.plant).is_none() && plant.is_relative() {
+            if let Some(dir) = path.parent() {
+                cfg.plant = dir.join(plant).display().to_string();
+            }
+        }
+        Ok(cfg)
     }
 
     /// Control period, s.
@@ -422,6 +430,28 @@ mod tests {
     use super::*;
 
     const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
+
+    #[test]
+    fn a_relative_plant_is_next_to_the_config_and_devices_are_refused() {
+        let dir = std::env::temp_dir().join(format!("finforce-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let plant = toml::to_string(&crate::model::presets::vcuuv()).unwrap();
+        std::fs::write(dir.join("my-plant.toml"), plant).unwrap();
+        let text = EXAMPLE.replacen("plant = \"vcuuv\"", "plant = \"my-plant.toml\"", 1);
+        assert!(text.contains("my-plant.toml"));
+        std::fs::write(dir.join("finforced.toml"), text).unwrap();
+        let cfg = Config::load(&dir.join("finforced.toml")).unwrap();
+        assert_eq!(Path::new(&cfg.plant), dir.join("my-plant.toml"));
+        crate::daemon::cycle::Params::build(&cfg).unwrap();
+        let e = Config::load(Path::new("/dev/zero"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("/dev/zero") && e.contains("not a regular file"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     fn err(text: &str) -> String {
         Config::from_toml(text, "t.toml").unwrap_err().to_string()

@@ -99,7 +99,7 @@ pub fn load(name_or_path: &str) -> Result<PlantParams, PlantError> {
     if !(name_or_path.ends_with(".toml") || path.is_file()) {
         return Err(PlantError::Unknown(name_or_path.to_string()));
     }
-    let text = std::fs::read_to_string(path).map_err(|source| PlantError::Io {
+    let text = crate::files::read_text(path).map_err(|source| PlantError::Io {
         path: name_or_path.to_string(),
         source,
     })?;
