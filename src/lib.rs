@@ -22,3 +22,29 @@ pub mod model;
 pub mod sim;
 pub mod units;
 pub mod validate;
+
+/// `println!` for the binaries' standard output that returns the write's `io::Result` instead
+/// of panicking: a closed pipe (`finctl echo | head`) or a full disk (`> /dev/full`) becomes
+/// an error the caller handles ([`is_broken_pipe`] tells the quiet case).
+#[macro_export]
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($t)*)
+    }};
+}
+
+/// Whether an error (or anything in its source chain) is a write to a closed pipe: the reader
+/// went away, which a command-line tool answers by stopping quietly.
+pub fn is_broken_pipe(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(err) = cur {
+        if let Some(io) = err.downcast_ref::<std::io::Error>() {
+            if io.kind() == std::io::ErrorKind::BrokenPipe {
+                return true;
+            }
+        }
+        cur = err.source();
+    }
+    false
+}

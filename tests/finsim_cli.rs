@@ -189,3 +189,34 @@ fn config_runs_the_example_configuration_offline() {
         assert!(r > 0.0 && e.is_finite() && e < r, "link {}: {l}", n + 1);
     }
 }
+
+#[test]
+fn a_full_disk_is_an_error_and_a_closed_pipe_a_quiet_stop() {
+    use std::process::Stdio;
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_finsim"))
+        .args(["scenarios", "--json"])
+        .stdout(full)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("No space left") && !err.contains("panicked"),
+        "{err}"
+    );
+    // the reader gone before anything is written
+    let mut child = Command::new(env!("CARGO_BIN_EXE_finsim"))
+        .args(["scenarios", "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success() && !err.contains("panicked"), "{err}");
+}

@@ -5,6 +5,7 @@
 //! (a pipe, a journal), a status block every `--interval` seconds. The state comes from
 //! [`finforce::ipc::monitor::Monitor`]; this file only draws and reads keys.
 
+use finforce::outln;
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -131,17 +132,19 @@ fn periodic(
             if let Some(s) = &m.latest {
                 let ev: Vec<&String> = m.events().skip(shown).collect();
                 shown += ev.len();
-                ev.iter().for_each(|e| println!("event {e}"));
-                print!("{}", view::to_text(s));
-                println!(
+                for e in ev {
+                    outln!("event {e}")?;
+                }
+                outln!("{}", view::to_text(s).trim_end_matches('\n'))?;
+                outln!(
                     "samples {}, missed {}, wake p99 {} us, compute p99 {} us\n",
                     m.samples,
                     m.missed,
                     m.wake.quantile_ns(0.99) / 1000,
                     m.compute.quantile_ns(0.99) / 1000
-                );
+                )?;
             } else {
-                println!("attached: no state yet");
+                outln!("attached: no state yet")?;
             }
         }
     }

@@ -7,6 +7,7 @@
 
 mod attach;
 
+use finforce::outln;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -175,6 +176,8 @@ impl std::error::Error for Refused {}
 fn main() -> ExitCode {
     match run(Cli::parse().cmd) {
         Ok(()) => ExitCode::SUCCESS,
+        // the reader went away (`finctl echo | head`): stop quietly
+        Err(e) if finforce::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("finctl: {e:#}");
             if e.is::<Refused>() {
@@ -226,7 +229,7 @@ fn run(cmd: Cmd) -> Result<()> {
         }
         Cmd::Estop { timeout } => {
             let r = command(&Command::EStop, timeout)?;
-            println!("E-STOP latched at cycle {}: {}", r.cycle, r.reason());
+            outln!("E-STOP latched at cycle {}: {}", r.cycle, r.reason())?;
             Ok(())
         }
         Cmd::Reset { link, timeout } => reset(&link, timeout),
@@ -249,21 +252,21 @@ fn command(c: &Command, timeout: f64) -> Result<CommandReply> {
 
 /// The first state that runs with the accepted change, printed.
 fn show_applied(r: &CommandReply, link: Option<usize>) -> Result<()> {
-    println!(
+    outln!(
         "accepted: configuration generation {} from cycle {} ({})",
         r.generation,
         r.cycle,
         r.reason()
-    );
+    )?;
     let s = state_where(|s| s.generation >= r.generation)?;
     for (n, l) in s.links.iter().enumerate() {
         if link.is_none_or(|k| k == n + 1) {
-            println!(
+            outln!(
                 "link {}: {} {}",
                 n + 1,
                 view::mode_name(l.mode),
                 view::setpoint_text(l, s.swim_freq_hz)
-            );
+            )?;
         }
     }
     Ok(())
@@ -303,7 +306,7 @@ fn reset(links: &[usize], timeout: f64) -> Result<()> {
         .filter_map(|n| view::fault_name(s.links[n].fault).map(|f| format!("link {} ({f})", n + 1)))
         .collect();
     if still.is_empty() {
-        println!("reset at cycle {}: the links are healthy", s.cycle);
+        outln!("reset at cycle {}: the links are healthy", s.cycle)?;
         return Ok(());
     }
     Err(Refused(format!(
@@ -324,9 +327,9 @@ fn status(json: bool, timeout: f64) -> Result<()> {
         s = n;
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&view::to_json(&s))?);
+        outln!("{}", serde_json::to_string_pretty(&view::to_json(&s))?)?;
     } else {
-        print!("{}", view::to_text(&s));
+        outln!("{}", view::to_text(&s).trim_end_matches('\n'))?;
     }
     Ok(())
 }
@@ -338,7 +341,7 @@ fn echo(count: Option<u64>) -> Result<()> {
         let Some(s) = sub.wait(Duration::from_secs(5))? else {
             bail!("no sample for 5 s");
         };
-        println!("{}", view::to_json(&s));
+        outln!("{}", view::to_json(&s))?;
         n += 1;
     }
     Ok(())
@@ -358,9 +361,9 @@ fn hz(seconds: f64) -> Result<()> {
         }
     }
     let dt = start.elapsed().as_secs_f64();
-    println!(
+    outln!(
         "finforce/state: {:.1} Hz over {dt:.1} s, {n} samples, {gaps} missed",
         n as f64 / dt
-    );
+    )?;
     Ok(())
 }

@@ -7,6 +7,7 @@
 
 mod can;
 
+use finforce::outln;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -286,12 +287,12 @@ fn config_run(
         bail!("{}: the run diverged; no figure is valid", path.display());
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        outln!("{}", serde_json::to_string_pretty(&r)?)?;
     } else {
         for (n, l) in r.links.iter().enumerate() {
             let unit = if l.mode == "position" { "mm" } else { "N" };
             let k = if unit == "mm" { 1e3 } else { 1.0 };
-            println!(
+            outln!(
                 "link {} {:8} RMS error {:.3} {unit} of {:.3} ({:.2} %), rod force peak/RMS {:.2}, saturated {:.1} %, RMS du {:.4}",
                 n + 1,
                 l.mode,
@@ -301,7 +302,26 @@ fn config_run(
                 l.force_peak_over_rms,
                 100.0 * l.saturation_fraction,
                 l.u_rms_step
-            );
+            )?;
+        }
+    }
+    Ok(())
+}
+
+fn scenarios(json: bool) -> Result<()> {
+    let all = scenario::all();
+    if json {
+        outln!("{}", serde_json::to_string_pretty(&all)?)?;
+    } else {
+        for s in all {
+            outln!(
+                "{:22} {:14} {:7} Ks {:6} {}",
+                s.name,
+                s.plant,
+                s.controller.name(),
+                s.ks_n_per_m,
+                s.description
+            )?;
         }
     }
     Ok(())
@@ -322,10 +342,10 @@ fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
     if a.json {
         let mut v = serde_json::to_value(r.metrics)?;
         v["settings"] = serde_json::to_value(&r.scenario)?;
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?)?;
     } else {
         let m = &r.metrics;
-        println!(
+        outln!(
             "{}: {} on {}, Ks {} N/m, {} s (figures after {} s)",
             scn.name,
             scn.controller.name(),
@@ -333,30 +353,35 @@ fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
             scn.ks_n_per_m,
             scn.duration_s,
             scn.settle_s
-        );
-        println!(
+        )?;
+        outln!(
             "  RMS error      {:8.3} % ({:.3} N of {:.3} N rms)",
-            m.rms_error_pct, m.rms_error_n, m.rms_ref_n
-        );
-        println!(
+            m.rms_error_pct,
+            m.rms_error_n,
+            m.rms_ref_n
+        )?;
+        outln!(
             "  max error      {:8.3} % ({:.0} Pa)",
-            m.max_error_pct, m.max_abs_error_pa
-        );
-        println!(
+            m.max_error_pct,
+            m.max_abs_error_pa
+        )?;
+        outln!(
             "  peak pressure  {:8.0} Pa, peak force {:.1} N",
-            m.peak_pressure_signed_pa, m.peak_force_n
-        );
-        println!(
+            m.peak_pressure_signed_pa,
+            m.peak_force_n
+        )?;
+        outln!(
             "  u              [{:.3}, {:.3}], largest step {:.3}, saturated {:.1} %",
             m.u_lo,
             m.u_hi,
             m.u_max_step,
             100.0 * m.saturation_fraction
-        );
-        println!(
+        )?;
+        outln!(
             "  stable         {}   real-time factor {:.0}x",
-            m.stable, m.realtime_factor
-        );
+            m.stable,
+            m.realtime_factor
+        )?;
     }
     Ok(())
 }
@@ -384,30 +409,32 @@ fn loop_report(plant: &str, link: usize, rate: f64) -> Result<()> {
                 .iter()
                 .map(|(w, gm)| format!("{w:.1} rad/s (GM {gm:.1} dB)"))
                 .collect();
-            println!(
+            outln!(
                 "{name:13} num {:?} den {:?}, about valve opening ib0 = {ib0}",
-                c.num, c.den
-            );
-            println!(
+                c.num,
+                c.den
+            )?;
+            outln!(
                 "  gain crossovers: {}",
                 if xo.is_empty() {
                     "none".into()
                 } else {
                     xo.join(", ")
                 }
-            );
-            println!(
+            )?;
+            outln!(
                 "  -180 crossings:  {}",
                 if pc.is_empty() {
                     "none".into()
                 } else {
                     pc.join(", ")
                 }
-            );
-            println!(
+            )?;
+            outln!(
                 "  phase margin {:.0} deg, gain margin {:.1} dB",
-                m.phase_margin_deg, m.gain_margin_db
-            );
+                m.phase_margin_deg,
+                m.gain_margin_db
+            )?;
         }
     }
     Ok(())
@@ -439,34 +466,20 @@ fn main() -> ExitCode {
             seed,
             json,
         } => config_run(&config, duration, settle, seed, json),
-        Cmd::Scenarios { json } => {
-            let all = scenario::all();
-            if json {
-                println!("{}", serde_json::to_string_pretty(&all).unwrap_or_default());
-            } else {
-                for s in all {
-                    println!(
-                        "{:22} {:14} {:7} Ks {:6} {}",
-                        s.name,
-                        s.plant,
-                        s.controller.name(),
-                        s.ks_n_per_m,
-                        s.description
-                    );
-                }
-            }
-            Ok(())
-        }
+        Cmd::Scenarios { json } => scenarios(json),
         Cmd::Loop { plant, link, rate } => loop_report(&plant, link, rate),
         Cmd::Plant { name } => presets::preset(&name)
             .ok_or_else(|| anyhow!("unknown preset '{name}': one of {:?}", presets::PRESETS))
             .and_then(|p| {
-                print!("{}", toml::to_string(&p)?);
+                use std::io::Write as _;
+                write!(std::io::stdout().lock(), "{}", toml::to_string(&p)?)?;
                 Ok(())
             }),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
+        // the reader went away (`finsim scenarios --json | head`): stop quietly
+        Err(e) if finforce::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("finsim: {e:#}");
             ExitCode::from(2)
