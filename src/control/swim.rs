@@ -14,8 +14,10 @@ pub struct SwimParams {
     /// Tail-beat frequency, Hz.
     pub freq_hz: f64,
     /// Joint amplitude per link, degrees.
+    #[serde(deserialize_with = "crate::validate::exact_array")]
     pub amp_deg: [f64; N_LINKS],
     /// Phase lag per link, degrees.
+    #[serde(deserialize_with = "crate::validate::exact_array")]
     pub phase_deg: [f64; N_LINKS],
 }
 

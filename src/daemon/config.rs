@@ -432,6 +432,30 @@ mod tests {
     const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
 
     #[test]
+    fn fixed_length_lists_take_exactly_four() {
+        let seven = EXAMPLE.replacen(
+            "amp_deg = [4.0, 6.0, 0.0, 12.0]",
+            "amp_deg = [4.0, 6.0, 0.0, 12.0, 1.0, 2.0, 3.0]",
+            1,
+        );
+        assert_ne!(seven, EXAMPLE);
+        let e = Config::from_toml(&seven, "x.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("amp_deg") && e.contains("invalid length 7"),
+            "{e}"
+        );
+        // a plant with a fifth [[links]]
+        let plant = toml::to_string(&crate::model::presets::vcuuv()).unwrap();
+        let first = plant.find("[[links]]").unwrap();
+        let end = plant[first + 1..].find("[[links]]").unwrap() + first + 1;
+        let five = format!("{plant}\n{}", &plant[first..end]);
+        let e = crate::model::presets::from_toml(&five, "five.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("invalid length 5"), "{e}");
+    }
+
+    #[test]
     fn a_relative_plant_is_next_to_the_config_and_devices_are_refused() {
         let dir = std::env::temp_dir().join(format!("finforce-cfg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

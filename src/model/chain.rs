@@ -36,6 +36,7 @@ pub struct ChainLink {
 #[serde(deny_unknown_fields)]
 pub struct TailChain {
     /// Links 1..4, hull to caudal fin.
+    #[serde(deserialize_with = "crate::validate::exact_array")]
     pub links: [ChainLink; 4],
     /// Multiplier on every mass and inertia for the outside water (2 in eq. 2.11).
     pub added_mass_factor: f64,

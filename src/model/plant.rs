@@ -66,6 +66,7 @@ pub enum LoadParams {
     /// Each piston drives its own effective mass (eq. 2.14-2.15, 4.3): no coupling.
     Independent {
         /// `meff` per link, kg.
+        #[serde(deserialize_with = "crate::validate::exact_array")]
         meff_kg: [f64; N_LINKS],
     },
     /// The coupled chain of Table 2.3.
@@ -92,6 +93,7 @@ pub struct PlantParams {
     /// End-stop contact damping, N s/m.
     pub end_stop_damping_n_s_per_m: f64,
     /// Actuators, link 1 (hull) to link 4 (fin).
+    #[serde(deserialize_with = "crate::validate::exact_array")]
     pub links: [ActuatorParams; N_LINKS],
     /// The load.
     pub load: LoadParams,
