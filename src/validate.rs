@@ -62,6 +62,20 @@ pub fn non_negative(field: &str, value: f64, hi: f64) -> Result<(), InvalidParam
     in_range(field, value, 0.0, hi)
 }
 
+/// Serde `deserialize_with` for a fixed-length array: exactly `N` elements, or an error naming
+/// the count (serde's own array impl takes the first `N` of a longer list silently).
+pub fn exact_array<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::Deserialize<'de>,
+{
+    use serde::de::Error as _;
+    let v: Vec<T> = serde::Deserialize::deserialize(d)?;
+    let len = v.len();
+    v.try_into()
+        .map_err(|_| D::Error::invalid_length(len, &format!("exactly {N} values").as_str()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,18 +96,4 @@ mod tests {
             "p.a"
         );
     }
-}
-
-/// Serde `deserialize_with` for a fixed-length array: exactly `N` elements, or an error naming
-/// the count (serde's own array impl takes the first `N` of a longer list silently).
-pub fn exact_array<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
-where
-    D: serde::Deserializer<'de>,
-    T: serde::Deserialize<'de>,
-{
-    use serde::de::Error as _;
-    let v: Vec<T> = serde::Deserialize::deserialize(d)?;
-    let len = v.len();
-    v.try_into()
-        .map_err(|_| D::Error::invalid_length(len, &format!("exactly {N} values").as_str()))
 }
