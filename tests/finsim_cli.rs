@@ -220,3 +220,30 @@ fn a_full_disk_is_an_error_and_a_closed_pipe_a_quiet_stop() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success() && !err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn a_diverged_run_says_so_and_prints_no_figure() {
+    let o = finsim(&["plant", "thesis-matlab"]);
+    assert!(o.status.success());
+    // one RK4 step per period on a nearly incompressible link: the integration blows up
+    let text = String::from_utf8(o.stdout)
+        .unwrap()
+        .replace("substeps = 10", "substeps = 1")
+        .replace("volume_m3 = 0.02", "volume_m3 = 1e-9");
+    assert!(text.contains("substeps = 1\n") && text.contains("volume_m3 = 1e-9"));
+    let p = std::env::temp_dir().join(format!("finsim-diverge-{}.toml", std::process::id()));
+    std::fs::write(&p, text).unwrap();
+    let o = finsim(&[
+        "run",
+        "--scenario",
+        "thesis-slide2",
+        "--plant",
+        p.to_str().unwrap(),
+        "--json",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("diverged at t ="), "{err}");
+    assert!(o.stdout.is_empty(), "no figure printed");
+    std::fs::remove_file(&p).unwrap();
+}

@@ -44,6 +44,9 @@ pub struct Run {
     pub samples: Vec<Sample>,
     /// Figures after `settle_s`.
     pub metrics: Metrics,
+    /// When the plant's state stopped being finite, s (the run stopped there: no figure of it
+    /// is valid).
+    pub diverged_at_s: Option<f64>,
 }
 
 /// The controller's estimates of link `n` for a scenario.
@@ -265,6 +268,7 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
     let steps = (scn.duration_s * scn.rate_hz).round() as usize;
     let mut samples = Vec::with_capacity(steps);
     let mut stable = true;
+    let mut diverged_at_s = None;
     let started = Instant::now();
     for k in 0..steps {
         let meas = plant.measure(&st, &mut rng);
@@ -291,16 +295,19 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
             stable = false;
         }
         if rep.diverged {
+            diverged_at_s = Some(k as f64 * dt);
             break;
         }
     }
-    Ok(finish(
+    let mut run = finish(
         scn,
         samples,
         stable,
         started.elapsed().as_secs_f64(),
         plant.links[fl].area_m2,
-    ))
+    );
+    run.diverged_at_s = diverged_at_s;
+    Ok(run)
 }
 
 /// Metrics over a finished run's samples.
@@ -316,5 +323,6 @@ pub fn finish(scn: &Scenario, samples: Vec<Sample>, stable: bool, wall_s: f64, a
         scenario: scn.clone(),
         samples,
         metrics,
+        diverged_at_s: None,
     }
 }

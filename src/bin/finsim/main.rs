@@ -333,6 +333,13 @@ fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
         None => fsim::run(&scn)?,
         Some((iface, timeout)) => can::drive(&scn, iface, timeout)?,
     };
+    if let Some(t) = r.diverged_at_s {
+        bail!(
+            "scenario {} with {}: the plant diverged at t = {t:.3} s; no figure of this run is valid",
+            scn.name,
+            scn.controller.name()
+        );
+    }
     if let Some(p) = &a.csv {
         write_csv(&r, p)?;
     }
