@@ -29,8 +29,10 @@ use crate::daemon::cycle::Publisher;
 
 /// The state service.
 pub const STATE_SERVICE: &str = "finforce/state";
-/// Samples a subscriber can hold (1 s at 400 Hz).
-pub const STATE_BUFFER: usize = 400;
+/// Samples a subscriber can hold (5 s at 400 Hz: a logger that stalls for a file rotation or a
+/// slow disk, or trails a lock-step daemon in the emulated VM, loses nothing; 8 subscribers'
+/// buffers are about 18 MB of shared memory).
+pub const STATE_BUFFER: usize = 2000;
 /// Where iceoryx2 keeps its node files (its default configuration).
 pub const IOX_NODES: &str = "/tmp/iceoryx2/nodes";
 /// Subscribers the state service admits.
