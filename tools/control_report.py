@@ -237,8 +237,8 @@ lines += ["## Not measured here (issue 11 items still open)", "",
           "- Force-mode steps and a 5 Hz force sine: force mode holds a constant reference today.",
           "- Position mode as an outer loop over arc: tried, chattered, not shipped; the demo's own MCAP log "
           "is not read here (the rows above run the same configuration offline).",
-          "- Compute per cycle with four links on arc: `cargo bench --bench loop -- compute` runs the example "
-          "configuration (one arc link).", ""]
+          "", "Compute per cycle with every link on arc: `cargo bench --bench loop -- compute --cycles 20000 "
+          "--all-arc` (a timing, so in `tools/bench` and docs/bench.md, not here).", ""]
 
 with open(OUT, "w") as f:
     f.write("\n".join(lines))
