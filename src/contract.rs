@@ -208,7 +208,8 @@ pub struct CheckCounts {
 /// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency, the
 /// configuration generation (issue #5's commands) and the publish time on CLOCK_MONOTONIC.
 /// 3: `arc`'s diagnostics per link ([`ArcSample`]).
-pub const SCHEMA_VERSION: u32 = 3;
+/// 4: force mode's wave (`force_amp_n`, `force_freq_hz`, `force_wave` in [`LinkSetpoint`]).
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
@@ -244,14 +245,20 @@ pub struct LinkSetpoint {
     pub x0_amp_m: f64,
     /// Rest-position sinusoid frequency, Hz.
     pub x0_freq_hz: f64,
-    /// Force reference of force mode, N.
+    /// Force reference of force mode (its constant part), N.
     pub force_n: f64,
+    /// Force mode's wave amplitude, N.
+    pub force_amp_n: f64,
+    /// Force mode's wave frequency, Hz.
+    pub force_freq_hz: f64,
     /// Position offset of position mode, m.
     pub position_m: f64,
     /// Swim amplitude, rad.
     pub swim_amp_rad: f64,
     /// Swim phase, rad.
     pub swim_phase_rad: f64,
+    /// Force mode's wave shape (index in [`crate::control::waveform::WaveShape::ALL`]: 0 sine, 1 square).
+    pub force_wave: u8,
 }
 
 /// One link in one cycle.

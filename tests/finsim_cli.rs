@@ -127,6 +127,11 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "unknown --coupling 'maybe'",
         ),
         (vec!["run", "--link", "5"], "link = 5"),
+        (vec!["run", "--force", "sine:100"], "SHAPE:AMP_N:FREQ_HZ"),
+        (vec!["run", "--force", "saw:100:1"], "--force shape 'saw'"),
+        (vec!["run", "--force", "sine:x:1"], "--force amplitude 'x'"),
+        (vec!["run", "--force", "sine:100:0"], "force.force_freq_hz"),
+        (vec!["run", "--force", "sine:100:30"], "force.force_freq_hz"),
         (
             vec!["config", "--config", "/nonexistent.toml"],
             "/nonexistent.toml",
@@ -188,6 +193,63 @@ fn config_runs_the_example_configuration_offline() {
         // every link follows its reference (position links in m, the spring in N)
         assert!(r > 0.0 && e.is_finite() && e < r, "link {}: {l}", n + 1);
     }
+}
+
+#[test]
+fn force_mode_runs_a_wave_and_a_link_without_reference_has_no_percentage() {
+    let out = finsim(&[
+        "run",
+        "--controller",
+        "arc",
+        "--force",
+        "square:50:2",
+        "--duration",
+        "3",
+        "--settle",
+        "1",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // a square wave of +-50 N has an RMS of 50 N; the controller follows it
+    assert!((v["rms_ref_n"].as_f64().unwrap() - 50.0).abs() < 0.5, "{v}");
+    assert!(v["rms_error_pct"].as_f64().unwrap() < 60.0, "{v}");
+    assert_eq!(v["stable"], true);
+
+    let text = std::fs::read_to_string(EXAMPLE).unwrap();
+    let text = text.replacen("mode = \"position\"", "mode = \"off\"", 1);
+    let path = std::env::temp_dir().join(format!("finsim-off-{}.toml", std::process::id()));
+    std::fs::write(&path, text).unwrap();
+    let p = path.to_str().unwrap();
+    let out = finsim(&["config", "--config", p, "--duration", "2", "--settle", "1"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.lines().next().unwrap().contains("(no reference)"),
+        "{text}"
+    );
+    let out = finsim(&[
+        "config",
+        "--config",
+        p,
+        "--duration",
+        "2",
+        "--settle",
+        "1",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["links"][0]["rms_error_pct"].is_null(), "{v}");
+    assert!(v["links"][1]["rms_error_pct"].as_f64().is_some(), "{v}");
+    std::fs::remove_file(&path).unwrap();
 }
 
 #[test]

@@ -102,6 +102,51 @@ for ks in [2000, 5000, 50000, 100000]:
     lines.append(row(f"`--ks {ks}`", d, "<= 1 %", pct(d, 1.0)))
 lines.append("")
 
+# 6b. force mode: steps and a 5 Hz sine (the link free, so small and fast enough to stay off its stops)
+lines += ["## Force mode: steps and a 5 Hz sine (link 3)", "",
+          "Force mode on a free link accelerates it: a force held longer drives the rod into its end stop "
+          "(`--force sine:100:1` reaches the 15 mm stop). So the steps are +-50 N at 2 Hz and the sine 5 Hz, "
+          "which keep the rod inside +-8 mm.", "", HEAD]
+d = arc("--force", "sine:100:5", plot="arc-force-sine-5hz.png")
+lines.append(row("`--force sine:100:5`", d, "<= 1 %", pct(d, 1.0)))
+steps_csv = f"{TMP}/steps.csv"
+d = arc("--force", "square:50:2", csv_out=steps_csv, plot="arc-force-steps.png")
+lines.append(row("`--force square:50:2` (RMS over the steps' transients)", d, "stable", d["stable"]))
+lines.append("")
+
+
+def step_figures(path, settle_s=5.0):
+    with open(path) as f:
+        r = list(csv.DictReader(f))
+    t = [float(x["t_s"]) for x in r]
+    ref = [float(x["f_ref_n"]) for x in r]
+    fo = [float(x["force_n"]) for x in r]
+    dt = t[1] - t[0]
+    edges = [i for i in range(1, len(t)) if abs(ref[i] - ref[i - 1]) > 1e-9 and t[i] >= settle_s]
+    out = []
+    for k, i in enumerate(edges):
+        j = edges[k + 1] if k + 1 < len(edges) else len(t)
+        step = ref[i] - ref[i - 1]
+        sgn = 1.0 if step > 0 else -1.0
+        e = [(fo[m] - ref[i]) * sgn for m in range(i, j)]
+        over = max(0.0, max(e)) / abs(step) * 100.0
+
+        def settle(band):
+            late = [m for m, v in enumerate(e) if abs(v) > band * abs(step)]
+            return (late[-1] + 1) * dt * 1e3 if late else 0.0
+        out.append((settle(0.05), settle(0.02), over))
+    return out
+
+
+sf = step_figures(steps_csv)
+med = lambda v: sorted(v)[len(v) // 2]
+s5, s2, ov = [x[0] for x in sf], [x[1] for x in sf], [x[2] for x in sf]
+lines += [f"Steps of 100 N ({len(sf)} edges after 5 s): settling to within 5 % in {med(s5):.0f} ms (median, "
+          f"largest {max(s5):.0f} ms), within 2 % in {med(s2):.0f} ms (largest {max(s2):.0f} ms, of a 250 ms "
+          f"half period: the 2 N band is twice the load cell's noise); overshoot {med(ov):.1f} % (median, "
+          f"largest {max(ov):.1f} %). The valve's rate limit (0.25 per cycle) is reached at each edge.", "",
+          "![arc, force steps](img/arc-force-steps.png)", ""]
+
 # 7. adaptation: Be estimated 50 % low (both factors truly 2), then the link still
 conv = f"{TMP}/converge.csv"
 still = f"{TMP}/still.csv"
@@ -203,9 +248,11 @@ def prow(label, n, l):
     pos = l["mode"] == "position"
     k, unit = (1e3, "mm") if pos else (1.0, "N")
     goal = "<= 3 %, peak/RMS <= 2" if pos else "<= 1 %"
-    met = (l["rms_error_pct"] <= 3.0 and l["force_peak_over_rms"] <= 2.0) if pos else l["rms_error_pct"] <= 1.0
+    p = l["rms_error_pct"]
+    met = p is not None and ((p <= 3.0 and l["force_peak_over_rms"] <= 2.0) if pos else p <= 1.0)
+    ptxt = "-" if p is None else f"{p:.2f}"
     return (f"| {label} | {n + 1} | {l['mode']} | {l['rms_error'] * k:.3f} {unit} | {l['rms_reference'] * k:.3f} {unit} | "
-            f"{l['rms_error_pct']:.2f} | {goal} | {'yes' if met else '**no**'} | {l['force_peak_over_rms']:.2f} | "
+            f"{ptxt} | {goal} | {'yes' if met else '**no**'} | {l['force_peak_over_rms']:.2f} | "
             f"{100 * l['saturation_fraction']:.2f} | {l['u_rms_step']:.4f} |")
 
 
@@ -213,8 +260,14 @@ lines += ["## Position mode and the example configuration (`finsim config`)", ""
           "`finsim config --config FILE --json` runs a finforced configuration's four links offline: the daemon's "
           "own `Params` and per-link code, the swim wave and the coupling feedforward, against the plant, no CAN "
           "and no fault logic. Position links are judged by the piston position against the swim reference, the "
-          "rest by the rod force. Position mode is the deployed one: the position PID straight to the valve "
-          "(an outer loop over arc was tried and chattered on every link: not shipped, see the issue note).", "",
+          "rest by the rod force. Position mode is the deployed one: the position PID straight to the valve.", "",
+          "Two other designs were built and measured against these rows, and not shipped (issue 11's note has "
+          "the figures): an outer loop over arc (position error and the load's inertia to a force reference) "
+          "tracks a link swimming alone to 3-4 % at low outer gains but goes unstable at any gain that rejects "
+          "the neighbours, because the outer loop's crossover meets the chain's hydraulic modes (4-7 Hz) and "
+          "arc on links 1, 2 and 4 is itself weaker than on link 3 (the every-link rows); a valve inverse "
+          "(dead zone and load-pressure) under the PID brings each link alone to 2.5-6 % but makes the coupled "
+          "tail worse. The swimming tail is a coupled problem that the per-link loops here do not solve.", "",
           PHEAD]
 d = config_run(EXAMPLE)
 for n, l in enumerate(d["links"]):
@@ -231,12 +284,19 @@ for n in range(4):
     path = config_variant(f"swim-alone-{n + 1}", 1.0, alone, True)
     l = config_run(path)["links"][n]
     lines.append(prow(f"link {n + 1} alone, {amps4[n]} deg at 1 Hz", n, l))
-lines.append("")
+stiff = re.sub(r"(?m)^ks_n_per_m = .*$", "ks_n_per_m = 60000.0", example, count=1)
+stiff_path = f"{TMP}/spring-60k.toml"
+with open(stiff_path, "w") as f:
+    f.write(stiff)
+l = config_run(stiff_path)["links"][2]
+lines += [prow("the example with link 3 at Ks 60 kN/m", 2, l), "",
+          "The example's spring is the thesis's Ks 20 kN/m, x0 4.14 mm at 1 Hz. With links 1 and 2 swimming, "
+          "that soft spring lets link 3 swing into its 15 mm end stops (the first table's link 3 row), where no "
+          "force controller can hold a spring; `tools/demo` stiffens it live to 60 kN/m and calms the wave (the last row: 60 kN/m with the full wave).", ""]
+
 
 lines += ["## Not measured here (issue 11 items still open)", "",
-          "- Force-mode steps and a 5 Hz force sine: force mode holds a constant reference today.",
-          "- Position mode as an outer loop over arc: tried, chattered, not shipped; the demo's own MCAP log "
-          "is not read here (the rows above run the same configuration offline).",
+          "- The demo's own MCAP log is not read here (the rows above run the same configuration offline).",
           "", "Compute per cycle with every link on arc: `cargo bench --bench loop -- compute --cycles 20000 "
           "--all-arc` (a timing, so in `tools/bench` and docs/bench.md, not here).", ""]
 

@@ -16,6 +16,7 @@ pub mod sliding;
 pub mod spring;
 pub mod swim;
 pub mod velocity;
+pub mod waveform;
 
 use serde::{Deserialize, Serialize};
 

@@ -369,6 +369,6 @@ mod tests {
         .unwrap();
         assert_eq!(p.links[2].mode, LinkMode::Force);
         assert_eq!(p.links[2].kind, ControllerKind::Slide3);
-        assert_eq!(p.links[2].force_ref_n, -100.0);
+        assert_eq!(p.links[2].force_wave.offset_n, -100.0);
     }
 }

@@ -10,6 +10,7 @@ use thiserror::Error;
 
 use crate::control::force::ControllerKind;
 use crate::control::swim::SwimParams;
+use crate::control::waveform::{ForceWave, WaveShape};
 use crate::control::Estimates;
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
@@ -94,9 +95,18 @@ pub struct LinkConfig {
     /// Spring rest-position sinusoid frequency, Hz.
     #[serde(default)]
     pub x0_freq_hz: f64,
-    /// Force reference in force mode, N.
+    /// Force reference in force mode (the constant part when a wave is set), N.
     #[serde(default)]
     pub force_n: f64,
+    /// Force mode's wave amplitude, N (0: a constant reference).
+    #[serde(default)]
+    pub force_amp_n: f64,
+    /// Force mode's wave frequency, Hz.
+    #[serde(default)]
+    pub force_freq_hz: f64,
+    /// Force mode's wave shape: sine, or square (steps of twice the amplitude).
+    #[serde(default)]
+    pub force_wave: WaveShape,
     /// Position offset added to the swim reference in position mode, mm.
     #[serde(default)]
     pub position_mm: f64,
@@ -380,6 +390,16 @@ impl Config {
 }
 
 impl LinkConfig {
+    /// Force mode's reference.
+    pub fn force_wave(&self) -> ForceWave {
+        ForceWave {
+            offset_n: self.force_n,
+            amp_n: self.force_amp_n,
+            freq_hz: self.force_freq_hz,
+            shape: self.force_wave,
+        }
+    }
+
     fn validate(&self, s: &SafetyConfig) -> Result<(), InvalidParam> {
         in_range("ks_n_per_m", self.ks_n_per_m, 0.0, s.ks_max_n_per_m)?;
         in_range(
@@ -404,19 +424,14 @@ impl LinkConfig {
             ));
         }
         in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 5.0)?;
-        in_range(
-            "force_n",
-            self.force_n,
-            -self.force_limit_n,
-            self.force_limit_n,
-        )?;
+        positive("force_limit_n", self.force_limit_n, 4000.0)?;
+        self.force_wave().validate(self.force_limit_n)?;
         in_range(
             "position_mm",
             self.position_mm,
             -s.soft_position_limit_mm,
             s.soft_position_limit_mm,
         )?;
-        positive("force_limit_n", self.force_limit_n, 4000.0)?;
         positive("velocity_cutoff_hz", self.velocity_cutoff_hz, 200.0)?;
         if let Some(e) = &self.estimates {
             e.validate().map_err(|e| e.within("estimates"))?;
@@ -519,6 +534,39 @@ mod tests {
         assert!(e.contains("faults.hpu_min_mpa"), "{e}");
         let e = err(&with("interface = \"vcan0\"", "interface = \"a/b\""));
         assert!(e.contains("interface"), "{e}");
+        let e = err(&with(
+            "force_limit_n = 450.0",
+            "force_limit_n = 450.0\nforce_n = 300.0\nforce_amp_n = 200.0\nforce_freq_hz = 1.0",
+        ));
+        assert!(
+            e.contains("link[2].force_amp_n") && e.contains("at most 150 N"),
+            "{e}"
+        );
+        let e = err(&with(
+            "force_limit_n = 450.0",
+            "force_limit_n = 450.0\nforce_amp_n = 20.0",
+        ));
+        assert!(e.contains("link[2].force_freq_hz"), "{e}");
+        let e = err(&with(
+            "force_limit_n = 450.0",
+            "force_limit_n = 450.0\nforce_wave = \"saw\"",
+        ));
+        assert!(e.contains("force_wave") && e.contains("sine"), "{e}");
+    }
+
+    #[test]
+    fn a_force_wave_reaches_the_link() {
+        let text = with(
+            "force_limit_n = 450.0",
+            "force_limit_n = 450.0\nforce_n = 10.0\nforce_amp_n = 40.0\nforce_freq_hz = 2.0\n\
+             force_wave = \"square\"",
+        );
+        let c = Config::from_toml(&text, "t.toml").unwrap();
+        let p = crate::daemon::cycle::Params::build(&c).unwrap();
+        let w = p.links[2].force_wave;
+        assert_eq!((w.offset_n, w.amp_n, w.freq_hz), (10.0, 40.0, 2.0));
+        assert_eq!(w.value(0.1).0, 50.0);
+        assert_eq!(w.value(0.3).0, -30.0);
     }
 
     #[test]

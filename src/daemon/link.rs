@@ -10,13 +10,14 @@
 
 use super::config::{LinkConfig, LinkMode, SafetyConfig};
 use super::gate::{Gate, GateFlags, GateInput};
-use crate::control::arc::{ArcInput, ArcModel, RefPreview};
+use crate::control::arc::{ArcInput, ArcModel};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::{LimitState, OutputLimits};
 use crate::control::pid::{PidParams, PidState};
 use crate::control::spring::{SpringParams, VirtualSpring};
 use crate::control::swim::SwimParams;
 use crate::control::velocity::{VelocityParams, VelocityState};
+use crate::control::waveform::ForceWave;
 use crate::control::{Estimates, ForceDiag, ForceInput};
 use crate::validate::InvalidParam;
 
@@ -36,8 +37,8 @@ pub struct LinkParams {
     pub force_init: ForceState,
     /// Spring target.
     pub spring: SpringParams,
-    /// Force reference in force mode, N.
-    pub force_ref_n: f64,
+    /// Force mode's reference.
+    pub force_wave: ForceWave,
     /// Position offset in position mode, m.
     pub position_offset_m: f64,
     /// Position loop.
@@ -85,7 +86,7 @@ impl LinkParams {
             force,
             force_init,
             spring,
-            force_ref_n: c.force_n,
+            force_wave: c.force_wave(),
             position_offset_m: c.position_mm * 1e-3,
             pid,
             velocity,
@@ -250,7 +251,7 @@ impl LinkState {
                 let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
                     (self.spring.preview(dt), self.spring.step(x, v, dt))
                 } else {
-                    (RefPreview::constant(p.force_ref_n), (p.force_ref_n, 0.0))
+                    (p.force_wave.preview(t, dt), p.force_wave.value(t))
                 };
                 let inp = ForceInput {
                     f_ref: r,

@@ -173,7 +173,9 @@ impl ScenarioController {
         spring.validate().map_err(|e| e.within("spring"))?;
         scn.velocity.validate().map_err(|e| e.within("velocity"))?;
         let params: [LinkParams; N_LINKS] = std::array::from_fn(|n| LinkParams {
-            mode: if n == fl {
+            mode: if n == fl && scn.force.is_some() {
+                LinkMode::Force
+            } else if n == fl {
                 LinkMode::Spring
             } else {
                 LinkMode::Position
@@ -182,7 +184,7 @@ impl ScenarioController {
             force: ctrl,
             force_init: cst,
             spring,
-            force_ref_n: 0.0,
+            force_wave: scn.force.unwrap_or_default(),
             position_offset_m: 0.0,
             pid: position_gains(plant, n),
             velocity: scn.velocity,

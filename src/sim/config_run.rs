@@ -26,8 +26,9 @@ pub struct LinkFigures {
     pub rms_error: f64,
     /// RMS of the reference (same unit).
     pub rms_reference: f64,
-    /// `rms_error / rms_reference`, %.
-    pub rms_error_pct: f64,
+    /// `rms_error / rms_reference`, %; `None` when the reference is zero (an `off` link, a
+    /// position link that does not swim).
+    pub rms_error_pct: Option<f64>,
     /// Largest |true rod force|, N.
     pub peak_force_n: f64,
     /// RMS true rod force, N.
@@ -136,7 +137,7 @@ pub fn run_config(
             mode: links[n].mode().name(),
             rms_error: rms_e,
             rms_reference: rms_r,
-            rms_error_pct: 100.0 * rms_e / rms_r.max(1e-12),
+            rms_error_pct: (rms_r > 1e-9).then(|| 100.0 * rms_e / rms_r),
             peak_force_n: a.peak_f,
             rms_force_n: rms_f,
             force_peak_over_rms: a.peak_f / rms_f.max(1e-12),

@@ -8,6 +8,7 @@ use crate::control::arc::ArcPieces;
 use crate::control::force::ControllerKind;
 use crate::control::limits::OutputLimits;
 use crate::control::velocity::VelocityParams;
+use crate::control::waveform::ForceWave;
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
 
@@ -96,6 +97,9 @@ pub struct Scenario {
     /// `arc`'s pieces (all on but for the ablation).
     #[serde(default)]
     pub arc_pieces: ArcPieces,
+    /// Run the link in force mode with this reference instead of the spring.
+    #[serde(default)]
+    pub force: Option<ForceWave>,
 }
 
 fn yes() -> bool {
@@ -106,6 +110,10 @@ impl Scenario {
     /// Check every field.
     pub fn validate(&self) -> Result<(), InvalidParam> {
         in_range("link", self.link as f64, 1.0, N_LINKS as f64)?;
+        if let Some(w) = &self.force {
+            let limit = self.limits.force_limit_n.unwrap_or(1.0e5);
+            w.validate(limit).map_err(|e| e.within("force"))?;
+        }
         in_range("ks_n_per_m", self.ks_n_per_m, 0.0, 1.0e7)?;
         in_range("x0_amp_m", self.x0_amp_m, 0.0, 0.05)?;
         in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 20.0)?;
@@ -168,6 +176,7 @@ fn base(name: &str, description: &str) -> Scenario {
         },
         coupling: true,
         arc_pieces: ArcPieces::ALL_ON,
+        force: None,
     }
 }
 

@@ -15,6 +15,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
 use finforce::control::arc::ArcPieces;
 use finforce::control::force::ControllerKind;
+use finforce::control::waveform::{ForceWave, WaveShape};
 use finforce::model::presets;
 use finforce::sim::output::{write_csv, write_plot};
 use finforce::sim::scenario::{self, EstimateSource, Neighbor, ParamError};
@@ -125,6 +126,10 @@ struct RunArgs {
     /// A neighbour link in motion, LINK:AMP_DEG:FREQ_HZ.
     #[arg(long)]
     neighbor: Option<String>,
+    /// Force mode instead of the spring: SHAPE:AMP_N:FREQ_HZ[:OFFSET_N], SHAPE sine or square
+    /// (steps of twice the amplitude), e.g. square:100:0.5.
+    #[arg(long)]
+    force: Option<String>,
     /// Controller estimates: nominal (the plant's data-sheet values) or appendix-b.
     #[arg(long)]
     estimates: Option<String>,
@@ -169,6 +174,29 @@ fn parse_neighbor(s: &str) -> Result<Neighbor> {
         freq_hz: freq
             .parse()
             .with_context(|| format!("--neighbor frequency '{freq}'"))?,
+    })
+}
+
+fn parse_force(s: &str) -> Result<ForceWave> {
+    let p: Vec<&str> = s.split(':').collect();
+    let (shape, amp, freq, offset) = match p[..] {
+        [shape, amp, freq] => (shape, amp, freq, "0"),
+        [shape, amp, freq, offset] => (shape, amp, freq, offset),
+        _ => bail!("--force '{s}': expected SHAPE:AMP_N:FREQ_HZ[:OFFSET_N], e.g. square:100:0.5"),
+    };
+    let shape = WaveShape::ALL
+        .into_iter()
+        .find(|w| w.name() == shape)
+        .ok_or_else(|| anyhow!("--force shape '{shape}': sine or square"))?;
+    let num = |what: &str, v: &str| -> Result<f64> {
+        v.parse()
+            .with_context(|| format!("--force {what} '{v}' is not a number"))
+    };
+    Ok(ForceWave {
+        offset_n: num("offset", offset)?,
+        amp_n: num("amplitude", amp)?,
+        freq_hz: num("frequency", freq)?,
+        shape,
     })
 }
 
@@ -243,6 +271,9 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     if let Some(n) = &a.neighbor {
         s.neighbor = Some(parse_neighbor(n)?);
     }
+    if let Some(f) = &a.force {
+        s.force = Some(parse_force(f)?);
+    }
     if let Some(e) = &a.estimates {
         s.estimates = match e.as_str() {
             "nominal" => EstimateSource::Nominal,
@@ -292,13 +323,15 @@ fn config_run(
         for (n, l) in r.links.iter().enumerate() {
             let unit = if l.mode == "position" { "mm" } else { "N" };
             let k = if unit == "mm" { 1e3 } else { 1.0 };
+            let pct = l
+                .rms_error_pct
+                .map_or("no reference".to_string(), |p| format!("{p:.2} %"));
             outln!(
-                "link {} {:8} RMS error {:.3} {unit} of {:.3} ({:.2} %), rod force peak/RMS {:.2}, saturated {:.1} %, RMS du {:.4}",
+                "link {} {:8} RMS error {:.3} {unit} of {:.3} ({pct}), rod force peak/RMS {:.2}, saturated {:.1} %, RMS du {:.4}",
                 n + 1,
                 l.mode,
                 l.rms_error * k,
                 l.rms_reference * k,
-                l.rms_error_pct,
                 l.force_peak_over_rms,
                 100.0 * l.saturation_fraction,
                 l.u_rms_step
