@@ -295,8 +295,9 @@ lines += [prow("the example with link 3 at Ks 60 kN/m", 2, l), "",
           "force controller can hold a spring; `tools/demo` stiffens it live to 60 kN/m and calms the wave (the last row: 60 kN/m with the full wave).", ""]
 
 
-lines += ["## Not measured here (issue 11 items still open)", "",
-          "- The demo's own MCAP log is not read here (the rows above run the same configuration offline).",
+lines += ["## The demo, and the compute cost", "",
+          "The demo's figures from its own MCAP log (the whole system over vcan0: emulator, finforced, finlog) are in "
+          "docs/demo.md, written by `tools/demo-report` (it runs `tools/demo`, in the VM where there is no CAN).",
           "", "Compute per cycle with every link on arc: `cargo bench --bench loop -- compute --cycles 20000 "
           "--all-arc` (a timing, so in `tools/bench` and docs/bench.md, not here).", ""]
 
