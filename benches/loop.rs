@@ -138,8 +138,7 @@ fn compute(cycles: usize, publish: bool, all_arc: bool) {
                 t0,
                 false,
             ),
-        }
-        .unwrap();
+        };
         let dt = t.elapsed().as_nanos() as u64;
         if k >= WARMUP as usize {
             ns.push(dt);
@@ -280,8 +279,7 @@ fn realtime_loop(a: &LoopArgs) {
                 &mut publ,
                 &ctl,
                 Some(cycles + WARMUP),
-            )
-            .unwrap();
+            );
             COUNT.set(false);
             let wall = t.elapsed().as_secs_f64();
             let allocs = ALLOCS.load(Ordering::Relaxed);

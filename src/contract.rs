@@ -203,12 +203,53 @@ pub struct CheckCounts {
     pub ok: u32,
 }
 
+/// Bus errors so far, per kind, and the socket's state (issue 12: a bus error never ends the
+/// loop; it is counted, the cycle's missing inputs go through the fault logic, and a socket
+/// whose interface went down or away is reopened about once a second).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct BusCounts {
+    /// Sends refused with `ENOBUFS` (transmit queue full: nobody acknowledges).
+    pub tx_queue_full: u32,
+    /// Sends or receives refused with `ENETDOWN` (interface down).
+    pub interface_down: u32,
+    /// Sends or receives refused with `ENODEV`/`ENXIO` (interface gone).
+    pub no_interface: u32,
+    /// Any other send or receive error.
+    pub other: u32,
+    /// Times the socket was reopened.
+    pub reopened: u32,
+    /// Reopen attempts that failed (the interface still down or gone).
+    pub reopen_failed: u32,
+    /// 1 while the socket is broken (an interface-down, gone or other error, not yet cleared
+    /// by a cycle without one).
+    pub broken: u8,
+    /// Padding.
+    pub _pad: [u8; 7],
+}
+
+impl BusCounts {
+    /// Every error counted.
+    pub fn errors(&self) -> u64 {
+        [
+            self.tx_queue_full,
+            self.interface_down,
+            self.no_interface,
+            self.other,
+        ]
+        .iter()
+        .map(|&c| u64::from(c))
+        .sum()
+    }
+}
+
 /// Bumped on every layout change.
 ///
 /// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency, the
 /// configuration generation (issue #5's commands) and the publish time on CLOCK_MONOTONIC.
 /// 3: `arc`'s diagnostics per link ([`ArcSample`]).
-/// 4: force mode's wave (`force_amp_n`, `force_freq_hz`, `force_wave` in [`LinkSetpoint`]).
+/// 4: force mode's wave (`force_amp_n`, `force_freq_hz`, `force_wave` in [`LinkSetpoint`]);
+/// bus errors per kind and the socket's state ([`BusCounts`]).
 pub const SCHEMA_VERSION: u32 = 4;
 
 /// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
@@ -342,6 +383,8 @@ pub struct CycleState {
     pub error_frames: u32,
     /// Valve-driver status frames good so far.
     pub valve_status_ok: u32,
+    /// Bus errors so far.
+    pub bus: BusCounts,
     /// Configuration generation in force (0 at start, +1 per reload or accepted command).
     pub generation: u64,
     /// Swim frequency, Hz.

@@ -72,7 +72,7 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
             timeout: Duration::from_millis(1),
         };
         let mut keep = Keep::default();
-        run(&mut d, &mut bus, &mut clock, &mut keep, &loop_ctl, None).unwrap();
+        run(&mut d, &mut bus, &mut clock, &mut keep, &loop_ctl, None);
         keep.0
     });
     let mut desk = Desk::new(cfg.clone(), Some(CommandServer::create().unwrap()));

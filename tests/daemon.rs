@@ -56,8 +56,7 @@ fn run_daemon(cfg: &Config, faults: &[&str], cycles: u64) -> (Vec<CycleState>, L
         &mut states,
         &ctl,
         Some(cycles),
-    )
-    .unwrap();
+    );
     (states, bus)
 }
 
@@ -123,8 +122,7 @@ impl Rig {
             req,
             now,
             false,
-        )
-        .unwrap();
+        );
         self.bus.trace.retain(|f| matches!(f.id(), 0x0A0 | 0x0A1));
         r.state
     }

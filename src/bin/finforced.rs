@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use finforce::can::SocketBus;
+use finforce::contract::BusCounts;
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Clock, Control, Daemon, LockstepClock, Params, RunSummary};
 use finforce::daemon::inputs::LISTEN_IDS;
@@ -157,7 +158,7 @@ fn daemon(args: &Args) -> Result<()> {
                 go(&mut WallClock::new())
             };
             thread_ctl.stop.store(true, Ordering::Relaxed);
-            Ok(s?)
+            Ok(s)
         })
         .context("spawn the control thread")?;
     block_signals(false);
@@ -194,6 +195,14 @@ fn daemon(args: &Args) -> Result<()> {
         "stopped after {} cycles, {} overruns; last valve commands neutral",
         summary.cycles, summary.overruns
     );
+    let b = &summary.last.bus;
+    if b.errors() > 0 {
+        info!(
+            "bus errors: {} tx-queue-full, {} interface-down, {} no-interface, {} other; socket \
+             reopened {} time(s), {} failed attempt(s)",
+            b.tx_queue_full, b.interface_down, b.no_interface, b.other, b.reopened, b.reopen_failed
+        );
+    }
     for (n, l) in summary.last.links.iter().enumerate() {
         let c = &l.checks;
         info!(
@@ -244,6 +253,7 @@ fn supervise(
     let mut last_log = Instant::now();
     let mut faults = [0u8; 4];
     let mut estop = 0u8;
+    let mut bus = BusCounts::default();
     while !handle.is_finished() {
         for sig in signals.pending() {
             match sig {
@@ -290,6 +300,7 @@ fn supervise(
                     faults[n] = l.fault;
                 }
             }
+            log_bus(&mut bus, &snap.state.bus);
             if snap.state.estop != estop {
                 estop = snap.state.estop;
                 warn!("e-stop {}", if estop == 1 { "LATCHED" } else { "cleared" });
@@ -297,18 +308,52 @@ fn supervise(
             if last_log.elapsed() >= Duration::from_secs(10) && snap.state.cycle > 0 {
                 last_log = Instant::now();
                 let t = &snap.timing;
+                let b = &snap.state.bus;
                 info!(
-                    "cycle {}: overruns {}, wake p99 {} us, compute p99 {} us, receive p99 {} us",
+                    "cycle {}: overruns {}, wake p99 {} us, compute p99 {} us, receive p99 {} us; \
+                     bus errors: {} tx-queue-full, {} interface-down, {} no-interface, {} other; \
+                     reopened {}",
                     snap.state.cycle,
                     t.overruns,
                     t.wake.quantile_ns(0.99) / 1000,
                     t.compute.quantile_ns(0.99) / 1000,
-                    t.receive.quantile_ns(0.99) / 1000
+                    t.receive.quantile_ns(0.99) / 1000,
+                    b.tx_queue_full,
+                    b.interface_down,
+                    b.no_interface,
+                    b.other,
+                    b.reopened
                 );
             }
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Say once when the bus breaks and once when it is back (the counts are in every state).
+fn log_bus(prev: &mut BusCounts, now: &BusCounts) {
+    if now.broken != prev.broken {
+        if now.broken != 0 {
+            let why = if now.no_interface > prev.no_interface {
+                "interface gone"
+            } else if now.interface_down > prev.interface_down {
+                "interface down"
+            } else {
+                "socket error"
+            };
+            warn!(
+                "CAN bus failing ({why}): inputs missing, links fault after input_fail_cycles; \
+                 reopening the socket about once a second"
+            );
+        } else {
+            info!(
+                "CAN bus back (socket reopened {} time(s) so far); `finctl reset` brings the \
+                 faulted links back",
+                now.reopened
+            );
+        }
+    }
+    *prev = *now;
 }
 
 fn log_decision(d: &Decision) {

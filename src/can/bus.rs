@@ -166,6 +166,39 @@ pub enum BusError {
     },
 }
 
+/// What kind of bus error, for counting (`Copy`, no heap data).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BusErrorKind {
+    /// `ENOBUFS`: the transmit queue is full (nobody acknowledges, or the bus is saturated).
+    TxQueueFull,
+    /// `ENETDOWN`: the interface is down.
+    InterfaceDown,
+    /// `ENODEV`/`ENXIO`: the interface is gone (deleted, unplugged), or the socket lost it.
+    NoSuchInterface,
+    /// Anything else.
+    Other,
+}
+
+impl BusErrorKind {
+    /// A socket with this error may need reopening (the interface went down or away, or the
+    /// socket broke); a full transmit queue does not.
+    pub fn breaks_the_socket(self) -> bool {
+        self != Self::TxQueueFull
+    }
+}
+
+impl BusError {
+    /// Its kind.
+    pub fn kind(&self) -> BusErrorKind {
+        match self {
+            Self::TxQueueFull { .. } => BusErrorKind::TxQueueFull,
+            Self::InterfaceDown { .. } => BusErrorKind::InterfaceDown,
+            Self::NoSuchInterface { .. } => BusErrorKind::NoSuchInterface,
+            Self::NotCan { .. } | Self::BadName | Self::Io { .. } => BusErrorKind::Other,
+        }
+    }
+}
+
 /// A CAN bus: what the control loop and the emulator need of one.
 pub trait CanBus {
     /// Queue one frame for sending.
@@ -175,6 +208,11 @@ pub trait CanBus {
     fn recv(&mut self, deadline: Instant) -> Result<Option<RxEvent>, BusError>;
     /// Discard everything queued for receiving; returns how many frames were dropped.
     fn drain(&mut self) -> Result<usize, BusError>;
+    /// Open the interface again (after it went down or away); a bus without a socket has
+    /// nothing to reopen.
+    fn reopen(&mut self) -> Result<(), BusError> {
+        Ok(())
+    }
 }
 
 #[cfg(test)]

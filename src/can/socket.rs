@@ -25,6 +25,7 @@ const SFF_EXACT: u32 = 0x7FF | libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG;
 pub struct SocketBus {
     sock: CanSocket,
     iface: IfName,
+    ids: Vec<u16>,
 }
 
 /// Is the interface there, a CAN interface, and up?
@@ -50,6 +51,15 @@ impl SocketBus {
     /// Open `iface`, receiving only data frames with the identifiers `ids` and error frames.
     pub fn open(iface: &str, ids: &[u16]) -> Result<Self, BusError> {
         let iface = IfName::new(iface).ok_or(BusError::BadName)?;
+        let sock = Self::socket(iface, ids)?;
+        Ok(Self {
+            sock,
+            iface,
+            ids: ids.to_vec(),
+        })
+    }
+
+    fn socket(iface: IfName, ids: &[u16]) -> Result<CanSocket, BusError> {
         check_interface(iface)?;
         let io = |op| move |source| BusError::Io { iface, op, source };
         let sock = CanSocket::open(iface.as_str()).map_err(io("open"))?;
@@ -64,7 +74,7 @@ impl SocketBus {
             .map_err(io("enable receive timestamps"))?;
         sock.set_write_timeout(Duration::from_millis(5))
             .map_err(io("set write timeout"))?;
-        Ok(Self { sock, iface })
+        Ok(sock)
     }
 
     /// The interface.
@@ -140,6 +150,13 @@ impl CanBus for SocketBus {
                 Err(e) => return Err(self.classify("receive", e)),
             }
         }
+    }
+
+    /// A new socket on the interface (by name: a re-created interface has a new index); the
+    /// old one is closed once the new one is open. Allocates: for a broken bus, not per cycle.
+    fn reopen(&mut self) -> Result<(), BusError> {
+        self.sock = Self::socket(self.iface, &self.ids)?;
+        Ok(())
     }
 
     fn drain(&mut self) -> Result<usize, BusError> {

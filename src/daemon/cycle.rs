@@ -15,12 +15,13 @@ use std::time::{Duration, Instant, SystemTime};
 
 use thiserror::Error;
 
+use super::bus_health::BusHealth;
 use super::config::{Config, LinkMode};
 use super::fault::{FaultParams, Requests, Supervisor};
 use super::inputs::Receiver;
 use super::link::{LinkInput, LinkOut, LinkParams, LinkState};
 use super::timing::CycleTiming;
-use crate::can::bus::{BusError, CanBus};
+use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
 use crate::contract::{
     controller_code, ArcSample, CycleState, LinkSample, LinkSetpoint, SCHEMA_VERSION,
@@ -156,7 +157,8 @@ pub trait Clock {
     fn lockstep(&self) -> bool;
 }
 
-/// Lock-step time: no sleeping; the receive "deadline" only bounds a dead bus.
+/// Lock-step time: no schedule (cycles back to back, paced only on a broken bus); the receive
+/// "deadline" only bounds a dead bus.
 #[derive(Debug, Clone, Copy)]
 pub struct LockstepClock {
     /// Longest wait for the node frames.
@@ -167,7 +169,10 @@ impl Clock for LockstepClock {
     fn now(&mut self) -> Instant {
         Instant::now()
     }
-    fn sleep_until(&mut self, _t: Instant) {}
+    /// Called only to pace cycles on a broken bus ([`run`]), where nothing else would.
+    fn sleep_until(&mut self, t: Instant) {
+        std::thread::sleep(t.saturating_duration_since(Instant::now()));
+    }
     fn receive_deadline(&mut self, sync: Instant, _nominal: Duration) -> Instant {
         sync + self.timeout
     }
@@ -245,6 +250,7 @@ pub struct Daemon {
     coupling: CouplingState,
     ever_healthy: bool,
     origin: Instant,
+    bus: BusHealth,
     /// Phase histograms.
     pub timing: CycleTiming,
 }
@@ -254,6 +260,8 @@ impl Daemon {
     pub fn new(params: Box<Params>, origin: Instant) -> Self {
         let links = std::array::from_fn(|n| LinkState::new(&params.links[n]));
         let stuck_cycles = params.config.faults.stuck_cycles;
+        // reopen a broken socket about once a second
+        let bus = BusHealth::new((1.0 / params.dt).round() as u64);
         Self {
             sup: Supervisor::new(params.faults),
             heartbeat_every: ((1.0 / params.dt) / HEARTBEAT_HZ).round().max(1.0) as u64,
@@ -268,6 +276,7 @@ impl Daemon {
             coupling: CouplingState::default(),
             ever_healthy: false,
             origin,
+            bus,
             timing: CycleTiming::default(),
         }
     }
@@ -325,15 +334,19 @@ pub struct CycleReport {
     pub state: CycleState,
 }
 
-fn send_or_count<B: CanBus>(bus: &mut B, f: &crate::can::Frame) -> Result<(), BusError> {
+fn send_or_count<B: CanBus>(d: &mut Daemon, bus: &mut B, f: &crate::can::Frame) -> bool {
     match bus.send(f) {
-        Err(BusError::TxQueueFull { .. }) => Ok(()),
-        r => r,
+        Ok(()) => true,
+        Err(e) => {
+            d.bus.record(e.kind(), d.cycle);
+            false
+        }
     }
 }
 
 /// One control cycle. `scheduled` is when it should have started; `neutral` forces every
-/// valve to neutral (the last cycle before exit).
+/// valve to neutral (the last cycle before exit). A bus error never ends it
+/// ([`super::bus_health`]): a SYNC that could not go out is a cycle whose inputs are missing.
 pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     d: &mut Daemon,
     bus: &mut B,
@@ -342,7 +355,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     req: Requests,
     scheduled: Instant,
     neutral: bool,
-) -> Result<CycleReport, BusError> {
+) -> CycleReport {
     let t_wake = clock.now();
     let p = &*d.params;
     let dt = p.dt;
@@ -354,12 +367,21 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     });
     let sync_frame = codec::encode(&sync, 0).expect("a validated rate encodes");
     let sync_sys = SystemTime::now();
-    bus.send(&sync_frame)?;
+    let synced = send_or_count(d, bus, &sync_frame);
+    let p = &*d.params;
     let t_sync = clock.now();
-    let deadline = clock.receive_deadline(t_sync, p.receive_deadline);
+    // without a SYNC out nothing answers: take only what is queued
+    let deadline = if synced {
+        clock.receive_deadline(t_sync, p.receive_deadline)
+    } else {
+        t_sync
+    };
     let max_age = (!clock.lockstep()).then_some(p.receive_deadline);
     let inp =
-        d.rx.collect(bus, deadline, alive, sync_sys, max_age, p.hpu_min_pa)?;
+        d.rx.collect(bus, deadline, alive, sync_sys, max_age, p.hpu_min_pa);
+    if let Some(k) = inp.bus_error {
+        d.bus.record(k, d.cycle);
+    }
     let t_in = clock.now();
     let mut health = inp.health;
     health.tracking = d.tracking;
@@ -406,7 +428,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             };
             codec::encode(&Msg::ValveCmd(safe), alive).expect("neutral encodes")
         });
-        send_or_count(bus, &f)?;
+        send_or_count(d, bus, &f);
     }
     let state_code = d.state_code(neutral);
     if neutral || d.cycle.is_multiple_of(d.heartbeat_every) {
@@ -420,7 +442,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         };
         let f = codec::encode(&Msg::Heartbeat(hb), d.heartbeat_alive).expect("heartbeat encodes");
         d.heartbeat_alive = (d.heartbeat_alive + 1) & 0x0F;
-        send_or_count(bus, &f)?;
+        send_or_count(d, bus, &f);
     }
     let t_sent = clock.now();
     let wake = t_wake.saturating_duration_since(scheduled);
@@ -432,9 +454,10 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     d.timing.send.record(t_sent - t_computed);
     let state = fill_state(d, &inp, &outs, state_code, [t_wake, t_in, t_sent], wake);
     publ.publish(&state);
+    d.bus.end_cycle(bus, d.cycle);
     d.cycle += 1;
     d.t += dt;
-    Ok(CycleReport { healthy, state })
+    CycleReport { healthy, state }
 }
 
 fn fill_state(
@@ -502,6 +525,7 @@ fn fill_state(
         hpu_checks: d.rx.counters.hpu,
         error_frames: d.rx.counters.error_frames,
         valve_status_ok: d.rx.counters.valve.ok,
+        bus: d.bus.counts,
         generation: p.generation,
         swim_freq_hz: p.swim.freq_hz,
         published_mono_ns: 0,
@@ -561,7 +585,7 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     publ: &mut P,
     ctl: &Control,
     max_cycles: Option<u64>,
-) -> Result<RunSummary, BusError> {
+) -> RunSummary {
     let period = Duration::from_secs_f64(d.params.dt);
     let mut next = clock.now();
     let mut last = CycleState::default();
@@ -573,8 +597,12 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         };
         if !clock.lockstep() {
             clock.sleep_until(next);
+        } else if d.bus.broken() {
+            // in lock-step nothing paces a broken bus: keep the period
+            let now = clock.now();
+            clock.sleep_until(now + period);
         }
-        let rep = run_cycle(d, bus, clock, publ, req, next, false)?;
+        let rep = run_cycle(d, bus, clock, publ, req, next, false);
         last = rep.state;
         ctl.cycles.store(d.cycle, Ordering::Relaxed);
         if rep.healthy {
@@ -599,15 +627,15 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         }
     }
     let now = clock.now();
-    let rep = run_cycle(d, bus, clock, publ, Requests::default(), now, true)?;
+    let rep = run_cycle(d, bus, clock, publ, Requests::default(), now, true);
     ctl.cycles.store(d.cycle, Ordering::Relaxed);
     if let Ok(mut s) = ctl.snapshot.try_lock() {
         s.state = rep.state;
         s.timing = d.timing;
     }
-    Ok(RunSummary {
+    RunSummary {
         cycles: d.cycle,
         overruns: d.timing.overruns,
         last: if d.cycle > 0 { rep.state } else { last },
-    })
+    }
 }

@@ -9,7 +9,7 @@
 use std::time::{Duration, Instant, SystemTime};
 
 use super::fault::{CycleHealth, FaultCode};
-use crate::can::bus::{BusError, CanBus, RxEvent, RxFrame};
+use crate::can::bus::{BusErrorKind, CanBus, RxEvent, RxFrame};
 use crate::can::codec::{check_alive, id, Hpu, Msg, Sensor, ValveStatus};
 use crate::can::{decode, RxError};
 use crate::model::N_LINKS;
@@ -50,6 +50,8 @@ pub struct Inputs {
     pub health: CycleHealth,
     /// Last error frame's class bits seen this cycle (0: none).
     pub error_class: u32,
+    /// The receive failed this cycle (the sources not yet in count as missing).
+    pub bus_error: Option<BusErrorKind>,
 }
 
 /// The receiving side's memory: last alive counter per source and the counters.
@@ -106,7 +108,8 @@ impl Receiver {
 
     /// Gather this cycle's frames. `alive` is this cycle's counter, `sync_sent` when the SYNC
     /// went out, `max_age` the oldest a frame may be relative to it (`None`: no age check, as
-    /// in lock-step), `hpu_min_pa` the supply threshold.
+    /// in lock-step), `hpu_min_pa` the supply threshold. A receive error ends the gathering:
+    /// it is in [`Inputs::bus_error`], and what has not come counts as missing.
     pub fn collect<B: CanBus>(
         &mut self,
         bus: &mut B,
@@ -115,13 +118,20 @@ impl Receiver {
         sync_sent: SystemTime,
         max_age: Option<Duration>,
         hpu_min_pa: f64,
-    ) -> Result<Inputs, BusError> {
+    ) -> Inputs {
         let mut inp = Inputs::default();
         let mut got = [false; N_LINKS + 2];
         let mut fail: [Option<FaultCode>; N_LINKS + 2] = [None; N_LINKS + 2];
         self.late_seen = [false; N_LINKS + 2];
         while got.iter().any(|g| !g) {
-            let Some(ev) = bus.recv(deadline)? else {
+            let ev = match bus.recv(deadline) {
+                Ok(ev) => ev,
+                Err(e) => {
+                    inp.bus_error = Some(e.kind());
+                    break;
+                }
+            };
+            let Some(ev) = ev else {
                 if Instant::now() >= deadline {
                     break;
                 }
@@ -169,7 +179,7 @@ impl Receiver {
         }
         inp.health.link.copy_from_slice(&fail[..N_LINKS]);
         inp.health.hpu = fail[HPU].map(|_| FaultCode::HpuLowPressure);
-        Ok(inp)
+        inp
     }
 
     fn accept(

@@ -38,8 +38,8 @@ impl ReplayBus {
             timeout: Duration::from_millis(1),
         };
         let ctl = Control::default();
-        run(&mut d, &mut bus, &mut clock, &mut (), &ctl, Some(n as u64))
-            .expect("the in-process bus does not fail");
+        let s = run(&mut d, &mut bus, &mut clock, &mut (), &ctl, Some(n as u64));
+        assert_eq!(s.last.bus.errors(), 0, "the in-process bus does not fail");
         let mut out: Vec<Vec<Frame>> = Vec::with_capacity(n + 1);
         for f in bus.trace {
             if f.id() == id::SYNC {
@@ -133,8 +133,7 @@ mod tests {
                 Requests::default(),
                 t,
                 false,
-            )
-            .unwrap();
+            );
             assert!(r.healthy, "cycle {}", r.state.cycle);
         }
         assert_eq!(

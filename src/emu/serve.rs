@@ -1,6 +1,8 @@
 //! The emulator's I/O loop: receive from the bus, hand frames to the [`Emulator`], send its
 //! answers (late ones when a `delay` fault says so), and in real-time mode advance the plant
 //! with the wall clock between frames. Stops when `stop` is set (SIGINT/SIGTERM in `finsim`).
+//! Like the daemon it survives its bus: errors are counted, and a socket whose interface went
+//! down or away is reopened about once a second (a node does not die with the cable).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -26,6 +28,48 @@ pub struct ServeStats {
     pub error_frames: u64,
     /// Sends refused because the transmit queue was full.
     pub tx_full: u64,
+    /// Other send and receive errors (interface down or gone, socket errors).
+    pub bus_errors: u64,
+    /// Times the socket was reopened.
+    pub reopened: u64,
+}
+
+/// A broken socket and when to try it again.
+struct Broken {
+    since: Option<Instant>,
+    retry_at: Instant,
+}
+
+impl Broken {
+    fn failed(&mut self, stats: &mut ServeStats) {
+        stats.bus_errors += 1;
+        if self.since.is_none() {
+            let now = Instant::now();
+            self.since = Some(now);
+            self.retry_at = now + Duration::from_secs(1);
+            tracing::warn!("CAN bus failing: reopening the socket about once a second");
+        }
+    }
+
+    /// A frame received (`alive`) or a reopened socket clears it: a socket reports an
+    /// interface going down or away once, and is silent after, so silence proves nothing.
+    fn heal<B: CanBus>(&mut self, bus: &mut B, stats: &mut ServeStats, alive: bool) {
+        if self.since.is_none() {
+            return;
+        }
+        let mut back = alive;
+        if !alive && Instant::now() >= self.retry_at {
+            self.retry_at = Instant::now() + Duration::from_secs(1);
+            if bus.reopen().is_ok() {
+                stats.reopened += 1;
+                back = true;
+            }
+        }
+        if back {
+            self.since = None;
+            tracing::info!("CAN bus back");
+        }
+    }
 }
 
 /// Serve `bus` until `stop`. `lockstep` only changes how often the loop wakes when idle.
@@ -34,7 +78,7 @@ pub fn serve<B: CanBus>(
     bus: &mut B,
     lockstep: bool,
     stop: &AtomicBool,
-) -> Result<ServeStats, BusError> {
+) -> ServeStats {
     let origin = Instant::now();
     let idle = if lockstep {
         Duration::from_millis(50)
@@ -44,13 +88,29 @@ pub fn serve<B: CanBus>(
     let mut late: Vec<(Instant, Frame)> = Vec::with_capacity(64);
     let mut stats = ServeStats::default();
     let mut warned = false;
+    let mut broken = Broken {
+        since: None,
+        retry_at: origin,
+    };
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
         let mut deadline = now + idle;
         if let Some(&(t, _)) = late.iter().min_by_key(|(t, _)| *t) {
             deadline = deadline.min(t);
         }
-        match bus.recv(deadline)? {
+        let ev = match bus.recv(deadline) {
+            Ok(ev) => ev,
+            Err(e) => {
+                if e.kind().breaks_the_socket() {
+                    broken.failed(&mut stats);
+                }
+                // nothing to pace an erroring socket: wait as an idle loop would
+                std::thread::sleep(idle.min(deadline.saturating_duration_since(Instant::now())));
+                None
+            }
+        };
+        let alive = matches!(ev, Some(RxEvent::Frame(_)));
+        match ev {
             Some(RxEvent::Frame(rx)) => {
                 let at = Instant::now();
                 if let Some(reply) = emu.on_frame(&rx.frame, secs(origin, at)) {
@@ -60,7 +120,7 @@ pub fn serve<B: CanBus>(
                         if out.delay_s > 0.0 {
                             late.push((ready + Duration::from_secs_f64(out.delay_s), out.frame));
                         } else {
-                            send(bus, &out.frame, &mut stats)?;
+                            send(bus, &out.frame, &mut stats, &mut broken);
                         }
                     }
                 }
@@ -73,11 +133,12 @@ pub fn serve<B: CanBus>(
         while i < late.len() {
             if late[i].0 <= now {
                 let (_, f) = late.swap_remove(i);
-                send(bus, &f, &mut stats)?;
+                send(bus, &f, &mut stats, &mut broken);
             } else {
                 i += 1;
             }
         }
+        broken.heal(bus, &mut stats, alive);
         emu.advance(secs(origin, now));
         if !warned && emu.stats().lost_s > 0.0 {
             warned = true;
@@ -88,21 +149,18 @@ pub fn serve<B: CanBus>(
         }
     }
     stats.emu = emu.stats();
-    Ok(stats)
+    stats
 }
 
 fn secs(origin: Instant, t: Instant) -> f64 {
     (t - origin).as_secs_f64()
 }
 
-fn send<B: CanBus>(bus: &mut B, f: &Frame, stats: &mut ServeStats) -> Result<(), BusError> {
+fn send<B: CanBus>(bus: &mut B, f: &Frame, stats: &mut ServeStats, broken: &mut Broken) {
     match bus.send(f) {
-        Ok(()) => Ok(()),
-        Err(BusError::TxQueueFull { .. }) => {
-            stats.tx_full += 1;
-            Ok(())
-        }
-        Err(e) => Err(e),
+        Ok(()) => {}
+        Err(BusError::TxQueueFull { .. }) => stats.tx_full += 1,
+        Err(_) => broken.failed(stats),
     }
 }
 
@@ -163,7 +221,7 @@ mod tests {
             start: Instant::now(),
             stop: stop.clone(),
         };
-        serve(&mut emu, &mut bus, true, &stop).unwrap();
+        serve(&mut emu, &mut bus, true, &stop);
         let ids: Vec<u16> = bus.sent.iter().map(|(_, f)| f.id()).collect();
         assert_eq!(ids, [0x101, 0x102, 0x103, 0x104, 0x110, 0x0B0]);
         let gap = bus.sent[5].0 - bus.sent[4].0;

@@ -5,6 +5,7 @@
 //! depends on wall-clock timing: the closed loops run in lock-step and every wait is only a
 //! bound on a dead process.
 
+mod bus;
 mod commands;
 mod daemon;
 mod emulator;
@@ -84,6 +85,20 @@ impl Proc {
     /// The next stderr line containing `what` (panics after [`WAIT`]).
     pub fn expect_line(&self, what: &str) -> String {
         self.lines_until(what).pop().unwrap()
+    }
+
+    /// The next stderr line containing `what` within `timeout`, or `None` (the lines before
+    /// it are consumed either way).
+    pub fn line_within(&self, what: &str, timeout: Duration) -> Option<String> {
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(l) if l.contains(what) => return Some(l),
+                Ok(_) => {}
+                Err(_) => return None,
+            }
+        }
     }
 
     /// Every stderr line up to and including the next one containing `what`.

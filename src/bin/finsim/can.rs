@@ -60,10 +60,10 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
         a.seed,
         faults.len()
     );
-    let st = serve::serve(&mut emu, &mut bus, a.lockstep, &stop)?;
+    let st = serve::serve(&mut emu, &mut bus, a.lockstep, &stop);
     let e = st.emu;
     eprintln!(
-        "finsim can: stopped at t = {:.3} s: {} SYNCs, {} valve commands applied, rejected {} crc / {} counter / {} range / {} other, {} frames sent, {} suppressed, {} altered by faults, {} watchdog trips, {} error frames, {:.3} s behind real time{}",
+        "finsim can: stopped at t = {:.3} s: {} SYNCs, {} valve commands applied, rejected {} crc / {} counter / {} range / {} other, {} frames sent, {} suppressed, {} altered by faults, {} watchdog trips, {} error frames, {} bus errors, {} socket reopens, {:.3} s behind real time{}",
         emu.time(),
         e.syncs,
         e.valve_cmds,
@@ -76,6 +76,8 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
         e.faulted,
         e.watchdog_trips,
         st.error_frames,
+        st.bus_errors,
+        st.reopened,
         e.lost_s,
         if e.diverged { ", PLANT DIVERGED" } else { "" }
     );
