@@ -95,11 +95,16 @@ pub enum FaultCode {
     /// Force and position readings bit-identical for too many cycles (a frozen sensor whose
     /// counter still advances).
     SensorStuck = 13,
+    /// The valve driver's status frame missing, corrupt or stale for `input_fail_cycles`:
+    /// nothing says the spools follow their commands.
+    ValveDriverSilent = 14,
+    /// The valve driver reports the spool inactive while the daemon enables it.
+    SpoolInactive = 15,
 }
 
 impl FaultCode {
     /// Every code, in DBC order.
-    pub const ALL: [FaultCode; 13] = [
+    pub const ALL: [FaultCode; 15] = [
         Self::SensorMissing,
         Self::SensorLate,
         Self::BadCrc,
@@ -113,6 +118,8 @@ impl FaultCode {
         Self::EStop,
         Self::Overrun,
         Self::SensorStuck,
+        Self::ValveDriverSilent,
+        Self::SpoolInactive,
     ];
 
     /// Lower-case name for logs and the supervisor.
@@ -131,6 +138,8 @@ impl FaultCode {
             Self::EStop => "e-stop",
             Self::Overrun => "overrun",
             Self::SensorStuck => "sensor-stuck",
+            Self::ValveDriverSilent => "valve-driver-silent",
+            Self::SpoolInactive => "spool-inactive",
         }
     }
 }

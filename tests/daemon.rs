@@ -165,7 +165,7 @@ fn each_emulator_fault_gets_its_documented_reaction() {
     let cfg = still_config();
     let fail = cfg.faults.input_fail_cycles as usize;
     let stuck = cfg.faults.stuck_cycles as usize;
-    let cases: [(&str, &[usize], FaultCode, usize); 7] = [
+    let cases: [(&str, &[usize], FaultCode, usize); 10] = [
         (
             "drop:link=3,at=1.0,count=2",
             &[2],
@@ -203,6 +203,25 @@ fn each_emulator_fault_gets_its_documented_reaction() {
             &[0, 1, 2, 3],
             FaultCode::HpuLowPressure,
             fail,
+        ),
+        // the valve driver supervised: its status missing, corrupt or frozen faults every link
+        (
+            "drop:frame=valve-status,at=1.0,count=5",
+            &[0, 1, 2, 3],
+            FaultCode::ValveDriverSilent,
+            fail,
+        ),
+        (
+            "bad-crc:frame=valve-status,at=1.0",
+            &[0, 1, 2, 3],
+            FaultCode::ValveDriverSilent,
+            fail,
+        ),
+        (
+            "frozen-counter:frame=valve-status,at=1.0",
+            &[0, 1, 2, 3],
+            FaultCode::ValveDriverSilent,
+            fail + 1,
         ),
     ];
     for (spec, links, code, within) in cases {

@@ -251,6 +251,8 @@ pub struct Daemon {
     ever_healthy: bool,
     origin: Instant,
     bus: BusHealth,
+    /// The valve enables sent last cycle (what the driver's `active` bits must confirm).
+    enabled: [bool; N_LINKS],
     /// Phase histograms.
     pub timing: CycleTiming,
 }
@@ -277,6 +279,7 @@ impl Daemon {
             ever_healthy: false,
             origin,
             bus,
+            enabled: [false; N_LINKS],
             timing: CycleTiming::default(),
         }
     }
@@ -385,6 +388,9 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     let t_in = clock.now();
     let mut health = inp.health;
     health.tracking = d.tracking;
+    if let Some(v) = inp.valve {
+        health.spool_inactive = std::array::from_fn(|n| d.enabled[n] && !v.active[n]);
+    }
     let _transitions = d.sup.step(&health, req);
     let healthy = health.link.iter().all(Option::is_none) && health.hpu.is_none();
     d.ever_healthy |= healthy;
@@ -417,6 +423,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         d.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
         enable[n] = allowed && d.links[n].mode() != LinkMode::Off;
     }
+    d.enabled = enable;
     let t_computed = clock.now();
     let u = outs.map(|o| o.u);
     for v in ValveCmd::pairs(&u, &enable) {

@@ -30,6 +30,10 @@ pub struct CycleHealth {
     pub tracking: [bool; N_LINKS],
     /// Per link: the valve driver reports its watchdog tripped.
     pub valve_watchdog: [bool; N_LINKS],
+    /// The valve driver's status frame failed its checks (or did not come).
+    pub valve: Option<FaultCode>,
+    /// Per link: the driver reports the spool inactive although the last command enabled it.
+    pub spool_inactive: [bool; N_LINKS],
 }
 
 /// Operator requests for this cycle.
@@ -76,6 +80,8 @@ pub struct Supervisor {
     params: FaultParams,
     links: [LinkFault; N_LINKS],
     hpu_bad: u32,
+    valve_bad: u32,
+    spool_bad: [u32; N_LINKS],
     estop: bool,
 }
 
@@ -91,6 +97,8 @@ impl Supervisor {
             params,
             links: [HEALTHY; N_LINKS],
             hpu_bad: 0,
+            valve_bad: 0,
+            spool_bad: [0; N_LINKS],
             estop: false,
         }
     }
@@ -127,22 +135,50 @@ impl Supervisor {
     /// One cycle.
     pub fn step(&mut self, h: &CycleHealth, req: Requests) -> Transitions {
         let mut tr = Transitions::default();
-        self.hpu_bad = if h.hpu.is_some() { self.hpu_bad + 1 } else { 0 };
+        self.hpu_bad = if h.hpu.is_some() {
+            self.hpu_bad.saturating_add(1)
+        } else {
+            0
+        };
         let hpu_fault = (self.hpu_bad >= self.params.input_fail_cycles)
             .then_some(h.hpu)
             .flatten();
+        self.valve_bad = if h.valve.is_some() {
+            self.valve_bad.saturating_add(1)
+        } else {
+            0
+        };
+        let valve_fault = self.valve_bad >= self.params.input_fail_cycles;
         for n in 0..N_LINKS {
-            let healthy_now = h.link[n].is_none() && h.hpu.is_none() && !h.valve_watchdog[n];
+            self.spool_bad[n] = if h.spool_inactive[n] {
+                self.spool_bad[n].saturating_add(1)
+            } else {
+                0
+            };
+            let healthy_now =
+                h.link[n].is_none() && h.hpu.is_none() && !h.valve_watchdog[n] && h.valve.is_none();
             self.links[n] = match self.links[n] {
                 LinkFault::Healthy { bad, tracking } => {
-                    let bad = if h.link[n].is_some() { bad + 1 } else { 0 };
-                    let tracking = if h.tracking[n] { tracking + 1 } else { 0 };
+                    let bad = if h.link[n].is_some() {
+                        bad.saturating_add(1)
+                    } else {
+                        0
+                    };
+                    let tracking = if h.tracking[n] {
+                        tracking.saturating_add(1)
+                    } else {
+                        0
+                    };
                     let code = if h.valve_watchdog[n] {
                         Some(FaultCode::ValveWatchdog)
                     } else if bad >= self.params.input_fail_cycles {
                         h.link[n]
                     } else if let Some(c) = hpu_fault {
                         Some(c)
+                    } else if valve_fault {
+                        Some(FaultCode::ValveDriverSilent)
+                    } else if self.spool_bad[n] >= self.params.input_fail_cycles {
+                        Some(FaultCode::SpoolInactive)
                     } else if tracking >= self.params.tracking_cycles {
                         Some(FaultCode::TrackingLimit)
                     } else {
@@ -199,6 +235,8 @@ mod tests {
         hpu: None,
         tracking: [false; N_LINKS],
         valve_watchdog: [false; N_LINKS],
+        valve: None,
+        spool_inactive: [false; N_LINKS],
     };
     const NONE: Requests = Requests {
         estop: false,
@@ -212,6 +250,49 @@ mod tests {
             assert_eq!(s.step(&OK, NONE), Transitions::default());
         }
         assert!((0..4).all(|n| s.allowed(n)));
+    }
+
+    #[test]
+    fn a_silent_valve_driver_faults_every_link_and_an_inactive_spool_its_own() {
+        let mut s = Supervisor::new(P);
+        let silent = CycleHealth {
+            valve: Some(FaultCode::SensorMissing),
+            ..OK
+        };
+        for _ in 1..P.input_fail_cycles {
+            s.step(&silent, NONE);
+        }
+        assert!(
+            (0..N_LINKS).all(|n| s.allowed(n)),
+            "tolerated up to the limit"
+        );
+        s.step(&silent, NONE);
+        assert!((0..N_LINKS).all(|n| s.code(n) == Some(FaultCode::ValveDriverSilent)));
+        // a reset is refused while it stays silent, accepted once it speaks
+        s.step(
+            &silent,
+            Requests {
+                estop: false,
+                reset: 0x0F,
+            },
+        );
+        assert!((0..N_LINKS).all(|n| !s.allowed(n)));
+        s.step(
+            &OK,
+            Requests {
+                estop: false,
+                reset: 0x0F,
+            },
+        );
+        assert!((0..N_LINKS).all(|n| s.allowed(n)));
+
+        let mut inactive = OK;
+        inactive.spool_inactive[2] = true;
+        for _ in 0..P.input_fail_cycles {
+            s.step(&inactive, NONE);
+        }
+        assert_eq!(s.code(2), Some(FaultCode::SpoolInactive));
+        assert!([0, 1, 3].iter().all(|&n| s.allowed(n)));
     }
 
     #[test]

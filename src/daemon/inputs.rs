@@ -179,6 +179,7 @@ impl Receiver {
         }
         inp.health.link.copy_from_slice(&fail[..N_LINKS]);
         inp.health.hpu = fail[HPU].map(|_| FaultCode::HpuLowPressure);
+        inp.health.valve = fail[VALVE];
         inp
     }
 

@@ -370,7 +370,8 @@ impl Emulator {
             HpuParams::Constant { .. } => true,
             HpuParams::BangBang { .. } => self.st.hpu.pump_on,
         };
-        let tripped = std::array::from_fn(|n| self.tripped[n / 2]);
+        // one pair's trip puts all four spools to neutral: every one of them says so
+        let tripped = [self.any_tripped(); N_LINKS];
         let u = self.applied();
         let active = std::array::from_fn(|n| {
             self.armed[n / 2] && !self.any_tripped() && self.enable[n] && u[n].is_finite()
