@@ -100,11 +100,14 @@ pub enum FaultCode {
     ValveDriverSilent = 14,
     /// The valve driver reports the spool inactive while the daemon enables it.
     SpoolInactive = 15,
+    /// A non-finite number (NaN, infinity) in the link's computation: reading, estimate,
+    /// reference or command. The valve goes neutral at once.
+    NonFinite = 16,
 }
 
 impl FaultCode {
     /// Every code, in DBC order.
-    pub const ALL: [FaultCode; 15] = [
+    pub const ALL: [FaultCode; 16] = [
         Self::SensorMissing,
         Self::SensorLate,
         Self::BadCrc,
@@ -120,6 +123,7 @@ impl FaultCode {
         Self::SensorStuck,
         Self::ValveDriverSilent,
         Self::SpoolInactive,
+        Self::NonFinite,
     ];
 
     /// Lower-case name for logs and the supervisor.
@@ -140,6 +144,7 @@ impl FaultCode {
             Self::SensorStuck => "sensor-stuck",
             Self::ValveDriverSilent => "valve-driver-silent",
             Self::SpoolInactive => "spool-inactive",
+            Self::NonFinite => "non-finite",
         }
     }
 }
@@ -210,6 +215,8 @@ pub struct CheckCounts {
     pub range: u32,
     /// Received and good.
     pub ok: u32,
+    /// Cycles whose computation on this link's inputs went non-finite (links only).
+    pub non_finite: u32,
 }
 
 /// Bus errors so far, per kind, and the socket's state (issue 12: a bus error never ends the

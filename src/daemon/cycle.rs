@@ -253,6 +253,8 @@ pub struct Daemon {
     bus: BusHealth,
     /// The valve enables sent last cycle (what the driver's `active` bits must confirm).
     enabled: [bool; N_LINKS],
+    /// Links whose computation went non-finite last cycle.
+    non_finite: [bool; N_LINKS],
     /// Phase histograms.
     pub timing: CycleTiming,
 }
@@ -280,6 +282,7 @@ impl Daemon {
             origin,
             bus,
             enabled: [false; N_LINKS],
+            non_finite: [false; N_LINKS],
             timing: CycleTiming::default(),
         }
     }
@@ -388,6 +391,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     let t_in = clock.now();
     let mut health = inp.health;
     health.tracking = d.tracking;
+    health.non_finite = std::mem::take(&mut d.non_finite);
     if let Some(v) = inp.valve {
         health.spool_inactive = std::array::from_fn(|n| d.enabled[n] && !v.active[n]);
     }
@@ -421,7 +425,11 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         outs[n] = d.links[n].step(&p.links[n], &p.swim, n, li, dt);
         let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);
         d.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
-        enable[n] = allowed && d.links[n].mode() != LinkMode::Off;
+        enable[n] = allowed && d.links[n].mode() != LinkMode::Off && !outs[n].non_finite;
+        d.non_finite[n] = outs[n].non_finite;
+        if outs[n].non_finite {
+            d.rx.count_non_finite(n);
+        }
     }
     d.enabled = enable;
     let t_computed = clock.now();

@@ -34,6 +34,8 @@ pub struct CycleHealth {
     pub valve: Option<FaultCode>,
     /// Per link: the driver reports the spool inactive although the last command enabled it.
     pub spool_inactive: [bool; N_LINKS],
+    /// Per link: its computation produced a non-finite number last cycle.
+    pub non_finite: [bool; N_LINKS],
 }
 
 /// Operator requests for this cycle.
@@ -155,8 +157,11 @@ impl Supervisor {
             } else {
                 0
             };
-            let healthy_now =
-                h.link[n].is_none() && h.hpu.is_none() && !h.valve_watchdog[n] && h.valve.is_none();
+            let healthy_now = h.link[n].is_none()
+                && !h.non_finite[n]
+                && h.hpu.is_none()
+                && !h.valve_watchdog[n]
+                && h.valve.is_none();
             self.links[n] = match self.links[n] {
                 LinkFault::Healthy { bad, tracking } => {
                     let bad = if h.link[n].is_some() {
@@ -169,7 +174,9 @@ impl Supervisor {
                     } else {
                         0
                     };
-                    let code = if h.valve_watchdog[n] {
+                    let code = if h.non_finite[n] {
+                        Some(FaultCode::NonFinite)
+                    } else if h.valve_watchdog[n] {
                         Some(FaultCode::ValveWatchdog)
                     } else if bad >= self.params.input_fail_cycles {
                         h.link[n]
@@ -237,6 +244,7 @@ mod tests {
         valve_watchdog: [false; N_LINKS],
         valve: None,
         spool_inactive: [false; N_LINKS],
+        non_finite: [false; N_LINKS],
     };
     const NONE: Requests = Requests {
         estop: false,
@@ -250,6 +258,32 @@ mod tests {
             assert_eq!(s.step(&OK, NONE), Transitions::default());
         }
         assert!((0..4).all(|n| s.allowed(n)));
+    }
+
+    #[test]
+    fn a_non_finite_computation_faults_its_link_at_once() {
+        let mut s = Supervisor::new(P);
+        let mut h = OK;
+        h.non_finite[1] = true;
+        s.step(&h, NONE);
+        assert_eq!(s.code(1), Some(FaultCode::NonFinite));
+        assert!([0, 2, 3].iter().all(|&n| s.allowed(n)));
+        s.step(
+            &h,
+            Requests {
+                estop: false,
+                reset: 1 << 1,
+            },
+        );
+        assert!(!s.allowed(1), "refused while it persists");
+        s.step(
+            &OK,
+            Requests {
+                estop: false,
+                reset: 1 << 1,
+            },
+        );
+        assert!(s.allowed(1));
     }
 
     #[test]

@@ -106,6 +106,11 @@ impl Receiver {
         }
     }
 
+    /// Count a cycle whose computation on link `n`'s inputs went non-finite.
+    pub fn count_non_finite(&mut self, n: usize) {
+        bump(&mut self.counters.link[n].non_finite);
+    }
+
     /// Gather this cycle's frames. `alive` is this cycle's counter, `sync_sent` when the SYNC
     /// went out, `max_age` the oldest a frame may be relative to it (`None`: no age check, as
     /// in lock-step), `hpu_min_pa` the supply threshold. A receive error ends the gathering:

@@ -156,6 +156,35 @@ pub struct LinkOut {
     pub meas: (f64, f64),
     /// The coupling force fed forward, N.
     pub f_couple: f64,
+    /// A non-finite number came up (reading, estimate, reference or command): the command is
+    /// neutral and the link restarts from fresh state when it drives again.
+    pub non_finite: bool,
+}
+
+impl LinkOut {
+    fn finite(&self) -> bool {
+        let a = &self.diag.arc;
+        [
+            self.u,
+            self.reference,
+            self.v_est,
+            self.meas.0,
+            self.meas.1,
+            self.f_couple,
+            self.diag.s,
+            self.diag.u_hat,
+            a.v,
+            a.acc,
+            a.dist_n_s,
+            a.rho[0],
+            a.rho[1],
+            a.u_ff,
+            a.u_fb,
+            a.f_hat,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
+    }
 }
 
 impl LinkState {
@@ -294,6 +323,63 @@ impl LinkState {
         let (u, flags) = p.gate.apply(&mut self.gate, g, dt);
         out.u = u;
         out.flags = flags;
+        if !out.finite() {
+            out.non_finite = true;
+            out.u = 0.0;
+            // every estimator and controller from fresh state, the command from neutral
+            self.gate = LimitState::default();
+            self.vel = VelocityState::default();
+            self.restart(p);
+            self.u_from = 0.0;
+            self.active = false;
+        }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::config::Config;
+    use crate::daemon::cycle::Params;
+
+    fn input(meas: Option<(f64, f64)>) -> LinkInput {
+        LinkInput {
+            t: 0.0,
+            meas,
+            allowed: true,
+            supply_pa: 8.0e6,
+            f_couple: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_non_finite_number_neutralises_the_command_and_the_link_restarts_clean() {
+        let text = include_str!("../../systemd/finforced.toml");
+        let p = Params::build(&Config::from_toml(text, "t.toml").unwrap()).unwrap();
+        // link 3 (spring, arc) and link 1 (position, PID)
+        for n in [2, 0] {
+            let lp = &p.links[n];
+            let mut st = LinkState::new(lp);
+            for _ in 0..200 {
+                let o = st.step(lp, &p.swim, n, input(Some((10.0, 1e-3))), p.dt);
+                assert!(!o.non_finite);
+            }
+            for bad in [f64::NAN, f64::INFINITY] {
+                let o = st.step(lp, &p.swim, n, input(Some((bad, 1e-3))), p.dt);
+                assert!(o.non_finite && o.u == 0.0, "link {}: {bad}", n + 1);
+                let o = st.step(lp, &p.swim, n, input(Some((1e-3, bad))), p.dt);
+                assert!(o.non_finite && o.u == 0.0, "link {}: {bad}", n + 1);
+            }
+            // good readings again: finite from the first cycle, fading in from neutral
+            let o = st.step(lp, &p.swim, n, input(Some((10.0, 1e-3))), p.dt);
+            assert!(!o.non_finite && o.u.abs() < 0.05, "link {}: {}", n + 1, o.u);
+            for _ in 0..100 {
+                assert!(
+                    !st.step(lp, &p.swim, n, input(Some((10.0, 1e-3))), p.dt)
+                        .non_finite
+                );
+            }
+        }
     }
 }
