@@ -12,10 +12,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
 use finforce::ipc::latency::LatencyHist;
-use finforce::ipc::log::{flatten, read, McapLog};
+use finforce::ipc::log::{flatten, McapLog};
 use finforce::ipc::{view, StateSubscriber};
 
 #[derive(Parser)]
@@ -41,7 +41,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Convert an MCAP log to CSV.
+    /// Convert an MCAP log to a new CSV (never over an existing file): chunk CRCs are
+    /// checked; what is damaged is reported and the sound samples before it exported, exit 1.
     Export {
         /// The MCAP file.
         file: PathBuf,
@@ -55,11 +56,13 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match (&cli.cmd, &cli.out) {
         (Some(Cmd::Export { file, csv }), _) => export(file, csv),
-        (None, Some(out)) => log(out, &cli.format, cli.rotate_mb, cli.poll_us),
-        (None, None) => Err(anyhow::anyhow!("--out DIR is required (or: finlog export)")),
+        (None, Some(out)) => log(out, &cli.format, cli.rotate_mb, cli.poll_us).map(|()| true),
+        (None, None) => Err(anyhow!("--out DIR is required (or: finlog export)")),
     };
     match r {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(true) => ExitCode::SUCCESS,
+        // an export that lost samples to damage
+        Ok(false) => ExitCode::from(1),
         Err(e) => {
             eprintln!("finlog: {e:#}");
             ExitCode::from(2)
@@ -194,11 +197,32 @@ fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
     Ok(())
 }
 
-fn export(file: &Path, csv: &Path) -> Result<()> {
-    let msgs = read(file)?;
-    let mut w = std::io::BufWriter::new(
-        std::fs::File::create(csv).with_context(|| csv.display().to_string())?,
-    );
+/// Export the sound samples of `file` to a new CSV `csv`; `Ok(false)` when part of the file
+/// was damaged (the sound part is exported, the damage reported).
+fn export(file: &Path, csv: &Path) -> Result<bool> {
+    let same = match (std::fs::canonicalize(file), std::fs::canonicalize(csv)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same {
+        bail!(
+            "--csv {} is the input file: refusing to write over it",
+            csv.display()
+        );
+    }
+    let report = finforce::ipc::log::read_checked(file)?;
+    let msgs = report.samples;
+    let out = std::fs::File::create_new(csv).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            anyhow!(
+                "--csv {}: exists; remove it or name another file (nothing is overwritten)",
+                csv.display()
+            )
+        } else {
+            anyhow!("--csv {}: {e}", csv.display())
+        }
+    })?;
+    let mut w = std::io::BufWriter::new(out);
     for (i, m) in msgs.iter().enumerate() {
         let mut cols = vec![];
         flatten(m, "", &mut cols);
@@ -211,5 +235,11 @@ fn export(file: &Path, csv: &Path) -> Result<()> {
     }
     w.flush()?;
     eprintln!("finlog: {} samples to {}", msgs.len(), csv.display());
-    Ok(())
+    if let Some(d) = &report.damage {
+        eprintln!(
+            "finlog: {}: {d}; the samples before it were exported",
+            file.display()
+        );
+    }
+    Ok(report.damage.is_none())
 }

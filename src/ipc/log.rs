@@ -38,6 +38,22 @@ pub enum LogError {
         /// Its error.
         err: mcap::McapError,
     },
+    /// The file does not start with the MCAP magic.
+    #[error("{path}: not an MCAP file (no MCAP magic at its start)")]
+    NotMcap {
+        /// File.
+        path: PathBuf,
+    },
+}
+
+/// What [`read_checked`] found in a file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReadReport {
+    /// Every sound state message, in order.
+    pub samples: Vec<Value>,
+    /// What is damaged and where (a chunk whose CRC fails, a truncated end, a sample that is
+    /// not JSON); `None` for a sound, finished file.
+    pub damage: Option<String>,
 }
 
 /// A JSON schema (draft 2020-12 subset) describing `v`'s shape.
@@ -188,26 +204,47 @@ impl McapLog {
 /// Every state message of an MCAP file, as JSON, in order (the readable part of a file
 /// whose writer was killed, too).
 pub fn read(path: &Path) -> Result<Vec<Value>, LogError> {
+    Ok(read_checked(path)?.samples)
+}
+
+/// Every sound state message of an MCAP file, with chunk CRCs checked, and what is damaged:
+/// reading stops at the first damaged chunk or the truncated end.
+pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
     let bytes = std::fs::read(path).map_err(|err| LogError::Io {
         path: path.into(),
         err,
     })?;
-    let mut out = vec![];
-    for m in mcap::MessageStream::new(&bytes).map_err(|err| LogError::Mcap {
-        path: path.into(),
-        err,
-    })? {
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(LogError::NotMcap { path: path.into() });
+    }
+    let opts = mcap::read::Options::ValidateChunkCrcs.into();
+    let stream =
+        mcap::MessageStream::new_with_options(&bytes, opts).map_err(|err| LogError::Mcap {
+            path: path.into(),
+            err,
+        })?;
+    let mut samples = vec![];
+    let mut damage = None;
+    for m in stream {
         match m {
-            Ok(m) if m.channel.topic == TOPIC => {
-                if let Ok(v) = serde_json::from_slice(&m.data) {
-                    out.push(v);
+            Ok(m) if m.channel.topic == TOPIC => match serde_json::from_slice(&m.data) {
+                Ok(v) => samples.push(v),
+                Err(e) => {
+                    damage = Some(format!(
+                        "the sample after sample {} is not JSON ({e})",
+                        samples.len()
+                    ));
+                    break;
                 }
-            }
+            },
             Ok(_) => {}
-            Err(_) => break,
+            Err(e) => {
+                damage = Some(format!("damaged after sample {}: {e}", samples.len()));
+                break;
+            }
         }
     }
-    Ok(out)
+    Ok(ReadReport { samples, damage })
 }
 
 /// Flatten a JSON sample into `(column, value)` pairs: `links.2.force_n` and so on.

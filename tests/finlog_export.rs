@@ -1,0 +1,123 @@
+//! `finlog export` on bad input (issue 12 item 10): a file that is not MCAP, a CSV target that
+//! is the input or already exists, a flipped bit in a chunk, a truncated file. It never writes
+//! over anything, exports what is sound, says what is damaged and where, and exits non-zero
+//! when anything was lost.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use finforce::contract::CycleState;
+use finforce::ipc::log::McapLog;
+
+const FINLOG: &str = env!("CARGO_BIN_EXE_finlog");
+
+fn dir(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("export-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A finished log of `n` cycles in `d`, one file; its files.
+fn log(d: &Path, n: u64) -> Vec<PathBuf> {
+    let mut l = McapLog::new(&d.join("log"), 0).unwrap();
+    for k in 0..n {
+        let s = CycleState {
+            cycle: k,
+            ..CycleState::default()
+        };
+        l.write(&s, k).unwrap();
+    }
+    l.finish_file().unwrap();
+    l.paths.clone()
+}
+
+fn export(file: &Path, csv: &Path) -> (Output, String) {
+    let o = Command::new(FINLOG)
+        .args([
+            "export",
+            file.to_str().unwrap(),
+            "--csv",
+            csv.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!err.contains("panicked"), "{err}");
+    (o, err)
+}
+
+#[test]
+fn a_file_that_is_not_mcap_is_an_error_and_writes_nothing() {
+    let d = dir("not-mcap");
+    let f = d.join("notes.mcap");
+    std::fs::write(&f, "just text\n").unwrap();
+    let csv = d.join("out.csv");
+    let (o, err) = export(&f, &csv);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("not an MCAP file"), "{err}");
+    assert!(!csv.exists());
+}
+
+#[test]
+fn it_never_writes_over_its_input_or_an_existing_file() {
+    let d = dir("overwrite");
+    let f = &log(&d, 100)[0];
+    let before = std::fs::read(f).unwrap();
+    let (o, err) = export(f, f);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("is the input file"), "{err}");
+    assert_eq!(std::fs::read(f).unwrap(), before, "the log is intact");
+    let csv = d.join("there.csv");
+    std::fs::write(&csv, "keep me").unwrap();
+    let (o, err) = export(f, &csv);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("exists"), "{err}");
+    assert_eq!(std::fs::read_to_string(&csv).unwrap(), "keep me");
+}
+
+#[test]
+fn a_flipped_bit_or_a_cut_file_is_reported_and_the_sound_part_exported() {
+    let d = dir("damaged");
+    let f = &log(&d, 4000)[0];
+    let good = std::fs::read(f).unwrap();
+    let sound = export(f, &d.join("sound.csv"));
+    assert!(sound.0.status.success(), "{}", sound.1);
+    let all = std::fs::read_to_string(d.join("sound.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    assert_eq!(all, 4000);
+
+    // one bit flipped in the middle of the data (inside a chunk: CRC mismatch)
+    let mut bad = good.clone();
+    let mid = bad.len() / 2;
+    bad[mid] ^= 0x10;
+    let flipped = d.join("flipped.mcap");
+    std::fs::write(&flipped, &bad).unwrap();
+    let csv = d.join("flipped.csv");
+    let (o, err) = export(&flipped, &csv);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("damaged after sample"), "{err}");
+    let n = std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .count()
+        .saturating_sub(1);
+    assert!(n < 4000, "{n} samples exported from a damaged file");
+
+    // cut at two thirds: the chunks before the cut are exported
+    let cut = d.join("cut.mcap");
+    std::fs::write(&cut, &good[..good.len() * 2 / 3]).unwrap();
+    let csv = d.join("cut.csv");
+    let (o, err) = export(&cut, &csv);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("damaged after sample"), "{err}");
+    let n = std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .count()
+        .saturating_sub(1);
+    assert!(n > 0 && n < 4000, "{n}");
+}
