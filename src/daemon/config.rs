@@ -555,6 +555,28 @@ mod tests {
     }
 
     #[test]
+    fn settings_the_vehicle_cannot_honour_are_refused_with_the_figure() {
+        use crate::daemon::cycle::{BuildError, Params};
+        let build = |t: &str| match Params::build(&Config::from_toml(t, "t.toml").unwrap()) {
+            Err(BuildError::Invalid(e)) => e.to_string(),
+            r => panic!("{:?}", r.map(|_| ())),
+        };
+        let e = build(&with(
+            "soft_position_limit_mm = 13.0",
+            "soft_position_limit_mm = 15.0",
+        ));
+        assert!(
+            e.contains("safety.soft_position_limit_mm") && e.contains("end stops at 15.0 mm"),
+            "{e}"
+        );
+        let e = build(&with("hpu_min_mpa = 5.0", "hpu_min_mpa = 9.0"));
+        assert!(
+            e.contains("faults.hpu_min_mpa") && e.contains("8.27 MPa"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn a_force_wave_reaches_the_link() {
         let text = with(
             "force_limit_n = 450.0",

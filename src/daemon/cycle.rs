@@ -79,6 +79,7 @@ impl Params {
     pub fn build(cfg: &Config) -> Result<Self, BuildError> {
         cfg.validate()?;
         let plant = presets::load(&cfg.plant)?;
+        check_plant(cfg, &plant)?;
         let dt = cfg.period_s();
         let mut links = Vec::with_capacity(N_LINKS);
         let mut area = [0.0; N_LINKS];
@@ -124,6 +125,39 @@ impl Params {
 
 /// A position-mode link's piston swing, `|position_mm|` plus the swim amplitude through the
 /// link's kinematics, stays inside the soft position limit.
+/// What the vehicle (the plant description) can honour: a soft position limit inside the end
+/// stops, a low-supply threshold below the supply.
+fn check_plant(cfg: &Config, plant: &crate::model::PlantParams) -> Result<(), InvalidParam> {
+    let soft = cfg.safety.soft_position_limit_mm;
+    let stops = plant.links.iter().filter_map(|l| l.stroke_m);
+    if let Some(stop_m) = stops.min_by(f64::total_cmp) {
+        if soft * 1e-3 >= stop_m {
+            return Err(InvalidParam::new(
+                "safety.soft_position_limit_mm",
+                soft,
+                format!(
+                    "below the end stops at {:.1} mm (plant {})",
+                    stop_m * 1e3,
+                    cfg.plant
+                ),
+            ));
+        }
+    }
+    let supply_mpa = plant.hpu.nominal_pa() * 1e-6;
+    let min = cfg.faults.hpu_min_mpa;
+    if min >= supply_mpa {
+        return Err(InvalidParam::new(
+            "faults.hpu_min_mpa",
+            min,
+            format!(
+                "below the supply of {supply_mpa:.2} MPa (plant {}): every link would fault",
+                cfg.plant
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn check_excursion(cfg: &Config, n: usize, ka_rad_per_m: f64) -> Result<(), InvalidParam> {
     let soft = cfg.safety.soft_position_limit_mm;
     let swing_mm = cfg.swim.amp_deg[n].to_radians() / ka_rad_per_m * 1e3;
