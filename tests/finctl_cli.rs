@@ -7,6 +7,8 @@ use std::process::Command;
 fn bad_durations_and_names_are_refused_before_anything_is_sent() {
     for (args, flag) in [
         (vec!["estop", "--timeout=-1"], "--timeout"),
+        (vec!["estop", "--confirm-ms", "5"], "--confirm-ms"),
+        (vec!["estop", "--confirm-ms", "NaN"], "--confirm-ms"),
         (vec!["status", "--timeout", "nan"], "--timeout"),
         (vec!["reset", "--timeout", "inf"], "--timeout"),
         (

@@ -101,8 +101,12 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
         assert_eq!(status()["links"][2]["setpoint"]["ks_n_per_m"], 35000.0);
     }
 
-    let out = ok(&["estop"]);
-    assert!(out.contains("E-STOP latched"), "{out}");
+    // the confirmation's bound raised from 100 ms: the emulated VM can stall that long
+    let out = ok(&["estop", "--confirm-ms", "5000"]);
+    assert!(
+        out.contains("E-STOP latched") && out.contains("every valve neutral"),
+        "{out}"
+    );
     let s = status();
     assert_eq!(
         (s["state_name"].as_str(), s["estop"].as_u64()),

@@ -62,6 +62,10 @@ enum Cmd {
         /// Longest wait for the daemon's answer, s.
         #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
         timeout: f64,
+        /// Longest wait, after the answer, for a published state that shows the e-stop
+        /// latched and every valve neutral, ms (10-10000).
+        #[arg(long, default_value_t = 100.0, value_parser = parse_confirm_ms)]
+        confirm_ms: f64,
     },
     /// Reset latched faults (and, for all links, the e-stop).
     Reset {
@@ -227,11 +231,10 @@ fn run(cmd: Cmd) -> Result<()> {
             let r = command(&Command::Swim(s), a.timeout)?;
             show_applied(&r, None)
         }
-        Cmd::Estop { timeout } => {
-            let r = command(&Command::EStop, timeout)?;
-            outln!("E-STOP latched at cycle {}: {}", r.cycle, r.reason())?;
-            Ok(())
-        }
+        Cmd::Estop {
+            timeout,
+            confirm_ms,
+        } => estop(timeout, confirm_ms),
         Cmd::Reset { link, timeout } => reset(&link, timeout),
         Cmd::Status { json, timeout } => status(json, timeout),
         Cmd::Echo { count } => echo(count),
@@ -284,6 +287,46 @@ fn state_where(ok: impl Fn(&CycleState) -> bool) -> Result<CycleState> {
         }
     }
     bail!("accepted, but no state sample shows it within 2 s")
+}
+
+fn parse_confirm_ms(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number of milliseconds"))?;
+    if v.is_finite() && (10.0..=10_000.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{s} ms: must be 10 to 10000 ms"))
+    }
+}
+
+/// E-stop, reported done only once a published state shows it latched and every valve
+/// neutral (the subscriber is opened first, so no state is missed).
+fn estop(timeout: f64, confirm_ms: f64) -> Result<()> {
+    let sub = StateSubscriber::open(&me())?;
+    let r = command(&Command::EStop, timeout)?;
+    let end = Instant::now() + Duration::from_secs_f64(confirm_ms * 1e-3);
+    while Instant::now() < end {
+        let left = end.saturating_duration_since(Instant::now());
+        if let Some(s) = sub.wait(left)? {
+            if s.estop == 1 && s.links.iter().all(|l| l.u == 0.0) {
+                outln!(
+                    "E-STOP latched at cycle {}: every valve neutral from cycle {} ({})",
+                    r.cycle,
+                    s.cycle,
+                    r.reason()
+                )?;
+                return Ok(());
+            }
+        }
+    }
+    bail!(
+        "e-stop accepted at cycle {}, but no published state shows it latched with every valve \
+         neutral within {confirm_ms} ms: check `finctl status`, and stop the hydraulics another \
+         way if it does not show",
+        r.cycle
+    )
 }
 
 fn reset(links: &[usize], timeout: f64) -> Result<()> {
