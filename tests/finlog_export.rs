@@ -76,6 +76,22 @@ fn it_never_writes_over_its_input_or_an_existing_file() {
     assert_eq!(std::fs::read_to_string(&csv).unwrap(), "keep me");
 }
 
+/// Export `bytes` saved as `name.mcap` in `d`: it must exit 1 naming the damage; the number
+/// of samples exported.
+fn damaged(d: &Path, name: &str, bytes: &[u8]) -> usize {
+    let file = d.join(format!("{name}.mcap"));
+    std::fs::write(&file, bytes).unwrap();
+    let csv = d.join(format!("{name}.csv"));
+    let (o, err) = export(&file, &csv);
+    assert_eq!(o.status.code(), Some(1), "{name}: {err}");
+    assert!(err.contains("damaged after sample"), "{name}: {err}");
+    std::fs::read_to_string(&csv)
+        .unwrap()
+        .lines()
+        .count()
+        .saturating_sub(1)
+}
+
 #[test]
 fn a_flipped_bit_or_a_cut_file_is_reported_and_the_sound_part_exported() {
     let d = dir("damaged");
@@ -94,30 +110,9 @@ fn a_flipped_bit_or_a_cut_file_is_reported_and_the_sound_part_exported() {
     let mut bad = good.clone();
     let mid = bad.len() / 2;
     bad[mid] ^= 0x10;
-    let flipped = d.join("flipped.mcap");
-    std::fs::write(&flipped, &bad).unwrap();
-    let csv = d.join("flipped.csv");
-    let (o, err) = export(&flipped, &csv);
-    assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(err.contains("damaged after sample"), "{err}");
-    let n = std::fs::read_to_string(&csv)
-        .unwrap()
-        .lines()
-        .count()
-        .saturating_sub(1);
+    let n = damaged(&d, "flipped", &bad);
     assert!(n < 4000, "{n} samples exported from a damaged file");
-
     // cut at two thirds: the chunks before the cut are exported
-    let cut = d.join("cut.mcap");
-    std::fs::write(&cut, &good[..good.len() * 2 / 3]).unwrap();
-    let csv = d.join("cut.csv");
-    let (o, err) = export(&cut, &csv);
-    assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(err.contains("damaged after sample"), "{err}");
-    let n = std::fs::read_to_string(&csv)
-        .unwrap()
-        .lines()
-        .count()
-        .saturating_sub(1);
+    let n = damaged(&d, "cut", &good[..good.len() * 2 / 3]);
     assert!(n > 0 && n < 4000, "{n}");
 }
