@@ -111,7 +111,7 @@ fn daemon(args: &Args) -> Result<()> {
                 warn!(
                     "CPU wake-up latency of {us} us not requested (/dev/cpu_dma_latency: {e}): \
                      wake-ups pay deep idle exits; install systemd/60-finforce.rules or set \
-                     rt.cpu_wakeup_latency_us off"
+                     rt.cpu_wakeup_latency_us = \"off\""
                 );
                 None
             }

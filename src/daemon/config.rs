@@ -28,9 +28,31 @@ pub struct RtConfig {
     #[serde(default = "d_priority")]
     pub priority: u8,
     /// Longest CPU wake-up latency to ask of the kernel while running, us
-    /// (`/dev/cpu_dma_latency`; 0 keeps the CPUs out of deep idle states); none: don't ask.
-    #[serde(default = "d_wakeup")]
+    /// (`/dev/cpu_dma_latency`; 0 keeps the CPUs out of deep idle states); `"off"` in the
+    /// file (`None`): don't ask.
+    #[serde(default = "d_wakeup", deserialize_with = "us_or_off")]
     pub cpu_wakeup_latency_us: Option<u32>,
+}
+
+/// A number of microseconds (0-1000) or `"off"`.
+fn us_or_off<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u32>, D::Error> {
+    use serde::de::Error;
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum UsOrOff {
+        Us(i64),
+        Word(String),
+    }
+    match UsOrOff::deserialize(d)? {
+        UsOrOff::Us(v) if (0..=1000).contains(&v) => Ok(Some(v as u32)),
+        UsOrOff::Word(w) if w == "off" => Ok(None),
+        UsOrOff::Us(v) => Err(D::Error::custom(format!(
+            "{v}: a wake-up latency of 0 to 1000 us, or \"off\""
+        ))),
+        UsOrOff::Word(w) => Err(D::Error::custom(format!(
+            "\"{w}\": a wake-up latency of 0 to 1000 us, or \"off\""
+        ))),
+    }
 }
 
 /// The output gate's limits.
@@ -574,6 +596,25 @@ mod tests {
             e.contains("faults.hpu_min_mpa") && e.contains("8.27 MPa"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_wake_up_latency_request_can_be_switched_off() {
+        let c = Config::from_toml(EXAMPLE, "t.toml").unwrap();
+        assert_eq!(c.rt.cpu_wakeup_latency_us, Some(0));
+        let off = with(
+            "cpu_wakeup_latency_us = 0",
+            "cpu_wakeup_latency_us = \"off\"",
+        );
+        let c = Config::from_toml(&off, "t.toml").unwrap();
+        assert_eq!(c.rt.cpu_wakeup_latency_us, None);
+        for bad in ["\"of\"", "-1", "5000", "1.5"] {
+            let e = err(&with(
+                "cpu_wakeup_latency_us = 0",
+                &format!("cpu_wakeup_latency_us = {bad}"),
+            ));
+            assert!(e.contains("cpu_wakeup_latency_us"), "{bad}: {e}");
+        }
     }
 
     #[test]
