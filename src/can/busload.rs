@@ -51,6 +51,32 @@ pub fn bits_per_cycle(rate_hz: u32) -> u32 {
         .sum()
 }
 
+/// The control rate the DBC's per-cycle messages are declared at, Hz.
+pub const DBC_CYCLE_HZ: u32 = 400;
+
+/// Worst-case bus load, as a fraction of [`BITRATE`], when the per-cycle messages run at
+/// `rate_hz` instead of the DBC's 400 Hz (the others at their own rates).
+pub fn load_at(rate_hz: f64) -> f64 {
+    let per_cycle = f64::from(bits_per_cycle(DBC_CYCLE_HZ));
+    let others: u64 = MESSAGES
+        .iter()
+        .filter(|m| m.rate_hz != DBC_CYCLE_HZ)
+        .map(|m| u64::from(frame_bits_worst(m.dlc)) * u64::from(m.rate_hz))
+        .sum();
+    (per_cycle * rate_hz + others as f64) / BITRATE
+}
+
+/// Worst-case time on the wire, us, from the start of the SYNC to the end of the last node
+/// frame of a cycle: the cycle's frames less the daemon's own valve commands, which follow.
+pub fn receive_window_us(valve_cmd_ids: &[u16]) -> f64 {
+    let bits: u32 = MESSAGES
+        .iter()
+        .filter(|m| m.rate_hz == DBC_CYCLE_HZ && !valve_cmd_ids.contains(&m.id))
+        .map(|m| frame_bits_worst(m.dlc))
+        .sum();
+    f64::from(bits) / BITRATE * 1e6
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -70,5 +96,9 @@ mod tests {
         assert_eq!(bits_per_cycle(400), 975);
         assert_eq!(bits_per_second(), 391_050);
         assert!(load_fraction() <= 0.5);
+        assert!((load_at(400.0) - load_fraction()).abs() < 1e-12);
+        // SYNC (3 bytes) + 4 sensors + HPU + valve status before the deadline
+        let w = receive_window_us(&crate::can::codec::id::VALVE_CMD);
+        assert!(w > 500.0 && w < 975.0, "{w}");
     }
 }

@@ -359,6 +359,7 @@ impl Config {
             100.0,
             0.9 * period_us,
         )?;
+        self.check_bus()?;
         in_range("rt.priority", f64::from(self.rt.priority), 1.0, 99.0)?;
         if let Some(c) = self.rt.cpu {
             in_range("rt.cpu", c as f64, 0.0, 1023.0)?;
@@ -406,6 +407,42 @@ impl Config {
         }
         for (n, l) in self.link.iter().enumerate() {
             l.validate(s).map_err(|e| e.within(&format!("link[{n}]")))?;
+        }
+        Ok(())
+    }
+}
+
+impl Config {
+    /// What the bus carries (the DBC's frames, worst-case bit stuffing, 1 Mbit/s): at most
+    /// half the bit rate at `rate_hz`, and every node frame of a cycle on the wire before the
+    /// receive deadline.
+    fn check_bus(&self) -> Result<(), InvalidParam> {
+        use crate::can::busload::{load_at, receive_window_us, BITRATE};
+        let load = load_at(self.rate_hz);
+        if load > 0.5 {
+            let max = (0.5 / load) * self.rate_hz;
+            return Err(InvalidParam::new(
+                "rate_hz",
+                self.rate_hz,
+                format!(
+                    "at most {max:.0} Hz: at {} Hz the protocol's frames take {:.0} % of the \
+                     {:.0} kbit/s bus worst case, and the limit is 50 %",
+                    self.rate_hz,
+                    100.0 * load,
+                    BITRATE / 1e3
+                ),
+            ));
+        }
+        let window = receive_window_us(&crate::can::codec::id::VALVE_CMD);
+        if self.receive_deadline_us < window {
+            return Err(InvalidParam::new(
+                "receive_deadline_us",
+                self.receive_deadline_us,
+                format!(
+                    "at least {window:.0} us: the SYNC and the six node frames of a cycle take \
+                     that long on the wire, worst case"
+                ),
+            ));
         }
         Ok(())
     }
@@ -594,6 +631,27 @@ mod tests {
         let e = build(&with("hpu_min_mpa = 5.0", "hpu_min_mpa = 9.0"));
         assert!(
             e.contains("faults.hpu_min_mpa") && e.contains("8.27 MPa"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_rate_and_deadline_must_fit_the_bus() {
+        let e = err(&with(
+            "rate_hz = 400.0",
+            "rate_hz = 600.0\nreceive_deadline_us = 1000.0",
+        )
+        .replacen("receive_deadline_us = 1500.0\n", "", 1));
+        assert!(
+            e.contains("rate_hz") && e.contains("of the 1000 kbit/s bus"),
+            "{e}"
+        );
+        let e = err(&with(
+            "receive_deadline_us = 1500.0",
+            "receive_deadline_us = 300.0",
+        ));
+        assert!(
+            e.contains("receive_deadline_us") && e.contains("on the wire"),
             "{e}"
         );
     }
