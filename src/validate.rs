@@ -33,6 +33,13 @@ impl InvalidParam {
         self.field = format!("{prefix}.{}", self.field);
         self
     }
+
+    /// The field of link `n` (0-based), named as operators count them: `link 3: ks_n_per_m`
+    /// for the third `[[link]]`.
+    pub fn within_link(mut self, n: usize) -> Self {
+        self.field = format!("link {}: {}", n + 1, self.field);
+        self
+    }
 }
 
 /// `value` must be finite and lie in `[lo, hi]`.

@@ -127,17 +127,6 @@ impl SwimChange {
     }
 }
 
-/// Operator numbering in messages: `link[2].ks_n_per_m` (the file's) reads `link 3: ks_n_per_m`.
-fn operator_field(mut e: InvalidParam) -> InvalidParam {
-    for n in 0..N_LINKS {
-        if let Some(rest) = e.field.strip_prefix(&format!("link[{n}].")) {
-            e.field = format!("link {}: {rest}", n + 1);
-            break;
-        }
-    }
-    e
-}
-
 impl std::fmt::Display for Command {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let num = |f: &mut std::fmt::Formatter<'_>, k: &str, v: Option<f64>| match v {
@@ -215,8 +204,7 @@ impl Command {
                 }
             }
         }
-        cfg.validate()
-            .map_err(|e| Rejected::OutOfBounds(operator_field(e)))?;
+        cfg.validate().map_err(Rejected::OutOfBounds)?;
         Ok(Some(cfg))
     }
 
@@ -226,7 +214,7 @@ impl Command {
             return Ok(None);
         };
         Params::build(&cfg).map(Some).map_err(|e| match e {
-            BuildError::Invalid(i) => Rejected::OutOfBounds(operator_field(i)),
+            BuildError::Invalid(i) => Rejected::OutOfBounds(i),
             e => Rejected::Build(e.to_string()),
         })
     }

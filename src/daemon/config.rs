@@ -406,7 +406,7 @@ impl Config {
             ));
         }
         for (n, l) in self.link.iter().enumerate() {
-            l.validate(s).map_err(|e| e.within(&format!("link[{n}]")))?;
+            l.validate(s).map_err(|e| e.within_link(n))?;
         }
         Ok(())
     }
@@ -588,7 +588,7 @@ mod tests {
         let e = err(&with("priority = 80", "priority = 0"));
         assert!(e.contains("rt.priority"), "{e}");
         let e = err(&with("ks_n_per_m = 20000.0", "ks_n_per_m = -1.0"));
-        assert!(e.contains("link[2].ks_n_per_m"), "{e}");
+        assert!(e.contains("link 3: ks_n_per_m"), "{e}");
         let e = err(&with("hpu_min_mpa = 5.0", "hpu_min_mpa = 30.0"));
         assert!(e.contains("faults.hpu_min_mpa"), "{e}");
         let e = err(&with("interface = \"vcan0\"", "interface = \"a/b\""));
@@ -598,14 +598,14 @@ mod tests {
             "force_limit_n = 450.0\nforce_n = 300.0\nforce_amp_n = 200.0\nforce_freq_hz = 1.0",
         ));
         assert!(
-            e.contains("link[2].force_amp_n") && e.contains("at most 150 N"),
+            e.contains("link 3: force_amp_n") && e.contains("at most 150 N"),
             "{e}"
         );
         let e = err(&with(
             "force_limit_n = 450.0",
             "force_limit_n = 450.0\nforce_amp_n = 20.0",
         ));
-        assert!(e.contains("link[2].force_freq_hz"), "{e}");
+        assert!(e.contains("link 3: force_freq_hz"), "{e}");
         let e = err(&with(
             "force_limit_n = 450.0",
             "force_limit_n = 450.0\nforce_wave = \"saw\"",

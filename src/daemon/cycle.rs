@@ -99,7 +99,7 @@ impl Params {
                 ka,
                 dt,
             )
-            .map_err(|e| e.within(&format!("link[{n}]")))?;
+            .map_err(|e| e.within_link(n))?;
             links.push(p);
         }
         Ok(Self {

@@ -316,7 +316,7 @@ fn bad_configs_name_their_field_and_a_bad_reload_changes_nothing() {
     for (old, new, field) in [
         ("rate_hz = 400.0", "rate_hz = 40.0", "rate_hz"),
         ("priority = 80", "priority = 100", "rt.priority"),
-        ("x0_amp_mm = 4.14", "x0_amp_mm = 40.0", "link[2].x0_amp_mm"),
+        ("x0_amp_mm = 4.14", "x0_amp_mm = 40.0", "link 3: x0_amp_mm"),
         ("[safety]", "[safety]\nfoo = 1", "unknown field `foo`"),
     ] {
         let p = config_file("bad.toml", &EXAMPLE.replace(old, new));
