@@ -318,3 +318,37 @@ fn estop_neutralises_every_link_until_a_full_reset() {
     rig.run(100);
     assert!((0..4).all(|n| rig.wire(n).1));
 }
+
+#[test]
+fn a_swim_change_mid_run_keeps_the_position_references_continuous() {
+    let cfg = Config::from_toml(EXAMPLE, "test").unwrap();
+    let mut rig = Rig::new(&cfg, &[]);
+    rig.run(437);
+    let mut faster = cfg.clone();
+    faster.swim.freq_hz = 2.0;
+    faster.swim.amp_deg = [6.0, 3.0, 0.0, 10.0];
+    rig.d.apply(Box::new(Params::build(&faster).unwrap()));
+    rig.run(800);
+    // each link's largest step across the change is that of a continuous wave; the wave's
+    // phase jumping to the new frequency's would step by millimetres
+    let step = |k: usize, n: usize| {
+        (rig.states[k + 1].links[n].reference - rig.states[k].links[n].reference).abs()
+    };
+    for n in [0, 1, 3] {
+        let max_over = |r: std::ops::Range<usize>| r.map(|k| step(k, n)).fold(0.0, f64::max);
+        // the swing before (1 Hz) and after (2 Hz), from their steady steps A w dt
+        let w = std::f64::consts::TAU;
+        let (a1, a2) = (
+            max_over(100..430) / (w * 2.5e-3),
+            max_over(800..1230) / (2.0 * w * 2.5e-3),
+        );
+        // the new frequency at once, the amplitude ramping: at most the larger swing at 2 Hz
+        let bound = 1.05 * a1.max(a2) * 2.0 * w * 2.5e-3;
+        let across = max_over(430..800);
+        assert!(
+            across <= bound,
+            "link {}: {across} m across the change, at most {bound} m",
+            n + 1
+        );
+    }
+}

@@ -19,7 +19,7 @@ use super::bus_health::BusHealth;
 use super::config::{Config, LinkMode};
 use super::fault::{FaultParams, Requests, Supervisor};
 use super::inputs::Receiver;
-use super::link::{LinkInput, LinkOut, LinkParams, LinkState};
+use super::link::{LinkInput, LinkOut, LinkParams, LinkState, BLEND_S};
 use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
@@ -29,7 +29,7 @@ use crate::contract::{
 use crate::control::arc::ArcTuning;
 use crate::control::coupling::{CouplingParams, CouplingState};
 use crate::control::design::{arc_model, nominal_estimates, position_gains};
-use crate::control::swim::SwimParams;
+use crate::control::swim::{SwimParams, SwimWave};
 use crate::model::presets::{self, PlantError};
 use crate::model::N_LINKS;
 use crate::validate::InvalidParam;
@@ -289,6 +289,8 @@ pub struct Daemon {
     enabled: [bool; N_LINKS],
     /// Links whose computation went non-finite last cycle.
     non_finite: [bool; N_LINKS],
+    /// The running swim wave (bumpless across changes).
+    swim: SwimWave,
     /// Phase histograms.
     pub timing: CycleTiming,
 }
@@ -300,6 +302,7 @@ impl Daemon {
         let stuck_cycles = params.config.faults.stuck_cycles;
         // reopen a broken socket about once a second
         let bus = BusHealth::new((1.0 / params.dt).round() as u64);
+        let swim = SwimWave::new(params.swim, BLEND_S);
         Self {
             sup: Supervisor::new(params.faults),
             heartbeat_every: ((1.0 / params.dt) / HEARTBEAT_HZ).round().max(1.0) as u64,
@@ -317,6 +320,7 @@ impl Daemon {
             bus,
             enabled: [false; N_LINKS],
             non_finite: [false; N_LINKS],
+            swim,
             timing: CycleTiming::default(),
         }
     }
@@ -341,6 +345,7 @@ impl Daemon {
         for n in 0..N_LINKS {
             self.links[n].retune(&new.links[n]);
         }
+        self.swim.retarget(new.swim);
         self.sup.set_params(new.faults);
         self.rx.stuck_cycles = new.config.faults.stuck_cycles;
         std::mem::replace(&mut self.params, new)
@@ -456,7 +461,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             supply_pa: d.supply_pa,
             f_couple: f_couple[n],
         };
-        outs[n] = d.links[n].step(&p.links[n], &p.swim, n, li, dt);
+        outs[n] = d.links[n].step(&p.links[n], &d.swim, n, li, dt);
         let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);
         d.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
         enable[n] = allowed && d.links[n].mode() != LinkMode::Off && !outs[n].non_finite;
@@ -466,6 +471,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         }
     }
     d.enabled = enable;
+    d.swim.advance(dt);
     let t_computed = clock.now();
     let u = outs.map(|o| o.u);
     for v in ValveCmd::pairs(&u, &enable) {

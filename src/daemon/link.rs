@@ -15,7 +15,7 @@ use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::{LimitState, OutputLimits};
 use crate::control::pid::{PidParams, PidState};
 use crate::control::spring::{SpringParams, VirtualSpring};
-use crate::control::swim::SwimParams;
+use crate::control::swim::SwimWave;
 use crate::control::velocity::{VelocityParams, VelocityState};
 use crate::control::waveform::ForceWave;
 use crate::control::{Estimates, ForceDiag, ForceInput};
@@ -237,7 +237,7 @@ impl LinkState {
     pub fn step(
         &mut self,
         p: &LinkParams,
-        swim: &SwimParams,
+        swim: &SwimWave,
         n: usize,
         inp: LinkInput,
         dt: f64,
@@ -268,7 +268,7 @@ impl LinkState {
         let (u_raw, f_ref) = match self.mode {
             LinkMode::Off => (0.0, None),
             LinkMode::Position => {
-                let (th, thd) = swim.angle(n, t);
+                let (th, thd) = swim.angle(n);
                 let x_ref = p.position_offset_m + th / p.ka_rad_per_m;
                 out.reference = x_ref;
                 let u = p
@@ -357,26 +357,27 @@ mod tests {
     fn a_non_finite_number_neutralises_the_command_and_the_link_restarts_clean() {
         let text = include_str!("../../systemd/finforced.toml");
         let p = Params::build(&Config::from_toml(text, "t.toml").unwrap()).unwrap();
+        let swim = SwimWave::new(p.swim, BLEND_S);
         // link 3 (spring, arc) and link 1 (position, PID)
         for n in [2, 0] {
             let lp = &p.links[n];
             let mut st = LinkState::new(lp);
             for _ in 0..200 {
-                let o = st.step(lp, &p.swim, n, input(Some((10.0, 1e-3))), p.dt);
+                let o = st.step(lp, &swim, n, input(Some((10.0, 1e-3))), p.dt);
                 assert!(!o.non_finite);
             }
             for bad in [f64::NAN, f64::INFINITY] {
-                let o = st.step(lp, &p.swim, n, input(Some((bad, 1e-3))), p.dt);
+                let o = st.step(lp, &swim, n, input(Some((bad, 1e-3))), p.dt);
                 assert!(o.non_finite && o.u == 0.0, "link {}: {bad}", n + 1);
-                let o = st.step(lp, &p.swim, n, input(Some((1e-3, bad))), p.dt);
+                let o = st.step(lp, &swim, n, input(Some((1e-3, bad))), p.dt);
                 assert!(o.non_finite && o.u == 0.0, "link {}: {bad}", n + 1);
             }
             // good readings again: finite from the first cycle, fading in from neutral
-            let o = st.step(lp, &p.swim, n, input(Some((10.0, 1e-3))), p.dt);
+            let o = st.step(lp, &swim, n, input(Some((10.0, 1e-3))), p.dt);
             assert!(!o.non_finite && o.u.abs() < 0.05, "link {}: {}", n + 1, o.u);
             for _ in 0..100 {
                 assert!(
-                    !st.step(lp, &p.swim, n, input(Some((10.0, 1e-3))), p.dt)
+                    !st.step(lp, &swim, n, input(Some((10.0, 1e-3))), p.dt)
                         .non_finite
                 );
             }

@@ -14,7 +14,7 @@ use crate::control::coupling::{CouplingParams, CouplingState};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::OutputLimits;
 use crate::control::spring::SpringParams;
-use crate::control::swim::SwimParams;
+use crate::control::swim::{SwimParams, SwimWave};
 use crate::control::Estimates;
 use crate::daemon::config::LinkMode;
 use crate::daemon::gate::Gate;
@@ -121,7 +121,7 @@ pub struct ScenarioController {
     fl: usize,
     params: [LinkParams; N_LINKS],
     links: [LinkState; N_LINKS],
-    swim: SwimParams,
+    swim: SwimWave,
     coupling: Option<CouplingParams>,
     coupling_st: CouplingState,
 }
@@ -210,7 +210,7 @@ impl ScenarioController {
             fl,
             links: std::array::from_fn(|n| LinkState::new(&params[n])),
             params,
-            swim,
+            swim: SwimWave::new(swim, 0.0),
             coupling: scn.coupling.then(|| {
                 let models = std::array::from_fn(|n| crate::control::design::arc_model(plant, n));
                 CouplingParams::new(plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
@@ -246,6 +246,7 @@ impl ScenarioController {
             };
             self.links[n].step(&self.params[n], &self.swim, n, inp, self.dt)
         });
+        self.swim.advance(self.dt);
         let o = &outs[self.fl];
         ControlOut {
             u: outs.map(|o| o.u),

@@ -10,6 +10,7 @@ use serde::Serialize;
 use super::SimError;
 use crate::contract::LinkMode;
 use crate::control::coupling::CouplingState;
+use crate::control::swim::SwimWave;
 use crate::daemon::config::Config;
 use crate::daemon::cycle::{BuildError, Params};
 use crate::daemon::link::{LinkInput, LinkState};
@@ -79,6 +80,7 @@ pub fn run_config(
     let dt = params.dt;
     let mut links: [LinkState; N_LINKS] = std::array::from_fn(|n| LinkState::new(&params.links[n]));
     let mut coupling = CouplingState::default();
+    let mut swim = SwimWave::new(params.swim, 0.0);
     let mut rng = Rng::new(seed);
     let mut st = plant.initial_state();
     let mut acc = [Acc::default(); N_LINKS];
@@ -99,8 +101,9 @@ pub fn run_config(
                 supply_pa: meas.supply_pa,
                 f_couple: fc[n],
             };
-            links[n].step(&params.links[n], &params.swim, n, inp, dt)
+            links[n].step(&params.links[n], &swim, n, inp, dt)
         });
+        swim.advance(dt);
         if t >= settle_s {
             for n in 0..N_LINKS {
                 let o = &outs[n];
