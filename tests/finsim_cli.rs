@@ -11,12 +11,23 @@ fn finsim(args: &[&str]) -> std::process::Output {
         .expect("run finsim")
 }
 
+/// `finsim ARGS` must succeed; its standard output as JSON.
+fn json(args: &[&str]) -> serde_json::Value {
+    let out = finsim(args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn json_has_the_documented_fields() {
     let dir = std::env::temp_dir().join(format!("finsim-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let (csv, png) = (dir.join("r.csv"), dir.join("r.png"));
-    let out = finsim(&[
+    let v = json(&[
         "run",
         "--scenario",
         "spring-1.0hz",
@@ -30,12 +41,6 @@ fn json_has_the_documented_fields() {
         "--plot",
         png.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for k in [
         "rms_error_pct",
         "max_error_pct",
@@ -66,7 +71,7 @@ fn flags_override_and_plant_files_load() {
     assert!(toml.status.success());
     let file = dir.join("p.toml");
     std::fs::write(&file, &toml.stdout).unwrap();
-    let out = finsim(&[
+    let v = json(&[
         "run",
         "--scenario",
         "spring-0.5hz",
@@ -90,12 +95,6 @@ fn flags_override_and_plant_files_load() {
         "9",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let s = &v["settings"];
     assert_eq!(s["controller"], "slide3");
     assert_eq!(s["ks_n_per_m"], 15000.0);
@@ -163,7 +162,7 @@ fn bad_input_is_a_clear_error_not_a_panic() {
 
 #[test]
 fn config_runs_the_example_configuration_offline() {
-    let out = finsim(&[
+    let v = json(&[
         "config",
         "--config",
         EXAMPLE,
@@ -173,12 +172,6 @@ fn config_runs_the_example_configuration_offline() {
         "2",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["stable"], true);
     let modes: Vec<&str> = (0..4)
         .map(|n| v["links"][n]["mode"].as_str().unwrap())
@@ -197,7 +190,7 @@ fn config_runs_the_example_configuration_offline() {
 
 #[test]
 fn force_mode_runs_a_wave_and_a_link_without_reference_has_no_percentage() {
-    let out = finsim(&[
+    let v = json(&[
         "run",
         "--controller",
         "arc",
@@ -209,12 +202,6 @@ fn force_mode_runs_a_wave_and_a_link_without_reference_has_no_percentage() {
         "1",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     // a square wave of +-50 N has an RMS of 50 N; the controller follows it
     assert!((v["rms_ref_n"].as_f64().unwrap() - 50.0).abs() < 0.5, "{v}");
     assert!(v["rms_error_pct"].as_f64().unwrap() < 60.0, "{v}");
