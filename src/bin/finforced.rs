@@ -372,21 +372,13 @@ fn log_decision(d: &Decision) {
 
 /// SIGHUP: re-read and validate the whole file; hand it to the loop or keep running as is.
 fn reload(args: &Args, desk: &mut Desk, ctl: &Control) {
-    let running = desk.running();
     let res = load(args).and_then(|c| {
-        if c.interface != running.interface {
-            bail!(
-                "interface cannot change on reload ({} -> {}): restart the service",
-                running.interface,
-                c.interface
-            );
-        }
+        c.reload_check(desk.running())?;
         let p = Params::build(&c)?;
         Ok((c, p))
     });
-    match res {
-        Ok((c, p)) => {
-            let g = desk.reload(c, p, ctl);
+    match res.and_then(|(c, p)| Ok(desk.reload(c, p, ctl)?)) {
+        Ok(g) => {
             info!("SIGHUP: configuration reloaded as generation {g}, applied at the next cycle");
         }
         Err(e) => warn!("SIGHUP: configuration REJECTED, nothing changed: {e:#}"),

@@ -50,20 +50,22 @@ impl CouplingParams {
         }
     }
 
-    /// One sample: every link's force and position reading in; per link, the coupling force
-    /// over the sample just past (from the accelerations one sample old), N.
+    /// One sample: every link's force and position reading in, `gap` periods skipped since the
+    /// last (0 on time); per link, the coupling force over the sample just past (from the
+    /// accelerations one sample old), N.
     #[inline]
     pub fn step(
         &self,
         st: &mut CouplingState,
         force_n: &[f64; N_LINKS],
         position_m: &[f64; N_LINKS],
+        gap: u32,
     ) -> [f64; N_LINKS] {
         let fc: [f64; N_LINKS] =
             std::array::from_fn(|n| -(0..N_LINKS).map(|j| self.c[n][j] * st.acc[j]).sum::<f64>());
         for n in 0..N_LINKS {
             // each observer's own random-walk force absorbs its coupling: no loop between them
-            let e = self.obs[n].step(&mut st.obs[n], force_n[n], position_m[n], 0.0);
+            let e = self.obs[n].step(&mut st.obs[n], force_n[n], position_m[n], 0.0, gap);
             st.acc[n] = if e.acc.is_finite() { e.acc } else { 0.0 };
         }
         fc

@@ -5,10 +5,19 @@
 //! over the sample, measurement the position reading. Exact zero-order hold, Van Loan's process
 //! noise and the discrete Riccati solution are computed in [`ObserverParams::new`]; the step
 //! is a handful of flops, no allocation. Replaces the thesis's differentiated position.
+//!
+//! After an overrun (`gap` periods skipped, issue 12 item 4) the filter predicts through the
+//! skipped periods (at most [`MAX_COAST`]), the force input interpolated between the two
+//! readings, and corrects once: the estimate follows the real elapsed time with the gains
+//! designed for the period.
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
 use super::arc::ArcModel;
+
+/// Skipped periods the observer predicts through; a longer stall has faulted the link (the
+/// valve driver's watchdog trips at 8), and the correction takes it from there.
+pub const MAX_COAST: u32 = 40;
 
 /// The observer of one link, discretised.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,9 +99,17 @@ impl ObserverParams {
     }
 
     /// One sample: force reading `fm`, position reading `xm`, the coupling force `fc` over the
-    /// last sample. The first call starts at `x = xm`, `v = d = 0`.
+    /// last sample, `gap` periods skipped since the last call (0 on time). The first call starts
+    /// at `x = xm`, `v = d = 0`.
     #[inline]
-    pub fn step(&self, st: &mut ObserverState, fm: f64, xm: f64, fc: f64) -> LoadEstimate {
+    pub fn step(
+        &self,
+        st: &mut ObserverState,
+        fm: f64,
+        xm: f64,
+        fc: f64,
+        gap: u32,
+    ) -> LoadEstimate {
         if !st.started {
             *st = ObserverState {
                 started: true,
@@ -100,9 +117,14 @@ impl ObserverParams {
                 fm_prev: fm,
             };
         } else {
-            let z = Vector3::from(st.z);
-            let zp = self.ad * z + self.bd * (0.5 * (st.fm_prev + fm) + fc);
-            let zn = zp + self.l * (xm - zp[0]);
+            let mut z = Vector3::from(st.z);
+            let n = f64::from(gap.min(MAX_COAST) + 1);
+            let force_at = |i: f64| st.fm_prev + (fm - st.fm_prev) * i / n;
+            for i in 0..=gap.min(MAX_COAST) {
+                let i = f64::from(i);
+                z = self.ad * z + self.bd * (0.5 * (force_at(i) + force_at(i + 1.0)) + fc);
+            }
+            let zn = z + self.l * (xm - z[0]);
             st.z = [zn[0], zn[1], zn[2]];
             st.fm_prev = fm;
         }
@@ -177,11 +199,59 @@ mod tests {
             let v = 0.004 * w * (w * tk).cos();
             // the force that moves the mass: m a + b v
             let f = 342.0 * a + 1000.0 * v;
-            let e = p.step(&mut st, f, x, 0.0);
+            let e = p.step(&mut st, f, x, 0.0, 0);
             if k > 400 {
                 worst = worst.max((e.v - v).abs());
             }
         }
         assert!(worst < 2e-4, "{worst}");
+    }
+
+    #[test]
+    fn predicts_through_skipped_periods() {
+        let model = ArcModel {
+            meff_kg: 342.0,
+            viscous_n_s_per_m: 1000.0,
+            coulomb_n: 0.0,
+            dead_zone: 0.0,
+            spool_hz: 60.0,
+            spool_damping: 0.7,
+            force_noise_n: 0.0,
+            position_noise_m: 5e-6,
+            position_lsb_m: 2e-6,
+        };
+        let t = 0.0025;
+        let p = ObserverParams::new(&model, 1e4, t);
+        let w = std::f64::consts::TAU * 1.5;
+        let truth = |k: u64| {
+            let tk = k as f64 * t;
+            let x = 0.004 * (w * tk).sin();
+            let v = 0.004 * w * (w * tk).cos();
+            (342.0 * -w * w * x + 1000.0 * v, x, v)
+        };
+        for gap in [1u32, 3, 10] {
+            let mut st = ObserverState::default();
+            let (mut k, mut worst, mut worst_naive) = (0u64, 0.0f64, 0.0f64);
+            let mut naive = ObserverState::default();
+            while k < 4000 {
+                // every 100th sample comes `gap` periods late
+                let skip = if k % 100 == 99 { gap } else { 0 };
+                k += u64::from(skip);
+                let (f, x, v) = truth(k);
+                let e = p.step(&mut st, f, x, 0.0, skip);
+                let e_naive = p.step(&mut naive, f, x, 0.0, 0);
+                if k > 400 {
+                    worst = worst.max((e.v - v).abs());
+                    worst_naive = worst_naive.max((e_naive.v - v).abs());
+                }
+                k += 1;
+            }
+            assert!(worst < 4e-4, "gap {gap}: {worst}");
+            // treating the late sample as on time is what this replaces
+            assert!(
+                worst_naive > 5.0 * worst,
+                "gap {gap}: {worst_naive} vs {worst}"
+            );
+        }
     }
 }

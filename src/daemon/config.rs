@@ -276,6 +276,19 @@ impl Default for FaultConfig {
     }
 }
 
+/// A key a running daemon cannot change on reload: it shapes the socket or the control
+/// thread, fixed when the daemon starts.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("{key} cannot change on reload ({from} -> {to}): restart the service to apply it")]
+pub struct NeedsRestart {
+    /// The key, as in the file.
+    pub key: &'static str,
+    /// Its running value.
+    pub from: String,
+    /// The reloaded file's value.
+    pub to: String,
+}
+
 /// Why a configuration is refused.
 #[derive(Debug, Error)]
 pub enum ConfigError {
@@ -413,6 +426,42 @@ impl Config {
 }
 
 impl Config {
+    /// Whether a reload of `self` over the `running` configuration can apply whole. The
+    /// interface, the rate (the loop's period and schedule, every discretisation, the heartbeat
+    /// divider, the SYNC period) and the `rt` keys (the control thread's CPU, priority and the
+    /// wake-up latency request) are fixed at start: a reload changing any of them is refused
+    /// whole, naming the first, never half applied.
+    pub fn reload_check(&self, running: &Config) -> Result<(), NeedsRestart> {
+        let wake = |c: &Config| {
+            c.rt.cpu_wakeup_latency_us
+                .map_or_else(|| "\"off\"".into(), |us| us.to_string())
+        };
+        let cpu = |c: &Config| c.rt.cpu.map_or_else(|| "none".into(), |c| c.to_string());
+        let keys: [(&'static str, String, String); 5] = [
+            (
+                "interface",
+                running.interface.clone(),
+                self.interface.clone(),
+            ),
+            (
+                "rate_hz",
+                running.rate_hz.to_string(),
+                self.rate_hz.to_string(),
+            ),
+            ("rt.cpu", cpu(running), cpu(self)),
+            (
+                "rt.priority",
+                running.rt.priority.to_string(),
+                self.rt.priority.to_string(),
+            ),
+            ("rt.cpu_wakeup_latency_us", wake(running), wake(self)),
+        ];
+        match keys.into_iter().find(|(_, from, to)| from != to) {
+            Some((key, from, to)) => Err(NeedsRestart { key, from, to }),
+            None => Ok(()),
+        }
+    }
+
     /// What the bus carries (the DBC's frames, worst-case bit stuffing, 1 Mbit/s): at most
     /// half the bit rate at `rate_hz`, and every node frame of a cycle on the wire before the
     /// receive deadline.
@@ -504,6 +553,36 @@ mod tests {
     use super::*;
 
     const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
+
+    #[test]
+    fn a_reload_that_changes_the_rate_or_the_thread_is_refused_whole() {
+        let running = Config::from_toml(EXAMPLE, "t").unwrap();
+        for (old, new, key) in [
+            ("rate_hz = 400.0", "rate_hz = 200.0", "rate_hz"),
+            ("priority = 80", "priority = 70", "rt.priority"),
+            (
+                "cpu_wakeup_latency_us = 0",
+                "cpu_wakeup_latency_us = \"off\"",
+                "rt.cpu_wakeup_latency_us",
+            ),
+            ("[rt]", "[rt]\ncpu = 1", "rt.cpu"),
+            ("interface = \"vcan0\"", "interface = \"can1\"", "interface"),
+        ] {
+            let text = EXAMPLE.replacen(old, new, 1);
+            assert_ne!(text, EXAMPLE, "{old}");
+            let e = Config::from_toml(&text, "t")
+                .unwrap()
+                .reload_check(&running)
+                .unwrap_err();
+            assert_eq!(e.key, key);
+            assert!(e.to_string().contains("restart the service"), "{e}");
+        }
+        // what the loop takes at a cycle boundary reloads
+        let text = EXAMPLE.replacen("ks_n_per_m = 20000.0", "ks_n_per_m = 50000.0", 1);
+        assert_ne!(text, EXAMPLE);
+        let c = Config::from_toml(&text, "t").unwrap();
+        assert_eq!(c.reload_check(&running), Ok(()));
+    }
 
     #[test]
     fn fixed_length_lists_take_exactly_four() {

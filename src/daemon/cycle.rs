@@ -3,6 +3,12 @@
 //! counted and skipped (never made up in a burst), configuration swaps and operator requests
 //! applied between two cycles, and a final neutral cycle on stop.
 //!
+//! After an overrun the next cycle knows how many periods were skipped ([`Daemon::skipped`]):
+//! the estimators run through the real elapsed time (the observers predict through the gap
+//! with the command the valve held), the references and the gate advance by one period, so
+//! the reference stays continuous and the valve moves no more than in any cycle
+//! (`tests/overrun.rs`).
+//!
 //! Each cycle: send `SYNC`; collect and check the node frames until all came or the receive
 //! deadline passed ([`super::inputs`]); step the fault logic ([`super::fault`]); run every
 //! link's controller and gate ([`super::link`]); send both `VALVE_CMD_*` (and the 10 Hz
@@ -291,6 +297,8 @@ pub struct Daemon {
     non_finite: [bool; N_LINKS],
     /// The running swim wave (bumpless across changes).
     swim: SwimWave,
+    /// Periods skipped before the next cycle (an overrun), handed to the estimators.
+    gap: u32,
     /// Phase histograms.
     pub timing: CycleTiming,
 }
@@ -321,6 +329,7 @@ impl Daemon {
             enabled: [false; N_LINKS],
             non_finite: [false; N_LINKS],
             swim,
+            gap: 0,
             timing: CycleTiming::default(),
         }
     }
@@ -333,6 +342,12 @@ impl Daemon {
     /// Cycles run.
     pub fn cycles(&self) -> u64 {
         self.cycle
+    }
+
+    /// `periods` periods were skipped before the next cycle (an overrun): its estimators run
+    /// through the real elapsed time ([`run`] calls this; tests of overruns may too).
+    pub fn skipped(&mut self, periods: u32) {
+        self.gap = periods;
     }
 
     /// The fault logic.
@@ -402,6 +417,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     neutral: bool,
 ) -> CycleReport {
     let t_wake = clock.now();
+    let gap = std::mem::take(&mut d.gap);
     let p = &*d.params;
     let dt = p.dt;
     let cycle16 = d.cycle as u16;
@@ -447,7 +463,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             let held = |n: usize| d.links[n].last_meas();
             let force = std::array::from_fn(|n| inp.sensor[n].map_or(held(n).0, |s| s.force_n));
             let pos = std::array::from_fn(|n| inp.sensor[n].map_or(held(n).1, |s| s.position_m));
-            c.step(&mut d.coupling, &force, &pos)
+            c.step(&mut d.coupling, &force, &pos, gap)
         }
         None => [0.0; N_LINKS],
     };
@@ -460,6 +476,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             allowed,
             supply_pa: d.supply_pa,
             f_couple: f_couple[n],
+            gap,
         };
         outs[n] = d.links[n].step(&p.links[n], &d.swim, n, li, dt);
         let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);
@@ -675,6 +692,7 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             let behind = (now - next).as_nanos() / period.as_nanos().max(1) + 1;
             let behind = u32::try_from(behind).unwrap_or(u32::MAX);
             d.timing.overruns = d.timing.overruns.saturating_add(u64::from(behind));
+            d.skipped(behind);
             // the skipped periods, or (after an absurd stall) the next period from now
             next = period
                 .checked_mul(behind)

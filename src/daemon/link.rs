@@ -137,6 +137,10 @@ pub struct LinkInput {
     /// The force the neighbours' accelerations put on this link's load, N (0 without the
     /// coupling feedforward).
     pub f_couple: f64,
+    /// Periods skipped before this cycle (an overrun; 0 on time). The estimators and the
+    /// position loop's derivative and integral run on the real elapsed time; the references,
+    /// the fade-in and the gate advance by one period (continuous, the slew limit per cycle).
+    pub gap: u32,
 }
 
 /// One cycle's result for a link.
@@ -248,7 +252,10 @@ impl LinkState {
             allowed,
             supply_pa,
             f_couple,
+            gap,
         } = inp;
+        // the real time since the last cycle, s
+        let elapsed = dt * f64::from(gap.min(crate::control::observer::MAX_COAST) + 1);
         let (f, x) = meas.unwrap_or(self.last_meas);
         self.last_meas = (f, x);
         let drive = allowed && self.mode != LinkMode::Off;
@@ -258,7 +265,7 @@ impl LinkState {
             self.u_from = 0.0;
         }
         self.active = drive;
-        let v = p.velocity.step(&mut self.vel, x, dt);
+        let v = p.velocity.step(&mut self.vel, x, elapsed);
         let mut out = LinkOut {
             v_est: v,
             meas: (f, x),
@@ -273,7 +280,7 @@ impl LinkState {
                 out.reference = x_ref;
                 let u = p
                     .pid
-                    .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, dt);
+                    .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed);
                 (u, None)
             }
             LinkMode::Force | LinkMode::Spring => {
@@ -294,6 +301,7 @@ impl LinkState {
                         ps_pa: supply_pa,
                         u_applied: self.gate.last_u,
                         f_couple_n: f_couple,
+                        gap,
                     },
                 };
                 let (u, diag) = p.force.step(&mut self.force, &inp, dt);
@@ -350,6 +358,7 @@ mod tests {
             allowed: true,
             supply_pa: 8.0e6,
             f_couple: 0.0,
+            gap: 0,
         }
     }
 

@@ -256,6 +256,19 @@ impl Emulator {
         self.stats.valve_cmds += 1;
     }
 
+    /// Lock-step mode: `periods` periods of `period_s` pass without a SYNC (the daemon overran):
+    /// the plant runs on under the commands the driver applies, and the watchdog counts each as
+    /// a period without a valid command, as the driver's 20 ms timer would.
+    pub fn skip_periods(&mut self, periods: u32, period_s: f64) {
+        if !self.cfg.lockstep || !self.started {
+            return;
+        }
+        for _ in 0..periods {
+            self.step_plant(period_s);
+            self.count_missed_period();
+        }
+    }
+
     /// Real-time mode: integrate the plant up to wall time `now_s` (from the first SYNC on).
     pub fn advance(&mut self, now_s: f64) {
         if self.cfg.lockstep || !self.started {
@@ -280,6 +293,18 @@ impl Emulator {
             if self.armed[p] && !self.tripped[p] {
                 let late = now_s - self.last_valid_s[p] > self.cfg.watchdog.timeout_s;
                 if late {
+                    self.trip(p);
+                }
+            }
+        }
+    }
+
+    /// Lock-step: one more period without a valid command for each armed pair.
+    fn count_missed_period(&mut self) {
+        for p in 0..2 {
+            if self.armed[p] {
+                self.missed[p] += 1;
+                if self.missed[p] > self.cfg.watchdog.syncs && !self.tripped[p] {
                     self.trip(p);
                 }
             }
@@ -335,14 +360,7 @@ impl Emulator {
         self.stats.syncs += 1;
         self.cycle_alive = Some(alive_of(s.cycle));
         if self.cfg.lockstep {
-            for p in 0..2 {
-                if self.armed[p] {
-                    self.missed[p] += 1;
-                    if self.missed[p] > self.cfg.watchdog.syncs && !self.tripped[p] {
-                        self.trip(p);
-                    }
-                }
-            }
+            self.count_missed_period();
         } else {
             self.check_watchdog_time(now_s);
         }

@@ -36,6 +36,11 @@ impl LocalBus {
     pub fn emulator(&self) -> &Emulator {
         &self.emu
     }
+
+    /// The emulator, to change its time (tests of overruns: [`Emulator::skip_periods`]).
+    pub fn emulator_mut(&mut self) -> &mut Emulator {
+        &mut self.emu
+    }
 }
 
 impl CanBus for LocalBus {

@@ -12,7 +12,7 @@ use std::sync::atomic::Ordering;
 use super::command::{CommandReply, CommandServer, Incoming};
 use super::IpcError;
 use crate::daemon::command::{Command, Rejected};
-use crate::daemon::config::Config;
+use crate::daemon::config::{Config, NeedsRestart};
 use crate::daemon::cycle::{Control, Params};
 
 /// What happened to one request (for the daemon's log).
@@ -76,9 +76,17 @@ impl Desk {
         self.generation
     }
 
-    /// A whole new configuration (SIGHUP), already built; returns its generation.
-    pub fn reload(&mut self, cfg: Config, params: Params, ctl: &Control) -> u64 {
-        self.hand_over(cfg, params, ctl)
+    /// A whole new configuration (SIGHUP), already built; returns its generation. Refused
+    /// whole, nothing changed, when it changes a key fixed at start
+    /// ([`Config::reload_check`]).
+    pub fn reload(
+        &mut self,
+        cfg: Config,
+        params: Params,
+        ctl: &Control,
+    ) -> Result<u64, NeedsRestart> {
+        cfg.reload_check(&self.running)?;
+        Ok(self.hand_over(cfg, params, ctl))
     }
 
     /// Decide on one command. `Ok(None)`: done now; `Ok(Some(g))`: answered once generation

@@ -233,7 +233,7 @@ impl ScenarioController {
     pub fn step(&mut self, k: usize, meas: &Measurement) -> ControlOut {
         let t = k as f64 * self.dt;
         let f_couple = match &self.coupling {
-            Some(c) => c.step(&mut self.coupling_st, &meas.force_n, &meas.position_m),
+            Some(c) => c.step(&mut self.coupling_st, &meas.force_n, &meas.position_m, 0),
             None => [0.0; N_LINKS],
         };
         let outs: [LinkOut; N_LINKS] = std::array::from_fn(|n| {
@@ -243,6 +243,7 @@ impl ScenarioController {
                 allowed: true,
                 supply_pa: meas.supply_pa,
                 f_couple: f_couple[n],
+                gap: 0,
             };
             self.links[n].step(&self.params[n], &self.swim, n, inp, self.dt)
         });

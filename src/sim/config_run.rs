@@ -91,7 +91,7 @@ pub fn run_config(
         let t = k as f64 * dt;
         let meas = plant.measure(&st, &mut rng);
         let fc = params.coupling.as_ref().map_or([0.0; N_LINKS], |c| {
-            c.step(&mut coupling, &meas.force_n, &meas.position_m)
+            c.step(&mut coupling, &meas.force_n, &meas.position_m, 0)
         });
         let outs: [_; N_LINKS] = std::array::from_fn(|n| {
             let inp = LinkInput {
@@ -100,6 +100,7 @@ pub fn run_config(
                 allowed: true,
                 supply_pa: meas.supply_pa,
                 f_couple: fc[n],
+                gap: 0,
             };
             links[n].step(&params.links[n], &swim, n, inp, dt)
         });

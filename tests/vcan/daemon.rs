@@ -347,6 +347,24 @@ fn bad_configs_name_their_field_and_a_bad_reload_changes_nothing() {
     d.signal(libc::SIGHUP);
     let l = d.expect_line("SIGHUP");
     assert!(l.contains("REJECTED") && l.contains("rate_hz"), "{l}");
+    // valid values a running loop cannot take: refused whole, naming the key
+    for (old, new, key) in [
+        (
+            "rate_hz = 400.0",
+            "rate_hz = 200.0",
+            "rate_hz cannot change on reload",
+        ),
+        (
+            "priority = 80",
+            "priority = 70",
+            "rt.priority cannot change on reload",
+        ),
+    ] {
+        std::fs::write(&cfg, still().replace(old, new)).unwrap();
+        d.signal(libc::SIGHUP);
+        let l = d.expect_line("SIGHUP");
+        assert!(l.contains("REJECTED") && l.contains(key), "{l}");
+    }
     hb.drain().unwrap();
     // heartbeats after the rejection: nothing changed
     for _ in 0..3 {

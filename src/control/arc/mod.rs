@@ -13,7 +13,7 @@
 
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 
-use super::observer::{expm, LoadEstimate, ObserverParams, ObserverState};
+use super::observer::{expm, LoadEstimate, ObserverParams, ObserverState, MAX_COAST};
 use serde::{Deserialize, Serialize};
 
 use super::Estimates;
@@ -270,6 +270,10 @@ pub struct ArcInput {
     /// The force the neighbours' accelerations put on this link's load over the last sample,
     /// N ([`super::coupling`]; 0 without the coupling feedforward).
     pub f_couple_n: f64,
+    /// Periods skipped since the last sample (an overrun; 0 on time): the spool, the load
+    /// observer and the force model run through the real elapsed time, with the command held
+    /// (the valve held it); the adaptation, the disturbance rate and the friction level hold.
+    pub gap: u32,
 }
 
 /// `arc`'s diagnostics for one sample.
@@ -447,19 +451,26 @@ impl ArcParams {
         let (fm, xm) = (inp.f_meas, inp.x_meas);
         let est = if !st.started {
             self.start(st, inp);
-            self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n)
+            self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, 0)
         } else {
-            // 6 (for the sample just past): the spool model under the command applied
-            let phibar = self.propagate_spool(st, inp.u_applied, ps);
+            let gap = inp.gap.min(MAX_COAST);
+            let on_time = gap == 0;
+            // the real elapsed time, s
+            let te = t * f64::from(gap + 1);
+            // 6 (for the time just past): the spool model under the command applied
+            let phibar = (0..=gap)
+                .map(|_| self.propagate_spool(st, inp.u_applied, ps))
+                .sum::<f64>()
+                / f64::from(gap + 1);
             // 1: the load observer, input the mean measured force over the sample
-            let mut est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n);
+            let mut est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, gap);
             if !on.kalman_velocity {
-                let v = (xm - st.xm_prev) / t;
+                let v = (xm - st.xm_prev) / te;
                 est = LoadEstimate {
                     x: xm,
                     v,
                     d: 0.0,
-                    acc: (v - st.v_prev) / t,
+                    acc: (v - st.v_prev) / te,
                 };
             }
             let v = est.v;
@@ -467,7 +478,7 @@ impl ArcParams {
             let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
             let dff = st.fc * dtq;
             // 2: adaptation on the model integrated over the sample
-            if on.adaptation {
+            if on.adaptation && on_time {
                 let y = fm - st.fm_prev + dff;
                 let r1 = t * phibar * self.th1n;
                 let r2 = -(xm - st.xm_prev) * self.th2n;
@@ -476,15 +487,17 @@ impl ArcParams {
             // 3: force disturbance observer, and the friction level
             let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
             let vbar = 0.5 * (st.v_prev + v);
-            let fpred = st.fh + t * (th1 * phibar - th2 * vbar + st.dfh) - dff;
+            let fpred = st.fh + te * (th1 * phibar - th2 * vbar + st.dfh) - dff;
             let eps = fm - fpred;
             if on.disturbance_observer {
                 st.fh = fpred + self.l1 * eps;
-                st.dfh += self.l2 * eps;
+                if on_time {
+                    st.dfh += self.l2 * eps;
+                }
             } else {
                 st.fh = fm;
             }
-            if on.friction {
+            if on.friction && on_time {
                 let mu = self.tune.friction_mu;
                 st.fc = (st.fc - mu * eps * dtq / (0.05 + dtq * dtq)).clamp(0.0, 3.0 * self.fc0);
             }
