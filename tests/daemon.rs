@@ -352,3 +352,35 @@ fn a_swim_change_mid_run_keeps_the_position_references_continuous() {
         );
     }
 }
+
+#[test]
+fn a_second_spring_change_during_the_blend_starts_from_the_blended_reference() {
+    let cfg = still_config();
+    let mut rig = Rig::new(&cfg, &[]);
+    rig.run(800);
+    let mut stiffer = cfg.clone();
+    stiffer.link[2].ks_n_per_m = 40_000.0;
+    stiffer.link[2].x0_mm = 2.0;
+    let mut softer = cfg.clone();
+    softer.link[2].ks_n_per_m = 5_000.0;
+    softer.link[2].x0_mm = -2.0;
+    rig.d.apply(Box::new(Params::build(&stiffer).unwrap()));
+    // a quarter of the way through the first blend (0.25 s = 100 cycles), the second
+    rig.run(25);
+    rig.d.apply(Box::new(Params::build(&softer).unwrap()));
+    rig.run(400);
+    let step =
+        |k: usize| (rig.states[k + 1].links[2].reference - rig.states[k].links[2].reference).abs();
+    let max_over = |r: std::ops::Range<usize>| r.map(step).fold(0.0, f64::max);
+    let (before, across) = (max_over(400..799), max_over(799..1200));
+    eprintln!(
+        "spring reference: largest step {across:.2} N across two changes, {before:.2} N before"
+    );
+    // each blend moves the reference by at most |F_new - F_old| / 100 per cycle (a few N
+    // here); restarting the second one from the first's target would step by tens of N
+    assert!(
+        across <= before + 3.0,
+        "{across} N across the changes, {before} N before"
+    );
+    assert!(rig.states.iter().all(|s| s.links[2].fault == 0));
+}

@@ -1,10 +1,11 @@
 //! The virtual spring reference, `F_ref = -Ks (x - x0(t))` (eq. 3.2 with the sign of Appendix
 //! B's `x3d = -(Ks/A) x1`), `x0(t) = x0 + amp sin(phase)`, `phase' = 2 pi f`.
 //!
-//! Bumpless retuning: when `Ks` or `x0` change, the reference blends linearly from the old
-//! spring to the new one over `ramp_s`, and the sinusoid's phase is kept continuous across a
-//! frequency change, so neither a new `Ks` with the piston away from `x0` nor a new `x0`
-//! steps the force. Pure, no allocation.
+//! Bumpless retuning: when `Ks` or `x0` change, the reference blends linearly from the spring
+//! in force (itself blended, when a change comes during a blend) to the new one over
+//! `ramp_s`, and the sinusoid's phase is kept continuous across a frequency change, so
+//! neither a new `Ks` with the piston away from `x0` nor a new `x0`, nor a second change
+//! before the first has finished, steps the force. Pure, no allocation.
 
 use serde::{Deserialize, Serialize};
 
@@ -33,25 +34,58 @@ impl SpringParams {
         non_negative("amp_m", self.amp_m, 0.1)?;
         non_negative("freq_hz", self.freq_hz, 20.0)
     }
+}
+
+/// A spring as the affine force law it gives, `F = -k x + kx0 + kamp sin(phase)`, so that two
+/// of them (and a blend of blends) mix exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Affine {
+    k: f64,
+    kx0: f64,
+    kamp: f64,
+    /// `kamp w`, and `kamp w^2`, for the derivatives.
+    kamp_w: f64,
+    kamp_w2: f64,
+}
+
+impl Affine {
+    fn of(p: &SpringParams) -> Self {
+        let w = std::f64::consts::TAU * p.freq_hz;
+        let kamp = p.ks_n_per_m * p.amp_m;
+        Self {
+            k: p.ks_n_per_m,
+            kx0: p.ks_n_per_m * p.x0_m,
+            kamp,
+            kamp_w: kamp * w,
+            kamp_w2: kamp * w * w,
+        }
+    }
+
+    /// `(1 - a) self + a other`.
+    fn mix(&self, other: &Self, a: f64) -> Self {
+        let m = |x: f64, y: f64| (1.0 - a) * x + a * y;
+        Self {
+            k: m(self.k, other.k),
+            kx0: m(self.kx0, other.kx0),
+            kamp: m(self.kamp, other.kamp),
+            kamp_w: m(self.kamp_w, other.kamp_w),
+            kamp_w2: m(self.kamp_w2, other.kamp_w2),
+        }
+    }
 
     /// `(k, c, c'')` of `F = -k x + c` at `phase`.
     fn affine(&self, phase: f64) -> (f64, f64, f64) {
-        let w = std::f64::consts::TAU * self.freq_hz;
-        let k = self.ks_n_per_m;
         let s = phase.sin();
-        (
-            k,
-            k * (self.x0_m + self.amp_m * s),
-            -k * self.amp_m * w * w * s,
-        )
+        (self.k, self.kx0 + self.kamp * s, -self.kamp_w2 * s)
     }
 
+    /// Force and its rate at position `x`, velocity `v`.
     fn eval(&self, phase: f64, x: f64, v: f64) -> (f64, f64) {
-        let w = std::f64::consts::TAU * self.freq_hz;
         let (s, c) = phase.sin_cos();
-        let x0 = self.x0_m + self.amp_m * s;
-        let x0_dot = self.amp_m * w * c;
-        (-self.ks_n_per_m * (x - x0), -self.ks_n_per_m * (v - x0_dot))
+        (
+            -self.k * x + self.kx0 + self.kamp * s,
+            -self.k * v + self.kamp_w * c,
+        )
     }
 }
 
@@ -62,7 +96,7 @@ pub struct VirtualSpring {
     pub params: SpringParams,
     /// Blend time on a change, s.
     pub ramp_s: f64,
-    from: Option<SpringParams>,
+    from: Option<Affine>,
     blend: f64,
     phase: f64,
 }
@@ -79,10 +113,19 @@ impl VirtualSpring {
         }
     }
 
-    /// Change the target; the reference blends from what it is now.
+    /// The law in force at blend `a` (towards the target).
+    fn law(&self, a: f64) -> Affine {
+        let target = Affine::of(&self.params);
+        match &self.from {
+            Some(old) if a < 1.0 => old.mix(&target, a),
+            _ => target,
+        }
+    }
+
+    /// Change the target; the reference blends from what it is now (mid-blend included).
     pub fn retarget(&mut self, params: SpringParams) {
         if params != self.params {
-            self.from = Some(self.params);
+            self.from = Some(self.law(self.blend));
             self.params = params;
             self.blend = 0.0;
         }
@@ -91,21 +134,7 @@ impl VirtualSpring {
     /// The reference this period and the next as affine functions of the position (for
     /// `arc`'s one-sample preview); call before [`VirtualSpring::step`].
     pub fn preview(&self, dt: f64) -> RefPreview {
-        let at = |phase: f64, blend: f64| {
-            let (k, c, cdd) = self.params.affine(phase);
-            match self.from {
-                Some(old) if blend < 1.0 => {
-                    let (ko, co, cddo) = old.affine(phase);
-                    let a = blend;
-                    (
-                        (1.0 - a) * ko + a * k,
-                        (1.0 - a) * co + a * c,
-                        (1.0 - a) * cddo + a * cdd,
-                    )
-                }
-                _ => (k, c, cdd),
-            }
-        };
+        let at = |phase: f64, blend: f64| self.law(blend).affine(phase);
         let (k, c, c_ddot) = at(self.phase, self.blend);
         let next_phase = self.phase + std::f64::consts::TAU * self.params.freq_hz * dt;
         let next_blend = if self.blend < 1.0 && self.ramp_s > 0.0 {
@@ -126,18 +155,7 @@ impl VirtualSpring {
     /// Reference force and its derivative at piston position `x`, velocity `v`; then
     /// advance the sinusoid's phase and the blend by `dt`.
     pub fn step(&mut self, x: f64, v: f64, dt: f64) -> (f64, f64) {
-        let (f_new, fd_new) = self.params.eval(self.phase, x, v);
-        let out = match self.from {
-            Some(old) if self.blend < 1.0 => {
-                let (f_old, fd_old) = old.eval(self.phase, x, v);
-                let a = self.blend;
-                (
-                    (1.0 - a) * f_old + a * f_new,
-                    (1.0 - a) * fd_old + a * fd_new,
-                )
-            }
-            _ => (f_new, fd_new),
-        };
+        let out = self.law(self.blend).eval(self.phase, x, v);
         self.phase =
             (self.phase + std::f64::consts::TAU * self.params.freq_hz * dt) % std::f64::consts::TAU;
         if self.blend < 1.0 {
@@ -186,6 +204,33 @@ mod tests {
         // 80 N -> 10 N over 100 periods: under 1 N per period, and it got there
         assert!(max_jump < 1.0, "{max_jump}");
         assert!((last + 5_000.0 * 0.002).abs() < 1e-9, "{last}");
+    }
+
+    #[test]
+    fn a_second_change_during_a_blend_starts_from_the_blended_spring() {
+        let dt = 0.0025;
+        let x = 0.004;
+        for at in [1usize, 25, 50, 99] {
+            let mut s = VirtualSpring::new(spring(20_000.0, 0.0), 0.25);
+            let mut last = s.step(x, 0.0, dt).0;
+            s.retarget(spring(5_000.0, 0.002));
+            let mut max_jump = 0.0f64;
+            for k in 0..300 {
+                if k == at {
+                    // -80 N blending to -10 N; now to +60 N
+                    s.retarget(spring(30_000.0, 0.006));
+                }
+                let f = s.step(x, 0.0, dt).0;
+                max_jump = max_jump.max((f - last).abs());
+                last = f;
+            }
+            // each blend moves at most 140 N over 100 periods
+            assert!(
+                max_jump < 1.5,
+                "second change after {at} periods: {max_jump} N step"
+            );
+            assert!((last - 60.0).abs() < 1e-9, "{last}");
+        }
     }
 
     #[test]
