@@ -234,6 +234,9 @@ impl CommandRequest {
                     },
                 })
             }
+            KIND_SWIM if p >> (1 + 2 * N_LINKS) != 0 => {
+                bad(format!("swim: unknown value bits {p:#x}"))
+            }
             KIND_SWIM => Ok(Command::Swim(SwimChange {
                 freq_hz: opt(p, 0, v),
                 amp_deg: std::array::from_fn(|n| opt(p, 1 + n, v)),
