@@ -9,6 +9,7 @@ mod bus;
 mod commands;
 mod daemon;
 mod emulator;
+mod fuzz;
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, ChildStderr, Command, Stdio};
