@@ -134,9 +134,8 @@ fn random_frames_never_stop_the_daemon_nor_enable_a_valve_on_bad_inputs() {
             bad_run = [0; 4]; // a gap in what the test received: runs restart
         }
         prev_cycle = Some(s.cycle);
-        for n in 0..4 {
-            let l = &s.links[n];
-            bad_run[n] = if l.input_ok == 0 { bad_run[n] + 1 } else { 0 };
+        for (run, l) in bad_run.iter_mut().zip(&s.links) {
+            *run = if l.input_ok == 0 { *run + 1 } else { 0 };
         }
         let Some(en) = wire.get(&s.cycle) else {
             continue;
