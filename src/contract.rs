@@ -266,6 +266,9 @@ impl BusCounts {
 /// 3: `arc`'s diagnostics per link ([`ArcSample`]).
 /// 4: force mode's wave (`force_amp_n`, `force_freq_hz`, `force_wave` in [`LinkSetpoint`]);
 /// bus errors per kind and the socket's state ([`BusCounts`]).
+/// `CycleState::wake_latency_ns` of a lock-step cycle: no schedule, no latency.
+pub const NO_SCHEDULE: u64 = u64::MAX;
+
 pub const SCHEMA_VERSION: u32 = 4;
 
 /// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
@@ -387,7 +390,8 @@ pub struct CycleState {
     pub links: [LinkSample; N_LINKS],
     /// Supply pressure, Pa (last good).
     pub supply_pa: f64,
-    /// Wake-up latency this cycle, ns.
+    /// Wake-up latency this cycle, ns; [`NO_SCHEDULE`] in lock-step, where cycles run back to
+    /// back and no deadline exists to be late for.
     pub wake_latency_ns: u64,
     /// Compute time this cycle, ns.
     pub compute_ns: u64,

@@ -76,6 +76,16 @@ fn the_unit_is_a_notify_service_with_watchdog_rt_limits_and_hardening() {
     let rtprio: u32 = key(UNIT, "LimitRTPRIO")[0].parse().unwrap();
     let prio: u32 = key(EXAMPLE, "priority ")[0].trim().parse().unwrap();
     assert!(rtprio >= prio, "{rtprio} < {prio}");
+    // /tmp/iceoryx2 exists, the service user's, before the sandbox makes it writable
+    let pre = key(UNIT, "ExecStartPre");
+    assert!(
+        pre.iter().any(|c| c.starts_with('+')
+            && c.contains("-o finforce")
+            && c.ends_with("/tmp/iceoryx2")),
+        "{pre:?}"
+    );
+    let rw = key(UNIT, "ReadWritePaths");
+    assert!(rw[0].split(' ').any(|p| p == "/tmp/iceoryx2"), "{rw:?}");
     // the configuration path is the documented one
     assert!(key(UNIT, "ExecStart")[0].contains("--config /etc/finforce/finforced.toml"));
 }

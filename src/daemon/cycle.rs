@@ -30,7 +30,7 @@ use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
 use crate::contract::{
-    controller_code, ArcSample, CycleState, LinkSample, LinkSetpoint, SCHEMA_VERSION,
+    controller_code, ArcSample, CycleState, LinkSample, LinkSetpoint, NO_SCHEDULE, SCHEMA_VERSION,
 };
 use crate::control::arc::ArcTuning;
 use crate::control::coupling::{CouplingParams, CouplingState};
@@ -524,6 +524,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     d.timing.receive.record(t_in - t_sync);
     d.timing.compute.record(t_computed - t_in);
     d.timing.send.record(t_sent - t_computed);
+    let wake = (!clock.lockstep()).then_some(wake);
     let state = fill_state(d, &inp, &outs, state_code, [t_wake, t_in, t_sent], wake);
     publ.publish(&state);
     d.bus.end_cycle(bus, d.cycle);
@@ -538,7 +539,7 @@ fn fill_state(
     outs: &[LinkOut; N_LINKS],
     code: DaemonState,
     [t_wake, t_in, t_sent]: [Instant; 3],
-    wake: Duration,
+    wake: Option<Duration>,
 ) -> CycleState {
     let p = &d.params;
     let links = std::array::from_fn(|n| {
@@ -591,7 +592,10 @@ fn fill_state(
         t_sent_ns: d.ns(t_sent),
         links,
         supply_pa: d.supply_pa,
-        wake_latency_ns: u64::try_from(wake.as_nanos()).unwrap_or(u64::MAX),
+        wake_latency_ns: match wake {
+            None => NO_SCHEDULE,
+            Some(w) => u64::try_from(w.as_nanos()).unwrap_or(u64::MAX - 1),
+        },
         compute_ns: u64::try_from((t_sent - t_in).as_nanos()).unwrap_or(u64::MAX),
         overruns: d.timing.overruns,
         hpu_checks: d.rx.counters.hpu,

@@ -53,6 +53,19 @@ pub enum IpcError {
          as that user (`sudo -u finforce ...`)"
     )]
     OtherUser,
+    /// iceoryx2's directory belongs to another user although no finforced runs as that user:
+    /// a process of that user (root running `finctl status`, say) left it behind.
+    #[error(
+        "{path} belongs to uid {uid} and no finforced runs as that user: a process of that \
+         user (for example `sudo finctl status`) left iceoryx2's directory behind, and nobody \
+         else can use it; remove it (`sudo rm -rf /tmp/iceoryx2`) and start again"
+    )]
+    ForeignDirectory {
+        /// The directory.
+        path: String,
+        /// Its owner.
+        uid: u32,
+    },
     /// The daemon did not answer a command in time.
     #[error("finforced did not answer within {seconds} s (is its control loop running?)")]
     Timeout {
@@ -90,10 +103,53 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
             let denied = std::fs::read_dir(IOX_NODES)
                 .is_err_and(|e| e.kind() == std::io::ErrorKind::PermissionDenied);
             if denied || format!("{e:?}").contains("Permission") {
-                IpcError::OtherUser
+                permission_error()
             } else {
                 iox("create node")(e)
             }
+        })
+}
+
+/// Another user's iceoryx2 files refused us: a daemon of that user, or a directory left behind.
+fn permission_error() -> IpcError {
+    use std::os::unix::fs::MetadataExt;
+    // /proc/self belongs to this process's effective user
+    let Ok(me) = std::fs::metadata("/proc/self").map(|m| m.uid()) else {
+        return IpcError::OtherUser;
+    };
+    let foreign = ["/tmp/iceoryx2", IOX_NODES, "/tmp/iceoryx2/services"]
+        .iter()
+        .find_map(|p| {
+            let uid = std::fs::metadata(p).ok()?.uid();
+            (uid != me).then(|| (p.to_string(), uid))
+        });
+    match foreign {
+        Some((path, uid)) if !finforced_runs_as(uid) => IpcError::ForeignDirectory { path, uid },
+        _ => IpcError::OtherUser,
+    }
+}
+
+/// Whether a process named `finforced` runs as user `uid` (from `/proc/*/status`).
+fn finforced_runs_as(uid: u32) -> bool {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return true; // cannot tell: say what is most likely
+    };
+    dir.flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .bytes()
+                .all(|b| b.is_ascii_digit())
+        })
+        .filter_map(|e| std::fs::read_to_string(e.path().join("status")).ok())
+        .any(|st| {
+            let field = |k: &str| {
+                st.lines()
+                    .find_map(|l| l.strip_prefix(k))
+                    .map(|v| v.split_whitespace().next().unwrap_or("").to_string())
+            };
+            field("Name:").as_deref() == Some("finforced")
+                && field("Uid:").is_some_and(|u| u == uid.to_string())
         })
 }
 

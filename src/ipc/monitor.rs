@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use super::view::{fault_name, state_name};
 use super::CycleState;
+use crate::contract::NO_SCHEDULE;
 use crate::daemon::timing::Histogram;
 use crate::model::N_LINKS;
 
@@ -44,6 +45,8 @@ pub struct Monitor {
     pub samples: u64,
     /// Cycles missing between samples.
     pub missed: u64,
+    /// The newest sample came from a lock-step daemon: no schedule, no wake-up latency.
+    pub lockstep: bool,
 }
 
 const MAX_EVENTS: usize = 64;
@@ -69,6 +72,7 @@ impl Monitor {
             bins: [[0; BIN_EDGES_US.len() + 1]; 2],
             samples: 0,
             missed: 0,
+            lockstep: false,
         }
     }
 
@@ -99,11 +103,12 @@ impl Monitor {
                 measured_n: l.force_n,
             });
         }
-        let wake = Duration::from_nanos(s.wake_latency_ns);
-        let compute = Duration::from_nanos(s.compute_ns);
-        self.wake.record(wake);
-        self.compute.record(compute);
-        self.bins[0][bin_of(s.wake_latency_ns)] += 1;
+        self.lockstep = s.wake_latency_ns == NO_SCHEDULE;
+        if !self.lockstep {
+            self.wake.record(Duration::from_nanos(s.wake_latency_ns));
+            self.bins[0][bin_of(s.wake_latency_ns)] += 1;
+        }
+        self.compute.record(Duration::from_nanos(s.compute_ns));
         self.bins[1][bin_of(s.compute_ns)] += 1;
         self.samples += 1;
         self.latest = Some(*s);

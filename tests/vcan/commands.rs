@@ -97,7 +97,11 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
             &["set", "--link", "3", "--ks", "1000"],
         );
         assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-        assert!(text(&o).contains("as that user"), "{}", text(&o));
+        assert!(
+            text(&o).contains("finforced runs as another user"),
+            "{}",
+            text(&o)
+        );
         assert_eq!(status()["links"][2]["setpoint"]["ks_n_per_m"], 35000.0);
     }
 
@@ -277,4 +281,26 @@ fn the_demo_runs_tunes_logs_and_stops_cleanly() {
     let msgs = finforce::ipc::log::read(mcap[0]).unwrap();
     assert!(msgs.len() > 100);
     assert_eq!(msgs.last().unwrap()["generation"], 2);
+}
+
+#[test]
+fn iceoryx2_files_left_by_root_are_named_as_such_when_no_daemon_runs() {
+    let Some(_bus) = vcan() else { return };
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: not checked");
+        return;
+    }
+    // root asks once with no daemon running: iceoryx2's directories are now root's
+    let o = finctl(&["status"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("no finforced is running"), "{}", text(&o));
+    let o = as_nobody(env!("CARGO_BIN_EXE_finctl"), &["status"]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    assert!(
+        t.contains("belongs to uid 0 and no finforced runs as that user")
+            && t.contains("sudo rm -rf /tmp/iceoryx2"),
+        "{t}"
+    );
+    assert!(!t.contains("finforced runs as another user"), "{t}");
 }

@@ -137,10 +137,10 @@ fn periodic(
                 }
                 outln!("{}", view::to_text(s).trim_end_matches('\n'))?;
                 outln!(
-                    "samples {}, missed {}, wake p99 {} us, compute p99 {} us\n",
+                    "samples {}, missed {}, {}, compute p99 {} us\n",
                     m.samples,
                     m.missed,
-                    m.wake.quantile_ns(0.99) / 1000,
+                    wake_text(m),
                     m.compute.quantile_ns(0.99) / 1000
                 )?;
             } else {
@@ -149,6 +149,15 @@ fn periodic(
         }
     }
     Ok(())
+}
+
+/// The wake-up latency in the text view: none in lock-step.
+fn wake_text(m: &Monitor) -> String {
+    if m.lockstep {
+        "wake lock-step: no schedule".into()
+    } else {
+        format!("wake p99 {} us", m.wake.quantile_ns(0.99) / 1000)
+    }
 }
 
 /// The whole screen.
@@ -376,12 +385,16 @@ fn draw_bins(f: &mut Frame, m: &Monitor, which: usize, title: &str, area: Rect) 
         .map(|(l, c)| (l.as_str(), c))
         .collect();
     let h = if which == 0 { &m.wake } else { &m.compute };
-    let title = format!(
-        "{title} us: p50 {} p99 {} max {}",
-        h.quantile_ns(0.5) / 1000,
-        h.quantile_ns(0.99) / 1000,
-        if h.n == 0 { 0 } else { h.max_ns / 1000 }
-    );
+    let title = if which == 0 && m.lockstep {
+        format!("{title}: lock-step, no schedule")
+    } else {
+        format!(
+            "{title} us: p50 {} p99 {} max {}",
+            h.quantile_ns(0.5) / 1000,
+            h.quantile_ns(0.99) / 1000,
+            if h.n == 0 { 0 } else { h.max_ns / 1000 }
+        )
+    };
     let chart = BarChart::default()
         .block(Block::default().borders(Borders::ALL).title(title))
         .data(data.as_slice())
@@ -474,5 +487,30 @@ mod tests {
         };
         let out = screen(&m, &ui);
         assert!(out.contains("link 1 force") && out.contains("accepted at cycle 12"));
+    }
+
+    #[test]
+    fn a_lock_step_daemon_has_no_wake_up_latency_to_show() {
+        let mut m = Monitor::new(Duration::from_secs(1), 400.0);
+        for k in 0..10u64 {
+            m.push(&CycleState {
+                cycle: k,
+                wake_latency_ns: finforce::contract::NO_SCHEDULE,
+                compute_ns: 5_000,
+                ..CycleState::default()
+            });
+        }
+        let ui = Ui {
+            link: 2,
+            message: String::new(),
+        };
+        let out = screen(&m, &ui);
+        assert!(
+            out.contains("wake-up latency: lock-step, no schedule"),
+            "{out}"
+        );
+        assert!(out.contains("compute us: p50 5"), "{out}");
+        assert_eq!(wake_text(&m), "wake lock-step: no schedule");
+        assert_eq!(m.wake.n, 0);
     }
 }
