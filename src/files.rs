@@ -1,10 +1,28 @@
 //! Reading the small text files a user names (configuration, plant description): only regular
 //! files, and at most a bound, so that `/dev/zero`, a FIFO or a huge file is an error naming
 //! it instead of an unbounded read or a blocked thread (a SIGHUP reload reads on the thread
-//! that feeds the watchdog).
+//! that feeds the watchdog). And the space left on a file system (finlog's disk-full check).
 
 use std::io::{Error, ErrorKind, Read};
+use std::os::unix::ffi::OsStrExt;
 use std::path::Path;
+
+/// Bytes an unprivileged user may still write on the file system holding `path`.
+pub fn free_bytes(path: &Path) -> Result<u64, Error> {
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes())
+        .map_err(|_| Error::new(ErrorKind::InvalidInput, "a NUL byte in the path"))?;
+    let mut st = std::mem::MaybeUninit::<libc::statvfs>::uninit();
+    // SAFETY: `c` is a NUL-terminated path and `st` points to writable memory the size of a
+    // `statvfs`, which the call fills when it returns 0.
+    let rc = unsafe { libc::statvfs(c.as_ptr(), st.as_mut_ptr()) };
+    if rc != 0 {
+        return Err(Error::last_os_error());
+    }
+    // SAFETY: statvfs returned 0: it filled the struct.
+    let st = unsafe { st.assume_init() };
+    #[allow(clippy::useless_conversion)] // c_ulong is u64 here, not everywhere
+    Ok(u64::from(st.f_bavail).saturating_mul(u64::from(st.f_frsize)))
+}
 
 /// The largest configuration or plant file read, bytes.
 pub const MAX_TEXT_BYTES: u64 = 1 << 20;

@@ -2,7 +2,9 @@
 //! `finforce/state` and writes every sample to MCAP (JSON schema + JSON, chunked, zstd,
 //! rotated by size) or CSV, counting gaps through the cycle counter. It starts before or after
 //! the daemon and follows a restart; SIGTERM/SIGINT finish the file properly and report the
-//! samples, gaps, restarts and the publish-to-receive latency.
+//! samples, gaps, restarts and the publish-to-receive latency. A full disk stops the writing,
+//! not the logger: it says so once, counts the samples it loses, and resumes in a new file
+//! when there is room again (`finforce::ipc::log`).
 //! `finlog export FILE.mcap --csv OUT.csv` converts a log.
 
 use std::io::Write;
@@ -90,7 +92,13 @@ enum Sink {
 impl Sink {
     fn write(&mut self, s: &finforce::ipc::CycleState) -> Result<()> {
         match self {
-            Sink::Mcap(l) => Ok(l.write(s, now_ns())?),
+            Sink::Mcap(l) => {
+                l.write(s, now_ns())?;
+                if let Some(n) = l.take_notice() {
+                    eprintln!("finlog: {n}");
+                }
+                Ok(())
+            }
             Sink::Csv {
                 w, header, written, ..
             } => {
@@ -115,7 +123,8 @@ impl Sink {
                 l.finish_file()?;
                 let s = l.stats;
                 Ok(format!(
-                    "{} samples in {} file(s) ({}), {} missed cycles, {} daemon restart(s)",
+                    "{} samples in {} file(s) ({}), {} missed cycles, {} daemon restart(s), \
+                     {} lost to refused writes ({} stop(s))",
                     s.written,
                     s.files,
                     match l.paths.as_slice() {
@@ -124,7 +133,9 @@ impl Sink {
                         [first, .., last] => format!("{} .. {}", first.display(), last.display()),
                     },
                     s.gaps,
-                    s.restarts
+                    s.restarts,
+                    s.lost,
+                    s.stops
                 ))
             }
             Sink::Csv {

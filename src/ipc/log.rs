@@ -2,11 +2,20 @@
 //! plus `json` messages, which Foxglove and PlotJuggler open without ROS), chunked and
 //! zstd-compressed, rotated by size, with gaps in the cycle counter counted. Not real time:
 //! the logger is its own process and allocates freely.
+//!
+//! A full disk (or any write the file system refuses) stops the writing, not the logger: the
+//! file in progress is left readable up to its last complete chunk, every sample received
+//! meanwhile is counted as lost, and once the directory has room for [`RESUME_BYTES`] again
+//! (checked at most once a second) logging resumes in a new file. [`McapLog::take_notice`]
+//! hands the caller one line for each change.
 
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
+use std::time::{Duration, Instant};
 
 use serde_json::{json, Map, Value};
 use thiserror::Error;
@@ -18,6 +27,62 @@ use super::CycleState;
 pub const TOPIC: &str = "/finforce/state";
 /// Chunk size, bytes: with a flush per chunk, a killed logger loses at most the last one.
 pub const CHUNK_BYTES: u64 = 256 * 1024;
+/// Free space a full directory needs before logging resumes, bytes (a few compressed chunks).
+pub const RESUME_BYTES: u64 = 4 * CHUNK_BYTES;
+/// How often a full directory is checked for space.
+const RETRY_EVERY: Duration = Duration::from_secs(1);
+
+/// The file under the MCAP writer: the first error the file system gives is kept and every
+/// later write is dropped (the position still advancing, as the writer expects), so that the
+/// writer never fails half way through a record and the file keeps what was written before.
+struct Guarded {
+    file: File,
+    pos: u64,
+    failed: Rc<RefCell<Option<std::io::Error>>>,
+}
+
+impl Write for Guarded {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.failed.borrow().is_none() {
+            match self.file.write(buf) {
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => return Err(e),
+                Err(e) => *self.failed.borrow_mut() = Some(e),
+                Ok(n) => {
+                    self.pos += n as u64;
+                    return Ok(n);
+                }
+            }
+        }
+        self.pos += buf.len() as u64;
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.failed.borrow().is_none() {
+            if let Err(e) = self.file.flush() {
+                *self.failed.borrow_mut() = Some(e);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Seek for Guarded {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        if self.failed.borrow().is_none() {
+            self.pos = self.file.seek(pos)?;
+            return Ok(self.pos);
+        }
+        // writing into the void: only the position the writer believes in
+        self.pos = match pos {
+            SeekFrom::Start(p) => p,
+            SeekFrom::Current(d) => self.pos.saturating_add_signed(d),
+            SeekFrom::End(d) => self.pos.saturating_add_signed(d),
+        };
+        Ok(self.pos)
+    }
+}
+
+type Writer = mcap::Writer<BufWriter<Guarded>>;
 
 /// Why logging failed.
 #[derive(Debug, Error)]
@@ -86,6 +151,10 @@ pub struct LogStats {
     pub restarts: u64,
     /// Files finished.
     pub files: u32,
+    /// Samples received while the disk refused writes (not in any file).
+    pub lost: u64,
+    /// Times writing stopped on a refused write.
+    pub stops: u32,
 }
 
 /// A rotating MCAP writer.
@@ -93,8 +162,12 @@ pub struct McapLog {
     dir: PathBuf,
     stem: String,
     rotate_bytes: u64,
-    current: Option<(PathBuf, mcap::Writer<BufWriter<File>>, u16)>,
+    current: Option<(PathBuf, Writer, u16)>,
     bytes: u64,
+    failed: Rc<RefCell<Option<std::io::Error>>>,
+    /// Writing stopped (a refused write): since when we last checked for space.
+    stopped: Option<Instant>,
+    notice: Option<String>,
     last_cycle: Option<u64>,
     /// Counters.
     pub stats: LogStats,
@@ -119,6 +192,9 @@ impl McapLog {
             rotate_bytes: rotate_mb.saturating_mul(1 << 20),
             current: None,
             bytes: 0,
+            failed: Rc::new(RefCell::new(None)),
+            stopped: None,
+            notice: None,
             last_cycle: None,
             stats: LogStats::default(),
             paths: vec![],
@@ -139,6 +215,12 @@ impl McapLog {
             path: path.clone(),
             err,
         };
+        *self.failed.borrow_mut() = None;
+        let file = Guarded {
+            file,
+            pos: 0,
+            failed: self.failed.clone(),
+        };
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(CHUNK_BYTES))
@@ -158,7 +240,14 @@ impl McapLog {
         Ok(())
     }
 
-    /// Append one sample (`log_time_ns`: wall clock at receipt, ns since the epoch).
+    /// What changed since the last call, once: writing stopped (and why), or resumed.
+    pub fn take_notice(&mut self) -> Option<String> {
+        self.notice.take()
+    }
+
+    /// Append one sample (`log_time_ns`: wall clock at receipt, ns since the epoch). A write
+    /// the file system refuses is not an error: the sample counts as lost
+    /// ([`LogStats::lost`]) until there is room again.
     pub fn write(&mut self, s: &CycleState, log_time_ns: u64) -> Result<(), LogError> {
         if let Some(l) = self.last_cycle {
             if s.cycle <= l {
@@ -168,10 +257,26 @@ impl McapLog {
             }
         }
         self.last_cycle = Some(s.cycle);
+        if self.stopped.is_some() && !self.room_again() {
+            self.stats.lost += 1;
+            return Ok(());
+        }
         let v = view::to_json(s);
         if self.current.is_none() || (self.rotate_bytes > 0 && self.bytes >= self.rotate_bytes) {
             self.finish_file()?;
-            self.open(&v)?;
+            if self.stopped.is_some() {
+                self.stats.lost += 1;
+                return Ok(());
+            }
+            match self.open(&v) {
+                Err(LogError::Io { err, .. }) if no_space(&err) => {
+                    *self.failed.borrow_mut() = Some(err);
+                    self.refused();
+                    self.stats.lost += 1;
+                    return Ok(());
+                }
+                r => r?,
+            }
         }
         let data = serde_json::to_vec(&v).expect("a JSON value serialises");
         let (path, w, cid) = self.current.as_mut().expect("opened above");
@@ -187,18 +292,91 @@ impl McapLog {
                 err,
             })?;
         self.bytes += data.len() as u64;
-        self.stats.written += 1;
+        if self.refused() {
+            self.stats.lost += 1;
+        } else {
+            self.stats.written += 1;
+        }
         Ok(())
     }
 
-    /// Finish the current file (summary, index, footer).
+    /// The file system refused a write of the current file: stop writing there, leaving it
+    /// readable up to its last complete chunk.
+    fn refused(&mut self) -> bool {
+        let Some(err) = self.failed.borrow_mut().take() else {
+            return false;
+        };
+        let path = self.current.take().map(|(p, w, _)| {
+            drop(w); // finishes into the void: what is on disk stays as it is
+            p
+        });
+        // a file that got nothing onto the disk holds nothing to read: not left behind
+        if let Some(p) = &path {
+            if std::fs::metadata(p).is_ok_and(|m| m.len() < 8) && std::fs::remove_file(p).is_ok() {
+                self.paths.retain(|q| q != p);
+            }
+        }
+        self.stopped = Some(Instant::now());
+        self.stats.stops += 1;
+        let file = path.map_or_else(String::new, |p| format!(" {}", p.display()));
+        self.notice = Some(format!(
+            "writing{file} refused ({err}): stopped writing, the file readable up to its last \
+             chunk; counting the samples lost until {} free in {}",
+            human(RESUME_BYTES),
+            self.dir.display()
+        ));
+        true
+    }
+
+    /// Stopped: is there room again (checked at most once a second)?
+    fn room_again(&mut self) -> bool {
+        let Some(since) = self.stopped else {
+            return true;
+        };
+        if since.elapsed() < RETRY_EVERY {
+            return false;
+        }
+        self.stopped = Some(Instant::now());
+        let free = crate::files::free_bytes(&self.dir).unwrap_or(0);
+        if free < RESUME_BYTES {
+            return false;
+        }
+        self.stopped = None;
+        self.notice = Some(format!(
+            "{} free in {} again: logging resumes in a new file, {} samples lost so far",
+            human(free),
+            self.dir.display(),
+            self.stats.lost
+        ));
+        true
+    }
+
+    /// Finish the current file (summary, index, footer). A refused write there stops writing
+    /// as in [`McapLog::write`].
     pub fn finish_file(&mut self) -> Result<(), LogError> {
-        if let Some((path, mut w, _)) = self.current.take() {
-            w.finish().map_err(|err| LogError::Mcap { path, err })?;
+        if let Some((path, mut w, cid)) = self.current.take() {
+            let r = w.finish();
+            if self.failed.borrow().is_some() {
+                self.current = Some((path, w, cid));
+                self.refused();
+                return Ok(());
+            }
+            r.map_err(|err| LogError::Mcap { path, err })?;
             self.stats.files += 1;
         }
         Ok(())
     }
+}
+
+fn no_space(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+    )
+}
+
+fn human(bytes: u64) -> String {
+    format!("{:.1} MB", bytes as f64 / (1u64 << 20) as f64)
 }
 
 /// Every state message of an MCAP file, as JSON, in order (the readable part of a file

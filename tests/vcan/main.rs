@@ -8,6 +8,7 @@
 mod bus;
 mod commands;
 mod daemon;
+mod disk;
 mod emulator;
 mod fuzz;
 
