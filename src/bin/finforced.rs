@@ -253,7 +253,7 @@ fn supervise(
     let mut last_log = Instant::now();
     let mut faults = [0u8; 4];
     let mut estop = 0u8;
-    let mut bus = BusCounts::default();
+    let mut bus = BusLog::default();
     while !handle.is_finished() {
         for sig in signals.pending() {
             match sig {
@@ -300,7 +300,7 @@ fn supervise(
                     faults[n] = l.fault;
                 }
             }
-            log_bus(&mut bus, &snap.state.bus);
+            log_bus(&mut bus, &snap.state.bus, snap.state.cycle);
             if snap.state.estop != estop {
                 estop = snap.state.estop;
                 warn!("e-stop {}", if estop == 1 { "LATCHED" } else { "cleared" });
@@ -330,8 +330,38 @@ fn supervise(
     }
 }
 
-/// Say once when the bus breaks and once when it is back (the counts are in every state).
-fn log_bus(prev: &mut BusCounts, now: &BusCounts) {
+/// What the bus lines said last.
+#[derive(Default)]
+struct BusLog {
+    prev: BusCounts,
+    cycle: u64,
+    tx_full: bool,
+}
+
+/// Say once when the bus breaks and once when it is back (the counts are in every state), and
+/// the same for a transmit queue that refuses frames.
+fn log_bus(log: &mut BusLog, now: &BusCounts, cycle: u64) {
+    if cycle == log.cycle {
+        return; // the same snapshot
+    }
+    log.cycle = cycle;
+    let prev = &mut log.prev;
+    let refusing = now.tx_queue_full > prev.tx_queue_full;
+    if refusing != log.tx_full {
+        log.tx_full = refusing;
+        if refusing {
+            warn!(
+                "CAN transmit queue full (ENOBUFS: no node acknowledges, or the bus is saturated): \
+                 frames dropped, links fault on their missing inputs after input_fail_cycles"
+            );
+        } else {
+            info!(
+                "CAN transmit queue accepts frames again ({} refused so far); `finctl reset` \
+                 brings the faulted links back",
+                now.tx_queue_full
+            );
+        }
+    }
     if now.broken != prev.broken {
         if now.broken != 0 {
             let why = if now.no_interface > prev.no_interface {

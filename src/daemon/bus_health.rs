@@ -16,6 +16,8 @@ pub struct BusHealth {
     /// Counts so far (published).
     pub counts: BusCounts,
     failed_this_cycle: bool,
+    erred_this_cycle: bool,
+    erred_last_cycle: bool,
     retry_at: u64,
     every: u64,
 }
@@ -35,6 +37,7 @@ impl BusHealth {
 
     /// Count one error seen in cycle `cycle`.
     pub fn record(&mut self, kind: BusErrorKind, cycle: u64) {
+        self.erred_this_cycle = true;
         let c = &mut self.counts;
         match kind {
             BusErrorKind::TxQueueFull => bump(&mut c.tx_queue_full),
@@ -57,10 +60,17 @@ impl BusHealth {
         self.counts.broken != 0
     }
 
+    /// The last cycle met a bus error of any kind (lock-step paces such cycles: nothing else
+    /// would).
+    pub fn erred_last_cycle(&self) -> bool {
+        self.erred_last_cycle
+    }
+
     /// After cycle `cycle`: a clean cycle clears a broken socket; a broken one is reopened
     /// when its time has come.
     pub fn end_cycle<B: CanBus>(&mut self, bus: &mut B, cycle: u64) {
         let failed = std::mem::take(&mut self.failed_this_cycle);
+        self.erred_last_cycle = std::mem::take(&mut self.erred_this_cycle);
         if !self.broken() {
             return;
         }

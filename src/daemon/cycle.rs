@@ -673,8 +673,8 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         };
         if !clock.lockstep() {
             clock.sleep_until(next);
-        } else if d.bus.broken() {
-            // in lock-step nothing paces a broken bus: keep the period
+        } else if d.bus.broken() || d.bus.erred_last_cycle() {
+            // in lock-step nothing paces a failing bus: keep the period
             let now = clock.now();
             clock.sleep_until(now + period);
         }

@@ -117,3 +117,75 @@ fn the_daemon_and_the_emulator_survive_the_interface_going_down_and_being_recrea
         "{line}"
     );
 }
+
+/// vcan0's queueing discipline back to none when the test ends, passed or not.
+struct NoQdisc;
+
+impl Drop for NoQdisc {
+    fn drop(&mut self) {
+        let _ = Command::new("tc")
+            .args(["qdisc", "del", "dev", IFACE, "root"])
+            .status();
+    }
+}
+
+#[test]
+fn a_saturated_transmit_queue_faults_the_links_and_never_stops_the_daemon() {
+    let Some(_bus) = vcan() else { return };
+    let required = std::env::var("FINFORCE_VCAN").as_deref() == Ok("require");
+    let (emu, d, _cfg) = lockstep_pair("still-txfull.toml");
+    // a bus too slow for its traffic: a 200 kbit/s token bucket holding 1 kB, under a flood
+    let limited = Command::new("tc")
+        .args(["qdisc", "replace", "dev", IFACE, "root", "tbf"])
+        .args(["rate", "200kbit", "burst", "2k", "limit", "1k"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !limited {
+        assert!(
+            !required,
+            "FINFORCE_VCAN=require but tc could not limit {IFACE}"
+        );
+        eprintln!("cannot add a qdisc to {IFACE} here: not checked");
+        return;
+    }
+    let _restore = NoQdisc;
+    let mut flood = Command::new("cangen")
+        .args([IFACE, "-g", "0", "-I", "123", "-L", "8", "-i"])
+        .spawn()
+        .expect("cangen (can-utils)");
+    // the queue's line and every link's fault, in whichever order they come
+    let end = Instant::now() + WAIT;
+    let (mut full, mut faulted) = (None, [false; 4]);
+    while full.is_none() || faulted != [true; 4] {
+        let left = end.saturating_duration_since(Instant::now());
+        let l = d
+            .line_within("", left)
+            .unwrap_or_else(|| panic!("queue full said: {full:?}, faulted {faulted:?}"));
+        if l.contains("CAN transmit queue full") {
+            full = Some(l.clone());
+        }
+        for (n, f) in faulted.iter_mut().enumerate() {
+            *f |= l.contains(&format!("link {}: FAULT ", n + 1));
+        }
+    }
+    let full = full.unwrap();
+    let _ = flood.kill();
+    let _ = flood.wait();
+    drop(_restore);
+    d.expect_line("transmit queue accepts frames again");
+    reset_all(&d);
+    d.signal(libc::SIGTERM);
+    let summary = d.lines_until("stopped after");
+    let bus = d.expect_line("bus errors:");
+    d.wait_success();
+    emu.stop();
+    eprintln!("{full}\n{bus}");
+    assert!(
+        summary.iter().all(|l| !l.contains("panicked")),
+        "{summary:?}"
+    );
+    assert!(
+        bus.contains("tx-queue-full") && !bus.contains(" 0 tx-queue-full"),
+        "{bus}"
+    );
+}
