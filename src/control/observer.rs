@@ -164,6 +164,21 @@ pub(crate) fn expm<const N: usize>(m: SMatrix<f64, N, N>) -> SMatrix<f64, N, N> 
 mod tests {
     use super::*;
 
+    /// A 342 kg load with 1000 N s/m of damping.
+    fn load() -> ArcModel {
+        ArcModel {
+            meff_kg: 342.0,
+            viscous_n_s_per_m: 1000.0,
+            coulomb_n: 0.0,
+            dead_zone: 0.0,
+            spool_hz: 60.0,
+            spool_damping: 0.7,
+            force_noise_n: 0.0,
+            position_noise_m: 5e-6,
+            position_lsb_m: 2e-6,
+        }
+    }
+
     #[test]
     fn expm_matches_a_rotation() {
         let w = 3.0;
@@ -175,17 +190,7 @@ mod tests {
 
     #[test]
     fn tracks_a_sinusoid_without_lag() {
-        let model = ArcModel {
-            meff_kg: 342.0,
-            viscous_n_s_per_m: 1000.0,
-            coulomb_n: 0.0,
-            dead_zone: 0.0,
-            spool_hz: 60.0,
-            spool_damping: 0.7,
-            force_noise_n: 0.0,
-            position_noise_m: 5e-6,
-            position_lsb_m: 2e-6,
-        };
+        let model = load();
         let t = 0.0025;
         let p = ObserverParams::new(&model, 1e4, t);
         assert!(p.is_finite());
@@ -209,17 +214,7 @@ mod tests {
 
     #[test]
     fn predicts_through_skipped_periods() {
-        let model = ArcModel {
-            meff_kg: 342.0,
-            viscous_n_s_per_m: 1000.0,
-            coulomb_n: 0.0,
-            dead_zone: 0.0,
-            spool_hz: 60.0,
-            spool_damping: 0.7,
-            force_noise_n: 0.0,
-            position_noise_m: 5e-6,
-            position_lsb_m: 2e-6,
-        };
+        let model = load();
         let t = 0.0025;
         let p = ObserverParams::new(&model, 1e4, t);
         let w = std::f64::consts::TAU * 1.5;

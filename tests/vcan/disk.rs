@@ -57,13 +57,18 @@ fn finlog_on_a_full_disk_stops_cleanly_counts_what_it_lost_and_resumes() {
     let files = log_files(&dir);
     assert!(!files.is_empty());
     let (last, finished) = files.split_last().unwrap();
+    let mut on_disk = 0;
     for f in finished {
         let r = read_checked(f).unwrap();
         assert_eq!(r.damage, None, "{}", f.display());
         assert!(!r.samples.is_empty(), "{}", f.display());
+        on_disk += r.samples.len();
     }
-    let r = read_checked(last).unwrap();
-    assert!(!r.samples.is_empty(), "{}: {:?}", last.display(), r.damage);
+    // the stopped file opens as MCAP and gives its complete chunks (none when the disk filled
+    // during its first)
+    let r = read_checked(last).unwrap_or_else(|e| panic!("{}: {e}", last.display()));
+    on_disk += r.samples.len();
+    assert!(on_disk > 0);
 
     std::fs::remove_file(&filler).unwrap();
     let resumed = log.expect_line("logging resumes");
