@@ -42,6 +42,16 @@ impl InvalidParam {
     }
 }
 
+/// A bound as people write it: `13`, `0.25`, `100000`; exponent form only for the very small
+/// or very large (`1e-9`, `2.5e10`).
+pub fn num(x: f64) -> String {
+    if x == 0.0 || (1e-4..1e7).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
 /// `value` must be finite and lie in `[lo, hi]`.
 pub fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), InvalidParam> {
     if value.is_finite() && value >= lo && value <= hi {
@@ -50,7 +60,7 @@ pub fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), Invalid
         Err(InvalidParam::new(
             field,
             value,
-            format!("in [{lo:e}, {hi:e}]"),
+            format!("in [{}, {}]", num(lo), num(hi)),
         ))
     }
 }
@@ -60,7 +70,11 @@ pub fn positive(field: &str, value: f64, hi: f64) -> Result<(), InvalidParam> {
     if value.is_finite() && value > 0.0 && value <= hi {
         Ok(())
     } else {
-        Err(InvalidParam::new(field, value, format!("in (0, {hi:e}]")))
+        Err(InvalidParam::new(
+            field,
+            value,
+            format!("in (0, {}]", num(hi)),
+        ))
     }
 }
 
@@ -93,10 +107,18 @@ mod tests {
         assert_eq!(e.field, "links[2].area_m2");
         assert!(
             e.to_string()
-                .contains("links[2].area_m2 = -1: must be in (0, 1e0]"),
+                .contains("links[2].area_m2 = -1: must be in (0, 1]"),
             "{e}"
         );
         assert!(positive("x", f64::NAN, 1.0).is_err());
+        assert_eq!(
+            in_range("x0_mm", 20.0, -13.0, 13.0).unwrap_err().allowed,
+            "in [-13, 13]"
+        );
+        assert_eq!(num(1e5), "100000");
+        assert_eq!(num(0.25), "0.25");
+        assert_eq!(num(1e-9), "1e-9");
+        assert_eq!(num(2.5e10), "2.5e10");
         assert!(in_range("x", 0.5, 0.0, 1.0).is_ok());
         assert_eq!(
             positive("a", 0.0, 1.0).unwrap_err().within("p").field,

@@ -110,8 +110,12 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
     let dir = base.join("clean");
     let (c, rx) = start(&dir);
     wait_for(&rx, "subscribed");
-    publish(&mut p, 0..2000);
-    std::thread::sleep(Duration::from_millis(500));
+    publish(&mut p, 0..1500);
+    // then a burst, and the stop at once: what finlog has not written yet is still queued,
+    // and a stop writes it
+    for k in 1500..2000 {
+        p.publish(&sample(k));
+    }
     // SAFETY: kill(2) on our own child; no memory is touched.
     unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
     let line = wait_for(&rx, "stopped:");
@@ -153,7 +157,19 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
     let (mut c, rx) = start(&dir);
     wait_for(&rx, "subscribed");
     publish(&mut p, 2000..5000);
-    std::thread::sleep(Duration::from_millis(500));
+    // killed once 2000 samples are on disk, whatever the machine's speed
+    let end = std::time::Instant::now() + Duration::from_secs(30);
+    while files(&dir)
+        .first()
+        .and_then(|f| read(f).ok())
+        .is_none_or(|m| m.len() < 2000)
+    {
+        assert!(
+            std::time::Instant::now() < end,
+            "2000 samples never written"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     c.kill().unwrap();
     c.wait().unwrap();
     let f = files(&dir);

@@ -200,6 +200,16 @@ fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
             }
         }
     }
+    // what was queued when the signal came is written too: a daemon that stopped just before
+    // (its final, neutral cycle last) leaves its last samples in the queue. Bounded by the
+    // queue's size, so a daemon still running cannot keep finlog from stopping.
+    let mut drained = 0;
+    while drained < finforce::ipc::STATE_BUFFER {
+        let Some(s) = sub.next()? else { break };
+        latency.record_since(s.published_mono_ns);
+        sink.write(&s)?;
+        drained += 1;
+    }
     eprintln!(
         "finlog: stopped: {}; receive latency {}",
         sink.finish()?,

@@ -658,7 +658,7 @@ mod tests {
     #[test]
     fn every_error_names_the_field_and_range() {
         let e = err(&with("rate_hz = 400.0", "rate_hz = 50.0"));
-        assert!(e.contains("rate_hz") && e.contains("[1e2, 2e3]"), "{e}");
+        assert!(e.contains("rate_hz") && e.contains("[100, 2000]"), "{e}");
         let e = err(&with(
             "receive_deadline_us = 1500.0",
             "receive_deadline_us = 2400.0",

@@ -3,7 +3,7 @@
 //! configuration errors and SIGHUP reloads. Lock-step wherever a result is asserted.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use finforce::can::bus::{CanBus, RxEvent};
 use finforce::can::codec::{self, Heartbeat, Msg, Sync, WireMode};
@@ -493,7 +493,7 @@ fn finlog_records_every_cycle_and_follows_a_daemon_restart() {
             log.expect_line("waiting for finforced");
         }
     }
-    std::thread::sleep(Duration::from_millis(500));
+    // at once: what finlog has not written yet is still queued, and a stop writes it
     log.signal(libc::SIGTERM);
     let line = log.expect_line("stopped:");
     log.wait_success();
