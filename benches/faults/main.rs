@@ -44,7 +44,8 @@ pub struct Row {
     pub daemon: String,
 }
 
-/// A line a process printed, for a table cell: without its level, `|` escaped.
+/// A line a process printed, for a table cell: without its level and the run directory's
+/// path, on one line.
 pub fn clean(l: &str) -> String {
     let l = l.trim();
     let l = ["INFO ", "WARN ", "ERROR "]
@@ -53,10 +54,7 @@ pub fn clean(l: &str) -> String {
         .unwrap_or(l);
     let work = rig::work_dir();
     let l = l.trim().replace(&format!("{}/", work.display()), "");
-    l.split_whitespace()
-        .collect::<Vec<_>>()
-        .join(" ")
-        .replace('|', "\\|")
+    l.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 /// A count of cycles from `from` to `to`, or why there is none.
@@ -128,10 +126,18 @@ configuration is `systemd/finforced.toml` with the neighbours still.\n\n";
     s += "| fault | injected | detected (cycles) | neutral (cycles) | fault code | recovery | log | daemon |\n";
     s += "|---|---|---|---|---|---|---|---|\n";
     for r in rows {
-        s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
-            r.fault, r.how, r.detected, r.neutral, r.code, r.recovery, r.log, r.daemon
-        );
+        let cells = [
+            &r.fault,
+            &r.how,
+            &r.detected,
+            &r.neutral,
+            &r.code,
+            &r.recovery,
+            &r.log,
+            &r.daemon,
+        ];
+        let cells: Vec<String> = cells.iter().map(|c| c.replace('|', "\\|")).collect();
+        s += &format!("| {} |\n", cells.join(" | "));
     }
     s += "\nLock-step (the emulator answers each SYNC at once, cycles run back to back) makes every count \
 exact and repeatable; it has no schedule, so a fault that is about time (a late frame) is checked on \

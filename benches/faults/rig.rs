@@ -17,6 +17,7 @@ use crate::record::{self, LogCycle, WireRun};
 
 pub const FINFORCED: &str = env!("CARGO_BIN_EXE_finforced");
 pub const FINLOG: &str = env!("CARGO_BIN_EXE_finlog");
+pub const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
 const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
 
 /// The example configuration with the neighbours held still.
@@ -43,6 +44,16 @@ pub struct Rig {
     pub cfg: PathBuf,
     /// The last cycle number seen on the wire.
     pub seen: u64,
+}
+
+/// What `finctl reset` did.
+pub struct Reset {
+    /// The cycle it names (healthy from), or the cycle the harness saw after a refusal.
+    pub cycle: u64,
+    /// Every link healthy after it.
+    pub healthy: bool,
+    /// What finctl said.
+    pub said: String,
 }
 
 /// What a run left.
@@ -165,17 +176,36 @@ impl Rig {
         c.call(cmd, Duration::from_secs(10)).expect("reply")
     }
 
-    /// A reset of every link, retried (every 100 ms, up to [`WAIT`]) until accepted; the
-    /// accepted reply, or the last refusal.
-    pub fn reset_until_accepted(&self) -> CommandReply {
-        let c = CommandClient::open("faults").expect("command client");
+    /// `finctl reset` (every link), as the operator types it; with `retry`, again every
+    /// 100 ms (up to [`WAIT`]) while it says a link is still in fault (an input not back yet).
+    pub fn reset(&mut self, retry: bool) -> Reset {
         let end = Instant::now() + WAIT;
         loop {
-            let r = c
-                .call(&Command::Reset { mask: 0x0F }, Duration::from_secs(10))
-                .expect("reply");
-            if r.is_accepted() || Instant::now() >= end {
-                return r;
+            let o = std::process::Command::new(FINCTL)
+                .arg("reset")
+                .output()
+                .expect("finctl");
+            let out = String::from_utf8_lossy(&o.stdout).trim().to_string();
+            let err = String::from_utf8_lossy(&o.stderr).trim().to_string();
+            // "reset at cycle N: the links are healthy"
+            let cycle = out
+                .strip_prefix("reset at cycle ")
+                .and_then(|t| t.split(':').next())
+                .and_then(|n| n.parse().ok());
+            if let (true, Some(cycle)) = (o.status.success(), cycle) {
+                return Reset {
+                    cycle,
+                    healthy: true,
+                    said: crate::clean(&out),
+                };
+            }
+            if !retry || Instant::now() >= end {
+                self.at(self.seen + 1);
+                return Reset {
+                    cycle: self.seen,
+                    healthy: false,
+                    said: crate::clean(&err),
+                };
             }
             std::thread::sleep(Duration::from_millis(100));
         }

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use finforce::daemon::command::{Command, LinkChange};
 
 use crate::record::{self, first_fault, first_log, first_wire, Seen, WireCycle, WireRun};
-use crate::rig::{work_dir, Outcome, Rig, FINLOG};
+use crate::rig::{work_dir, Outcome, Reset, Rig, FINLOG};
 use crate::{clean, cycles, Row};
 
 pub type Scenario = (&'static str, fn() -> Row);
@@ -88,36 +88,18 @@ fn code_col(code: Option<&str>, o: &Outcome) -> String {
 }
 
 /// A reset after the fault, and what it did.
-fn reset_col(o: &Outcome, links: &[usize], r: &finforce::ipc::command::CommandReply) -> String {
-    if !r.is_accepted() {
-        return format!("`finctl reset` refused: {}", r.reason());
+fn reset_col(o: &Outcome, links: &[usize], r: &Reset) -> String {
+    if !r.healthy {
+        return format!("`finctl reset`: {}", r.said);
     }
-    let run = o.last_run();
-    // the daemon's final cycle is neutral by design: not a sign of anything
-    let last = run.keys().next_back().copied().unwrap_or(0);
-    let back = first_wire(run, r.cycle, |c| links.iter().all(|&n| c.enable[n]));
-    match back {
-        Some(b) if b < last => format!(
-            "`finctl reset` (cycle {}): driving again after {} cycles",
-            r.cycle,
-            b - r.cycle
-        ),
-        _ => {
-            let cleared = first_log(&o.log, r.cycle, |c| links.iter().all(|&n| c.fault[n] == 0));
-            let refault = cleared.and_then(|k| first_fault(&o.log, links, k));
-            let why = match (cleared, refault) {
-                (None, _) => "the fault was not cleared".to_string(),
-                (Some(k), Some((j, c))) => {
-                    format!("the cause persists: cleared at cycle {k}, {c} again at cycle {j}")
-                }
-                (Some(k), None) => format!("cleared at cycle {k}"),
-            };
-            format!(
-                "`finctl reset` (cycle {}) accepted, but the links stay neutral: {why}",
-                r.cycle
-            )
-        }
-    }
+    let back = first_wire(o.last_run(), r.cycle, |c| {
+        links.iter().all(|&n| c.enable[n])
+    });
+    format!(
+        "`finctl reset`: `{}`; driving again after {} cycles",
+        r.said,
+        cycles(Some(r.cycle), back, "never")
+    )
 }
 
 /// An emulator `--fault`: run to cycle 1300, reset (retried while refused, when
@@ -131,11 +113,7 @@ fn emu_fault(
 ) -> Row {
     let mut rig = Rig::start(fault, &["--fault", flag], None);
     rig.at(1300);
-    let reply = if recoverable {
-        rig.reset_until_accepted()
-    } else {
-        rig.command(&Command::Reset { mask: 0x0F })
-    };
+    let reply = rig.reset(recoverable);
     rig.at(reply.cycle.max(rig.seen) + 400);
     let o = rig.finish();
     let run = o.last_run();
@@ -243,8 +221,9 @@ fn delay() -> Row {
     );
     row.how += " (the fault's start: a late frame looks like any other on the wire)";
     row.detected += "; lock-step has no receive deadline, so nothing is late here: on the wall \
-                     clock a frame past `receive_deadline_us` is `sensor-late` (unit tests \
-                     `daemon::inputs`)";
+                     clock a frame past `receive_deadline_us` is `sensor-late` (unit test \
+                     `daemon::inputs::tests::a_frame_past_the_receive_deadline_is_late`, the \
+                     same 3 ms delay)";
     row
 }
 
@@ -263,7 +242,7 @@ fn bus_down() -> Row {
     std::thread::sleep(Duration::from_secs(1));
     ip(&["link", "set", "vcan0", "up"]);
     rig.daemon().expect_line("CAN bus back");
-    let reply = rig.reset_until_accepted();
+    let reply = rig.reset(true);
     rig.reopen_syncs();
     rig.at(reply.cycle + 400);
     let o = rig.finish();
@@ -325,7 +304,7 @@ fn valve_watchdog() -> Row {
         rig.daemon().expect_line("FAULT");
     }
     tc("qdisc del dev vcan0 ingress");
-    let reply = rig.reset_until_accepted();
+    let reply = rig.reset(true);
     rig.at(reply.cycle.max(rig.seen) + 400);
     let o = rig.finish();
     let run = o.last_run();
@@ -501,7 +480,7 @@ fn command_flood() -> Row {
         (ok, refused, failed) = (ok + a, refused + b, failed + c);
     }
     let secs = t0.elapsed().as_secs_f64();
-    let reply = rig.reset_until_accepted();
+    let reply = rig.reset(true);
     rig.at(reply.cycle.max(rig.seen) + 400);
     let o = rig.finish();
     let e = estop.is_accepted().then_some(estop.cycle);
@@ -560,7 +539,7 @@ fn sigkill() -> Row {
             .into(),
         neutral: format!(
             "the killed daemon's last frame neutral: {last_neutral}; the restarted daemon's \
-             first valve frame: largest |spool| {}",
+             first valve frame: largest spool command {}",
             max_u.map_or("none".into(), |u| format!("{u:.4}"))
         ),
         code: "none (no process left to publish one)".into(),

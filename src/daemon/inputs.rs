@@ -285,6 +285,82 @@ impl Receiver {
 mod tests {
     use super::*;
 
+    use crate::can::bus::BusError;
+    use crate::can::codec::{encode, SensorStatus};
+    use std::collections::VecDeque;
+
+    /// The node frames of one cycle, each received `age` after the SYNC went out at `t0`.
+    struct Timed(VecDeque<RxFrame>);
+
+    impl CanBus for Timed {
+        fn send(&mut self, _: &crate::can::Frame) -> Result<(), BusError> {
+            Ok(())
+        }
+        fn recv(&mut self, _: Instant) -> Result<Option<RxEvent>, BusError> {
+            Ok(self.0.pop_front().map(RxEvent::Frame))
+        }
+        fn drain(&mut self) -> Result<usize, BusError> {
+            Ok(0)
+        }
+    }
+
+    fn cycle(alive: u8, t0: SystemTime, age: [Duration; N_LINKS + 2]) -> Timed {
+        let mut msgs: Vec<Msg> = (0..N_LINKS)
+            .map(|link| {
+                Msg::Sensor(Sensor {
+                    link,
+                    force_n: 10.0 * link as f64 + f64::from(alive),
+                    position_m: 1e-3,
+                    status: SensorStatus::OK,
+                })
+            })
+            .collect();
+        msgs.push(Msg::Hpu(Hpu {
+            supply_pa: 20e6,
+            pump_on: true,
+            pressure_valid: true,
+        }));
+        msgs.push(Msg::ValveStatus(ValveStatus {
+            wd_tripped: [false; N_LINKS],
+            active: [true; N_LINKS],
+        }));
+        Timed(
+            msgs.iter()
+                .zip(age)
+                .map(|(m, a)| RxFrame {
+                    frame: encode(m, alive).unwrap(),
+                    rx_time: Some(t0 + a),
+                })
+                .collect(),
+        )
+    }
+
+    /// On the wall clock (the daemon outside lock-step) a frame received after the receive
+    /// deadline is late, `sensor-late`, and counted; the fault matrix's `delay` row cannot show
+    /// it (lock-step has no deadline).
+    #[test]
+    fn a_frame_past_the_receive_deadline_is_late() {
+        let mut r = Receiver::new(40);
+        let t0 = SystemTime::UNIX_EPOCH + Duration::from_secs(1_000_000);
+        let max = Some(Duration::from_micros(1500));
+        let on_time = [Duration::from_micros(300); N_LINKS + 2];
+        let end = Instant::now() + Duration::from_secs(1);
+        let first = r.collect(&mut cycle(1, t0, on_time), end, 1, t0, max, 5e6);
+        assert_eq!(first.health.link, [None; N_LINKS], "{first:?}");
+        let mut late = on_time;
+        late[2] = Duration::from_micros(3300); // the emulator's `delay:link=3,ms=3`
+        let second = r.collect(&mut cycle(2, t0, late), end, 2, t0, max, 5e6);
+        assert_eq!(
+            second.health.link,
+            [None, None, Some(FaultCode::SensorLate), None]
+        );
+        assert_eq!(second.sensor[2], None);
+        assert_eq!(r.counters.link[2].late, 1);
+        // without an age check (lock-step) the same frame is good
+        let third = r.collect(&mut cycle(3, t0, late), end, 3, t0, None, 5e6);
+        assert_eq!(third.health.link, [None; N_LINKS]);
+    }
+
     #[test]
     fn counters_saturate_instead_of_wrapping() {
         let mut c = u32::MAX - 1;

@@ -169,6 +169,8 @@ pub struct McapLog {
     stopped: Option<Instant>,
     notice: Option<String>,
     last_cycle: Option<u64>,
+    /// Samples handed to the current file's writer.
+    file_written: u64,
     /// Counters.
     pub stats: LogStats,
     /// Every file written, in order.
@@ -196,6 +198,7 @@ impl McapLog {
             stopped: None,
             notice: None,
             last_cycle: None,
+            file_written: 0,
             stats: LogStats::default(),
             paths: vec![],
         })
@@ -237,6 +240,7 @@ impl McapLog {
         self.paths.push(path.clone());
         self.current = Some((path, w, cid));
         self.bytes = 0;
+        self.file_written = 0;
         Ok(())
     }
 
@@ -296,6 +300,7 @@ impl McapLog {
             self.stats.lost += 1;
         } else {
             self.stats.written += 1;
+            self.file_written += 1;
         }
         Ok(())
     }
@@ -315,6 +320,13 @@ impl McapLog {
             if std::fs::metadata(p).is_ok_and(|m| m.len() < 8) && std::fs::remove_file(p).is_ok() {
                 self.paths.retain(|q| q != p);
             }
+            // the samples of the chunk that did not reach the disk were counted as written:
+            // what the file holds is what is readable (read back once, on this rare path)
+            let on_disk = read_checked(p).map_or(0, |r| r.samples.len() as u64);
+            let unwritten = self.file_written.saturating_sub(on_disk);
+            self.stats.written -= unwritten.min(self.stats.written);
+            self.stats.lost += unwritten;
+            self.file_written = 0;
         }
         self.stopped = Some(Instant::now());
         self.stats.stops += 1;

@@ -102,4 +102,17 @@ fn finlog_on_a_full_disk_stops_cleanly_counts_what_it_lost_and_resumes() {
         assert_eq!(r.damage, None, "{}", f.display());
         assert!(!r.samples.is_empty(), "{}", f.display());
     }
+    // what finlog says it wrote is what the files hold: the chunk the refused write cut off
+    // counts as lost, not written
+    let readable: usize = log_files(&dir)
+        .iter()
+        .map(|f| read_checked(f).map_or(0, |r| r.samples.len()))
+        .sum();
+    let said: usize = summary
+        .split("stopped: ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no sample count in {summary:?}"));
+    assert_eq!(said, readable, "{summary}");
 }
