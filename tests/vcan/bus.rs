@@ -134,10 +134,13 @@ fn a_saturated_transmit_queue_faults_the_links_and_never_stops_the_daemon() {
     let Some(_bus) = vcan() else { return };
     let required = std::env::var("FINFORCE_VCAN").as_deref() == Ok("require");
     let (emu, d, _cfg) = lockstep_pair("still-txfull.toml");
-    // a bus too slow for its traffic: a 200 kbit/s token bucket holding 1 kB, under a flood
+    // a bus far too slow for its traffic: an 8 kbit/s token bucket (about 60 frames/s)
+    // holding 1 kB. The pair's own frames (nine a cycle) fill it at any speed the machine
+    // runs lock-step; a rate near the offered load (200 kbit/s once) made the test depend
+    // on how fast a loaded VM runs
     let limited = Command::new("tc")
         .args(["qdisc", "replace", "dev", IFACE, "root", "tbf"])
-        .args(["rate", "200kbit", "burst", "2k", "limit", "1k"])
+        .args(["rate", "8kbit", "burst", "2k", "limit", "1k"])
         .status()
         .is_ok_and(|s| s.success());
     if !limited {
