@@ -30,15 +30,19 @@ use proptest::test_runner::Config as PtConfig;
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
+/// 10 000 cases per property in release (a tenth in debug), unless `PROPTEST_CASES` says
+/// otherwise (a long exploration: `PROPTEST_CASES=1000000 PROPTEST_RNG_SEED=random`).
+/// `tools/test` fixes `PROPTEST_RNG_SEED` so that CI runs the same cases every time.
 fn cases() -> PtConfig {
-    PtConfig {
-        cases: if cfg!(debug_assertions) {
-            1_000
-        } else {
-            10_000
-        },
-        ..PtConfig::default()
-    }
+    let default = PtConfig::default();
+    let cases = if std::env::var_os("PROPTEST_CASES").is_some() {
+        default.cases
+    } else if cfg!(debug_assertions) {
+        1_000
+    } else {
+        10_000
+    };
+    PtConfig { cases, ..default }
 }
 
 /// Our identifiers, to aim half the random frames at.
@@ -147,7 +151,12 @@ enum Item {
 fn item() -> impl Strategy<Value = Item> {
     prop_oneof![
         4 => (0usize..6, -7i8..=7).prop_map(|(src, offset)| Item::Node { src, offset }),
+        // random bytes that happen to make a valid frame (length, CRC and counter right,
+        // about 1 in 37 000) are a frame, not garbage: the collector rightly takes them
         1 => (0usize..6, prop::collection::vec(any::<u8>(), 0..=8))
+            .prop_filter("garbage, not a valid frame", |(src, data)| {
+                Frame::new(SRC_IDS[*src], data).is_some_and(|f| decode(&f).is_err())
+            })
             .prop_map(|(src, data)| Item::Garbage { src, data }),
     ]
 }
