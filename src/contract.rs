@@ -23,15 +23,19 @@ pub enum LinkMode {
     Force,
     /// Force control on a virtual spring `-Ks (x - x0(t))`.
     Spring,
+    /// An identification experiment: a bounded valve excitation on a position hold
+    /// (`[link.ident]`, `finctl ident`), then the mode in its `then`.
+    Ident,
 }
 
 impl LinkMode {
     /// Every mode: its name (as in the configuration) and its DBC code.
-    pub const ALL: [(&'static str, LinkMode, WireMode); 4] = [
+    pub const ALL: [(&'static str, LinkMode, WireMode); 5] = [
         ("off", LinkMode::Off, WireMode::Off),
         ("position", LinkMode::Position, WireMode::Position),
         ("force", LinkMode::Force, WireMode::Force),
         ("spring", LinkMode::Spring, WireMode::Spring),
+        ("ident", LinkMode::Ident, WireMode::Ident),
     ];
 
     /// The DBC's `Mode` value.
@@ -61,6 +65,52 @@ impl LinkMode {
             .iter()
             .find(|(_, m, _)| *m == self)
             .map_or("?", |(n, _, _)| n)
+    }
+}
+
+/// Where a link's identification experiment is (`LinkSample::ident.status`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum IdentStatus {
+    /// No experiment since start.
+    #[default]
+    Idle = 0,
+    /// Exciting the valve.
+    Running = 1,
+    /// Ran its whole duration.
+    Done = 2,
+    /// Stopped: the rod came near its soft position limit or left the allowed excursion.
+    AbortedPosition = 3,
+    /// Stopped: the link faulted or the e-stop latched.
+    AbortedFault = 4,
+    /// Stopped: the operator changed the link's mode.
+    AbortedOperator = 5,
+}
+
+impl IdentStatus {
+    /// Every status, in code order, with its name.
+    pub const ALL: [(&'static str, IdentStatus); 6] = [
+        ("idle", Self::Idle),
+        ("running", Self::Running),
+        ("done", Self::Done),
+        ("aborted: position limit", Self::AbortedPosition),
+        ("aborted: link fault or e-stop", Self::AbortedFault),
+        ("aborted: mode changed", Self::AbortedOperator),
+    ];
+
+    /// The status of a code.
+    pub fn from_code(c: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(c)).map(|(_, s)| *s)
+    }
+
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        Self::ALL[self as usize].0
+    }
+
+    /// The experiment is over (done or aborted).
+    pub fn ended(self) -> bool {
+        !matches!(self, Self::Idle | Self::Running)
     }
 }
 
@@ -269,7 +319,7 @@ impl BusCounts {
 /// `CycleState::wake_latency_ns` of a lock-step cycle: no schedule, no latency.
 pub const NO_SCHEDULE: u64 = u64::MAX;
 
-pub const SCHEMA_VERSION: u32 = 4;
+pub const SCHEMA_VERSION: u32 = 5;
 
 /// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
@@ -321,11 +371,33 @@ pub struct LinkSetpoint {
     pub force_wave: u8,
 }
 
+/// A link's identification experiment in one cycle (all zero when none ran).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct IdentSample {
+    /// [`IdentStatus`] code.
+    pub status: u8,
+    /// Signal (index in `control::excitation::Signal::ALL`).
+    pub signal: u8,
+    /// Padding.
+    pub _pad: [u8; 6],
+    /// The configuration generation that started it.
+    pub generation: u64,
+    /// Time into the experiment, s.
+    pub elapsed_s: f64,
+    /// Its length, s.
+    pub duration_s: f64,
+    /// The excitation in this cycle's valve command.
+    pub excitation: f64,
+    /// The position held under it, m.
+    pub hold_m: f64,
+}
+
 /// One link in one cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
 pub struct LinkSample {
-    /// Mode (0 off, 1 position, 2 force, 3 spring: the DBC's `Mode` table).
+    /// Mode (0 off, 1 position, 2 force, 3 spring, 4 ident: the DBC's `Mode` table).
     pub mode: u8,
     /// Controller (index in `ControllerKind::ALL`).
     pub controller: u8,
@@ -361,6 +433,8 @@ pub struct LinkSample {
     pub setpoint: LinkSetpoint,
     /// `arc`'s diagnostics.
     pub arc: ArcSample,
+    /// The identification experiment.
+    pub ident: IdentSample,
 }
 
 /// One control cycle: the payload of the `finforce/state` service (`src/ipc`).
@@ -409,6 +483,8 @@ pub struct CycleState {
     pub generation: u64,
     /// Swim frequency, Hz.
     pub swim_freq_hz: f64,
+    /// Control period, s.
+    pub period_s: f64,
     /// CLOCK_MONOTONIC when the publisher sent it, ns (0 when not published): a subscriber's
     /// receive latency is its own CLOCK_MONOTONIC minus this.
     pub published_mono_ns: u64,

@@ -166,6 +166,8 @@ pub enum WireMode {
     Force = 2,
     /// Virtual spring.
     Spring = 3,
+    /// Identification experiment.
+    Ident = 4,
 }
 
 /// `FINFORCED_STATUS`, the daemon heartbeat.
@@ -674,20 +676,22 @@ fn decode_heartbeat(id: u16, data: &[u8]) -> Result<Rx, RxError> {
         v => return Err(out_of_table(id, "State", v, 4)),
     };
     let mode = |v: u8| match v {
-        0 => WireMode::Off,
-        1 => WireMode::Position,
-        2 => WireMode::Force,
-        _ => WireMode::Spring,
+        0 => Ok(WireMode::Off),
+        1 => Ok(WireMode::Position),
+        2 => Ok(WireMode::Force),
+        3 => Ok(WireMode::Spring),
+        4 => Ok(WireMode::Ident),
+        v => Err(out_of_table(id, "Mode", v, 4)),
     };
     Ok(Rx {
         msg: Msg::Heartbeat(Heartbeat {
             state,
             fault_code: f.fault_code_raw_val(),
             modes: [
-                mode(f.mode1_raw_val()),
-                mode(f.mode2_raw_val()),
-                mode(f.mode3_raw_val()),
-                mode(f.mode4_raw_val()),
+                mode(f.mode1_raw_val())?,
+                mode(f.mode2_raw_val())?,
+                mode(f.mode3_raw_val())?,
+                mode(f.mode4_raw_val())?,
             ],
             link_fault: [
                 f.link_fault1(),

@@ -11,7 +11,8 @@ use thiserror::Error;
 use crate::control::force::ControllerKind;
 use crate::control::swim::SwimParams;
 use crate::control::waveform::{ForceWave, WaveShape};
-use crate::control::Estimates;
+use crate::control::LinkEstimates;
+use super::ident::IdentConfig;
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
 
@@ -140,7 +141,10 @@ pub struct LinkConfig {
     pub velocity_cutoff_hz: f64,
     /// The controller's plant estimates; default: the plant preset's nominal values.
     #[serde(default)]
-    pub estimates: Option<Estimates>,
+    pub estimates: Option<LinkEstimates>,
+    /// The identification experiment of `ident` mode (required in that mode).
+    #[serde(default)]
+    pub ident: Option<IdentConfig>,
 }
 
 /// The whole configuration.
@@ -543,6 +547,19 @@ impl LinkConfig {
         positive("velocity_cutoff_hz", self.velocity_cutoff_hz, 200.0)?;
         if let Some(e) = &self.estimates {
             e.validate().map_err(|e| e.within("estimates"))?;
+        }
+        match &self.ident {
+            Some(i) => i
+                .validate(s.u_max, s.soft_position_limit_mm)
+                .map_err(|e| e.within("ident"))?,
+            None if self.mode == LinkMode::Ident => {
+                return Err(InvalidParam::new(
+                    "ident",
+                    "(none)",
+                    "an [link.ident] table in ident mode",
+                ))
+            }
+            None => {}
         }
         Ok(())
     }

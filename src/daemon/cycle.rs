@@ -30,7 +30,7 @@ use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
 use crate::contract::{
-    controller_code, ArcSample, CycleState, LinkSample, LinkSetpoint, NO_SCHEDULE, SCHEMA_VERSION,
+    controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE, SCHEMA_VERSION,
 };
 use crate::control::arc::ArcTuning;
 use crate::control::coupling::{CouplingParams, CouplingState};
@@ -90,7 +90,9 @@ impl Params {
         let mut links = Vec::with_capacity(N_LINKS);
         let mut area = [0.0; N_LINKS];
         for (n, l) in cfg.link.iter().enumerate() {
-            let est = l.estimates.unwrap_or_else(|| nominal_estimates(&plant, n));
+            let given = l.estimates;
+            let est = given.map_or_else(|| nominal_estimates(&plant, n), |e| e.hydraulics());
+            let model = given.map_or_else(|| arc_model(&plant, n), |e| e.model(arc_model(&plant, n)));
             area[n] = est.area_m2;
             let ka = plant.links[n].ka_rad_per_m;
             if l.mode == LinkMode::Position {
@@ -100,7 +102,7 @@ impl Params {
                 l,
                 &cfg.safety,
                 &est,
-                &arc_model(&plant, n),
+                &model,
                 position_gains(&plant, n),
                 ka,
                 dt,
@@ -358,7 +360,7 @@ impl Daemon {
     /// Swap in new parameters between two cycles, bumplessly; returns the old ones.
     pub fn apply(&mut self, new: Box<Params>) -> Box<Params> {
         for n in 0..N_LINKS {
-            self.links[n].retune(&new.links[n]);
+            self.links[n].retune(&new.links[n], new.generation);
         }
         self.swim.retarget(new.swim);
         self.sup.set_params(new.faults);
@@ -578,6 +580,7 @@ fn fill_state(
                 u_ff: o.diag.arc.u_ff,
                 u_fb: o.diag.arc.u_fb,
             },
+            ident: ident_sample(&d.links[n], &p.links[n]),
         }
     });
     CycleState {
@@ -604,7 +607,22 @@ fn fill_state(
         bus: d.bus.counts,
         generation: p.generation,
         swim_freq_hz: p.swim.freq_hz,
+        period_s: p.dt,
         published_mono_ns: 0,
+    }
+}
+
+fn ident_sample(l: &LinkState, p: &super::link::LinkParams) -> IdentSample {
+    let r = l.ident();
+    IdentSample {
+        status: r.status as u8,
+        signal: p.ident.map_or(0, |i| i.cfg.signal.code()),
+        _pad: [0; 6],
+        generation: r.generation,
+        elapsed_s: r.elapsed_s,
+        duration_s: p.ident.map_or(0.0, |i| i.cfg.duration_s),
+        excitation: r.excitation,
+        hold_m: r.hold_m.unwrap_or(0.0),
     }
 }
 

@@ -10,6 +10,8 @@
 
 use super::config::{LinkConfig, LinkMode, SafetyConfig};
 use super::gate::{Gate, GateFlags, GateInput};
+use super::ident::{IdentConfig, IdentParams, IdentRun};
+use crate::contract::IdentStatus;
 use crate::control::arc::{ArcInput, ArcModel};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::{LimitState, OutputLimits};
@@ -52,6 +54,8 @@ pub struct LinkParams {
     /// Fade-in of a new mode's command, s ([`BLEND_S`] in the daemon; 0: none, as the
     /// thesis's runs start).
     pub fade_in_s: f64,
+    /// The identification experiment of `ident` mode.
+    pub ident: Option<IdentParams>,
 }
 
 impl LinkParams {
@@ -101,6 +105,11 @@ impl LinkParams {
                 tracking_limit_n: safety.tracking_limit_n,
             },
             fade_in_s: BLEND_S,
+            ident: c
+                .ident
+                .map(|i| IdentParams::new(i, safety.u_max, safety.soft_position_limit_mm))
+                .transpose()
+                .map_err(|e| e.within("ident"))?,
         })
     }
 }
@@ -108,7 +117,11 @@ impl LinkParams {
 /// A link's controller state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkState {
+    /// The mode it runs (after an experiment: its `then`).
     mode: LinkMode,
+    /// The mode and experiment the parameters say (what a retune compares against).
+    configured: (LinkMode, Option<IdentConfig>),
+    ident: IdentRun,
     kind: ControllerKind,
     force: ForceState,
     spring: VirtualSpring,
@@ -196,6 +209,12 @@ impl LinkState {
     pub fn new(p: &LinkParams) -> Self {
         Self {
             mode: p.mode,
+            configured: (p.mode, p.ident.map(|i| i.cfg)),
+            ident: if p.mode == LinkMode::Ident {
+                IdentRun::armed(0)
+            } else {
+                IdentRun::default()
+            },
             kind: p.kind,
             force: p.force_init,
             spring: VirtualSpring::new(p.spring, BLEND_S),
@@ -219,15 +238,52 @@ impl LinkState {
         self.mode
     }
 
+    /// The identification experiment (the last one, when none runs).
+    pub fn ident(&self) -> &IdentRun {
+        &self.ident
+    }
+
     /// Take new parameters (a reloaded config or a supervisor command) at a cycle boundary,
-    /// bumplessly.
-    pub fn retune(&mut self, p: &LinkParams) {
+    /// bumplessly. `generation` is theirs; returns whether they start an experiment.
+    ///
+    /// An experiment starts when the parameters newly ask for one (`ident` mode, or another
+    /// experiment than the one they asked for before); parameters that still ask for the same
+    /// experiment leave it running, or, once it is over, leave the link in its `then` mode.
+    pub fn retune(&mut self, p: &LinkParams, generation: u64) -> bool {
         self.spring.retarget(p.spring);
-        if p.mode != self.mode || p.kind != self.kind {
-            self.mode = p.mode;
+        let asked = (p.mode, p.ident.map(|i| i.cfg));
+        let new_ask = asked.0 != self.configured.0
+            || (asked.0 == LinkMode::Ident && asked.1 != self.configured.1);
+        self.configured = asked;
+        if new_ask && p.mode == LinkMode::Ident {
+            self.ident.abort(IdentStatus::AbortedOperator);
+            self.ident = IdentRun::armed(generation);
+            self.mode = LinkMode::Ident;
+            self.kind = p.kind;
+            self.restart(p);
+            return true;
+        }
+        if new_ask && self.mode == LinkMode::Ident {
+            self.ident.abort(IdentStatus::AbortedOperator);
+        }
+        let target = if p.mode == LinkMode::Ident {
+            self.mode
+        } else {
+            p.mode
+        };
+        if target != self.mode || p.kind != self.kind {
+            self.mode = target;
             self.kind = p.kind;
             self.restart(p);
         }
+        false
+    }
+
+    /// The experiment ended: run its `then` mode, fading in from the last command.
+    fn end_experiment(&mut self, p: &LinkParams, why: IdentStatus) {
+        self.ident.abort(why);
+        self.mode = p.ident.map_or(LinkMode::Off, |i| i.cfg.then);
+        self.restart(p);
     }
 
     fn restart(&mut self, p: &LinkParams) {
@@ -258,6 +314,12 @@ impl LinkState {
         let elapsed = dt * f64::from(gap.min(crate::control::observer::MAX_COAST) + 1);
         let (f, x) = meas.unwrap_or(self.last_meas);
         self.last_meas = (f, x);
+        // a started experiment ends when the link may not drive; one not yet started (a
+        // configuration's, before the inputs are healthy) waits
+        let started = self.ident.hold_m.is_some();
+        if !allowed && self.mode == LinkMode::Ident && self.ident.status == IdentStatus::Running && started {
+            self.end_experiment(p, IdentStatus::AbortedFault);
+        }
         let drive = allowed && self.mode != LinkMode::Off;
         if drive && !self.active {
             self.vel = VelocityState::default();
@@ -283,6 +345,19 @@ impl LinkState {
                     .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed);
                 (u, None)
             }
+            LinkMode::Ident => match &p.ident {
+                Some(ip) => {
+                    let st = self.ident.step(ip, x, dt);
+                    out.reference = st.hold_m;
+                    let u = p.pid.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
+                    if let Some(why) = st.ended {
+                        self.end_experiment(p, why);
+                    }
+                    (u, None)
+                }
+                // validated: ident mode has its experiment
+                None => (0.0, None),
+            },
             LinkMode::Force | LinkMode::Spring => {
                 let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
                     (self.spring.preview(dt), self.spring.step(x, v, dt))

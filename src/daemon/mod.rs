@@ -7,6 +7,7 @@ pub mod config;
 pub mod cycle;
 pub mod fault;
 pub mod gate;
+pub mod ident;
 pub mod inputs;
 pub mod link;
 pub mod rt;

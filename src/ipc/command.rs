@@ -475,8 +475,8 @@ mod tests {
         });
         assert_eq!(zero.decode(), Err(Rejected::UnknownLink { link: 0 }));
         r.link = 1;
-        r.mode = 4;
-        assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("mode code 4")));
+        r.mode = 5;
+        assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("mode code 5")));
         r.mode = KEEP;
         r.controller = ControllerKind::ALL.len() as u8;
         assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("controller")));

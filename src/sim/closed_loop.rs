@@ -195,6 +195,7 @@ impl ScenarioController {
                 OutputLimits::NONE
             }),
             fade_in_s: 0.0,
+            ident: None,
         });
         let mut swim = SwimParams {
             freq_hz: 0.0,

@@ -1,0 +1,308 @@
+//! A link's identification experiment (`ident` mode, issue 13): the valve command is a
+//! position hold (the link's position loop on the rod position the experiment started at)
+//! plus a bounded excitation ([`crate::control::excitation`]); at the end the link returns to
+//! the mode in `then`, bumplessly.
+//!
+//! Safety, besides the output gate every mode has (soft position limit, force limit,
+//! saturation, slew): the experiment never lets the rod wander. When the rod leaves
+//! `max_excursion_mm` around the hold point, or comes within [`LIMIT_MARGIN_M`] of the soft
+//! position limit, the excitation fades out over [`FADE_OUT_S`] with the hold still closed,
+//! and the experiment ends as aborted. A fault or the e-stop (the link no longer allowed to
+//! drive) ends it at once, neutral, as aborted. Pure state machine, no allocation.
+
+use serde::{Deserialize, Serialize};
+
+use super::config::LinkMode;
+use crate::contract::IdentStatus;
+use crate::control::excitation::{Excitation, ExcitationConfig, Signal};
+use crate::validate::{positive, InvalidParam};
+
+/// The excitation fades out over this when the rod goes too far, s.
+pub const FADE_OUT_S: f64 = 0.1;
+/// The experiment stops when the rod comes this close to the soft position limit, m.
+pub const LIMIT_MARGIN_M: f64 = 1.0e-3;
+
+/// `[link.ident]`: what `ident` mode runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentConfig {
+    /// Shape: chirp, multisine or steps.
+    #[serde(default)]
+    pub signal: Signal,
+    /// Amplitude, fraction of full spool stroke (at most `safety.u_max`).
+    #[serde(default = "d_amp")]
+    pub amp: f64,
+    /// Lowest frequency (chirp, multisine), Hz.
+    #[serde(default = "d_f0")]
+    pub f0_hz: f64,
+    /// Highest frequency (chirp, multisine), Hz.
+    #[serde(default = "d_f1")]
+    pub f1_hz: f64,
+    /// Each step's hold (steps), s.
+    #[serde(default = "d_step")]
+    pub step_s: f64,
+    /// Length, s.
+    #[serde(default = "d_duration")]
+    pub duration_s: f64,
+    /// Largest rod excursion from the hold point before the experiment stops, mm.
+    #[serde(default = "d_excursion")]
+    pub max_excursion_mm: f64,
+    /// The mode the link runs once the experiment is over (`finctl ident`: the mode it ran
+    /// before).
+    #[serde(default = "d_then")]
+    pub then: LinkMode,
+}
+
+fn d_amp() -> f64 {
+    ExcitationConfig::default().amp
+}
+fn d_f0() -> f64 {
+    ExcitationConfig::default().f0_hz
+}
+fn d_f1() -> f64 {
+    ExcitationConfig::default().f1_hz
+}
+fn d_step() -> f64 {
+    ExcitationConfig::default().step_s
+}
+fn d_duration() -> f64 {
+    ExcitationConfig::default().duration_s
+}
+fn d_excursion() -> f64 {
+    5.0
+}
+fn d_then() -> LinkMode {
+    LinkMode::Off
+}
+
+impl Default for IdentConfig {
+    fn default() -> Self {
+        Self::from_excitation(ExcitationConfig::default())
+    }
+}
+
+impl IdentConfig {
+    /// An experiment with this excitation and the default excursion and `then`.
+    pub fn from_excitation(e: ExcitationConfig) -> Self {
+        Self {
+            signal: e.signal,
+            amp: e.amp,
+            f0_hz: e.f0_hz,
+            f1_hz: e.f1_hz,
+            step_s: e.step_s,
+            duration_s: e.duration_s,
+            max_excursion_mm: d_excursion(),
+            then: d_then(),
+        }
+    }
+
+    /// The excitation part.
+    pub fn excitation(&self) -> ExcitationConfig {
+        ExcitationConfig {
+            signal: self.signal,
+            amp: self.amp,
+            f0_hz: self.f0_hz,
+            f1_hz: self.f1_hz,
+            step_s: self.step_s,
+            duration_s: self.duration_s,
+        }
+    }
+
+    /// Check every field against the valve saturation and the soft position limit.
+    pub fn validate(&self, u_max: f64, soft_limit_mm: f64) -> Result<(), InvalidParam> {
+        self.excitation().validate(u_max)?;
+        positive("max_excursion_mm", self.max_excursion_mm, soft_limit_mm)?;
+        if self.then == LinkMode::Ident {
+            return Err(InvalidParam::new(
+                "then",
+                "ident",
+                "off, position, force or spring",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A built experiment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdentParams {
+    /// As configured.
+    pub cfg: IdentConfig,
+    /// The excitation.
+    pub exc: Excitation,
+    /// Soft position limit of the output gate, m.
+    pub soft_limit_m: f64,
+}
+
+impl IdentParams {
+    /// Build from a configuration.
+    pub fn new(cfg: IdentConfig, u_max: f64, soft_limit_mm: f64) -> Result<Self, InvalidParam> {
+        cfg.validate(u_max, soft_limit_mm)?;
+        Ok(Self {
+            cfg,
+            exc: Excitation::new(cfg.excitation(), u_max)?,
+            soft_limit_m: soft_limit_mm * 1e-3,
+        })
+    }
+}
+
+/// A running (or finished) experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct IdentRun {
+    /// Where it is.
+    pub status: IdentStatus,
+    /// The generation that started it.
+    pub generation: u64,
+    /// Time into it, s.
+    pub elapsed_s: f64,
+    /// The rod position held, m (taken in its first cycle).
+    pub hold_m: Option<f64>,
+    /// The excitation's gain, 1 until it fades out.
+    fade: f64,
+    /// Why it is fading out.
+    stopping: Option<IdentStatus>,
+    /// The excitation in the last command.
+    pub excitation: f64,
+}
+
+/// One cycle of an experiment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdentStep {
+    /// The position to hold, m.
+    pub hold_m: f64,
+    /// The valve command to add to the hold's.
+    pub excitation: f64,
+    /// Over this cycle, with this status.
+    pub ended: Option<IdentStatus>,
+}
+
+impl IdentRun {
+    /// A new experiment, to start at the link's next driving cycle.
+    pub fn armed(generation: u64) -> Self {
+        Self {
+            status: IdentStatus::Running,
+            generation,
+            fade: 1.0,
+            ..Self::default()
+        }
+    }
+
+    /// End it now (a fault, the e-stop, the operator).
+    pub fn abort(&mut self, why: IdentStatus) {
+        if self.status == IdentStatus::Running {
+            self.status = why;
+            self.excitation = 0.0;
+        }
+    }
+
+    /// One cycle at rod position `x`, m.
+    pub fn step(&mut self, p: &IdentParams, x: f64, dt: f64) -> IdentStep {
+        let hold = *self.hold_m.get_or_insert(x);
+        let off_hold = (x - hold).abs() > p.cfg.max_excursion_mm * 1e-3;
+        let near_limit = x.abs() > p.soft_limit_m - LIMIT_MARGIN_M;
+        if self.stopping.is_none() && (off_hold || near_limit) {
+            self.stopping = Some(IdentStatus::AbortedPosition);
+        }
+        if self.stopping.is_some() {
+            self.fade = (self.fade - dt / FADE_OUT_S).max(0.0);
+        }
+        self.excitation = self.fade * p.exc.value(self.elapsed_s);
+        self.elapsed_s += dt;
+        let ended = match self.stopping {
+            Some(why) if self.fade <= 1e-9 => Some(why),
+            None if self.elapsed_s >= p.cfg.duration_s => Some(IdentStatus::Done),
+            _ => None,
+        };
+        if let Some(s) = ended {
+            self.status = s;
+        }
+        IdentStep {
+            hold_m: hold,
+            excitation: self.excitation,
+            ended,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> IdentParams {
+        let cfg = IdentConfig {
+            duration_s: 4.0,
+            then: LinkMode::Spring,
+            ..IdentConfig::default()
+        };
+        IdentParams::new(cfg, 1.0, 13.0).unwrap()
+    }
+
+    #[test]
+    fn an_experiment_runs_its_duration_then_ends_done() {
+        let p = params();
+        let mut r = IdentRun::armed(7);
+        let mut n = 0;
+        let end = loop {
+            n += 1;
+            let s = r.step(&p, 1e-3, 0.0025);
+            assert!(s.excitation.abs() <= 0.1 && s.hold_m == 1e-3);
+            if let Some(e) = s.ended {
+                break e;
+            }
+        };
+        assert_eq!(end, IdentStatus::Done);
+        assert!((1600..=1601).contains(&n), "{n}");
+        assert_eq!(r.generation, 7);
+    }
+
+    #[test]
+    fn leaving_the_excursion_fades_the_excitation_out_and_aborts() {
+        let p = params();
+        let mut r = IdentRun::armed(1);
+        for _ in 0..400 {
+            assert!(r.step(&p, 0.0, 0.0025).ended.is_none());
+        }
+        let mut steps = 0;
+        let mut last = f64::INFINITY;
+        let end = loop {
+            steps += 1;
+            let s = r.step(&p, 6e-3, 0.0025);
+            assert!(s.excitation.abs() <= last.max(0.1));
+            last = s.excitation.abs();
+            if let Some(e) = s.ended {
+                assert_eq!(s.excitation, 0.0);
+                break e;
+            }
+        };
+        assert_eq!(end, IdentStatus::AbortedPosition);
+        assert_eq!(steps, 40);
+    }
+
+    #[test]
+    fn near_the_soft_limit_it_stops_too() {
+        let p = params();
+        let mut r = IdentRun::armed(1);
+        r.step(&p, 11.5e-3, 0.0025);
+        let end = (0..100).find_map(|_| r.step(&p, 12.5e-3, 0.0025).ended);
+        assert_eq!(end, Some(IdentStatus::AbortedPosition));
+    }
+
+    #[test]
+    fn bad_settings_name_their_field() {
+        let c = IdentConfig {
+            then: LinkMode::Ident,
+            ..IdentConfig::default()
+        };
+        assert_eq!(c.validate(1.0, 13.0).unwrap_err().field, "then");
+        let c = IdentConfig {
+            max_excursion_mm: 14.0,
+            ..IdentConfig::default()
+        };
+        assert_eq!(c.validate(1.0, 13.0).unwrap_err().field, "max_excursion_mm");
+        let c = IdentConfig {
+            amp: 0.5,
+            ..IdentConfig::default()
+        };
+        assert_eq!(c.validate(0.4, 13.0).unwrap_err().field, "amp");
+    }
+}
