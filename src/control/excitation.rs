@@ -90,10 +90,10 @@ pub struct ExcitationConfig {
 }
 
 fn d_amp() -> f64 {
-    0.1
+    0.05
 }
 fn d_f0() -> f64 {
-    0.5
+    1.0
 }
 fn d_f1() -> f64 {
     40.0
@@ -171,7 +171,10 @@ impl Excitation {
             // the peak over the run, sampled 20 times per period of the highest line
             let n = (cfg.duration_s * cfg.f1_hz * 20.0).ceil().min(2.0e6) as usize;
             let peak = (0..=n)
-                .map(|i| out.raw_multisine(cfg.duration_s * i as f64 / n as f64).abs())
+                .map(|i| {
+                    out.raw_multisine(cfg.duration_s * i as f64 / n as f64)
+                        .abs()
+                })
                 .fold(0.0f64, f64::max);
             out.scale = if peak > 0.0 { 1.0 / peak } else { 1.0 };
         }

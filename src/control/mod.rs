@@ -129,13 +129,20 @@ impl LinkEstimates {
     /// Check every field (the ranges `arc`'s model accepts).
     pub fn validate(&self) -> Result<(), InvalidParam> {
         self.hydraulics().validate()?;
-        let opt = |name: &str, v: Option<f64>, check: &dyn Fn(&str, f64) -> Result<(), InvalidParam>| {
-            v.map_or(Ok(()), |v| check(name, v))
-        };
-        opt("dead_zone", self.dead_zone, &|n, v| in_range(n, v, 0.0, 0.3))?;
+        let opt =
+            |name: &str, v: Option<f64>, check: &dyn Fn(&str, f64) -> Result<(), InvalidParam>| {
+                v.map_or(Ok(()), |v| check(name, v))
+            };
+        opt("dead_zone", self.dead_zone, &|n, v| {
+            in_range(n, v, 0.0, 0.3)
+        })?;
         opt("spool_hz", self.spool_hz, &|n, v| positive(n, v, 2000.0))?;
-        opt("spool_damping", self.spool_damping, &|n, v| in_range(n, v, 0.1, 2.0))?;
-        opt("coulomb_n", self.coulomb_n, &|n, v| non_negative(n, v, 1.0e4))
+        opt("spool_damping", self.spool_damping, &|n, v| {
+            in_range(n, v, 0.1, 2.0)
+        })?;
+        opt("coulomb_n", self.coulomb_n, &|n, v| {
+            non_negative(n, v, 1.0e4)
+        })
     }
 }
 

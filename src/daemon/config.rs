@@ -8,11 +8,11 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use super::ident::IdentConfig;
 use crate::control::force::ControllerKind;
 use crate::control::swim::SwimParams;
 use crate::control::waveform::{ForceWave, WaveShape};
 use crate::control::LinkEstimates;
-use super::ident::IdentConfig;
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
 

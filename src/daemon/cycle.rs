@@ -30,7 +30,8 @@ use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
 use crate::contract::{
-    controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE, SCHEMA_VERSION,
+    controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE,
+    SCHEMA_VERSION,
 };
 use crate::control::arc::ArcTuning;
 use crate::control::coupling::{CouplingParams, CouplingState};
@@ -92,7 +93,8 @@ impl Params {
         for (n, l) in cfg.link.iter().enumerate() {
             let given = l.estimates;
             let est = given.map_or_else(|| nominal_estimates(&plant, n), |e| e.hydraulics());
-            let model = given.map_or_else(|| arc_model(&plant, n), |e| e.model(arc_model(&plant, n)));
+            let model =
+                given.map_or_else(|| arc_model(&plant, n), |e| e.model(arc_model(&plant, n)));
             area[n] = est.area_m2;
             let ka = plant.links[n].ka_rad_per_m;
             if l.mode == LinkMode::Position {

@@ -69,7 +69,7 @@ fn d_duration() -> f64 {
     ExcitationConfig::default().duration_s
 }
 fn d_excursion() -> f64 {
-    5.0
+    10.0
 }
 fn d_then() -> LinkMode {
     LinkMode::Off
@@ -266,7 +266,7 @@ mod tests {
         let mut last = f64::INFINITY;
         let end = loop {
             steps += 1;
-            let s = r.step(&p, 6e-3, 0.0025);
+            let s = r.step(&p, 11e-3, 0.0025);
             assert!(s.excitation.abs() <= last.max(0.1));
             last = s.excitation.abs();
             if let Some(e) = s.ended {

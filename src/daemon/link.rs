@@ -317,7 +317,11 @@ impl LinkState {
         // a started experiment ends when the link may not drive; one not yet started (a
         // configuration's, before the inputs are healthy) waits
         let started = self.ident.hold_m.is_some();
-        if !allowed && self.mode == LinkMode::Ident && self.ident.status == IdentStatus::Running && started {
+        if !allowed
+            && self.mode == LinkMode::Ident
+            && self.ident.status == IdentStatus::Running
+            && started
+        {
             self.end_experiment(p, IdentStatus::AbortedFault);
         }
         let drive = allowed && self.mode != LinkMode::Off;

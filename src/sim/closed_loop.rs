@@ -33,6 +33,9 @@ pub enum SimError {
     /// A scenario or controller setting is out of range.
     #[error("scenario: {0}")]
     Invalid(#[from] InvalidParam),
+    /// An experiment could not be set up or did not run its course.
+    #[error("{0}")]
+    Setup(String),
 }
 
 /// A finished run: per-period samples and the metrics over them.

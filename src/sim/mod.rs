@@ -3,6 +3,8 @@
 
 pub mod closed_loop;
 pub mod config_run;
+pub mod fit;
+pub mod ident_run;
 pub mod metrics;
 pub mod output;
 pub mod over_can;

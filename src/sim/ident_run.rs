@@ -1,0 +1,106 @@
+//! An identification experiment run in-process, as on the vehicle: the daemon's own loop
+//! ([`run_cycle`] over its [`Params`]) against the emulator's nodes in lock-step
+//! ([`LocalBus`]), every cycle's [`CycleState`] kept as finlog would log it. `finsim ident`
+//! and `tools/ident-report` run it on plants the fit has not seen; the vcan test runs the same
+//! chain as processes.
+
+use std::time::{Duration, Instant};
+
+use super::SimError;
+use crate::contract::{CycleState, IdentStatus};
+use crate::daemon::config::{Config, LinkMode};
+use crate::daemon::cycle::{run_cycle, Daemon, LockstepClock, Params};
+use crate::daemon::fault::Requests;
+use crate::daemon::ident::IdentConfig;
+use crate::emu::{EmuConfig, Emulator, LocalBus, Watchdog};
+use crate::model::PlantParams;
+
+/// A recorded experiment.
+#[derive(Debug, Clone)]
+pub struct IdentRecord {
+    /// Every cycle's state, from the first.
+    pub states: Vec<CycleState>,
+    /// How the experiment ended.
+    pub status: IdentStatus,
+}
+
+/// `cfg` with link `link` (0-based) running `exp` from the start and then its configured mode.
+pub fn with_experiment(cfg: &Config, link: usize, exp: IdentConfig) -> Config {
+    let mut c = cfg.clone();
+    let l = &mut c.link[link];
+    let then = if l.mode == LinkMode::Ident {
+        exp.then
+    } else {
+        l.mode
+    };
+    l.ident = Some(IdentConfig { then, ..exp });
+    l.mode = LinkMode::Ident;
+    c
+}
+
+/// Run `cfg` (one link in `ident` mode) against `plant` until that link's experiment ends,
+/// then `tail_s` more. Fails when the configuration does not build or no experiment ends
+/// within its duration and a margin.
+pub fn record(
+    cfg: &Config,
+    plant: PlantParams,
+    seed: u64,
+    tail_s: f64,
+) -> Result<IdentRecord, SimError> {
+    let link = cfg
+        .link
+        .iter()
+        .position(|l| l.mode == LinkMode::Ident)
+        .ok_or_else(|| SimError::Setup("no link in ident mode".into()))?;
+    let duration = cfg.link[link].ident.map_or(0.0, |i| i.duration_s);
+    let params = Params::build(cfg).map_err(|e| SimError::Setup(e.to_string()))?;
+    let dt = params.dt;
+    let emu = Emulator::new(
+        plant,
+        EmuConfig {
+            lockstep: true,
+            seed,
+            faults: vec![],
+            watchdog: Watchdog::DEFAULT,
+        },
+    );
+    let mut bus = LocalBus::new(emu);
+    let mut d = Daemon::new(Box::new(params), Instant::now());
+    let mut clock = LockstepClock {
+        timeout: Duration::from_millis(1),
+    };
+    let limit = ((duration + 5.0 + tail_s) / dt).ceil() as u64;
+    let tail = (tail_s / dt).ceil() as u64;
+    let mut states = Vec::with_capacity(limit as usize);
+    let mut ended: Option<(IdentStatus, u64)> = None;
+    for k in 0..limit {
+        let r = run_cycle(
+            &mut d,
+            &mut bus,
+            &mut clock,
+            &mut states,
+            Requests::default(),
+            Instant::now(),
+            false,
+        );
+        let st = IdentStatus::from_code(r.state.links[link].ident.status);
+        if let (None, Some(s)) = (ended, st) {
+            if s.ended() {
+                ended = Some((s, k));
+            }
+        }
+        if let Some((_, at)) = ended {
+            if k >= at + tail {
+                break;
+            }
+        }
+    }
+    let (status, _) = ended.ok_or_else(|| {
+        SimError::Setup(format!(
+            "link {}: the experiment did not end within {:.0} s",
+            link + 1,
+            limit as f64 * dt
+        ))
+    })?;
+    Ok(IdentRecord { states, status })
+}

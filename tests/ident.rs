@@ -1,0 +1,124 @@
+//! Identification (issue 13) against plants the fit has not seen: the daemon's own `ident`
+//! mode over the emulator's nodes in-process (`finforce::sim::ident_run`), the fit told only
+//! the nominal geometry (area, volume). Release only (`tools/test` runs it so: each
+//! experiment is 20 s of the coupled plant).
+
+use finforce::daemon::config::Config;
+use finforce::daemon::ident::IdentConfig;
+use finforce::model::valve::SpoolDynamics;
+use finforce::model::{presets, PlantParams};
+use finforce::sim::fit::{fit, Fit, FitOptions, Range, Record};
+use finforce::sim::ident_run::{record, with_experiment};
+
+const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
+
+/// The example configuration with the other links holding still.
+fn still_config() -> Config {
+    let mut cfg = Config::from_toml(EXAMPLE, "t.toml").unwrap();
+    cfg.swim.freq_hz = 0.0;
+    cfg.swim.amp_deg = [0.0; 4];
+    cfg
+}
+
+fn experiment(plant: PlantParams, link: usize, exp: IdentConfig) -> Record {
+    let cfg = with_experiment(&still_config(), link, exp);
+    let r = record(&cfg, plant, 1, 0.5).unwrap();
+    let v: Vec<serde_json::Value> = r
+        .states
+        .iter()
+        .map(|s| serde_json::to_value(s).unwrap())
+        .collect();
+    Record::from_json(&v, link, Range::default()).unwrap()
+}
+
+fn opts(plant: &PlantParams, n: usize) -> FitOptions {
+    FitOptions {
+        area_m2: plant.links[n].area_m2,
+        volume_m3: plant.links[n].volume_m3,
+        lowpass_hz: 60.0,
+        velocity_hz: 30.0,
+    }
+}
+
+/// The fit of link 3 on `plant`, told the nominal plant's geometry.
+fn fit_link3(plant: PlantParams) -> Fit {
+    let nominal = presets::vcuuv();
+    let rec = experiment(plant, 2, IdentConfig::default());
+    assert_eq!(rec.status, Some(finforce::contract::IdentStatus::Done));
+    fit(&rec, opts(&nominal, 2)).unwrap()
+}
+
+fn spool_hz(p: &PlantParams) -> f64 {
+    match p.links[2].valve.dynamics {
+        SpoolDynamics::SecondOrder { bandwidth_hz, .. } => bandwidth_hz,
+        _ => unreachable!("vcuuv's spools are second order"),
+    }
+}
+
+fn check(plant: PlantParams, what: &str) {
+    let l = plant.links[2];
+    let f = fit_link3(plant.clone());
+    let stiffness = 4.0 * l.bulk_modulus_pa / l.volume_m3;
+    let rel = |a: f64, b: f64| (a / b - 1.0).abs();
+    assert!(
+        rel(f.kt.value, l.valve.kt) < 0.10,
+        "{what}: Kt {} vs {}",
+        f.kt.value,
+        l.valve.kt
+    );
+    assert!(
+        rel(f.stiffness_pa_per_m3.value, stiffness) < 0.10,
+        "{what}: stiffness {} vs {stiffness}",
+        f.stiffness_pa_per_m3.value
+    );
+    assert!(
+        (f.dead_zone.value - l.valve.dead_zone).abs() < 0.005,
+        "{what}: overlap {} vs {}",
+        f.dead_zone.value,
+        l.valve.dead_zone
+    );
+    assert!(
+        rel(f.spool_hz.value, spool_hz(&plant)) < 0.20,
+        "{what}: spool {} vs {}",
+        f.spool_hz.value,
+        spool_hz(&plant)
+    );
+    // every estimate carries a finite, positive standard error
+    for e in [
+        f.kt,
+        f.stiffness_pa_per_m3,
+        f.dead_zone,
+        f.spool_hz,
+        f.coulomb_n,
+    ] {
+        assert!(e.se.is_finite() && e.se > 0.0, "{what}: {e:?}");
+    }
+}
+
+#[test]
+fn the_nominal_plant_is_recovered() {
+    check(presets::vcuuv(), "vcuuv");
+}
+
+#[test]
+fn plants_the_fit_has_not_seen_are_recovered() {
+    let edit = |f: &dyn Fn(&mut finforce::model::ActuatorParams)| {
+        let mut p = presets::vcuuv();
+        f(&mut p.links[2]);
+        p
+    };
+    check(edit(&|l| l.bulk_modulus_pa *= 0.6), "bulk modulus -40 %");
+    check(edit(&|l| l.volume_m3 *= 1.5), "hose volume +50 %");
+    check(edit(&|l| l.valve.kt *= 0.75), "Kt -25 %");
+    check(edit(&|l| l.valve.dead_zone = 0.04), "overlap 4 %");
+    check(
+        edit(&|l| {
+            l.valve.dynamics = SpoolDynamics::SecondOrder {
+                bandwidth_hz: 35.0,
+                damping: 0.7,
+            }
+        }),
+        "spool 35 Hz",
+    );
+    check(edit(&|l| l.seal_coulomb_n = 15.0), "Coulomb 15 N");
+}
