@@ -12,7 +12,7 @@ use finforce::sim::ident_run::{record, with_experiment};
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
-/// The example configuration with the other links holding still.
+/// The example configuration with the other links holding still (position, no swim).
 fn still_config() -> Config {
     let mut cfg = Config::from_toml(EXAMPLE, "t.toml").unwrap();
     cfg.swim.freq_hz = 0.0;
@@ -20,8 +20,20 @@ fn still_config() -> Config {
     cfg
 }
 
+/// The bench set-up docs/identification.md asks for: the other links off (valves closed, so
+/// their cylinders are locked), the link under test alone.
+fn bench_config(link: usize) -> Config {
+    let mut cfg = still_config();
+    for (n, l) in cfg.link.iter_mut().enumerate() {
+        if n != link {
+            l.mode = finforce::daemon::config::LinkMode::Off;
+        }
+    }
+    cfg
+}
+
 fn experiment(plant: PlantParams, link: usize, exp: IdentConfig) -> Record {
-    let cfg = with_experiment(&still_config(), link, exp);
+    let cfg = with_experiment(&bench_config(link), link, exp);
     let r = record(&cfg, plant, 1, 0.5).unwrap();
     let v: Vec<serde_json::Value> = r
         .states
@@ -60,6 +72,13 @@ fn check(plant: PlantParams, what: &str) {
     let f = fit_link3(plant.clone());
     let stiffness = 4.0 * l.bulk_modulus_pa / l.volume_m3;
     let rel = |a: f64, b: f64| (a / b - 1.0).abs();
+    eprintln!(
+        "{what}: Kt {:+.1} %, stiffness {:+.1} %, overlap {:+.2} % of stroke, spool {:+.1} %",
+        (f.kt.value / l.valve.kt - 1.0) * 100.0,
+        (f.stiffness_pa_per_m3.value / stiffness - 1.0) * 100.0,
+        (f.dead_zone.value - l.valve.dead_zone) * 100.0,
+        (f.spool_hz.value / spool_hz(&plant) - 1.0) * 100.0
+    );
     assert!(
         rel(f.kt.value, l.valve.kt) < 0.10,
         "{what}: Kt {} vs {}",
@@ -121,4 +140,41 @@ fn plants_the_fit_has_not_seen_are_recovered() {
         "spool 35 Hz",
     );
     check(edit(&|l| l.seal_coulomb_n = 15.0), "Coulomb 15 N");
+}
+
+/// The largest excursion of link `n` over the last `secs` of a record, m.
+fn late_swing(states: &[finforce::contract::CycleState], n: usize, secs: f64) -> f64 {
+    let k = (secs / states[0].period_s) as usize;
+    let tail = &states[states.len() - k..];
+    let x = tail.iter().map(|s| s.links[n].position_m);
+    let (lo, hi) = x.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    hi - lo
+}
+
+#[test]
+fn position_links_excited_at_the_chains_mode_settle_again() {
+    // links 1, 2 and 4 hold position (no swim); link 3's excitation sweeps 2-4 Hz through the
+    // chain's hydraulic-load mode, then the link returns to its spring; 10 s later the
+    // position links must have stopped ringing (they limit-cycled at +-9 mm before the fix)
+    let exp = IdentConfig {
+        f0_hz: 2.0,
+        f1_hz: 4.0,
+        duration_s: 6.0,
+        ..IdentConfig::default()
+    };
+    let mut cfg = with_experiment(&still_config(), 2, exp);
+    // the spring holds its rest position: nothing else moves the chain
+    cfg.link[2].x0_amp_mm = 0.0;
+    let r = record(&cfg, presets::vcuuv(), 1, 10.0).unwrap();
+    for n in [0, 1, 3] {
+        let swing = late_swing(&r.states, n, 2.0);
+        assert!(
+            swing < 0.5e-3,
+            "link {}: still swinging {:.2} mm",
+            n + 1,
+            swing * 1e3
+        );
+    }
 }

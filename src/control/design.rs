@@ -55,11 +55,30 @@ pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
     }
 }
 
-/// Position-loop gains for link `n` from the nominal no-load piston speed (crossover 12 rad/s).
+/// Crossover of the position loops, rad/s. 12 rad/s, near the chain's hydraulic-load mode
+/// (about 19 rad/s on `vcuuv`), left the position links in a self-sustained 3 Hz limit cycle
+/// (link 4 +-9 mm, valve +-0.45) once anything excited that mode past the overlap (an
+/// identification chirp on link 3 did); at 8 rad/s it dies out (`tests/ident.rs`).
+pub const POSITION_CROSSOVER_RAD_S: f64 = 8.0;
+
+/// Position-loop gains for link `n` from the nominal no-load piston speed (crossover
+/// [`POSITION_CROSSOVER_RAD_S`]).
 pub fn position_gains(plant: &PlantParams, n: usize) -> PidParams {
     let l = &plant.links[n];
     let v_max = l.valve.kt * plant.hpu.nominal_pa().sqrt() / l.area_m2;
-    PidParams::for_integrator(v_max, 12.0)
+    PidParams::for_integrator(v_max, POSITION_CROSSOVER_RAD_S)
+}
+
+/// Crossover of the position hold under an identification experiment, rad/s: well below the
+/// hydraulic-load mode (about 19 rad/s on `vcuuv`), so that the hold only keeps the rod from
+/// drifting and the valve command is mostly the excitation.
+pub const HOLD_CROSSOVER_RAD_S: f64 = 4.0;
+
+/// Gains of the position hold under an identification experiment on link `n`.
+pub fn hold_gains(plant: &PlantParams, n: usize) -> PidParams {
+    let l = &plant.links[n];
+    let v_max = l.valve.kt * plant.hpu.nominal_pa().sqrt() / l.area_m2;
+    PidParams::for_integrator(v_max, HOLD_CROSSOVER_RAD_S)
 }
 
 /// Margins of one loop.

@@ -81,6 +81,11 @@ pub struct ExcitationConfig {
     /// Highest frequency (chirp, multisine), Hz.
     #[serde(default = "d_f1")]
     pub f1_hz: f64,
+    /// Amplitude at `f1_hz` (chirp, multisine), fraction of full stroke: the amplitude
+    /// follows the frequency geometrically from `amp` at `f0_hz` (the force a valve opening
+    /// makes falls with frequency, and the overlap swallows small openings). None: `amp`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub amp_f1: Option<f64>,
     /// Each step's hold (steps), s.
     #[serde(default = "d_step")]
     pub step_s: f64,
@@ -112,6 +117,7 @@ impl Default for ExcitationConfig {
             amp: d_amp(),
             f0_hz: d_f0(),
             f1_hz: d_f1(),
+            amp_f1: Some(0.3),
             step_s: d_step(),
             duration_s: d_duration(),
         }
@@ -119,9 +125,22 @@ impl Default for ExcitationConfig {
 }
 
 impl ExcitationConfig {
+    /// `amp_f1 / amp`.
+    fn ratio(&self) -> f64 {
+        self.amp_f1.map_or(1.0, |a| a / self.amp)
+    }
+
+    /// The largest command it adds.
+    pub fn peak(&self) -> f64 {
+        self.amp.max(self.amp_f1.unwrap_or(0.0))
+    }
+
     /// Check every field; `u_max` is the valve saturation the amplitude must stay within.
     pub fn validate(&self, u_max: f64) -> Result<(), InvalidParam> {
         positive("amp", self.amp, u_max)?;
+        if let Some(a) = self.amp_f1 {
+            positive("amp_f1", a, u_max)?;
+        }
         in_range("duration_s", self.duration_s, 4.0 * TAPER_S, MAX_DURATION_S)?;
         if self.signal != Signal::Steps {
             in_range("f0_hz", self.f0_hz, 0.05, MAX_FREQ_HZ)?;
@@ -147,6 +166,8 @@ pub struct Excitation {
     pub cfg: ExcitationConfig,
     freqs: [f64; MULTISINE_LINES],
     phases: [f64; MULTISINE_LINES],
+    /// Each line's amplitude relative to the first.
+    weights: [f64; MULTISINE_LINES],
     /// Multisine: 1 / its largest magnitude over the run.
     scale: f64,
 }
@@ -159,6 +180,7 @@ impl Excitation {
             cfg,
             freqs: [0.0; MULTISINE_LINES],
             phases: [0.0; MULTISINE_LINES],
+            weights: [1.0; MULTISINE_LINES],
             scale: 1.0,
         };
         if cfg.signal == Signal::Multisine {
@@ -166,6 +188,7 @@ impl Excitation {
             for k in 0..MULTISINE_LINES {
                 let kf = k as f64;
                 out.freqs[k] = cfg.f0_hz * (r * kf / (MULTISINE_LINES - 1) as f64).exp();
+                out.weights[k] = cfg.ratio().powf(kf / (MULTISINE_LINES - 1) as f64);
                 out.phases[k] = -std::f64::consts::PI * kf * (kf + 1.0) / MULTISINE_LINES as f64;
             }
             // the peak over the run, sampled 20 times per period of the highest line
@@ -183,10 +206,8 @@ impl Excitation {
 
     fn raw_multisine(&self, t: f64) -> f64 {
         let tau = std::f64::consts::TAU;
-        self.freqs
-            .iter()
-            .zip(&self.phases)
-            .map(|(f, p)| (tau * f * t + p).sin())
+        (0..MULTISINE_LINES)
+            .map(|k| self.weights[k] * (tau * self.freqs[k] * t + self.phases[k]).sin())
             .sum()
     }
 
@@ -214,9 +235,10 @@ impl Excitation {
                 let r = (c.f1_hz / c.f0_hz).ln();
                 let phi = std::f64::consts::TAU * c.f0_hz * c.duration_s / r
                     * ((t * r / c.duration_s).exp() - 1.0);
-                phi.sin()
+                phi.sin() * c.ratio().powf(t / c.duration_s)
             }
-            Signal::Multisine => self.raw_multisine(t) * self.scale,
+            // normalised to peak 1, its largest line's amplitude the larger of the two
+            Signal::Multisine => self.raw_multisine(t) * self.scale * c.ratio().max(1.0),
             Signal::Steps => {
                 // 0, +a1, 0, -a1, 0, +a2, ...: four holds per level
                 let k = (t / c.step_s) as usize % (4 * STEP_LEVELS);
@@ -228,7 +250,8 @@ impl Excitation {
                 }
             }
         };
-        (c.amp * raw * self.taper(t)).clamp(-c.amp, c.amp)
+        let peak = c.peak();
+        (c.amp * raw * self.taper(t)).clamp(-peak, peak)
     }
 
     /// Frequency the chirp is at `t` s into the run, Hz (the others: 0).
@@ -330,11 +353,15 @@ mod tests {
                 f1_hz: (f0 * ratio).min(MAX_FREQ_HZ),
                 step_s: 0.2,
                 duration_s: 30.0,
+                amp_f1: None,
             };
             prop_assume!(cfg.f1_hz > cfg.f0_hz);
             let e = Excitation::new(cfg, 1.0).unwrap();
             let v = e.value(t);
             prop_assert!(v.is_finite() && v.abs() <= amp);
+            let rising = ExcitationConfig { amp_f1: Some((amp * 3.0).min(1.0)), ..cfg };
+            let v = Excitation::new(rising, 1.0).unwrap().value(t);
+            prop_assert!(v.is_finite() && v.abs() <= rising.peak());
         }
     }
 }

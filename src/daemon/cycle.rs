@@ -35,7 +35,7 @@ use crate::contract::{
 };
 use crate::control::arc::ArcTuning;
 use crate::control::coupling::{CouplingParams, CouplingState};
-use crate::control::design::{arc_model, nominal_estimates, position_gains};
+use crate::control::design::{arc_model, hold_gains, nominal_estimates, position_gains};
 use crate::control::swim::{SwimParams, SwimWave};
 use crate::model::presets::{self, PlantError};
 use crate::model::N_LINKS;
@@ -105,7 +105,7 @@ impl Params {
                 &cfg.safety,
                 &est,
                 &model,
-                position_gains(&plant, n),
+                [position_gains(&plant, n), hold_gains(&plant, n)],
                 ka,
                 dt,
             )

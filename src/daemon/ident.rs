@@ -38,6 +38,9 @@ pub struct IdentConfig {
     /// Highest frequency (chirp, multisine), Hz.
     #[serde(default = "d_f1")]
     pub f1_hz: f64,
+    /// Amplitude at `f1_hz` (chirp, multisine), geometric in frequency from `amp`.
+    #[serde(default = "d_amp_f1")]
+    pub amp_f1: Option<f64>,
     /// Each step's hold (steps), s.
     #[serde(default = "d_step")]
     pub step_s: f64,
@@ -61,6 +64,9 @@ fn d_f0() -> f64 {
 }
 fn d_f1() -> f64 {
     ExcitationConfig::default().f1_hz
+}
+fn d_amp_f1() -> Option<f64> {
+    ExcitationConfig::default().amp_f1
 }
 fn d_step() -> f64 {
     ExcitationConfig::default().step_s
@@ -89,6 +95,7 @@ impl IdentConfig {
             amp: e.amp,
             f0_hz: e.f0_hz,
             f1_hz: e.f1_hz,
+            amp_f1: e.amp_f1,
             step_s: e.step_s,
             duration_s: e.duration_s,
             max_excursion_mm: d_excursion(),
@@ -103,6 +110,7 @@ impl IdentConfig {
             amp: self.amp,
             f0_hz: self.f0_hz,
             f1_hz: self.f1_hz,
+            amp_f1: self.amp_f1,
             step_s: self.step_s,
             duration_s: self.duration_s,
         }

@@ -45,6 +45,8 @@ pub struct LinkParams {
     pub position_offset_m: f64,
     /// Position loop.
     pub pid: PidParams,
+    /// Position hold under an identification experiment.
+    pub hold: PidParams,
     /// Velocity estimate.
     pub velocity: VelocityParams,
     /// Joint angle per piston displacement, rad/m.
@@ -66,13 +68,14 @@ impl LinkParams {
         safety: &SafetyConfig,
         est: &Estimates,
         arc_model: &ArcModel,
-        pid: PidParams,
+        [pid, hold]: [PidParams; 2],
         ka_rad_per_m: f64,
         dt: f64,
     ) -> Result<Self, InvalidParam> {
         let (force, force_init) =
             ForceController::build(c.controller, est, arc_model, dt, c.ks_n_per_m, 0.0)?;
         pid.validate().map_err(|e| e.within("position_gains"))?;
+        hold.validate().map_err(|e| e.within("hold_gains"))?;
         let spring = SpringParams {
             ks_n_per_m: c.ks_n_per_m,
             x0_m: c.x0_mm * 1e-3,
@@ -93,6 +96,7 @@ impl LinkParams {
             force_wave: c.force_wave(),
             position_offset_m: c.position_mm * 1e-3,
             pid,
+            hold,
             velocity,
             ka_rad_per_m,
             gate: Gate {
@@ -353,7 +357,7 @@ impl LinkState {
                 Some(ip) => {
                     let st = self.ident.step(ip, x, dt);
                     out.reference = st.hold_m;
-                    let u = p.pid.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
+                    let u = p.hold.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
                     if let Some(why) = st.ended {
                         self.end_experiment(p, why);
                     }

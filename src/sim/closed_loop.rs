@@ -190,6 +190,7 @@ impl ScenarioController {
             force_wave: scn.force.unwrap_or_default(),
             position_offset_m: 0.0,
             pid: position_gains(plant, n),
+            hold: crate::control::design::hold_gains(plant, n),
             velocity: scn.velocity,
             ka_rad_per_m: plant.links[n].ka_rad_per_m,
             gate: open_gate(if n == fl {

@@ -42,7 +42,7 @@ const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/dejavu/DejaVuSans.ttf",
 ];
 
-fn ensure_font() -> Result<(), OutputError> {
+pub(crate) fn ensure_font() -> Result<(), OutputError> {
     static FONT: OnceLock<bool> = OnceLock::new();
     let ok = *FONT.get_or_init(|| {
         FONT_PATHS.iter().any(|p| {
@@ -96,7 +96,7 @@ pub fn write_csv(run: &Run, path: &Path) -> Result<(), OutputError> {
     w.flush().map_err(io)
 }
 
-fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
+pub(crate) fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = vals.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
         (a.min(v), b.max(v))
     });

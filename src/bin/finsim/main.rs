@@ -3,9 +3,11 @@
 //! `finsim run` closes the loop offline (no CAN) on a named scenario; `finsim scenarios` lists
 //! them; `finsim plant NAME` prints a preset as TOML to start a `--plant FILE.toml` from.
 //! `finsim can` emulates the vehicle's CAN nodes on an interface (vcan0 in tests) and
-//! `finsim drive` runs a scenario's controller across the bus against it.
+//! `finsim drive` runs a scenario's controller across the bus against it. `finsim ident` runs
+//! an identification experiment offline and `finsim fit` fits a link's hydraulics from its log.
 
 mod can;
+mod ident;
 
 use finforce::outln;
 use std::path::PathBuf;
@@ -86,6 +88,12 @@ enum Cmd {
         #[arg(long, default_value_t = 400.0)]
         rate: f64,
     },
+    /// Run an identification experiment offline (the daemon's loop against the emulator
+    /// in-process, lock-step) and log it as finlog does.
+    Ident(Box<ident::IdentArgs>),
+    /// Fit a link's hydraulics (flow gain, stiffness, overlap, spool, friction, leakage) from
+    /// an identification experiment's log; writes the estimates (TOML) and a plot (PNG).
+    Fit(Box<ident::FitArgs>),
     /// Print a plant preset as TOML (a starting point for --plant FILE.toml).
     Plant {
         /// Preset name.
@@ -507,6 +515,8 @@ fn main() -> ExitCode {
             json,
         } => config_run(&config, duration, settle, seed, json),
         Cmd::Scenarios { json } => scenarios(json),
+        Cmd::Ident(a) => ident::ident(&a),
+        Cmd::Fit(a) => ident::fit(&a),
         Cmd::Loop { plant, link, rate } => loop_report(&plant, link, rate),
         Cmd::Plant { name } => presets::preset(&name)
             .ok_or_else(|| anyhow!("unknown preset '{name}': one of {:?}", presets::PRESETS))

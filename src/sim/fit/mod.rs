@@ -23,6 +23,7 @@
 
 pub mod frf;
 pub mod record;
+pub mod report;
 
 use nalgebra::{DMatrix, DVector, SMatrix};
 
@@ -114,6 +115,8 @@ pub struct Fit {
     pub r2: f64,
     /// Samples used.
     pub samples: usize,
+    /// Their period, s.
+    pub dt: f64,
     /// The options it ran with.
     #[serde(skip)]
     pub opts: FitOptions,
@@ -136,6 +139,8 @@ struct Prepared<'a> {
     /// Low-passed `y` and the fixed regressors (`r2..r5`), as columns.
     y: Vec<f64>,
     fixed: [Vec<f64>; 4],
+    /// The fixed regressors as they are.
+    raw: [Vec<f64>; 4],
 }
 
 /// A linear solve for one nonlinear point.
@@ -282,6 +287,7 @@ impl<'a> Prepared<'a> {
                 lp.filtfilt(&r4),
                 lp.filtfilt(&r5),
             ],
+            raw: [r2, r3, r4, r5],
             lp,
         }
     }
@@ -479,6 +485,7 @@ impl<'a> Prepared<'a> {
             residual_rms_n: (sol.rss / sol.resid.len() as f64).sqrt(),
             r2: if ssy > 0.0 { 1.0 - sol.rss / ssy } else { 0.0 },
             samples: self.rec.len(),
+            dt: self.rec.dt,
             opts,
         }
     }
@@ -487,6 +494,34 @@ impl<'a> Prepared<'a> {
 fn covariance(sol: &Solved, inflation: f64) -> DMatrix<f64> {
     let dof = (sol.resid.len() as f64 - 9.0).max(1.0);
     &sol.gram * (sol.rss / dof * inflation)
+}
+
+/// The force the fitted model predicts `horizon` samples ahead of each measured one, from the
+/// logged command and motion alone (`None` for the first `horizon` samples): how well the
+/// model carries the force over a stretch, which the one-sample residual cannot show.
+pub fn predict(rec: &Record, fit: &Fit, horizon: usize) -> Vec<Option<f64>> {
+    let prep = Prepared::new(rec, fit.opts);
+    let nl = Nl {
+        delay: fit.delay_samples,
+        spool_hz: fit.spool_hz.value,
+        zeta: fit.spool_damping.value,
+        dz: fit.dead_zone.value,
+    };
+    let r1 = prep.phibar(nl);
+    let th = [
+        fit.th2.value,
+        fit.th3.map_or(0.0, |t| t.value),
+        fit.viscous_n_s_per_m.value,
+        fit.coulomb_n.value,
+    ];
+    let inc: Vec<f64> = (0..r1.len())
+        .map(|k| fit.th1.value * r1[k] + (0..4).map(|i| th[i] * prep.raw[i][k]).sum::<f64>())
+        .collect();
+    (0..rec.len())
+        .map(|k| {
+            (k >= horizon).then(|| rec.f[k - horizon] + inc[k - horizon..k].iter().sum::<f64>())
+        })
+        .collect()
 }
 
 /// The overlap's effective opening: 0 inside it, then linear to 1 at full stroke.

@@ -1,0 +1,257 @@
+//! `finsim ident` (an identification experiment offline: the daemon's loop against the
+//! emulator in-process, logged as finlog logs) and `finsim fit` (the link's hydraulics from
+//! such a log, finlog's MCAP or its CSV export).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use finforce::contract::IdentStatus;
+use finforce::control::excitation::Signal;
+use finforce::daemon::config::Config;
+use finforce::daemon::ident::IdentConfig;
+use finforce::ipc::log::{read_checked, McapLog};
+use finforce::model::presets;
+use finforce::outln;
+use finforce::sim::fit::report::{analyse, write_plot};
+use finforce::sim::fit::{FitOptions, Range, Record};
+use finforce::sim::ident_run::{record, with_experiment};
+
+/// The excitation, as `finctl ident` takes it too.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ExcitationArgs {
+    /// chirp, multisine or steps.
+    #[arg(long, default_value = "chirp")]
+    pub signal: String,
+    /// Amplitude, fraction of full spool stroke.
+    #[arg(long)]
+    pub amp: Option<f64>,
+    /// Lowest frequency (chirp, multisine), Hz.
+    #[arg(long)]
+    pub f0: Option<f64>,
+    /// Highest frequency (chirp, multisine), Hz.
+    #[arg(long)]
+    pub f1: Option<f64>,
+    /// Amplitude at the highest frequency (chirp, multisine), geometric in frequency from
+    /// --amp.
+    #[arg(long)]
+    pub amp_f1: Option<f64>,
+    /// Each step's hold (steps), s.
+    #[arg(long)]
+    pub step: Option<f64>,
+    /// Length, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Largest rod excursion from the hold point, mm.
+    #[arg(long)]
+    pub max_excursion: Option<f64>,
+}
+
+impl ExcitationArgs {
+    /// The experiment these ask for (the defaults where they are silent).
+    pub fn config(&self) -> Result<IdentConfig> {
+        let signal = Signal::from_name(&self.signal).with_context(|| {
+            format!(
+                "--signal {}: one of {}",
+                self.signal,
+                Signal::ALL.map(Signal::name).join(", ")
+            )
+        })?;
+        let d = IdentConfig::default();
+        Ok(IdentConfig {
+            signal,
+            amp: self.amp.unwrap_or(d.amp),
+            f0_hz: self.f0.unwrap_or(d.f0_hz),
+            f1_hz: self.f1.unwrap_or(d.f1_hz),
+            amp_f1: self.amp_f1.or(d.amp_f1),
+            step_s: self.step.unwrap_or(d.step_s),
+            duration_s: self.duration.unwrap_or(d.duration_s),
+            max_excursion_mm: self.max_excursion.unwrap_or(d.max_excursion_mm),
+            then: d.then,
+        })
+    }
+}
+
+#[derive(clap::Args)]
+pub struct IdentArgs {
+    /// finforced configuration (the experiment replaces the link's mode; `then` is that mode).
+    #[arg(long)]
+    config: PathBuf,
+    /// Plant the emulator simulates (preset or TOML file; default: the configuration's).
+    #[arg(long)]
+    plant: Option<String>,
+    /// Link, 1..=4.
+    #[arg(long)]
+    link: usize,
+    #[command(flatten)]
+    exc: ExcitationArgs,
+    /// Sensor noise seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Seconds logged after the experiment ends (the link back in its `then` mode).
+    #[arg(long, default_value_t = 0.5)]
+    tail: f64,
+    /// Directory for the MCAP log (created; a new file, never over one).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `finsim ident`.
+pub fn ident(a: &IdentArgs) -> Result<()> {
+    let n = link_index(a.link)?;
+    let cfg = Config::load(&a.config).with_context(|| a.config.display().to_string())?;
+    let plant_name = a.plant.clone().unwrap_or_else(|| cfg.plant.clone());
+    let plant = presets::load(&plant_name).with_context(|| format!("--plant {plant_name}"))?;
+    let exp = a.exc.config()?;
+    let cfg = with_experiment(&cfg, n, exp);
+    cfg.validate().context("the experiment")?;
+    if !(a.tail.is_finite() && (0.0..=600.0).contains(&a.tail)) {
+        bail!("--tail {}: must be in [0, 600] s", a.tail);
+    }
+    let rec = record(&cfg, plant, a.seed, a.tail)?;
+    let mut log = McapLog::new(&a.out, 0)?;
+    for s in &rec.states {
+        log.write(s, s.cycle * 2_500_000)?;
+    }
+    log.finish_file()?;
+    let path = log.paths.last().context("nothing logged")?;
+    outln!(
+        "link {}: {} ({} cycles, {} on {plant_name})",
+        a.link,
+        rec.status.name(),
+        rec.states.len(),
+        exp.signal.name()
+    )?;
+    outln!("{}", path.display())?;
+    if rec.status != IdentStatus::Done {
+        bail!("the experiment ended early: {}", rec.status.name());
+    }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct FitArgs {
+    /// finlog's MCAP file, or its CSV export.
+    log: PathBuf,
+    /// Link, 1..=4.
+    #[arg(long)]
+    link: usize,
+    /// From this many seconds after the log's first sample (default: where the experiment
+    /// starts).
+    #[arg(long)]
+    from: Option<f64>,
+    /// To this many seconds.
+    #[arg(long)]
+    to: Option<f64>,
+    /// Plant description the geometry (piston area, nominal volume) comes from.
+    #[arg(long, default_value = "vcuuv")]
+    plant: String,
+    /// Directory for the estimates (TOML) and the plot (PNG); default: the log's. Existing
+    /// files are never written over.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Low-pass of the regression, Hz.
+    #[arg(long, default_value_t = 60.0)]
+    lowpass: f64,
+}
+
+/// `finsim fit`.
+pub fn fit(a: &FitArgs) -> Result<()> {
+    let n = link_index(a.link)?;
+    for (name, v) in [("--from", a.from), ("--to", a.to)] {
+        if v.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
+            bail!(
+                "{name} {}: a time in seconds from the log's start, 0 or more",
+                v.unwrap_or(0.0)
+            );
+        }
+    }
+    if !(a.lowpass.is_finite() && a.lowpass >= 5.0 && a.lowpass <= 500.0) {
+        bail!("--lowpass {}: must be in [5, 500] Hz", a.lowpass);
+    }
+    let plant = presets::load(&a.plant).with_context(|| format!("--plant {}", a.plant))?;
+    let range = Range {
+        from_s: a.from,
+        to_s: a.to,
+    };
+    let rec = read_record(&a.log, n, range)?;
+    if let Some(s) = rec.status {
+        if s != IdentStatus::Done {
+            eprintln!(
+                "finsim: the experiment in this log ended early ({}); fitting what ran",
+                s.name()
+            );
+        }
+    }
+    let opts = FitOptions {
+        area_m2: plant.links[n].area_m2,
+        volume_m3: plant.links[n].volume_m3,
+        lowpass_hz: a.lowpass,
+        velocity_hz: 30.0,
+    };
+    let an = analyse(&rec, opts).with_context(|| format!("link {}", a.link))?;
+    let dir = match &a.out {
+        Some(d) => d.clone(),
+        None => a
+            .log
+            .parent()
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+    let stem = a
+        .log
+        .file_stem()
+        .map_or("log".into(), |s| s.to_string_lossy().to_string());
+    let toml_path = dir.join(format!("{stem}-link{}-estimates.toml", a.link));
+    let png_path = dir.join(format!("{stem}-link{}-fit.png", a.link));
+    for p in [&toml_path, &png_path] {
+        if p.exists() {
+            bail!(
+                "{} exists: choose another --out, nothing is written over",
+                p.display()
+            );
+        }
+    }
+    let toml_text = an.estimates_toml(&a.log.display().to_string(), n);
+    outln!("link {} from {}:", a.link, a.log.display())?;
+    outln!("{}", an.summary())?;
+    outln!("{toml_text}")?;
+    write_new(&toml_path, &toml_text)?;
+    let title = format!("finsim fit {} --link {}", a.log.display(), a.link);
+    write_plot(&an, &rec, &title, &png_path)?;
+    outln!("wrote {} and {}", toml_path.display(), png_path.display())?;
+    Ok(())
+}
+
+fn write_new(path: &Path, text: &str) -> Result<()> {
+    use std::io::Write as _;
+    let mut f = std::fs::File::create_new(path).with_context(|| path.display().to_string())?;
+    f.write_all(text.as_bytes())
+        .with_context(|| path.display().to_string())
+}
+
+fn link_index(link: usize) -> Result<usize> {
+    if (1..=4).contains(&link) {
+        Ok(link - 1)
+    } else {
+        bail!("--link {link}: links are 1..=4")
+    }
+}
+
+/// A log's record of link `n`: MCAP (by its magic) or a CSV export.
+pub fn read_record(path: &Path, n: usize, range: Range) -> Result<Record> {
+    let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
+    if bytes.starts_with(mcap::MAGIC) {
+        let r = read_checked(path)?;
+        if let Some(d) = &r.damage {
+            eprintln!(
+                "finsim: {}: {d}; fitting the sound samples before it",
+                path.display()
+            );
+        }
+        Ok(Record::from_json(&r.samples, n, range).with_context(|| path.display().to_string())?)
+    } else {
+        let text = String::from_utf8(bytes)
+            .map_err(|_| anyhow::anyhow!("{}: neither MCAP nor a CSV text", path.display()))?;
+        Ok(Record::from_csv(&text, n, range).with_context(|| path.display().to_string())?)
+    }
+}

@@ -1,0 +1,428 @@
+//! What `finsim fit` hands the user: the fit with its frequency responses, the modes and
+//! warnings, the `estimates = { ... }` block `link.estimates` and `finctl set --estimates`
+//! take as is, a text summary and a PNG (measured responses against the fitted model, and
+//! the measured force against the model's prediction over the experiment).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use nalgebra::Complex;
+use plotters::prelude::*;
+
+use super::frf::{self, FrfPoint, Mode, MIN_COHERENCE, SAFE_MODE_HZ};
+use super::{fit, predict, Fit, FitError, FitOptions, Record};
+use crate::control::LinkEstimates;
+use crate::sim::output::{ensure_font, range, OutputError};
+
+/// Samples ahead the model's force prediction runs (50 ms at 400 Hz).
+pub const PREDICT_SAMPLES: usize = 20;
+
+/// A fitted experiment.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    /// The fit.
+    pub fit: Fit,
+    /// Measured command -> force response.
+    pub force: Vec<FrfPoint>,
+    /// Measured command -> position response.
+    pub position: Vec<FrfPoint>,
+    /// The fitted model's command -> force response at the same frequencies.
+    pub model: Vec<FrfPoint>,
+    /// Lightly damped modes of the measured force response, lowest first.
+    pub modes: Vec<Mode>,
+    /// Highest frequency up to which the force response is coherent, Hz.
+    pub coherent_to_hz: f64,
+    /// What the user must know before using the estimates.
+    pub warnings: Vec<String>,
+    /// The force predicted [`PREDICT_SAMPLES`] ahead.
+    pub predicted: Vec<Option<f64>>,
+    /// RMS of measured minus predicted force, N.
+    pub predict_rms_n: f64,
+}
+
+/// Fit `rec` and measure its responses.
+pub fn analyse(rec: &Record, opts: FitOptions) -> Result<Analysis, FitError> {
+    let f = fit(rec, opts)?;
+    let dt = rec.dt;
+    // windows of about 2.5 s: 0.4 Hz resolution at 400 Hz
+    let nseg = ((2.5 / dt) as usize).next_power_of_two();
+    let hi = 0.45 / dt;
+    let force = frf::welch(&rec.u, &rec.f, dt, nseg, 0.3, hi);
+    let position = frf::welch(&rec.u, &rec.x, dt, nseg, 0.3, hi);
+    let model: Vec<FrfPoint> = force
+        .iter()
+        .zip(&position)
+        .map(|(p, x)| {
+            let hx = Complex::from_polar(x.mag, x.phase_deg.to_radians());
+            let h = frf::model_force_response(&f, p.hz, hx, dt);
+            FrfPoint {
+                hz: p.hz,
+                mag: h.norm(),
+                phase_deg: h.arg().to_degrees(),
+                coherence: 1.0,
+            }
+        })
+        .collect();
+    let model_modes = frf::modes(&model);
+    let mut modes = frf::modes(&force);
+    for m in &mut modes {
+        m.in_model = model_modes.iter().any(|k| (k.hz / m.hz - 1.0).abs() < 0.15);
+    }
+    // the coherent band: the highest frequency of a run of coherent bins from the bottom
+    let coherent_to_hz = force
+        .iter()
+        .take_while(|p| p.coherence >= MIN_COHERENCE || p.hz < 2.0)
+        .last()
+        .map_or(0.0, |p| p.hz);
+    let mut warnings = vec![];
+    for m in modes.iter().filter(|m| !m.in_model && m.hz < SAFE_MODE_HZ) {
+        warnings.push(format!(
+            "a lightly damped mode at {:.1} Hz (damping {:.3}) that the hydraulic model does not \
+             have: a linkage or load-cell mode below {SAFE_MODE_HZ} Hz makes arc's default poles \
+             unsafe (design note); lower them before running arc on this link",
+            m.hz, m.damping
+        ));
+    }
+    if coherent_to_hz < SAFE_MODE_HZ {
+        warnings.push(format!(
+            "the response is coherent only up to {coherent_to_hz:.0} Hz: a mode between there and \
+             {SAFE_MODE_HZ} Hz cannot be excluded (excite up to about 100 Hz to check)"
+        ));
+    }
+    let predicted = predict(rec, &f, PREDICT_SAMPLES);
+    let se: Vec<f64> = predicted
+        .iter()
+        .zip(&rec.f)
+        .filter_map(|(p, m)| p.map(|p| (p - m).powi(2)))
+        .collect();
+    let predict_rms_n = (se.iter().sum::<f64>() / se.len().max(1) as f64).sqrt();
+    Ok(Analysis {
+        fit: f,
+        force,
+        position,
+        model,
+        modes,
+        coherent_to_hz,
+        warnings,
+        predicted,
+        predict_rms_n,
+    })
+}
+
+impl Analysis {
+    /// The estimates, as `link.estimates` takes them.
+    pub fn estimates(&self) -> LinkEstimates {
+        let f = &self.fit;
+        LinkEstimates {
+            area_m2: f.opts.area_m2,
+            kt: f.kt.value,
+            ps_pa: f.ps_mean_pa,
+            volume_m3: f.opts.volume_m3,
+            bulk_modulus_pa: f.bulk_modulus_pa.value,
+            dead_zone: Some(f.dead_zone.value.clamp(0.0, 0.3)),
+            spool_hz: Some(f.spool_hz.value),
+            spool_damping: Some(f.spool_damping.value.clamp(0.1, 2.0)),
+            coulomb_n: Some(f.coulomb_n.value.max(0.0)),
+        }
+    }
+
+    /// The TOML file: a comment naming the source, then `estimates = { ... }`.
+    pub fn estimates_toml(&self, source: &str, link: usize) -> String {
+        let e = self.estimates();
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "# finsim fit {source} --link {}: paste the line below into that [[link]] of the",
+            link + 1
+        );
+        let _ = writeln!(
+            s,
+            "# finforced configuration, or apply it live: finctl set --link {} --estimates FILE",
+            link + 1
+        );
+        let _ = writeln!(
+            s,
+            "# ({} samples, residual {:.2} N rms, R^2 {:.5}; volume and area are the nominal \
+             geometry, the bulk modulus carries the fitted stiffness)",
+            self.fit.samples, self.fit.residual_rms_n, self.fit.r2
+        );
+        let _ = writeln!(
+            s,
+            "estimates = {{ area_m2 = {:e}, kt = {:e}, ps_pa = {:.0}, volume_m3 = {:e}, \
+             bulk_modulus_pa = {:.4e}, dead_zone = {:.4}, spool_hz = {:.2}, spool_damping = {:.3}, \
+             coulomb_n = {:.2} }}",
+            e.area_m2,
+            e.kt,
+            e.ps_pa,
+            e.volume_m3,
+            e.bulk_modulus_pa,
+            e.dead_zone.unwrap_or(0.0),
+            e.spool_hz.unwrap_or(0.0),
+            e.spool_damping.unwrap_or(0.0),
+            e.coulomb_n.unwrap_or(0.0),
+        );
+        s
+    }
+
+    /// A human summary: every estimate with its standard error.
+    pub fn summary(&self) -> String {
+        let f = &self.fit;
+        let mut s = String::new();
+        let pm = |v: f64, se: f64, unit: &str, scale: f64, prec: usize| {
+            format!("{:.*} +- {:.*} {unit}", prec, v * scale, prec, se * scale)
+        };
+        let row = |s: &mut String, name: &str, text: String| {
+            let _ = writeln!(s, "  {name:<28} {text}");
+        };
+        let _ = writeln!(
+            s,
+            "fit of {} samples ({:.1} s): residual {:.2} N rms per sample, R^2 {:.5}, force {} \
+             ms ahead {:.1} N rms",
+            f.samples,
+            f.samples as f64 * self.dt(),
+            f.residual_rms_n,
+            f.r2,
+            PREDICT_SAMPLES as f64 * self.dt() * 1e3,
+            self.predict_rms_n
+        );
+        row(
+            &mut s,
+            "flow gain Kt",
+            pm(f.kt.value, f.kt.se, "e-9 m^3/s/sqrt(Pa)", 1e9, 3),
+        );
+        row(
+            &mut s,
+            "hydraulic stiffness 4Be/Vt",
+            pm(
+                f.stiffness_pa_per_m3.value,
+                f.stiffness_pa_per_m3.se,
+                "e12 Pa/m^3",
+                1e-12,
+                3,
+            ),
+        );
+        row(
+            &mut s,
+            "  as bulk modulus (nom. Vt)",
+            pm(
+                f.bulk_modulus_pa.value,
+                f.bulk_modulus_pa.se,
+                "MPa",
+                1e-6,
+                1,
+            ),
+        );
+        row(
+            &mut s,
+            "th1 = A Kt / Bp",
+            pm(f.th1.value, f.th1.se, "N/s/sqrt(Pa)", 1.0, 3),
+        );
+        row(
+            &mut s,
+            "th2 = A^2 / Bp",
+            pm(f.th2.value, f.th2.se, "kN/m", 1e-3, 2),
+        );
+        row(
+            &mut s,
+            "overlap",
+            pm(f.dead_zone.value, f.dead_zone.se, "% of stroke", 100.0, 2),
+        );
+        row(
+            &mut s,
+            "spool bandwidth",
+            pm(f.spool_hz.value, f.spool_hz.se, "Hz", 1.0, 1),
+        );
+        row(
+            &mut s,
+            "spool damping",
+            pm(f.spool_damping.value, f.spool_damping.se, "", 1.0, 3),
+        );
+        row(
+            &mut s,
+            "seal friction, viscous",
+            pm(
+                f.viscous_n_s_per_m.value,
+                f.viscous_n_s_per_m.se,
+                "N s/m",
+                1.0,
+                0,
+            ),
+        );
+        row(
+            &mut s,
+            "seal friction, Coulomb",
+            pm(f.coulomb_n.value, f.coulomb_n.se, "N", 1.0, 2),
+        );
+        match f.leakage_m3_s_per_pa {
+            Some(l) => row(
+                &mut s,
+                "leakage",
+                pm(l.value, l.se, "e-15 m^3/s/Pa", 1e15, 2),
+            ),
+            None => row(
+                &mut s,
+                "leakage",
+                "not identifiable from these data (fitted as 0)".into(),
+            ),
+        }
+        row(
+            &mut s,
+            "transport delay (from log)",
+            format!("{:.2} samples", f.delay_samples),
+        );
+        row(
+            &mut s,
+            "mean supply",
+            format!("{:.2} MPa", f.ps_mean_pa * 1e-6),
+        );
+        let _ = writeln!(
+            s,
+            "frequency response: coherent up to {:.0} Hz",
+            self.coherent_to_hz
+        );
+        for m in &self.modes {
+            let _ = writeln!(
+                s,
+                "  lightly damped mode at {:.1} Hz, damping {:.3}, {:.0} dB above its sides ({})",
+                m.hz,
+                m.damping,
+                m.prominence_db,
+                if m.in_model {
+                    "the hydraulic model has it"
+                } else {
+                    "not in the hydraulic model"
+                }
+            );
+        }
+        for w in &self.warnings {
+            let _ = writeln!(s, "warning: {w}");
+        }
+        s
+    }
+
+    fn dt(&self) -> f64 {
+        self.fit.dt
+    }
+}
+
+/// Draw the responses and the force traces.
+pub fn write_plot(a: &Analysis, rec: &Record, title: &str, path: &Path) -> Result<(), OutputError> {
+    ensure_font()?;
+    let err = |e: &dyn std::fmt::Display| OutputError::Plot {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, (1200, 1200)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(|e| err(&e))?;
+    let panels = root.split_evenly((4, 1));
+    let lo = a.force.first().map_or(0.3, |p| p.hz);
+    let hi = a.force.last().map_or(200.0, |p| p.hz);
+    let db = |m: f64| 20.0 * m.max(1e-12).log10();
+    type Get = fn(&FrfPoint) -> f64;
+    let freq_panels: [(&str, Get); 3] = [
+        ("|F/u| (dB N)", |p| 20.0 * p.mag.max(1e-12).log10()),
+        ("phase (deg)", |p| p.phase_deg),
+        ("coherence", |p| p.coherence),
+    ];
+    for (k, (label, get)) in freq_panels.iter().enumerate() {
+        let series: Vec<(&str, RGBColor, &[FrfPoint])> = if k == 2 {
+            vec![("u -> F", RGBColor(20, 60, 200), &a.force[..])]
+        } else {
+            vec![
+                ("measured u -> F", RGBColor(20, 60, 200), &a.force[..]),
+                ("fitted model", RGBColor(200, 30, 30), &a.model[..]),
+            ]
+        };
+        let y = if k == 2 {
+            (0.0, 1.05)
+        } else if k == 1 {
+            (-185.0, 185.0)
+        } else {
+            range(
+                series
+                    .iter()
+                    .flat_map(|(_, _, p)| p.iter().map(|q| db(q.mag))),
+            )
+        };
+        let mut chart = ChartBuilder::on(&panels[k])
+            .margin(8)
+            .x_label_area_size(35)
+            .y_label_area_size(70)
+            .build_cartesian_2d((lo..hi).log_scale(), y.0..y.1)
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("frequency (Hz)")
+            .y_desc(*label)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| err(&e))?;
+        for (name, c, pts) in series {
+            chart
+                .draw_series(LineSeries::new(pts.iter().map(|p| (p.hz, get(p))), c))
+                .map_err(|e| err(&e))?
+                .label(name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| err(&e))?;
+    }
+    let t = |k: usize| rec.t0_s + k as f64 * rec.dt;
+    let t_end = t(rec.len().saturating_sub(1)).max(rec.t0_s + rec.dt);
+    let y = range(rec.f.iter().copied());
+    let mut chart = ChartBuilder::on(&panels[3])
+        .margin(8)
+        .x_label_area_size(35)
+        .y_label_area_size(70)
+        .build_cartesian_2d(rec.t0_s..t_end, y.0..y.1)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("force (N)")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| err(&e))?;
+    let blue = RGBColor(20, 60, 200);
+    let red = RGBColor(200, 30, 30);
+    chart
+        .draw_series(LineSeries::new(
+            rec.f.iter().enumerate().map(|(k, f)| (t(k), *f)),
+            blue,
+        ))
+        .map_err(|e| err(&e))?
+        .label("measured")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue));
+    let label = format!(
+        "model, {} ms ahead ({:.1} N rms off)",
+        (PREDICT_SAMPLES as f64 * rec.dt * 1e3).round(),
+        a.predict_rms_n
+    );
+    chart
+        .draw_series(LineSeries::new(
+            a.predicted
+                .iter()
+                .enumerate()
+                .filter_map(|(k, p)| p.map(|p| (t(k), p))),
+            red,
+        ))
+        .map_err(|e| err(&e))?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], red));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))
+}
