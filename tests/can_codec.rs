@@ -142,6 +142,7 @@ fn value_tables_are_the_codecs_enums() {
         WireMode::Position,
         WireMode::Force,
         WireMode::Spring,
+        WireMode::Ident,
     ];
     // VAL_ 1793 FaultCode 0 "None" 1 "SensorMissing" ... 13 "SensorStuck" ;
     let t = table("FaultCode");
@@ -152,6 +153,7 @@ fn value_tables_are_the_codecs_enums() {
     }
     for sig in ["Mode1", "Mode2", "Mode3", "Mode4"] {
         let t = table(sig);
+        assert_eq!(t.len(), modes.len(), "{sig}");
         for md in modes {
             assert_eq!(t[md as usize], (md as i64, format!("{md:?}")));
         }
@@ -254,7 +256,7 @@ fn golden() -> Vec<(&'static str, Msg, u8)> {
             7,
         ),
         (
-            "701#01007520EB",
+            "701#0100C922AE",
             Msg::Heartbeat(Heartbeat {
                 state: DaemonState::Running,
                 fault_code: 0,
@@ -267,6 +269,22 @@ fn golden() -> Vec<(&'static str, Msg, u8)> {
                 link_fault: [false; 4],
             }),
             2,
+        ),
+        // 3-bit modes (schema 5): link 3 identifying, link 2 faulted, fault code 7
+        (
+            "701#220708578B",
+            Msg::Heartbeat(Heartbeat {
+                state: DaemonState::Fault,
+                fault_code: 7,
+                modes: [
+                    WireMode::Off,
+                    WireMode::Position,
+                    WireMode::Ident,
+                    WireMode::Spring,
+                ],
+                link_fault: [false, true, false, false],
+            }),
+            5,
         ),
     ]
 }

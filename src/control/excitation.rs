@@ -272,8 +272,12 @@ mod tests {
     fn built(signal: Signal) -> Excitation {
         let cfg = ExcitationConfig {
             signal,
+            amp: 0.1,
+            f0_hz: 0.5,
+            f1_hz: 40.0,
+            amp_f1: None,
+            step_s: 0.25,
             duration_s: 10.0,
-            ..ExcitationConfig::default()
         };
         Excitation::new(cfg, 1.0).unwrap()
     }
@@ -295,6 +299,24 @@ mod tests {
         };
         let f = (phase(5.0 + dt) - phase(5.0)) / dt / std::f64::consts::TAU;
         assert!((f - e.chirp_hz(5.0)).abs() < 1e-3, "{f}");
+    }
+
+    #[test]
+    fn a_rising_amplitude_follows_the_frequency() {
+        let cfg = ExcitationConfig {
+            amp_f1: Some(0.4),
+            ..built(Signal::Chirp).cfg
+        };
+        let e = Excitation::new(cfg, 1.0).unwrap();
+        // the envelope over a stretch around t: 0.1 at the start, 0.4 at the end, 0.2 halfway
+        let env = |t: f64| {
+            (0..2000)
+                .map(|i| e.value(t + i as f64 * 1e-4).abs())
+                .fold(0.0f64, f64::max)
+        };
+        assert!((env(1.0) - 0.1 * 4f64.powf(0.1)).abs() < 0.01, "{}", env(1.0));
+        assert!((env(5.0) - 0.2).abs() < 0.01, "{}", env(5.0));
+        assert!((env(9.2) - 0.4 * 4f64.powf(-0.08)).abs() < 0.02, "{}", env(9.2));
     }
 
     #[test]

@@ -253,7 +253,7 @@ mod tests {
         let end = loop {
             n += 1;
             let s = r.step(&p, 1e-3, 0.0025);
-            assert!(s.excitation.abs() <= 0.1 && s.hold_m == 1e-3);
+            assert!(s.excitation.abs() <= p.cfg.excitation().peak() && s.hold_m == 1e-3);
             if let Some(e) = s.ended {
                 break e;
             }
@@ -275,7 +275,7 @@ mod tests {
         let end = loop {
             steps += 1;
             let s = r.step(&p, 11e-3, 0.0025);
-            assert!(s.excitation.abs() <= last.max(0.1));
+            assert!(s.excitation.abs() <= last.max(0.3));
             last = s.excitation.abs();
             if let Some(e) = s.ended {
                 assert_eq!(s.excitation, 0.0);
