@@ -382,7 +382,7 @@ fn wild_f64() -> impl Strategy<Value = f64> {
 fn request() -> impl Strategy<Value = CommandRequest> {
     (
         prop_oneof![Just(finforce::ipc::command::COMMAND_VERSION), any::<u32>()],
-        prop_oneof![4 => 1u8..=4, 1 => any::<u8>()],
+        prop_oneof![4 => 1u8..=6, 1 => any::<u8>()],
         prop_oneof![4 => 0u8..=5, 1 => any::<u8>()],
         prop_oneof![Just(0xFFu8), 0u8..=4, any::<u8>()],
         prop_oneof![Just(0xFFu8), 0u8..=5, any::<u8>()],
@@ -456,6 +456,40 @@ fn applied_whole(c: &Command, old: &Config, new: &Config) -> Result<(), TestCase
                 }
             }
         }
+        Command::Ident { link, exp } => {
+            let l = &mut expect.link[*link];
+            for v in [
+                exp.amp,
+                exp.f0_hz,
+                exp.f1_hz,
+                exp.step_s,
+                exp.duration_s,
+                exp.max_excursion_mm,
+            ]
+            .into_iter()
+            .chain(exp.amp_f1)
+            {
+                prop_assert!(v.is_finite(), "a non-finite value was accepted");
+            }
+            l.ident = Some(finforce::daemon::ident::IdentConfig {
+                then: l.mode,
+                ..*exp
+            });
+            l.mode = finforce::daemon::config::LinkMode::Ident;
+        }
+        Command::Estimates { link, est } => {
+            let e = est;
+            for v in [e.area_m2, e.kt, e.ps_pa, e.volume_m3, e.bulk_modulus_pa]
+                .into_iter()
+                .chain(e.dead_zone)
+                .chain(e.spool_hz)
+                .chain(e.spool_damping)
+                .chain(e.coulomb_n)
+            {
+                prop_assert!(v.is_finite(), "a non-finite value was accepted");
+            }
+            expect.link[*link].estimates = Some(*est);
+        }
         _ => prop_assert!(false, "{c} changed the configuration"),
     }
     prop_assert_eq!(&expect, new);
@@ -472,8 +506,13 @@ proptest! {
             return Ok(());
         };
         // value bits beyond the kind's fields are refused, not ignored
-        let fields = if req.kind == 1 { 6 } else { 9 };
-        prop_assert!(req.kind > 2 || req.present >> fields == 0, "{req:?}");
+        let fields = match req.kind {
+            1 => 6,
+            5 => 7,
+            _ => 9,
+        };
+        let with_values = matches!(req.kind, 1 | 2 | 5 | 6);
+        prop_assert!(!with_values || req.present >> fields == 0, "{req:?}");
         // what decodes is what finctl would have sent
         // (compared as text: a NaN value is the same NaN)
         let again = CommandRequest::encode(&cmd).decode();

@@ -4,7 +4,8 @@
 //! the daemon and follows a restart; SIGTERM/SIGINT finish the file properly and report the
 //! samples, gaps, restarts and the publish-to-receive latency. A full disk stops the writing,
 //! not the logger: it says so once, counts the samples it loses, and resumes in a new file
-//! when there is room again (`finforce::ipc::log`).
+//! when there is room again (`finforce::ipc::log`). An identification experiment (`finctl
+//! ident`) gets a file of its own, `...-ident-l<link>-g<generation>.mcap`.
 //! `finlog export FILE.mcap --csv OUT.csv` converts a log.
 
 use std::io::Write;
@@ -96,6 +97,12 @@ impl Sink {
                 l.write(s, now_ns())?;
                 if let Some(n) = l.take_notice() {
                     eprintln!("finlog: {n}");
+                }
+                for p in l.take_segments() {
+                    eprintln!(
+                        "finlog: identification experiment logged in {}",
+                        p.display()
+                    );
                 }
                 Ok(())
             }

@@ -314,9 +314,17 @@ mod tests {
                 .map(|i| e.value(t + i as f64 * 1e-4).abs())
                 .fold(0.0f64, f64::max)
         };
-        assert!((env(1.0) - 0.1 * 4f64.powf(0.1)).abs() < 0.01, "{}", env(1.0));
+        assert!(
+            (env(1.0) - 0.1 * 4f64.powf(0.1)).abs() < 0.01,
+            "{}",
+            env(1.0)
+        );
         assert!((env(5.0) - 0.2).abs() < 0.01, "{}", env(5.0));
-        assert!((env(9.2) - 0.4 * 4f64.powf(-0.08)).abs() < 0.02, "{}", env(9.2));
+        assert!(
+            (env(9.2) - 0.4 * 4f64.powf(-0.08)).abs() < 0.02,
+            "{}",
+            env(9.2)
+        );
     }
 
     #[test]

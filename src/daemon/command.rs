@@ -1,4 +1,5 @@
-//! Operator commands (issue #5: `finctl set`, `swim`, `estop`, `reset`) and how the daemon
+//! Operator commands (issue #5: `finctl set`, `swim`, `estop`, `reset`; issue 13: `finctl
+//! ident`, `finctl set --estimates`) and how the daemon
 //! decides on them. Pure: a command is applied to a copy of the running [`Config`], the copy
 //! is validated whole against the configuration's own bounds (the same `validate()` a file
 //! gets, plus the swim excursion check of [`Params::build`]) and built into new [`Params`],
@@ -9,7 +10,9 @@ use thiserror::Error;
 
 use super::config::{Config, LinkMode};
 use super::cycle::{BuildError, Params};
+use super::ident::IdentConfig;
 use crate::control::force::ControllerKind;
+use crate::control::LinkEstimates;
 use crate::model::N_LINKS;
 use crate::validate::InvalidParam;
 
@@ -64,6 +67,21 @@ pub enum Command {
         /// Link mask, 1..=0x0F.
         mask: u8,
     },
+    /// Run an identification experiment on link `link`, then return it to the mode it runs
+    /// now (the experiment's `then` is set from it; what the request says there is ignored).
+    Ident {
+        /// Link, 0-based.
+        link: usize,
+        /// The experiment.
+        exp: IdentConfig,
+    },
+    /// Give link `link`'s controller new estimates (`finsim fit`'s block).
+    Estimates {
+        /// Link, 0-based.
+        link: usize,
+        /// The estimates.
+        est: LinkEstimates,
+    },
 }
 
 /// Why a command is refused.
@@ -93,6 +111,9 @@ pub enum Rejected {
     /// The request itself is not a command (a wrong version, an unknown code).
     #[error("malformed command: {0}")]
     Malformed(String),
+    /// Not in the daemon's present state (a faulted link asked for an experiment).
+    #[error("{0}")]
+    NotNow(String),
 }
 
 impl LinkChange {
@@ -160,6 +181,35 @@ impl std::fmt::Display for Command {
             }
             Command::EStop => write!(f, "e-stop"),
             Command::Reset { mask } => write!(f, "reset mask {mask:#06b}"),
+            Command::Ident { link, exp: e } => write!(
+                f,
+                "ident link {}: {} amp={} f0_hz={} f1_hz={} amp_f1={:?} step_s={} duration_s={} \
+                 max_excursion_mm={}",
+                link + 1,
+                e.signal.name(),
+                e.amp,
+                e.f0_hz,
+                e.f1_hz,
+                e.amp_f1,
+                e.step_s,
+                e.duration_s,
+                e.max_excursion_mm
+            ),
+            Command::Estimates { link, est: e } => write!(
+                f,
+                "estimates link {}: area_m2={} kt={} ps_pa={} volume_m3={} bulk_modulus_pa={} \
+                 dead_zone={:?} spool_hz={:?} spool_damping={:?} coulomb_n={:?}",
+                link + 1,
+                e.area_m2,
+                e.kt,
+                e.ps_pa,
+                e.volume_m3,
+                e.bulk_modulus_pa,
+                e.dead_zone,
+                e.spool_hz,
+                e.spool_damping,
+                e.coulomb_n
+            ),
         }
     }
 }
@@ -186,6 +236,26 @@ impl Command {
                     return Err(Rejected::Empty);
                 }
                 change.apply(&mut cfg.link[link]);
+            }
+            Command::Ident { link, exp } => {
+                let l = cfg
+                    .link
+                    .get_mut(link)
+                    .ok_or(Rejected::UnknownLink { link: link + 1 })?;
+                // back to what it runs now (a running experiment's own `then`)
+                let then = match (l.mode, l.ident) {
+                    (LinkMode::Ident, Some(i)) => i.then,
+                    (m, _) => m,
+                };
+                l.ident = Some(IdentConfig { then, ..exp });
+                l.mode = LinkMode::Ident;
+            }
+            Command::Estimates { link, est } => {
+                let l = cfg
+                    .link
+                    .get_mut(link)
+                    .ok_or(Rejected::UnknownLink { link: link + 1 })?;
+                l.estimates = Some(est);
             }
             Command::Swim(s) => {
                 if s.is_empty() {
@@ -338,6 +408,67 @@ mod tests {
         assert_eq!(new.swim.freq_hz, 0.5);
         assert_eq!(new.swim.amp_deg, [4.0, 3.0, 0.0, 12.0]);
         assert_eq!(new.swim.phase_deg, run.swim.phase_deg);
+    }
+
+    #[test]
+    fn an_experiment_returns_to_the_mode_the_link_ran_and_bad_ones_are_named() {
+        let run = example();
+        let exp = IdentConfig {
+            then: LinkMode::Force,
+            ..IdentConfig::default()
+        };
+        let c = Command::Ident { link: 2, exp };
+        let new = c.apply_to(&run).unwrap().unwrap();
+        assert_eq!(new.link[2].mode, LinkMode::Ident);
+        // `then` is what the link ran (spring), not what the request said
+        assert_eq!(new.link[2].ident.unwrap().then, LinkMode::Spring);
+        // a second experiment while one runs still returns to the spring
+        let again = c.apply_to(&new).unwrap().unwrap();
+        assert_eq!(again.link[2].ident.unwrap().then, LinkMode::Spring);
+        let p = c.decide(&run).unwrap().unwrap();
+        assert!(p.links[2].ident.is_some());
+        let bad = Command::Ident {
+            link: 2,
+            exp: IdentConfig {
+                amp: 1.5,
+                ..IdentConfig::default()
+            },
+        };
+        let e = bad.decide(&run).unwrap_err();
+        assert!(e.to_string().starts_with("link 3: ident.amp = 1.5"), "{e}");
+        let far = Command::Ident { link: 7, exp };
+        assert_eq!(far.decide(&run), Err(Rejected::UnknownLink { link: 8 }));
+    }
+
+    #[test]
+    fn estimates_are_validated_whole() {
+        let run = example();
+        let est = LinkEstimates::hydraulic(crate::control::design::nominal_estimates(
+            &crate::model::presets::vcuuv(),
+            2,
+        ));
+        let good = LinkEstimates {
+            dead_zone: Some(0.03),
+            spool_hz: Some(45.0),
+            ..est
+        };
+        let p = Command::Estimates { link: 2, est: good }
+            .decide(&run)
+            .unwrap()
+            .unwrap();
+        assert_eq!(p.config.link[2].estimates, Some(good));
+        let bad = LinkEstimates {
+            spool_damping: Some(0.0),
+            ..est
+        };
+        let e = Command::Estimates { link: 2, est: bad }
+            .decide(&run)
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("link 3: estimates.spool_damping = 0"),
+            "{e}"
+        );
     }
 
     #[test]

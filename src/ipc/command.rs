@@ -14,14 +14,17 @@ use iceoryx2::prelude::*;
 
 use super::{iox, node, IpcError};
 use crate::contract::controller_of;
+use crate::control::excitation::Signal;
+use crate::control::LinkEstimates;
 use crate::daemon::command::{Command, LinkChange, Rejected, SwimChange};
 use crate::daemon::config::LinkMode;
+use crate::daemon::ident::IdentConfig;
 use crate::model::N_LINKS;
 
 /// The command service.
 pub const COMMAND_SERVICE: &str = "finforce/command";
 /// Bumped on every change of the wire types.
-pub const COMMAND_VERSION: u32 = 1;
+pub const COMMAND_VERSION: u32 = 2;
 /// Clients the service admits at once.
 pub const MAX_CLIENTS: usize = 8;
 /// "Keep the running value" in the `mode` and `controller` fields.
@@ -31,6 +34,14 @@ const KIND_SET: u8 = 1;
 const KIND_SWIM: u8 = 2;
 const KIND_ESTOP: u8 = 3;
 const KIND_RESET: u8 = 4;
+const KIND_IDENT: u8 = 5;
+const KIND_ESTIMATES: u8 = 6;
+
+/// Values of an ident request: amp, f0, f1, amp_f1, step, duration, max excursion.
+const IDENT_FIELDS: usize = 7;
+/// Values of an estimates request: the five hydraulic ones (required), then the overlap,
+/// spool bandwidth and damping, Coulomb friction.
+const ESTIMATE_FIELDS: usize = 9;
 
 /// Indices into [`CommandRequest::values`] of a set-link request.
 const SET_FIELDS: usize = 6;
@@ -42,11 +53,11 @@ const SET_FIELDS: usize = 6;
 pub struct CommandRequest {
     /// [`COMMAND_VERSION`].
     pub version: u32,
-    /// 1 set link, 2 swim, 3 e-stop, 4 reset.
+    /// 1 set link, 2 swim, 3 e-stop, 4 reset, 5 ident, 6 estimates.
     pub kind: u8,
     /// Set: the link, 1-based. Reset: the link mask.
     pub link: u8,
-    /// Set: the mode code (the DBC's `Mode` table) or [`KEEP`].
+    /// Set: the mode code (the DBC's `Mode` table) or [`KEEP`]. Ident: the signal code.
     pub mode: u8,
     /// Set: the controller index (`ControllerKind::ALL`) or [`KEEP`].
     pub controller: u8,
@@ -56,6 +67,9 @@ pub struct CommandRequest {
     pub _pad: u32,
     /// Set: ks N/m, x0 mm, x0 amplitude mm, x0 frequency Hz, force N, position mm.
     /// Swim: frequency Hz, amplitude deg x4, phase deg x4.
+    /// Ident: amplitude, f0 Hz, f1 Hz, amplitude at f1, step s, duration s, excursion mm.
+    /// Estimates: area m^2, Kt, Ps Pa, volume m^3, bulk modulus Pa, overlap, spool Hz, spool
+    /// damping, Coulomb friction N.
     pub values: [f64; 9],
 }
 
@@ -125,6 +139,13 @@ impl CommandReply {
     }
 }
 
+/// A 0-based link as the wire's 1-based one; out-of-range links go as 0 or 255, for the
+/// daemon to name.
+fn wire_link(link: usize) -> u8 {
+    link.checked_add(1)
+        .map_or(0, |l| u8::try_from(l).unwrap_or(u8::MAX))
+}
+
 fn opt(present: u32, i: usize, v: &[f64]) -> Option<f64> {
     (present & (1 << i) != 0).then(|| v[i])
 }
@@ -160,10 +181,7 @@ impl CommandRequest {
                     put(i, v);
                 }
                 r.kind = KIND_SET;
-                // out-of-range links go as 0 or 255: the daemon names them
-                r.link = link
-                    .checked_add(1)
-                    .map_or(0, |l| u8::try_from(l).unwrap_or(u8::MAX));
+                r.link = wire_link(*link);
                 r.mode = ch.mode.map_or(KEEP, LinkMode::code);
                 r.controller = ch.controller.map_or(KEEP, crate::contract::controller_code);
             }
@@ -174,6 +192,45 @@ impl CommandRequest {
                     put(1 + N_LINKS + n, s.phase_deg[n]);
                 }
                 r.kind = KIND_SWIM;
+            }
+            Command::Ident { link, exp: e } => {
+                for (i, v) in [
+                    Some(e.amp),
+                    Some(e.f0_hz),
+                    Some(e.f1_hz),
+                    e.amp_f1,
+                    Some(e.step_s),
+                    Some(e.duration_s),
+                    Some(e.max_excursion_mm),
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    put(i, v);
+                }
+                r.kind = KIND_IDENT;
+                r.link = wire_link(*link);
+                r.mode = e.signal.code();
+            }
+            Command::Estimates { link, est: e } => {
+                for (i, v) in [
+                    Some(e.area_m2),
+                    Some(e.kt),
+                    Some(e.ps_pa),
+                    Some(e.volume_m3),
+                    Some(e.bulk_modulus_pa),
+                    e.dead_zone,
+                    e.spool_hz,
+                    e.spool_damping,
+                    e.coulomb_n,
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    put(i, v);
+                }
+                r.kind = KIND_ESTIMATES;
+                r.link = wire_link(*link);
             }
             Command::EStop => r.kind = KIND_ESTOP,
             Command::Reset { mask } => {
@@ -242,10 +299,67 @@ impl CommandRequest {
                 amp_deg: std::array::from_fn(|n| opt(p, 1 + n, v)),
                 phase_deg: std::array::from_fn(|n| opt(p, 1 + N_LINKS + n, v)),
             })),
+            KIND_IDENT | KIND_ESTIMATES => self.decode_link_data(),
             KIND_ESTOP => Ok(Command::EStop),
             KIND_RESET => Ok(Command::Reset { mask: self.link }),
             k => bad(format!("unknown command kind {k}")),
         }
+    }
+}
+
+impl CommandRequest {
+    fn decode_link_data(&self) -> Result<Command, Rejected> {
+        let bad = |what: String| Err(Rejected::Malformed(what));
+        if self.link == 0 || usize::from(self.link) > N_LINKS {
+            return Err(Rejected::UnknownLink {
+                link: usize::from(self.link),
+            });
+        }
+        let link = usize::from(self.link) - 1;
+        let (v, p) = (&self.values, self.present);
+        let need = |i: usize, name: &str| {
+            opt(p, i, v).ok_or_else(|| Rejected::Malformed(format!("{name} missing")))
+        };
+        if self.kind == KIND_IDENT {
+            if p >> IDENT_FIELDS != 0 {
+                return bad(format!("ident: unknown value bits {p:#x}"));
+            }
+            let Some(signal) = Signal::ALL.get(usize::from(self.mode)).copied() else {
+                return bad(format!("unknown signal code {}", self.mode));
+            };
+            return Ok(Command::Ident {
+                link,
+                exp: IdentConfig {
+                    signal,
+                    amp: need(0, "ident amp")?,
+                    f0_hz: need(1, "ident f0_hz")?,
+                    f1_hz: need(2, "ident f1_hz")?,
+                    amp_f1: opt(p, 3, v),
+                    step_s: need(4, "ident step_s")?,
+                    duration_s: need(5, "ident duration_s")?,
+                    max_excursion_mm: need(6, "ident max_excursion_mm")?,
+                    // the daemon sets it from the running mode
+                    then: LinkMode::Off,
+                },
+            });
+        }
+        if p >> ESTIMATE_FIELDS != 0 {
+            return bad(format!("estimates: unknown value bits {p:#x}"));
+        }
+        Ok(Command::Estimates {
+            link,
+            est: LinkEstimates {
+                area_m2: need(0, "estimates area_m2")?,
+                kt: need(1, "estimates kt")?,
+                ps_pa: need(2, "estimates ps_pa")?,
+                volume_m3: need(3, "estimates volume_m3")?,
+                bulk_modulus_pa: need(4, "estimates bulk_modulus_pa")?,
+                dead_zone: opt(p, 5, v),
+                spool_hz: opt(p, 6, v),
+                spool_damping: opt(p, 7, v),
+                coulomb_n: opt(p, 8, v),
+            },
+        })
     }
 }
 

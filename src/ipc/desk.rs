@@ -11,9 +11,31 @@ use std::sync::atomic::Ordering;
 
 use super::command::{CommandReply, CommandServer, Incoming};
 use super::IpcError;
+use crate::contract::{fault_name, CycleState, IdentStatus, LinkMode};
 use crate::daemon::command::{Command, Rejected};
 use crate::daemon::config::{Config, NeedsRestart};
 use crate::daemon::cycle::{Control, Params};
+use crate::model::N_LINKS;
+
+/// An experiment only starts on a link that drives: not faulted, no e-stop.
+fn refuse_experiment(link: usize, s: &CycleState) -> Result<(), Rejected> {
+    let Some(l) = s.links.get(link) else {
+        return Ok(()); // decide() names the link
+    };
+    if s.estop != 0 {
+        return Err(Rejected::NotNow(
+            "the e-stop is latched: finctl reset before an experiment".into(),
+        ));
+    }
+    if let Some(name) = fault_name(l.fault) {
+        return Err(Rejected::NotNow(format!(
+            "link {} is in fault ({name}): finctl reset --link {} before an experiment",
+            link + 1,
+            link + 1
+        )));
+    }
+    Ok(())
+}
 
 /// What happened to one request (for the daemon's log).
 #[derive(Debug, Clone, PartialEq)]
@@ -42,17 +64,22 @@ pub struct Desk {
     running: Config,
     generation: u64,
     pending: Vec<(Incoming, Command, u64)>,
+    /// Per link, the generation that started the experiment `running` still asks for.
+    experiment: [Option<u64>; N_LINKS],
 }
 
 impl Desk {
     /// A desk over `running` (the configuration the loop started with, generation 0); with
     /// `server` `None` it only serves reloads.
     pub fn new(running: Config, server: Option<CommandServer>) -> Self {
+        let experiment =
+            std::array::from_fn(|n| (running.link[n].mode == LinkMode::Ident).then_some(0));
         Self {
             server,
             running,
             generation: 0,
             pending: Vec::new(),
+            experiment,
         }
     }
 
@@ -72,6 +99,15 @@ impl Desk {
             .map(|mut slot| slot.replace(Box::new(params)))
             .unwrap_or(None);
         drop(old);
+        for n in 0..N_LINKS {
+            let (was, now) = (&self.running.link[n], &cfg.link[n]);
+            let asks = now.mode == LinkMode::Ident;
+            if asks && (was.mode != LinkMode::Ident || was.ident != now.ident) {
+                self.experiment[n] = Some(self.generation);
+            } else if !asks {
+                self.experiment[n] = None;
+            }
+        }
         self.running = cfg;
         self.generation
     }
@@ -92,6 +128,14 @@ impl Desk {
     /// Decide on one command. `Ok(None)`: done now; `Ok(Some(g))`: answered once generation
     /// `g` is applied.
     pub fn submit(&mut self, cmd: &Command, ctl: &Control) -> Result<Option<u64>, Rejected> {
+        if let Command::Ident { link, .. } = *cmd {
+            refuse_experiment(
+                link,
+                &ctl.snapshot
+                    .lock()
+                    .map_or_else(|e| e.into_inner().state, |s| s.state),
+            )?;
+        }
         let params = cmd.decide(&self.running)?;
         match (*cmd, params) {
             (Command::EStop, _) => {
@@ -117,6 +161,11 @@ impl Desk {
             old.take(); // the parameters the loop replaced, freed here
         }
         let mut out = Vec::new();
+        if let Ok(s) = ctl.snapshot.try_lock() {
+            let state = s.state;
+            drop(s);
+            self.experiments_ended(&state);
+        }
         self.settle(ctl, &mut out);
         while let Some(server) = &self.server {
             let Some(inc) = server.receive()? else { break };
@@ -186,6 +235,26 @@ impl Desk {
                 generation: g,
                 cycle,
             });
+        }
+    }
+
+    /// An experiment the loop reports over (done or aborted) is over in the running
+    /// configuration too: the link's mode there becomes its `then`, as in the loop, so that the
+    /// next command does not ask for the experiment again.
+    pub fn experiments_ended(&mut self, state: &CycleState) {
+        for n in 0..N_LINKS {
+            let Some(g) = self.experiment[n] else {
+                continue;
+            };
+            let s = &state.links[n].ident;
+            let ended = IdentStatus::from_code(s.status).is_some_and(IdentStatus::ended);
+            if ended && s.generation == g {
+                let l = &mut self.running.link[n];
+                if let Some(i) = l.ident {
+                    l.mode = i.then;
+                }
+                self.experiment[n] = None;
+            }
         }
     }
 

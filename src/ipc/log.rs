@@ -22,6 +22,7 @@ use thiserror::Error;
 
 use super::view;
 use super::CycleState;
+use crate::contract::IdentStatus;
 
 /// The MCAP topic of the state samples.
 pub const TOPIC: &str = "/finforce/state";
@@ -175,6 +176,10 @@ pub struct McapLog {
     pub stats: LogStats,
     /// Every file written, in order.
     pub paths: Vec<PathBuf>,
+    /// The identification experiment (link, generation) the current file holds alone.
+    experiment: Option<(usize, u64)>,
+    /// Finished files that hold one experiment each, not yet taken.
+    segments: Vec<PathBuf>,
 }
 
 impl McapLog {
@@ -201,13 +206,18 @@ impl McapLog {
             file_written: 0,
             stats: LogStats::default(),
             paths: vec![],
+            experiment: None,
+            segments: vec![],
         })
     }
 
     fn open(&mut self, first: &Value) -> Result<(), LogError> {
+        let label = self
+            .experiment
+            .map_or(String::new(), |(n, g)| format!("-ident-l{}-g{g}", n + 1));
         let path = self
             .dir
-            .join(format!("{}-{:03}.mcap", self.stem, self.paths.len()));
+            .join(format!("{}-{:03}{label}.mcap", self.stem, self.paths.len()));
         let mk = |err| LogError::Io {
             path: path.clone(),
             err,
@@ -253,6 +263,46 @@ impl McapLog {
     /// the file system refuses is not an error: the sample counts as lost
     /// ([`LogStats::lost`]) until there is room again.
     pub fn write(&mut self, s: &CycleState, log_time_ns: u64) -> Result<(), LogError> {
+        self.follow_experiment(s)?;
+        self.write_sample(s, log_time_ns)?;
+        // the experiment's last sample is in: its file is finished, the next one is not its
+        if let Some((n, g)) = self.experiment {
+            let e = &s.links[n].ident;
+            let ended = IdentStatus::from_code(e.status).is_none_or(IdentStatus::ended);
+            if e.generation != g || ended {
+                self.finish_file()?;
+                if let Some(p) = self.paths.last() {
+                    self.segments.push(p.clone());
+                }
+                self.experiment = None;
+            }
+        }
+        Ok(())
+    }
+
+    /// An identification experiment starting in `s` starts a file of its own, named
+    /// `...-ident-l<link>-g<generation>.mcap` (`finctl ident` waits for it).
+    fn follow_experiment(&mut self, s: &CycleState) -> Result<(), LogError> {
+        if self.experiment.is_some() {
+            return Ok(());
+        }
+        let running = s
+            .links
+            .iter()
+            .position(|l| l.ident.status == IdentStatus::Running as u8);
+        if let Some(n) = running {
+            self.finish_file()?;
+            self.experiment = Some((n, s.links[n].ident.generation));
+        }
+        Ok(())
+    }
+
+    /// Files finished since the last call that each hold one whole experiment.
+    pub fn take_segments(&mut self) -> Vec<PathBuf> {
+        std::mem::take(&mut self.segments)
+    }
+
+    fn write_sample(&mut self, s: &CycleState, log_time_ns: u64) -> Result<(), LogError> {
         if let Some(l) = self.last_cycle {
             if s.cycle <= l {
                 self.stats.restarts += 1;

@@ -17,6 +17,9 @@ pub fn to_json(s: &CycleState) -> Value {
             l["mode_name"] = json!(mode_name(raw.mode));
             l["controller_name"] = json!(controller_name(raw.controller));
             l["fault_name"] = json!(fault_name(raw.fault));
+            l["ident"]["status_name"] =
+                json!(crate::contract::IdentStatus::from_code(raw.ident.status)
+                    .map_or("?", |s| s.name()));
         }
     }
     v
@@ -34,6 +37,20 @@ pub fn setpoint_text(l: &super::LinkSample, swim_freq_hz: f64) -> String {
             sp.position_m * 1e3
         ),
         2 => format!("force {:.1} N", sp.force_n),
+        4 => {
+            let i = &l.ident;
+            format!(
+                "{} {:.1} of {:.1} s, holding {:.2} mm, excitation {:+.3} ({})",
+                crate::control::excitation::Signal::ALL
+                    .get(usize::from(i.signal))
+                    .map_or("?", |k| k.name()),
+                i.elapsed_s,
+                i.duration_s,
+                i.hold_m * 1e3,
+                i.excitation,
+                crate::contract::IdentStatus::from_code(i.status).map_or("?", |s| s.name())
+            )
+        }
         3 => format!(
             "Ks {:.0} N/m, x0 {:.2} mm + {:.2} mm at {:.2} Hz",
             sp.ks_n_per_m,
@@ -104,5 +121,15 @@ mod tests {
         s.links[2].setpoint.ks_n_per_m = 35_000.0;
         s.links[2].setpoint.x0_amp_m = 2e-3;
         assert!(to_text(&s).contains("Ks 35000 N/m, x0 0.00 mm + 2.00 mm"));
+        s.links[1].mode = 4;
+        s.links[1].ident.status = 1;
+        s.links[1].ident.elapsed_s = 3.25;
+        s.links[1].ident.duration_s = 20.0;
+        assert!(
+            to_text(&s).contains("chirp 3.2 of 20.0 s"),
+            "{}",
+            to_text(&s)
+        );
+        assert_eq!(to_json(&s)["links"][1]["ident"]["status_name"], "running");
     }
 }

@@ -1,11 +1,12 @@
 //! finctl: the supervisor CLI that attaches to a running finforced through iceoryx2 (issue #5).
 //! `status`, `echo`, `hz` and `attach` (the live view, `attach.rs`) read the
-//! `finforce/state` service; `set`, `swim`, `estop`, `reset`
-//! are requests on `finforce/command`, each answered by the daemon: exit 0 when accepted
+//! `finforce/state` service; `set`, `swim`, `estop`, `reset`, `ident` (an identification
+//! experiment, `ident.rs`) are requests on `finforce/command`, each answered by the daemon: exit 0 when accepted
 //! (and, for `set`/`swim`, once the loop runs with it), 1 with the daemon's reason when
 //! rejected, 2 when there is no daemon or no answer.
 
 mod attach;
+mod ident;
 
 use finforce::outln;
 use std::process::ExitCode;
@@ -57,6 +58,9 @@ enum Cmd {
     Set(SetArgs),
     /// Change the travelling-wave swim reference of the position-mode links.
     Swim(SwimArgs),
+    /// Run an identification experiment on one link (a bounded valve excitation on a
+    /// position hold), follow it to its end, and name its log segment.
+    Ident(ident::IdentArgs),
     /// Latch the e-stop: every valve neutral until `finctl reset` (of all links).
     Estop {
         /// Longest wait for the daemon's answer, s.
@@ -108,6 +112,10 @@ struct SetArgs {
     /// Position offset on the swim wave (position mode), mm.
     #[arg(long, allow_hyphen_values = true)]
     position: Option<f64>,
+    /// The controller's estimates from a file `finsim fit` wrote (`estimates = { ... }`);
+    /// alone, without the other changes.
+    #[arg(long)]
+    estimates: Option<std::path::PathBuf>,
     /// Longest wait for the daemon to apply it, s.
     #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
     timeout: f64,
@@ -148,6 +156,9 @@ pub(crate) fn bounded_seconds(s: &str, max: f64) -> Result<f64, String> {
 }
 
 fn parse_mode(s: &str) -> Result<LinkMode, String> {
+    if s == "ident" {
+        return Err("ident: start an experiment with finctl ident".into());
+    }
     LinkMode::ALL
         .iter()
         .find(|(n, _, _)| *n == s)
@@ -167,7 +178,7 @@ fn parse_controller(s: &str) -> Result<ControllerKind, String> {
 
 /// The daemon said no.
 #[derive(Debug)]
-struct Refused(String);
+pub(crate) struct Refused(pub(crate) String);
 
 impl std::fmt::Display for Refused {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -193,7 +204,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn me() -> String {
+pub(crate) fn me() -> String {
     format!("finctl-{}", std::process::id())
 }
 
@@ -202,6 +213,16 @@ fn run(cmd: Cmd) -> Result<()> {
         Cmd::Set(a) => {
             // unknown links go to the daemon too, which names them (1-based)
             let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
+            if let Some(f) = &a.estimates {
+                let others = [a.ks, a.x0, a.x0_amp_mm, a.x0_freq, a.force, a.position];
+                if a.mode.is_some() || a.controller.is_some() || others.iter().any(Option::is_some)
+                {
+                    bail!("--estimates goes alone: send the other changes with another finctl set");
+                }
+                let est = ident::read_estimates(f)?;
+                let r = command(&Command::Estimates { link, est }, a.timeout)?;
+                return show_applied(&r, Some(a.link));
+            }
             let change = LinkChange {
                 mode: a.mode,
                 controller: a.controller,
@@ -240,11 +261,12 @@ fn run(cmd: Cmd) -> Result<()> {
         Cmd::Echo { count } => echo(count),
         Cmd::Hz { seconds } => hz(seconds),
         Cmd::Attach(a) => attach::attach(&a, &me()),
+        Cmd::Ident(a) => ident::ident(&a),
     }
 }
 
 /// Send one command; a rejection is a [`Refused`] error.
-fn command(c: &Command, timeout: f64) -> Result<CommandReply> {
+pub(crate) fn command(c: &Command, timeout: f64) -> Result<CommandReply> {
     let client = CommandClient::open(&me())?;
     let r = client.call(c, Duration::from_secs_f64(timeout))?;
     if !r.is_accepted() {

@@ -6,9 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use finforce::contract::IdentStatus;
-use finforce::control::excitation::Signal;
 use finforce::daemon::config::Config;
-use finforce::daemon::ident::IdentConfig;
 use finforce::ipc::log::{read_checked, McapLog};
 use finforce::model::presets;
 use finforce::outln;
@@ -16,60 +14,9 @@ use finforce::sim::fit::report::{analyse, write_plot};
 use finforce::sim::fit::{FitOptions, Range, Record};
 use finforce::sim::ident_run::{record, with_experiment};
 
-/// The excitation, as `finctl ident` takes it too.
-#[derive(clap::Args, Debug, Clone)]
-pub struct ExcitationArgs {
-    /// chirp, multisine or steps.
-    #[arg(long, default_value = "chirp")]
-    pub signal: String,
-    /// Amplitude, fraction of full spool stroke.
-    #[arg(long)]
-    pub amp: Option<f64>,
-    /// Lowest frequency (chirp, multisine), Hz.
-    #[arg(long)]
-    pub f0: Option<f64>,
-    /// Highest frequency (chirp, multisine), Hz.
-    #[arg(long)]
-    pub f1: Option<f64>,
-    /// Amplitude at the highest frequency (chirp, multisine), geometric in frequency from
-    /// --amp.
-    #[arg(long)]
-    pub amp_f1: Option<f64>,
-    /// Each step's hold (steps), s.
-    #[arg(long)]
-    pub step: Option<f64>,
-    /// Length, s.
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Largest rod excursion from the hold point, mm.
-    #[arg(long)]
-    pub max_excursion: Option<f64>,
-}
-
-impl ExcitationArgs {
-    /// The experiment these ask for (the defaults where they are silent).
-    pub fn config(&self) -> Result<IdentConfig> {
-        let signal = Signal::from_name(&self.signal).with_context(|| {
-            format!(
-                "--signal {}: one of {}",
-                self.signal,
-                Signal::ALL.map(Signal::name).join(", ")
-            )
-        })?;
-        let d = IdentConfig::default();
-        Ok(IdentConfig {
-            signal,
-            amp: self.amp.unwrap_or(d.amp),
-            f0_hz: self.f0.unwrap_or(d.f0_hz),
-            f1_hz: self.f1.unwrap_or(d.f1_hz),
-            amp_f1: self.amp_f1.or(d.amp_f1),
-            step_s: self.step.unwrap_or(d.step_s),
-            duration_s: self.duration.unwrap_or(d.duration_s),
-            max_excursion_mm: self.max_excursion.unwrap_or(d.max_excursion_mm),
-            then: d.then,
-        })
-    }
-}
+#[path = "../common/excitation.rs"]
+mod excitation;
+use excitation::ExcitationArgs;
 
 #[derive(clap::Args)]
 pub struct IdentArgs {
@@ -113,7 +60,11 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
         log.write(s, s.cycle * 2_500_000)?;
     }
     log.finish_file()?;
-    let path = log.paths.last().context("nothing logged")?;
+    let segment = log.take_segments().pop();
+    let path = segment
+        .as_ref()
+        .or(log.paths.first())
+        .context("nothing logged")?;
     outln!(
         "link {}: {} ({} cycles, {} on {plant_name})",
         a.link,

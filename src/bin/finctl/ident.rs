@@ -1,0 +1,182 @@
+//! `finctl ident`: run an identification experiment on one link and follow it to its end (a
+//! progress bar with the time left), then name the log segment finlog wrote for it; `finctl
+//! set --estimates FILE`: hand a link the estimates `finsim fit` wrote.
+
+use std::io::{IsTerminal, Write as _};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use finforce::contract::IdentStatus;
+use finforce::control::LinkEstimates;
+use finforce::daemon::command::Command;
+use finforce::ipc::StateSubscriber;
+use finforce::outln;
+
+#[path = "../common/excitation.rs"]
+mod excitation;
+use excitation::ExcitationArgs;
+
+use super::{command, me, parse_seconds, Refused};
+
+#[derive(Args)]
+pub struct IdentArgs {
+    /// Link, 1 (tail root) to 4.
+    #[arg(long)]
+    link: usize,
+    #[command(flatten)]
+    exc: ExcitationArgs,
+    /// finlog's --out directory: wait for the experiment's log segment there and print it.
+    #[arg(long)]
+    log_dir: Option<PathBuf>,
+    /// Longest wait for the daemon's answer, and for each state sample, s.
+    #[arg(long, default_value_t = 5.0, value_parser = parse_seconds)]
+    timeout: f64,
+}
+
+/// `finctl ident`.
+pub fn ident(a: &IdentArgs) -> Result<()> {
+    let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
+    let exp = a.exc.config()?;
+    if let Some(d) = &a.log_dir {
+        if !d.is_dir() {
+            bail!("--log-dir {}: not a directory", d.display());
+        }
+    }
+    // subscribed before the command: no sample of the experiment is missed
+    let sub = StateSubscriber::open(&me())?;
+    let r = command(&Command::Ident { link, exp }, a.timeout)?;
+    let g = r.generation;
+    outln!(
+        "accepted: link {} {} for {} s from configuration generation {g}",
+        a.link,
+        exp.signal.name(),
+        exp.duration_s
+    )?;
+    let wait = Duration::from_secs_f64(a.timeout);
+    let tty = std::io::stderr().is_terminal();
+    let mut last_print = Instant::now() - Duration::from_secs(10);
+    let started = Instant::now();
+    let (status, elapsed, cycle) = loop {
+        let Some(s) = sub.wait(wait)? else {
+            bail!(
+                "finforced published nothing for {} s: is it still running?",
+                a.timeout
+            );
+        };
+        let l = &s.links[link];
+        if l.ident.generation != g || s.generation < g {
+            if started.elapsed() > wait {
+                bail!(
+                    "no state shows the experiment within {} s of its acceptance",
+                    a.timeout
+                );
+            }
+            continue;
+        }
+        let st = IdentStatus::from_code(l.ident.status).unwrap_or(IdentStatus::Idle);
+        if st.ended() {
+            break (st, l.ident.elapsed_s, s.cycle);
+        }
+        if last_print.elapsed() >= Duration::from_millis(if tty { 100 } else { 2000 }) {
+            progress(l.ident.elapsed_s, l.ident.duration_s, tty)?;
+            last_print = Instant::now();
+        }
+    };
+    if tty {
+        eprintln!();
+    }
+    if status != IdentStatus::Done {
+        return Err(Refused(format!(
+            "link {}: the experiment ended at {elapsed:.2} s, cycle {cycle}: {}; the link is \
+             back in its previous mode (or neutral, when faulted)",
+            a.link,
+            status.name()
+        ))
+        .into());
+    }
+    outln!("link {}: done at cycle {cycle} ({elapsed:.1} s)", a.link)?;
+    match &a.log_dir {
+        Some(d) => {
+            let p = segment(d, link, g, wait)?;
+            outln!("{}", p.display())?;
+        }
+        None => {
+            outln!("(give --log-dir, finlog's --out directory, for the log segment that holds it)")?
+        }
+    }
+    Ok(())
+}
+
+fn progress(elapsed: f64, duration: f64, tty: bool) -> Result<()> {
+    let frac = if duration > 0.0 {
+        (elapsed / duration).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let width = 30;
+    let done = (frac * width as f64).round() as usize;
+    let bar = format!("[{}{}]", "#".repeat(done), " ".repeat(width - done));
+    let text = format!(
+        "{bar} {:3.0} %  {:.0} s left",
+        frac * 100.0,
+        (duration - elapsed).max(0.0)
+    );
+    let mut e = std::io::stderr().lock();
+    if tty {
+        write!(e, "\r{text}")?;
+    } else {
+        writeln!(e, "{text}")?;
+    }
+    e.flush()?;
+    Ok(())
+}
+
+/// The finished file finlog wrote for experiment `g` on link `n` in `dir`.
+fn segment(dir: &Path, n: usize, g: u64, wait: Duration) -> Result<PathBuf> {
+    let tail = format!("-ident-l{}-g{g}.mcap", n + 1);
+    let end = Instant::now() + wait;
+    loop {
+        let found = std::fs::read_dir(dir)
+            .with_context(|| dir.display().to_string())?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.to_string_lossy().ends_with(&tail))
+            .filter(|p| finished(p))
+            .max();
+        if let Some(p) = found {
+            return Ok(p);
+        }
+        if Instant::now() > end {
+            bail!(
+                "the experiment is done, but {} holds no finished *{tail} within {} s: is finlog \
+                 running with --out {}?",
+                dir.display(),
+                wait.as_secs_f64(),
+                dir.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// An MCAP file whose footer is written (it ends with the magic).
+fn finished(p: &Path) -> bool {
+    std::fs::read(p).is_ok_and(|b| b.len() > 16 && b.ends_with(mcap::MAGIC))
+}
+
+/// The estimates of a file `finsim fit` wrote (`estimates = { ... }`, comments allowed) or a
+/// `[estimates]` table.
+pub fn read_estimates(path: &Path) -> Result<LinkEstimates> {
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct File {
+        estimates: LinkEstimates,
+    }
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let f: File = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    f.estimates
+        .validate()
+        .with_context(|| format!("{}: estimates", path.display()))?;
+    Ok(f.estimates)
+}
