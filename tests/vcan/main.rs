@@ -11,6 +11,7 @@ mod daemon;
 mod disk;
 mod emulator;
 mod fuzz;
+mod ident;
 
 #[allow(dead_code)]
 #[path = "../support/procs.rs"]

@@ -144,12 +144,27 @@ pub fn model_force_response(fit: &Fit, hz: f64, hx: C, dt: f64) -> C {
     (spool * delay * gain - s * fit.th2.value * hx) / (s + leak)
 }
 
+/// Bins `i - 2 ..= i + 2` are all coherent.
+fn coherent_around(points: &[FrfPoint], i: usize) -> bool {
+    points[i - 2..=i + 2]
+        .iter()
+        .all(|q| q.coherence >= MIN_COHERENCE)
+}
+
+/// The highest frequency with five coherent bins in a row around it (0: none), Hz.
+pub fn coherent_to_hz(points: &[FrfPoint]) -> f64 {
+    (2..points.len().saturating_sub(2))
+        .filter(|&i| coherent_around(points, i))
+        .map(|i| points[i].hz)
+        .fold(0.0, f64::max)
+}
+
 /// The lightly damped modes of a response, lowest first.
 pub fn modes(points: &[FrfPoint]) -> Vec<Mode> {
     let db = |m: f64| 20.0 * m.max(1e-300).log10();
     let mut out = vec![];
     for (i, p) in points.iter().enumerate() {
-        if p.coherence < MIN_COHERENCE || i == 0 || i + 1 == points.len() {
+        if i < 2 || i + 2 >= points.len() || !coherent_around(points, i) {
             continue;
         }
         let local_max = points[i - 1].mag < p.mag && points[i + 1].mag <= p.mag;

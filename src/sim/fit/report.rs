@@ -9,7 +9,7 @@ use std::path::Path;
 use nalgebra::Complex;
 use plotters::prelude::*;
 
-use super::frf::{self, FrfPoint, Mode, MIN_COHERENCE, SAFE_MODE_HZ};
+use super::frf::{self, FrfPoint, Mode, SAFE_MODE_HZ};
 use super::{fit, predict, Fit, FitError, FitOptions, Record};
 use crate::control::LinkEstimates;
 use crate::sim::output::{ensure_font, range, OutputError};
@@ -68,12 +68,7 @@ pub fn analyse(rec: &Record, opts: FitOptions) -> Result<Analysis, FitError> {
     for m in &mut modes {
         m.in_model = model_modes.iter().any(|k| (k.hz / m.hz - 1.0).abs() < 0.15);
     }
-    // the coherent band: the highest frequency of a run of coherent bins from the bottom
-    let coherent_to_hz = force
-        .iter()
-        .take_while(|p| p.coherence >= MIN_COHERENCE || p.hz < 2.0)
-        .last()
-        .map_or(0.0, |p| p.hz);
+    let coherent_to_hz = frf::coherent_to_hz(&force);
     let mut warnings = vec![];
     for m in modes.iter().filter(|m| !m.in_model && m.hz < SAFE_MODE_HZ) {
         warnings.push(format!(
@@ -85,8 +80,9 @@ pub fn analyse(rec: &Record, opts: FitOptions) -> Result<Analysis, FitError> {
     }
     if coherent_to_hz < SAFE_MODE_HZ {
         warnings.push(format!(
-            "the response is coherent only up to {coherent_to_hz:.0} Hz: a mode between there and \
-             {SAFE_MODE_HZ} Hz cannot be excluded (excite up to about 100 Hz to check)"
+            "the response is coherent (0.8) only up to {coherent_to_hz:.0} Hz: a mode between \
+             there and {SAFE_MODE_HZ} Hz cannot be excluded: check with a second experiment up \
+             there (finctl ident --f0 20 --f1 120)"
         ));
     }
     let predicted = predict(rec, &f, PREDICT_SAMPLES);

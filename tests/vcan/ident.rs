@@ -1,0 +1,132 @@
+//! Identification on vcan0, as processes (issue 13): `finsim can --lockstep` simulates a plant
+//! the fit has not seen (link 3's bulk modulus -40 %), `finforced --lockstep` runs the other
+//! links off, finlog records; `finctl ident` runs the experiment and names its log segment,
+//! `finsim fit` fits it, and `finctl set --estimates` hands the fit to the running link.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use finforce::model::presets;
+
+use super::daemon::{config_file, daemon, finctl, finlog, still};
+use super::{vcan, Proc, FINSIM};
+
+/// The still example with links 1, 2 and 4 off: the bench set-up for an experiment.
+fn bench() -> String {
+    let mut out = String::new();
+    let mut link = 0;
+    for line in still().lines() {
+        if line.trim() == "[[link]]" {
+            link += 1;
+        }
+        if link != 3 && line.trim_start().starts_with("mode = ") {
+            out.push_str("mode = \"off\"\n");
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
+}
+
+fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
+    let Some(_bus) = vcan() else { return };
+    let mut plant = presets::vcuuv();
+    plant.name = "vcuuv-be-40".into();
+    plant.links[2].bulk_modulus_pa *= 0.6;
+    let truth = plant.links[2];
+    let plant_file = config_file("ident-plant.toml", &toml::to_string(&plant).unwrap());
+    let cfg = config_file("ident.toml", &bench());
+    let emu = Proc::emu(&["--lockstep", "--plant", plant_file.to_str().unwrap()]);
+    let (dir, log) = finlog("finlog-ident", &[]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    log.expect_line("attached");
+
+    // an experiment on a link whose amplitude the valve cannot give is refused, named
+    let o = finctl(&["ident", "--link", "3", "--amp", "1.5"]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("link 3: ident.amp = 1.5"), "{}", text(&o));
+
+    let o = finctl(&[
+        "ident",
+        "--link",
+        "3",
+        "--duration",
+        "12",
+        "--log-dir",
+        dir.to_str().unwrap(),
+        "--timeout",
+        "30",
+    ]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("link 3: done at cycle"), "{out}");
+    let segment = PathBuf::from(String::from_utf8_lossy(&o.stdout).lines().last().unwrap());
+    assert!(
+        segment.to_string_lossy().ends_with("-ident-l3-g1.mcap"),
+        "{out}"
+    );
+    log.expect_line("identification experiment logged in");
+
+    // the link is back in its spring, with arc
+    let s: serde_json::Value =
+        serde_json::from_slice(&finctl(&["status", "--json"]).stdout).unwrap();
+    assert_eq!(s["links"][2]["mode_name"], "spring");
+    assert_eq!(s["links"][2]["ident"]["status_name"], "done");
+
+    let fit_dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("ident-fit");
+    let _ = std::fs::remove_dir_all(&fit_dir);
+    let o = Command::new(FINSIM)
+        .args(["fit", segment.to_str().unwrap(), "--link", "3"])
+        .args(["--out", fit_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let stem = segment.file_stem().unwrap().to_string_lossy().to_string();
+    let est_file = fit_dir.join(format!("{stem}-link3-estimates.toml"));
+    assert!(fit_dir.join(format!("{stem}-link3-fit.png")).is_file());
+    #[derive(serde::Deserialize)]
+    struct File {
+        estimates: finforce::control::LinkEstimates,
+    }
+    let f: File = toml::from_str(&std::fs::read_to_string(&est_file).unwrap()).unwrap();
+    let e = f.estimates;
+    let stiffness = |be: f64, v: f64| 4.0 * be / v;
+    let fitted = stiffness(e.bulk_modulus_pa, e.volume_m3);
+    let true_k = stiffness(truth.bulk_modulus_pa, truth.volume_m3);
+    assert!((fitted / true_k - 1.0).abs() < 0.10, "{fitted} vs {true_k}");
+    assert!((e.kt / truth.valve.kt - 1.0).abs() < 0.10, "{} vs {}", e.kt, truth.valve.kt);
+    assert!((e.dead_zone.unwrap() - truth.valve.dead_zone).abs() < 0.005);
+
+    // handed to the running link; a second fit of the same log is refused, nothing overwritten
+    let o = finctl(&["set", "--link", "3", "--estimates", est_file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("accepted: configuration generation 2"), "{}", text(&o));
+    d.expect_line("estimates link 3");
+    let o = Command::new(FINSIM)
+        .args(["fit", segment.to_str().unwrap(), "--link", "3"])
+        .args(["--out", fit_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("exists"), "{}", text(&o));
+
+    d.signal(libc::SIGTERM);
+    d.wait_success();
+    log.signal(libc::SIGTERM);
+    let line = log.expect_line("stopped:");
+    log.wait_success();
+    eprintln!("{line}");
+    assert!(line.contains(" 0 missed cycles"), "{line}");
+    emu.stop();
+}
