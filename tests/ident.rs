@@ -161,18 +161,26 @@ fn position_links_excited_at_the_chains_mode_settle_again() {
     let exp = IdentConfig {
         f0_hz: 2.0,
         f1_hz: 4.0,
+        amp: 0.05,
+        amp_f1: None,
         duration_s: 6.0,
         ..IdentConfig::default()
     };
-    let mut cfg = with_experiment(&still_config(), 2, exp);
-    // the spring holds its rest position: nothing else moves the chain
-    cfg.link[2].x0_amp_mm = 0.0;
+    // link 3's spring (x0 4.14 mm at 1 Hz) keeps moving the chain after the experiment
+    let cfg = with_experiment(&still_config(), 2, exp);
     let r = record(&cfg, presets::vcuuv(), 1, 10.0).unwrap();
-    for n in [0, 1, 3] {
-        let swing = late_swing(&r.states, n, 2.0);
+    assert_eq!(r.status, finforce::contract::IdentStatus::Done);
+    assert!(r.states.len() >= 6400, "{}", r.states.len());
+    let swings = [0, 1, 3].map(|n| late_swing(&r.states, n, 2.0));
+    // links 1, 2, 4: the limit cycle rang +-0.6, +-1.5, +-9 mm; the spring forces about 0.1,
+    // 0.3 and 2 mm
+    for (n, (swing, max)) in [0, 1, 3]
+        .iter()
+        .zip(swings.iter().zip([0.5e-3, 1e-3, 4e-3]))
+    {
         assert!(
-            swing < 0.5e-3,
-            "link {}: still swinging {:.2} mm",
+            swing < &max,
+            "link {}: still swinging {:.2} mm (all: {swings:?})",
             n + 1,
             swing * 1e3
         );

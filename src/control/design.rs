@@ -58,8 +58,9 @@ pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
 /// Crossover of the position loops, rad/s. 12 rad/s, near the chain's hydraulic-load mode
 /// (about 19 rad/s on `vcuuv`), left the position links in a self-sustained 3 Hz limit cycle
 /// (link 4 +-9 mm, valve +-0.45) once anything excited that mode past the overlap (an
-/// identification chirp on link 3 did); at 8 rad/s it dies out (`tests/ident.rs`).
-pub const POSITION_CROSSOVER_RAD_S: f64 = 8.0;
+/// identification chirp on link 3 did); at 10 rad/s it dies out (`tests/ident.rs`), and arc's
+/// 1.5 Hz spring beside the held links is no worse (0.87 % against 0.88 %; 8 rad/s: 0.96 %).
+pub const POSITION_CROSSOVER_RAD_S: f64 = 10.0;
 
 /// Position-loop gains for link `n` from the nominal no-load piston speed (crossover
 /// [`POSITION_CROSSOVER_RAD_S`]).

@@ -322,6 +322,31 @@ pub enum ConfigError {
     },
 }
 
+/// A file of estimates as `finsim fit` writes it: `estimates = { ... }` (comments allowed),
+/// what `link.estimates` takes and `finctl set --estimates` sends. Read, parsed and
+/// validated; errors name the file, the line or key, and the field.
+pub fn load_estimates(path: &Path) -> Result<LinkEstimates, ConfigError> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct File {
+        estimates: LinkEstimates,
+    }
+    let p = path.display().to_string();
+    let text = crate::files::read_text(path).map_err(|err| ConfigError::Read {
+        path: p.clone(),
+        err,
+    })?;
+    let f: File = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        path: p.clone(),
+        message: e.to_string().trim_end().replace('\n', " "),
+    })?;
+    f.estimates.validate().map_err(|err| ConfigError::Invalid {
+        path: p,
+        err: err.within("estimates"),
+    })?;
+    Ok(f.estimates)
+}
+
 impl Config {
     /// Parse and validate TOML text (`origin` names it in errors).
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {

@@ -56,6 +56,7 @@ pub struct Run {
 pub fn estimates(scn: &Scenario, plant: &PlantParams, n: usize) -> Estimates {
     let base = match scn.estimates {
         EstimateSource::Nominal => crate::control::design::nominal_estimates(plant, n),
+        EstimateSource::Given(e) => e.hydraulics(),
         EstimateSource::AppendixB => {
             // defcons: "KtE = Kt*0.9; A_E = A; PsE = Ps; BpE = Bp;" (slide3 only; slide2 uses Kt)
             let kt_factor = if scn.controller == ControllerKind::Slide3 {
@@ -165,7 +166,11 @@ impl ScenarioController {
         let fl = scn.link - 1;
         let est = estimates(scn, plant, fl);
         est.validate().map_err(|e| e.within("estimates"))?;
-        let model = crate::control::design::arc_model(plant, fl);
+        let mut model = crate::control::design::arc_model(plant, fl);
+        if let EstimateSource::Given(e) = scn.estimates {
+            e.validate().map_err(|e| e.within("estimates"))?;
+            model = e.model(model);
+        }
         let (ctrl, cst) = force_controller(scn, &est, &model, dt)?;
         let spring = SpringParams {
             ks_n_per_m: scn.ks_n_per_m,

@@ -42,13 +42,16 @@ pub struct ParamError {
 }
 
 /// Where the controller's estimates come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum EstimateSource {
     /// The chosen plant's nominal values (what a designer reads off the data sheets).
     Nominal,
     /// Appendix B's `defcons` for link 3 ("ballpark"), with `KtE = 0.9 Kt` for `slide3`.
     AppendixB,
+    /// Given, as `link.estimates` takes them (`finsim fit`'s file): the hydraulics, and the
+    /// overlap, spool and friction in place of the plant description's in `arc`'s model.
+    Given(crate::control::LinkEstimates),
 }
 
 /// Everything one offline run needs.

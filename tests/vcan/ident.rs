@@ -105,13 +105,28 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
     let fitted = stiffness(e.bulk_modulus_pa, e.volume_m3);
     let true_k = stiffness(truth.bulk_modulus_pa, truth.volume_m3);
     assert!((fitted / true_k - 1.0).abs() < 0.10, "{fitted} vs {true_k}");
-    assert!((e.kt / truth.valve.kt - 1.0).abs() < 0.10, "{} vs {}", e.kt, truth.valve.kt);
+    assert!(
+        (e.kt / truth.valve.kt - 1.0).abs() < 0.10,
+        "{} vs {}",
+        e.kt,
+        truth.valve.kt
+    );
     assert!((e.dead_zone.unwrap() - truth.valve.dead_zone).abs() < 0.005);
 
     // handed to the running link; a second fit of the same log is refused, nothing overwritten
-    let o = finctl(&["set", "--link", "3", "--estimates", est_file.to_str().unwrap()]);
+    let o = finctl(&[
+        "set",
+        "--link",
+        "3",
+        "--estimates",
+        est_file.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
-    assert!(text(&o).contains("accepted: configuration generation 2"), "{}", text(&o));
+    assert!(
+        text(&o).contains("accepted: configuration generation 2"),
+        "{}",
+        text(&o)
+    );
     d.expect_line("estimates link 3");
     let o = Command::new(FINSIM)
         .args(["fit", segment.to_str().unwrap(), "--link", "3"])

@@ -1,6 +1,6 @@
 //! `finctl ident`: run an identification experiment on one link and follow it to its end (a
 //! progress bar with the time left), then name the log segment finlog wrote for it; `finctl
-//! set --estimates FILE`: hand a link the estimates `finsim fit` wrote.
+//! set --estimates FILE` (in main.rs) hands a link the estimates `finsim fit` wrote.
 
 use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
@@ -9,7 +9,6 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use finforce::contract::IdentStatus;
-use finforce::control::LinkEstimates;
 use finforce::daemon::command::Command;
 use finforce::ipc::StateSubscriber;
 use finforce::outln;
@@ -163,20 +162,4 @@ fn segment(dir: &Path, n: usize, g: u64, wait: Duration) -> Result<PathBuf> {
 /// An MCAP file whose footer is written (it ends with the magic).
 fn finished(p: &Path) -> bool {
     std::fs::read(p).is_ok_and(|b| b.len() > 16 && b.ends_with(mcap::MAGIC))
-}
-
-/// The estimates of a file `finsim fit` wrote (`estimates = { ... }`, comments allowed) or a
-/// `[estimates]` table.
-pub fn read_estimates(path: &Path) -> Result<LinkEstimates> {
-    #[derive(serde::Deserialize)]
-    #[serde(deny_unknown_fields)]
-    struct File {
-        estimates: LinkEstimates,
-    }
-    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
-    let f: File = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
-    f.estimates
-        .validate()
-        .with_context(|| format!("{}: estimates", path.display()))?;
-    Ok(f.estimates)
 }

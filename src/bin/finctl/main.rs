@@ -219,7 +219,7 @@ fn run(cmd: Cmd) -> Result<()> {
                 {
                     bail!("--estimates goes alone: send the other changes with another finctl set");
                 }
-                let est = ident::read_estimates(f)?;
+                let est = finforce::daemon::config::load_estimates(f)?;
                 let r = command(&Command::Estimates { link, est }, a.timeout)?;
                 return show_applied(&r, Some(a.link));
             }

@@ -103,6 +103,9 @@ pub struct FitArgs {
     /// Low-pass of the regression, Hz.
     #[arg(long, default_value_t = 60.0)]
     lowpass: f64,
+    /// Print one JSON object (the fit, the estimates, modes, warnings, files) instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 /// `finsim fit`.
@@ -163,12 +166,28 @@ pub fn fit(a: &FitArgs) -> Result<()> {
         }
     }
     let toml_text = an.estimates_toml(&a.log.display().to_string(), n);
-    outln!("link {} from {}:", a.link, a.log.display())?;
-    outln!("{}", an.summary())?;
-    outln!("{toml_text}")?;
     write_new(&toml_path, &toml_text)?;
     let title = format!("finsim fit {} --link {}", a.log.display(), a.link);
     write_plot(&an, &rec, &title, &png_path)?;
+    if a.json {
+        let v = serde_json::json!({
+            "link": a.link,
+            "log": a.log,
+            "fit": an.fit,
+            "estimates": an.estimates(),
+            "modes": an.modes,
+            "coherent_to_hz": an.coherent_to_hz,
+            "predict_rms_n": an.predict_rms_n,
+            "warnings": an.warnings,
+            "status": rec.status.map(IdentStatus::name),
+            "files": { "estimates": toml_path, "plot": png_path },
+        });
+        outln!("{v}")?;
+        return Ok(());
+    }
+    outln!("link {} from {}:", a.link, a.log.display())?;
+    outln!("{}", an.summary())?;
+    outln!("{toml_text}")?;
     outln!("wrote {} and {}", toml_path.display(), png_path.display())?;
     Ok(())
 }

@@ -138,7 +138,8 @@ struct RunArgs {
     /// (steps of twice the amplitude), e.g. square:100:0.5.
     #[arg(long)]
     force: Option<String>,
-    /// Controller estimates: nominal (the plant's data-sheet values) or appendix-b.
+    /// Controller estimates: nominal (the plant's data-sheet values), appendix-b, or a file
+    /// `finsim fit` wrote (`estimates = { ... }`).
     #[arg(long)]
     estimates: Option<String>,
     /// Relative estimate errors, e.g. be=-0.3,kt=0.2 (keys be, kt, vt, a, ps).
@@ -286,7 +287,10 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
         s.estimates = match e.as_str() {
             "nominal" => EstimateSource::Nominal,
             "appendix-b" => EstimateSource::AppendixB,
-            _ => bail!("unknown --estimates '{e}': nominal or appendix-b"),
+            f if std::path::Path::new(f).is_file() => EstimateSource::Given(
+                finforce::daemon::config::load_estimates(std::path::Path::new(f))?,
+            ),
+            _ => bail!("unknown --estimates '{e}': nominal, appendix-b or a file finsim fit wrote"),
         };
     }
     if let Some(p) = &a.param_error {
