@@ -183,7 +183,8 @@ block the controllers take.
 ## On the vehicle
 
 1. The bench set-up: the other links off (`finctl set --link N --mode off`: their valves
-   closed, their cylinders locked), the swim stopped, the hydraulics on.
+   closed, their cylinders locked; the daemon refuses an experiment while another link holds
+   position), the hydraulics on.
 2. `finctl ident --link 3 --log-dir DIR` (DIR: finlog's `--out`). Defaults: a logarithmic chirp
    1-40 Hz, the valve amplitude 0.05 rising geometrically to 0.3 at 40 Hz, 20 s, the rod held
    within 10 mm of where it started. A progress bar shows the time left; at the end the link is
@@ -216,11 +217,14 @@ Other signals: `--signal multisine` (16 log-spaced lines, Schroeder phases) and 
 - A fault or the e-stop ends it at once, valve neutral ("link fault or e-stop"); an experiment
   is refused on a faulted link or under a latched e-stop. A `finctl set --mode` ends it too.
 - At the end the link returns to the mode it ran before, faded in over 0.25 s.
-- Why the other links off: an experiment sweeping through 3 Hz excites the chain's
-  hydraulic-load mode. With the position loops at 12 rad/s (as they were) the position links
-  then fell into a self-sustained 3 Hz limit cycle (link 4 +-9 mm, valve +-0.45) that outlasted
-  the experiment; they now run at 10 rad/s, where it dies out (`tests/ident.rs`), but a clean
-  experiment still wants its neighbours locked.
+- An experiment is refused while another link holds position. Sweeping through 3 Hz excites
+  the chain's hydraulic-load mode, and the position loops (12 rad/s, near that mode) then fall
+  into a self-sustained 3 Hz limit cycle: with links 1, 2 and 4 holding, link 4 swung +-9 mm
+  with its valve at +-0.45 long after the experiment ended. Lower crossovers end it but are not
+  uniformly better elsewhere (a link-2 spring beside held links: 1.8 % RMS at 12 rad/s, 154 % at
+  10, 1.7 % at 8), so the loops stay as tuned until per-link gains from each link's hydraulic
+  mode replace them. Off (valves closed, cylinders locked), force and spring neighbours are
+  allowed; the tables below are with the other links off.
 
 ## The method
 

@@ -55,12 +55,14 @@ pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
     }
 }
 
-/// Crossover of the position loops, rad/s. 12 rad/s, near the chain's hydraulic-load mode
-/// (about 19 rad/s on `vcuuv`), left the position links in a self-sustained 3 Hz limit cycle
-/// (link 4 +-9 mm, valve +-0.45) once anything excited that mode past the overlap (an
-/// identification chirp on link 3 did); at 10 rad/s it dies out (`tests/ident.rs`), and arc's
-/// 1.5 Hz spring beside the held links is no worse (0.87 % against 0.88 %; 8 rad/s: 0.96 %).
-pub const POSITION_CROSSOVER_RAD_S: f64 = 10.0;
+/// Crossover of the position loops, rad/s. Near the chain's hydraulic-load mode (about
+/// 19-25 rad/s on `vcuuv`), so a position link excited at that mode past the overlap can fall
+/// into a self-sustained 3 Hz limit cycle (found with an identification chirp on link 3: link 4
+/// +-9 mm, valve +-0.45, outlasting the chirp). Lower crossovers end it but are not uniformly
+/// better (a link-2 spring beside held links: 1.8 % at 12, 154 % at 10, 1.7 % at 8 rad/s), so
+/// the loops stay as tuned and an experiment is refused while another link holds position
+/// (`daemon::command`); per-link gains from each link's hydraulic mode are the real fix.
+pub const POSITION_CROSSOVER_RAD_S: f64 = 12.0;
 
 /// Position-loop gains for link `n` from the nominal no-load piston speed (crossover
 /// [`POSITION_CROSSOVER_RAD_S`]).

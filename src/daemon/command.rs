@@ -238,10 +238,23 @@ impl Command {
                 change.apply(&mut cfg.link[link]);
             }
             Command::Ident { link, exp } => {
-                let l = cfg
-                    .link
-                    .get_mut(link)
-                    .ok_or(Rejected::UnknownLink { link: link + 1 })?;
+                if link >= N_LINKS {
+                    return Err(Rejected::UnknownLink { link: link + 1 });
+                }
+                // a position loop rings at the chain's hydraulic mode when an experiment
+                // sweeps through it (`control::design::POSITION_CROSSOVER_RAD_S`)
+                let holding =
+                    (0..N_LINKS).find(|&k| k != link && cfg.link[k].mode == LinkMode::Position);
+                if let Some(k) = holding {
+                    return Err(Rejected::NotNow(format!(
+                        "link {} is in position mode: its loop can ring at the chain's 3 Hz mode \
+                         when the experiment sweeps through it; set it off (or force, spring) \
+                         before an experiment on link {}",
+                        k + 1,
+                        link + 1
+                    )));
+                }
+                let l = &mut cfg.link[link];
                 // back to what it runs now (a running experiment's own `then`)
                 let then = match (l.mode, l.ident) {
                     (LinkMode::Ident, Some(i)) => i.then,
@@ -410,9 +423,42 @@ mod tests {
         assert_eq!(new.swim.phase_deg, run.swim.phase_deg);
     }
 
+    /// The example with every link but link 3 off: the bench set-up of an experiment.
+    fn bench() -> Config {
+        let mut c = example();
+        for n in [0, 1, 3] {
+            c.link[n].mode = LinkMode::Off;
+        }
+        c
+    }
+
+    #[test]
+    fn an_experiment_is_refused_while_another_link_holds_position() {
+        let c = Command::Ident {
+            link: 2,
+            exp: IdentConfig::default(),
+        };
+        let e = c.decide(&example()).unwrap_err();
+        assert!(
+            e.to_string().starts_with("link 1 is in position mode"),
+            "{e}"
+        );
+        let mut run = bench();
+        run.link[3].mode = LinkMode::Position;
+        let e = c.decide(&run).unwrap_err();
+        assert!(
+            e.to_string().starts_with("link 4 is in position mode"),
+            "{e}"
+        );
+        // the link itself may hold position before
+        let mut run = bench();
+        run.link[2].mode = LinkMode::Position;
+        assert!(c.decide(&run).is_ok());
+    }
+
     #[test]
     fn an_experiment_returns_to_the_mode_the_link_ran_and_bad_ones_are_named() {
-        let run = example();
+        let run = bench();
         let exp = IdentConfig {
             then: LinkMode::Force,
             ..IdentConfig::default()
