@@ -296,3 +296,145 @@ fn a_diverged_run_says_so_and_prints_no_figure() {
     assert!(o.stdout.is_empty(), "no figure printed");
     std::fs::remove_file(&p).unwrap();
 }
+
+/// The example configuration as the bench set-up of an experiment: link 3 alone.
+fn bench_config(dir: &std::path::Path) -> std::path::PathBuf {
+    let mut link = 0;
+    let text: String = std::fs::read_to_string(EXAMPLE)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            if l.trim() == "[[link]]" {
+                link += 1;
+            }
+            let l = if link != 3 && l.starts_with("mode = ") {
+                "mode = \"off\""
+            } else {
+                l
+            };
+            format!("{l}\n")
+        })
+        .collect();
+    let p = dir.join("bench.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn ident_then_fit_writes_estimates_once_and_names_bad_input() {
+    let dir = std::env::temp_dir().join(format!("finsim-ident-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = bench_config(&dir);
+    let log = dir.join("log");
+    let out = finsim(&[
+        "ident",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--link",
+        "3",
+        "--duration",
+        "6",
+        "--out",
+        log.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("link 3: done"), "{stdout}");
+    let segment = stdout.lines().last().unwrap().to_string();
+    assert!(segment.ends_with("-ident-l3-g0.mcap"), "{segment}");
+    let fit_dir = dir.join("fit");
+    let args = [
+        "fit",
+        &segment,
+        "--link",
+        "3",
+        "--out",
+        fit_dir.to_str().unwrap(),
+    ];
+    let v = json(&[&args[..], &["--json"]].concat());
+    assert!(v["fit"]["kt"]["value"].as_f64().unwrap() > 0.0);
+    assert!(v["fit"]["kt"]["se"].as_f64().unwrap() > 0.0);
+    let est = v["files"]["estimates"].as_str().unwrap();
+    let text = std::fs::read_to_string(est).unwrap();
+    assert!(text.contains("estimates = { area_m2 = "), "{text}");
+    assert!(std::path::Path::new(v["files"]["plot"].as_str().unwrap()).is_file());
+    // the estimates drive a run as they are
+    json(&[
+        "run",
+        "--scenario",
+        "spring-1.5hz",
+        "--duration",
+        "2",
+        "--settle",
+        "1",
+        "--controller",
+        "arc",
+        "--estimates",
+        est,
+        "--json",
+    ]);
+    // a second fit into the same place writes nothing over the first
+    let again = finsim(&args);
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("exists"));
+    assert_eq!(std::fs::read_to_string(est).unwrap(), text);
+    // bad input, named
+    for (args, says) in [
+        (vec!["fit", &segment, "--link", "5"], "--link 5"),
+        (
+            vec!["fit", "/nonexistent.mcap", "--link", "3"],
+            "/nonexistent.mcap",
+        ),
+        (
+            vec!["fit", cfg.to_str().unwrap(), "--link", "3"],
+            "the log has no `cycle`",
+        ),
+        (
+            vec!["fit", &segment, "--link", "3", "--from", "-1"],
+            "--from",
+        ),
+        (
+            vec!["fit", &segment, "--link", "3", "--from", "100"],
+            "no samples",
+        ),
+        (
+            vec![
+                "ident",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--link",
+                "3",
+                "--signal",
+                "saw",
+                "--out",
+                log.to_str().unwrap(),
+            ],
+            "--signal saw",
+        ),
+        (
+            vec![
+                "ident",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--link",
+                "3",
+                "--amp",
+                "2",
+                "--out",
+                log.to_str().unwrap(),
+            ],
+            "ident.amp = 2",
+        ),
+    ] {
+        let o = finsim(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -597,6 +597,28 @@ mod tests {
     const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
 
     #[test]
+    fn the_examples_commented_estimates_and_experiment_parse_when_uncommented() {
+        let mut on = false;
+        let text: String = EXAMPLE
+            .lines()
+            .map(|l| {
+                on |= l.starts_with("# [link.ident]");
+                let take = on || l.starts_with("# estimates = {");
+                if l.starts_with("# then = ") {
+                    on = false;
+                }
+                let l = if take { &l[2..] } else { l };
+                format!("{l}\n")
+            })
+            .collect();
+        let cfg = Config::from_toml(&text, "t.toml").unwrap();
+        let l = &cfg.link[2];
+        assert_eq!(l.estimates.unwrap().spool_hz, Some(60.0));
+        assert_eq!(l.ident.unwrap().then, LinkMode::Spring);
+        crate::daemon::cycle::Params::build(&cfg).unwrap();
+    }
+
+    #[test]
     fn a_reload_that_changes_the_rate_or_the_thread_is_refused_whole() {
         let running = Config::from_toml(EXAMPLE, "t").unwrap();
         for (old, new, key) in [

@@ -88,10 +88,10 @@ pub struct FitArgs {
     link: usize,
     /// From this many seconds after the log's first sample (default: where the experiment
     /// starts).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     from: Option<f64>,
     /// To this many seconds.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     to: Option<f64>,
     /// Plant description the geometry (piston area, nominal volume) comes from.
     #[arg(long, default_value = "vcuuv")]
