@@ -384,3 +384,77 @@ fn a_second_spring_change_during_the_blend_starts_from_the_blended_reference() {
     );
     assert!(rig.states.iter().all(|s| s.links[2].fault == 0));
 }
+
+/// The still example with every link but link 3 off and link 3 running an experiment that
+/// then returns to its spring.
+fn experiment_config(duration_s: f64) -> Config {
+    let mut cfg = still_config();
+    for n in [0, 1, 3] {
+        cfg.link[n].mode = finforce::daemon::config::LinkMode::Off;
+    }
+    let exp = finforce::daemon::ident::IdentConfig {
+        duration_s,
+        ..Default::default()
+    };
+    finforce::sim::ident_run::with_experiment(&cfg, 2, exp)
+}
+
+#[test]
+fn an_experiment_drives_the_valve_then_returns_to_the_spring() {
+    use finforce::contract::IdentStatus;
+    let mut rig = Rig::new(&experiment_config(2.0), &[]);
+    rig.run(400);
+    let s = rig.states.last().unwrap();
+    assert_eq!(s.links[2].mode, 4, "ident");
+    assert_eq!(s.links[2].ident.status, IdentStatus::Running as u8);
+    // the command is the excitation on the hold, within the amplitude and the hold's share
+    assert!(rig
+        .states
+        .iter()
+        .any(|s| s.links[2].ident.excitation.abs() > 0.02));
+    let (u, en) = rig.wire(2);
+    assert!(en && u.abs() < 0.4, "{u}");
+    rig.run(500);
+    let s = rig.states.last().unwrap();
+    assert_eq!(s.links[2].ident.status, IdentStatus::Done as u8);
+    assert_eq!(s.links[2].mode, 3, "back in its spring");
+    assert!(rig.wire(2).1);
+}
+
+#[test]
+fn a_fault_ends_an_experiment_neutral_and_a_reset_brings_the_spring_back() {
+    use finforce::contract::IdentStatus;
+    let mut rig = Rig::new(&experiment_config(20.0), &["bad-crc:link=3,at=2.0,for=0.1"]);
+    rig.run(900);
+    let s = rig.states.last().unwrap();
+    assert_eq!(s.links[2].fault, FaultCode::BadCrc as u8);
+    assert_eq!(
+        s.links[2].ident.status,
+        IdentStatus::AbortedFault as u8,
+        "{}",
+        IdentStatus::from_code(s.links[2].ident.status)
+            .unwrap()
+            .name()
+    );
+    assert_eq!(rig.wire(2), (0.0, false), "neutral");
+    // ended within the cycles the fault logic takes to latch
+    let at = rig
+        .states
+        .iter()
+        .position(|s| s.links[2].ident.status == IdentStatus::AbortedFault as u8)
+        .unwrap();
+    let (latched, _) = rig.fault_cycle(2).unwrap();
+    assert!(at <= latched + 1, "ended at {at}, latched at {latched}");
+    rig.step(Requests {
+        estop: false,
+        reset: 1 << 2,
+    });
+    rig.run(200);
+    let s = rig.states.last().unwrap();
+    assert_eq!(
+        (s.links[2].fault, s.links[2].mode),
+        (0, 3),
+        "the spring again, no experiment"
+    );
+    assert!(rig.wire(2).1);
+}

@@ -271,3 +271,71 @@ impl Desk {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::ident::IdentConfig;
+
+    fn bench() -> Config {
+        let mut c =
+            Config::from_toml(include_str!("../../systemd/finforced.toml"), "t.toml").unwrap();
+        for n in [0, 1, 3] {
+            c.link[n].mode = LinkMode::Off;
+        }
+        c
+    }
+
+    fn ended(generation: u64, status: IdentStatus) -> CycleState {
+        let mut s = CycleState::default();
+        s.links[2].ident.generation = generation;
+        s.links[2].ident.status = status as u8;
+        s
+    }
+
+    #[test]
+    fn an_experiments_end_puts_the_link_back_in_its_mode_in_the_running_configuration() {
+        let ctl = Control::default();
+        let mut desk = Desk::new(bench(), None);
+        let exp = Command::Ident {
+            link: 2,
+            exp: IdentConfig::default(),
+        };
+        assert_eq!(desk.submit(&exp, &ctl), Ok(Some(1)));
+        assert_eq!(desk.running().link[2].mode, LinkMode::Ident);
+        // a state from before it (generation 0), or of it still running, changes nothing
+        desk.experiments_ended(&ended(0, IdentStatus::Done));
+        desk.experiments_ended(&ended(1, IdentStatus::Running));
+        assert_eq!(desk.running().link[2].mode, LinkMode::Ident);
+        desk.experiments_ended(&ended(1, IdentStatus::AbortedPosition));
+        assert_eq!(desk.running().link[2].mode, LinkMode::Spring);
+        // the next experiment is a new one again
+        assert_eq!(desk.submit(&exp, &ctl), Ok(Some(2)));
+        assert_eq!(desk.running().link[2].ident.unwrap().then, LinkMode::Spring);
+    }
+
+    #[test]
+    fn an_experiment_is_refused_on_a_faulted_link_and_under_the_e_stop() {
+        let ctl = Control::default();
+        let mut desk = Desk::new(bench(), None);
+        let exp = Command::Ident {
+            link: 2,
+            exp: IdentConfig::default(),
+        };
+        ctl.snapshot.lock().unwrap().state.links[2].fault = 3;
+        let e = desk.submit(&exp, &ctl).unwrap_err();
+        assert!(
+            e.to_string().contains("link 3 is in fault (bad-crc)"),
+            "{e}"
+        );
+        ctl.snapshot.lock().unwrap().state.links[2].fault = 0;
+        ctl.snapshot.lock().unwrap().state.estop = 1;
+        let e = desk.submit(&exp, &ctl).unwrap_err();
+        assert!(e.to_string().contains("e-stop is latched"), "{e}");
+        assert_eq!(
+            desk.running().link[2].mode,
+            LinkMode::Spring,
+            "nothing changed"
+        );
+    }
+}
