@@ -308,24 +308,30 @@ pub fn write_plot(a: &Analysis, rec: &Record, title: &str, path: &Path) -> Resul
         path: path.display().to_string(),
         message: e.to_string(),
     };
-    let root = BitMapBackend::new(path, (1200, 1200)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1200, 1450)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(title, ("sans-serif", 22))
         .map_err(|e| err(&e))?;
-    let panels = root.split_evenly((4, 1));
+    let panels = root.split_evenly((5, 1));
     let lo = a.force.first().map_or(0.3, |p| p.hz);
     let hi = a.force.last().map_or(200.0, |p| p.hz);
     let db = |m: f64| 20.0 * m.max(1e-12).log10();
     type Get = fn(&FrfPoint) -> f64;
-    let freq_panels: [(&str, Get); 3] = [
+    let freq_panels: [(&str, Get); 4] = [
         ("|F/u| (dB N)", |p| 20.0 * p.mag.max(1e-12).log10()),
         ("phase (deg)", |p| p.phase_deg),
         ("coherence", |p| p.coherence),
+        ("|x/u| (dB m)", |p| 20.0 * p.mag.max(1e-12).log10()),
     ];
     for (k, (label, get)) in freq_panels.iter().enumerate() {
         let series: Vec<(&str, RGBColor, &[FrfPoint])> = if k == 2 {
-            vec![("u -> F", RGBColor(20, 60, 200), &a.force[..])]
+            vec![
+                ("u -> F", RGBColor(20, 60, 200), &a.force[..]),
+                ("u -> x", RGBColor(20, 140, 60), &a.position[..]),
+            ]
+        } else if k == 3 {
+            vec![("measured u -> x", RGBColor(20, 140, 60), &a.position[..])]
         } else {
             vec![
                 ("measured u -> F", RGBColor(20, 60, 200), &a.force[..]),
@@ -334,6 +340,8 @@ pub fn write_plot(a: &Analysis, rec: &Record, title: &str, path: &Path) -> Resul
         };
         let y = if k == 2 {
             (0.0, 1.05)
+        } else if k == 3 {
+            range(a.position.iter().map(|q| db(q.mag)))
         } else if k == 1 {
             (-185.0, 185.0)
         } else {
@@ -374,7 +382,7 @@ pub fn write_plot(a: &Analysis, rec: &Record, title: &str, path: &Path) -> Resul
     let t = |k: usize| rec.t0_s + k as f64 * rec.dt;
     let t_end = t(rec.len().saturating_sub(1)).max(rec.t0_s + rec.dt);
     let y = range(rec.f.iter().copied());
-    let mut chart = ChartBuilder::on(&panels[3])
+    let mut chart = ChartBuilder::on(&panels[4])
         .margin(8)
         .x_label_area_size(35)
         .y_label_area_size(70)
