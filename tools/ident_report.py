@@ -184,7 +184,9 @@ block the controllers take.
 
 1. The bench set-up: the other links off (`finctl set --link N --mode off`: their valves
    closed, their cylinders locked; the daemon refuses an experiment while another link holds
-   position), the hydraulics on.
+   position), the hydraulics on, and the link at rest near mid-stroke: the experiment holds
+   the rod where it finds it, and a rod caught swinging (a spring's moving x0) starts off
+   centre and can run into the position limit at the chain's 3 Hz mode.
 2. `finctl ident --link 3 --log-dir DIR` (DIR: finlog's `--out`). Defaults: a logarithmic chirp
    1-40 Hz, the valve amplitude 0.05 rising geometrically to 0.3 at 40 Hz, 20 s, the rod held
    within 10 mm of where it started. A progress bar shows the time left; at the end the link is

@@ -11,11 +11,18 @@ use finforce::model::presets;
 use super::daemon::{config_file, daemon, finctl, finlog, still};
 use super::{vcan, Proc, FINSIM};
 
-/// The still example with links 1, 2 and 4 off: the bench set-up for an experiment.
+/// The still example with links 1, 2 and 4 off and link 3's spring at rest (x0 constant):
+/// the bench set-up for an experiment. The experiment holds the rod where it finds it, at a
+/// cycle that depends on when finctl's request arrives; a link at rest makes that start the
+/// same whenever it comes (a spring swinging 4 mm at 1 Hz let a start near its crest run into
+/// the position limit at the chain's mode).
 fn bench() -> String {
     let mut out = String::new();
     let mut link = 0;
-    for line in still().lines() {
+    for line in still()
+        .replace("x0_amp_mm = 4.14", "x0_amp_mm = 0.0")
+        .lines()
+    {
         if line.trim() == "[[link]]" {
             link += 1;
         }
