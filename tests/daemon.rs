@@ -16,12 +16,19 @@ use finforce::sim::{run_on, scenario};
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
-/// The example configuration with the neighbours held still (as `finsim run`'s scenarios).
+/// The example configuration with the neighbours held still as `finsim run`'s scenarios
+/// hold them: by the position PID, with the coupling feedforward on.
 fn still_config() -> Config {
-    let text = EXAMPLE.replace(
-        "amp_deg = [4.0, 6.0, 0.0, 12.0]",
-        "amp_deg = [0.0, 0.0, 0.0, 0.0]",
-    );
+    let text = EXAMPLE
+        .replace(
+            "amp_deg = [4.0, 6.0, 0.0, 12.0]",
+            "amp_deg = [0.0, 0.0, 0.0, 0.0]",
+        )
+        .replace("position_hz = 3.0", "position_hz = 0.0")
+        .replace(
+            "coupling_feedforward = false",
+            "coupling_feedforward = true",
+        );
     Config::from_toml(&text, "test").unwrap()
 }
 

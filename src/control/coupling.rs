@@ -28,6 +28,13 @@ pub struct CouplingState {
     acc: [f64; N_LINKS],
 }
 
+impl CouplingState {
+    /// Each link's acceleration estimate from the last sample, m/s^2.
+    pub fn acc(&self) -> [f64; N_LINKS] {
+        self.acc
+    }
+}
+
 impl CouplingParams {
     /// From the plant description (its chain; an independent load has no coupling), each
     /// link's `arc` model, the observers' random-walk intensity `qd` and the period `t`.

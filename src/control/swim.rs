@@ -107,6 +107,26 @@ impl SwimWave {
         (a * arg.sin(), a * w * arg.cos())
     }
 
+    /// Joint angle, rate and acceleration of link `n` `ahead_s` from now, with the wave's
+    /// amplitudes and lags as they are now, rad, rad/s and rad/s^2.
+    pub fn angle_ahead(&self, n: usize, ahead_s: f64) -> (f64, f64, f64) {
+        let (a, lag) = self.current(n);
+        let w = std::f64::consts::TAU * self.params.freq_hz;
+        let arg = self.phase + w * ahead_s - lag;
+        let (s, c) = arg.sin_cos();
+        (a * s, a * w * c, -a * w * w * s)
+    }
+
+    /// Link `n`'s wave argument now (its angle is `amplitude * sin(argument)`), rad, and the
+    /// wave's angular frequency, rad/s.
+    pub fn argument(&self, n: usize) -> (f64, f64) {
+        let (_, lag) = self.current(n);
+        (
+            self.phase - lag,
+            std::f64::consts::TAU * self.params.freq_hz,
+        )
+    }
+
     /// One period on.
     pub fn advance(&mut self, dt: f64) {
         self.phase =

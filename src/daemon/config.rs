@@ -133,6 +133,11 @@ pub struct LinkConfig {
     /// Position offset added to the swim reference in position mode, mm.
     #[serde(default)]
     pub position_mm: f64,
+    /// Position mode's loop: 0 (the default) is the PID straight to the valve; a bandwidth in
+    /// 0.5-4 Hz runs the position loop over the `arc` force loop, with the tail's inverse
+    /// dynamics and a learned periodic force fed forward ([`crate::control::position`]).
+    #[serde(default)]
+    pub position_hz: f64,
     /// Force limit of the output gate, N.
     #[serde(default = "d_force_limit")]
     pub force_limit_n: f64,
@@ -569,6 +574,10 @@ impl LinkConfig {
             -s.soft_position_limit_mm,
             s.soft_position_limit_mm,
         )?;
+        if self.position_hz != 0.0 {
+            let (lo, hi) = crate::control::position::BANDWIDTH_HZ;
+            in_range("position_hz", self.position_hz, lo, hi)?;
+        }
         positive("velocity_cutoff_hz", self.velocity_cutoff_hz, 200.0)?;
         if let Some(e) = &self.estimates {
             e.validate().map_err(|e| e.within("estimates"))?;
@@ -754,6 +763,16 @@ mod tests {
             "force_limit_n = 450.0\nforce_wave = \"saw\"",
         ));
         assert!(e.contains("force_wave") && e.contains("sine"), "{e}");
+        for hz in ["0.2", "7.0", "nan"] {
+            let e = err(&with(
+                "force_limit_n = 450.0",
+                &format!("force_limit_n = 450.0\nposition_hz = {hz}"),
+            ));
+            assert!(
+                e.contains("link 3: position_hz") && e.contains("[0.5, 4]"),
+                "{e}"
+            );
+        }
     }
 
     #[test]

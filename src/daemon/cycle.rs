@@ -25,7 +25,7 @@ use super::bus_health::BusHealth;
 use super::config::{Config, LinkMode};
 use super::fault::{FaultParams, Requests, Supervisor};
 use super::inputs::Receiver;
-use super::link::{LinkInput, LinkOut, LinkParams, LinkState, BLEND_S};
+use super::link::{Feedforward, LinkInput, LinkOut, LinkParams, LinkState, BLEND_S};
 use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
@@ -36,6 +36,7 @@ use crate::contract::{
 use crate::control::arc::ArcTuning;
 use crate::control::coupling::{CouplingParams, CouplingState};
 use crate::control::design::{arc_model, hold_gains, nominal_estimates, position_gains};
+use crate::control::inverse::{InverseDynamics, LinkMotion};
 use crate::control::swim::{SwimParams, SwimWave};
 use crate::model::presets::{self, PlantError};
 use crate::model::N_LINKS;
@@ -65,6 +66,8 @@ pub struct Params {
     pub area_m2: [f64; N_LINKS],
     /// The inertia coupling between the links, when fed forward.
     pub coupling: Option<CouplingParams>,
+    /// The tail's inverse dynamics, for position mode's feedforward.
+    pub inverse: InverseDynamics,
     /// Which configuration this is: 0 at start, then one more per applied reload or
     /// accepted command (published in every state, returned in command replies).
     pub generation: u64,
@@ -128,6 +131,7 @@ impl Params {
                 let models = std::array::from_fn(|n| arc_model(&plant, n));
                 CouplingParams::new(&plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
             }),
+            inverse: InverseDynamics::new(&plant),
             generation: 0,
         })
     }
@@ -398,6 +402,38 @@ pub struct CycleReport {
     pub state: CycleState,
 }
 
+/// Position mode's inverse-dynamics feedforward for every link (zero unless a link runs
+/// position mode over the force loop): links in position mode move on their swim references,
+/// the others are held where they were last measured, accelerating as the coupling's load
+/// observers estimate (0 without the coupling feedforward).
+pub fn position_feedforward(
+    p: &Params,
+    links: &[LinkState; N_LINKS],
+    swim: &SwimWave,
+    acc: [f64; N_LINKS],
+) -> [Feedforward; N_LINKS] {
+    let over_force =
+        |n: usize| links[n].mode() == LinkMode::Position && p.links[n].position.is_some();
+    if !(0..N_LINKS).any(over_force) {
+        return [Feedforward::default(); N_LINKS];
+    }
+    let dt = p.dt;
+    let motion = std::array::from_fn(|n| {
+        if links[n].mode() == LinkMode::Position {
+            LinkMotion::Reference {
+                at: [0.0, dt, 2.0 * dt].map(|a| swim.angle_ahead(n, a)),
+                offset_m: p.links[n].position_offset_m,
+            }
+        } else {
+            LinkMotion::Measured {
+                x_m: links[n].last_meas().1,
+                acc: acc[n],
+            }
+        }
+    });
+    p.inverse.feedforward(&motion, dt)
+}
+
 fn send_or_count<B: CanBus>(d: &mut Daemon, bus: &mut B, f: &crate::can::Frame) -> bool {
     match bus.send(f) {
         Ok(()) => true,
@@ -471,6 +507,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         }
         None => [0.0; N_LINKS],
     };
+    let ff = position_feedforward(p, &d.links, &d.swim, d.coupling.acc());
     for n in 0..N_LINKS {
         let meas = inp.sensor[n].map(|s| (s.force_n, s.position_m));
         let allowed = d.sup.allowed(n) && !neutral;
@@ -481,6 +518,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             supply_pa: d.supply_pa,
             f_couple: f_couple[n],
             gap,
+            ff: ff[n],
         };
         outs[n] = d.links[n].step(&p.links[n], &d.swim, n, li, dt);
         let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);

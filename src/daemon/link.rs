@@ -12,10 +12,12 @@ use super::config::{LinkConfig, LinkMode, SafetyConfig};
 use super::gate::{Gate, GateFlags, GateInput};
 use super::ident::{IdentConfig, IdentParams, IdentRun};
 use crate::contract::IdentStatus;
-use crate::control::arc::{ArcInput, ArcModel};
+use crate::control::arc::{ArcInput, ArcModel, RefPreview};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
+pub use crate::control::inverse::Feedforward;
 use crate::control::limits::{LimitState, OutputLimits};
 use crate::control::pid::{PidParams, PidState};
+use crate::control::position::{PositionInput, PositionParams, PositionState};
 use crate::control::spring::{SpringParams, VirtualSpring};
 use crate::control::swim::SwimWave;
 use crate::control::velocity::{VelocityParams, VelocityState};
@@ -47,6 +49,8 @@ pub struct LinkParams {
     pub pid: PidParams,
     /// Position hold under an identification experiment.
     pub hold: PidParams,
+    /// Position mode's loop over the force loop (`position_hz` > 0); `None`: the PID.
+    pub position: Option<PositionLoop>,
     /// Velocity estimate.
     pub velocity: VelocityParams,
     /// Joint angle per piston displacement, rad/m.
@@ -83,6 +87,18 @@ impl LinkParams {
             freq_hz: c.x0_freq_hz,
         };
         spring.validate()?;
+        let position = if c.position_hz > 0.0 {
+            let ctl = PositionParams::new(arc_model.meff_kg, c.position_hz, c.force_limit_n)?;
+            let (force, force_init) =
+                ForceController::build(ControllerKind::Arc, est, arc_model, dt, 0.0, 0.0)?;
+            Some(PositionLoop {
+                ctl,
+                force,
+                force_init,
+            })
+        } else {
+            None
+        };
         let velocity = VelocityParams {
             cutoff_hz: Some(c.velocity_cutoff_hz),
         };
@@ -97,6 +113,7 @@ impl LinkParams {
             position_offset_m: c.position_mm * 1e-3,
             pid,
             hold,
+            position,
             velocity,
             ka_rad_per_m,
             gate: Gate {
@@ -118,6 +135,17 @@ impl LinkParams {
     }
 }
 
+/// Position mode as a loop over `arc` ([`crate::control::position`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionLoop {
+    /// The position loop.
+    pub ctl: PositionParams,
+    /// The force loop under it (always `arc`).
+    pub force: ForceController,
+    /// Its initial state.
+    pub force_init: ForceState,
+}
+
 /// A link's controller state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkState {
@@ -127,9 +155,13 @@ pub struct LinkState {
     configured: (LinkMode, Option<IdentConfig>),
     ident: IdentRun,
     kind: ControllerKind,
+    /// Position mode runs over the force loop.
+    over_force: bool,
     force: ForceState,
     spring: VirtualSpring,
     pid: PidState,
+    /// Position loop over the force loop.
+    position: PositionState,
     vel: VelocityState,
     gate: LimitState,
     /// Driving last cycle (allowed and not off).
@@ -158,6 +190,8 @@ pub struct LinkInput {
     /// position loop's derivative and integral run on the real elapsed time; the references,
     /// the fade-in and the gate advance by one period (continuous, the slew limit per cycle).
     pub gap: u32,
+    /// Position mode's inverse-dynamics force (with [`LinkParams::position`]).
+    pub ff: Feedforward,
 }
 
 /// One cycle's result for a link.
@@ -220,9 +254,14 @@ impl LinkState {
                 IdentRun::default()
             },
             kind: p.kind,
-            force: p.force_init,
+            over_force: p.position.is_some(),
+            force: match (&p.position, p.mode) {
+                (Some(pl), LinkMode::Position) => pl.force_init,
+                _ => p.force_init,
+            },
             spring: VirtualSpring::new(p.spring, BLEND_S),
             pid: PidState::default(),
+            position: PositionState::default(),
             vel: VelocityState::default(),
             gate: LimitState::default(),
             active: false,
@@ -264,6 +303,7 @@ impl LinkState {
             self.ident = IdentRun::armed(generation);
             self.mode = LinkMode::Ident;
             self.kind = p.kind;
+            self.over_force = p.position.is_some();
             self.restart(p);
             return true;
         }
@@ -275,9 +315,11 @@ impl LinkState {
         } else {
             p.mode
         };
-        if target != self.mode || p.kind != self.kind {
+        let over_force = p.position.is_some();
+        if target != self.mode || p.kind != self.kind || over_force != self.over_force {
             self.mode = target;
             self.kind = p.kind;
+            self.over_force = over_force;
             self.restart(p);
         }
         false
@@ -291,10 +333,53 @@ impl LinkState {
     }
 
     fn restart(&mut self, p: &LinkParams) {
-        self.force = p.force_init;
+        self.force = match (&p.position, self.mode) {
+            (Some(pl), LinkMode::Position) => pl.force_init,
+            _ => p.force_init,
+        };
         self.pid = PidState::default();
+        self.position = PositionState::default();
         self.u_from = self.gate.last_u;
         self.blend = 0.0;
+    }
+
+    /// Position mode over the force loop: the position loop's force reference, tracked by
+    /// `arc`.
+    #[allow(clippy::too_many_arguments)]
+    fn position_over_force(
+        &mut self,
+        pl: &PositionLoop,
+        p: &LinkParams,
+        swim: &SwimWave,
+        n: usize,
+        mut arc: ArcInput,
+        v: f64,
+        ff: Feedforward,
+        (dt, elapsed): (f64, f64),
+    ) -> (f64, ForceDiag) {
+        let (ka, x_off) = (p.ka_rad_per_m, p.position_offset_m);
+        let (th0, thd0, thdd0) = swim.angle_ahead(n, 0.0);
+        let (th1, thd1, _) = swim.angle_ahead(n, dt);
+        let inp = PositionInput {
+            now: (x_off + th0 / ka, thd0 / ka, thdd0 / ka),
+            next: (x_off + th1 / ka, thd1 / ka),
+            x: arc.x_meas,
+            v,
+            phase: swim.argument(n),
+            ff,
+            elapsed,
+            dt,
+        };
+        arc.reference = pl.ctl.step(&mut self.position, &inp);
+        let r = &arc.reference;
+        let force = ForceInput {
+            f_ref: -r.k * arc.x_meas + r.c,
+            f_ref_dot: (r.c_next - r.c) / dt - r.k * v,
+            f_meas: arc.f_meas,
+            v,
+            arc,
+        };
+        pl.force.step(&mut self.force, &force, dt)
     }
 
     /// One cycle of link `n` (0-based).
@@ -313,6 +398,7 @@ impl LinkState {
             supply_pa,
             f_couple,
             gap,
+            ff,
         } = inp;
         // the real time since the last cycle, s
         let elapsed = dt * f64::from(gap.min(crate::control::observer::MAX_COAST) + 1);
@@ -348,10 +434,29 @@ impl LinkState {
                 let (th, thd) = swim.angle(n);
                 let x_ref = p.position_offset_m + th / p.ka_rad_per_m;
                 out.reference = x_ref;
-                let u = p
-                    .pid
-                    .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed);
-                (u, None)
+                match &p.position {
+                    None => {
+                        let u = p
+                            .pid
+                            .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed);
+                        (u, None)
+                    }
+                    Some(pl) => {
+                        let arc = ArcInput {
+                            reference: RefPreview::default(),
+                            f_meas: f,
+                            x_meas: x,
+                            ps_pa: supply_pa,
+                            u_applied: self.gate.last_u,
+                            f_couple_n: f_couple,
+                            gap,
+                        };
+                        let (u, diag) =
+                            self.position_over_force(pl, p, swim, n, arc, v, ff, (dt, elapsed));
+                        out.diag = diag;
+                        (u, None)
+                    }
+                }
             }
             LinkMode::Ident => match &p.ident {
                 Some(ip) => {
@@ -442,6 +547,7 @@ mod tests {
             supply_pa: 8.0e6,
             f_couple: 0.0,
             gap: 0,
+            ff: Feedforward::default(),
         }
     }
 

@@ -196,6 +196,7 @@ impl ScenarioController {
             position_offset_m: 0.0,
             pid: position_gains(plant, n),
             hold: crate::control::design::hold_gains(plant, n),
+            position: None,
             velocity: scn.velocity,
             ka_rad_per_m: plant.links[n].ka_rad_per_m,
             gate: open_gate(if n == fl {
@@ -254,6 +255,7 @@ impl ScenarioController {
                 supply_pa: meas.supply_pa,
                 f_couple: f_couple[n],
                 gap: 0,
+                ff: Default::default(),
             };
             self.links[n].step(&self.params[n], &self.swim, n, inp, self.dt)
         });

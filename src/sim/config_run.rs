@@ -12,7 +12,7 @@ use crate::contract::LinkMode;
 use crate::control::coupling::CouplingState;
 use crate::control::swim::SwimWave;
 use crate::daemon::config::Config;
-use crate::daemon::cycle::{BuildError, Params};
+use crate::daemon::cycle::{position_feedforward, BuildError, Params};
 use crate::daemon::link::{LinkInput, LinkState};
 use crate::model::presets;
 use crate::model::sensors::Rng;
@@ -93,6 +93,7 @@ pub fn run_config(
         let fc = params.coupling.as_ref().map_or([0.0; N_LINKS], |c| {
             c.step(&mut coupling, &meas.force_n, &meas.position_m, 0)
         });
+        let ff = position_feedforward(&params, &links, &swim, coupling.acc());
         let outs: [_; N_LINKS] = std::array::from_fn(|n| {
             let inp = LinkInput {
                 t,
@@ -101,6 +102,7 @@ pub fn run_config(
                 supply_pa: meas.supply_pa,
                 f_couple: fc[n],
                 gap: 0,
+                ff: ff[n],
             };
             links[n].step(&params.links[n], &swim, n, inp, dt)
         });

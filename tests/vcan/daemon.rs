@@ -22,12 +22,19 @@ pub(super) fn config_file(name: &str, text: &str) -> PathBuf {
     p
 }
 
-/// The example with the neighbours held still (the offline scenarios' setting).
+/// The example with the neighbours held still, as the offline scenarios hold them: by the
+/// position PID, with the coupling feedforward on.
 pub(super) fn still() -> String {
-    EXAMPLE.replace(
-        "amp_deg = [4.0, 6.0, 0.0, 12.0]",
-        "amp_deg = [0.0, 0.0, 0.0, 0.0]",
-    )
+    EXAMPLE
+        .replace(
+            "amp_deg = [4.0, 6.0, 0.0, 12.0]",
+            "amp_deg = [0.0, 0.0, 0.0, 0.0]",
+        )
+        .replace("position_hz = 3.0", "position_hz = 0.0")
+        .replace(
+            "coupling_feedforward = false",
+            "coupling_feedforward = true",
+        )
 }
 
 pub(super) fn daemon(cfg: &Path, extra: &[&str]) -> Proc {
