@@ -219,13 +219,16 @@ with open(EXAMPLE) as f:
     example = f.read()
 
 
-def config_variant(name, freq, amps, link3_position):
-    t = example
+def config_variant(name, freq, amps, link3_position, position_hz=3.0, coupling=False, text=None):
+    t = example if text is None else text
     t = re.sub(r"(?m)^freq_hz = .*$", f"freq_hz = {freq}", t, count=1)
     t = re.sub(r"(?m)^amp_deg = .*$", "amp_deg = [" + ", ".join(f"{a:.1f}" for a in amps) + "]", t, count=1)
+    t = re.sub(r"(?m)^coupling_feedforward = .*$", f"coupling_feedforward = {'true' if coupling else 'false'}", t,
+               count=1)
+    t = re.sub(r"(?m)^position_hz = [0-9.]+", f"position_hz = {position_hz:.1f}", t)
     if link3_position:
-        # link 3 as a position link, with the position links' force limit (not the spring's 450 N)
-        t = t.replace('mode = "spring"', 'mode = "position"')
+        # link 3 as a position link, with the position links' loop and force limit (not the spring's 450 N)
+        t = t.replace('mode = "spring"', f'mode = "position"\nposition_hz = {position_hz:.1f}')
         t = re.sub(r"(?m)^force_limit_n = 450.0.*$", "force_limit_n = 2000.0", t, count=1)
     tomllib.loads(t)
     path = f"{TMP}/{name}.toml"
@@ -258,41 +261,68 @@ def prow(label, n, l):
 
 lines += ["## Position mode and the example configuration (`finsim config`)", "",
           "`finsim config --config FILE --json` runs a finforced configuration's four links offline: the daemon's "
-          "own `Params` and per-link code, the swim wave and the coupling feedforward, against the plant, no CAN "
-          "and no fault logic. Position links are judged by the piston position against the swim reference, the "
-          "rest by the rod force. Position mode is the deployed one: the position PID straight to the valve.", "",
-          "Two other designs were built and measured against these rows, and not shipped (issue 11's note has "
-          "the figures): an outer loop over arc (position error and the load's inertia to a force reference) "
-          "tracks a link swimming alone to 3-4 % at low outer gains but goes unstable at any gain that rejects "
-          "the neighbours, because the outer loop's crossover meets the chain's hydraulic modes (4-7 Hz) and "
-          "arc on links 1, 2 and 4 is itself weaker than on link 3 (the every-link rows); a valve inverse "
-          "(dead zone and load-pressure) under the PID brings each link alone to 2.5-6 % but makes the coupled "
-          "tail worse. The swimming tail is a coupled problem that the per-link loops here do not solve.", "",
-          PHEAD]
+          "own `Params`, per-link code and cycle feedforward, the swim wave, against the plant, no CAN and no "
+          "fault logic. Position links are judged by the piston position against the swim reference, the rest "
+          "by the rod force.", "",
+          "Position mode with `position_hz` (the example: 3 Hz on links 1, 2 and 4) is a loop over arc "
+          "(`src/control/position.rs`): the force reference is a spring of `kp = meff (2 pi position_hz)^2` to "
+          "the swim position with damping 0.7 and an integral, plus two feedforwards. The first is the tail's "
+          "inverse dynamics along every link's reference (`src/control/inverse.rs`: `(M(theta) theta'' + c)_n / "
+          "d_n` plus the load's drag, from Table 2.3's chain), exact and noise-free because the references are "
+          "known ahead; it is what lets the loop stay at 3 Hz, below the chain's hydraulic modes (4 Hz went "
+          "unstable with all four links swimming). The second is a force learned at the swim frequency and its "
+          "third harmonic (adaptive feedforward cancellation: each harmonic's error demodulated and driven to "
+          "zero through the inverse of the loop's own response `1 / (kp - m w^2 + j kd w)`, at 1/s and 0.5/s). "
+          "Without it the loop leaves 5-6 % at the fundamental, what arc's force tracking leaves on the big "
+          "links under these loads (its adapted factors settle 20 % off on links 1 and 2 there); with it the "
+          "rest is the harmonics and noise. `position_hz = 0` is the PID straight to the valve (the second "
+          "table), which limit-cycles at the chain's 3 Hz mode.", "",
+          "### The loop over arc (`position_hz = 3`, coupling feedforward off, as the example)", "", PHEAD]
 d = config_run(EXAMPLE)
 for n, l in enumerate(d["links"]):
     lines.append(prow("`systemd/finforced.toml` as shipped", n, l))
 ex = tomllib.loads(example)
 amps = list(ex["swim"]["amp_deg"])
 amps4 = [a if a > 0 else 8.0 for a in amps]
-for freq in [1.0, 2.0]:
-    path = config_variant(f"swim-all-{freq}", freq, amps4, True)
-    for n, l in enumerate(config_run(path)["links"]):
-        lines.append(prow(f"all four swimming {amps4} deg at {freq} Hz", n, l))
-for n in range(4):
-    alone = [a if i == n else 0.0 for i, a in enumerate(amps4)]
-    path = config_variant(f"swim-alone-{n + 1}", 1.0, alone, True)
-    l = config_run(path)["links"][n]
-    lines.append(prow(f"link {n + 1} alone, {amps4[n]} deg at 1 Hz", n, l))
+
+
+def position_rows(position_hz, coupling, tag):
+    rows = []
+    for freq in [1.0, 2.0]:
+        path = config_variant(f"swim-all-{freq}-{tag}", freq, amps4, True, position_hz, coupling)
+        for n, l in enumerate(config_run(path)["links"]):
+            rows.append(prow(f"all four swimming {amps4} deg at {freq} Hz", n, l))
+    for n in range(4):
+        alone = [a if i == n else 0.0 for i, a in enumerate(amps4)]
+        path = config_variant(f"swim-alone-{n + 1}-{tag}", 1.0, alone, True, position_hz, coupling)
+        l = config_run(path)["links"][n]
+        rows.append(prow(f"link {n + 1} alone, {amps4[n]} deg at 1 Hz", n, l))
+    return rows
+
+
+lines += position_rows(3.0, False, "arc")
 stiff = re.sub(r"(?m)^ks_n_per_m = .*$", "ks_n_per_m = 60000.0", example, count=1)
 stiff_path = f"{TMP}/spring-60k.toml"
 with open(stiff_path, "w") as f:
     f.write(stiff)
-l = config_run(stiff_path)["links"][2]
-lines += [prow("the example with link 3 at Ks 60 kN/m", 2, l), "",
+for n, l in enumerate(config_run(stiff_path)["links"]):
+    lines.append(prow("the example with link 3 at Ks 60 kN/m", n, l))
+coupled = config_variant("spring-60k-coupled", 1.0, amps, False, 3.0, True, text=stiff)
+for n, l in enumerate(config_run(coupled)["links"]):
+    lines.append(prow("the same with the coupling feedforward on", n, l))
+lines += ["",
           "The example's spring is the thesis's Ks 20 kN/m, x0 4.14 mm at 1 Hz. With links 1 and 2 swimming, "
-          "that soft spring lets link 3 swing into its 15 mm end stops (the first table's link 3 row), where no "
-          "force controller can hold a spring; `tools/demo` stiffens it live to 60 kN/m and calms the wave (the last row: 60 kN/m with the full wave).", ""]
+          "that soft spring lets link 3 swing into its 15 mm end stops (the first rows' link 3), where no "
+          "force controller can hold a spring, and link 4 beside it follows worst; `tools/demo` stiffens it live "
+          "to 60 kN/m and calms the wave (the Ks 60 kN/m rows: the full wave). The coupling feedforward (the "
+          "neighbours' measured accelerations, from each link's load observer, into every arc link's load "
+          "model) helps a spring beside PID-held neighbours (issue 11's neighbour rows above) but, beside "
+          "links on this loop, feeds a 16 Hz oscillation through links 2-4 and the spring (the last rows), so "
+          "the example turns it off.", "",
+          "### The PID straight to the valve (`position_hz = 0`, coupling feedforward on: the earlier example)", "",
+          PHEAD]
+lines += position_rows(0.0, True, "pid")
+lines += [""]
 
 
 lines += ["## The demo, and the compute cost", "",
