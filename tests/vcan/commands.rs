@@ -155,7 +155,7 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     // the run's cycles in order across the rotated files, from the first to the daemon's
     // last; every one there or counted as missed. In lock-step nothing paces the daemon, so
     // a logger the VM starves of CPU can fall past its buffer (it says so and counts them;
-    // at 400 Hz the soak in docs/bench.md logs 0 missed of 880 670).
+    // the 60-minute lock-step soak in docs/bench.md, alone on its machine, missed 0 of 880 670).
     let cycles: Vec<u64> = msgs.iter().map(|m| m["cycle"].as_u64().unwrap()).collect();
     assert_eq!(cycles[0], 0);
     assert!(cycles.windows(2).all(|w| w[0] < w[1]), "in order");
