@@ -8,6 +8,7 @@ peak over its RMS; the valve's RMS step. Measured values, so the sensors' noise 
 import csv
 import math
 import sys
+import tomllib
 
 LOGDIR, OUT, SETTLE_S, CSVS, PERIOD_S = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4:], 1 / 400
 
@@ -29,6 +30,10 @@ if len(window) < 400:
     sys.exit(f"tools/demo-report: only {len(window)} cycles after the last change and {SETTLE_S} s; "
              "run the demo longer (--duration)")
 
+# the position loop the shipped example configures per link (the log carries the force controller)
+with open("systemd/finforced.toml", "rb") as f:
+    POSITION_HZ = [l.get("position_hz", 0.0) for l in tomllib.load(f)["link"]]
+
 lines = ["# The demo, from its own log", "",
          "Written by `tools/demo-report` (rerun it to regenerate this page): `tools/demo` as shipped (the example "
          "configuration, tuned live by the demo: swim amplitudes 2, 3, 0, 4 deg, link 3 at Ks 60 kN/m), its MCAP "
@@ -43,6 +48,10 @@ for n in range(4):
     p = f"links.{n}."
     mode = window[-1][p + "mode_name"]
     ctrl = window[-1][p + "controller_name"]
+    if mode == "position":
+        hz = POSITION_HZ[n]
+        ctrl = f"loop over arc, {hz:g} Hz" if hz > 0 else "PID"
+
     ref = [float(r[p + "reference"]) for r in window]
     force = [float(r[p + "force_n"]) for r in window]
     u = [float(r[p + "u"]) for r in window]
