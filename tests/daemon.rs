@@ -4,6 +4,9 @@
 
 use std::time::{Duration, Instant};
 
+#[path = "support/example.rs"]
+mod example;
+
 use finforce::can::codec::Msg;
 use finforce::can::decode;
 use finforce::contract::CycleState;
@@ -14,22 +17,11 @@ use finforce::emu::{EmuConfig, Emulator, FaultSpec, LocalBus, Watchdog};
 use finforce::model::presets;
 use finforce::sim::{run_on, scenario};
 
-const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
+use example::EXAMPLE;
 
-/// The example configuration with the neighbours held still as `finsim run`'s scenarios
-/// hold them: by the position PID, with the coupling feedforward on.
+/// The example configuration with the neighbours held still (as `finsim run`'s scenarios).
 fn still_config() -> Config {
-    let text = EXAMPLE
-        .replace(
-            "amp_deg = [4.0, 6.0, 0.0, 12.0]",
-            "amp_deg = [0.0, 0.0, 0.0, 0.0]",
-        )
-        .replace("position_hz = 3.0", "position_hz = 0.0")
-        .replace(
-            "coupling_feedforward = false",
-            "coupling_feedforward = true",
-        );
-    Config::from_toml(&text, "test").unwrap()
+    Config::from_toml(&example::still(), "test").unwrap()
 }
 
 fn emulator(seed: u64, faults: &[&str]) -> Emulator {

@@ -428,6 +428,16 @@ impl LinkState {
             f_couple,
             ..LinkOut::default()
         };
+        // what arc reads this cycle, its reference set by the mode
+        let arc_in = ArcInput {
+            reference: RefPreview::default(),
+            f_meas: f,
+            x_meas: x,
+            ps_pa: supply_pa,
+            u_applied: self.gate.last_u,
+            f_couple_n: f_couple,
+            gap,
+        };
         let (u_raw, f_ref) = match self.mode {
             LinkMode::Off => (0.0, None),
             LinkMode::Position => {
@@ -442,17 +452,8 @@ impl LinkState {
                         (u, None)
                     }
                     Some(pl) => {
-                        let arc = ArcInput {
-                            reference: RefPreview::default(),
-                            f_meas: f,
-                            x_meas: x,
-                            ps_pa: supply_pa,
-                            u_applied: self.gate.last_u,
-                            f_couple_n: f_couple,
-                            gap,
-                        };
                         let (u, diag) =
-                            self.position_over_force(pl, p, swim, n, arc, v, ff, (dt, elapsed));
+                            self.position_over_force(pl, p, swim, n, arc_in, v, ff, (dt, elapsed));
                         out.diag = diag;
                         (u, None)
                     }
@@ -484,12 +485,7 @@ impl LinkState {
                     v,
                     arc: ArcInput {
                         reference: preview,
-                        f_meas: f,
-                        x_meas: x,
-                        ps_pa: supply_pa,
-                        u_applied: self.gate.last_u,
-                        f_couple_n: f_couple,
-                        gap,
+                        ..arc_in
                     },
                 };
                 let (u, diag) = p.force.step(&mut self.force, &inp, dt);

@@ -14,7 +14,7 @@ use finforce::sim::{run_on, scenario};
 use super::{as_nobody, vcan, Proc, Tap, IFACE, WAIT};
 
 const FINFORCED: &str = env!("CARGO_BIN_EXE_finforced");
-const EXAMPLE: &str = include_str!("../../systemd/finforced.toml");
+use super::example::EXAMPLE;
 
 pub(super) fn config_file(name: &str, text: &str) -> PathBuf {
     let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
@@ -22,20 +22,7 @@ pub(super) fn config_file(name: &str, text: &str) -> PathBuf {
     p
 }
 
-/// The example with the neighbours held still, as the offline scenarios hold them: by the
-/// position PID, with the coupling feedforward on.
-pub(super) fn still() -> String {
-    EXAMPLE
-        .replace(
-            "amp_deg = [4.0, 6.0, 0.0, 12.0]",
-            "amp_deg = [0.0, 0.0, 0.0, 0.0]",
-        )
-        .replace("position_hz = 3.0", "position_hz = 0.0")
-        .replace(
-            "coupling_feedforward = false",
-            "coupling_feedforward = true",
-        )
-}
+pub(super) use super::example::still;
 
 pub(super) fn daemon(cfg: &Path, extra: &[&str]) -> Proc {
     let c = cfg.to_str().unwrap();

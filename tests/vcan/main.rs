@@ -17,6 +17,10 @@ mod ident;
 #[path = "../support/procs.rs"]
 mod procs;
 
+#[allow(dead_code)]
+#[path = "../support/example.rs"]
+mod example;
+
 use std::process::Command;
 use std::sync::{Mutex, MutexGuard};
 
