@@ -135,6 +135,17 @@ impl LinkParams {
     }
 }
 
+impl LinkParams {
+    /// The force controller's initial state for `mode`: the position loop's `arc` in
+    /// position mode over the force loop, the configured controller's otherwise.
+    fn force_init_for(&self, mode: LinkMode) -> ForceState {
+        match (&self.position, mode) {
+            (Some(pl), LinkMode::Position) => pl.force_init,
+            _ => self.force_init,
+        }
+    }
+}
+
 /// Position mode as a loop over `arc` ([`crate::control::position`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PositionLoop {
@@ -255,10 +266,7 @@ impl LinkState {
             },
             kind: p.kind,
             over_force: p.position.is_some(),
-            force: match (&p.position, p.mode) {
-                (Some(pl), LinkMode::Position) => pl.force_init,
-                _ => p.force_init,
-            },
+            force: p.force_init_for(p.mode),
             spring: VirtualSpring::new(p.spring, BLEND_S),
             pid: PidState::default(),
             position: PositionState::default(),
@@ -333,10 +341,7 @@ impl LinkState {
     }
 
     fn restart(&mut self, p: &LinkParams) {
-        self.force = match (&p.position, self.mode) {
-            (Some(pl), LinkMode::Position) => pl.force_init,
-            _ => p.force_init,
-        };
+        self.force = p.force_init_for(self.mode);
         self.pid = PidState::default();
         self.position = PositionState::default();
         self.u_from = self.gate.last_u;
