@@ -126,6 +126,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "unknown --coupling 'maybe'",
         ),
         (vec!["run", "--link", "5"], "link = 5"),
+        (vec!["run", "--force-limit", "0"], "--force-limit 0"),
+        (vec!["run", "--force-limit=-450"], "--force-limit -450"),
         (vec!["run", "--force", "sine:100"], "SHAPE:AMP_N:FREQ_HZ"),
         (vec!["run", "--force", "saw:100:1"], "--force shape 'saw'"),
         (vec!["run", "--force", "sine:x:1"], "--force amplitude 'x'"),

@@ -63,10 +63,61 @@ lines += ["## Every link, at its own scale (x0 = 8 deg through Ka, Ks scaled wit
 for n in [1, 2, 4]:
     amp_mm = 8.0 / KA_DEG_PER_M[n - 1] * 1e3
     ks = 20000.0 * AREA_RATIO[n - 1] * 4.14 / amp_mm
-    args = ["--scenario", "spring-1.5hz", "--link", str(n), "--ks", f"{ks:.0f}", "--x0-amp-mm", f"{amp_mm:.2f}"]
+    limit = 450.0 * AREA_RATIO[n - 1]
+    args = ["--scenario", "spring-1.5hz", "--link", str(n), "--ks", f"{ks:.0f}", "--x0-amp-mm", f"{amp_mm:.2f}",
+            "--force-limit", f"{limit:.0f}"]
     d = arc(*args)
     lines.append(row(f"`{' '.join(args)}`", d, "<= 1 %", pct(d, 1.0)))
-lines.append("")
+    if n == 1:
+        at450 = arc(*args[:-2])
+lines += ["", "The force limit scales with the area too (link 3's 450 N, the thesis's largest expected load; the "
+          "example configuration gives links 1, 2 and 4 2000 N): at link 3's 450 N link 1's spring, whose "
+          f"reference peaks above it (RMS {at450['rms_ref_n']:.0f} N), has its valve closed at every crest and "
+          f"misses by {at450['rms_error_pct']:.1f} %.", ""]
+
+# 2b. noise budget: the 1.5 Hz spring with each sensor made quiet (a what-if: the shipped plant is unchanged)
+def quiet_plant(force_noise, position_noise):
+    text = subprocess.run([FINSIM, "plant", "vcuuv"], check=True, capture_output=True, text=True).stdout
+    out, section = [], ""
+    for ln in text.splitlines():
+        if ln.startswith("["):
+            section = ln.strip()
+        if ln.startswith("noise_std") and section == "[sensors.force]" and force_noise is not None:
+            ln = f"noise_std = {force_noise}"
+        if ln.startswith("noise_std") and section == "[sensors.position]" and position_noise is not None:
+            ln = f"noise_std = {position_noise}"
+        out.append(ln)
+    path = f"{TMP}/plant-f{force_noise}-x{position_noise}.toml"
+    with open(path, "w") as f:
+        f.write("\n".join(out) + "\n")
+    return path
+
+
+lines += ["## Noise budget (link 3 spring)", "",
+          "What the sensors' noise costs: the same runs on the plant with the load cell's noise (1 N rms) or the "
+          "DVRT's (5 um rms, its 2 um resolution kept) made 100 and 50 times smaller (`finsim plant vcuuv`, "
+          "edited, as `--plant FILE`; the controller is designed from the plant it runs on, so its observer is "
+          "redesigned for the quieter sensor). A what-if: the shipped plant is unchanged. The shares are the "
+          "quadrature differences from the shipped plant.", "",
+          "| case | shipped | load cell quiet | DVRT quiet | both quiet | load cell's share | DVRT's share |",
+          "|---|---|---|---|---|---|---|"]
+plants = [None, quiet_plant(0.01, None), quiet_plant(None, 1e-7), quiet_plant(0.01, 1e-7)]
+for f in ["1.0", "1.5"]:
+    ds = [arc("--scenario", f"spring-{f}hz", *(["--plant", p] if p else [])) for p in plants]
+    e = [d["rms_error_n"] for d in ds]
+    share = lambda q: max(0.0, e[0] ** 2 - q ** 2) ** 0.5
+    cells = [f"{d['rms_error_pct']:.2f} % ({d['rms_error_n']:.2f} N)" for d in ds]
+    lines.append(f"| `--scenario spring-{f}hz` | {' | '.join(cells)} | {share(e[1]):.2f} N | {share(e[2]):.2f} N |")
+lines += ["", "With both sensors quiet what is left is the model's residual (friction at the reversals, the "
+          "overlap, the chain). Position noise reaches the force through the observer's velocity, which the "
+          "piston-flow feedforward multiplies by the hydraulic stiffness (`th2`, about 216 kN/m on link 3: "
+          "0.1 mm/s of velocity noise is 22 N/s of force rate). Retuning brings neither spring within 0.6 % "
+          "(measured in throw-away builds with `ArcTuning::DESIGN` edited, before the adaptation's regressor "
+          "change described under Adaptation, 1.0 / 1.5 Hz, against 0.85 / 0.88 % then): "
+          "Kalman `q_d` 1000 or 3000 N^2/s (shipped 10000) 0.76 / 1.26 % and 0.79 / 0.97 %, 30000 0.95 / 0.93 %; "
+          "poles 20 Hz (shipped 30) 0.84 / 0.87 %, 40 Hz 0.86 / 0.90 %; the design note's final tuning, a 12 Hz "
+          "disturbance observer with `q_d` 300, 0.97 / 2.47 % (it was found on a single link, not the chain). "
+          "The shipped tuning stays.", ""]
 
 # 3. neighbours, with and without the coupling feedforward
 lines += ["## Neighbours moving, link 3 spring (stationary x0), with and without the coupling feedforward", "", HEAD]
@@ -161,6 +212,14 @@ def trace(path):
 
 
 t, r1, r2 = trace(conv)
+nominal = f"{TMP}/nominal.csv"
+arc("--scenario", "spring-1.5hz", csv_out=nominal)
+_, n1, n2 = trace(nominal)
+link1 = f"{TMP}/link1.csv"
+amp1 = 8.0 / KA_DEG_PER_M[0] * 1e3
+arc("--scenario", "spring-1.5hz", "--link", "1", "--ks", f"{20000.0 * AREA_RATIO[0] * 4.14 / amp1:.0f}",
+    "--x0-amp-mm", f"{amp1:.2f}", "--force-limit", f"{450.0 * AREA_RATIO[0]:.0f}", csv_out=link1)
+_, l1, l2 = trace(link1)
 k5 = min(range(len(t)), key=lambda i: abs(t[i] - 5.0))
 ts, s1, s2 = trace(still)
 import matplotlib
@@ -186,13 +245,17 @@ lines += ["## Adaptation", "",
           f"{100 * abs(r2[k5] / 2 - 1):.0f} % from the truth; goal 10 %); at 20 s {r1[-1]:.3f}, {r2[-1]:.3f}. "
           "With the link still (`--x0-amp-mm 0`) over 30 s: rho1 in "
           f"[{min(s1):.3f}, {max(s1):.3f}], rho2 in [{min(s2):.3f}, {max(s2):.3f}] (no drift: the update is held "
-          "while the regressor is below the position noise it carries, and trace(P) is bounded).", "",
-          "Why the factors settle short of the truth: the flow and velocity regressors are nearly collinear "
-          "on a spring (the flow is mostly the piston's), so a small unmodelled term moves both factors "
-          "together. Removing the plant's seal drag (100 N s/m) or its cross-port leakage alone moves them "
-          "from 0.84 to 0.89-0.93 of their nominal 1 (measured with the plant edited in a throw-away run, "
-          "not shipped); with both and the noise removed they settle at 1.00. The tracking is insensitive to "
-          "this common scale (the estimate rows above).", "",
+          "while the regressor is below the position noise a raw position difference would carry, and trace(P) is bounded).", "",
+          "Where the factors settle with exact estimates (true value about 1; the model lacks the plant's seal "
+          f"drag and cross-port leakage, and on a spring the flow and velocity regressors are nearly collinear, "
+          f"so a small unmodelled term moves both together): the 1.5 Hz spring at 20 s rho1 = {n1[-1]:.3f}, "
+          f"rho2 = {n2[-1]:.3f}; link 1 at its own scale (the first row of the table above) {l1[-1]:.3f}, "
+          f"{l2[-1]:.3f}. The regression's piston term is the observer's mean velocity over the sample, as in the "
+          "disturbance observer. The design note's raw position difference `xm[k] - xm[k-1]` carries the DVRT's "
+          "noise times the hydraulic stiffness (4 MN/m on link 1: tens of newtons a sample), which the loop feeds "
+          "back into the flow regressor. With it the factors settled at 0.84 (link 3) and 0.41 (link 1), and the "
+          "Be -50 % case reached 15 % and 12 % from the truth at 5 s. It did better in two rows: the 0.25 Hz "
+          "spring (1.48 N) and link 2 moving at 1.0 Hz without the coupling feedforward (0.77 %).", "",
           "![adaptation](img/arc-adaptation.png)", ""]
 
 # 8. ablation: arc without each piece, 1.5 Hz spring, nominal and Kt -30 %
@@ -274,7 +337,7 @@ lines += ["## Position mode and the example configuration (`finsim config`)", ""
           "third harmonic (adaptive feedforward cancellation: each harmonic's error demodulated and driven to "
           "zero through the inverse of the loop's own response `1 / (kp - m w^2 + j kd w)`, at 1/s and 0.5/s). "
           "Without it the loop leaves 5-6 % at the fundamental, what arc's force tracking leaves on the big "
-          "links under these loads (its adapted factors settle 20 % off on links 1 and 2 there); with it the "
+          "links under these loads (its adapted factors settled 20 % off on links 1 and 2 there, measured with the earlier adaptation regressor); with it the "
           "rest is the harmonics and noise. `position_hz = 0` is the PID straight to the valve (the second "
           "table), which limit-cycles at the chain's 3 Hz mode.", "",
           "### The loop over arc (`position_hz = 3`, coupling feedforward off, as the example)", "", PHEAD]

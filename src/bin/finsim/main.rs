@@ -128,6 +128,10 @@ struct RunArgs {
     /// Spring reference sinusoid amplitude, mm.
     #[arg(long)]
     x0_amp_mm: Option<f64>,
+    /// Force limit, N: the valve stops opening further once |F| exceeds it (the scenarios use
+    /// link 3's 450 N, the thesis's largest expected load; another link's own scale needs its own).
+    #[arg(long = "force-limit")]
+    force_limit_n: Option<f64>,
     /// Spring reference sinusoid frequency, Hz.
     #[arg(long)]
     x0_freq: Option<f64>,
@@ -276,6 +280,12 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     }
     if let Some(v) = a.x0_freq {
         s.x0_freq_hz = v;
+    }
+    if let Some(v) = a.force_limit_n {
+        if !(v.is_finite() && v > 0.0 && v <= 1.0e5) {
+            bail!("--force-limit {v}: a force in N, above 0 and at most 100000");
+        }
+        s.limits.force_limit_n = Some(v);
     }
     if let Some(n) = &a.neighbor {
         s.neighbor = Some(parse_neighbor(n)?);

@@ -335,7 +335,9 @@ impl ArcParams {
             .ok_or_else(|| InvalidParam::new("spool_hz", model.spool_hz, "a spool model"))?;
         let p = (-std::f64::consts::TAU * tune.observer_hz * dt).exp();
         let lp = (-std::f64::consts::TAU * tune.adapt_lp_hz * dt).exp();
-        // rms of the position noise in the low-passed regressor r2, N
+        // the adaptation's excitation threshold, N: the rms position noise a raw position
+        // difference would put in the low-passed regressor r2 (the observer's velocity that r2
+        // uses carries less, so a still link stays below it and the factors hold)
         let sx = (model.position_noise_m.powi(2) + model.position_lsb_m.powi(2) / 12.0).sqrt();
         let th2n = est.area_m2 * est.area_m2 / bp;
         let noise = (2.0 * (1.0 - lp) / (1.0 + lp)).sqrt() * th2n * sx;
@@ -477,16 +479,21 @@ impl ArcParams {
             let vs = self.tune.friction_vs;
             let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
             let dff = st.fc * dtq;
-            // 2: adaptation on the model integrated over the sample
+            // the observer's mean velocity over the sample: the piston's flow in the adaptation
+            // and the disturbance observer alike
+            let vbar = 0.5 * (st.v_prev + v);
+            // 2: adaptation on the model integrated over the sample. The piston term is the
+            // observer's, not the raw position difference: on a stiff link (th2 = 4 MN/m on
+            // link 1) the DVRT's 5 um makes that difference tens of newtons of noise, which the
+            // loop feeds back into the flow regressor, and the factors settled at 0.4 of the truth
             if on.adaptation && on_time {
                 let y = fm - st.fm_prev + dff;
                 let r1 = t * phibar * self.th1n;
-                let r2 = -(xm - st.xm_prev) * self.th2n;
+                let r2 = -t * vbar * self.th2n;
                 self.rls(st, y, r1, r2);
             }
             // 3: force disturbance observer, and the friction level
             let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
-            let vbar = 0.5 * (st.v_prev + v);
             let fpred = st.fh + te * (th1 * phibar - th2 * vbar + st.dfh) - dff;
             let eps = fm - fpred;
             if on.disturbance_observer {

@@ -40,7 +40,7 @@ fn rho_trace(s: &Scenario) -> Vec<[f64; 2]> {
 #[test]
 fn holds_the_1_5_hz_spring() {
     let m = metrics(&arc("spring-1.5hz"));
-    // measured 0.88 % (the goal is 0.6 %)
+    // measured 0.87 % (the goal is 0.6 %)
     assert!(m.rms_error_pct < 1.2, "{}", m.rms_error_pct);
     assert!(m.saturation_fraction < 0.01);
 }
@@ -54,7 +54,7 @@ fn a_moving_neighbour_with_the_coupling_fed_forward() {
         ..s
     })
     .rms_error_pct;
-    // measured 1.27 % with, 2.29 % without
+    // measured 1.27 % with, 3.10 % without
     assert!(on < 1.8 && on < off, "{on} {off}");
 }
 
@@ -71,8 +71,8 @@ fn estimates_far_off_cost_little() {
         ..arc("spring-1.5hz")
     };
     let m = metrics(&s);
-    // measured 1.03 %
-    assert!(m.rms_error_pct < 1.5, "{}", m.rms_error_pct);
+    // measured 0.91 %
+    assert!(m.rms_error_pct < 1.2, "{}", m.rms_error_pct);
     // the thesis's failure: Appendix B's ballpark (Vt 127 times the vehicle's)
     let b = metrics(&Scenario {
         estimates: EstimateSource::AppendixB,
@@ -96,8 +96,9 @@ fn adaptation_converges_and_stays_bounded_when_still() {
     let tr = rho_trace(&s);
     let at5 = tr[(5.0 * s.rate_hz) as usize];
     eprintln!("rho at 5 s {at5:?}, at 10 s {:?}", tr.last().unwrap());
+    // measured 1.85 and 1.88 (8 % and 6 % from the truth; the goal is 10 %)
     for r in at5 {
-        assert!((r / 2.0 - 1.0).abs() < 0.2, "{at5:?}");
+        assert!((r / 2.0 - 1.0).abs() < 0.1, "{at5:?}");
     }
     // the link still: nothing drifts
     let still = Scenario {
@@ -109,6 +110,30 @@ fn adaptation_converges_and_stays_bounded_when_still() {
     eprintln!("still: rho at 30 s {:?}", tr.last().unwrap());
     for r in tr.iter().flatten() {
         assert!((0.7..1.3).contains(r), "{r}");
+    }
+}
+
+#[test]
+fn a_stiff_link_adapts_to_its_truth_not_to_the_position_noise() {
+    // link 1 at its own scale: th2 about 4 MN/m, so the DVRT's 5 um is tens of newtons in a raw
+    // position difference; with exact estimates the factors settled at 0.41 and 0.45 with it
+    let s = Scenario {
+        link: 1,
+        ks_n_per_m: 46966.0,
+        x0_amp_m: 7.93e-3,
+        duration_s: 10.0,
+        limits: crate::control::limits::OutputLimits {
+            force_limit_n: Some(2025.0),
+            ..arc("spring-1.5hz").limits
+        },
+        ..arc("spring-1.5hz")
+    };
+    let tr = rho_trace(&s);
+    let last = tr.last().unwrap();
+    eprintln!("link 1: rho at 10 s {last:?}");
+    // measured 1.11 and 1.11
+    for r in last {
+        assert!((0.8..1.3).contains(r), "{last:?}");
     }
 }
 
@@ -133,6 +158,6 @@ fn the_ablation_shows_what_each_piece_is_worth() {
         ..kt_low
     })
     .rms_error_pct;
-    // measured 0.88 % and 15.2 %: adaptation and disturbance observer carry a Kt error
+    // measured 0.87 % and 15 %: adaptation and disturbance observer carry a Kt error
     assert!(whole < 1.2 && without > 5.0, "{whole} {without}");
 }
