@@ -76,18 +76,20 @@ lines += ["", "The force limit scales with the area too (link 3's 450 N, the the
           f"misses by {at450['rms_error_pct']:.1f} %.", ""]
 
 # 2b. noise budget: the 1.5 Hz spring with each sensor made quiet (a what-if: the shipped plant is unchanged)
-def quiet_plant(force_noise, position_noise):
+def quiet_plant(force_noise, position_noise, coulomb=None):
     text = subprocess.run([FINSIM, "plant", "vcuuv"], check=True, capture_output=True, text=True).stdout
     out, section = [], ""
     for ln in text.splitlines():
         if ln.startswith("["):
             section = ln.strip()
+        if ln.startswith("seal_coulomb_n") and coulomb is not None:
+            ln = f"seal_coulomb_n = {coulomb}"
         if ln.startswith("noise_std") and section == "[sensors.force]" and force_noise is not None:
             ln = f"noise_std = {force_noise}"
         if ln.startswith("noise_std") and section == "[sensors.position]" and position_noise is not None:
             ln = f"noise_std = {position_noise}"
         out.append(ln)
-    path = f"{TMP}/plant-f{force_noise}-x{position_noise}.toml"
+    path = f"{TMP}/plant-f{force_noise}-x{position_noise}-c{coulomb}.toml"
     with open(path, "w") as f:
         f.write("\n".join(out) + "\n")
     return path
@@ -160,6 +162,7 @@ lines += ["## Force mode: steps and a 5 Hz sine (link 3)", "",
           "which keep the rod inside +-8 mm.", "", HEAD]
 d = arc("--force", "sine:100:5", plot="arc-force-sine-5hz.png")
 lines.append(row("`--force sine:100:5`", d, "<= 1 %", pct(d, 1.0)))
+sine_nf = arc("--force", "sine:100:5", "--plant", quiet_plant(None, None, coulomb=0.0))
 steps_csv = f"{TMP}/steps.csv"
 d = arc("--force", "square:50:2", csv_out=steps_csv, plot="arc-force-steps.png")
 lines.append(row("`--force square:50:2` (RMS over the steps' transients)", d, "stable", d["stable"]))
@@ -196,6 +199,9 @@ lines += [f"Steps of 100 N ({len(sf)} edges after 5 s): settling to within 5 % i
           f"largest {max(s5):.0f} ms), within 2 % in {med(s2):.0f} ms (largest {max(s2):.0f} ms, of a 250 ms "
           f"half period: the 2 N band is twice the load cell's noise); overshoot {med(ov):.1f} % (median, "
           f"largest {max(ov):.1f} %). The valve's rate limit (0.25 per cycle) is reached at each edge.", "",
+          f"The 5 Hz sine's error is odd harmonics (15-45 Hz) from the seal's Coulomb friction at the rod's "
+          f"reversals, ten a second: on the plant with it removed (a what-if, as the noise budget) the sine is "
+          f"{sine_nf['rms_error_pct']:.2f} % ({sine_nf['rms_error_n']:.2f} N).", "",
           "![arc, force steps](img/arc-force-steps.png)", ""]
 
 # 7. adaptation: Be estimated 50 % low (both factors truly 2), then the link still
