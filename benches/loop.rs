@@ -18,10 +18,8 @@
 //! Allocations are counted by a global allocator on the control thread only, from the 100th
 //! cycle on (start-up, the first publish and iceoryx2's port set-up are before).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -36,39 +34,8 @@ use finforce::ipc::{StatePublisher, StateSubscriber};
 use finforce::model::presets;
 use serde_json::json;
 
-struct Counting;
-
-thread_local! {
-    static COUNT: Cell<bool> = const { Cell::new(false) };
-}
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-fn counted() {
-    if COUNT.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards every call to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        counted();
-        // SAFETY: the caller's layout, passed on.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: `p` came from `System.alloc` with this layout.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        counted();
-        // SAFETY: as for `dealloc`, and `n` is the caller's.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+#[path = "../tests/support/counting.rs"]
+mod counting;
 
 const WARMUP: u64 = 100;
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
@@ -115,8 +82,8 @@ fn compute(cycles: usize, publish: bool, all_arc: bool) {
     let t0 = Instant::now();
     for k in 0..(WARMUP as usize + cycles) {
         if k == WARMUP as usize {
-            ALLOCS.store(0, Ordering::Relaxed);
-            COUNT.set(true);
+            counting::reset();
+            counting::count_this_thread(true);
         }
         let t = Instant::now();
         match publ.as_mut() {
@@ -144,8 +111,8 @@ fn compute(cycles: usize, publish: bool, all_arc: bool) {
             ns.push(dt);
         }
     }
-    COUNT.set(false);
-    let allocs = ALLOCS.load(Ordering::Relaxed);
+    counting::count_this_thread(false);
+    let allocs = counting::allocations();
     println!(
         "{}",
         json!({
@@ -171,8 +138,8 @@ impl Publisher for Recorder {
     fn publish(&mut self, s: &CycleState) {
         self.inner.publish(s);
         if s.cycle == WARMUP {
-            ALLOCS.store(0, Ordering::Relaxed);
-            COUNT.set(true);
+            counting::reset();
+            counting::count_this_thread(true);
         }
         if s.cycle >= WARMUP && self.wake_ns.len() < self.wake_ns.capacity() {
             self.wake_ns.push(s.wake_latency_ns);
@@ -280,9 +247,9 @@ fn realtime_loop(a: &LoopArgs) {
                 &ctl,
                 Some(cycles + WARMUP),
             );
-            COUNT.set(false);
+            counting::count_this_thread(false);
             let wall = t.elapsed().as_secs_f64();
-            let allocs = ALLOCS.load(Ordering::Relaxed);
+            let allocs = counting::allocations();
             let sent = (publ.inner.sent, publ.inner.failed);
             (s, publ.wake_ns, sent, allocs, refused, wall)
         })

@@ -12,7 +12,7 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 
-use super::{iox, node, IpcError};
+use super::{iox, node, IpcError, Service};
 use crate::contract::controller_of;
 use crate::control::excitation::Signal;
 use crate::control::LinkEstimates;
@@ -364,7 +364,7 @@ impl CommandRequest {
 }
 
 type CommandService = iceoryx2::service::port_factory::request_response::PortFactory<
-    ipc::Service,
+    Service,
     CommandRequest,
     (),
     CommandReply,
@@ -372,14 +372,14 @@ type CommandService = iceoryx2::service::port_factory::request_response::PortFac
 >;
 
 fn command_builder(
-    node: &Node<ipc::Service>,
+    node: &Node<Service>,
 ) -> Result<
     iceoryx2::service::builder::request_response::Builder<
         CommandRequest,
         (),
         CommandReply,
         (),
-        ipc::Service,
+        Service,
     >,
     IpcError,
 > {
@@ -395,14 +395,14 @@ fn command_builder(
 
 /// finforced's side, polled by its main thread.
 pub struct CommandServer {
-    _node: Node<ipc::Service>,
+    _node: Node<Service>,
     _service: CommandService,
-    server: Server<ipc::Service, CommandRequest, (), CommandReply, ()>,
+    server: Server<Service, CommandRequest, (), CommandReply, ()>,
 }
 
 /// A received request that still owes its reply.
 pub struct Incoming {
-    req: ActiveRequest<ipc::Service, CommandRequest, (), CommandReply, ()>,
+    req: ActiveRequest<Service, CommandRequest, (), CommandReply, ()>,
 }
 
 impl Incoming {
@@ -452,9 +452,9 @@ impl CommandServer {
 
 /// finctl's side.
 pub struct CommandClient {
-    node: Node<ipc::Service>,
+    node: Node<Service>,
     _service: CommandService,
-    client: Client<ipc::Service, CommandRequest, (), CommandReply, ()>,
+    client: Client<Service, CommandRequest, (), CommandReply, ()>,
 }
 
 impl CommandClient {

@@ -11,12 +11,18 @@
 //! handling disabled (iceoryx2 would otherwise take SIGTERM from signal-hook). The publisher
 //! never blocks: a subscriber that does not keep up loses its oldest samples (safe overflow),
 //! which it sees as a gap in the cycle counter.
+//!
+//! Every port is of finforce's own service variant, [`Service`] (`ipc::Service` in all that
+//! iceoryx2 shares between processes; each loan's small shared state from a pool the control
+//! thread fills before its loop, so that its publish allocates nothing: `pool_rc`).
 
 pub mod command;
 pub mod desk;
 pub mod latency;
 pub mod log;
 pub mod monitor;
+pub mod pool_rc;
+pub mod service;
 pub mod view;
 
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
@@ -26,6 +32,7 @@ use thiserror::Error;
 
 pub use crate::contract::{CycleState, LinkSample, SCHEMA_VERSION};
 use crate::daemon::cycle::Publisher;
+pub use service::Service;
 
 /// The state service.
 pub const STATE_SERVICE: &str = "finforce/state";
@@ -90,13 +97,13 @@ fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
 }
 
 /// A node named `name`, with iceoryx2's own signal handling off and its logging quiet.
-pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+pub fn node(name: &str) -> Result<Node<Service>, IpcError> {
     set_log_level_from_env_or(LogLevel::Error);
     let name = NodeName::new(name).map_err(iox("node name"))?;
     NodeBuilder::new()
         .name(&name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
+        .create::<Service>()
         .map_err(|e| {
             // another user's iceoryx2 directories (0750, files 0600) refuse even a new node;
             // iceoryx2 reports that as an internal error, so look for ourselves
@@ -154,14 +161,12 @@ fn finforced_runs_as(uid: u32) -> bool {
 }
 
 type StateService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, CycleState, ()>;
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, CycleState, ()>;
 
 fn state_builder(
-    node: &Node<ipc::Service>,
-) -> Result<
-    iceoryx2::service::builder::publish_subscribe::Builder<CycleState, (), ipc::Service>,
-    IpcError,
-> {
+    node: &Node<Service>,
+) -> Result<iceoryx2::service::builder::publish_subscribe::Builder<CycleState, (), Service>, IpcError>
+{
     let name = ServiceName::new(STATE_SERVICE).map_err(iox("service name"))?;
     Ok(node
         .service_builder(&name)
@@ -175,9 +180,9 @@ fn state_builder(
 
 /// finforced's side: publishes each cycle's state; never blocks.
 pub struct StatePublisher {
-    _node: Node<ipc::Service>,
+    _node: Node<Service>,
     _service: StateService,
-    publisher: IoxPublisher<ipc::Service, CycleState, ()>,
+    publisher: IoxPublisher<Service, CycleState, ()>,
     /// Samples that could not be loaned or sent.
     pub failed: u64,
     /// Samples sent.
@@ -188,6 +193,8 @@ impl StatePublisher {
     /// Create the service and its publisher (on the thread that will publish: iceoryx2's
     /// ports are not `Send`).
     pub fn create() -> Result<Self, IpcError> {
+        // this thread's loans take their shared state from a pool, filled here, before the loop
+        pool_rc::reserve(pool_rc::POOL_BLOCKS);
         let node = node("finforced")?;
         let service = state_builder(&node)?
             .open_or_create()
@@ -225,9 +232,9 @@ impl Publisher for StatePublisher {
 
 /// An attached process's side.
 pub struct StateSubscriber {
-    node: Node<ipc::Service>,
+    node: Node<Service>,
     _service: StateService,
-    sub: IoxSubscriber<ipc::Service, CycleState, ()>,
+    sub: IoxSubscriber<Service, CycleState, ()>,
 }
 
 impl StateSubscriber {
@@ -258,7 +265,7 @@ impl StateSubscriber {
         Self::subscribe(node, service)
     }
 
-    fn subscribe(node: Node<ipc::Service>, service: StateService) -> Result<Self, IpcError> {
+    fn subscribe(node: Node<Service>, service: StateService) -> Result<Self, IpcError> {
         let sub = service
             .subscriber_builder()
             .create()
