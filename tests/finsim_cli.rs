@@ -101,6 +101,20 @@ fn flags_override_and_plant_files_load() {
     assert_eq!(s["neighbor"]["link"], 2);
     assert_eq!(s["param_error"]["be"], -0.3);
     assert_eq!(s["rate_hz"], 500.0);
+    // link 3's force limit, 450 N, here for link 3 and at another link's own scale by default
+    assert_eq!(s["limits"]["force_limit_n"], 450.0);
+    for (args, limit) in [
+        (vec!["--link", "1"], 2025.0),
+        (vec!["--link", "4"], 202.5),
+        (vec!["--link", "1", "--force-limit", "700"], 700.0),
+    ] {
+        let mut all = vec!["run", "--duration", "0.2", "--settle", "0", "--json"];
+        all.extend(args.iter().copied());
+        let l = json(&all)["settings"]["limits"]["force_limit_n"]
+            .as_f64()
+            .unwrap();
+        assert!((l - limit).abs() < 1e-6, "{args:?}: {l}");
+    }
 }
 
 #[test]

@@ -69,14 +69,14 @@ for n in [1, 2, 4]:
     d = arc(*args)
     lines.append(row(f"`{' '.join(args)}`", d, "<= 1 %", pct(d, 1.0)))
     if n == 1:
-        at450 = arc(*args[:-2])
+        at450 = arc(*args[:-2], "--force-limit", "450")
 lines += ["", "The force limit scales with the area too (link 3's 450 N, the thesis's largest expected load; the "
           "example configuration gives links 1, 2 and 4 2000 N): at link 3's 450 N link 1's spring, whose "
           f"reference peaks above it (RMS {at450['rms_ref_n']:.0f} N), has its valve closed at every crest and "
           f"misses by {at450['rms_error_pct']:.1f} %.", ""]
 
 # 2b. noise budget: the 1.5 Hz spring with each sensor made quiet (a what-if: the shipped plant is unchanged)
-def quiet_plant(force_noise, position_noise, coulomb=None):
+def what_if_plant(force_noise, position_noise, coulomb=None):
     text = subprocess.run([FINSIM, "plant", "vcuuv"], check=True, capture_output=True, text=True).stdout
     out, section = [], ""
     for ln in text.splitlines():
@@ -103,7 +103,7 @@ lines += ["## Noise budget (link 3 spring)", "",
           "quadrature differences from the shipped plant.", "",
           "| case | shipped | load cell quiet | DVRT quiet | both quiet | load cell's share | DVRT's share |",
           "|---|---|---|---|---|---|---|"]
-plants = [None, quiet_plant(0.01, None), quiet_plant(None, 1e-7), quiet_plant(0.01, 1e-7)]
+plants = [None, what_if_plant(0.01, None), what_if_plant(None, 1e-7), what_if_plant(0.01, 1e-7)]
 for f in ["1.0", "1.5"]:
     ds = [arc("--scenario", f"spring-{f}hz", *(["--plant", p] if p else [])) for p in plants]
     e = [d["rms_error_n"] for d in ds]
@@ -162,7 +162,7 @@ lines += ["## Force mode: steps and a 5 Hz sine (link 3)", "",
           "which keep the rod inside +-8 mm.", "", HEAD]
 d = arc("--force", "sine:100:5", plot="arc-force-sine-5hz.png")
 lines.append(row("`--force sine:100:5`", d, "<= 1 %", pct(d, 1.0)))
-sine_nf = arc("--force", "sine:100:5", "--plant", quiet_plant(None, None, coulomb=0.0))
+sine_nf = arc("--force", "sine:100:5", "--plant", what_if_plant(None, None, coulomb=0.0))
 steps_csv = f"{TMP}/steps.csv"
 d = arc("--force", "square:50:2", csv_out=steps_csv, plot="arc-force-steps.png")
 lines.append(row("`--force square:50:2` (RMS over the steps' transients)", d, "stable", d["stable"]))

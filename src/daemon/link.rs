@@ -133,9 +133,7 @@ impl LinkParams {
                 .map_err(|e| e.within("ident"))?,
         })
     }
-}
 
-impl LinkParams {
     /// The force controller's initial state for `mode`: the position loop's `arc` in
     /// position mode over the force loop, the configured controller's otherwise.
     fn force_init_for(&self, mode: LinkMode) -> ForceState {

@@ -37,10 +37,11 @@ pub fn heap_fallbacks() -> u64 {
     FALLBACKS.try_with(Cell::get).unwrap_or(0)
 }
 
-fn block_layout() -> Layout {
-    // BLOCK_BYTES and BLOCK_ALIGN are constants: a power-of-two alignment, a multiple size
-    Layout::from_size_align(BLOCK_BYTES, BLOCK_ALIGN).unwrap_or(Layout::new::<[u64; 32]>())
-}
+/// Every block's layout (checked when compiled).
+const BLOCK: Layout = match Layout::from_size_align(BLOCK_BYTES, BLOCK_ALIGN) {
+    Ok(l) => l,
+    Err(_) => panic!("BLOCK_ALIGN must be a power of two"),
+};
 
 /// One thread's free blocks: a fixed stack, no allocation to push or pop.
 struct Pool {
@@ -68,9 +69,9 @@ impl Pool {
 impl Drop for Pool {
     fn drop(&mut self) {
         while let Some(p) = self.pop() {
-            // SAFETY: every block in the pool came from `std::alloc::alloc(block_layout())`
+            // SAFETY: every block in the pool came from `std::alloc::alloc(BLOCK)`
             // and is owned by the pool alone.
-            unsafe { std::alloc::dealloc(p, block_layout()) };
+            unsafe { std::alloc::dealloc(p, BLOCK) };
         }
     }
 }
@@ -89,7 +90,7 @@ pub fn reserve(blocks: usize) -> usize {
         let mut p = p.borrow_mut();
         while p.len < blocks.min(POOL_BLOCKS) {
             // SAFETY: the layout has a non-zero size.
-            let b = unsafe { std::alloc::alloc(block_layout()) };
+            let b = unsafe { std::alloc::alloc(BLOCK) };
             if b.is_null() || !p.push(b) {
                 break;
             }
@@ -119,8 +120,8 @@ impl<T: Send + Debug + Abandonable> PoolRc<T> {
     }
 
     fn allocate(value: T) -> NonNull<Inner<T>> {
-        let fits = Layout::new::<Inner<T>>().size() <= BLOCK_BYTES
-            && Layout::new::<Inner<T>>().align() <= BLOCK_ALIGN;
+        let need = Layout::new::<Inner<T>>();
+        let fits = need.size() <= BLOCK_BYTES && need.align() <= BLOCK_ALIGN;
         let block = if fits {
             POOL.try_with(|p| p.borrow_mut().pop()).ok().flatten()
         } else {
@@ -184,7 +185,7 @@ impl<T: Send + Debug + Abandonable> Drop for PoolRc<T> {
                     .try_with(|pool| pool.borrow_mut().push(b))
                     .unwrap_or(false);
                 if !kept {
-                    std::alloc::dealloc(b, block_layout());
+                    std::alloc::dealloc(b, BLOCK);
                 }
             }
         } else {

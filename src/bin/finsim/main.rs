@@ -128,8 +128,9 @@ struct RunArgs {
     /// Spring reference sinusoid amplitude, mm.
     #[arg(long)]
     x0_amp_mm: Option<f64>,
-    /// Force limit, N: the valve stops opening further once |F| exceeds it (the scenarios use
-    /// link 3's 450 N, the thesis's largest expected load; another link's own scale needs its own).
+    /// Force limit, N: the valve stops opening further once |F| exceeds it (default: the
+    /// scenario's, link 3's 450 N, the thesis's largest expected load, scaled to the
+    /// force-controlled link's piston area).
     #[arg(long = "force-limit")]
     force_limit_n: Option<f64>,
     /// Spring reference sinusoid frequency, Hz.
@@ -286,6 +287,12 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
             bail!("--force-limit {v}: a force in N, above 0 and at most 100000");
         }
         s.limits.force_limit_n = Some(v);
+    } else if let (Some(f), Ok(p)) = (s.limits.force_limit_n, presets::load(&s.plant)) {
+        // the scenarios' limit is link 3's: the same load at another link's scale (a plant
+        // that does not load is reported by the run itself)
+        if let (Some(l), Some(l3)) = (p.links.get(s.link.wrapping_sub(1)), p.links.get(2)) {
+            s.limits.force_limit_n = Some(f * l.area_m2 / l3.area_m2);
+        }
     }
     if let Some(n) = &a.neighbor {
         s.neighbor = Some(parse_neighbor(n)?);
