@@ -3,14 +3,16 @@
 //!
 //! - `compute --cycles N [--publish] [--all-arc]`: `run_cycle` (SYNC encode, decode and check six node
 //!   frames, fault logic, four links' estimate and control, gate, encode two valve frames;
-//!   with `--publish` also the iceoryx2 publish) against a recorded bus ([`ReplayBus`]), timed
+//!   with `--publish` also the iceoryx2 publish and its event, `--subscriber event|poll` with
+//!   a subscriber thread that waits on the event or polls; `--priority P` at SCHED_FIFO) against a recorded bus ([`ReplayBus`]), timed
 //!   per cycle, with heap allocations counted.
 //! - `loop --seconds S [--priority P] [--finlog EXE] [--busy]`: the real loop (`run` with the
 //!   CLOCK_MONOTONIC wall clock at SCHED_FIFO, memory locked, CPU wake-up latency held at 0 as
 //!   finforced does) against the recorded bus,
 //!   publishing `finforce/state` through iceoryx2: wake-up latency per cycle, overruns,
 //!   allocations on the control thread after start-up; with `--finlog`, a real finlog process
-//!   subscribed (its stop line: samples, gaps, receive latency); with `--busy`, a busy-polling
+//!   subscribed (its stop line: samples, gaps, receive latency, CPU; `--finlog-args '--receive
+//!   event'` passes its receive flags); with `--busy`, a busy-polling
 //!   subscriber thread measuring the transport's own latency; `--raw FILE` writes each
 //!   cycle's wake-up latency, ns, a line each.
 //! - `busload`: the DBC's worst-case bus load.
@@ -30,7 +32,7 @@ use finforce::daemon::fault::Requests;
 use finforce::daemon::rt::{self, WallClock};
 use finforce::emu::{EmuConfig, Emulator, ReplayBus};
 use finforce::ipc::latency::LatencyHist;
-use finforce::ipc::{StatePublisher, StateSubscriber};
+use finforce::ipc::{Receive, StatePublisher, StateSubscriber};
 use finforce::model::presets;
 use serde_json::json;
 
@@ -71,9 +73,44 @@ fn quantiles_us(v: &mut [u64]) -> serde_json::Value {
     json!({ "p50_us": q(0.5), "p99_us": q(0.99), "max_us": q(1.0), "n": v.len() })
 }
 
-fn compute(cycles: usize, publish: bool, all_arc: bool) {
+/// A subscriber thread receiving `mode`'s way until `stop` (`event`: it consumes every event,
+/// so each publish's notify sends a datagram; `poll`: it never does, as a paced subscriber
+/// between its fall-backs); it returns the samples received.
+fn receiver(mode: &str, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
+    let mode = match mode {
+        "event" => Receive::Event,
+        "poll" => Receive::Poll(Duration::from_micros(50)),
+        m => panic!("--subscriber {m}: event or poll"),
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    let h = std::thread::spawn(move || {
+        let mut sub = StateSubscriber::open_or_create("finforce-bench-receiver").unwrap();
+        sub.set_receive(mode);
+        tx.send(()).unwrap();
+        let mut n = 0;
+        while !stop.load(Ordering::Relaxed) {
+            if sub.wait(Duration::from_millis(10)).unwrap().is_some() {
+                n += 1;
+            }
+        }
+        n
+    });
+    rx.recv().unwrap();
+    h
+}
+
+fn compute(
+    cycles: usize,
+    publish: bool,
+    all_arc: bool,
+    subscriber: Option<&str>,
+    prio: Option<u8>,
+) {
     let (params, mut bus) = setup(all_arc);
+    let refused = prio.and_then(|p| rt::make_realtime(p, None).err().map(|e| e.to_string()));
     let mut publ = publish.then(|| StatePublisher::create().unwrap());
+    let stop = Arc::new(AtomicBool::new(false));
+    let rx = subscriber.map(|m| receiver(m, Arc::clone(&stop)));
     let mut d = Daemon::new(Box::new(params), Instant::now());
     let mut clock = LockstepClock {
         timeout: Duration::from_millis(1),
@@ -113,6 +150,8 @@ fn compute(cycles: usize, publish: bool, all_arc: bool) {
     }
     counting::count_this_thread(false);
     let allocs = counting::allocations();
+    stop.store(true, Ordering::Relaxed);
+    let received = rx.map(|h| h.join().unwrap());
     println!(
         "{}",
         json!({
@@ -120,6 +159,10 @@ fn compute(cycles: usize, publish: bool, all_arc: bool) {
             "links_on_arc": if all_arc { 4 } else { 1 },
             "cycles": cycles,
             "publish": publish,
+            "subscriber": subscriber,
+            "received": received,
+            "priority": prio,
+            "realtime_refused": refused,
             "run_cycle": quantiles_us(&mut ns),
             "allocations": allocs,
             "allocations_per_cycle": allocs as f64 / cycles as f64,
@@ -151,6 +194,8 @@ struct LoopArgs {
     seconds: f64,
     priority: u8,
     finlog: Option<String>,
+    /// finlog's receive flags, one string (`--receive event`).
+    finlog_args: Vec<String>,
     busy: bool,
     raw: Option<String>,
 }
@@ -169,10 +214,11 @@ fn busy_subscriber(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<LatencyHist
     })
 }
 
-fn finlog_proc(exe: &str) -> std::process::Child {
+fn finlog_proc(exe: &str, extra: &[String]) -> std::process::Child {
     let dir = std::env::temp_dir().join(format!("finforce-bench-{}", std::process::id()));
     let mut c = Command::new(exe)
         .args(["--out", dir.to_str().unwrap()])
+        .args(extra)
         .stderr(Stdio::piped())
         .spawn()
         .expect("finlog");
@@ -222,7 +268,7 @@ fn realtime_loop(a: &LoopArgs) {
     // as finforced does with `rt.cpu_wakeup_latency_us = 0` (and cyclictest by default)
     let qos = rt::hold_cpu_wakeup_latency(0);
     let qos_refused = qos.as_ref().err().map(|e| e.to_string());
-    let finlog = a.finlog.as_deref().map(finlog_proc);
+    let finlog = a.finlog.as_deref().map(|e| finlog_proc(e, &a.finlog_args));
     let stop = Arc::new(AtomicBool::new(false));
     let busy = a.busy.then(|| busy_subscriber(Arc::clone(&stop)));
     let prio = a.priority;
@@ -357,11 +403,16 @@ fn main() {
             val("--cycles").map_or(20_000, |v| v.parse().unwrap()),
             args.contains(&"--publish"),
             args.contains(&"--all-arc"),
+            val("--subscriber"),
+            val("--priority").map(|v| v.parse().unwrap()),
         ),
         Some("loop") => realtime_loop(&LoopArgs {
             seconds: val("--seconds").map_or(10.0, |v| v.parse().unwrap()),
             priority: val("--priority").map_or(80, |v| v.parse().unwrap()),
             finlog: val("--finlog").map(String::from),
+            finlog_args: val("--finlog-args")
+                .map(|v| v.split_whitespace().map(String::from).collect())
+                .unwrap_or_default(),
             busy: args.contains(&"--busy"),
             raw: val("--raw").map(String::from),
         }),
@@ -369,8 +420,8 @@ fn main() {
         Some("plot") => plot(args.get(1).copied(), args.get(2).copied()),
         _ => {
             eprintln!(
-                "usage: loop compute [--cycles N] [--publish] [--all-arc] | loop [--seconds S] [--priority P] \
-                 [--finlog EXE] [--busy] [--raw FILE] | busload"
+                "usage: loop compute [--cycles N] [--publish [--subscriber event|poll]] [--all-arc] [--priority P] | loop [--seconds S] [--priority P] \
+                 [--finlog EXE [--finlog-args 'ARGS']] [--busy] [--raw FILE] | busload"
             );
             std::process::exit(2);
         }

@@ -3,7 +3,8 @@
 //! real iceoryx2 publisher of `finforce/state`, 10 000 cycles, while a subscriber attaches (on
 //! another thread, as finlog or finctl would from their process), receives, and later leaves.
 //! Every cycle after the first allocates nothing, but the one after the attach (iceoryx2 opens
-//! the new connection in the publisher's next `send`), which is bounded. Counted by a global
+//! the new connections in the publisher's next `send` and its notifier's next `notify`) and
+//! the one after the leave (the notifier drops the connection), which are bounded. Counted by a global
 //! allocator on this thread only. Deterministic: every cycle runs against a recorded bus, the
 //! attach and the leave happen before fixed cycles and the loop waits for each.
 
@@ -18,7 +19,7 @@ use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run_cycle, Daemon, LockstepClock, Params};
 use finforce::daemon::fault::Requests;
 use finforce::emu::{EmuConfig, Emulator, ReplayBus};
-use finforce::ipc::{pool_rc, StatePublisher, StateSubscriber};
+use finforce::ipc::{pool_rc, Receive, StatePublisher, StateSubscriber};
 use finforce::model::presets;
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
@@ -27,18 +28,24 @@ const ATTACH_AT: usize = 3_000;
 const LEAVE_AT: usize = 7_000;
 
 /// The subscriber's side: 1 attach, 2 attached, 3 leave, 4 gone; the samples it received.
+/// It waits on the event (`Receive::Event`), so the publisher's every `notify` after it
+/// consumed one sends a datagram: the costliest path of the control thread's publish.
 fn subscriber(step: Arc<AtomicU32>, received: Arc<AtomicU32>) {
     while step.load(Ordering::Acquire) != 1 {
         std::thread::yield_now();
     }
-    let sub = StateSubscriber::open("alloc-test").unwrap();
+    let mut sub = StateSubscriber::open("alloc-test").unwrap();
+    sub.set_receive(Receive::Event);
     step.store(2, Ordering::Release);
     while step.load(Ordering::Acquire) != 3 {
-        while sub.next().unwrap().is_some() {
+        if sub.wait(Duration::from_millis(1)).unwrap().is_some() {
             received.fetch_add(1, Ordering::Relaxed);
         }
-        std::thread::yield_now();
     }
+    assert!(
+        sub.stats().event_waits > 0,
+        "the subscriber waited on the event"
+    );
     while sub.next().unwrap().is_some() {
         received.fetch_add(1, Ordering::Relaxed);
     }
@@ -108,20 +115,27 @@ fn the_cycle_with_its_publisher_allocates_nothing_while_a_subscriber_comes_and_g
     // the subscriber was really there: it received the cycles it was attached for (its buffer
     // holds 2000, so at least that many of the 4000; all of them when it kept up)
     assert!(got >= 2000, "the subscriber received {got} samples");
-    let attach = per_cycle[ATTACH_AT];
+    let (attach, leave) = (per_cycle[ATTACH_AT], per_cycle[LEAVE_AT]);
     eprintln!(
-        "allocations: {attach} in the cycle after the attach, {} in the rest",
-        per_cycle[1..].iter().sum::<u64>() - attach
+        "allocations: {attach} in the cycle after the attach, {leave} in the cycle after the \
+         leave, {} in the rest",
+        per_cycle[1..].iter().sum::<u64>() - attach - leave
     );
     // the subscriber's arrival: iceoryx2 0.10's publisher opens the new connection in the next
-    // `send` (measured 19 allocations, once per attach; not removed yet: docs/bench.md)
+    // `send`, its notifier the new listener's in the next `notify` (measured 19 + 87
+    // allocations, once per attach; its leave 1, the notifier dropping the connection: not
+    // removed, docs/bench.md)
     assert!(
-        attach <= 40,
+        attach <= 160,
         "{attach} allocations in the cycle after the attach"
+    );
+    assert!(
+        leave <= 8,
+        "{leave} allocations in the cycle after the leave"
     );
     for (k, &n) in per_cycle.iter().enumerate().skip(1) {
         assert!(
-            n == 0 || k == ATTACH_AT,
+            n == 0 || k == ATTACH_AT || k == LEAVE_AT,
             "{n} allocations in cycle {k} (the attach was before cycle {ATTACH_AT}, the leave before {LEAVE_AT})"
         );
     }

@@ -17,9 +17,10 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
+use finforce::daemon::rt::{monotonic_now_ns, process_cpu_ns};
 use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::log::{flatten, McapLog};
-use finforce::ipc::{view, StateSubscriber};
+use finforce::ipc::{view, Receive, StateSubscriber};
 
 #[derive(Parser)]
 #[command(name = "finlog", version, about = "Log every finforced state sample")]
@@ -36,10 +37,45 @@ struct Cli {
     /// Start a new file after this many MB (0: never).
     #[arg(long, default_value_t = 256)]
     rotate_mb: u64,
-    /// Sleep between polls when nothing is queued, us (10 to 100000): the receive latency's
-    /// floor, traded against the CPU finlog takes beside the control thread.
-    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=100_000))]
-    poll_us: u64,
+    /// How to wait for the next sample: `paced` (sleep until just before the daemon's next
+    /// publish, learned from the samples' stamps, and poll around it; the event otherwise),
+    /// `event` (wait on the event finforced raises with each sample), `poll` (sleep --poll-us
+    /// between polls).
+    #[arg(long, default_value = "paced", value_parser = ["paced", "event", "poll"])]
+    receive: String,
+    /// paced: start polling this long before the expected publish, us (10 to 2000; default
+    /// 150).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(10..=2000))]
+    lead_us: Option<u64>,
+    /// paced: poll until this long after the daemon's deadline, us (10 to 2000; default 500).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(10..=2000))]
+    hold_us: Option<u64>,
+    /// poll: sleep between polls when nothing is queued, us (10 to 100000; default 500).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(10..=100_000))]
+    poll_us: Option<u64>,
+}
+
+impl Cli {
+    fn receive(&self) -> Result<Receive> {
+        let mode = self.receive.as_str();
+        let given = [
+            ("lead-us", self.lead_us, "paced"),
+            ("hold-us", self.hold_us, "paced"),
+            ("poll-us", self.poll_us, "poll"),
+        ];
+        if let Some((flag, _, owner)) = given.iter().find(|(_, v, o)| v.is_some() && *o != mode) {
+            bail!("--{flag} is for --receive {owner}, not --receive {mode}");
+        }
+        let us = |v: Option<u64>, d: Duration| v.map_or(d, Duration::from_micros);
+        Ok(match mode {
+            "paced" => Receive::Paced {
+                lead: us(self.lead_us, Receive::LEAD),
+                hold: us(self.hold_us, Receive::HOLD),
+            },
+            "event" => Receive::Event,
+            _ => Receive::Poll(us(self.poll_us, Duration::from_micros(500))),
+        })
+    }
 }
 
 #[derive(Subcommand)]
@@ -59,7 +95,10 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match (&cli.cmd, &cli.out) {
         (Some(Cmd::Export { file, csv }), _) => export(file, csv),
-        (None, Some(out)) => log(out, &cli.format, cli.rotate_mb, cli.poll_us).map(|()| true),
+        (None, Some(out)) => cli
+            .receive()
+            .and_then(|r| log(out, &cli.format, cli.rotate_mb, r))
+            .map(|()| true),
         (None, None) => Err(anyhow!("--out DIR is required (or: finlog export)")),
     };
     match r {
@@ -155,7 +194,7 @@ impl Sink {
     }
 }
 
-fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
+fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
@@ -182,13 +221,18 @@ fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
     eprintln!("finlog: logging to {}", out.display());
     // the subscriber holds the service open: it exists before the daemon's first cycle and
     // across a daemon restart, so every cycle of every run is received
-    let sub = StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()))?;
-    eprintln!("finlog: subscribed to finforce/state, waiting for finforced");
+    let mut sub = StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()))?;
+    sub.set_receive(receive);
+    eprintln!(
+        "finlog: subscribed to finforce/state, receiving {}; waiting for finforced",
+        receive.describe()
+    );
+    let (cpu0, wall0) = (process_cpu_ns(), monotonic_now_ns());
     let mut attached = false;
     let mut last = Instant::now();
     let mut latency = LatencyHist::default();
     while !stop.load(Ordering::Relaxed) {
-        match sub.next()? {
+        match sub.wait(Duration::from_millis(100))? {
             Some(s) => {
                 latency.record_since(s.published_mono_ns);
                 if !attached {
@@ -203,7 +247,6 @@ fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
                     eprintln!("finlog: no sample for 1 s: waiting for finforced");
                     attached = false;
                 }
-                std::thread::sleep(Duration::from_micros(poll_us));
             }
         }
     }
@@ -217,10 +260,17 @@ fn log(out: &Path, format: &str, rotate_mb: u64, poll_us: u64) -> Result<()> {
         sink.write(&s)?;
         drained += 1;
     }
+    let cpu = (process_cpu_ns() - cpu0) as f64 / (monotonic_now_ns() - wall0).max(1) as f64;
+    let st = sub.stats();
     eprintln!(
-        "finlog: stopped: {}; receive latency {}",
+        "finlog: stopped: {}; receive latency {}; cpu {:.1} % of one core; {} in a paced window, \
+         {} windows missed, {} event waits",
         sink.finish()?,
-        latency.summary()
+        latency.summary(),
+        100.0 * cpu,
+        st.in_window,
+        st.windows_missed,
+        st.event_waits
     );
     Ok(())
 }

@@ -193,6 +193,56 @@ fn monotonic_ns() -> i128 {
     i128::from(ts.tv_sec) * 1_000_000_000 + i128::from(ts.tv_nsec)
 }
 
+/// Sleep until CLOCK_MONOTONIC reaches `ns` (absolute: never early, restarted on a signal).
+pub fn sleep_until_mono_ns(ns: u64) {
+    sleep_until_ns(i128::from(ns));
+}
+
+fn sleep_until_ns(ns: i128) {
+    let ts = libc::timespec {
+        tv_sec: (ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `ts` is a valid absolute time; the remainder pointer may be null with
+        // TIMER_ABSTIME.
+        let r = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        if r != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// CPU time this process has used (every thread), ns.
+pub fn process_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write; the process CPU clock always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    u64::try_from(i128::from(ts.tv_sec) * 1_000_000_000 + i128::from(ts.tv_nsec)).unwrap_or(0)
+}
+
+/// Let this thread's timed sleeps end within `ns` of their deadline (the kernel's default
+/// slack for a normal thread is 50 us; a real-time thread has none).
+pub fn set_timer_slack_ns(ns: u64) -> Result<(), std::io::Error> {
+    // SAFETY: PR_SET_TIMERSLACK takes an integer; no memory is passed.
+    let r = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, ns as libc::c_ulong, 0, 0, 0) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 impl WallClock {
     /// A clock whose `Instant`s map onto CLOCK_MONOTONIC.
     pub fn new() -> Self {
@@ -215,28 +265,8 @@ impl Clock for WallClock {
     }
 
     fn sleep_until(&mut self, t: Instant) {
-        let ns = match t.checked_duration_since(self.base) {
-            Some(d) => self.base_ns + d.as_nanos() as i128,
-            None => return,
-        };
-        let ts = libc::timespec {
-            tv_sec: (ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-        };
-        loop {
-            // SAFETY: `ts` is a valid absolute time; the remainder pointer may be null with
-            // TIMER_ABSTIME.
-            let r = unsafe {
-                libc::clock_nanosleep(
-                    libc::CLOCK_MONOTONIC,
-                    libc::TIMER_ABSTIME,
-                    &ts,
-                    std::ptr::null_mut(),
-                )
-            };
-            if r != libc::EINTR {
-                return;
-            }
+        if let Some(d) = t.checked_duration_since(self.base) {
+            sleep_until_ns(self.base_ns + d.as_nanos() as i128);
         }
     }
 

@@ -4,6 +4,7 @@
 //! | service | pattern | payload | who |
 //! |---|---|---|---|
 //! | `finforce/state` | publish-subscribe | [`CycleState`] (schema [`SCHEMA_VERSION`]) | finforced publishes every cycle |
+//! | `finforce/state-ready` | event | - | finforced notifies after each sample; subscribers that sleep wait on it ([`subscriber`]) |
 //! | `finforce/command` | request-response | [`command::CommandRequest`] -> [`command::CommandReply`] (version [`command::COMMAND_VERSION`]) | finctl asks, finforced's main thread answers |
 //!
 //! iceoryx2 creates its shared memory 0600: only processes of the daemon's own user can
@@ -21,21 +22,26 @@ pub mod desk;
 pub mod latency;
 pub mod log;
 pub mod monitor;
+pub mod pace;
 pub mod pool_rc;
 pub mod service;
+pub mod subscriber;
 pub mod view;
 
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
-use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use thiserror::Error;
 
 pub use crate::contract::{CycleState, LinkSample, SCHEMA_VERSION};
 use crate::daemon::cycle::Publisher;
 pub use service::Service;
+pub use subscriber::{Receive, StateSubscriber};
 
 /// The state service.
 pub const STATE_SERVICE: &str = "finforce/state";
+/// The event raised after each state sample (for subscribers that sleep until the next one).
+pub const STATE_EVENT: &str = "finforce/state-ready";
 /// Samples a subscriber can hold (5 s at 400 Hz: a logger that stalls for a file rotation or a
 /// slow disk, or trails a lock-step daemon in the emulated VM, loses nothing; 8 subscribers'
 /// buffers are about 18 MB of shared memory).
@@ -89,7 +95,7 @@ pub enum IpcError {
     },
 }
 
-fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
+pub(crate) fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
     move |e| IpcError::Iceoryx {
         what,
         detail: format!("{e:?}"),
@@ -160,10 +166,10 @@ fn finforced_runs_as(uid: u32) -> bool {
         })
 }
 
-type StateService =
+pub(crate) type StateService =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, CycleState, ()>;
 
-fn state_builder(
+pub(crate) fn state_builder(
     node: &Node<Service>,
 ) -> Result<iceoryx2::service::builder::publish_subscribe::Builder<CycleState, (), Service>, IpcError>
 {
@@ -178,15 +184,32 @@ fn state_builder(
         .enable_safe_overflow(true))
 }
 
-/// finforced's side: publishes each cycle's state; never blocks.
+pub(crate) type EventService = iceoryx2::service::port_factory::event::PortFactory<Service>;
+
+pub(crate) fn event_builder(
+    node: &Node<Service>,
+) -> Result<iceoryx2::service::builder::event::Builder<Service>, IpcError> {
+    let name = ServiceName::new(STATE_EVENT).map_err(iox("service name"))?;
+    Ok(node
+        .service_builder(&name)
+        .event()
+        .max_notifiers(1)
+        .max_listeners(MAX_SUBSCRIBERS))
+}
+
+/// finforced's side: publishes each cycle's state and raises the event; never blocks.
 pub struct StatePublisher {
     _node: Node<Service>,
     _service: StateService,
+    _events: EventService,
     publisher: IoxPublisher<Service, CycleState, ()>,
+    notifier: Notifier<Service>,
     /// Samples that could not be loaned or sent.
     pub failed: u64,
     /// Samples sent.
     pub sent: u64,
+    /// Events that could not be raised.
+    pub notify_failed: u64,
 }
 
 impl StatePublisher {
@@ -204,12 +227,22 @@ impl StatePublisher {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(iox("create publisher"))?;
+        let events = event_builder(&node)?
+            .open_or_create()
+            .map_err(iox("create finforce/state-ready"))?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(iox("create notifier"))?;
         Ok(Self {
             _node: node,
             _service: service,
+            _events: events,
             publisher,
+            notifier,
             failed: 0,
             sent: 0,
+            notify_failed: 0,
         })
     }
 }
@@ -227,87 +260,11 @@ impl Publisher for StatePublisher {
             Ok(_) => self.sent += 1,
             Err(_) => self.failed += 1,
         }
-    }
-}
-
-/// An attached process's side.
-pub struct StateSubscriber {
-    node: Node<Service>,
-    _service: StateService,
-    sub: IoxSubscriber<Service, CycleState, ()>,
-}
-
-impl StateSubscriber {
-    /// Attach to a running daemon's state (an error that says so when there is none).
-    pub fn open(name: &str) -> Result<Self, IpcError> {
-        let node = node(name)?;
-        let service = state_builder(&node)?.open().map_err(|e| {
-            use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
-            match e {
-                E::DoesNotExist => IpcError::NoDaemon,
-                E::InsufficientPermissions => IpcError::OtherUser,
-                e => IpcError::Iceoryx {
-                    what: "open finforce/state",
-                    detail: format!("{e:?}"),
-                },
-            }
-        })?;
-        Self::subscribe(node, service)
-    }
-
-    /// Attach, creating the service when no daemon has yet (finlog, started before the daemon:
-    /// its subscriber then exists from the daemon's very first cycle).
-    pub fn open_or_create(name: &str) -> Result<Self, IpcError> {
-        let node = node(name)?;
-        let service = state_builder(&node)?
-            .open_or_create()
-            .map_err(iox("open or create finforce/state"))?;
-        Self::subscribe(node, service)
-    }
-
-    fn subscribe(node: Node<Service>, service: StateService) -> Result<Self, IpcError> {
-        let sub = service
-            .subscriber_builder()
-            .create()
-            .map_err(iox("create subscriber"))?;
-        Ok(Self {
-            node,
-            _service: service,
-            sub,
-        })
-    }
-
-    /// The next sample, if one is queued.
-    pub fn next(&self) -> Result<Option<CycleState>, IpcError> {
-        Ok(self
-            .sub
-            .receive()
-            .map_err(iox("receive"))?
-            .map(|s| *s.payload()))
-    }
-
-    /// Wait up to `timeout` for a sample (polling every millisecond).
-    pub fn wait(&self, timeout: std::time::Duration) -> Result<Option<CycleState>, IpcError> {
-        let end = std::time::Instant::now() + timeout;
-        loop {
-            if let Some(s) = self.next()? {
-                return Ok(Some(s));
-            }
-            if std::time::Instant::now() >= end {
-                return Ok(None);
-            }
-            let _ = self.node.wait(std::time::Duration::from_millis(1));
+        // a few atomics; a datagram only to a listener that consumed the previous event (one
+        // that waits), none to one that polls (`subscriber`)
+        if self.notifier.notify().is_err() {
+            self.notify_failed += 1;
         }
-    }
-
-    /// Everything queued; the newest last.
-    pub fn drain(&self, out: &mut Vec<CycleState>) -> Result<usize, IpcError> {
-        let mut n = 0;
-        while let Some(s) = self.next()? {
-            out.push(s);
-            n += 1;
-        }
-        Ok(n)
     }
 }
 

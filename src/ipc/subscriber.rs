@@ -1,0 +1,298 @@
+//! The attached processes' side of `finforce/state` (finlog, finctl's attach, echo, status):
+//! one receive path for all of them (issue 14 item 2).
+//!
+//! Waiting for the next sample is the [`Receive`] mode's:
+//! - `Paced` (the default): the daemon publishes on a 400 Hz deadline grid. The subscriber
+//!   learns the grid's phase from the samples' stamps ([`super::pace`]), sleeps (an absolute
+//!   `clock_nanosleep`, 1 ns timer slack) until just before the next publish and polls the
+//!   queue in a short window around it: latency is the poll's, a few microseconds, and the CPU
+//!   is the window's share of the period. Outside a window (no grid yet, a lock-step daemon,
+//!   an overrun, a stopped daemon) it waits on the `finforce/state-ready` event.
+//! - `Event`: always the event. The control thread's `notify` then sends a datagram every
+//!   cycle (the listener consumed the previous one), and each sample costs a wake-up.
+//! - `Poll`: sleep a fixed interval between polls (finlog's earlier receive).
+//!
+//! The control thread's cost of a paced subscriber is a few atomics per cycle: iceoryx2
+//! sends the event's datagram only to a listener that consumed the previous event, and a
+//! paced subscriber consumes events only when it falls back to waiting on them.
+
+use std::cell::Cell;
+use std::time::Duration;
+
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::prelude::*;
+
+use super::pace::Pacer;
+use super::{
+    event_builder, iox, node, state_builder, CycleState, EventService, IpcError, Service,
+    StateService,
+};
+use crate::daemon::rt::{monotonic_now_ns, set_timer_slack_ns, sleep_until_mono_ns};
+
+/// How a subscriber waits for the next sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Receive {
+    /// Sleep until `lead` before the daemon's next expected publish, poll until `hold` after
+    /// it, wait on the event when no schedule is known or the window passed.
+    Paced {
+        /// Polling starts this long before the expected publish.
+        lead: Duration,
+        /// Polling stops this long after the grid point.
+        hold: Duration,
+    },
+    /// Wait on the event the daemon raises with every sample.
+    Event,
+    /// Sleep this long between polls.
+    Poll(Duration),
+}
+
+impl Receive {
+    /// The default lead of `Paced`.
+    pub const LEAD: Duration = Duration::from_micros(150);
+    /// The default hold of `Paced`.
+    pub const HOLD: Duration = Duration::from_micros(500);
+    /// The default: paced, polling from 150 us before to 500 us after each expected publish.
+    pub const DEFAULT: Self = Self::Paced {
+        lead: Self::LEAD,
+        hold: Self::HOLD,
+    };
+
+    /// One line for a log: `paced (lead 150 us, hold 300 us)`.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Paced { lead, hold } => format!(
+                "paced (lead {} us, hold {} us)",
+                lead.as_micros(),
+                hold.as_micros()
+            ),
+            Self::Event => "event".into(),
+            Self::Poll(d) => format!("poll every {} us", d.as_micros()),
+        }
+    }
+}
+
+impl Default for Receive {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// How the samples were received.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReceiveStats {
+    /// Samples received while polling a paced window.
+    pub in_window: u64,
+    /// Paced windows that ended without a sample.
+    pub windows_missed: u64,
+    /// Waits on the event.
+    pub event_waits: u64,
+}
+
+/// An attached process's side.
+pub struct StateSubscriber {
+    _node: Node<Service>,
+    _service: StateService,
+    sub: IoxSubscriber<Service, CycleState, ()>,
+    _events: EventService,
+    listener: Listener<Service>,
+    mode: Receive,
+    pacer: Cell<Pacer>,
+    /// The last paced window passed without its sample: wait on the event until the next.
+    behind: Cell<bool>,
+    stats: Cell<ReceiveStats>,
+}
+
+impl StateSubscriber {
+    /// Attach to a running daemon's state (an error that says so when there is none).
+    pub fn open(name: &str) -> Result<Self, IpcError> {
+        let node = node(name)?;
+        let service = state_builder(&node)?.open().map_err(|e| {
+            use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
+            match e {
+                E::DoesNotExist => IpcError::NoDaemon,
+                E::InsufficientPermissions => IpcError::OtherUser,
+                e => IpcError::Iceoryx {
+                    what: "open finforce/state",
+                    detail: format!("{e:?}"),
+                },
+            }
+        })?;
+        Self::subscribe(node, service)
+    }
+
+    /// Attach, creating the service when no daemon has yet (finlog, started before the daemon:
+    /// its subscriber then exists from the daemon's very first cycle).
+    pub fn open_or_create(name: &str) -> Result<Self, IpcError> {
+        let node = node(name)?;
+        let service = state_builder(&node)?
+            .open_or_create()
+            .map_err(iox("open or create finforce/state"))?;
+        Self::subscribe(node, service)
+    }
+
+    fn subscribe(node: Node<Service>, service: StateService) -> Result<Self, IpcError> {
+        let sub = service
+            .subscriber_builder()
+            .create()
+            .map_err(iox("create subscriber"))?;
+        let events = event_builder(&node)?
+            .open_or_create()
+            .map_err(iox("open or create finforce/state-ready"))?;
+        let listener = events
+            .listener_builder()
+            .create()
+            .map_err(iox("create listener"))?;
+        // the paced sleeps end on time (the default slack of a normal thread is 50 us); a
+        // refusal only costs latency
+        let _ = set_timer_slack_ns(1);
+        let mode = Receive::DEFAULT;
+        Ok(Self {
+            _node: node,
+            _service: service,
+            sub,
+            _events: events,
+            listener,
+            mode,
+            pacer: Cell::new(pacer_for(mode)),
+            behind: Cell::new(false),
+            stats: Cell::new(ReceiveStats::default()),
+        })
+    }
+
+    /// Wait for samples this way from now on.
+    pub fn set_receive(&mut self, mode: Receive) {
+        self.mode = mode;
+        self.pacer.set(pacer_for(mode));
+    }
+
+    /// How the samples were received so far.
+    pub fn stats(&self) -> ReceiveStats {
+        self.stats.get()
+    }
+
+    /// The next sample, if one is queued.
+    pub fn next(&self) -> Result<Option<CycleState>, IpcError> {
+        let s = self
+            .sub
+            .receive()
+            .map_err(iox("receive"))?
+            .map(|s| *s.payload());
+        if let Some(s) = &s {
+            self.behind.set(false);
+            let mut p = self.pacer.get();
+            p.observe(s.published_mono_ns, s.period_s);
+            self.pacer.set(p);
+        }
+        Ok(s)
+    }
+
+    /// Wait up to `timeout` for a sample, the [`Receive`] mode's way.
+    pub fn wait(&self, timeout: Duration) -> Result<Option<CycleState>, IpcError> {
+        let end = monotonic_now_ns().saturating_add(timeout.as_nanos() as u64);
+        loop {
+            if let Some(s) = self.next()? {
+                return Ok(Some(s));
+            }
+            let now = monotonic_now_ns();
+            if now >= end {
+                return Ok(None);
+            }
+            match self.mode {
+                Receive::Poll(d) => std::thread::sleep(d.min(Duration::from_nanos(end - now))),
+                Receive::Event => self.wait_event(end)?,
+                Receive::Paced { .. } => match self.pacer.get().window(now) {
+                    // the sample of the window that passed comes late (an overrun): the event
+                    // brings it, or the next window's time comes
+                    Some(w) if self.behind.get() && now < w.start_ns => {
+                        self.wait_event(w.start_ns.min(end))?;
+                        self.behind.set(false);
+                    }
+                    Some(w) if w.start_ns < end => {
+                        if now < w.start_ns {
+                            sleep_until_mono_ns(w.start_ns);
+                        }
+                        if let Some(s) = self.poll_until(w.end_ns.min(end))? {
+                            self.count(|st| st.in_window += 1);
+                            return Ok(Some(s));
+                        }
+                        if w.end_ns <= end {
+                            let mut p = self.pacer.get();
+                            p.missed();
+                            self.pacer.set(p);
+                            self.behind.set(true);
+                            self.count(|st| st.windows_missed += 1);
+                        }
+                    }
+                    _ => self.wait_event(end)?,
+                },
+            }
+        }
+    }
+
+    fn poll_until(&self, stop_ns: u64) -> Result<Option<CycleState>, IpcError> {
+        loop {
+            if let Some(s) = self.next()? {
+                return Ok(Some(s));
+            }
+            if monotonic_now_ns() >= stop_ns {
+                return Ok(None);
+            }
+            std::hint::spin_loop();
+        }
+    }
+
+    /// Block on the event until one is raised or `end_ns`; returns at once when a sample is
+    /// already queued.
+    fn wait_event(&self, end_ns: u64) -> Result<(), IpcError> {
+        self.count(|st| st.event_waits += 1);
+        // consume what is pending, so that the next publish raises a fresh event; a sample
+        // published since the caller looked is in the queue, its event just consumed
+        self.listener
+            .try_wait(|_| {})
+            .or_else(interrupted)
+            .map_err(iox("event"))?;
+        if self.sub.has_samples().map_err(iox("receive"))? {
+            return Ok(());
+        }
+        let now = monotonic_now_ns();
+        if now < end_ns {
+            self.listener
+                .timed_wait(|_| {}, Duration::from_nanos(end_ns - now))
+                .or_else(interrupted)
+                .map_err(iox("wait for the event"))?;
+        }
+        Ok(())
+    }
+
+    fn count(&self, f: impl FnOnce(&mut ReceiveStats)) {
+        let mut st = self.stats.get();
+        f(&mut st);
+        self.stats.set(st);
+    }
+
+    /// Everything queued; the newest last.
+    pub fn drain(&self, out: &mut Vec<CycleState>) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(s) = self.next()? {
+            out.push(s);
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// A signal ended the wait: not an error (the caller looks at its stop flag).
+fn interrupted(e: ListenerWaitError) -> Result<u64, ListenerWaitError> {
+    match e {
+        ListenerWaitError::InterruptSignal => Ok(0),
+        e => Err(e),
+    }
+}
+
+fn pacer_for(mode: Receive) -> Pacer {
+    match mode {
+        Receive::Paced { lead, hold } => Pacer::new(lead.as_nanos() as u64, hold.as_nanos() as u64),
+        _ => Pacer::new(0, 0),
+    }
+}
