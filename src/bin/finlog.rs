@@ -44,7 +44,7 @@ struct Cli {
     #[arg(long, default_value = "paced", value_parser = ["paced", "event", "poll"])]
     receive: String,
     /// paced: start polling this long before the expected publish, us (10 to 2000; default
-    /// 150).
+    /// 100).
     #[arg(long, value_parser = clap::value_parser!(u64).range(10..=2000))]
     lead_us: Option<u64>,
     /// paced: poll until this long after the daemon's deadline, us (10 to 2000; default 500).

@@ -49,10 +49,10 @@ pub enum Receive {
 
 impl Receive {
     /// The default lead of `Paced`.
-    pub const LEAD: Duration = Duration::from_micros(150);
+    pub const LEAD: Duration = Duration::from_micros(100);
     /// The default hold of `Paced`.
     pub const HOLD: Duration = Duration::from_micros(500);
-    /// The default: paced, polling from 150 us before to 500 us after each expected publish.
+    /// The default: paced, polling from 100 us before to 500 us after each expected publish.
     pub const DEFAULT: Self = Self::Paced {
         lead: Self::LEAD,
         hold: Self::HOLD,
