@@ -198,6 +198,8 @@ struct LoopArgs {
     finlog_args: Vec<String>,
     busy: bool,
     raw: Option<String>,
+    /// Pin the control thread to this CPU (as finforced's `rt.cpu`).
+    cpu: Option<usize>,
 }
 
 fn busy_subscriber(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<LatencyHist> {
@@ -271,11 +273,11 @@ fn realtime_loop(a: &LoopArgs) {
     let finlog = a.finlog.as_deref().map(|e| finlog_proc(e, &a.finlog_args));
     let stop = Arc::new(AtomicBool::new(false));
     let busy = a.busy.then(|| busy_subscriber(Arc::clone(&stop)));
-    let prio = a.priority;
+    let (prio, cpu) = (a.priority, a.cpu);
     let h = std::thread::Builder::new()
         .stack_size(2 << 20)
         .spawn(move || {
-            let refused = rt::make_realtime(prio, None).err().map(|e| e.to_string());
+            let refused = rt::make_realtime(prio, cpu).err().map(|e| e.to_string());
             rt::prefault_stack(256 * 1024);
             let mut bus = bus;
             let mut publ = Recorder {
@@ -415,13 +417,14 @@ fn main() {
                 .unwrap_or_default(),
             busy: args.contains(&"--busy"),
             raw: val("--raw").map(String::from),
+            cpu: val("--cpu").map(|v| v.parse().unwrap()),
         }),
         Some("busload") => busload(),
         Some("plot") => plot(args.get(1).copied(), args.get(2).copied()),
         _ => {
             eprintln!(
                 "usage: loop compute [--cycles N] [--publish [--subscriber event|poll]] [--all-arc] [--priority P] | loop [--seconds S] [--priority P] \
-                 [--finlog EXE [--finlog-args 'ARGS']] [--busy] [--raw FILE] | busload"
+                 [--cpu N] [--finlog EXE [--finlog-args 'ARGS']] [--busy] [--raw FILE] | busload"
             );
             std::process::exit(2);
         }

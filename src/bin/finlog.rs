@@ -47,7 +47,8 @@ struct Cli {
     /// 100).
     #[arg(long, value_parser = clap::value_parser!(u64).range(10..=2000))]
     lead_us: Option<u64>,
-    /// paced: poll until this long after the daemon's deadline, us (10 to 2000; default 500).
+    /// paced: a publish later than this after the daemon's deadline counts against the
+    /// learned schedule, us (10 to 2000; default 500).
     #[arg(long, value_parser = clap::value_parser!(u64).range(10..=2000))]
     hold_us: Option<u64>,
     /// poll: sleep between polls when nothing is queued, us (10 to 100000; default 500).

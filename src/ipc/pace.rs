@@ -19,8 +19,8 @@ const LOCK_HITS: u32 = 48;
 /// This many samples in a row off the grid start the estimate again from their earliest.
 const OFF_RUN: u32 = 16;
 
-/// The window to poll in: from `start_ns` (sleep until then) to `end_ns` (give up, wait on the
-/// event), CLOCK_MONOTONIC ns.
+/// The window to poll in: from `start_ns` (sleep until then) to `end_ns` (the next window's
+/// start: give up, count a miss), CLOCK_MONOTONIC ns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Window {
     /// Start polling, ns.
@@ -34,7 +34,8 @@ pub struct Window {
 pub struct Pacer {
     /// Poll this long before the expected publish, ns (covers the poller's own wake-up latency).
     lead_ns: u64,
-    /// Poll until this long after the grid point, ns (covers the daemon's wake-up and compute).
+    /// A publish later than this after its grid point is off the schedule, ns (the daemon's
+    /// wake-up and compute stay within it).
     hold_ns: u64,
     period_ns: u64,
     /// The grid's phase (the earliest publish seen, mod the period), ns; `None` before a sample.
@@ -54,7 +55,8 @@ pub struct Pacer {
 }
 
 impl Pacer {
-    /// A pacer polling `lead_ns` before and until `hold_ns` after each expected publish.
+    /// A pacer polling from `lead_ns` before each expected publish, counting one later than
+    /// `hold_ns` after its deadline as off the schedule.
     pub fn new(lead_ns: u64, hold_ns: u64) -> Self {
         Self {
             lead_ns,
@@ -156,19 +158,22 @@ impl Pacer {
     }
 
     /// The window of the next publish that can still be polled for at `now_ns` (its end not
-    /// yet passed), after the latest sample's; `None` unless locked.
+    /// yet passed), after the latest sample's; `None` unless locked. It runs from `lead`
+    /// before the grid point to the next window's start: a publish that comes late (an
+    /// overrun) is still polled for, not waited for, and counts against the lock.
     pub fn window(&self, now_ns: u64) -> Option<Window> {
         if !self.locked() {
             return None;
         }
         let p = self.period_ns;
+        let lead = self.lead_ns.min(p / 2);
         let mut grid = self.last_grid_ns + p;
-        if grid + self.hold_ns <= now_ns {
-            grid += (now_ns - grid - self.hold_ns) / p * p + p;
+        if grid + p - lead <= now_ns {
+            grid += (now_ns - (grid + p - lead)) / p * p + p;
         }
         Some(Window {
-            start_ns: grid.saturating_sub(self.lead_ns),
-            end_ns: grid + self.hold_ns,
+            start_ns: grid - lead,
+            end_ns: grid + p - lead,
         })
     }
 }
@@ -198,12 +203,17 @@ mod tests {
         let last_grid = t0 + 499 * P + 20_000;
         let w = p.window(last_grid + 100_000).unwrap();
         assert_eq!(w.start_ns, last_grid + P - 150_000);
-        assert_eq!(w.end_ns, last_grid + P + 300_000);
+        assert_eq!(
+            w.end_ns,
+            last_grid + 2 * P - 150_000,
+            "until the next window"
+        );
         // later than a whole window: the next one not yet over
-        let w = p.window(last_grid + 3 * P + 299_999).unwrap();
-        assert_eq!(w.end_ns, last_grid + 3 * P + 300_000);
-        let w = p.window(last_grid + 3 * P + 300_000).unwrap();
-        assert_eq!(w.end_ns, last_grid + 4 * P + 300_000);
+        let w = p.window(last_grid + 3 * P - 150_001).unwrap();
+        assert_eq!(w.end_ns, last_grid + 3 * P - 150_000);
+        let w = p.window(last_grid + 3 * P - 150_000).unwrap();
+        assert_eq!(w.start_ns, last_grid + 3 * P - 150_000);
+        assert_eq!(w.end_ns, last_grid + 4 * P - 150_000);
     }
 
     #[test]
@@ -238,7 +248,7 @@ mod tests {
         let w = p
             .window(1_000 * P + (OFF_RUN as u64 + 63) * P + 1_200_000)
             .unwrap();
-        assert_eq!(w.end_ns % P, (1_130_000 + 300_000) % P);
+        assert_eq!(w.start_ns % P, 1_130_000 - 150_000);
     }
 
     #[test]

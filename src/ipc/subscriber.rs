@@ -5,9 +5,10 @@
 //! - `Paced` (the default): the daemon publishes on a 400 Hz deadline grid. The subscriber
 //!   learns the grid's phase from the samples' stamps ([`super::pace`]), sleeps (an absolute
 //!   `clock_nanosleep`, 1 ns timer slack) until just before the next publish and polls the
-//!   queue in a short window around it: latency is the poll's, a few microseconds, and the CPU
-//!   is the window's share of the period. Outside a window (no grid yet, a lock-step daemon,
-//!   an overrun, a stopped daemon) it waits on the `finforce/state-ready` event.
+//!   queue until it comes: latency is the poll's, a few microseconds, and the CPU is the
+//!   lead's share of the period (plus the daemon's own lateness). Without a schedule (no grid
+//!   yet, a lock-step daemon, a stopped daemon: windows that pass without their sample soon
+//!   lose it) it waits on the `finforce/state-ready` event.
 //! - `Event`: always the event. The control thread's `notify` then sends a datagram every
 //!   cycle (the listener consumed the previous one), and each sample costs a wake-up.
 //! - `Poll`: sleep a fixed interval between polls (finlog's earlier receive).
@@ -33,12 +34,13 @@ use crate::daemon::rt::{monotonic_now_ns, set_timer_slack_ns, sleep_until_mono_n
 /// How a subscriber waits for the next sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Receive {
-    /// Sleep until `lead` before the daemon's next expected publish, poll until `hold` after
-    /// it, wait on the event when no schedule is known or the window passed.
+    /// Sleep until `lead` before the daemon's next expected publish and poll until it comes
+    /// (or the next one is due); wait on the event when no schedule is known.
     Paced {
         /// Polling starts this long before the expected publish.
         lead: Duration,
-        /// Polling stops this long after the grid point.
+        /// A publish later than this after its deadline counts against the schedule (enough
+        /// of them and the subscriber waits on the event until it has found it again).
         hold: Duration,
     },
     /// Wait on the event the daemon raises with every sample.
@@ -83,7 +85,7 @@ impl Default for Receive {
 pub struct ReceiveStats {
     /// Samples received while polling a paced window.
     pub in_window: u64,
-    /// Paced windows that ended without a sample.
+    /// Paced windows that passed without a sample (to the next one's start).
     pub windows_missed: u64,
     /// Waits on the event.
     pub event_waits: u64,
@@ -98,8 +100,6 @@ pub struct StateSubscriber {
     listener: Listener<Service>,
     mode: Receive,
     pacer: Cell<Pacer>,
-    /// The last paced window passed without its sample: wait on the event until the next.
-    behind: Cell<bool>,
     stats: Cell<ReceiveStats>,
 }
 
@@ -155,7 +155,6 @@ impl StateSubscriber {
             listener,
             mode,
             pacer: Cell::new(pacer_for(mode)),
-            behind: Cell::new(false),
             stats: Cell::new(ReceiveStats::default()),
         })
     }
@@ -179,7 +178,6 @@ impl StateSubscriber {
             .map_err(iox("receive"))?
             .map(|s| *s.payload());
         if let Some(s) = &s {
-            self.behind.set(false);
             let mut p = self.pacer.get();
             p.observe(s.published_mono_ns, s.period_s);
             self.pacer.set(p);
@@ -202,12 +200,6 @@ impl StateSubscriber {
                 Receive::Poll(d) => std::thread::sleep(d.min(Duration::from_nanos(end - now))),
                 Receive::Event => self.wait_event(end)?,
                 Receive::Paced { .. } => match self.pacer.get().window(now) {
-                    // the sample of the window that passed comes late (an overrun): the event
-                    // brings it, or the next window's time comes
-                    Some(w) if self.behind.get() && now < w.start_ns => {
-                        self.wait_event(w.start_ns.min(end))?;
-                        self.behind.set(false);
-                    }
                     Some(w) if w.start_ns < end => {
                         if now < w.start_ns {
                             sleep_until_mono_ns(w.start_ns);
@@ -220,7 +212,6 @@ impl StateSubscriber {
                             let mut p = self.pacer.get();
                             p.missed();
                             self.pacer.set(p);
-                            self.behind.set(true);
                             self.count(|st| st.windows_missed += 1);
                         }
                     }
