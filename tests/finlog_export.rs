@@ -1,7 +1,7 @@
 //! `finlog export` on bad input (issue 12 item 10): a file that is not MCAP, a CSV target that
 //! is the input or already exists, a flipped bit in a chunk, a truncated file. It never writes
 //! over anything, exports what is sound, says what is damaged and where, and exits non-zero
-//! when anything was lost.
+//! when anything was lost. And finlog's receive flags: a bad one is an error naming it.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -115,4 +115,37 @@ fn a_flipped_bit_or_a_cut_file_is_reported_and_the_sound_part_exported() {
     // cut at two thirds: the chunks before the cut are exported
     let n = damaged(&d, "cut", &good[..good.len() * 2 / 3]);
     assert!(n > 0 && n < 4000, "{n}");
+}
+
+/// finlog's receive flags: each bad one is an error naming it, before anything is created.
+#[test]
+fn bad_receive_flags_name_the_flag_and_create_nothing() {
+    let d = dir("receive-flags");
+    let out = d.join("logs");
+    for (args, want) in [
+        (
+            vec!["--receive", "event", "--lead-us", "50"],
+            "--lead-us is for --receive paced",
+        ),
+        (
+            vec!["--receive", "poll", "--hold-us", "50"],
+            "--hold-us is for --receive paced",
+        ),
+        (vec!["--poll-us", "100"], "--poll-us is for --receive poll"),
+        (vec!["--receive", "sometimes"], "sometimes"),
+        (vec!["--lead-us", "5"], "--lead-us"),
+        (vec!["--hold-us", "5000"], "--hold-us"),
+        (vec!["--receive", "poll", "--poll-us", "0"], "--poll-us"),
+    ] {
+        let o = Command::new(FINLOG)
+            .args(["--out", out.to_str().unwrap()])
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} was accepted");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} created {}", out.display());
+    }
 }
