@@ -156,6 +156,11 @@ pub enum FaultCode {
 }
 
 impl FaultCode {
+    /// The fault of a code (`None` for 0 and unknown codes).
+    pub fn from_code(c: u8) -> Option<Self> {
+        Self::ALL.iter().copied().find(|f| *f as u8 == c)
+    }
+
     /// Every code, in DBC order.
     pub const ALL: [FaultCode; 16] = [
         Self::SensorMissing,
@@ -215,10 +220,7 @@ pub fn mode_name(c: u8) -> &'static str {
 
 /// Name of a fault code (`None` for 0 and unknown codes).
 pub fn fault_name(c: u8) -> Option<&'static str> {
-    FaultCode::ALL
-        .iter()
-        .find(|f| **f as u8 == c)
-        .map(|f| f.name())
+    FaultCode::from_code(c).map(FaultCode::name)
 }
 
 /// Name of a daemon state code.
@@ -316,10 +318,47 @@ impl BusCounts {
 /// 3: `arc`'s diagnostics per link ([`ArcSample`]).
 /// 4: force mode's wave (`force_amp_n`, `force_freq_hz`, `force_wave` in [`LinkSetpoint`]);
 /// bus errors per kind and the socket's state ([`BusCounts`]).
+/// 5: the identification experiment per link ([`IdentSample`]).
+/// 6: everything the cycle's control read ([`InputSample`]) and the valve enables sent
+/// (`valve_enable`, where a padding byte was): what replay needs (`finsim replay`).
+pub const SCHEMA_VERSION: u32 = 6;
+
 /// `CycleState::wake_latency_ns` of a lock-step cycle: no schedule, no latency.
 pub const NO_SCHEDULE: u64 = u64::MAX;
 
-pub const SCHEMA_VERSION: u32 = 5;
+/// Everything one cycle's control read from outside the daemon (`daemon::cycle::CycleInput`),
+/// as it read it: a logged run replays through the daemon's own code from these alone (with
+/// the configuration of each generation, `finforce/config`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct InputSample {
+    /// Per link: the sensor frame's force, N, when it passed its checks (0 otherwise).
+    pub force_n: [f64; N_LINKS],
+    /// Per link: the sensor frame's position, m, when it passed its checks (0 otherwise).
+    pub position_m: [f64; N_LINKS],
+    /// The HPU frame's supply pressure, Pa, when it passed (0 otherwise).
+    pub supply_pa: f64,
+    /// Periods skipped before this cycle (an overrun).
+    pub gap: u32,
+    /// Which frames passed their checks: bit n link n's sensor frame, bit 4 the HPU's, bit 5
+    /// the valve driver's status.
+    pub present: u8,
+    /// The valve driver's status bits: bit n link n's spool active, bit 4 + n its watchdog
+    /// tripped.
+    pub valve_bits: u8,
+    /// Per link: the first failed check of its sensor frame ([`FaultCode`], 0 none).
+    pub link_check: [u8; N_LINKS],
+    /// The HPU frame's failed check or low pressure ([`FaultCode`], 0 none).
+    pub hpu_check: u8,
+    /// The valve status frame's failed check ([`FaultCode`], 0 none).
+    pub valve_check: u8,
+    /// The operator's requests: bit 0 e-stop, bits 4-7 the reset mask (link n at 4 + n).
+    pub requests: u8,
+    /// 1 in the final cycle (every valve neutral).
+    pub neutral: u8,
+    /// Padding.
+    pub _pad: [u8; 2],
+}
 
 /// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
@@ -450,8 +489,8 @@ pub struct CycleState {
     pub estop: u8,
     /// HPU frame good this cycle.
     pub hpu_ok: u8,
-    /// Padding.
-    pub _pad: u8,
+    /// The valve enables sent this cycle, bit n for link n (`VALVE_CMD_*`).
+    pub valve_enable: u8,
     /// Cycle counter since start.
     pub cycle: u64,
     /// Monotonic time of the wake-up, ns since the daemon's start.
@@ -485,6 +524,8 @@ pub struct CycleState {
     pub swim_freq_hz: f64,
     /// Control period, s.
     pub period_s: f64,
+    /// What this cycle's control read.
+    pub inputs: InputSample,
     /// CLOCK_MONOTONIC when the publisher sent it, ns (0 when not published): a subscriber's
     /// receive latency is its own CLOCK_MONOTONIC minus this.
     pub published_mono_ns: u64,

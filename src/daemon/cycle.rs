@@ -19,178 +19,26 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant, SystemTime};
 
-use thiserror::Error;
-
 use super::bus_health::BusHealth;
-use super::config::{Config, LinkMode};
-use super::fault::{FaultParams, Requests, Supervisor};
+use super::config::LinkMode;
+use super::fault::{CycleHealth, FaultCode, Requests, Supervisor};
 use super::inputs::Receiver;
-use super::link::{Feedforward, LinkInput, LinkOut, LinkParams, LinkState, BLEND_S};
+use super::link::{Feedforward, LinkInput, LinkOut, LinkState, BLEND_S};
+pub use super::params::{BuildError, Params};
 use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
 use crate::contract::{
-    controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE,
-    SCHEMA_VERSION,
+    controller_code, ArcSample, CycleState, IdentSample, InputSample, LinkSample, LinkSetpoint,
+    NO_SCHEDULE, SCHEMA_VERSION,
 };
-use crate::control::arc::ArcTuning;
-use crate::control::coupling::{CouplingParams, CouplingState};
-use crate::control::design::{arc_model, hold_gains, nominal_estimates, position_gains};
-use crate::control::inverse::{InverseDynamics, LinkMotion};
-use crate::control::swim::{SwimParams, SwimWave};
-use crate::model::presets::{self, PlantError};
+use crate::control::coupling::CouplingState;
+use crate::control::inverse::LinkMotion;
+use crate::control::swim::SwimWave;
 use crate::model::N_LINKS;
-use crate::validate::InvalidParam;
 
 /// Heartbeat rate, Hz (`FINFORCED_STATUS`'s `FinRateHz`).
 pub const HEARTBEAT_HZ: f64 = 10.0;
-
-/// Everything a cycle needs, validated and discretised; swapped whole on a reload.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Params {
-    /// The configuration it was built from.
-    pub config: Config,
-    /// Period, s.
-    pub dt: f64,
-    /// Receive deadline after SYNC.
-    pub receive_deadline: Duration,
-    /// Supply threshold, Pa.
-    pub hpu_min_pa: f64,
-    /// Fault thresholds.
-    pub faults: FaultParams,
-    /// Swim reference.
-    pub swim: SwimParams,
-    /// Per link.
-    pub links: [LinkParams; N_LINKS],
-    /// Estimated piston areas (for the published load pressure), m^2.
-    pub area_m2: [f64; N_LINKS],
-    /// The inertia coupling between the links, when fed forward.
-    pub coupling: Option<CouplingParams>,
-    /// The tail's inverse dynamics, for position mode's feedforward.
-    pub inverse: InverseDynamics,
-    /// Which configuration this is: 0 at start, then one more per applied reload or
-    /// accepted command (published in every state, returned in command replies).
-    pub generation: u64,
-}
-
-/// Why a configuration cannot be built into [`Params`].
-#[derive(Debug, Error)]
-pub enum BuildError {
-    /// The plant preset of `plant =` is not available.
-    #[error("plant: {0}")]
-    Plant(#[from] PlantError),
-    /// A controller does not validate with these settings.
-    #[error("{0}")]
-    Invalid(#[from] InvalidParam),
-}
-
-impl Params {
-    /// Build from a validated configuration.
-    pub fn build(cfg: &Config) -> Result<Self, BuildError> {
-        cfg.validate()?;
-        let plant = presets::load(&cfg.plant)?;
-        check_plant(cfg, &plant)?;
-        let dt = cfg.period_s();
-        let mut links = Vec::with_capacity(N_LINKS);
-        let mut area = [0.0; N_LINKS];
-        for (n, l) in cfg.link.iter().enumerate() {
-            let given = l.estimates;
-            let est = given.map_or_else(|| nominal_estimates(&plant, n), |e| e.hydraulics());
-            let model =
-                given.map_or_else(|| arc_model(&plant, n), |e| e.model(arc_model(&plant, n)));
-            area[n] = est.area_m2;
-            let ka = plant.links[n].ka_rad_per_m;
-            if l.mode == LinkMode::Position {
-                check_excursion(cfg, n, ka)?;
-            }
-            let p = LinkParams::build(
-                l,
-                &cfg.safety,
-                &est,
-                &model,
-                [position_gains(&plant, n), hold_gains(&plant, n)],
-                ka,
-                dt,
-            )
-            .map_err(|e| e.within_link(n))?;
-            links.push(p);
-        }
-        Ok(Self {
-            config: cfg.clone(),
-            dt,
-            receive_deadline: Duration::from_secs_f64(cfg.receive_deadline_us * 1e-6),
-            hpu_min_pa: cfg.faults.hpu_min_mpa * 1e6,
-            faults: FaultParams {
-                input_fail_cycles: cfg.faults.input_fail_cycles,
-                tracking_cycles: cfg.safety.tracking_cycles,
-            },
-            swim: cfg.swim,
-            links: links.try_into().expect("validated: four links"),
-            area_m2: area,
-            coupling: cfg.coupling_feedforward.then(|| {
-                let models = std::array::from_fn(|n| arc_model(&plant, n));
-                CouplingParams::new(&plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
-            }),
-            inverse: InverseDynamics::new(&plant),
-            generation: 0,
-        })
-    }
-}
-
-/// A position-mode link's piston swing, `|position_mm|` plus the swim amplitude through the
-/// link's kinematics, stays inside the soft position limit.
-/// What the vehicle (the plant description) can honour: a soft position limit inside the end
-/// stops, a low-supply threshold below the supply.
-fn check_plant(cfg: &Config, plant: &crate::model::PlantParams) -> Result<(), InvalidParam> {
-    let soft = cfg.safety.soft_position_limit_mm;
-    let stops = plant.links.iter().filter_map(|l| l.stroke_m);
-    if let Some(stop_m) = stops.min_by(f64::total_cmp) {
-        if soft * 1e-3 >= stop_m {
-            return Err(InvalidParam::new(
-                "safety.soft_position_limit_mm",
-                soft,
-                format!(
-                    "below the end stops at {:.1} mm (plant {})",
-                    stop_m * 1e3,
-                    cfg.plant
-                ),
-            ));
-        }
-    }
-    let supply_mpa = plant.hpu.nominal_pa() * 1e-6;
-    let min = cfg.faults.hpu_min_mpa;
-    if min >= supply_mpa {
-        return Err(InvalidParam::new(
-            "faults.hpu_min_mpa",
-            min,
-            format!(
-                "below the supply of {supply_mpa:.2} MPa (plant {}): every link would fault",
-                cfg.plant
-            ),
-        ));
-    }
-    Ok(())
-}
-
-fn check_excursion(cfg: &Config, n: usize, ka_rad_per_m: f64) -> Result<(), InvalidParam> {
-    let soft = cfg.safety.soft_position_limit_mm;
-    let swing_mm = cfg.swim.amp_deg[n].to_radians() / ka_rad_per_m * 1e3;
-    let room = soft - cfg.link[n].position_mm.abs();
-    if swing_mm <= room {
-        Ok(())
-    } else {
-        Err(InvalidParam::new(
-            format!("swim.amp_deg[{n}]"),
-            cfg.swim.amp_deg[n],
-            format!(
-                "at most {:.2} deg on link {}: its swing {swing_mm:.2} mm plus |position_mm| \
-                 must stay inside the soft position limit {soft} mm",
-                (room.max(0.0) * 1e-3 * ka_rad_per_m).to_degrees(),
-                n + 1
-            ),
-        ))
-    }
-}
 
 /// Where time comes from.
 pub trait Clock {
@@ -434,6 +282,164 @@ pub fn position_feedforward(
     p.inverse.feedforward(&motion, dt)
 }
 
+/// Everything one cycle's control reads from outside the daemon: the node frames as checked,
+/// the operator's requests and the periods skipped before it. [`run_cycle`] gathers it from
+/// the bus and the [`Control`] atomics; every state logs it (`CycleState::inputs`); replay
+/// (`sim::replay`) feeds a logged one back through [`Daemon::control`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CycleInput {
+    /// Per link: the sensor frame's (force N, position m), when it passed its checks.
+    pub sensor: [Option<(f64, f64)>; N_LINKS],
+    /// The HPU frame's supply pressure, Pa, when it passed.
+    pub supply_pa: Option<f64>,
+    /// The valve driver's `active` bits, when its status frame passed.
+    pub valve_active: Option<[bool; N_LINKS]>,
+    /// What the input checks found (sensor frames, HPU, valve status and watchdog bits); the
+    /// daemon's own findings (tracking, spool inactive, non-finite) are added by
+    /// [`Daemon::control`].
+    pub checks: CycleHealth,
+    /// The operator's requests taken at this cycle's start.
+    pub req: Requests,
+    /// Periods skipped before this cycle (an overrun).
+    pub gap: u32,
+    /// The final cycle: every valve neutral.
+    pub neutral: bool,
+}
+
+impl CycleInput {
+    /// As the state logs it.
+    pub fn sample(&self) -> InputSample {
+        let code = |c: Option<FaultCode>| c.map_or(0, |c| c as u8);
+        let bits = |b: [bool; N_LINKS]| (0..N_LINKS).fold(0u8, |a, n| a | u8::from(b[n]) << n);
+        let mut present = bits(self.sensor.map(|s| s.is_some()));
+        present |= u8::from(self.supply_pa.is_some()) << 4;
+        present |= u8::from(self.valve_active.is_some()) << 5;
+        InputSample {
+            force_n: self.sensor.map(|s| s.map_or(0.0, |s| s.0)),
+            position_m: self.sensor.map(|s| s.map_or(0.0, |s| s.1)),
+            supply_pa: self.supply_pa.unwrap_or(0.0),
+            gap: self.gap,
+            present,
+            valve_bits: bits(self.valve_active.unwrap_or_default())
+                | bits(self.checks.valve_watchdog) << 4,
+            link_check: self.checks.link.map(code),
+            hpu_check: code(self.checks.hpu),
+            valve_check: code(self.checks.valve),
+            requests: u8::from(self.req.estop) | (self.req.reset & 0x0F) << 4,
+            neutral: u8::from(self.neutral),
+            _pad: [0; 2],
+        }
+    }
+
+    /// What a logged sample says the control read.
+    pub fn from_sample(s: &InputSample) -> Self {
+        let bit = |b: u8, n: usize| b >> n & 1 == 1;
+        let bits = |b: u8| std::array::from_fn(|n| bit(b, n));
+        CycleInput {
+            sensor: std::array::from_fn(|n| {
+                bit(s.present, n).then_some((s.force_n[n], s.position_m[n]))
+            }),
+            supply_pa: bit(s.present, 4).then_some(s.supply_pa),
+            valve_active: bit(s.present, 5).then(|| bits(s.valve_bits)),
+            checks: CycleHealth {
+                link: s.link_check.map(FaultCode::from_code),
+                hpu: FaultCode::from_code(s.hpu_check),
+                valve_watchdog: bits(s.valve_bits >> 4),
+                valve: FaultCode::from_code(s.valve_check),
+                ..CycleHealth::default()
+            },
+            req: Requests {
+                estop: bit(s.requests, 0),
+                reset: s.requests >> 4,
+            },
+            gap: s.gap,
+            neutral: s.neutral == 1,
+        }
+    }
+}
+
+/// What one cycle's control decided.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Commands {
+    /// The cycle it ran (the counter before it advanced).
+    pub cycle: u64,
+    /// Per link: the command and its diagnostics.
+    pub outs: [LinkOut; N_LINKS],
+    /// Per link: the valve enabled.
+    pub enable: [bool; N_LINKS],
+    /// Every link's inputs were healthy.
+    pub healthy: bool,
+}
+
+impl Daemon {
+    /// One cycle's control on `input`: the fault logic, the coupling, every link's controller
+    /// and gate, the swim wave; then the cycle counter and the time advance. No I/O, no clock,
+    /// no allocation: a logged input gives the same commands bit for bit.
+    pub fn control(&mut self, input: &CycleInput) -> Commands {
+        let mut health = input.checks;
+        health.tracking = self.tracking;
+        health.non_finite = std::mem::take(&mut self.non_finite);
+        if let Some(active) = input.valve_active {
+            health.spool_inactive = std::array::from_fn(|n| self.enabled[n] && !active[n]);
+        }
+        let _transitions = self.sup.step(&health, input.req);
+        let healthy = health.link.iter().all(Option::is_none) && health.hpu.is_none();
+        self.ever_healthy |= healthy;
+        if let Some(pa) = input.supply_pa {
+            self.supply_pa = pa;
+        }
+        let f_couple = self.coupling_forces(input);
+        let p = &*self.params;
+        let ff = position_feedforward(p, &self.links, &self.swim, self.coupling.acc());
+        let mut outs = [LinkOut::default(); N_LINKS];
+        let mut enable = [false; N_LINKS];
+        for n in 0..N_LINKS {
+            let allowed = self.sup.allowed(n) && !input.neutral;
+            let li = LinkInput {
+                t: self.t,
+                meas: input.sensor[n],
+                allowed,
+                supply_pa: self.supply_pa,
+                f_couple: f_couple[n],
+                gap: input.gap,
+                ff: ff[n],
+            };
+            outs[n] = self.links[n].step(&p.links[n], &self.swim, n, li, p.dt);
+            let mode = self.links[n].mode();
+            let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
+            self.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
+            enable[n] = allowed && mode != LinkMode::Off && !outs[n].non_finite;
+            self.non_finite[n] = outs[n].non_finite;
+            if outs[n].non_finite {
+                self.rx.count_non_finite(n);
+            }
+        }
+        self.enabled = enable;
+        self.swim.advance(p.dt);
+        let cycle = self.cycle;
+        self.cycle += 1;
+        self.t += p.dt;
+        Commands {
+            cycle,
+            outs,
+            enable,
+            healthy,
+        }
+    }
+
+    /// The force the neighbours' accelerations put on each link (zero without the coupling
+    /// feedforward); a link whose frame failed counts with its last reading.
+    fn coupling_forces(&mut self, input: &CycleInput) -> [f64; N_LINKS] {
+        let Some(c) = &self.params.coupling else {
+            return [0.0; N_LINKS];
+        };
+        let meas = std::array::from_fn(|n| input.sensor[n].unwrap_or(self.links[n].last_meas()));
+        let force = meas.map(|m| m.0);
+        let pos = meas.map(|m| m.1);
+        c.step(&mut self.coupling, &force, &pos, input.gap)
+    }
+}
+
 fn send_or_count<B: CanBus>(d: &mut Daemon, bus: &mut B, f: &crate::can::Frame) -> bool {
     match bus.send(f) {
         Ok(()) => true,
@@ -484,56 +490,19 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         d.bus.record(k, d.cycle);
     }
     let t_in = clock.now();
-    let mut health = inp.health;
-    health.tracking = d.tracking;
-    health.non_finite = std::mem::take(&mut d.non_finite);
-    if let Some(v) = inp.valve {
-        health.spool_inactive = std::array::from_fn(|n| d.enabled[n] && !v.active[n]);
-    }
-    let _transitions = d.sup.step(&health, req);
-    let healthy = health.link.iter().all(Option::is_none) && health.hpu.is_none();
-    d.ever_healthy |= healthy;
-    if let Some(h) = inp.hpu {
-        d.supply_pa = h.supply_pa;
-    }
-    let mut outs = [LinkOut::default(); N_LINKS];
-    let mut enable = [false; N_LINKS];
-    let f_couple = match &p.coupling {
-        Some(c) => {
-            let held = |n: usize| d.links[n].last_meas();
-            let force = std::array::from_fn(|n| inp.sensor[n].map_or(held(n).0, |s| s.force_n));
-            let pos = std::array::from_fn(|n| inp.sensor[n].map_or(held(n).1, |s| s.position_m));
-            c.step(&mut d.coupling, &force, &pos, gap)
-        }
-        None => [0.0; N_LINKS],
+    let input = CycleInput {
+        sensor: inp.sensor.map(|s| s.map(|s| (s.force_n, s.position_m))),
+        supply_pa: inp.hpu.map(|h| h.supply_pa),
+        valve_active: inp.valve.map(|v| v.active),
+        checks: inp.health,
+        req,
+        gap,
+        neutral,
     };
-    let ff = position_feedforward(p, &d.links, &d.swim, d.coupling.acc());
-    for n in 0..N_LINKS {
-        let meas = inp.sensor[n].map(|s| (s.force_n, s.position_m));
-        let allowed = d.sup.allowed(n) && !neutral;
-        let li = LinkInput {
-            t: d.t,
-            meas,
-            allowed,
-            supply_pa: d.supply_pa,
-            f_couple: f_couple[n],
-            gap,
-            ff: ff[n],
-        };
-        outs[n] = d.links[n].step(&p.links[n], &d.swim, n, li, dt);
-        let force_mode = matches!(d.links[n].mode(), LinkMode::Force | LinkMode::Spring);
-        d.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
-        enable[n] = allowed && d.links[n].mode() != LinkMode::Off && !outs[n].non_finite;
-        d.non_finite[n] = outs[n].non_finite;
-        if outs[n].non_finite {
-            d.rx.count_non_finite(n);
-        }
-    }
-    d.enabled = enable;
-    d.swim.advance(dt);
+    let cmds = d.control(&input);
     let t_computed = clock.now();
-    let u = outs.map(|o| o.u);
-    for v in ValveCmd::pairs(&u, &enable) {
+    let u = cmds.outs.map(|o| o.u);
+    for v in ValveCmd::pairs(&u, &cmds.enable) {
         let f = codec::encode(&Msg::ValveCmd(v), alive).unwrap_or_else(|_| {
             let safe = ValveCmd {
                 spool: [0.0; 2],
@@ -545,7 +514,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         send_or_count(d, bus, &f);
     }
     let state_code = d.state_code(neutral);
-    if neutral || d.cycle.is_multiple_of(d.heartbeat_every) {
+    if neutral || cmds.cycle.is_multiple_of(d.heartbeat_every) {
         let hb = Heartbeat {
             state: state_code,
             fault_code: (0..N_LINKS)
@@ -567,25 +536,26 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     d.timing.compute.record(t_computed - t_in);
     d.timing.send.record(t_sent - t_computed);
     let wake = (!clock.lockstep()).then_some(wake);
-    let state = fill_state(d, &inp, &outs, state_code, [t_wake, t_in, t_sent], wake);
+    let state = fill_state(d, &input, &cmds, state_code, [t_wake, t_in, t_sent], wake);
     publ.publish(&state);
-    d.bus.end_cycle(bus, d.cycle);
-    d.cycle += 1;
-    d.t += dt;
-    CycleReport { healthy, state }
+    d.bus.end_cycle(bus, cmds.cycle);
+    CycleReport {
+        healthy: cmds.healthy,
+        state,
+    }
 }
 
 fn fill_state(
     d: &Daemon,
-    inp: &super::inputs::Inputs,
-    outs: &[LinkOut; N_LINKS],
+    input: &CycleInput,
+    cmds: &Commands,
     code: DaemonState,
     [t_wake, t_in, t_sent]: [Instant; 3],
     wake: Option<Duration>,
 ) -> CycleState {
     let p = &d.params;
     let links = std::array::from_fn(|n| {
-        let o = &outs[n];
+        let o = &cmds.outs[n];
         let mode = d.links[n].mode();
         let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
         LinkSample {
@@ -593,7 +563,7 @@ fn fill_state(
             controller: controller_code(p.links[n].kind),
             fault: d.sup.code(n).map_or(0, |c| c as u8),
             gate: o.flags.bits(),
-            input_ok: u8::from(inp.sensor[n].is_some()),
+            input_ok: u8::from(input.sensor[n].is_some()),
             _pad: [0; 3],
             force_n: o.meas.0,
             position_m: o.meas.1,
@@ -627,9 +597,9 @@ fn fill_state(
         schema: SCHEMA_VERSION,
         state: code as u8,
         estop: u8::from(d.sup.estop()),
-        hpu_ok: u8::from(inp.hpu.is_some()),
-        _pad: 0,
-        cycle: d.cycle,
+        hpu_ok: u8::from(input.supply_pa.is_some()),
+        valve_enable: (0..N_LINKS).fold(0, |a, n| a | u8::from(cmds.enable[n]) << n),
+        cycle: cmds.cycle,
         t_wake_ns: d.ns(t_wake),
         t_inputs_ns: d.ns(t_in),
         t_sent_ns: d.ns(t_sent),
@@ -648,6 +618,7 @@ fn fill_state(
         generation: p.generation,
         swim_freq_hz: p.swim.freq_hz,
         period_s: p.dt,
+        inputs: input.sample(),
         published_mono_ns: 0,
     }
 }

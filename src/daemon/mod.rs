@@ -10,5 +10,6 @@ pub mod gate;
 pub mod ident;
 pub mod inputs;
 pub mod link;
+pub mod params;
 pub mod rt;
 pub mod timing;
