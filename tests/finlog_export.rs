@@ -106,9 +106,15 @@ fn a_flipped_bit_or_a_cut_file_is_reported_and_the_sound_part_exported() {
         - 1;
     assert_eq!(all, 4000);
 
-    // one bit flipped in the middle of the data (inside a chunk: CRC mismatch)
+    // one bit flipped in the middle of the middle chunk's compressed records (CRC mismatch)
+    let summary = mcap::Summary::read(&good)
+        .unwrap()
+        .expect("a finished file");
+    let chunks = &summary.chunk_indexes;
+    assert!(chunks.len() > 1, "{} chunk(s)", chunks.len());
+    let c = &chunks[chunks.len() / 2];
     let mut bad = good.clone();
-    let mid = bad.len() / 2;
+    let mid = (c.chunk_start_offset + c.chunk_length / 2) as usize;
     bad[mid] ^= 0x10;
     let n = damaged(&d, "flipped", &bad);
     assert!(n < 4000, "{n} samples exported from a damaged file");

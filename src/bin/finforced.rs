@@ -184,7 +184,8 @@ fn daemon(args: &Args) -> Result<()> {
         cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
     );
     let server = ipc::command::CommandServer::create().context("finforce/command")?;
-    let mut desk = Desk::new(cfg.clone(), Some(server));
+    let feed = ipc::config_feed::ConfigPublisher::create().context("finforce/config")?;
+    let mut desk = Desk::new(cfg.clone(), Some(server)).with_feed(feed);
     supervise(args, &mut desk, &ctl, &mut signals, &handle);
     desk.close(&ctl);
     let summary = handle
@@ -276,6 +277,9 @@ fn supervise(
         match desk.poll(ctl) {
             Ok(decisions) => decisions.iter().for_each(log_decision),
             Err(e) => warn!("finforce/command: {e}"),
+        }
+        for e in desk.take_feed_errors() {
+            warn!("finforce/config: {e}");
         }
         let cycles = ctl.cycles.load(Ordering::Relaxed);
         if !ready && ctl.healthy_cycles.load(Ordering::Relaxed) > 0 {

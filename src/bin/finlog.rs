@@ -18,6 +18,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
 use finforce::daemon::rt::{monotonic_now_ns, process_cpu_ns};
+use finforce::ipc::config_feed::ConfigSubscriber;
 use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::log::{flatten, McapLog};
 use finforce::ipc::{view, Receive, StateSubscriber};
@@ -131,6 +132,21 @@ enum Sink {
 }
 
 impl Sink {
+    /// The configurations published since the last call (MCAP only: a CSV has no place for
+    /// them, and `finsim replay` reads MCAP).
+    fn write_configs(&mut self, configs: &ConfigSubscriber) -> Result<()> {
+        let (got, bad) = configs.drain()?;
+        if bad > 0 {
+            eprintln!("finlog: {bad} configuration sample(s) not UTF-8: not logged");
+        }
+        if let Sink::Mcap(l) = self {
+            for (g, toml) in got {
+                l.write_config(g, &toml, now_ns())?;
+            }
+        }
+        Ok(())
+    }
+
     fn write(&mut self, s: &finforce::ipc::CycleState) -> Result<()> {
         match self {
             Sink::Mcap(l) => {
@@ -224,6 +240,8 @@ fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()>
     // across a daemon restart, so every cycle of every run is received
     let mut sub = StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()))?;
     sub.set_receive(receive);
+    let configs =
+        ConfigSubscriber::open_or_create(&format!("finlog-config-{}", std::process::id()))?;
     eprintln!(
         "finlog: subscribed to finforce/state, receiving {}; waiting for finforced",
         receive.describe()
@@ -240,6 +258,7 @@ fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()>
                     eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
                     attached = true;
                 }
+                sink.write_configs(&configs)?;
                 sink.write(&s)?;
                 last = Instant::now();
             }
@@ -261,6 +280,7 @@ fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()>
         sink.write(&s)?;
         drained += 1;
     }
+    sink.write_configs(&configs)?;
     let cpu = (process_cpu_ns() - cpu0) as f64 / (monotonic_now_ns() - wall0).max(1) as f64;
     let st = sub.stats();
     eprintln!(

@@ -206,6 +206,18 @@ impl Daemon {
         self.gap = periods;
     }
 
+    /// Start at cycle `cycle` instead of 0, the time and the swim wave advanced through the
+    /// cycles before it as the loop advances them (replay of a log that starts mid-run; the
+    /// estimators and the fault logic still start fresh).
+    pub fn skip_to(&mut self, cycle: u64) {
+        let dt = self.params.dt;
+        for _ in self.cycle..cycle {
+            self.t += dt;
+            self.swim.advance(dt);
+        }
+        self.cycle = self.cycle.max(cycle);
+    }
+
     /// The fault logic.
     pub fn supervisor(&self) -> &Supervisor {
         &self.sup

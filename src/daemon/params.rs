@@ -166,4 +166,3 @@ fn check_excursion(cfg: &Config, n: usize, ka_rad_per_m: f64) -> Result<(), Inva
         ))
     }
 }
-

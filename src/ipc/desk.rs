@@ -10,6 +10,7 @@
 use std::sync::atomic::Ordering;
 
 use super::command::{CommandReply, CommandServer, Incoming};
+use super::config_feed::{ConfigFeedError, ConfigPublisher};
 use super::IpcError;
 use crate::contract::{fault_name, CycleState, IdentStatus, LinkMode};
 use crate::daemon::command::{Command, Rejected};
@@ -66,6 +67,12 @@ pub struct Desk {
     pending: Vec<(Incoming, Command, u64)>,
     /// Per link, the generation that started the experiment `running` still asks for.
     experiment: [Option<u64>; N_LINKS],
+    /// Where every generation's configuration goes (`finforce/config`), when published.
+    feed: Option<ConfigPublisher>,
+    /// Publishing failures not yet taken for the log.
+    feed_errors: Vec<ConfigFeedError>,
+    /// The feed's connection update failed at the last poll.
+    feed_failing: bool,
 }
 
 impl Desk {
@@ -79,8 +86,26 @@ impl Desk {
             running,
             generation: 0,
             pending: Vec::new(),
+            feed: None,
+            feed_errors: Vec::new(),
+            feed_failing: false,
             experiment,
         }
+    }
+
+    /// Publish every generation's configuration on `feed`, from the running one (generation
+    /// 0 at start) on.
+    pub fn with_feed(mut self, feed: ConfigPublisher) -> Self {
+        if let Err(e) = feed.publish(self.generation, &self.running) {
+            self.feed_errors.push(e);
+        }
+        self.feed = Some(feed);
+        self
+    }
+
+    /// What failed on the configuration feed since the last call (for the daemon's log).
+    pub fn take_feed_errors(&mut self) -> Vec<ConfigFeedError> {
+        std::mem::take(&mut self.feed_errors)
     }
 
     /// The configuration in force (or about to be: after an accepted change).
@@ -106,6 +131,11 @@ impl Desk {
                 self.experiment[n] = Some(self.generation);
             } else if !asks {
                 self.experiment[n] = None;
+            }
+        }
+        if let Some(feed) = &self.feed {
+            if let Err(e) = feed.publish(self.generation, &cfg) {
+                self.feed_errors.push(e);
             }
         }
         self.running = cfg;
@@ -159,6 +189,17 @@ impl Desk {
     pub fn poll(&mut self, ctl: &Control) -> Result<Vec<Decision>, IpcError> {
         if let Ok(mut old) = ctl.retired.try_lock() {
             old.take(); // the parameters the loop replaced, freed here
+        }
+        if let Some(feed) = &self.feed {
+            match feed.update() {
+                // one line per streak of failures, not one per poll
+                Err(e) if !self.feed_failing => {
+                    self.feed_errors.push(e.into());
+                    self.feed_failing = true;
+                }
+                Err(_) => {}
+                Ok(()) => self.feed_failing = false,
+            }
         }
         let mut out = Vec::new();
         if let Ok(s) = ctl.snapshot.try_lock() {

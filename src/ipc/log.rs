@@ -26,6 +26,11 @@ use crate::contract::IdentStatus;
 
 /// The MCAP topic of the state samples.
 pub const TOPIC: &str = "/finforce/state";
+/// The MCAP topic of the configurations, one message per generation (`{generation, toml}`,
+/// from `finforce/config`); every file carries the ones it needs, written when it opens.
+pub const CONFIG_TOPIC: &str = "/finforce/config";
+/// Configurations kept for the next file (the newest generations).
+const CONFIGS_KEPT: usize = 16;
 /// Chunk size, bytes: with a flush per chunk, a killed logger loses at most the last one.
 pub const CHUNK_BYTES: u64 = 256 * 1024;
 /// Free space a full directory needs before logging resumes, bytes (a few compressed chunks).
@@ -117,6 +122,8 @@ pub enum LogError {
 pub struct ReadReport {
     /// Every sound state message, in order.
     pub samples: Vec<Value>,
+    /// Every configuration message (`/finforce/config`), in order: (generation, TOML).
+    pub configs: Vec<(u64, String)>,
     /// What is damaged and where (a chunk whose CRC fails, a truncated end, a sample that is
     /// not JSON); `None` for a sound, finished file.
     pub damage: Option<String>,
@@ -163,7 +170,10 @@ pub struct McapLog {
     dir: PathBuf,
     stem: String,
     rotate_bytes: u64,
-    current: Option<(PathBuf, Writer, u16)>,
+    /// The file being written, its writer and its channels (state, configuration).
+    current: Option<(PathBuf, Writer, [u16; 2])>,
+    /// The newest configurations by generation, for the files still to open.
+    configs: BTreeMap<u64, String>,
     bytes: u64,
     failed: Rc<RefCell<Option<std::io::Error>>>,
     /// Writing stopped (a refused write): since when we last checked for space.
@@ -198,6 +208,7 @@ impl McapLog {
             stem: format!("finforce-{stamp}-{}", std::process::id()),
             rotate_bytes: rotate_mb.saturating_mul(1 << 20),
             current: None,
+            configs: BTreeMap::new(),
             bytes: 0,
             failed: Rc::new(RefCell::new(None)),
             stopped: None,
@@ -211,7 +222,7 @@ impl McapLog {
         })
     }
 
-    fn open(&mut self, first: &Value) -> Result<(), LogError> {
+    fn open(&mut self, first: &Value, log_time_ns: u64) -> Result<(), LogError> {
         let label = self
             .experiment
             .map_or(String::new(), |(n, g)| format!("-ident-l{}-g{g}", n + 1));
@@ -247,10 +258,75 @@ impl McapLog {
         let mut meta = BTreeMap::new();
         meta.insert("schema_version".into(), super::SCHEMA_VERSION.to_string());
         let cid = w.add_channel(sid, TOPIC, "json", &meta).map_err(mcap_err)?;
+        let config_schema = json!({
+            "type": "object",
+            "properties": { "generation": { "type": "integer" }, "toml": { "type": "string" } }
+        });
+        let csid = w
+            .add_schema(
+                "finforce.Config",
+                "jsonschema",
+                &serde_json::to_vec(&config_schema).expect("a JSON value serialises"),
+            )
+            .map_err(mcap_err)?;
+        let ccid = w
+            .add_channel(csid, CONFIG_TOPIC, "json", &BTreeMap::new())
+            .map_err(mcap_err)?;
         self.paths.push(path.clone());
-        self.current = Some((path, w, cid));
+        self.current = Some((path, w, [cid, ccid]));
+        let known: Vec<(u64, String)> = self.configs.iter().map(|(g, t)| (*g, t.clone())).collect();
+        for (g, t) in known {
+            self.write_config_message(g, &t, log_time_ns)?;
+        }
         self.bytes = 0;
         self.file_written = 0;
+        Ok(())
+    }
+
+    /// Log generation `generation`'s configuration (TOML) into the current file, and keep it
+    /// for the files still to come. A generation at or below one kept is a restarted daemon's:
+    /// the ones kept from that generation on are dropped.
+    pub fn write_config(
+        &mut self,
+        generation: u64,
+        toml: &str,
+        log_time_ns: u64,
+    ) -> Result<(), LogError> {
+        self.configs.retain(|g, _| *g < generation);
+        self.configs.insert(generation, toml.to_string());
+        while self.configs.len() > CONFIGS_KEPT {
+            self.configs.pop_first();
+        }
+        if self.stopped.is_some() {
+            return Ok(()); // written at the next file's start
+        }
+        self.write_config_message(generation, toml, log_time_ns)
+    }
+
+    fn write_config_message(
+        &mut self,
+        generation: u64,
+        toml: &str,
+        log_time_ns: u64,
+    ) -> Result<(), LogError> {
+        let Some((path, w, [_, ccid])) = self.current.as_mut() else {
+            return Ok(()); // written when the first file opens
+        };
+        let data = serde_json::to_vec(&json!({ "generation": generation, "toml": toml }))
+            .expect("a JSON value serialises");
+        let header = mcap::records::MessageHeader {
+            channel_id: *ccid,
+            sequence: generation as u32,
+            log_time: log_time_ns,
+            publish_time: log_time_ns,
+        };
+        w.write_to_known_channel(&header, &data)
+            .map_err(|err| LogError::Mcap {
+                path: path.clone(),
+                err,
+            })?;
+        self.bytes += data.len() as u64;
+        self.refused();
         Ok(())
     }
 
@@ -322,7 +398,7 @@ impl McapLog {
                 self.stats.lost += 1;
                 return Ok(());
             }
-            match self.open(&v) {
+            match self.open(&v, log_time_ns) {
                 Err(LogError::Io { err, .. }) if no_space(&err) => {
                     *self.failed.borrow_mut() = Some(err);
                     self.refused();
@@ -333,7 +409,7 @@ impl McapLog {
             }
         }
         let data = serde_json::to_vec(&v).expect("a JSON value serialises");
-        let (path, w, cid) = self.current.as_mut().expect("opened above");
+        let (path, w, [cid, _]) = self.current.as_mut().expect("opened above");
         let header = mcap::records::MessageHeader {
             channel_id: *cid,
             sequence: s.cycle as u32,
@@ -464,6 +540,7 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
             err,
         })?;
     let mut samples = vec![];
+    let mut configs = vec![];
     let mut damage = None;
     for m in stream {
         match m {
@@ -477,6 +554,20 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
                     break;
                 }
             },
+            Ok(m) if m.channel.topic == CONFIG_TOPIC => {
+                let v: Value = serde_json::from_slice(&m.data).unwrap_or(Value::Null);
+                match (v["generation"].as_u64(), v["toml"].as_str()) {
+                    (Some(g), Some(t)) => configs.push((g, t.to_string())),
+                    _ => {
+                        damage = Some(format!(
+                            "the configuration message after sample {} is not \
+                             {{generation, toml}}",
+                            samples.len()
+                        ));
+                        break;
+                    }
+                }
+            }
             Ok(_) => {}
             Err(e) => {
                 damage = Some(format!("damaged after sample {}: {e}", samples.len()));
@@ -484,7 +575,11 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
             }
         }
     }
-    Ok(ReadReport { samples, damage })
+    Ok(ReadReport {
+        samples,
+        configs,
+        damage,
+    })
 }
 
 /// Flatten a JSON sample into `(column, value)` pairs: `links.2.force_n` and so on.

@@ -18,6 +18,7 @@
 //! thread fills before its loop, so that its publish allocates nothing: `pool_rc`).
 
 pub mod command;
+pub mod config_feed;
 pub mod desk;
 pub mod latency;
 pub mod log;

@@ -8,6 +8,7 @@ pub mod ident_run;
 pub mod metrics;
 pub mod output;
 pub mod over_can;
+pub mod replay;
 pub mod scenario;
 
 pub use closed_loop::{run, run_on, Run, SimError};

@@ -42,7 +42,8 @@ const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/dejavu/DejaVuSans.ttf",
 ];
 
-pub(crate) fn ensure_font() -> Result<(), OutputError> {
+/// Register the plot font (once); the error names where it was looked for.
+pub fn ensure_font() -> Result<(), OutputError> {
     static FONT: OnceLock<bool> = OnceLock::new();
     let ok = *FONT.get_or_init(|| {
         FONT_PATHS.iter().any(|p| {

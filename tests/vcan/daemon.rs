@@ -131,7 +131,7 @@ fn daemon_holds_the_spring_with_the_offline_tracking() {
 }
 
 /// Read SYNCs until one of cycle `at` or later; its cycle number. Panics after [`WAIT`].
-fn wait_cycle(syncs: &mut SocketBus, at: u16) -> u16 {
+pub(super) fn wait_cycle(syncs: &mut SocketBus, at: u16) -> u16 {
     next_sync(syncs, |cycle, _| cycle >= at)
 }
 
@@ -165,7 +165,7 @@ fn next_sync(
 
 /// SIGTERM a running daemon and wait for its exit; the number of cycles it says it ran
 /// (the last one neutral).
-fn stop_daemon(d: Proc) -> usize {
+pub(super) fn stop_daemon(d: Proc) -> usize {
     d.signal(libc::SIGTERM);
     let line = d.expect_line("stopped after");
     d.wait_success();

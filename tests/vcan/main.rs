@@ -12,6 +12,7 @@ mod disk;
 mod emulator;
 mod fuzz;
 mod ident;
+mod replay;
 
 #[allow(dead_code)]
 #[path = "../support/procs.rs"]

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use finforce::contract::IdentStatus;
 use finforce::daemon::config::Config;
+use finforce::ipc::config_feed::config_text;
 use finforce::ipc::log::{read_checked, McapLog};
 use finforce::model::presets;
 use finforce::outln;
@@ -56,6 +57,8 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
     }
     let rec = record(&cfg, plant, a.seed, a.tail)?;
     let mut log = McapLog::new(&a.out, 0)?;
+    // the configuration it ran, as finlog logs it from finforce/config: the log replays
+    log.write_config(0, &config_text(0, &cfg)?, 0)?;
     for s in &rec.states {
         log.write(s, s.cycle * 2_500_000)?;
     }

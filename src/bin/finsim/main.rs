@@ -8,6 +8,7 @@
 
 mod can;
 mod ident;
+mod replay;
 
 use finforce::outln;
 use std::path::PathBuf;
@@ -94,6 +95,10 @@ enum Cmd {
     /// Fit a link's hydraulics (flow gain, stiffness, overlap, spool, friction, leakage) from
     /// an identification experiment's log; writes the estimates (TOML) and a plot (PNG).
     Fit(Box<ident::FitArgs>),
+    /// Replay a finlog log through the daemon's own cycle code (open loop: the plant is the
+    /// log) and compare the commands it computes with the logged ones; exit status 0 when
+    /// every one is bit-identical, 1 when they differ.
+    Replay(Box<replay::ReplayArgs>),
     /// Print a plant preset as TOML (a starting point for --plant FILE.toml).
     Plant {
         /// Preset name.
@@ -538,6 +543,11 @@ fn main() -> ExitCode {
         Cmd::Scenarios { json } => scenarios(json),
         Cmd::Ident(a) => ident::ident(&a),
         Cmd::Fit(a) => ident::fit(&a),
+        Cmd::Replay(a) => match replay::replay(&a) {
+            Ok(true) => Ok(()),
+            Ok(false) => return ExitCode::from(1),
+            Err(e) => Err(e),
+        },
         Cmd::Loop { plant, link, rate } => loop_report(&plant, link, rate),
         Cmd::Plant { name } => presets::preset(&name)
             .ok_or_else(|| anyhow!("unknown preset '{name}': one of {:?}", presets::PRESETS))
