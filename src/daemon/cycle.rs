@@ -21,7 +21,8 @@ use std::time::{Duration, Instant, SystemTime};
 
 use super::bus_health::BusHealth;
 use super::config::LinkMode;
-use super::fault::{CycleHealth, FaultCode, Requests, Supervisor};
+use super::fault::{Requests, Supervisor};
+pub use super::inputs::CycleInput;
 use super::inputs::Receiver;
 use super::link::{Feedforward, LinkInput, LinkOut, LinkState, BLEND_S};
 pub use super::params::{BuildError, Params};
@@ -29,8 +30,8 @@ use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
 use crate::contract::{
-    controller_code, ArcSample, CycleState, IdentSample, InputSample, LinkSample, LinkSetpoint,
-    NO_SCHEDULE, SCHEMA_VERSION,
+    controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE,
+    SCHEMA_VERSION,
 };
 use crate::control::coupling::CouplingState;
 use crate::control::inverse::LinkMotion;
@@ -292,82 +293,6 @@ pub fn position_feedforward(
         }
     });
     p.inverse.feedforward(&motion, dt)
-}
-
-/// Everything one cycle's control reads from outside the daemon: the node frames as checked,
-/// the operator's requests and the periods skipped before it. [`run_cycle`] gathers it from
-/// the bus and the [`Control`] atomics; every state logs it (`CycleState::inputs`); replay
-/// (`sim::replay`) feeds a logged one back through [`Daemon::control`].
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct CycleInput {
-    /// Per link: the sensor frame's (force N, position m), when it passed its checks.
-    pub sensor: [Option<(f64, f64)>; N_LINKS],
-    /// The HPU frame's supply pressure, Pa, when it passed.
-    pub supply_pa: Option<f64>,
-    /// The valve driver's `active` bits, when its status frame passed.
-    pub valve_active: Option<[bool; N_LINKS]>,
-    /// What the input checks found (sensor frames, HPU, valve status and watchdog bits); the
-    /// daemon's own findings (tracking, spool inactive, non-finite) are added by
-    /// [`Daemon::control`].
-    pub checks: CycleHealth,
-    /// The operator's requests taken at this cycle's start.
-    pub req: Requests,
-    /// Periods skipped before this cycle (an overrun).
-    pub gap: u32,
-    /// The final cycle: every valve neutral.
-    pub neutral: bool,
-}
-
-impl CycleInput {
-    /// As the state logs it.
-    pub fn sample(&self) -> InputSample {
-        let code = |c: Option<FaultCode>| c.map_or(0, |c| c as u8);
-        let bits = |b: [bool; N_LINKS]| (0..N_LINKS).fold(0u8, |a, n| a | u8::from(b[n]) << n);
-        let mut present = bits(self.sensor.map(|s| s.is_some()));
-        present |= u8::from(self.supply_pa.is_some()) << 4;
-        present |= u8::from(self.valve_active.is_some()) << 5;
-        InputSample {
-            force_n: self.sensor.map(|s| s.map_or(0.0, |s| s.0)),
-            position_m: self.sensor.map(|s| s.map_or(0.0, |s| s.1)),
-            supply_pa: self.supply_pa.unwrap_or(0.0),
-            gap: self.gap,
-            present,
-            valve_bits: bits(self.valve_active.unwrap_or_default())
-                | bits(self.checks.valve_watchdog) << 4,
-            link_check: self.checks.link.map(code),
-            hpu_check: code(self.checks.hpu),
-            valve_check: code(self.checks.valve),
-            requests: u8::from(self.req.estop) | (self.req.reset & 0x0F) << 4,
-            neutral: u8::from(self.neutral),
-            _pad: [0; 2],
-        }
-    }
-
-    /// What a logged sample says the control read.
-    pub fn from_sample(s: &InputSample) -> Self {
-        let bit = |b: u8, n: usize| b >> n & 1 == 1;
-        let bits = |b: u8| std::array::from_fn(|n| bit(b, n));
-        CycleInput {
-            sensor: std::array::from_fn(|n| {
-                bit(s.present, n).then_some((s.force_n[n], s.position_m[n]))
-            }),
-            supply_pa: bit(s.present, 4).then_some(s.supply_pa),
-            valve_active: bit(s.present, 5).then(|| bits(s.valve_bits)),
-            checks: CycleHealth {
-                link: s.link_check.map(FaultCode::from_code),
-                hpu: FaultCode::from_code(s.hpu_check),
-                valve_watchdog: bits(s.valve_bits >> 4),
-                valve: FaultCode::from_code(s.valve_check),
-                ..CycleHealth::default()
-            },
-            req: Requests {
-                estop: bit(s.requests, 0),
-                reset: s.requests >> 4,
-            },
-            gap: s.gap,
-            neutral: s.neutral == 1,
-        }
-    }
 }
 
 /// What one cycle's control decided.

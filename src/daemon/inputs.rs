@@ -8,13 +8,14 @@
 
 use std::time::{Duration, Instant, SystemTime};
 
-use super::fault::{CycleHealth, FaultCode};
+use super::fault::{CycleHealth, FaultCode, Requests};
 use crate::can::bus::{BusErrorKind, CanBus, RxEvent, RxFrame};
 use crate::can::codec::{check_alive, id, Hpu, Msg, Sensor, ValveStatus};
 use crate::can::{decode, RxError};
 use crate::model::N_LINKS;
 
 pub use crate::contract::CheckCounts;
+use crate::contract::InputSample;
 
 /// One more, saturating at the type's largest value (a counter never panics or wraps).
 #[inline]
@@ -52,6 +53,82 @@ pub struct Inputs {
     pub error_class: u32,
     /// The receive failed this cycle (the sources not yet in count as missing).
     pub bus_error: Option<BusErrorKind>,
+}
+
+/// Everything one cycle's control reads from outside the daemon: the node frames as checked,
+/// the operator's requests and the periods skipped before it. [`super::cycle::run_cycle`] gathers it from
+/// the bus and the [`Control`] atomics; every state logs it (`CycleState::inputs`); replay
+/// (`sim::replay`) feeds a logged one back through [`super::cycle::Daemon::control`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CycleInput {
+    /// Per link: the sensor frame's (force N, position m), when it passed its checks.
+    pub sensor: [Option<(f64, f64)>; N_LINKS],
+    /// The HPU frame's supply pressure, Pa, when it passed.
+    pub supply_pa: Option<f64>,
+    /// The valve driver's `active` bits, when its status frame passed.
+    pub valve_active: Option<[bool; N_LINKS]>,
+    /// What the input checks found (sensor frames, HPU, valve status and watchdog bits); the
+    /// daemon's own findings (tracking, spool inactive, non-finite) are added by
+    /// [`super::cycle::Daemon::control`].
+    pub checks: CycleHealth,
+    /// The operator's requests taken at this cycle's start.
+    pub req: Requests,
+    /// Periods skipped before this cycle (an overrun).
+    pub gap: u32,
+    /// The final cycle: every valve neutral.
+    pub neutral: bool,
+}
+
+impl CycleInput {
+    /// As the state logs it.
+    pub fn sample(&self) -> InputSample {
+        let code = |c: Option<FaultCode>| c.map_or(0, |c| c as u8);
+        let bits = |b: [bool; N_LINKS]| (0..N_LINKS).fold(0u8, |a, n| a | u8::from(b[n]) << n);
+        let mut present = bits(self.sensor.map(|s| s.is_some()));
+        present |= u8::from(self.supply_pa.is_some()) << 4;
+        present |= u8::from(self.valve_active.is_some()) << 5;
+        InputSample {
+            force_n: self.sensor.map(|s| s.map_or(0.0, |s| s.0)),
+            position_m: self.sensor.map(|s| s.map_or(0.0, |s| s.1)),
+            supply_pa: self.supply_pa.unwrap_or(0.0),
+            gap: self.gap,
+            present,
+            valve_bits: bits(self.valve_active.unwrap_or_default())
+                | bits(self.checks.valve_watchdog) << 4,
+            link_check: self.checks.link.map(code),
+            hpu_check: code(self.checks.hpu),
+            valve_check: code(self.checks.valve),
+            requests: u8::from(self.req.estop) | (self.req.reset & 0x0F) << 4,
+            neutral: u8::from(self.neutral),
+            _pad: [0; 2],
+        }
+    }
+
+    /// What a logged sample says the control read.
+    pub fn from_sample(s: &InputSample) -> Self {
+        let bit = |b: u8, n: usize| b >> n & 1 == 1;
+        let bits = |b: u8| std::array::from_fn(|n| bit(b, n));
+        CycleInput {
+            sensor: std::array::from_fn(|n| {
+                bit(s.present, n).then_some((s.force_n[n], s.position_m[n]))
+            }),
+            supply_pa: bit(s.present, 4).then_some(s.supply_pa),
+            valve_active: bit(s.present, 5).then(|| bits(s.valve_bits)),
+            checks: CycleHealth {
+                link: s.link_check.map(FaultCode::from_code),
+                hpu: FaultCode::from_code(s.hpu_check),
+                valve_watchdog: bits(s.valve_bits >> 4),
+                valve: FaultCode::from_code(s.valve_check),
+                ..CycleHealth::default()
+            },
+            req: Requests {
+                estop: bit(s.requests, 0),
+                reset: s.requests >> 4,
+            },
+            gap: s.gap,
+            neutral: s.neutral == 1,
+        }
+    }
 }
 
 /// The receiving side's memory: last alive counter per source and the counters.
@@ -367,5 +444,61 @@ mod tests {
         bump(&mut c);
         bump(&mut c);
         assert_eq!(c, u32::MAX);
+    }
+
+    mod logged {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        fn fault() -> impl Strategy<Value = Option<FaultCode>> {
+            prop::option::of(prop::sample::select(FaultCode::ALL.to_vec()))
+        }
+
+        fn reading() -> impl Strategy<Value = Option<(f64, f64)>> {
+            prop::option::of((-8192.0..8192.0f64, -0.032..0.032f64))
+        }
+
+        prop_compose! {
+            fn input()(
+                sensor in [reading(), reading(), reading(), reading()],
+                supply_pa in prop::option::of(0.0..25e6f64),
+                valve_active in prop::option::of(any::<[bool; N_LINKS]>()),
+                link in [fault(), fault(), fault(), fault()],
+                hpu in fault(),
+                valve in fault(),
+                valve_watchdog in any::<[bool; N_LINKS]>(),
+                estop in any::<bool>(),
+                reset in 0u8..16,
+                gap in any::<u32>(),
+                neutral in any::<bool>(),
+            ) -> CycleInput {
+                CycleInput {
+                    sensor,
+                    supply_pa,
+                    valve_active,
+                    checks: CycleHealth { link, hpu, valve, valve_watchdog, ..CycleHealth::default() },
+                    req: Requests { estop, reset },
+                    gap,
+                    neutral,
+                }
+            }
+        }
+
+        proptest! {
+            /// What the state logs reads back as what the control read, bit for bit, and
+            /// through JSON as finlog writes it (replay rests on both).
+            #[test]
+            fn a_logged_input_reads_back_exactly(i in input()) {
+                let s = i.sample();
+                prop_assert_eq!(CycleInput::from_sample(&s), i);
+                let json = serde_json::to_string(&s).unwrap();
+                let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+                for n in 0..N_LINKS {
+                    prop_assert_eq!(v["force_n"][n].as_f64().unwrap().to_bits(), s.force_n[n].to_bits());
+                    prop_assert_eq!(v["position_m"][n].as_f64().unwrap().to_bits(), s.position_m[n].to_bits());
+                }
+                prop_assert_eq!(v["supply_pa"].as_f64().unwrap().to_bits(), s.supply_pa.to_bits());
+            }
+        }
     }
 }
