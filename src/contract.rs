@@ -320,7 +320,8 @@ impl BusCounts {
 /// bus errors per kind and the socket's state ([`BusCounts`]).
 /// 5: the identification experiment per link ([`IdentSample`]).
 /// 6: everything the cycle's control read ([`InputSample`]) and the valve enables sent
-/// (`valve_enable`, where a padding byte was): what replay needs (`finsim replay`).
+/// (`valve_enable`, where a padding byte was): what replay needs (`finsim replay`); power and
+/// energy per link ([`PowerSample`]).
 pub const SCHEMA_VERSION: u32 = 6;
 
 /// `CycleState::wake_latency_ns` of a lock-step cycle: no schedule, no latency.
@@ -432,6 +433,63 @@ pub struct IdentSample {
     pub hold_m: f64,
 }
 
+/// A link's power and energy (`control::power`): this cycle's powers, and the figures of the
+/// last complete period of its reference (zero until one completed).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[repr(C)]
+pub struct PowerSample {
+    /// Mechanical power into the fin, `F v` (measured force, estimated rod velocity), W.
+    pub mech_w: f64,
+    /// Hydraulic power drawn from the supply, `Ps |q|`, W.
+    pub hydraulic_w: f64,
+    /// The valve's throttling loss, `Ps |q| - pu q`, W.
+    pub throttle_w: f64,
+    /// Flow into the cylinder from the valve model, m^3/s.
+    pub flow_m3_s: f64,
+    /// The last complete period's length, s.
+    pub period_s: f64,
+    /// Its net mechanical work on the fin, `int F v dt`, J.
+    pub work_j: f64,
+    /// The energy given to the fin (`F v > 0`), J: what a spring returns while it unloads.
+    pub returned_j: f64,
+    /// The energy taken from the fin (`F v < 0`), J: what a spring stores while it loads (a
+    /// hydraulic actuator throttles it away).
+    pub absorbed_j: f64,
+    /// The hydraulic energy drawn, J.
+    pub hydraulic_j: f64,
+    /// The throttling loss, J.
+    pub throttle_j: f64,
+    /// Mean mechanical power, `work_j / period_s`, W.
+    pub mean_mech_w: f64,
+    /// Mean hydraulic power, W.
+    pub mean_hydraulic_w: f64,
+    /// Mechanical out over hydraulic in, `returned_j / hydraulic_j` (0 when nothing was drawn).
+    pub efficiency: f64,
+    /// Periods completed since the daemon's start.
+    pub periods: u64,
+}
+
+impl From<crate::control::power::PowerSample> for PowerSample {
+    fn from(p: crate::control::power::PowerSample) -> Self {
+        Self {
+            mech_w: p.mech_w,
+            hydraulic_w: p.hydraulic_w,
+            throttle_w: p.throttle_w,
+            flow_m3_s: p.flow_m3_s,
+            period_s: p.period_s,
+            work_j: p.work_j,
+            returned_j: p.returned_j,
+            absorbed_j: p.absorbed_j,
+            hydraulic_j: p.hydraulic_j,
+            throttle_j: p.throttle_j,
+            mean_mech_w: p.mean_mech_w,
+            mean_hydraulic_w: p.mean_hydraulic_w,
+            efficiency: p.efficiency,
+            periods: p.periods,
+        }
+    }
+}
+
 /// One link in one cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
 #[repr(C)]
@@ -474,6 +532,8 @@ pub struct LinkSample {
     pub arc: ArcSample,
     /// The identification experiment.
     pub ident: IdentSample,
+    /// Power and energy.
+    pub power: PowerSample,
 }
 
 /// One control cycle: the payload of the `finforce/state` service (`src/ipc`).

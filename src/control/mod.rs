@@ -15,6 +15,7 @@ pub mod linear;
 pub mod observer;
 pub mod pid;
 pub mod position;
+pub mod power;
 pub mod sliding;
 pub mod spring;
 pub mod swim;

@@ -102,6 +102,12 @@ pub struct VirtualSpring {
 }
 
 impl VirtualSpring {
+    /// The rest position's sinusoid phase in [0, 2 pi), when it moves (amplitude and frequency
+    /// above zero): the period of its power figures (`control::power`).
+    pub fn phase(&self) -> Option<f64> {
+        (self.params.amp_m > 0.0 && self.params.freq_hz > 0.0).then_some(self.phase)
+    }
+
     /// A spring that starts at `params` with no blend.
     pub fn new(params: SpringParams, ramp_s: f64) -> Self {
         Self {

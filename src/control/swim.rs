@@ -127,6 +127,13 @@ impl SwimWave {
         )
     }
 
+    /// Link `n`'s wave phase in [0, 2 pi), when it swims (amplitude and frequency above zero).
+    pub fn phase(&self, n: usize) -> Option<f64> {
+        let (amp, _) = self.current(n);
+        (amp > 0.0 && self.params.freq_hz > 0.0)
+            .then(|| self.argument(n).0.rem_euclid(std::f64::consts::TAU))
+    }
+
     /// One period on.
     pub fn advance(&mut self, dt: f64) {
         self.phase =

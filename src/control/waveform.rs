@@ -114,6 +114,13 @@ impl ForceWave {
         (f, fd)
     }
 
+    /// The wave's phase at `t` in [0, 2 pi), when it is a wave (amplitude and frequency above
+    /// zero).
+    pub fn phase(&self, t: f64) -> Option<f64> {
+        (self.amp_n > 0.0 && self.freq_hz > 0.0)
+            .then(|| (std::f64::consts::TAU * self.freq_hz * t).rem_euclid(std::f64::consts::TAU))
+    }
+
     /// The reference at `t` and one sample `dt` ahead, for the force controller.
     pub fn preview(&self, t: f64, dt: f64) -> RefPreview {
         let (c, _, c_ddot) = self.at(t);

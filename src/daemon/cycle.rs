@@ -528,6 +528,7 @@ fn fill_state(
                 u_fb: o.diag.arc.u_fb,
             },
             ident: ident_sample(&d.links[n], &p.links[n]),
+            power: o.power.into(),
         }
     });
     CycleState {

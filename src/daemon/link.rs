@@ -18,6 +18,7 @@ pub use crate::control::inverse::Feedforward;
 use crate::control::limits::{LimitState, OutputLimits};
 use crate::control::pid::{PidParams, PidState};
 use crate::control::position::{PositionInput, PositionParams, PositionState};
+use crate::control::power::{PowerInput, PowerParams, PowerSample, PowerState};
 use crate::control::spring::{SpringParams, VirtualSpring};
 use crate::control::swim::SwimWave;
 use crate::control::velocity::{VelocityParams, VelocityState};
@@ -62,6 +63,8 @@ pub struct LinkParams {
     pub fade_in_s: f64,
     /// The identification experiment of `ident` mode.
     pub ident: Option<IdentParams>,
+    /// The valve model of the power figures (the link's estimates).
+    pub power: PowerParams,
 }
 
 impl LinkParams {
@@ -131,6 +134,15 @@ impl LinkParams {
                 .map(|i| IdentParams::new(i, safety.u_max, safety.soft_position_limit_mm))
                 .transpose()
                 .map_err(|e| e.within("ident"))?,
+            power: {
+                let power = PowerParams {
+                    area_m2: est.area_m2,
+                    kt: est.kt,
+                    dead_zone: arc_model.dead_zone,
+                };
+                power.validate().map_err(|e| e.within("estimates"))?;
+                power
+            },
         })
     }
 
@@ -178,6 +190,7 @@ pub struct LinkState {
     blend: f64,
     u_from: f64,
     last_meas: (f64, f64),
+    power: PowerState,
 }
 
 /// One cycle's input to a link.
@@ -223,6 +236,8 @@ pub struct LinkOut {
     /// A non-finite number came up (reading, estimate, reference or command): the command is
     /// neutral and the link restarts from fresh state when it drives again.
     pub non_finite: bool,
+    /// Power and energy.
+    pub power: PowerSample,
 }
 
 impl LinkOut {
@@ -274,6 +289,7 @@ impl LinkState {
             blend: 1.0,
             u_from: 0.0,
             last_meas: (0.0, 0.0),
+            power: PowerState::default(),
         }
     }
 
@@ -528,7 +544,40 @@ impl LinkState {
             self.u_from = 0.0;
             self.active = false;
         }
+        out.power = self.power(p, swim, n, &out, (t, supply_pa, elapsed));
         out
+    }
+
+    /// This cycle's power figures: the force measured, the velocity of `arc`'s observer where
+    /// it runs (the filtered derivative elsewhere), the command sent, the reference's phase.
+    fn power(
+        &mut self,
+        p: &LinkParams,
+        swim: &SwimWave,
+        n: usize,
+        out: &LinkOut,
+        (t, supply_pa, elapsed): (f64, f64, f64),
+    ) -> PowerSample {
+        let (arc_runs, phase) = match self.mode {
+            LinkMode::Spring => (p.kind == ControllerKind::Arc, self.spring.phase()),
+            LinkMode::Force => (p.kind == ControllerKind::Arc, p.force_wave.phase(t)),
+            LinkMode::Position => (self.over_force, swim.phase(n)),
+            LinkMode::Off | LinkMode::Ident => (false, None),
+        };
+        let v = if arc_runs && !out.non_finite {
+            out.diag.arc.v
+        } else {
+            out.v_est
+        };
+        let inp = PowerInput {
+            force_n: out.meas.0,
+            v_m_s: v,
+            u: out.u,
+            supply_pa,
+            phase,
+            dt: elapsed,
+        };
+        self.power.step(&p.power, &inp)
     }
 }
 

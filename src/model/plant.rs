@@ -122,6 +122,27 @@ pub struct StepReport {
     pub diverged: bool,
 }
 
+/// Where link `n`'s hydraulic power goes at one instant (truth, from the state): what
+/// `control::power` estimates from the sensors, and the terms of the energy balance
+/// `hydraulic = throttle + rod + seal + leakage + d(compression)/dt - stop`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LinkPower {
+    /// Drawn from the supply, `Ps |q|`, W.
+    pub hydraulic_w: f64,
+    /// Throttled in the valve, `Ps |q| - pu q`, W.
+    pub throttle_w: f64,
+    /// Delivered by the rod to the load, `F v` (the load cell's force), W.
+    pub rod_w: f64,
+    /// Lost to seal friction inside the cylinder, W.
+    pub seal_w: f64,
+    /// Lost to cross-port leakage, `C_l pu^2`, W.
+    pub leakage_w: f64,
+    /// Done by the end stops on the rod, W.
+    pub stop_w: f64,
+    /// Stored in the compressed fluid, `Vt pu^2 / (8 Be)`, J.
+    pub compression_j: f64,
+}
+
 /// One sample of every sensor.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Measurement {
@@ -236,6 +257,25 @@ impl PlantParams {
     /// Force the load cell of link `n` reads (truth), N.
     pub fn rod_force(&self, st: &PlantState, n: usize) -> f64 {
         self.rod_force_y(&st.y, n)
+    }
+
+    /// Link `n`'s power balance now.
+    pub fn power(&self, st: &PlantState, n: usize) -> LinkPower {
+        let l = &self.links[n];
+        let (x, v, pu) = (st.x(n), st.v(n), st.pu(n));
+        let ps = self.hpu.supply(&st.hpu);
+        let q = self.flow(&st.y, n, ps);
+        let hydraulic = ps * q.abs();
+        LinkPower {
+            hydraulic_w: hydraulic,
+            throttle_w: hydraulic - pu * q,
+            rod_w: self.rod_force(st, n) * v,
+            seal_w: (l.seal_viscous_n_s_per_m * v + l.seal_coulomb_n * (v / COULOMB_V_EPS).tanh())
+                * v,
+            leakage_w: l.leakage_m3_s_per_pa * pu * pu,
+            stop_w: self.end_stop_force(n, x, v) * v,
+            compression_j: l.volume_m3 * pu * pu / (8.0 * l.bulk_modulus_pa),
+        }
     }
 
     #[inline]

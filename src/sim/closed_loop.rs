@@ -13,6 +13,7 @@ use crate::control::arc::{ArcModel, ArcTuning};
 use crate::control::coupling::{CouplingParams, CouplingState};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::OutputLimits;
+use crate::control::power::PowerParams;
 use crate::control::spring::SpringParams;
 use crate::control::swim::{SwimParams, SwimWave};
 use crate::control::Estimates;
@@ -206,6 +207,22 @@ impl ScenarioController {
             }),
             fade_in_s: 0.0,
             ident: None,
+            power: {
+                let e = if n == fl {
+                    est
+                } else {
+                    crate::control::design::nominal_estimates(plant, n)
+                };
+                PowerParams {
+                    area_m2: e.area_m2,
+                    kt: e.kt,
+                    dead_zone: if n == fl {
+                        model.dead_zone
+                    } else {
+                        plant.links[n].valve.dead_zone
+                    },
+                }
+            },
         });
         let mut swim = SwimParams {
             freq_hz: 0.0,
