@@ -25,6 +25,10 @@ pub struct TracePoint {
     pub reference_n: f64,
     /// Measured force, N.
     pub measured_n: f64,
+    /// Mechanical power into the fin, W.
+    pub mech_w: f64,
+    /// Hydraulic power drawn, W.
+    pub hydraulic_w: f64,
 }
 
 /// The attached view's memory.
@@ -101,6 +105,8 @@ impl Monitor {
                 t_s,
                 reference_n: if force_mode { l.reference } else { f64::NAN },
                 measured_n: l.force_n,
+                mech_w: l.power.mech_w,
+                hydraulic_w: l.power.hydraulic_w,
             });
         }
         self.lockstep = s.wake_latency_ns == NO_SCHEDULE;

@@ -174,7 +174,10 @@ pub fn draw(f: &mut Frame, m: &Monitor, ui: &Ui) {
     f.render_widget(link_table(m), table);
     let [chart, events] =
         Layout::horizontal([Constraint::Percentage(65), Constraint::Percentage(35)]).areas(middle);
-    draw_trace(f, m, ui.link, chart);
+    let [force_chart, power_chart] =
+        Layout::vertical([Constraint::Percentage(60), Constraint::Percentage(40)]).areas(chart);
+    draw_trace(f, m, ui.link, force_chart);
+    draw_power(f, m, ui.link, power_chart);
     f.render_widget(event_list(m, events.height), events);
     let [wake, compute] =
         Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(bottom);
@@ -232,6 +235,21 @@ fn adapted(l: &finforce::ipc::LinkSample) -> String {
     }
 }
 
+/// The last complete period's mean mechanical and hydraulic power and the efficiency, or
+/// this cycle's powers before one completed.
+fn power_text(p: &finforce::contract::PowerSample) -> String {
+    if p.periods > 0 {
+        format!(
+            "{:.0}/{:.0} {:.0}%",
+            p.mean_mech_w,
+            p.mean_hydraulic_w,
+            100.0 * p.efficiency
+        )
+    } else {
+        format!("{:.0}/{:.0}", p.mech_w, p.hydraulic_w)
+    }
+}
+
 fn link_table(m: &Monitor) -> Table<'static> {
     let head = Row::new([
         "link",
@@ -243,6 +261,7 @@ fn link_table(m: &Monitor) -> Table<'static> {
         "pos mm",
         "u",
         "rho1/rho2",
+        "P W mech/hyd",
         "fault",
         "setpoint",
     ])
@@ -270,6 +289,7 @@ fn link_table(m: &Monitor) -> Table<'static> {
                 format!("{:.2}", l.position_m * 1e3),
                 format!("{:.3}", l.u),
                 adapted(l),
+                power_text(&l.power),
                 fault.unwrap_or("-").into(),
                 setpoint_text(l, s.swim_freq_hz),
             ])
@@ -286,6 +306,7 @@ fn link_table(m: &Monitor) -> Table<'static> {
         Constraint::Length(7),
         Constraint::Length(6),
         Constraint::Length(10),
+        Constraint::Length(14),
         Constraint::Length(14),
         Constraint::Min(20),
     ];
@@ -342,6 +363,48 @@ fn draw_trace(f: &mut Frame, m: &Monitor, link: usize, area: Rect) {
             .bounds([t0, t1])
             .labels([format!("{t0:.1} s"), format!("{t1:.1} s")]),
     )
+    .y_axis(
+        Axis::default()
+            .bounds([lo, hi])
+            .labels([format!("{lo:.0}"), format!("{hi:.0}")]),
+    );
+    f.render_widget(chart, area);
+}
+
+/// Link `link`'s mechanical and hydraulic power over the trace.
+fn draw_power(f: &mut Frame, m: &Monitor, link: usize, area: Rect) {
+    let mech: Vec<(f64, f64)> = m.trace(link).map(|p| (p.t_s, p.mech_w)).collect();
+    let hyd: Vec<(f64, f64)> = m.trace(link).map(|p| (p.t_s, p.hydraulic_w)).collect();
+    let (t0, t1) = match (mech.first(), mech.last()) {
+        (Some(a), Some(b)) if b.0 > a.0 => (a.0, b.0),
+        (Some(a), _) => (a.0, a.0 + 1.0),
+        _ => (0.0, 1.0),
+    };
+    let (lo, hi) = mech
+        .iter()
+        .chain(&hyd)
+        .filter(|p| p.1.is_finite())
+        .fold((0.0f64, 1.0f64), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
+    let chart = Chart::new(vec![
+        Dataset::default()
+            .name("hydraulic")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::new().fg(Color::Magenta))
+            .data(&hyd),
+        Dataset::default()
+            .name("mechanical")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(Style::new().fg(Color::Green))
+            .data(&mech),
+    ])
+    .block(
+        Block::default()
+            .borders(Borders::ALL)
+            .title(format!("link {} power, W", link + 1)),
+    )
+    .x_axis(Axis::default().bounds([t0, t1]))
     .y_axis(
         Axis::default()
             .bounds([lo, hi])
@@ -446,6 +509,12 @@ mod tests {
             s.links[2].setpoint.ks_n_per_m = 35_000.0;
             s.links[2].reference = 100.0 * (k as f64 * 0.05).sin();
             s.links[2].force_n = 95.0 * (k as f64 * 0.05).sin();
+            s.links[2].power.mech_w = 20.0 * (k as f64 * 0.05).sin();
+            s.links[2].power.hydraulic_w = 300.0;
+            s.links[2].power.periods = 2;
+            s.links[2].power.mean_mech_w = 1.5;
+            s.links[2].power.mean_hydraulic_w = 33.0;
+            s.links[2].power.efficiency = 0.074;
             if k >= 300 {
                 s.links[1].fault = FaultCode::SensorLate as u8;
                 s.estop = 1;
@@ -470,6 +539,9 @@ mod tests {
             "sensor-late",
             "link 2: FAULT sensor-late",
             "link 3 force, N",
+            "link 3 power, W",
+            "P W mech/hyd",
+            "2/33 7%",
             "wake-up latency us: p50 30 p99 30",
             "compute us: p50 5 p99 5",
             "e/space E-STOP",
