@@ -82,7 +82,7 @@ pub struct PowerInput {
 }
 
 /// One cycle's figures (published as `contract::PowerSample`, field for field).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct PowerSample {
     /// Mechanical power into the fin, `F v`, W.
     pub mech_w: f64,

@@ -533,39 +533,40 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(LogError::NotMcap { path: path.into() });
     }
-    let opts = mcap::read::Options::ValidateChunkCrcs.into();
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, opts).map_err(|err| LogError::Mcap {
-            path: path.into(),
-            err,
-        })?;
+    // every chunk's CRC checked before any of its messages is read: a damaged chunk gives
+    // nothing, never a flipped number that still parses
+    let opts = mcap::sans_io::LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_prevalidate_chunk_crcs(true);
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
+    let mut rest: &[u8] = &bytes;
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let mut samples = vec![];
     let mut configs = vec![];
     let mut damage = None;
-    for m in stream {
-        match m {
-            Ok(m) if m.channel.topic == TOPIC => match serde_json::from_slice(&m.data) {
-                Ok(v) => samples.push(v),
-                Err(e) => {
-                    damage = Some(format!(
-                        "the sample after sample {} is not JSON ({e})",
-                        samples.len()
-                    ));
+    while let Some(event) = reader.next_event() {
+        let record = match event {
+            Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+                continue;
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => {
+                mcap::parse_record(opcode, data)
+            }
+            Err(e) => Err(e),
+        };
+        match record {
+            Ok(mcap::records::Record::Channel(c)) => {
+                topics.insert(c.id, c.topic);
+            }
+            Ok(mcap::records::Record::Message { header, data }) => {
+                let topic = topics.get(&header.channel_id).map(String::as_str);
+                if let Err(d) = take_message(topic, &data, &mut samples, &mut configs) {
+                    damage = Some(d);
                     break;
-                }
-            },
-            Ok(m) if m.channel.topic == CONFIG_TOPIC => {
-                let v: Value = serde_json::from_slice(&m.data).unwrap_or(Value::Null);
-                match (v["generation"].as_u64(), v["toml"].as_str()) {
-                    (Some(g), Some(t)) => configs.push((g, t.to_string())),
-                    _ => {
-                        damage = Some(format!(
-                            "the configuration message after sample {} is not \
-                             {{generation, toml}}",
-                            samples.len()
-                        ));
-                        break;
-                    }
                 }
             }
             Ok(_) => {}
@@ -580,6 +581,40 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
         configs,
         damage,
     })
+}
+
+/// A state or configuration message into its list; what is wrong with it otherwise.
+fn take_message(
+    topic: Option<&str>,
+    data: &[u8],
+    samples: &mut Vec<Value>,
+    configs: &mut Vec<(u64, String)>,
+) -> Result<(), String> {
+    match topic {
+        Some(TOPIC) => match serde_json::from_slice(data) {
+            Ok(v) => samples.push(v),
+            Err(e) => {
+                return Err(format!(
+                    "the sample after sample {} is not JSON ({e})",
+                    samples.len()
+                ))
+            }
+        },
+        Some(CONFIG_TOPIC) => {
+            let v: Value = serde_json::from_slice(data).unwrap_or(Value::Null);
+            match (v["generation"].as_u64(), v["toml"].as_str()) {
+                (Some(g), Some(t)) => configs.push((g, t.to_string())),
+                _ => {
+                    return Err(format!(
+                        "the configuration message after sample {} is not {{generation, toml}}",
+                        samples.len()
+                    ))
+                }
+            }
+        }
+        _ => {}
+    }
+    Ok(())
 }
 
 /// Flatten a JSON sample into `(column, value)` pairs: `links.2.force_n` and so on.

@@ -148,6 +148,8 @@ pub struct ControlOut {
     pub phi_pa: f64,
     /// Spring link: the force controller's diagnostics.
     pub diag: crate::control::ForceDiag,
+    /// Spring link: power and energy.
+    pub power: crate::control::power::PowerSample,
 }
 
 /// A gate that only saturates (the thesis's neighbours and runs without limits).
@@ -286,6 +288,7 @@ impl ScenarioController {
             s_pa: o.diag.s,
             phi_pa: o.diag.phi,
             diag: o.diag,
+            power: o.power,
         }
     }
 }
@@ -321,6 +324,7 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
             supply_pa: plant.hpu.supply(&st.hpu),
             neighbor_x_m: scn.neighbor.map_or(0.0, |nb| st.x(nb.link - 1)),
             rho: out.diag.arc.rho,
+            power: out.power,
         });
         let rep = plant.step(&mut st, &out.u, dt);
         let runaway = (0..N_LINKS).any(|n| st.pu(n).abs() > 1.5 * plant.hpu.nominal_pa());

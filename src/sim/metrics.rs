@@ -3,6 +3,8 @@
 
 use serde::Serialize;
 
+use crate::control::power::PowerSample;
+
 /// One control period of the force-controlled link.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Sample {
@@ -34,6 +36,8 @@ pub struct Sample {
     pub neighbor_x_m: f64,
     /// `arc`'s adapted factors on `th1`, `th2` (0 for the other controllers).
     pub rho: [f64; 2],
+    /// Power and energy (the daemon's live figures, `control::power`).
+    pub power: PowerSample,
 }
 
 /// Figures after the settle time.
@@ -79,6 +83,18 @@ pub struct Metrics {
     pub full_u_hi: f64,
     /// Max |pu| over the whole run, Pa.
     pub full_peak_pressure_pa: f64,
+    /// The reference's periods completed after the settle time (the power figures' count).
+    pub power_periods: u64,
+    /// Mean over those periods: mechanical power into the fin, W.
+    pub mean_mech_w: f64,
+    /// Net mechanical work per period, J.
+    pub work_per_cycle_j: f64,
+    /// Energy returned to the fin per period, J.
+    pub returned_per_cycle_j: f64,
+    /// Hydraulic power drawn, W.
+    pub mean_hydraulic_w: f64,
+    /// Energy returned over hydraulic energy drawn.
+    pub efficiency: f64,
 }
 
 /// RMS of reference minus *measured* (load-cell) force after `settle_s`, N: the one tracking
@@ -151,7 +167,40 @@ impl Metrics {
         m.max_error_pct = 100.0 * max_e / max_r.max(1e-12);
         m.max_abs_error_pa = max_e / area;
         m.saturation_fraction = sat as f64 / n;
+        m.period_power(w);
         m
+    }
+
+    /// The power figures, averaged over the periods that ended inside `w` (each counted once,
+    /// at the sample that reports it).
+    fn period_power(&mut self, w: &[Sample]) {
+        let mut last = w.first().map_or(0, |s| s.power.periods);
+        let (mut t, mut work, mut returned, mut hydraulic, mut n) = (0.0, 0.0, 0.0, 0.0, 0u64);
+        for s in w {
+            let p = &s.power;
+            if p.periods != last {
+                last = p.periods;
+                t += p.period_s;
+                work += p.work_j;
+                returned += p.returned_j;
+                hydraulic += p.hydraulic_j;
+                n += 1;
+            }
+        }
+        self.power_periods = n;
+        if n == 0 || t <= 0.0 {
+            return;
+        }
+        let k = n as f64;
+        self.mean_mech_w = work / t;
+        self.work_per_cycle_j = work / k;
+        self.returned_per_cycle_j = returned / k;
+        self.mean_hydraulic_w = hydraulic / t;
+        self.efficiency = if hydraulic > 0.0 {
+            returned / hydraulic
+        } else {
+            0.0
+        };
     }
 
     /// Every figure is a number.
@@ -187,6 +236,7 @@ mod tests {
             supply_pa: 0.0,
             neighbor_x_m: 0.0,
             rho: [0.0; 2],
+            power: PowerSample::default(),
         }
     }
 

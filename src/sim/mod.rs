@@ -10,6 +10,7 @@ pub mod output;
 pub mod over_can;
 pub mod replay;
 pub mod scenario;
+pub mod sweep;
 
 pub use closed_loop::{run, run_on, Run, SimError};
 pub use metrics::{Metrics, Sample};

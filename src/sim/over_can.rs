@@ -139,6 +139,7 @@ pub fn drive<B: CanBus>(
             supply_pa: meas.supply_pa,
             neighbor_x_m: scn.neighbor.map_or(0.0, |nb| meas.position_m[nb.link - 1]),
             rho: out.diag.arc.rho,
+            power: out.power,
         });
     }
     let wall = started.elapsed().as_secs_f64();

@@ -1,0 +1,448 @@
+//! `finsim sweep` (issue 15 item 2): a scenario's spring over a grid of stiffness and
+//! frequency, offline, in parallel, each point the same closed loop as `finsim run` (the
+//! daemon's own per-link code against the plant), with its tracking and its power figures
+//! (`control::power`, averaged over the reference's periods after the settle time); a CSV and
+//! PNG heat maps with the resonances of the spring and of the link marked.
+//!
+//! The resonances: the load's effective mass `meff` on the virtual spring, `f_s = sqrt(Ks /
+//! meff) / 2 pi`, a curve over the map; and the link's hydraulic resonance on the same mass,
+//! `f_h = sqrt(4 Be A^2 / (Vt meff)) / 2 pi`, a line (or, above the map, named in the caption).
+//! Offline only: it allocates and spawns threads.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use plotters::prelude::*;
+use thiserror::Error;
+
+use super::output::{ensure_font, OutputError};
+use super::{run_on, Scenario, SimError};
+use crate::model::PlantParams;
+
+/// Why a sweep could not run.
+#[derive(Debug, Error)]
+pub enum SweepError {
+    /// An axis specification is not `FROM:TO:N`.
+    #[error("--{axis} {spec}: {why}")]
+    Axis {
+        /// The flag.
+        axis: &'static str,
+        /// What was given.
+        spec: String,
+        /// What is wrong.
+        why: String,
+    },
+    /// A point did not run.
+    #[error("the point Ks {ks_n_per_m} N/m, {freq_hz} Hz: {err}")]
+    Point {
+        /// Its stiffness.
+        ks_n_per_m: f64,
+        /// Its frequency.
+        freq_hz: f64,
+        /// Why.
+        err: SimError,
+    },
+    /// Output failed.
+    #[error(transparent)]
+    Output(#[from] OutputError),
+}
+
+/// Largest number of points on an axis.
+pub const MAX_AXIS: usize = 64;
+
+/// Parse `FROM:TO:N`: `N` values from `FROM` to `TO`, spaced geometrically (each axis spans a
+/// decade or more, where equal ratios are what matters), or a single value `V`. `lo`/`hi`
+/// bound the values.
+pub fn parse_axis(axis: &'static str, spec: &str, lo: f64, hi: f64) -> Result<Vec<f64>, SweepError> {
+    let bad = |why: String| SweepError::Axis {
+        axis,
+        spec: spec.into(),
+        why,
+    };
+    let num = |s: &str| {
+        s.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && *v >= lo && *v <= hi)
+            .ok_or_else(|| bad(format!("'{s}' is not a number in [{lo}, {hi}]")))
+    };
+    let parts: Vec<&str> = spec.split(':').collect();
+    match parts[..] {
+        [one] => Ok(vec![num(one)?]),
+        [a, b, n] => {
+            let (a, b) = (num(a)?, num(b)?);
+            let n: usize = n
+                .trim()
+                .parse()
+                .ok()
+                .filter(|n| (2..=MAX_AXIS).contains(n))
+                .ok_or_else(|| bad(format!("the count '{n}' must be 2..={MAX_AXIS}")))?;
+            if b <= a {
+                return Err(bad(format!("TO {b} must be above FROM {a}")));
+            }
+            let r = (b / a).powf(1.0 / (n - 1) as f64);
+            Ok((0..n)
+                .map(|k| if k == n - 1 { b } else { a * r.powi(k as i32) })
+                .collect())
+        }
+        _ => Err(bad("expected FROM:TO:N (or one value)".into())),
+    }
+}
+
+/// One point's figures.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Point {
+    /// Virtual spring constant, N/m.
+    pub ks_n_per_m: f64,
+    /// Rest-position frequency, Hz.
+    pub freq_hz: f64,
+    /// RMS force error over RMS reference, %.
+    pub rms_error_pct: f64,
+    /// Mean mechanical power into the fin, W.
+    pub mean_mech_w: f64,
+    /// Net mechanical work per period, J.
+    pub work_per_cycle_j: f64,
+    /// Energy returned to the fin per period, J.
+    pub returned_per_cycle_j: f64,
+    /// Mean hydraulic power drawn, W.
+    pub mean_hydraulic_w: f64,
+    /// Returned over hydraulic energy.
+    pub efficiency: f64,
+    /// Periods the power figures average.
+    pub periods: u64,
+    /// Fraction of periods at the valve limit.
+    pub saturation_fraction: f64,
+    /// No divergence, no end stop.
+    pub stable: bool,
+}
+
+/// The scenario of one point: `base` with its stiffness and frequency, long enough for
+/// `periods` whole periods after the settle time.
+pub fn point_scenario(base: &Scenario, ks: f64, freq: f64, periods: u32) -> Scenario {
+    let mut s = base.clone();
+    s.ks_n_per_m = ks;
+    s.x0_freq_hz = freq;
+    // one period more than asked: the first after the settle time is partial
+    s.duration_s = s.settle_s + f64::from(periods + 1) / freq + 0.1;
+    s.name = format!("{}-ks{ks:.0}-f{freq:.3}", base.name);
+    s
+}
+
+/// Run every (Ks, f) point of the grid on `jobs` threads; `progress(done, total)` after each.
+/// Points in row order: Ks outer, f inner.
+pub fn run_grid(
+    base: &Scenario,
+    plant: &PlantParams,
+    ks: &[f64],
+    freq: &[f64],
+    periods: u32,
+    jobs: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<Point>, SweepError> {
+    let grid: Vec<(f64, f64)> = ks
+        .iter()
+        .flat_map(|&k| freq.iter().map(move |&f| (k, f)))
+        .collect();
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<Point, SweepError>>>> =
+        Mutex::new((0..grid.len()).map(|_| None).collect());
+    std::thread::scope(|sc| {
+        for _ in 0..jobs.clamp(1, grid.len().max(1)) {
+            sc.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(k, f)) = grid.get(i) else { break };
+                let r = run_point(base, plant, k, f, periods);
+                let failed = r.is_err();
+                results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, grid.len());
+                if failed {
+                    // the others stop taking points
+                    next.store(grid.len(), Ordering::Relaxed);
+                    break;
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
+fn run_point(
+    base: &Scenario,
+    plant: &PlantParams,
+    ks: f64,
+    freq: f64,
+    periods: u32,
+) -> Result<Point, SweepError> {
+    let s = point_scenario(base, ks, freq, periods);
+    let r = run_on(&s, plant).map_err(|err| SweepError::Point {
+        ks_n_per_m: ks,
+        freq_hz: freq,
+        err,
+    })?;
+    let m = &r.metrics;
+    Ok(Point {
+        ks_n_per_m: ks,
+        freq_hz: freq,
+        rms_error_pct: m.rms_error_pct,
+        mean_mech_w: m.mean_mech_w,
+        work_per_cycle_j: m.work_per_cycle_j,
+        returned_per_cycle_j: m.returned_per_cycle_j,
+        mean_hydraulic_w: m.mean_hydraulic_w,
+        efficiency: m.efficiency,
+        periods: m.power_periods,
+        saturation_fraction: m.saturation_fraction,
+        stable: m.stable,
+    })
+}
+
+/// The resonances of link `link` (1-based) of `plant`: the spring's at `ks` and the
+/// hydraulic one, Hz.
+pub fn resonances(plant: &PlantParams, link: usize, ks: f64) -> (f64, f64) {
+    let n = link - 1;
+    let meff = plant.meff(n);
+    let tau = std::f64::consts::TAU;
+    (
+        (ks / meff).sqrt() / tau,
+        plant.links[n].hydraulic_wn(meff) / tau,
+    )
+}
+
+/// The CSV of the points.
+pub fn write_csv(points: &[Point], path: &Path) -> Result<(), OutputError> {
+    use std::io::Write;
+    let io = |source| OutputError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut w = std::io::BufWriter::new(std::fs::File::create_new(path).map_err(io)?);
+    writeln!(
+        w,
+        "ks_n_per_m,freq_hz,rms_error_pct,mean_mech_w,work_per_cycle_j,returned_per_cycle_j,\
+         mean_hydraulic_w,efficiency,periods,saturation_fraction,stable"
+    )
+    .map_err(io)?;
+    for p in points {
+        writeln!(
+            w,
+            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{}",
+            p.ks_n_per_m,
+            p.freq_hz,
+            p.rms_error_pct,
+            p.mean_mech_w,
+            p.work_per_cycle_j,
+            p.returned_per_cycle_j,
+            p.mean_hydraulic_w,
+            p.efficiency,
+            p.periods,
+            p.saturation_fraction,
+            p.stable
+        )
+        .map_err(io)?;
+    }
+    w.flush().map_err(io)
+}
+
+/// What a heat map shows.
+struct Map {
+    title: &'static str,
+    value: fn(&Point) -> f64,
+}
+
+const MAPS: [Map; 4] = [
+    Map {
+        title: "tracking error, % RMS",
+        value: |p| p.rms_error_pct,
+    },
+    Map {
+        title: "mean mechanical power into the fin, W",
+        value: |p| p.mean_mech_w,
+    },
+    Map {
+        title: "net work per cycle, J",
+        value: |p| p.work_per_cycle_j,
+    },
+    Map {
+        title: "efficiency: returned / hydraulic",
+        value: |p| p.efficiency,
+    },
+];
+
+/// A colour from blue (low) through green to red (high).
+fn colour(a: f64) -> RGBColor {
+    let a = a.clamp(0.0, 1.0);
+    let c = HSLColor((1.0 - a) * 0.66, 0.85, 0.5).to_rgba();
+    RGBColor(c.0, c.1, c.2)
+}
+
+/// PNG heat maps of the points over (Ks, f), log axes, each cell labelled with its value; the
+/// spring's resonance drawn as a curve, the link's hydraulic one as a line or in the caption.
+pub fn write_maps(
+    points: &[Point],
+    ks: &[f64],
+    freq: &[f64],
+    (plant, link): (&PlantParams, usize),
+    title: &str,
+    path: &Path,
+) -> Result<(), OutputError> {
+    ensure_font()?;
+    let err = |e: &dyn std::fmt::Display| OutputError::Plot {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, (1600, 1250)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let (_, f_h) = resonances(plant, link, ks[0]);
+    let caption = format!(
+        "{title}; link {link} hydraulic resonance {f_h:.1} Hz; white curve: spring resonance \
+         sqrt(Ks/meff)/2pi"
+    );
+    let root = root
+        .titled(&caption, ("sans-serif", 20))
+        .map_err(|e| err(&e))?;
+    // cell edges: geometric midpoints between the axis values
+    let edges = |v: &[f64]| -> Vec<f64> {
+        let mut e = Vec::with_capacity(v.len() + 1);
+        let r = |i: usize| if v.len() > 1 { (v[i + 1] / v[i]).sqrt() } else { 1.2 };
+        e.push(v[0] / r(0));
+        for i in 0..v.len().saturating_sub(1) {
+            e.push((v[i] * v[i + 1]).sqrt());
+        }
+        e.push(v[v.len() - 1] * r(v.len().saturating_sub(2)));
+        e
+    };
+    let (ke, fe) = (edges(ks), edges(freq));
+    for (area, map) in root.split_evenly((2, 2)).iter().zip(&MAPS) {
+        let vals: Vec<f64> = points.iter().map(map.value).filter(|v| v.is_finite()).collect();
+        let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        let mut chart = ChartBuilder::on(area)
+            .caption(map.title, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(
+                (ke[0]..ke[ke.len() - 1]).log_scale(),
+                (fe[0]..fe[fe.len() - 1]).log_scale(),
+            )
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("Ks, N/m")
+            .y_desc("frequency, Hz")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|e| err(&e))?;
+        for (i, p) in points.iter().enumerate() {
+            let (a, b) = (i / freq.len(), i % freq.len());
+            let v = (map.value)(p);
+            let fill = if v.is_finite() && p.stable {
+                colour((v - lo) / span).filled()
+            } else {
+                BLACK.filled()
+            };
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(ke[a], fe[b]), (ke[a + 1], fe[b + 1])],
+                    fill,
+                )))
+                .map_err(|e| err(&e))?;
+            let label = if !p.stable {
+                "unstable".to_string()
+            } else if v.abs() >= 100.0 {
+                format!("{v:.0}")
+            } else if v.abs() >= 1.0 {
+                format!("{v:.1}")
+            } else {
+                format!("{v:.3}")
+            };
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    label,
+                    ((ke[a] * ke[a + 1]).sqrt() * 0.93, (fe[b] * fe[b + 1]).sqrt()),
+                    ("sans-serif", 11).into_font().color(&BLACK),
+                )))
+                .map_err(|e| err(&e))?;
+        }
+        let curve: Vec<(f64, f64)> = (0..200)
+            .map(|k| {
+                let x = ke[0] * (ke[ke.len() - 1] / ke[0]).powf(k as f64 / 199.0);
+                (x, resonances(plant, link, x).0)
+            })
+            .filter(|(_, f)| *f >= fe[0] && *f <= fe[fe.len() - 1])
+            .collect();
+        chart
+            .draw_series(LineSeries::new(curve, WHITE.stroke_width(3)))
+            .map_err(|e| err(&e))?;
+        if f_h <= fe[fe.len() - 1] {
+            chart
+                .draw_series(LineSeries::new(
+                    [(ke[0], f_h), (ke[ke.len() - 1], f_h)],
+                    BLACK.stroke_width(2),
+                ))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    root.present().map_err(|e| err(&e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn axes_are_geometric_and_bad_ones_are_named() {
+        let v = parse_axis("ks", "2000:100000:12", 1.0, 1e6).unwrap();
+        assert_eq!(v.len(), 12);
+        assert_eq!((v[0], v[11]), (2000.0, 100000.0));
+        let r = v[1] / v[0];
+        assert!(v.windows(2).all(|w| (w[1] / w[0] - r).abs() < 1e-9));
+        assert_eq!(parse_axis("freq", "1.5", 0.01, 20.0).unwrap(), vec![1.5]);
+        for (spec, want) in [
+            ("3:1:4", "TO 1 must be above FROM 3"),
+            ("1:3:1", "the count '1' must be 2..=64"),
+            ("1:3:x", "the count 'x'"),
+            ("1:99:4", "'99' is not a number in [0.01, 20]"),
+            ("a:3:4", "'a' is not a number"),
+            ("1:2", "expected FROM:TO:N"),
+            ("nan", "'nan' is not a number"),
+        ] {
+            let e = parse_axis("freq", spec, 0.01, 20.0).unwrap_err().to_string();
+            assert!(e.starts_with(&format!("--freq {spec}: ")) && e.contains(want), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_grid_runs_every_point_in_order_on_several_threads() {
+        let mut base = crate::sim::scenario::by_name("spring-1.0hz").unwrap();
+        base.settle_s = 1.0;
+        base.controller = crate::control::force::ControllerKind::Arc;
+        let plant = crate::model::presets::load("vcuuv").unwrap();
+        let calls = AtomicUsize::new(0);
+        let ks = [10_000.0, 40_000.0];
+        let freq = [0.5, 2.0];
+        let pts = run_grid(&base, &plant, &ks, &freq, 2, 3, &|done, total| {
+            assert!(done <= total && total == 4);
+            calls.fetch_add(1, Ordering::Relaxed);
+        })
+        .unwrap();
+        assert_eq!(calls.load(Ordering::Relaxed), 4);
+        let order: Vec<(f64, f64)> = pts.iter().map(|p| (p.ks_n_per_m, p.freq_hz)).collect();
+        assert_eq!(order, [(1e4, 0.5), (1e4, 2.0), (4e4, 0.5), (4e4, 2.0)]);
+        for p in &pts {
+            assert!(p.stable && p.periods >= 2, "{p:?}");
+            assert!(p.mean_hydraulic_w > 0.0 && p.efficiency > 0.0 && p.efficiency < 1.0);
+        }
+        // the same point alone gives the same figures (nothing shared between threads)
+        let again = run_point(&base, &plant, 4e4, 2.0, 2).unwrap();
+        assert_eq!(again, pts[3]);
+    }
+}
