@@ -463,7 +463,10 @@ pub struct PowerSample {
     pub mean_mech_w: f64,
     /// Mean hydraulic power, W.
     pub mean_hydraulic_w: f64,
-    /// Mechanical out over hydraulic in, `returned_j / hydraulic_j` (0 when nothing was drawn).
+    /// Mechanical out over hydraulic in, `max(work_j, 0) / hydraulic_j`: at most 1 (over a
+    /// period the fluid's compression returns what it stored), 0 when nothing was drawn or the
+    /// fin did net work on the actuator. A spring that returns energy without drawing it (the
+    /// fluid's compressibility is a spring too) shows in `returned_j` against `hydraulic_j`.
     pub efficiency: f64,
     /// Periods completed since the daemon's start.
     pub periods: u64,

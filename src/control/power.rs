@@ -108,7 +108,8 @@ pub struct PowerSample {
     pub mean_mech_w: f64,
     /// Mean hydraulic power, W.
     pub mean_hydraulic_w: f64,
-    /// `returned_j / hydraulic_j` (0 when nothing was drawn).
+    /// Net mechanical work out over hydraulic energy in, `max(work_j, 0) / hydraulic_j` (0
+    /// when nothing was drawn or the fin did net work on the actuator).
     pub efficiency: f64,
     /// Periods completed.
     pub periods: u64,
@@ -211,7 +212,7 @@ impl PowerState {
             mean_mech_w: s.work / s.t,
             mean_hydraulic_w: s.hydraulic / s.t,
             efficiency: if s.hydraulic > 0.0 {
-                s.returned / s.hydraulic
+                s.work.max(0.0) / s.hydraulic
             } else {
                 0.0
             },

@@ -93,7 +93,7 @@ pub struct Metrics {
     pub returned_per_cycle_j: f64,
     /// Hydraulic power drawn, W.
     pub mean_hydraulic_w: f64,
-    /// Energy returned over hydraulic energy drawn.
+    /// Net mechanical work out over hydraulic energy in (0 when the fin did net work).
     pub efficiency: f64,
 }
 
@@ -197,7 +197,7 @@ impl Metrics {
         self.returned_per_cycle_j = returned / k;
         self.mean_hydraulic_w = hydraulic / t;
         self.efficiency = if hydraulic > 0.0 {
-            returned / hydraulic
+            work.max(0.0) / hydraulic
         } else {
             0.0
         };

@@ -54,7 +54,12 @@ pub const MAX_AXIS: usize = 64;
 /// Parse `FROM:TO:N`: `N` values from `FROM` to `TO`, spaced geometrically (each axis spans a
 /// decade or more, where equal ratios are what matters), or a single value `V`. `lo`/`hi`
 /// bound the values.
-pub fn parse_axis(axis: &'static str, spec: &str, lo: f64, hi: f64) -> Result<Vec<f64>, SweepError> {
+pub fn parse_axis(
+    axis: &'static str,
+    spec: &str,
+    lo: f64,
+    hi: f64,
+) -> Result<Vec<f64>, SweepError> {
     let bad = |why: String| SweepError::Axis {
         axis,
         spec: spec.into(),
@@ -107,7 +112,7 @@ pub struct Point {
     pub returned_per_cycle_j: f64,
     /// Mean hydraulic power drawn, W.
     pub mean_hydraulic_w: f64,
-    /// Returned over hydraulic energy.
+    /// Net mechanical work out over hydraulic energy in.
     pub efficiency: f64,
     /// Periods the power figures average.
     pub periods: u64,
@@ -269,7 +274,7 @@ const MAPS: [Map; 4] = [
         value: |p| p.work_per_cycle_j,
     },
     Map {
-        title: "efficiency: returned / hydraulic",
+        title: "efficiency: net mechanical out / hydraulic in",
         value: |p| p.efficiency,
     },
 ];
@@ -306,20 +311,35 @@ pub fn write_maps(
     let root = root
         .titled(&caption, ("sans-serif", 20))
         .map_err(|e| err(&e))?;
-    // cell edges: geometric midpoints between the axis values
-    let edges = |v: &[f64]| -> Vec<f64> {
-        let mut e = Vec::with_capacity(v.len() + 1);
-        let r = |i: usize| if v.len() > 1 { (v[i + 1] / v[i]).sqrt() } else { 1.2 };
-        e.push(v[0] / r(0));
-        for i in 0..v.len().saturating_sub(1) {
-            e.push((v[i] * v[i + 1]).sqrt());
+    // cells on index axes (cell i spans i - 0.5 .. i + 0.5, labelled with its value); a
+    // frequency or stiffness between grid values maps by its logarithm
+    let (nk, nf) = (ks.len(), freq.len());
+    let at = |v: &[f64], x: f64| -> f64 {
+        if v.len() < 2 {
+            return 0.0;
         }
-        e.push(v[v.len() - 1] * r(v.len().saturating_sub(2)));
-        e
+        let step = (v[1] / v[0]).ln();
+        (x / v[0]).ln() / step
     };
-    let (ke, fe) = (edges(ks), edges(freq));
+    let label = |v: &[f64], x: f64| -> String {
+        let i = x.round();
+        if (x - i).abs() > 0.01 || i < 0.0 {
+            return String::new();
+        }
+        v.get(i as usize).map_or(String::new(), |&y| {
+            if y >= 1000.0 {
+                format!("{:.0}", y / 1e3)
+            } else {
+                format!("{y:.2}")
+            }
+        })
+    };
     for (area, map) in root.split_evenly((2, 2)).iter().zip(&MAPS) {
-        let vals: Vec<f64> = points.iter().map(map.value).filter(|v| v.is_finite()).collect();
+        let vals: Vec<f64> = points
+            .iter()
+            .map(map.value)
+            .filter(|v| v.is_finite())
+            .collect();
         let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let span = if hi > lo { hi - lo } else { 1.0 };
@@ -328,21 +348,22 @@ pub fn write_maps(
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d(
-                (ke[0]..ke[ke.len() - 1]).log_scale(),
-                (fe[0]..fe[fe.len() - 1]).log_scale(),
-            )
+            .build_cartesian_2d(-0.5..nk as f64 - 0.5, -0.5..nf as f64 - 0.5)
             .map_err(|e| err(&e))?;
         chart
             .configure_mesh()
             .disable_mesh()
-            .x_desc("Ks, N/m")
+            .x_desc("Ks, kN/m")
             .y_desc("frequency, Hz")
-            .label_style(("sans-serif", 13))
+            .x_labels(nk)
+            .y_labels(nf)
+            .x_label_formatter(&|x| label(ks, *x))
+            .y_label_formatter(&|y| label(freq, *y))
+            .label_style(("sans-serif", 12))
             .draw()
             .map_err(|e| err(&e))?;
         for (i, p) in points.iter().enumerate() {
-            let (a, b) = (i / freq.len(), i % freq.len());
+            let (a, b) = ((i / nf) as f64, (i % nf) as f64);
             let v = (map.value)(p);
             let fill = if v.is_finite() && p.stable {
                 colour((v - lo) / span).filled()
@@ -351,11 +372,11 @@ pub fn write_maps(
             };
             chart
                 .draw_series(std::iter::once(Rectangle::new(
-                    [(ke[a], fe[b]), (ke[a + 1], fe[b + 1])],
+                    [(a - 0.5, b - 0.5), (a + 0.5, b + 0.5)],
                     fill,
                 )))
                 .map_err(|e| err(&e))?;
-            let label = if !p.stable {
+            let text = if !p.stable {
                 "unstable".to_string()
             } else if v.abs() >= 100.0 {
                 format!("{v:.0}")
@@ -366,26 +387,29 @@ pub fn write_maps(
             };
             chart
                 .draw_series(std::iter::once(Text::new(
-                    label,
-                    ((ke[a] * ke[a + 1]).sqrt() * 0.93, (fe[b] * fe[b + 1]).sqrt()),
+                    text,
+                    (a - 0.35, b + 0.1),
                     ("sans-serif", 11).into_font().color(&BLACK),
                 )))
                 .map_err(|e| err(&e))?;
         }
-        let curve: Vec<(f64, f64)> = (0..200)
+        let (f_lo, f_hi) = (-0.5, nf as f64 - 0.5);
+        let curve: Vec<(f64, f64)> = (0..400)
             .map(|k| {
-                let x = ke[0] * (ke[ke.len() - 1] / ke[0]).powf(k as f64 / 199.0);
-                (x, resonances(plant, link, x).0)
+                let x = -0.5 + nk as f64 * k as f64 / 399.0;
+                let ks_x = ks[0] * (ks[nk.min(2) - 1] / ks[0]).powf(x);
+                (x, at(freq, resonances(plant, link, ks_x).0))
             })
-            .filter(|(_, f)| *f >= fe[0] && *f <= fe[fe.len() - 1])
+            .filter(|(_, y)| *y >= f_lo && *y <= f_hi)
             .collect();
         chart
             .draw_series(LineSeries::new(curve, WHITE.stroke_width(3)))
             .map_err(|e| err(&e))?;
-        if f_h <= fe[fe.len() - 1] {
+        let y_h = at(freq, f_h);
+        if (f_lo..=f_hi).contains(&y_h) {
             chart
                 .draw_series(LineSeries::new(
-                    [(ke[0], f_h), (ke[ke.len() - 1], f_h)],
+                    [(-0.5, y_h), (nk as f64 - 0.5, y_h)],
                     BLACK.stroke_width(2),
                 ))
                 .map_err(|e| err(&e))?;
@@ -415,8 +439,13 @@ mod tests {
             ("1:2", "expected FROM:TO:N"),
             ("nan", "'nan' is not a number"),
         ] {
-            let e = parse_axis("freq", spec, 0.01, 20.0).unwrap_err().to_string();
-            assert!(e.starts_with(&format!("--freq {spec}: ")) && e.contains(want), "{e}");
+            let e = parse_axis("freq", spec, 0.01, 20.0)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!("--freq {spec}: ")) && e.contains(want),
+                "{e}"
+            );
         }
     }
 

@@ -9,6 +9,7 @@
 mod can;
 mod ident;
 mod replay;
+mod sweep;
 
 use finforce::outln;
 use std::path::PathBuf;
@@ -99,6 +100,9 @@ enum Cmd {
     /// log) and compare the commands it computes with the logged ones; exit status 0 when
     /// every one is bit-identical, 1 when they differ.
     Replay(Box<replay::ReplayArgs>),
+    /// Run a scenario's spring over a grid of stiffness and frequency (in parallel) and map
+    /// its tracking, power, work per cycle and efficiency: sweep.csv and sweep.png.
+    Sweep(Box<sweep::SweepArgs>),
     /// Print a plant preset as TOML (a starting point for --plant FILE.toml).
     Plant {
         /// Preset name.
@@ -548,6 +552,7 @@ fn main() -> ExitCode {
             Ok(false) => return ExitCode::from(1),
             Err(e) => Err(e),
         },
+        Cmd::Sweep(a) => sweep::sweep(&a),
         Cmd::Loop { plant, link, rate } => loop_report(&plant, link, rate),
         Cmd::Plant { name } => presets::preset(&name)
             .ok_or_else(|| anyhow!("unknown preset '{name}': one of {:?}", presets::PRESETS))
