@@ -1,5 +1,6 @@
 //! `finsim` as a user runs it: JSON output, files, and clear errors for bad input.
 
+use std::path::PathBuf;
 use std::process::Command;
 
 const EXAMPLE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/systemd/finforced.toml");
@@ -453,4 +454,137 @@ fn ident_then_fit_writes_estimates_once_and_names_bad_input() {
         assert!(err.contains(says), "{args:?}: {err}");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sweep_writes_its_grid_once_and_names_bad_input() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finsim-sweep");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = finsim(&[
+        "sweep",
+        "--ks",
+        "10000:40000:2",
+        "--freq",
+        "0.5:2:3",
+        "--controller",
+        "arc",
+        "--settle",
+        "1",
+        "--periods",
+        "2",
+        "--jobs",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("6/6 points"), "{err}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("most efficient: Ks "), "{stdout}");
+    let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert_eq!(rows.len(), 7, "{csv}");
+    assert!(rows[0].starts_with("ks_n_per_m,freq_hz,rms_error_pct,mean_mech_w,work_per_cycle_j"));
+    assert!(
+        rows[1].starts_with("10000,0.5,") && rows[6].starts_with("40000,2,"),
+        "{csv}"
+    );
+    assert!(rows[1..].iter().all(|r| r.ends_with(",true")), "{csv}");
+    let png = std::fs::metadata(dir.join("sweep.png")).unwrap().len();
+    assert!(png > 20_000, "{png} bytes");
+    // a second sweep into the same directory writes over nothing
+    let before = std::fs::read(dir.join("sweep.csv")).unwrap();
+    let again = finsim(&[
+        "sweep",
+        "--ks",
+        "10000",
+        "--freq",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("exists"));
+    assert_eq!(std::fs::read(dir.join("sweep.csv")).unwrap(), before);
+    let fresh = dir.join("never");
+    for (args, want) in [
+        (
+            vec!["--ks", "1:2", "--freq", "1"],
+            "--ks 1:2: expected FROM:TO:N",
+        ),
+        (
+            vec!["--ks", "5000:1000:3", "--freq", "1"],
+            "TO 1000 must be above FROM 5000",
+        ),
+        (
+            vec!["--ks", "1000", "--freq", "0.5:90:3"],
+            "'90' is not a number in [0.01, 20]",
+        ),
+        (
+            vec!["--ks", "1000", "--freq", "1", "--jobs", "0"],
+            "--jobs 0",
+        ),
+        (
+            vec!["--ks", "1000", "--freq", "1", "--periods", "0"],
+            "--periods 0",
+        ),
+        (
+            vec!["--ks", "1000", "--freq", "1", "--controller", "pid"],
+            "--controller 'pid'",
+        ),
+        (
+            vec!["--ks", "1000", "--freq", "1", "--scenario", "nope"],
+            "unknown scenario 'nope'",
+        ),
+        (
+            vec!["--ks", "1000", "--freq", "1", "--x0-amp-mm", "0"],
+            "x0 amplitude 0",
+        ),
+    ] {
+        let mut a = vec!["sweep"];
+        a.extend(args);
+        a.extend(["--out", fresh.to_str().unwrap()]);
+        let o = finsim(&a);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{a:?}: {e}");
+        assert!(e.contains(want) && !e.contains("panicked"), "{a:?}: {e}");
+        assert!(!fresh.join("sweep.csv").exists(), "{a:?} wrote a file");
+    }
+}
+
+#[test]
+fn replay_names_bad_input() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finsim-replay");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = dir.join("notes.mcap");
+    std::fs::write(&text, "not a log").unwrap();
+    let t = text.to_str().unwrap();
+    let missing = dir.join("missing.mcap");
+    let taken = dir.join("taken.png");
+    std::fs::write(&taken, "keep").unwrap();
+    for (args, want) in [
+        (vec![missing.to_str().unwrap()], "No such file"),
+        (vec![t], "not an MCAP file"),
+        (
+            vec![t, "--controller", "pid"],
+            "--controller pid: one of linear",
+        ),
+        (vec![t, "--from=-1"], "--from -1"),
+        (
+            vec![t, "--from", "3", "--to", "2"],
+            "--from 3 is after --to 2",
+        ),
+        (vec![t, "--plot", taken.to_str().unwrap()], "exists"),
+        (vec![t, "--config", t], "--config"),
+    ] {
+        let mut a = vec!["replay"];
+        a.extend(args);
+        let o = finsim(&a);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{a:?}: {e}");
+        assert!(e.contains(want) && !e.contains("panicked"), "{a:?}: {e}");
+    }
+    assert_eq!(std::fs::read_to_string(&taken).unwrap(), "keep");
 }
