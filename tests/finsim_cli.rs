@@ -490,7 +490,8 @@ fn sweep_writes_its_grid_once_and_names_bad_input() {
         rows[1].starts_with("10000,0.5,") && rows[6].starts_with("40000,2,"),
         "{csv}"
     );
-    assert!(rows[1..].iter().all(|r| r.ends_with(",true")), "{csv}");
+    assert!(rows[0].ends_with(",stable,spring_resonance_hz,hydraulic_resonance_hz"));
+    assert!(rows[1..].iter().all(|r| r.contains(",true,")), "{csv}");
     let png = std::fs::metadata(dir.join("sweep.png")).unwrap().len();
     assert!(png > 20_000, "{png} bytes");
     // a second sweep into the same directory writes over nothing

@@ -219,8 +219,12 @@ pub fn resonances(plant: &PlantParams, link: usize, ks: f64) -> (f64, f64) {
     )
 }
 
-/// The CSV of the points.
-pub fn write_csv(points: &[Point], path: &Path) -> Result<(), OutputError> {
+/// The CSV of the points, with the spring's and the link's resonance at each.
+pub fn write_csv(
+    points: &[Point],
+    (plant, link): (&PlantParams, usize),
+    path: &Path,
+) -> Result<(), OutputError> {
     use std::io::Write;
     let io = |source| OutputError::Io {
         path: path.display().to_string(),
@@ -230,13 +234,14 @@ pub fn write_csv(points: &[Point], path: &Path) -> Result<(), OutputError> {
     writeln!(
         w,
         "ks_n_per_m,freq_hz,rms_error_pct,mean_mech_w,work_per_cycle_j,returned_per_cycle_j,\
-         mean_hydraulic_w,efficiency,periods,saturation_fraction,stable"
+         mean_hydraulic_w,efficiency,periods,saturation_fraction,stable,spring_resonance_hz,\
+         hydraulic_resonance_hz"
     )
     .map_err(io)?;
     for p in points {
         writeln!(
             w,
-            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{}",
+            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{},{:.4},{:.4}",
             p.ks_n_per_m,
             p.freq_hz,
             p.rms_error_pct,
@@ -247,7 +252,9 @@ pub fn write_csv(points: &[Point], path: &Path) -> Result<(), OutputError> {
             p.efficiency,
             p.periods,
             p.saturation_fraction,
-            p.stable
+            p.stable,
+            resonances(plant, link, p.ks_n_per_m).0,
+            resonances(plant, link, p.ks_n_per_m).1
         )
         .map_err(io)?;
     }

@@ -1,0 +1,113 @@
+"""Writes docs/efficiency.md from `finsim sweep`'s CSV (called by tools/efficiency-report)."""
+import csv
+import math
+import sys
+
+CSV, OUT = sys.argv[1:3]
+rows = list(csv.DictReader(open(CSV)))
+for r in rows:
+    for k, v in r.items():
+        r[k] = v == "true" if k == "stable" else float(v)
+ks = sorted({r["ks_n_per_m"] for r in rows})
+freqs = sorted({r["freq_hz"] for r in rows})
+f_h = rows[0]["hydraulic_resonance_hz"]
+stable = [r for r in rows if r["stable"]]
+best = max(stable, key=lambda r: r["efficiency"])
+most_power = max(stable, key=lambda r: r["mean_mech_w"])
+
+
+def at(k, f):
+    return next(r for r in rows if r["ks_n_per_m"] == k and r["freq_hz"] == f)
+
+
+lines = [
+    "# Swimming efficiency: link 3's virtual spring over stiffness and frequency",
+    "",
+    "Written by `tools/efficiency-report` from one command (README, `finsim sweep`):",
+    "",
+    "    finsim sweep --link 3 --ks 2000:100000:12 --freq 0.25:3:12 --controller arc --out DIR",
+    "",
+    f"{len(rows)} points ({len(ks)} stiffnesses x {len(freqs)} frequencies, both spaced geometrically), each the "
+    "closed loop `finsim run` runs (the daemon's own per-link code on the `vcuuv` plant with its noise, "
+    "overlap and spool dynamics, the other links holding still): link 3 a virtual spring `F = -Ks (x - x0(t))` "
+    "whose rest position swings 4.14 mm at the frequency, `arc` controlling its force. The figures are the "
+    "daemon's live power figures (`CycleState.links[n].power`, `src/control/power.rs`), averaged over 4 whole "
+    "periods of the rest position after 5 s: what finctl attach and finlog show on the vehicle.",
+    "",
+    "![heat maps](img/efficiency-link3.png)",
+    "",
+    "The maps: tracking error (RMS force error over RMS reference), mean mechanical power into the fin "
+    "(`F v`: load-cell force times the observer's rod velocity), net work per cycle, and efficiency (net "
+    "mechanical work out over hydraulic energy drawn, `Ps |q|` from the valve model). The white curve is "
+    f"the spring's resonance with the load, `f = sqrt(Ks / meff) / 2 pi`; link 3's hydraulic resonance on "
+    f"the same mass, {f_h:.1f} Hz, is above the maps.",
+    "",
+    "## What the maps say",
+    "",
+    f"- **Power follows the resonance.** The most mechanical power, {most_power['mean_mech_w']:.1f} W "
+    f"({most_power['work_per_cycle_j']:.2f} J a cycle), goes in at Ks {most_power['ks_n_per_m'] / 1e3:.0f} kN/m and "
+    f"{most_power['freq_hz']:.2f} Hz, where the spring's resonance is {most_power['spring_resonance_hz']:.2f} Hz. "
+    "Along the white curve the spring and the fin's effective mass swing together and a small rest-position "
+    "motion moves the fin far; away from it the fin barely follows (below) or the spring fights its inertia "
+    "(above).",
+    f"- **Efficiency peaks there too, and stays low.** The best point is {100 * best['efficiency']:.1f} % at Ks "
+    f"{best['ks_n_per_m'] / 1e3:.0f} kN/m and {best['freq_hz']:.2f} Hz ({best['mean_mech_w']:.2f} W into the fin of "
+    f"{best['mean_hydraulic_w']:.1f} W drawn). A valve-controlled actuator throttles most of what it draws: "
+    "the supply is at full pressure while the load pressure is a small part of it, so `Ps |q|` is mostly lost in "
+    "the valve whatever the spring. Off resonance it is a few percent or less.",
+    "- **Tracking is what limits the choice.** The spring is held within a few percent over most of the map, "
+    "but not at the lowest frequencies (the forces are tens of newtons and the seal friction at each reversal "
+    "dominates: issue 11) nor on the resonance at the stiffest springs, where the fin's motion is largest and the "
+    "force swings fastest.",
+    "",
+    "## Choosing a tail stiffness",
+    "",
+    "For a swim frequency `f`, the spring that puts the most power into the fin for the least motion of its rest "
+    "position is the one resonant there, `Ks = meff (2 pi f)^2`; the table gives, per frequency, the stiffness of "
+    "the grid that did best and what it cost. A stiffer spring than that moves the fin less (the tail is driven "
+    "below its resonance); a softer one lets the fin lag and absorbs energy each cycle. Where the tracking "
+    "error of the resonant spring is large, the next stiffer grid point holds the spring better at some loss of "
+    "power.",
+    "",
+    "| frequency Hz | best Ks kN/m | its resonance Hz | efficiency % | mech W | hydraulic W | work J/cycle | tracking % |",
+    "|---|---|---|---|---|---|---|---|",
+]
+for f in freqs:
+    cand = [r for r in stable if r["freq_hz"] == f]
+    if not cand:
+        lines.append(f"| {f:.2f} | none stable | | | | | | |")
+        continue
+    b = max(cand, key=lambda r: r["efficiency"])
+    lines.append(
+        f"| {f:.2f} | {b['ks_n_per_m'] / 1e3:.1f} | {b['spring_resonance_hz']:.2f} | {100 * b['efficiency']:.2f} | "
+        f"{b['mean_mech_w']:.3f} | {b['mean_hydraulic_w']:.2f} | {b['work_per_cycle_j']:.3f} | "
+        f"{b['rms_error_pct']:.2f} |"
+    )
+unstable = [r for r in rows if not r["stable"]]
+ratios = sorted(max((r for r in stable if r["freq_hz"] == f), key=lambda r: r["efficiency"])["spring_resonance_hz"] / f
+                for f in freqs if any(r["freq_hz"] == f for r in stable))
+med = ratios[len(ratios) // 2]
+lines += [
+    "",
+    f"The most efficient grid stiffness puts the spring's resonance at a median {med:.2f} times the frequency "
+    f"(from {ratios[0]:.2f} to {ratios[-1]:.2f}): a little stiffer than resonant."
+    + (f" At {freqs[-1]:.2f} Hz no spring of the grid is resonant (the stiffest resonates at "
+       f"{max(r['spring_resonance_hz'] for r in rows):.2f} Hz) and every point is inefficient."
+       if max(r["spring_resonance_hz"] for r in rows) < freqs[-1] else ""),
+]
+lines += [
+    "",
+    "## What the figures neglect",
+    "",
+    "The hydraulic power is estimated from the command through the valve model with the link's estimates, as "
+    "the daemon does it live: it neglects the spool's lag behind its command, leakage across the spool at null "
+    "and across the piston, the return line's pressure, line losses and the HPU's own pump and motor "
+    "efficiency. The plant's water is an added mass (twice the fin's) and a linear drag on each link, not a "
+    "propulsion model: the efficiency here is the actuator's conversion of hydraulic energy into work against "
+    "that drag, not a propulsive efficiency. `tests/power.rs` checks the live figures against the plant's "
+    "truth (within 1 % here) and the plant's own energy balance.",
+    "",
+    f"Unstable points: {len(unstable)} of {len(rows)}.",
+    "",
+]
+open(OUT, "w").write("\n".join(lines))
