@@ -222,6 +222,67 @@ impl PowerState {
     }
 }
 
+/// The mean of several completed periods' figures (each period's [`PowerSample`] added once,
+/// when its count advances): what an offline run or a sweep point reports.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PeriodMean {
+    /// Periods added.
+    pub periods: u64,
+    t: f64,
+    work: f64,
+    returned: f64,
+    hydraulic: f64,
+}
+
+impl PeriodMean {
+    /// Add the period `p` reports.
+    pub fn add(&mut self, p: &PowerSample) {
+        self.periods += 1;
+        self.t += p.period_s;
+        self.work += p.work_j;
+        self.returned += p.returned_j;
+        self.hydraulic += p.hydraulic_j;
+    }
+
+    /// Mean mechanical power, W (0 before any period).
+    pub fn mech_w(&self) -> f64 {
+        if self.t > 0.0 {
+            self.work / self.t
+        } else {
+            0.0
+        }
+    }
+
+    /// Mean hydraulic power, W.
+    pub fn hydraulic_w(&self) -> f64 {
+        if self.t > 0.0 {
+            self.hydraulic / self.t
+        } else {
+            0.0
+        }
+    }
+
+    /// Net work per period, J.
+    pub fn work_per_cycle_j(&self) -> f64 {
+        self.work / self.periods.max(1) as f64
+    }
+
+    /// Energy returned per period, J.
+    pub fn returned_per_cycle_j(&self) -> f64 {
+        self.returned / self.periods.max(1) as f64
+    }
+
+    /// Net mechanical work out over hydraulic energy in (0 when nothing was drawn or the fin
+    /// did net work).
+    pub fn efficiency(&self) -> f64 {
+        if self.hydraulic > 0.0 {
+            self.work.max(0.0) / self.hydraulic
+        } else {
+            0.0
+        }
+    }
+}
+
 /// A phase in [0, 2 pi).
 pub fn wrap(phase: f64) -> f64 {
     phase.rem_euclid(TAU)

@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::control::power::PowerSample;
+use crate::control::power::{PeriodMean, PowerSample};
 
 /// One control period of the force-controlled link.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -175,32 +175,19 @@ impl Metrics {
     /// at the sample that reports it).
     fn period_power(&mut self, w: &[Sample]) {
         let mut last = w.first().map_or(0, |s| s.power.periods);
-        let (mut t, mut work, mut returned, mut hydraulic, mut n) = (0.0, 0.0, 0.0, 0.0, 0u64);
+        let mut mean = PeriodMean::default();
         for s in w {
-            let p = &s.power;
-            if p.periods != last {
-                last = p.periods;
-                t += p.period_s;
-                work += p.work_j;
-                returned += p.returned_j;
-                hydraulic += p.hydraulic_j;
-                n += 1;
+            if s.power.periods != last {
+                last = s.power.periods;
+                mean.add(&s.power);
             }
         }
-        self.power_periods = n;
-        if n == 0 || t <= 0.0 {
-            return;
-        }
-        let k = n as f64;
-        self.mean_mech_w = work / t;
-        self.work_per_cycle_j = work / k;
-        self.returned_per_cycle_j = returned / k;
-        self.mean_hydraulic_w = hydraulic / t;
-        self.efficiency = if hydraulic > 0.0 {
-            work.max(0.0) / hydraulic
-        } else {
-            0.0
-        };
+        self.power_periods = mean.periods;
+        self.mean_mech_w = mean.mech_w();
+        self.work_per_cycle_j = mean.work_per_cycle_j();
+        self.returned_per_cycle_j = mean.returned_per_cycle_j();
+        self.mean_hydraulic_w = mean.hydraulic_w();
+        self.efficiency = mean.efficiency();
     }
 
     /// Every figure is a number.

@@ -219,10 +219,11 @@ pub fn resonances(plant: &PlantParams, link: usize, ks: f64) -> (f64, f64) {
     )
 }
 
-/// The CSV of the points, with the spring's and the link's resonance at each.
+/// The CSV of the points; with a plant and a link, the spring's and the link's resonance at
+/// each (a vehicle's sweep, `finctl sweep`, knows no plant). A new file, never over one.
 pub fn write_csv(
     points: &[Point],
-    (plant, link): (&PlantParams, usize),
+    resonance: Option<(&PlantParams, usize)>,
     path: &Path,
 ) -> Result<(), OutputError> {
     use std::io::Write;
@@ -231,17 +232,25 @@ pub fn write_csv(
         source,
     };
     let mut w = std::io::BufWriter::new(std::fs::File::create_new(path).map_err(io)?);
+    let extra = if resonance.is_some() {
+        ",spring_resonance_hz,hydraulic_resonance_hz"
+    } else {
+        ""
+    };
     writeln!(
         w,
         "ks_n_per_m,freq_hz,rms_error_pct,mean_mech_w,work_per_cycle_j,returned_per_cycle_j,\
-         mean_hydraulic_w,efficiency,periods,saturation_fraction,stable,spring_resonance_hz,\
-         hydraulic_resonance_hz"
+         mean_hydraulic_w,efficiency,periods,saturation_fraction,stable{extra}"
     )
     .map_err(io)?;
     for p in points {
+        let res = resonance.map_or(String::new(), |(plant, link)| {
+            let (s, h) = resonances(plant, link, p.ks_n_per_m);
+            format!(",{s:.4},{h:.4}")
+        });
         writeln!(
             w,
-            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{},{:.4},{:.4}",
+            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.6},{}{res}",
             p.ks_n_per_m,
             p.freq_hz,
             p.rms_error_pct,
@@ -252,9 +261,7 @@ pub fn write_csv(
             p.efficiency,
             p.periods,
             p.saturation_fraction,
-            p.stable,
-            resonances(plant, link, p.ks_n_per_m).0,
-            resonances(plant, link, p.ks_n_per_m).1
+            p.stable
         )
         .map_err(io)?;
     }

@@ -13,6 +13,7 @@ mod emulator;
 mod fuzz;
 mod ident;
 mod replay;
+mod sweep;
 
 #[allow(dead_code)]
 #[path = "../support/procs.rs"]

@@ -7,6 +7,7 @@
 
 mod attach;
 mod ident;
+mod sweep;
 
 use finforce::outln;
 use std::process::ExitCode;
@@ -61,6 +62,10 @@ enum Cmd {
     /// Run an identification experiment on one link (a bounded valve excitation on a
     /// position hold), follow it to its end, and name its log segment.
     Ident(ident::IdentArgs),
+    /// Step a spring link through a grid of stiffness and frequency (each step an ordinary
+    /// validated set), averaging its power and tracking over whole periods at each point; the
+    /// link goes back to its spring afterwards.
+    Sweep(sweep::SweepArgs),
     /// Latch the e-stop: every valve neutral until `finctl reset` (of all links).
     Estop {
         /// Longest wait for the daemon's answer, s.
@@ -262,6 +267,7 @@ fn run(cmd: Cmd) -> Result<()> {
         Cmd::Hz { seconds } => hz(seconds),
         Cmd::Attach(a) => attach::attach(&a, &me()),
         Cmd::Ident(a) => ident::ident(&a),
+        Cmd::Sweep(a) => sweep::sweep(&a),
     }
 }
 

@@ -163,7 +163,7 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
             let _g = lock.lock();
             progress(started, d, t, tty);
         })?;
-    sweep::write_csv(&points, (&plant, base.link), &csv)?;
+    sweep::write_csv(&points, Some((&plant, base.link)), &csv)?;
     let title = format!(
         "finsim sweep: link {} spring on {}, x0 {:.2} mm, {}",
         base.link,

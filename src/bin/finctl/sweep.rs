@@ -1,0 +1,301 @@
+//! `finctl sweep` (issue 15 item 2): the offline sweep's grid on the vehicle. Steps a spring
+//! link's stiffness and rest-position frequency through the grid, each step an ordinary
+//! validated `finctl set` (a refused one stops the sweep, with the daemon's reason); at each
+//! point waits out the settle time on the daemon's clock, then averages the link's power
+//! figures over whole periods of its reference (`CycleState.links[n].power`) and its tracking
+//! error over the same cycles; prints a line per point and writes the CSV `finsim sweep` writes.
+//! Afterwards, or on Ctrl-C, a fault or the e-stop, the link's spring goes back to what it was.
+//! Every wait is on the state stream (never a sleep), bounded on the wall clock only to notice a
+//! daemon that stopped.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use finforce::contract::{CycleState, LinkMode};
+use finforce::control::power::PeriodMean;
+use finforce::daemon::command::{Command, LinkChange};
+use finforce::ipc::StateSubscriber;
+use finforce::outln;
+use finforce::sim::sweep::{parse_axis, write_csv, Point};
+
+#[derive(clap::Args)]
+pub struct SweepArgs {
+    /// Link, 1 (tail root) to 4; it must be in spring mode.
+    #[arg(long)]
+    link: usize,
+    /// Spring stiffness axis, N/m: FROM:TO:N (spaced geometrically) or one value.
+    #[arg(long)]
+    ks: String,
+    /// Rest-position frequency axis, Hz: FROM:TO:N or one value.
+    #[arg(long)]
+    freq: String,
+    /// Rest-position amplitude for the sweep, mm (default: the link's own, which must move).
+    #[arg(long)]
+    x0_amp_mm: Option<f64>,
+    /// Time at each point before its figures are taken, s of the daemon's clock.
+    #[arg(long, default_value_t = 2.0)]
+    settle: f64,
+    /// Whole periods averaged at each point.
+    #[arg(long, default_value_t = 3)]
+    periods: u32,
+    /// Write the points to this CSV (a new file, never over one).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Longest wait for each answer, s.
+    #[arg(long, default_value_t = 2.0)]
+    timeout: f64,
+}
+
+/// Why a sweep stopped early.
+enum Stop {
+    Interrupted,
+    Faulted(String),
+}
+
+struct Sweep<'a> {
+    a: &'a SweepArgs,
+    n: usize,
+    sub: StateSubscriber,
+    stop: Arc<AtomicBool>,
+}
+
+impl Sweep<'_> {
+    /// The next state, or why the sweep must stop; the wall clock only bounds a dead daemon.
+    fn next(&self, deadline: Instant) -> Result<std::result::Result<CycleState, Stop>> {
+        loop {
+            if self.stop.load(Ordering::Relaxed) {
+                return Ok(Err(Stop::Interrupted));
+            }
+            if Instant::now() > deadline {
+                bail!("no progress from finforced: is its control loop running?");
+            }
+            let Some(s) = self.sub.wait(Duration::from_millis(100))? else {
+                continue;
+            };
+            let l = &s.links[self.n];
+            if s.estop != 0 {
+                return Ok(Err(Stop::Faulted("the e-stop latched".into())));
+            }
+            if let Some(f) = finforce::contract::fault_name(l.fault) {
+                return Ok(Err(Stop::Faulted(format!(
+                    "link {} faulted ({f})",
+                    self.n + 1
+                ))));
+            }
+            return Ok(Ok(s));
+        }
+    }
+
+    /// One point: set it, wait out the settle time, average whole periods.
+    fn point(
+        &self,
+        ks: f64,
+        freq: f64,
+        amp: Option<f64>,
+    ) -> Result<std::result::Result<Point, Stop>> {
+        let change = LinkChange {
+            ks_n_per_m: Some(ks),
+            x0_freq_hz: Some(freq),
+            x0_amp_mm: amp,
+            ..LinkChange::default()
+        };
+        let r = super::command(
+            &Command::SetLink {
+                link: self.n,
+                change,
+            },
+            self.a.timeout,
+        )
+        .with_context(|| format!("the point Ks {ks:.0} N/m at {freq} Hz"))?;
+        let expect_s = self.a.settle + f64::from(self.a.periods + 2) / freq;
+        let deadline = Instant::now() + Duration::from_secs_f64(30.0 + 5.0 * expect_s);
+        // the settle time, counted in the daemon's cycles from the first that runs the point
+        let settled = loop {
+            let s = match self.next(deadline)? {
+                Ok(s) => s,
+                Err(e) => return Ok(Err(e)),
+            };
+            if s.generation >= r.generation
+                && (s.cycle.saturating_sub(r.cycle)) as f64 * s.period_s >= self.a.settle
+            {
+                break s;
+            }
+        };
+        // the period in progress at the settle mark may hold the previous point: not counted
+        let mut last = settled.links[self.n].power.periods;
+        let mut skip = true;
+        let (mut mean, mut se, mut sr, mut sat, mut cycles) =
+            (PeriodMean::default(), 0.0, 0.0, 0u64, 0u64);
+        while mean.periods < u64::from(self.a.periods) {
+            let s = match self.next(deadline)? {
+                Ok(s) => s,
+                Err(e) => return Ok(Err(e)),
+            };
+            let l = &s.links[self.n];
+            if l.power.periods != last {
+                last = l.power.periods;
+                if skip {
+                    skip = false;
+                    continue;
+                }
+                mean.add(&finforce::control::power::PowerSample {
+                    period_s: l.power.period_s,
+                    work_j: l.power.work_j,
+                    returned_j: l.power.returned_j,
+                    hydraulic_j: l.power.hydraulic_j,
+                    ..Default::default()
+                });
+            }
+            if !skip {
+                se += l.error_n * l.error_n;
+                sr += l.reference * l.reference;
+                sat += u64::from(l.gate & 1 != 0);
+                cycles += 1;
+            }
+        }
+        Ok(Ok(Point {
+            ks_n_per_m: ks,
+            freq_hz: freq,
+            rms_error_pct: 100.0 * (se / sr.max(1e-12)).sqrt(),
+            mean_mech_w: mean.mech_w(),
+            work_per_cycle_j: mean.work_per_cycle_j(),
+            returned_per_cycle_j: mean.returned_per_cycle_j(),
+            mean_hydraulic_w: mean.hydraulic_w(),
+            efficiency: mean.efficiency(),
+            periods: mean.periods,
+            saturation_fraction: sat as f64 / cycles.max(1) as f64,
+            stable: true,
+        }))
+    }
+}
+
+/// `finctl sweep`.
+pub fn sweep(a: &SweepArgs) -> Result<()> {
+    let n = match a.link {
+        1..=4 => a.link - 1,
+        l => bail!("--link {l}: 1 (tail root) to 4"),
+    };
+    let ks = parse_axis("ks", &a.ks, 100.0, 1.0e6)?;
+    let freq = parse_axis("freq", &a.freq, 0.01, 20.0)?;
+    if !(a.settle.is_finite() && (0.0..=600.0).contains(&a.settle)) {
+        bail!("--settle {}: 0 to 600 s", a.settle);
+    }
+    if !(1..=100).contains(&a.periods) {
+        bail!("--periods {}: 1..=100 whole periods per point", a.periods);
+    }
+    if let Some(p) = &a.out {
+        if p.exists() {
+            bail!(
+                "--out {}: exists; remove it or name another file (nothing is overwritten)",
+                p.display()
+            );
+        }
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
+    }
+    let sub = StateSubscriber::open(&super::me())?;
+    let sw = Sweep { a, n, sub, stop };
+    let first = match sw.next(Instant::now() + Duration::from_secs_f64(a.timeout.max(2.0)))? {
+        Ok(s) => s,
+        Err(Stop::Interrupted) => return Ok(()),
+        Err(Stop::Faulted(why)) => bail!("{why}: reset it before a sweep"),
+    };
+    let l = &first.links[n];
+    if l.mode != LinkMode::Spring.code() {
+        bail!(
+            "link {} is in {} mode: finctl sweep drives a spring (`finctl set --link {} --mode \
+             spring` first)",
+            a.link,
+            finforce::contract::mode_name(l.mode),
+            a.link
+        );
+    }
+    let sp = l.setpoint;
+    if a.x0_amp_mm.is_none() && sp.x0_amp_m <= 0.0 {
+        bail!(
+            "link {}'s rest position does not move (amplitude 0): give --x0-amp-mm",
+            a.link
+        );
+    }
+    let original = LinkChange {
+        ks_n_per_m: Some(sp.ks_n_per_m),
+        x0_amp_mm: Some(sp.x0_amp_m * 1e3),
+        x0_freq_hz: Some(sp.x0_freq_hz),
+        ..LinkChange::default()
+    };
+    outln!(
+        "finctl sweep: link {}, {} points; each point {} s then {} period(s)",
+        a.link,
+        ks.len() * freq.len(),
+        a.settle,
+        a.periods
+    )?;
+    outln!("Ks N/m     freq Hz  error %  mech W    hyd W     work J/cyc  efficiency")?;
+    let mut points = vec![];
+    let mut ended = None;
+    let mut failed = None;
+    'grid: for &k in &ks {
+        for &f in &freq {
+            let amp = if points.is_empty() { a.x0_amp_mm } else { None };
+            match sw.point(k, f, amp) {
+                Ok(Ok(p)) => {
+                    outln!(
+                        "{:<10.0} {:<8.3} {:<8.2} {:<9.3} {:<9.2} {:<11.3} {:.4}",
+                        p.ks_n_per_m,
+                        p.freq_hz,
+                        p.rms_error_pct,
+                        p.mean_mech_w,
+                        p.mean_hydraulic_w,
+                        p.work_per_cycle_j,
+                        p.efficiency
+                    )?;
+                    points.push(p);
+                }
+                Ok(Err(e)) => {
+                    ended = Some(e);
+                    break 'grid;
+                }
+                Err(e) => {
+                    failed = Some(e);
+                    break 'grid;
+                }
+            }
+        }
+    }
+    if let Some(p) = &a.out {
+        write_csv(&points, None, p)?;
+        outln!("{}", p.display())?;
+    }
+    // back to the spring it had, whatever happened (the e-stop keeps the valves neutral)
+    let back = super::command(
+        &Command::SetLink {
+            link: n,
+            change: original,
+        },
+        a.timeout,
+    );
+    match &back {
+        Ok(r) => outln!(
+            "link {} back to Ks {:.0} N/m, x0 {:.2} mm at {:.2} Hz (generation {})",
+            a.link,
+            sp.ks_n_per_m,
+            sp.x0_amp_m * 1e3,
+            sp.x0_freq_hz,
+            r.generation
+        )?,
+        Err(e) => eprintln!("finctl: could not put link {} back: {e:#}", a.link),
+    }
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    match ended {
+        Some(Stop::Interrupted) => bail!("interrupted after {} point(s)", points.len()),
+        Some(Stop::Faulted(why)) => bail!("stopped after {} point(s): {why}", points.len()),
+        None => back.map(|_| ()),
+    }
+}
