@@ -309,24 +309,37 @@ impl McapLog {
         toml: &str,
         log_time_ns: u64,
     ) -> Result<(), LogError> {
-        let Some((path, w, [_, ccid])) = self.current.as_mut() else {
+        if self.current.is_none() {
             return Ok(()); // written when the first file opens
-        };
+        }
         let data = serde_json::to_vec(&json!({ "generation": generation, "toml": toml }))
             .expect("a JSON value serialises");
+        self.put(1, generation as u32, [log_time_ns; 2], &data)?;
+        self.refused();
+        Ok(())
+    }
+
+    /// One message on channel `which` (0 state, 1 configuration) of the open file.
+    fn put(
+        &mut self,
+        which: usize,
+        sequence: u32,
+        [log_time, publish_time]: [u64; 2],
+        data: &[u8],
+    ) -> Result<(), LogError> {
+        let (path, w, cids) = self.current.as_mut().expect("a file is open");
         let header = mcap::records::MessageHeader {
-            channel_id: *ccid,
-            sequence: generation as u32,
-            log_time: log_time_ns,
-            publish_time: log_time_ns,
+            channel_id: cids[which],
+            sequence,
+            log_time,
+            publish_time,
         };
-        w.write_to_known_channel(&header, &data)
+        w.write_to_known_channel(&header, data)
             .map_err(|err| LogError::Mcap {
                 path: path.clone(),
                 err,
             })?;
         self.bytes += data.len() as u64;
-        self.refused();
         Ok(())
     }
 
@@ -409,19 +422,7 @@ impl McapLog {
             }
         }
         let data = serde_json::to_vec(&v).expect("a JSON value serialises");
-        let (path, w, [cid, _]) = self.current.as_mut().expect("opened above");
-        let header = mcap::records::MessageHeader {
-            channel_id: *cid,
-            sequence: s.cycle as u32,
-            log_time: log_time_ns,
-            publish_time: s.t_wake_ns,
-        };
-        w.write_to_known_channel(&header, &data)
-            .map_err(|err| LogError::Mcap {
-                path: path.clone(),
-                err,
-            })?;
-        self.bytes += data.len() as u64;
+        self.put(0, s.cycle as u32, [log_time_ns, s.t_wake_ns], &data)?;
         if self.refused() {
             self.stats.lost += 1;
         } else {
