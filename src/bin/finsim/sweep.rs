@@ -26,9 +26,10 @@ pub struct SweepArgs {
     /// The spring link, 1-4.
     #[arg(long)]
     link: Option<usize>,
-    /// Force controller: linear, linear-vcuuv, slide2, slide3 or arc.
-    #[arg(long)]
-    controller: Option<String>,
+    /// Force controller: linear, linear-vcuuv, slide2, slide3 or arc (default arc, as the
+    /// example configuration runs its spring).
+    #[arg(long, default_value = "arc")]
+    controller: String,
     /// Plant preset name or TOML file.
     #[arg(long)]
     plant: Option<String>,
@@ -62,7 +63,7 @@ fn base(a: &SweepArgs) -> Result<finforce::sim::Scenario> {
     let run = super::RunArgs {
         scenario: a.scenario.clone(),
         plant: a.plant.clone(),
-        controller: a.controller.clone(),
+        controller: Some(a.controller.clone()),
         coupling: None,
         arc_without: None,
         link: a.link,
