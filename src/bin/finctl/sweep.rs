@@ -279,6 +279,23 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
         },
         a.timeout,
     );
+    // said only once a published state runs it (so a status after this shows it too)
+    if let Ok(r) = &back {
+        let end = Instant::now() + Duration::from_secs_f64(a.timeout.max(2.0));
+        let mut seen = false;
+        while !seen && Instant::now() < end {
+            seen = sw
+                .sub
+                .wait(Duration::from_millis(100))?
+                .is_some_and(|s| s.generation >= r.generation);
+        }
+        if !seen {
+            eprintln!(
+                "finctl: accepted, but no published state shows generation {} yet",
+                r.generation
+            );
+        }
+    }
     match &back {
         Ok(r) => outln!(
             "link {} back to Ks {:.0} N/m, x0 {:.2} mm at {:.2} Hz (generation {})",
