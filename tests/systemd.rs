@@ -1,11 +1,14 @@
-//! The systemd files in `systemd/`: `systemd-analyze verify` accepts the unit (where
-//! systemd-analyze exists), and the unit, the network files and the example configuration
-//! agree with each other and with the DBC.
+//! The systemd files in `systemd/`: `systemd-analyze verify` accepts both units (where
+//! systemd-analyze exists), and the units, the network files, the example configuration and
+//! the Debian package's contents (`[package.metadata.deb]` in Cargo.toml) agree with each
+//! other and with the DBC. tests/package/vm-test installs the package itself.
 
 use std::path::PathBuf;
 use std::process::Command;
 
 const UNIT: &str = include_str!("../systemd/finforced.service");
+const FINLOG_UNIT: &str = include_str!("../systemd/finlog.service");
+const MANIFEST: &str = include_str!("../Cargo.toml");
 const CAN0: &str = include_str!("../systemd/can0.network");
 const DBC: &str = include_str!("../can-dbc/finforce.dbc");
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
@@ -29,7 +32,9 @@ fn verify(name: &str, unit: &str) -> Option<(bool, String)> {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("units");
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(name);
-    let text = unit.replace("/usr/local/bin/finforced", env!("CARGO_BIN_EXE_finforced"));
+    let text = unit
+        .replace("/usr/bin/finforced", env!("CARGO_BIN_EXE_finforced"))
+        .replace("/usr/bin/finlog", env!("CARGO_BIN_EXE_finlog"));
     std::fs::write(&path, text).unwrap();
     let o = Command::new("systemd-analyze")
         .args(["verify", "--man=no"])
@@ -50,6 +55,102 @@ fn systemd_analyze_accepts_the_unit() {
     // and the check is not vacuous: a broken copy is refused
     let (ok, err) = verify("broken.service", &UNIT.replace("Type=notify", "Type=notfy")).unwrap();
     assert!(!ok || err.contains("notfy"), "{err}");
+}
+
+#[test]
+fn systemd_analyze_accepts_the_finlog_unit() {
+    let Some((ok, err)) = verify("finlog.service", FINLOG_UNIT) else {
+        return;
+    };
+    let ours: Vec<&str> = err.lines().filter(|l| l.contains("finlog")).collect();
+    assert!(ok && ours.is_empty(), "{err}");
+}
+
+#[test]
+fn the_finlog_unit_runs_as_the_service_user_into_var_log_before_the_daemon() {
+    assert_eq!(key(FINLOG_UNIT, "User"), ["finforce"]);
+    assert_eq!(key(FINLOG_UNIT, "LogsDirectory"), ["finforce"]);
+    assert_eq!(
+        key(FINLOG_UNIT, "ExecStart"),
+        ["/usr/bin/finlog --out /var/log/finforce"]
+    );
+    assert_eq!(key(FINLOG_UNIT, "Before"), ["finforced.service"]);
+    assert_eq!(key(FINLOG_UNIT, "ProtectSystem"), ["strict"]);
+    // the same iceoryx2 directory as the daemon's
+    assert_eq!(
+        key(FINLOG_UNIT, "ExecStartPre"),
+        key(UNIT, "ExecStartPre")
+            .into_iter()
+            .filter(|c| c.starts_with('+'))
+            .collect::<Vec<_>>()
+    );
+}
+
+/// `[package.metadata.deb]`'s assets: (source, destination).
+fn deb_assets() -> Vec<(String, String)> {
+    let m: toml::Value = toml::from_str(MANIFEST).unwrap();
+    let deb = &m["package"]["metadata"]["deb"];
+    deb["assets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            let a = a.as_array().unwrap();
+            (
+                a[0].as_str().unwrap().to_string(),
+                a[1].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_package_ships_what_the_units_run_and_every_source_exists() {
+    let assets = deb_assets();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (src, _) in &assets {
+        // target/ is built by tools/package; a glob needs one match
+        if src.starts_with("target/") {
+            continue;
+        }
+        let (dir, pat) = src.rsplit_once('/').unwrap_or((".", src));
+        let found = match pat.strip_prefix('*') {
+            Some(ext) => std::fs::read_dir(root.join(dir))
+                .unwrap()
+                .any(|e| e.unwrap().file_name().to_string_lossy().ends_with(ext)),
+            None => root.join(src).is_file(),
+        };
+        assert!(found, "package asset {src} does not exist");
+    }
+    let shipped = |dest: &str| {
+        assets.iter().any(|(s, d)| {
+            d == dest || (d.ends_with('/') && dest.strip_prefix(d.as_str()) == s.rsplit('/').next())
+        })
+    };
+    for bin in ["finforced", "finlog", "finctl", "finsim"] {
+        assert!(
+            shipped(&format!("usr/bin/{bin}")),
+            "usr/bin/{bin} not packaged"
+        );
+    }
+    // every program a unit runs is packaged, and the daemon reads the packaged configuration
+    for unit in [UNIT, FINLOG_UNIT] {
+        for cmd in key(unit, "ExecStart")
+            .into_iter()
+            .chain(key(unit, "ExecStartPre"))
+        {
+            let prog = cmd.trim_start_matches('+').split(' ').next().unwrap();
+            assert!(
+                prog == "/usr/bin/install" || shipped(&prog[1..]),
+                "{prog} is run by a unit but not packaged"
+            );
+        }
+    }
+    assert!(shipped("etc/finforce/finforced.toml"));
+    // the installed configuration is written by tools/package from the example, on can0
+    let tool = include_str!("../tools/package");
+    assert!(tool.contains(r#"s/^interface = "vcan0"$/interface = "can0"/"#));
+    assert!(EXAMPLE.lines().any(|l| l == r#"interface = "vcan0""#));
 }
 
 fn key<'a>(text: &'a str, k: &str) -> Vec<&'a str> {

@@ -74,6 +74,24 @@ pub fn hold_cpu_wakeup_latency(us: u32) -> Result<std::fs::File, std::io::Error>
 /// shared-memory services, with room to spare.
 pub const LOCKED_MIB: u64 = 64;
 
+/// CAP_IPC_LOCK's bit in the capability sets (linux/capability.h).
+const CAP_IPC_LOCK: u32 = 14;
+
+/// Whether this process holds capability `bit` in its effective set (`CapEff` in
+/// /proc/self/status; false when that cannot be read).
+fn has_effective_cap(bit: u32) -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| effective_caps(&s))
+        .is_some_and(|caps| caps >> bit & 1 == 1)
+}
+
+/// The `CapEff:` mask of a /proc/PID/status text.
+fn effective_caps(status: &str) -> Option<u64> {
+    let hex = status.lines().find_map(|l| l.strip_prefix("CapEff:"))?;
+    u64::from_str_radix(hex.trim(), 16).ok()
+}
+
 /// Lock all current and future memory of the process, after checking that the limit leaves
 /// room for what comes later (with MCL_FUTURE a too-small limit makes later thread creation
 /// and allocation fail).
@@ -84,8 +102,9 @@ pub fn lock_memory() -> Result<(), RtError> {
     };
     // SAFETY: `lim` is a valid rlimit to write.
     let r = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) };
+    // root, or CAP_IPC_LOCK (the unit's AmbientCapabilities): mlockall ignores the limit
     // SAFETY: geteuid has no preconditions.
-    let privileged = unsafe { libc::geteuid() } == 0;
+    let privileged = unsafe { libc::geteuid() } == 0 || has_effective_cap(CAP_IPC_LOCK);
     if r == 0
         && !privileged
         && lim.rlim_cur != libc::RLIM_INFINITY
@@ -282,6 +301,23 @@ impl Clock for WallClock {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_effective_capabilities_come_from_cap_eff() {
+        let status = "Name:\tfinforced\nCapInh:\t0000000000804000\nCapPrm:\t0000000000804000\n\
+                      CapEff:\t0000000000804000\nCapBnd:\t000001ffffffffff\n";
+        let caps = effective_caps(status).unwrap();
+        assert_eq!(caps >> CAP_IPC_LOCK & 1, 1);
+        assert_eq!(caps >> 23 & 1, 1); // CAP_SYS_NICE
+        assert_eq!(caps & 1, 0);
+        assert_eq!(effective_caps("CapEff:\tzz\n"), None);
+        assert_eq!(effective_caps("Name:\tx\n"), None);
+        // this process's own status parses
+        assert!(std::fs::read_to_string("/proc/self/status")
+            .ok()
+            .and_then(|s| effective_caps(&s))
+            .is_some());
+    }
 
     #[test]
     fn absolute_sleeps_never_wake_early() {
