@@ -6,7 +6,9 @@
 //! not the logger: it says so once, counts the samples it loses, and resumes in a new file
 //! when there is room again (`finforce::ipc::log`). An identification experiment (`finctl
 //! ident`) gets a file of its own, `...-ident-l<link>-g<generation>.mcap`.
-//! `finlog export FILE.mcap --csv OUT.csv` converts a log.
+//! `finlog export FILE.mcap --csv OUT.csv` converts a log. `--foxglove [IP:PORT]` also serves
+//! the state live to Foxglove (`finforce::ipc::live`), decimated to `--foxglove-hz`; with it
+//! `--out` may be left out (a live view without files).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -20,6 +22,7 @@ use clap::{Parser, Subcommand};
 use finforce::daemon::rt::{monotonic_now_ns, process_cpu_ns};
 use finforce::ipc::config_feed::ConfigSubscriber;
 use finforce::ipc::latency::LatencyHist;
+use finforce::ipc::live::{self, LiveView};
 use finforce::ipc::log::{flatten, McapLog};
 use finforce::ipc::{view, Receive, StateSubscriber};
 
@@ -55,6 +58,14 @@ struct Cli {
     /// poll: sleep between polls when nothing is queued, us (10 to 100000; default 500).
     #[arg(long, value_parser = clap::value_parser!(u64).range(10..=100_000))]
     poll_us: Option<u64>,
+    /// Also serve the state live to Foxglove (WebSocket, "Open connection" in Foxglove) on
+    /// IP:PORT; alone, on 127.0.0.1:8765 (this machine only). Another address only when given
+    /// (0.0.0.0:8765: every interface, without authentication).
+    #[arg(long, value_name = "IP:PORT", num_args = 0..=1, default_missing_value = live::DEFAULT_BIND)]
+    foxglove: Option<String>,
+    /// The live view's rate, Hz (default 50; the daemon's rate or more: every sample).
+    #[arg(long, value_name = "HZ")]
+    foxglove_hz: Option<f64>,
 }
 
 impl Cli {
@@ -78,6 +89,30 @@ impl Cli {
             _ => Receive::Poll(us(self.poll_us, Duration::from_micros(500))),
         })
     }
+
+    /// The live view, started, when `--foxglove` asks for one.
+    fn live(&self) -> Result<Option<LiveView>> {
+        let Some(addr) = &self.foxglove else {
+            if let Some(hz) = self.foxglove_hz {
+                bail!("--foxglove-hz {hz} is for the live view: add --foxglove");
+            }
+            return Ok(None);
+        };
+        let addr = live::parse_addr(addr)?;
+        let hz = self.foxglove_hz.unwrap_or(live::DEFAULT_HZ);
+        let view = LiveView::start(addr, hz)?;
+        let reach = if addr.ip().is_loopback() {
+            "this machine only"
+        } else {
+            "the network, without authentication"
+        };
+        eprintln!(
+            "finlog: Foxglove live view on ws://{} ({reach}): {} at {hz} Hz",
+            view.addr(),
+            live::TOPIC
+        );
+        Ok(Some(view))
+    }
 }
 
 #[derive(Subcommand)]
@@ -97,11 +132,14 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match (&cli.cmd, &cli.out) {
         (Some(Cmd::Export { file, csv }), _) => export(file, csv),
-        (None, Some(out)) => cli
+        (None, None) if cli.foxglove.is_none() => Err(anyhow!(
+            "--out DIR is required (or --foxglove for a live view only, or: finlog export)"
+        )),
+        (None, out) => cli
             .receive()
-            .and_then(|r| log(out, &cli.format, cli.rotate_mb, r))
+            .and_then(|r| Ok((r, cli.live()?)))
+            .and_then(|(r, live)| log(out.as_deref(), &cli.format, cli.rotate_mb, r, live))
             .map(|()| true),
-        (None, None) => Err(anyhow!("--out DIR is required (or: finlog export)")),
     };
     match r {
         Ok(true) => ExitCode::SUCCESS,
@@ -211,31 +249,21 @@ impl Sink {
     }
 }
 
-fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()> {
+fn log(
+    out: Option<&Path>,
+    format: &str,
+    rotate_mb: u64,
+    receive: Receive,
+    mut live: Option<LiveView>,
+) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
     }
-    let mut sink = match format {
-        "mcap" => Sink::Mcap(Box::new(McapLog::new(out, rotate_mb)?)),
-        "csv" => {
-            std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
-            let path = out.join(format!(
-                "finforce-{}-{}.csv",
-                now_ns() / 1_000_000_000,
-                std::process::id()
-            ));
-            let f = std::fs::File::create_new(&path).with_context(|| path.display().to_string())?;
-            Sink::Csv {
-                w: std::io::BufWriter::new(f),
-                path,
-                header: false,
-                written: 0,
-            }
-        }
-        f => bail!("--format {f}: mcap or csv"),
+    let mut sink = match out {
+        Some(out) => Some(open_sink(out, format, rotate_mb)?),
+        None => None,
     };
-    eprintln!("finlog: logging to {}", out.display());
     // the subscriber holds the service open: it exists before the daemon's first cycle and
     // across a daemon restart, so every cycle of every run is received
     let mut sub = StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()))?;
@@ -258,8 +286,13 @@ fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()>
                     eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
                     attached = true;
                 }
-                sink.write_configs(&configs)?;
-                sink.write(&s)?;
+                if let Some(sink) = &mut sink {
+                    sink.write_configs(&configs)?;
+                    sink.write(&s)?;
+                }
+                if let Some(v) = &mut live {
+                    v.offer(&s, now_ns());
+                }
                 last = Instant::now();
             }
             None => {
@@ -277,16 +310,31 @@ fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()>
     while drained < finforce::ipc::STATE_BUFFER {
         let Some(s) = sub.next()? else { break };
         latency.record_since(s.published_mono_ns);
-        sink.write(&s)?;
+        if let Some(sink) = &mut sink {
+            sink.write(&s)?;
+        }
         drained += 1;
     }
-    sink.write_configs(&configs)?;
+    let written = match &mut sink {
+        Some(sink) => {
+            sink.write_configs(&configs)?;
+            sink.finish()?
+        }
+        None => "no files (live view only)".to_string(),
+    };
+    let shown = live.as_ref().map_or(String::new(), |v| {
+        format!(
+            "; live view: {} samples sent, {} client(s) at the end",
+            v.sent,
+            v.clients()
+        )
+    });
     let cpu = (process_cpu_ns() - cpu0) as f64 / (monotonic_now_ns() - wall0).max(1) as f64;
     let st = sub.stats();
     eprintln!(
         "finlog: stopped: {}; receive latency {}; cpu {:.1} % of one core; {} in a paced window, \
-         {} windows missed, {} event waits",
-        sink.finish()?,
+         {} windows missed, {} event waits{shown}",
+        written,
         latency.summary(),
         100.0 * cpu,
         st.in_window,
@@ -294,6 +342,31 @@ fn log(out: &Path, format: &str, rotate_mb: u64, receive: Receive) -> Result<()>
         st.event_waits
     );
     Ok(())
+}
+
+/// The file sink in `out`.
+fn open_sink(out: &Path, format: &str, rotate_mb: u64) -> Result<Sink> {
+    let sink = match format {
+        "mcap" => Sink::Mcap(Box::new(McapLog::new(out, rotate_mb)?)),
+        "csv" => {
+            std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
+            let path = out.join(format!(
+                "finforce-{}-{}.csv",
+                now_ns() / 1_000_000_000,
+                std::process::id()
+            ));
+            let f = std::fs::File::create_new(&path).with_context(|| path.display().to_string())?;
+            Sink::Csv {
+                w: std::io::BufWriter::new(f),
+                path,
+                header: false,
+                written: 0,
+            }
+        }
+        f => bail!("--format {f}: mcap or csv"),
+    };
+    eprintln!("finlog: logging to {}", out.display());
+    Ok(sink)
 }
 
 /// Export the sound samples of `file` to a new CSV `csv`; `Ok(false)` when part of the file

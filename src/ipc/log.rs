@@ -148,6 +148,14 @@ pub fn schema_of(v: &Value) -> Value {
     }
 }
 
+/// The JSON schema of every `/finforce/state` message, in the MCAP files and on finlog's live
+/// view alike: the shape of a [`CycleState`], from the default state, so that it never
+/// depends on which sample came first (a link's `fault_name` is `null` or a string; every
+/// float a `number`: a non-finite one is written as `null`, which only a fault produces).
+pub fn state_schema() -> Value {
+    schema_of(&view::to_json(&CycleState::default()))
+}
+
 /// Counters of a logging run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LogStats {
@@ -222,7 +230,7 @@ impl McapLog {
         })
     }
 
-    fn open(&mut self, first: &Value, log_time_ns: u64) -> Result<(), LogError> {
+    fn open(&mut self, log_time_ns: u64) -> Result<(), LogError> {
         let label = self
             .experiment
             .map_or(String::new(), |(n, g)| format!("-ident-l{}-g{g}", n + 1));
@@ -251,7 +259,7 @@ impl McapLog {
             .profile("")
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
-        let schema = serde_json::to_vec(&schema_of(first)).expect("a JSON value serialises");
+        let schema = serde_json::to_vec(&state_schema()).expect("a JSON value serialises");
         let sid = w
             .add_schema("finforce.CycleState", "jsonschema", &schema)
             .map_err(mcap_err)?;
@@ -411,7 +419,7 @@ impl McapLog {
                 self.stats.lost += 1;
                 return Ok(());
             }
-            match self.open(&v, log_time_ns) {
+            match self.open(log_time_ns) {
                 Err(LogError::Io { err, .. }) if no_space(&err) => {
                     *self.failed.borrow_mut() = Some(err);
                     self.refused();
@@ -691,6 +699,18 @@ mod tests {
         }
         assert_eq!(read(&a.paths[0]).unwrap().len(), 1);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_state_schema_is_the_shape_of_every_sample_and_has_no_null() {
+        let schema = state_schema();
+        assert_eq!(schema_of(&view::to_json(&sample(7))), schema);
+        // the one field that may be null: a link's fault name, when it has none
+        let text = schema.to_string();
+        assert_eq!(text.matches("null").count(), 1, "{text}");
+        let link = &schema["properties"]["links"]["items"]["properties"];
+        assert_eq!(link["fault_name"]["type"], json!(["null", "string"]));
+        assert_eq!(schema["properties"]["state_name"]["type"], "string");
     }
 
     #[test]

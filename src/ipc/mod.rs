@@ -21,6 +21,7 @@ pub mod command;
 pub mod config_feed;
 pub mod desk;
 pub mod latency;
+pub mod live;
 pub mod log;
 pub mod monitor;
 pub mod pace;
