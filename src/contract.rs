@@ -252,7 +252,9 @@ pub fn controller_name(c: u8) -> &'static str {
 }
 
 /// Failed checks of one source, cumulative (a stuck reading counts under `range`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct CheckCounts {
     /// Not received by the deadline.
@@ -274,7 +276,9 @@ pub struct CheckCounts {
 /// Bus errors so far, per kind, and the socket's state (issue 12: a bus error never ends the
 /// loop; it is counted, the cycle's missing inputs go through the fault logic, and a socket
 /// whose interface went down or away is reopened about once a second).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct BusCounts {
     /// Sends refused with `ENOBUFS` (transmit queue full: nobody acknowledges).
@@ -330,7 +334,9 @@ pub const NO_SCHEDULE: u64 = u64::MAX;
 /// Everything one cycle's control read from outside the daemon (`daemon::cycle::CycleInput`),
 /// as it read it: a logged run replays through the daemon's own code from these alone (with
 /// the configuration of each generation, `finforce/config`).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct InputSample {
     /// Per link: the sensor frame's force, N, when it passed its checks (0 otherwise).
@@ -362,7 +368,9 @@ pub struct InputSample {
 }
 
 /// `arc`'s diagnostics of one link in one cycle (zero for the other controllers).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct ArcSample {
     /// Observer velocity, m/s.
@@ -384,7 +392,9 @@ pub struct ArcSample {
 }
 
 /// What a link was told to do: the parameters in force this cycle, SI.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct LinkSetpoint {
     /// Virtual spring constant, N/m.
@@ -412,7 +422,9 @@ pub struct LinkSetpoint {
 }
 
 /// A link's identification experiment in one cycle (all zero when none ran).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct IdentSample {
     /// [`IdentStatus`] code.
@@ -435,7 +447,9 @@ pub struct IdentSample {
 
 /// A link's power and energy (`control::power`): this cycle's powers, and the figures of the
 /// last complete period of its reference (zero until one completed).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct PowerSample {
     /// Mechanical power into the fin, `F v` (measured force, estimated rod velocity), W.
@@ -494,7 +508,9 @@ impl From<crate::control::power::PowerSample> for PowerSample {
 }
 
 /// One link in one cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 pub struct LinkSample {
     /// Mode (0 off, 1 position, 2 force, 3 spring, 4 ident: the DBC's `Mode` table).
@@ -540,7 +556,9 @@ pub struct LinkSample {
 }
 
 /// One control cycle: the payload of the `finforce/state` service (`src/ipc`).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("finforce::CycleState")]
 pub struct CycleState {

@@ -19,6 +19,7 @@ pub mod emu;
 pub mod files;
 pub mod ipc;
 pub mod model;
+pub mod remote;
 pub mod sim;
 pub mod units;
 pub mod validate;

@@ -8,6 +8,7 @@ use std::process::Command;
 
 const UNIT: &str = include_str!("../systemd/finforced.service");
 const FINLOG_UNIT: &str = include_str!("../systemd/finlog.service");
+const BRIDGE_UNIT: &str = include_str!("../systemd/finforce-bridge.service");
 const MANIFEST: &str = include_str!("../Cargo.toml");
 const CAN0: &str = include_str!("../systemd/can0.network");
 const DBC: &str = include_str!("../can-dbc/finforce.dbc");
@@ -34,7 +35,8 @@ fn verify(name: &str, unit: &str) -> Option<(bool, String)> {
     let path = dir.join(name);
     let text = unit
         .replace("/usr/bin/finforced", env!("CARGO_BIN_EXE_finforced"))
-        .replace("/usr/bin/finlog", env!("CARGO_BIN_EXE_finlog"));
+        .replace("/usr/bin/finlog", env!("CARGO_BIN_EXE_finlog"))
+        .replace("/usr/bin/finctl", env!("CARGO_BIN_EXE_finctl"));
     std::fs::write(&path, text).unwrap();
     let o = Command::new("systemd-analyze")
         .args(["verify", "--man=no"])
@@ -64,6 +66,40 @@ fn systemd_analyze_accepts_the_finlog_unit() {
     };
     let ours: Vec<&str> = err.lines().filter(|l| l.contains("finlog")).collect();
     assert!(ok && ours.is_empty(), "{err}");
+}
+
+#[test]
+fn systemd_analyze_accepts_the_bridge_unit() {
+    let Some((ok, err)) = verify("finforce-bridge.service", BRIDGE_UNIT) else {
+        return;
+    };
+    let ours: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("finforce-bridge") && !l.contains("bridge.conf"))
+        .collect();
+    assert!(ok && ours.is_empty(), "{err}");
+}
+
+#[test]
+fn the_bridge_unit_runs_finctl_bridge_from_its_conffile_as_the_service_user() {
+    assert_eq!(key(BRIDGE_UNIT, "User"), ["finforce"]);
+    assert_eq!(
+        key(BRIDGE_UNIT, "EnvironmentFile"),
+        ["/etc/finforce/bridge.conf"]
+    );
+    assert_eq!(
+        key(BRIDGE_UNIT, "ExecStart"),
+        ["/usr/bin/finctl bridge --vehicle ${VEHICLE} $BRIDGE_ARGS"]
+    );
+    let conf = include_str!("../systemd/bridge.conf");
+    assert!(conf
+        .lines()
+        .any(|l| l.starts_with("VEHICLE=") && l.len() > 8));
+    // off and on loopback unless the operator opens it
+    assert!(conf.lines().any(|l| l == "BRIDGE_ARGS="));
+    assert!(deb_assets()
+        .iter()
+        .any(|(s, d)| s == "systemd/bridge.conf" && d == "etc/finforce/bridge.conf"));
 }
 
 #[test]
@@ -134,7 +170,7 @@ fn the_package_ships_what_the_units_run_and_every_source_exists() {
         );
     }
     // every program a unit runs is packaged, and the daemon reads the packaged configuration
-    for unit in [UNIT, FINLOG_UNIT] {
+    for unit in [UNIT, FINLOG_UNIT, BRIDGE_UNIT] {
         for cmd in key(unit, "ExecStart")
             .into_iter()
             .chain(key(unit, "ExecStartPre"))

@@ -46,8 +46,10 @@ const ESTIMATE_FIELDS: usize = 9;
 /// Indices into [`CommandRequest::values`] of a set-link request.
 const SET_FIELDS: usize = 6;
 
-/// A request on the wire.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+/// A request on the wire (and, as JSON, over zenoh: `finforce::remote`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("finforce::CommandRequest")]
 pub struct CommandRequest {
@@ -151,6 +153,11 @@ fn opt(present: u32, i: usize, v: &[f64]) -> Option<f64> {
 }
 
 impl CommandRequest {
+    /// Whether it asks for the e-stop (whatever else it holds).
+    pub fn is_estop(&self) -> bool {
+        self.kind == KIND_ESTOP
+    }
+
     /// The wire form of a command.
     pub fn encode(c: &Command) -> Self {
         let mut r = Self {

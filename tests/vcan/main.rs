@@ -12,6 +12,7 @@ mod disk;
 mod emulator;
 mod fuzz;
 mod ident;
+mod remote;
 mod replay;
 mod sweep;
 

@@ -11,12 +11,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::source::Source;
 use anyhow::Result;
 use finforce::daemon::command::Command;
-use finforce::ipc::command::CommandClient;
 use finforce::ipc::monitor::{Monitor, BIN_EDGES_US};
+use finforce::ipc::view;
 use finforce::ipc::view::{controller_name, fault_name, mode_name, setpoint_text, state_name};
-use finforce::ipc::{view, StateSubscriber};
 use finforce::model::N_LINKS;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -54,7 +54,7 @@ pub struct Ui {
 
 /// Attach until told to stop.
 pub fn attach(args: &AttachArgs, me: &str) -> Result<()> {
-    let sub = StateSubscriber::open(me)?;
+    let sub = Source::open(me)?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&stop))?;
@@ -73,6 +73,9 @@ pub fn attach(args: &AttachArgs, me: &str) -> Result<()> {
         while !done() {
             while let Some(s) = sub.next()? {
                 m.push(&s);
+            }
+            if let Some(lost) = sub.link_lost() {
+                ui.message = lost;
             }
             term.draw(|f| draw(f, &m, &ui))?;
             if event::poll(Duration::from_millis(50))? {
@@ -103,8 +106,7 @@ pub fn attach(args: &AttachArgs, me: &str) -> Result<()> {
 
 /// A command from a key, answered in one line.
 fn send(me: &str, c: &Command) -> String {
-    let r =
-        CommandClient::open(&format!("{me}-key")).and_then(|cl| cl.call(c, Duration::from_secs(2)));
+    let r = crate::source::call(&format!("{me}-key"), c, Duration::from_secs(2));
     match r {
         Ok(r) if r.is_accepted() => format!("{c}: accepted at cycle {}: {}", r.cycle, r.reason()),
         Ok(r) => format!("{c}: REJECTED: {}", r.reason()),
@@ -112,12 +114,7 @@ fn send(me: &str, c: &Command) -> String {
     }
 }
 
-fn periodic(
-    sub: &StateSubscriber,
-    m: &mut Monitor,
-    interval: f64,
-    done: impl Fn() -> bool,
-) -> Result<()> {
+fn periodic(sub: &Source, m: &mut Monitor, interval: f64, done: impl Fn() -> bool) -> Result<()> {
     let mut next = Instant::now();
     let mut shown = 0;
     while !done() {
@@ -129,6 +126,9 @@ fn periodic(
         }
         if Instant::now() >= next {
             next += Duration::from_secs_f64(interval);
+            if let Some(lost) = sub.link_lost() {
+                outln!("{lost}")?;
+            }
             if let Some(s) = &m.latest {
                 let ev: Vec<&String> = m.events().skip(shown).collect();
                 shown += ev.len();

@@ -6,11 +6,11 @@ use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use crate::source::Source;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use finforce::contract::IdentStatus;
 use finforce::daemon::command::Command;
-use finforce::ipc::StateSubscriber;
 use finforce::outln;
 
 #[path = "../common/excitation.rs"]
@@ -44,7 +44,7 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
         }
     }
     // subscribed before the command: no sample of the experiment is missed
-    let sub = StateSubscriber::open(&me())?;
+    let sub = Source::open(&me())?;
     let r = command(&Command::Ident { link, exp }, a.timeout)?;
     let g = r.generation;
     outln!(

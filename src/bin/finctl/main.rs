@@ -6,7 +6,9 @@
 //! rejected, 2 when there is no daemon or no answer.
 
 mod attach;
+mod bridge;
 mod ident;
+mod source;
 mod sweep;
 
 use finforce::outln;
@@ -18,19 +20,40 @@ use clap::{Args, Parser, Subcommand};
 use finforce::control::force::ControllerKind;
 use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::daemon::config::LinkMode;
-use finforce::ipc::command::{CommandClient, CommandReply};
-use finforce::ipc::{view, CycleState, StateSubscriber};
+use finforce::ipc::command::CommandReply;
+use finforce::ipc::{view, CycleState};
 use finforce::model::N_LINKS;
+use source::Source;
 
 #[derive(Parser)]
 #[command(name = "finctl", version, about = "Attach to a running finforced")]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
+    /// Reach a vehicle over zenoh through this endpoint (tcp/HOST:PORT: its bridge, or a
+    /// fleet router) instead of this machine's daemon.
+    #[arg(long, global = true, value_name = "ENDPOINT")]
+    remote: Option<String>,
+    /// The vehicle to reach with --remote (`finctl --remote ENDPOINT list` names them); for
+    /// `finctl bridge`, the vehicle it serves.
+    #[arg(long, global = true)]
+    vehicle: Option<String>,
+    /// zenoh user, for a bridge with --users; the password comes from FINCTL_PASSWORD or
+    /// --password-file, never from the command line.
+    #[arg(long, global = true)]
+    user: Option<String>,
+    /// A file holding the zenoh password (its first line).
+    #[arg(long, global = true)]
+    password_file: Option<std::path::PathBuf>,
 }
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// The vehicle's zenoh bridge: publishes the state under finforce/VEHICLE/ and answers
+    /// remote commands (off unless --commands). Runs beside the daemon, as its user.
+    Bridge(bridge::BridgeArgs),
+    /// With --remote: the vehicles whose bridge the endpoint reaches.
+    List,
     /// Live view: links, force traces, faults, timing; keys for e-stop and reset (a status
     /// block every second when there is no terminal).
     Attach(attach::AttachArgs),
@@ -194,7 +217,9 @@ impl std::fmt::Display for Refused {
 impl std::error::Error for Refused {}
 
 fn main() -> ExitCode {
-    match run(Cli::parse().cmd) {
+    let cli = Cli::parse();
+    let vehicle = cli.vehicle.clone();
+    match remote_target(&cli).and_then(|()| run(cli.cmd, vehicle.as_deref())) {
         Ok(()) => ExitCode::SUCCESS,
         // the reader went away (`finctl echo | head`): stop quietly
         Err(e) if finforce::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
@@ -213,8 +238,68 @@ pub(crate) fn me() -> String {
     format!("finctl-{}", std::process::id())
 }
 
-fn run(cmd: Cmd) -> Result<()> {
+/// `--remote`, `--vehicle`, `--user`, the password: checked, and set for every subcommand.
+fn remote_target(cli: &Cli) -> Result<()> {
+    use finforce::remote::client::RemoteOptions;
+    let Some(endpoint) = &cli.remote else {
+        let bridge = matches!(cli.cmd, Cmd::Bridge(_));
+        for (flag, given) in [
+            ("--vehicle", cli.vehicle.is_some() && !bridge),
+            ("--user", cli.user.is_some()),
+            ("--password-file", cli.password_file.is_some()),
+        ] {
+            if given {
+                bail!("{flag} is for --remote ENDPOINT");
+            }
+        }
+        source::set_target(None);
+        return Ok(());
+    };
+    let credentials = match &cli.user {
+        None if cli.password_file.is_some() => bail!("--password-file needs --user"),
+        None => None,
+        Some(u) => {
+            let password = match &cli.password_file {
+                Some(f) => std::fs::read_to_string(f)
+                    .map_err(|e| anyhow::anyhow!("--password-file {}: {e}", f.display()))?
+                    .lines()
+                    .next()
+                    .unwrap_or("")
+                    .to_string(),
+                None => std::env::var("FINCTL_PASSWORD").map_err(|_| {
+                    anyhow::anyhow!("--user {u}: set FINCTL_PASSWORD or give --password-file")
+                })?,
+            };
+            if password.is_empty() {
+                bail!("--user {u}: the password is empty");
+            }
+            Some((u.clone(), password))
+        }
+    };
+    let opts = RemoteOptions {
+        endpoint: endpoint.clone(),
+        credentials,
+    };
+    let vehicle = match (&cli.cmd, &cli.vehicle) {
+        (Cmd::List, _) => String::new(),
+        (Cmd::Bridge(_), _) => bail!("finctl bridge runs on the vehicle: no --remote"),
+        (Cmd::Ident(_) | Cmd::Sweep(_), _) => {
+            bail!("finctl ident and sweep run on the vehicle only (they follow every cycle)")
+        }
+        (_, Some(v)) => finforce::remote::check_vehicle(v)?.to_string(),
+        (_, None) => bail!("--remote needs --vehicle NAME (finctl --remote {endpoint} list)"),
+    };
+    source::set_target(Some(source::RemoteTarget { opts, vehicle }));
+    Ok(())
+}
+
+fn run(cmd: Cmd, vehicle: Option<&str>) -> Result<()> {
     match cmd {
+        Cmd::Bridge(a) => bridge::run(&a, vehicle),
+        Cmd::List => match source::remote() {
+            Some(t) => bridge::list(&t.opts),
+            None => bail!("finctl list is for --remote ENDPOINT"),
+        },
         Cmd::Set(a) => {
             // unknown links go to the daemon too, which names them (1-based)
             let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
@@ -273,8 +358,7 @@ fn run(cmd: Cmd) -> Result<()> {
 
 /// Send one command; a rejection is a [`Refused`] error.
 pub(crate) fn command(c: &Command, timeout: f64) -> Result<CommandReply> {
-    let client = CommandClient::open(&me())?;
-    let r = client.call(c, Duration::from_secs_f64(timeout))?;
+    let r = source::call(&me(), c, Duration::from_secs_f64(timeout))?;
     if !r.is_accepted() {
         return Err(Refused(r.reason().to_string()).into());
     }
@@ -305,7 +389,7 @@ fn show_applied(r: &CommandReply, link: Option<usize>) -> Result<()> {
 
 /// Wait for a published state that satisfies `ok`.
 fn state_where(ok: impl Fn(&CycleState) -> bool) -> Result<CycleState> {
-    let sub = StateSubscriber::open(&me())?;
+    let sub = Source::open(&me())?;
     let end = Instant::now() + Duration::from_secs(2);
     while Instant::now() < end {
         if let Some(s) = sub.wait(Duration::from_millis(100))? {
@@ -332,8 +416,14 @@ fn parse_confirm_ms(s: &str) -> Result<f64, String> {
 /// E-stop, reported done only once a published state shows it latched and every valve
 /// neutral (the subscriber is opened first, so no state is missed).
 fn estop(timeout: f64, confirm_ms: f64) -> Result<()> {
-    let sub = StateSubscriber::open(&me())?;
+    let sub = Source::open(&me())?;
     let r = command(&Command::EStop, timeout)?;
+    // a remote state comes decimated and across the network: at least 1 s to show it
+    let confirm_ms = if source::remote().is_some() {
+        confirm_ms.max(1000.0)
+    } else {
+        confirm_ms
+    };
     let end = Instant::now() + Duration::from_secs_f64(confirm_ms * 1e-3);
     while Instant::now() < end {
         let left = end.saturating_duration_since(Instant::now());
@@ -389,9 +479,9 @@ fn reset(links: &[usize], timeout: f64) -> Result<()> {
 }
 
 fn status(json: bool, timeout: f64) -> Result<()> {
-    let sub = StateSubscriber::open(&me())?;
+    let sub = Source::open(&me())?;
     let Some(mut s) = sub.wait(Duration::from_secs_f64(timeout))? else {
-        bail!("finforced publishes nothing (stopped, or stuck): no sample in {timeout} s");
+        bail!("{}", sub.silent(timeout));
     };
     // the newest queued sample
     while let Some(n) = sub.next()? {
@@ -406,11 +496,11 @@ fn status(json: bool, timeout: f64) -> Result<()> {
 }
 
 fn echo(count: Option<u64>) -> Result<()> {
-    let sub = StateSubscriber::open(&me())?;
+    let sub = Source::open(&me())?;
     let mut n = 0;
     while count.is_none_or(|c| n < c) {
         let Some(s) = sub.wait(Duration::from_secs(5))? else {
-            bail!("no sample for 5 s");
+            bail!("{}", sub.silent(5.0));
         };
         outln!("{}", view::to_json(&s))?;
         n += 1;
@@ -419,7 +509,7 @@ fn echo(count: Option<u64>) -> Result<()> {
 }
 
 fn hz(seconds: f64) -> Result<()> {
-    let sub = StateSubscriber::open(&me())?;
+    let sub = Source::open(&me())?;
     let start = Instant::now();
     let (mut n, mut gaps, mut last) = (0u64, 0u64, None::<u64>);
     while start.elapsed().as_secs_f64() < seconds {

@@ -13,11 +13,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::source::Source;
 use anyhow::{bail, Context, Result};
 use finforce::contract::{CycleState, LinkMode};
 use finforce::control::power::PeriodMean;
 use finforce::daemon::command::{Command, LinkChange};
-use finforce::ipc::StateSubscriber;
 use finforce::outln;
 use finforce::sim::sweep::{parse_axis, write_csv, Point};
 
@@ -58,7 +58,7 @@ enum Stop {
 struct Sweep<'a> {
     a: &'a SweepArgs,
     n: usize,
-    sub: StateSubscriber,
+    sub: Source,
     stop: Arc<AtomicBool>,
 }
 
@@ -198,7 +198,7 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
     }
-    let sub = StateSubscriber::open(&super::me())?;
+    let sub = Source::open(&super::me())?;
     let sw = Sweep { a, n, sub, stop };
     let first = match sw.next(Instant::now() + Duration::from_secs_f64(a.timeout.max(2.0)))? {
         Ok(s) => s,

@@ -1,0 +1,84 @@
+//! `finctl bridge`: the vehicle's zenoh bridge as a process (`finforce::remote::bridge`), and
+//! `finctl --remote ENDPOINT list`: the vehicles a remote finctl reaches.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Result;
+use clap::Args;
+use finforce::outln;
+use finforce::remote::bridge::{self, BridgeOptions};
+use finforce::remote::{client, DEFAULT_LISTEN};
+
+#[derive(Args)]
+pub struct BridgeArgs {
+    /// zenoh endpoint to listen on (repeatable); loopback unless given.
+    #[arg(long, default_value = DEFAULT_LISTEN)]
+    listen: Vec<String>,
+    /// Another zenoh router to link to, a fleet's (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// The rate the state goes out at, Hz (default 50; the daemon's rate or more: every state).
+    #[arg(long, default_value_t = 50.0)]
+    hz: f64,
+    /// Forward remote commands other than the e-stop (needs --users and --operators).
+    #[arg(long)]
+    commands: bool,
+    /// zenoh's user/password dictionary (`user:password` lines, the file readable by the
+    /// service user only): every client must authenticate.
+    #[arg(long)]
+    users: Option<PathBuf>,
+    /// The users of --users who may command (comma-separated); the others watch and e-stop.
+    #[arg(long, value_delimiter = ',')]
+    operators: Vec<String>,
+}
+
+/// Run the bridge for `vehicle` (finctl's --vehicle: its keys are finforce/NAME/...) until
+/// SIGTERM/SIGINT.
+pub fn run(a: &BridgeArgs, vehicle: Option<&str>) -> Result<()> {
+    let Some(vehicle) = vehicle else {
+        anyhow::bail!("finctl bridge needs --vehicle NAME (letters, digits, '-', '_')");
+    };
+    let o = BridgeOptions {
+        vehicle: vehicle.to_string(),
+        listen: a.listen.clone(),
+        connect: a.connect.clone(),
+        hz: a.hz,
+        commands: a.commands,
+        users: a.users.clone(),
+        operators: a.operators.clone(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))?;
+    }
+    let st = bridge::run(&o, &stop, &mut |l| eprintln!("finctl: {l}"))?;
+    eprintln!(
+        "finctl: bridge stopped: {} states forwarded, {} requests answered ({} refused by the bridge)",
+        st.forwarded, st.answered, st.refused
+    );
+    Ok(())
+}
+
+/// `finctl --remote ENDPOINT list`.
+pub fn list(opts: &client::RemoteOptions) -> Result<()> {
+    let vehicles = client::list(opts, Duration::from_secs(2))?;
+    if vehicles.is_empty() {
+        outln!("no vehicle reachable through {}", opts.endpoint)?;
+    }
+    for (name, beat) in vehicles {
+        match beat {
+            Some(h) => outln!(
+                "{name}: bridge up, finforced {}, last cycle {}, state at {} Hz, remote commands {}",
+                if h.daemon_running { "running" } else { "NOT running" },
+                h.last_cycle.map_or("-".into(), |c| c.to_string()),
+                h.hz,
+                if h.commands { "on" } else { "off" }
+            )?,
+            None => outln!("{name}: bridge up, no heartbeat yet")?,
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,264 @@
+//! A remote finctl's side (`finctl --remote ENDPOINT --vehicle V ...`): a zenoh client that
+//! receives vehicle `V`'s states and heartbeat, follows its bridge's liveliness token (so a
+//! lost link shows as such, not as a silent daemon), lists the vehicles its router reaches,
+//! and sends commands and the e-stop to the bridge's queryables.
+//!
+//! Constraints: an operator's process on another machine; nothing here reaches the vehicle
+//! but through its bridge.
+
+use std::cell::RefCell;
+use std::time::{Duration, Instant};
+
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::{Session, Wait};
+
+use super::{
+    check_vehicle, client_config, decode_state, key, vehicle_of, zerr, Heartbeat, RemoteError,
+    RemoteReply, ALIVE_ALL,
+};
+use crate::contract::CycleState;
+use crate::ipc::command::CommandRequest;
+
+/// How to reach the vehicles.
+#[derive(Debug, Clone)]
+pub struct RemoteOptions {
+    /// The zenoh endpoint (a vehicle's bridge, or a router linked to several).
+    pub endpoint: String,
+    /// zenoh user and password, when the bridge asks for them.
+    pub credentials: Option<(String, String)>,
+}
+
+/// The link to the vehicle's bridge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Link {
+    /// The bridge's token is there.
+    Up,
+    /// The token went (the bridge died, or the network between): since when.
+    Lost(Instant),
+}
+
+/// Open a session on `o.endpoint`.
+pub fn open_session(o: &RemoteOptions) -> Result<Session, RemoteError> {
+    let cred = o
+        .credentials
+        .as_ref()
+        .map(|(u, p)| (u.as_str(), p.as_str()));
+    let config = client_config(&o.endpoint, cred)?;
+    zenoh::open(config).wait().map_err(|e| RemoteError::Zenoh {
+        what: format!(
+            "cannot reach {} (no bridge there, or it refused this client: a bridge with --users \
+             needs --user and its password)",
+            o.endpoint
+        ),
+        why: e.to_string(),
+    })
+}
+
+/// The vehicles whose bridge is reachable, with their last heartbeat when one comes within
+/// `timeout`.
+pub fn list(
+    o: &RemoteOptions,
+    timeout: Duration,
+) -> Result<Vec<(String, Option<Heartbeat>)>, RemoteError> {
+    let session = open_session(o)?;
+    let replies = session
+        .liveliness()
+        .get(ALIVE_ALL)
+        .timeout(timeout)
+        .wait()
+        .map_err(zerr("list the vehicles"))?;
+    let mut names = vec![];
+    while let Ok(r) = replies.recv() {
+        if let Ok(s) = r.result() {
+            if let Some(v) = vehicle_of(s.key_expr().as_str()) {
+                names.push(v.to_string());
+            }
+        }
+    }
+    names.sort();
+    names.dedup();
+    let beats = session
+        .declare_subscriber("finforce/*/heartbeat")
+        .wait()
+        .map_err(zerr("subscribe to the heartbeats"))?;
+    let mut out: Vec<(String, Option<Heartbeat>)> = names.into_iter().map(|n| (n, None)).collect();
+    let end = Instant::now() + timeout.max(Duration::from_millis(1500));
+    while out.iter().any(|(_, h)| h.is_none()) && Instant::now() < end {
+        let left = end.saturating_duration_since(Instant::now());
+        if let Ok(Some(s)) = beats.recv_timeout(left) {
+            if let Ok(h) = serde_json::from_slice::<Heartbeat>(&s.payload().to_bytes()) {
+                if let Some(e) = out.iter_mut().find(|(n, _)| *n == h.vehicle) {
+                    e.1 = Some(h);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One vehicle, watched.
+pub struct Remote {
+    session: Session,
+    vehicle: String,
+    state: Subscriber<FifoChannelHandler<Sample>>,
+    alive: Subscriber<FifoChannelHandler<Sample>>,
+    beat: Subscriber<FifoChannelHandler<Sample>>,
+    link: RefCell<Link>,
+    heartbeat: RefCell<Option<Heartbeat>>,
+}
+
+impl Remote {
+    /// Attach to vehicle `vehicle` through `o`: its bridge must be there.
+    pub fn open(o: &RemoteOptions, vehicle: &str) -> Result<Self, RemoteError> {
+        let v = check_vehicle(vehicle)?.to_string();
+        let session = open_session(o)?;
+        let replies = session
+            .liveliness()
+            .get(key(&v, "alive"))
+            .timeout(Duration::from_secs(3))
+            .wait()
+            .map_err(zerr("look for the vehicle"))?;
+        let mut up = false;
+        while let Ok(r) = replies.recv() {
+            up |= r.result().is_ok();
+        }
+        let state = session
+            .declare_subscriber(key(&v, "state"))
+            .wait()
+            .map_err(zerr("subscribe to the state"))?;
+        let beat = session
+            .declare_subscriber(key(&v, "heartbeat"))
+            .wait()
+            .map_err(zerr("subscribe to the heartbeat"))?;
+        let alive = session
+            .liveliness()
+            .declare_subscriber(key(&v, "alive"))
+            .history(true)
+            .wait()
+            .map_err(zerr("follow the bridge's liveliness"))?;
+        if !up {
+            return Err(RemoteError::Zenoh {
+                what: format!("vehicle {v}"),
+                why: format!(
+                    "no bridge of that name reachable through {} (finctl --remote {} list)",
+                    o.endpoint, o.endpoint
+                ),
+            });
+        }
+        Ok(Self {
+            session,
+            vehicle: v,
+            state,
+            alive,
+            beat,
+            link: RefCell::new(Link::Up),
+            heartbeat: RefCell::new(None),
+        })
+    }
+
+    /// The vehicle's name.
+    pub fn vehicle(&self) -> &str {
+        &self.vehicle
+    }
+
+    /// Follow the liveliness token and the heartbeat.
+    fn poll_link(&self) {
+        while let Ok(Some(s)) = self.alive.try_recv() {
+            *self.link.borrow_mut() = match s.kind() {
+                SampleKind::Put => Link::Up,
+                SampleKind::Delete => Link::Lost(Instant::now()),
+            };
+        }
+        while let Ok(Some(s)) = self.beat.try_recv() {
+            if let Ok(h) = serde_json::from_slice::<Heartbeat>(&s.payload().to_bytes()) {
+                *self.heartbeat.borrow_mut() = Some(h);
+            }
+        }
+    }
+
+    /// The link now.
+    pub fn link(&self) -> Link {
+        self.poll_link();
+        *self.link.borrow()
+    }
+
+    /// The last heartbeat.
+    pub fn heartbeat(&self) -> Option<Heartbeat> {
+        self.poll_link();
+        self.heartbeat.borrow().clone()
+    }
+
+    /// The next state, if one is queued.
+    pub fn next(&self) -> Result<Option<CycleState>, RemoteError> {
+        self.poll_link();
+        match self.state.try_recv() {
+            Ok(Some(s)) => decode_state(&self.vehicle, &s.payload().to_bytes()).map(Some),
+            _ => Ok(None),
+        }
+    }
+
+    /// The next state within `timeout`.
+    pub fn wait(&self, timeout: Duration) -> Result<Option<CycleState>, RemoteError> {
+        let end = Instant::now() + timeout;
+        loop {
+            self.poll_link();
+            let left = end.saturating_duration_since(Instant::now());
+            let step = left.min(Duration::from_millis(50));
+            if let Ok(Some(s)) = self.state.recv_timeout(step) {
+                return decode_state(&self.vehicle, &s.payload().to_bytes()).map(Some);
+            }
+            if Instant::now() >= end {
+                return Ok(None);
+            }
+        }
+    }
+
+    /// Send a command (the e-stop to its own key) and wait up to `timeout` for the answer.
+    pub fn call(
+        &self,
+        req: &CommandRequest,
+        timeout: Duration,
+    ) -> Result<RemoteReply, RemoteError> {
+        let what = if req.is_estop() { "estop" } else { "command" };
+        let k = key(&self.vehicle, what);
+        let body = serde_json::to_vec(req).expect("a request serialises");
+        let replies = self
+            .session
+            .get(&k)
+            .payload(body)
+            .timeout(timeout)
+            .wait()
+            .map_err(zerr(format!("send to {k}")))?;
+        match replies.recv() {
+            Ok(r) => match r.result() {
+                Ok(s) => serde_json::from_slice(&s.payload().to_bytes()).map_err(|e| {
+                    RemoteError::Decode {
+                        vehicle: self.vehicle.clone(),
+                        why: format!("its answer: {e}"),
+                    }
+                }),
+                Err(e) => Err(RemoteError::Zenoh {
+                    what: format!("vehicle {}", self.vehicle),
+                    why: e
+                        .payload()
+                        .try_to_string()
+                        .map_or("an error".into(), |s| s.into_owned()),
+                }),
+            },
+            Err(_) => Err(RemoteError::Zenoh {
+                what: format!("refused: {k}"),
+                why: match self.link() {
+                    Link::Lost(_) => "the link to the vehicle's bridge is lost".into(),
+                    Link::Up => format!(
+                        "no answer within {:.1} s: your zenoh user has no command rights on \
+                         vehicle {} (its bridge's --operators)",
+                        timeout.as_secs_f64(),
+                        self.vehicle
+                    ),
+                },
+            }),
+        }
+    }
+}

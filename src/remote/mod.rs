@@ -1,0 +1,403 @@
+//! Supervision from another machine over zenoh (the pub/sub engine of ROS 2's rmw_zenoh;
+//! crate `zenoh`): the key layout, the wire forms and the zenoh configurations that the
+//! vehicle's bridge (`bridge`, run by `finctl bridge`) and a remote finctl (`client`,
+//! `finctl --remote`) share.
+//!
+//! Keys, per vehicle `V` (a name of letters, digits, `-` and `_`):
+//! - `finforce/V/state`: every decimated state, a [`CycleState`] as MessagePack with field
+//!   names (non-finite floats survive it; JSON would write them as null);
+//! - `finforce/V/heartbeat`: [`Heartbeat`] as JSON, once a second;
+//! - `finforce/V/alive`: the bridge's liveliness token: it disappears when the bridge dies or
+//!   its link breaks, which is how a remote view tells a lost link from a silent daemon;
+//! - `finforce/V/command` and `finforce/V/estop`: queryables; the request is the daemon's own
+//!   wire request ([`CommandRequest`], as JSON), forwarded unchanged to `finforce/command`, so
+//!   it meets the same validation and gets the same answer ([`RemoteReply`]) as a local one.
+//!
+//! Constraints: none of this runs on the control thread; the bridge is a process of its own
+//! beside finlog and finctl.
+
+pub mod bridge;
+pub mod client;
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+use zenoh::Config;
+
+use crate::contract::{CycleState, SCHEMA_VERSION};
+use crate::ipc::command::CommandReply;
+
+/// The default endpoint a bridge listens on: loopback only.
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+/// Every vehicle's liveliness token.
+pub const ALIVE_ALL: &str = "finforce/*/alive";
+
+/// What went wrong on the remote side.
+#[derive(Debug, Error)]
+pub enum RemoteError {
+    /// A vehicle name that cannot be a key.
+    #[error("--vehicle {name:?}: 1 to 64 letters, digits, '-' or '_'")]
+    Vehicle {
+        /// What was given.
+        name: String,
+    },
+    /// A bad endpoint.
+    #[error(
+        "{flag} {text}: not a zenoh TCP endpoint (tcp/HOST:PORT, e.g. {DEFAULT_LISTEN}): {why}"
+    )]
+    Endpoint {
+        /// The flag.
+        flag: &'static str,
+        /// What was given.
+        text: String,
+        /// zenoh's reason.
+        why: String,
+    },
+    /// The credentials (file or user) are unusable.
+    #[error("{what}")]
+    Credentials {
+        /// What is wrong.
+        what: String,
+    },
+    /// zenoh refused or failed.
+    #[error("{what}: {why}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// zenoh's reason.
+        why: String,
+    },
+    /// A sample that does not decode.
+    #[error("a state from vehicle {vehicle} does not decode: {why}")]
+    Decode {
+        /// The vehicle.
+        vehicle: String,
+        /// Why.
+        why: String,
+    },
+    /// A sample of another schema.
+    #[error("vehicle {vehicle} publishes state schema {got}, this finctl reads {SCHEMA_VERSION}: use the finctl of the vehicle's release")]
+    Schema {
+        /// The vehicle.
+        vehicle: String,
+        /// Its schema.
+        got: u32,
+    },
+}
+
+/// `what` failed in zenoh.
+pub(crate) fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> RemoteError {
+    let what = what.into();
+    move |e| RemoteError::Zenoh {
+        what,
+        why: e.to_string(),
+    }
+}
+
+/// A checked vehicle name.
+pub fn check_vehicle(name: &str) -> Result<&str, RemoteError> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(name)
+    } else {
+        Err(RemoteError::Vehicle { name: name.into() })
+    }
+}
+
+/// The keys of vehicle `v`.
+pub fn key(v: &str, what: &str) -> String {
+    format!("finforce/{v}/{what}")
+}
+
+/// The vehicle of a `finforce/V/...` key.
+pub fn vehicle_of(key: &str) -> Option<&str> {
+    key.strip_prefix("finforce/")?.split('/').next()
+}
+
+/// The bridge's news once a second.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Heartbeat {
+    /// The vehicle.
+    pub vehicle: String,
+    /// Whether the daemon published within the last second.
+    pub daemon_running: bool,
+    /// The daemon's last cycle the bridge saw.
+    pub last_cycle: Option<u64>,
+    /// States forwarded since the bridge started.
+    pub forwarded: u64,
+    /// The decimated rate, Hz.
+    pub hz: f64,
+    /// Whether remote commands (other than the e-stop) are open.
+    pub commands: bool,
+}
+
+/// A command's answer on the wire (the daemon's [`CommandReply`], or the bridge's refusal).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RemoteReply {
+    /// Accepted.
+    pub accepted: bool,
+    /// The configuration generation in force once it applied.
+    pub generation: u64,
+    /// The first cycle it applies to.
+    pub cycle: u64,
+    /// The reason, or a note.
+    pub reason: String,
+}
+
+impl From<&CommandReply> for RemoteReply {
+    fn from(r: &CommandReply) -> Self {
+        Self {
+            accepted: r.is_accepted(),
+            generation: r.generation,
+            cycle: r.cycle,
+            reason: r.reason().to_string(),
+        }
+    }
+}
+
+impl From<&RemoteReply> for CommandReply {
+    fn from(r: &RemoteReply) -> Self {
+        if r.accepted {
+            CommandReply::accepted(r.generation, r.cycle, &r.reason)
+        } else {
+            CommandReply::rejected(r.generation, r.cycle, &r.reason)
+        }
+    }
+}
+
+/// A state on the wire.
+pub fn encode_state(s: &CycleState) -> Vec<u8> {
+    rmp_serde::to_vec_named(s).expect("a CycleState serialises")
+}
+
+/// A state off the wire, checked for this finctl's schema.
+pub fn decode_state(vehicle: &str, bytes: &[u8]) -> Result<CycleState, RemoteError> {
+    let s: CycleState = rmp_serde::from_slice(bytes).map_err(|e| RemoteError::Decode {
+        vehicle: vehicle.into(),
+        why: e.to_string(),
+    })?;
+    if s.schema != SCHEMA_VERSION {
+        return Err(RemoteError::Schema {
+            vehicle: vehicle.into(),
+            got: s.schema,
+        });
+    }
+    Ok(s)
+}
+
+fn endpoint(flag: &'static str, text: &str) -> Result<String, RemoteError> {
+    let bad = |why: &str| RemoteError::Endpoint {
+        flag,
+        text: text.into(),
+        why: why.into(),
+    };
+    let rest = text
+        .strip_prefix("tcp/")
+        .ok_or_else(|| bad("only tcp/ is built in"))?;
+    let (host, port) = rest.rsplit_once(':').ok_or_else(|| bad("no :PORT"))?;
+    if host.is_empty() || port.parse::<u16>().is_err() {
+        return Err(bad("HOST:PORT with a port 0-65535"));
+    }
+    Ok(text.to_string())
+}
+
+fn insert(c: &mut Config, key: &str, json5: &str) -> Result<(), RemoteError> {
+    c.insert_json5(key, json5).map_err(|e| RemoteError::Zenoh {
+        what: format!("zenoh configuration {key}"),
+        why: e.to_string(),
+    })
+}
+
+/// A remote finctl's configuration: a client of `endpoint`, with `user`/`password` when given.
+pub fn client_config(
+    endpoint_text: &str,
+    credentials: Option<(&str, &str)>,
+) -> Result<Config, RemoteError> {
+    let e = endpoint("--remote", endpoint_text)?;
+    let mut c = Config::default();
+    insert(&mut c, "mode", "\"client\"")?;
+    insert(
+        &mut c,
+        "connect/endpoints",
+        &serde_json::to_string(&[e]).unwrap(),
+    )?;
+    insert(&mut c, "scouting/multicast/enabled", "false")?;
+    if let Some((user, password)) = credentials {
+        insert(
+            &mut c,
+            "transport/auth/usrpwd",
+            &serde_json::json!({ "user": user, "password": password }).to_string(),
+        )?;
+    }
+    Ok(c)
+}
+
+/// The bridge's configuration: a router on `listen`, linked to the routers in `connect`;
+/// with `users`, zenoh's user/password dictionary (`user:password` lines) is required of every
+/// client, and only `operators` may reach `finforce/V/command`.
+pub fn bridge_config(
+    vehicle: &str,
+    listen: &[String],
+    connect: &[String],
+    users: Option<(&Path, &[String])>,
+) -> Result<Config, RemoteError> {
+    let mut c = Config::default();
+    insert(&mut c, "mode", "\"router\"")?;
+    let l: Vec<String> = listen
+        .iter()
+        .map(|e| endpoint("--listen", e))
+        .collect::<Result<_, _>>()?;
+    let k: Vec<String> = connect
+        .iter()
+        .map(|e| endpoint("--connect", e))
+        .collect::<Result<_, _>>()?;
+    insert(
+        &mut c,
+        "listen/endpoints",
+        &serde_json::to_string(&l).unwrap(),
+    )?;
+    insert(
+        &mut c,
+        "connect/endpoints",
+        &serde_json::to_string(&k).unwrap(),
+    )?;
+    insert(&mut c, "scouting/multicast/enabled", "false")?;
+    if let Some((file, operators)) = users {
+        let names = read_users(file)?;
+        for o in operators {
+            if !names.contains(o) {
+                return Err(RemoteError::Credentials {
+                    what: format!("--operators {o}: not a user of {}", file.display()),
+                });
+            }
+        }
+        insert(
+            &mut c,
+            "transport/auth/usrpwd/dictionary_file",
+            &serde_json::to_string(&file.display().to_string()).unwrap(),
+        )?;
+        let viewers: Vec<&String> = names.iter().filter(|n| !operators.contains(n)).collect();
+        if !viewers.is_empty() {
+            // the command queryable is neither visible to nor reachable by a viewer
+            let acl = serde_json::json!({
+                "enabled": true,
+                "default_permission": "allow",
+                "rules": [{
+                    "id": "no-commands",
+                    "permission": "deny",
+                    "flows": ["ingress", "egress"],
+                    "messages": ["query", "declare_queryable"],
+                    "key_exprs": [key(vehicle, "command")],
+                }],
+                "subjects": [{ "id": "viewers", "usernames": viewers }],
+                "policies": [{ "rules": ["no-commands"], "subjects": ["viewers"] }],
+            });
+            insert(&mut c, "access_control", &acl.to_string())?;
+        }
+    }
+    Ok(c)
+}
+
+/// The user names of a zenoh user/password dictionary (`user:password` per line).
+pub fn read_users(file: &Path) -> Result<Vec<String>, RemoteError> {
+    let text = std::fs::read_to_string(file).map_err(|e| RemoteError::Credentials {
+        what: format!("--users {}: {e}", file.display()),
+    })?;
+    let mut names = vec![];
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        match line.split_once(':') {
+            Some((u, p)) if !u.is_empty() && !p.is_empty() => names.push(u.to_string()),
+            _ => {
+                return Err(RemoteError::Credentials {
+                    what: format!(
+                        "--users {} line {}: not user:password",
+                        file.display(),
+                        i + 1
+                    ),
+                })
+            }
+        }
+    }
+    if names.is_empty() {
+        return Err(RemoteError::Credentials {
+            what: format!("--users {}: no user:password line", file.display()),
+        });
+    }
+    Ok(names)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_keys_and_endpoints_are_checked() {
+        assert!(check_vehicle("tuna-1_b").is_ok());
+        for bad in ["", "a/b", "a*", "ä", &"x".repeat(65)] {
+            let e = check_vehicle(bad).unwrap_err().to_string();
+            assert!(e.contains("--vehicle"), "{e}");
+        }
+        assert_eq!(key("tuna", "state"), "finforce/tuna/state");
+        assert_eq!(vehicle_of("finforce/tuna/alive"), Some("tuna"));
+        assert!(client_config("tcp/127.0.0.1:7447", None).is_ok());
+        for bad in [
+            "127.0.0.1:7447",
+            "udp/1.2.3.4:5",
+            "tcp/:5",
+            "tcp/host:99999",
+        ] {
+            let e = client_config(bad, None).unwrap_err().to_string();
+            assert!(e.contains("--remote") && e.contains(bad), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_state_round_trips_with_its_non_finite_values() {
+        let mut s = CycleState {
+            schema: SCHEMA_VERSION,
+            cycle: 77,
+            ..CycleState::default()
+        };
+        s.links[1].force_n = f64::NAN;
+        s.links[2].u = -0.25;
+        let back = decode_state("v", &encode_state(&s)).unwrap();
+        assert!(back.links[1].force_n.is_nan());
+        assert_eq!(back.links[2].u, -0.25);
+        assert_eq!(back.cycle, 77);
+        s.schema = SCHEMA_VERSION + 1;
+        let e = decode_state("v", &encode_state(&s))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("schema"), "{e}");
+        assert!(decode_state("v", b"junk").is_err());
+    }
+
+    #[test]
+    fn users_files_and_operators_are_checked() {
+        let dir = std::env::temp_dir().join(format!("finforce-users-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("users");
+        std::fs::write(&f, "op:secret\nview:pw\n").unwrap();
+        assert_eq!(read_users(&f).unwrap(), ["op", "view"]);
+        let l = [DEFAULT_LISTEN.to_string()];
+        assert!(bridge_config("t", &l, &[], Some((&f, &["op".into()]))).is_ok());
+        let e = bridge_config("t", &l, &[], Some((&f, &["nobody".into()])))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--operators nobody"), "{e}");
+        std::fs::write(&f, "op\n").unwrap();
+        assert!(read_users(&f).unwrap_err().to_string().contains("line 1"));
+        std::fs::remove_dir_all(&dir).unwrap();
+        let e = read_users(&dir).unwrap_err().to_string();
+        assert!(e.contains("--users"), "{e}");
+    }
+}

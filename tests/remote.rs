@@ -1,0 +1,215 @@
+//! The zenoh bridge (`finctl bridge`) as a process against an in-test publisher of
+//! `finforce/state` (iceoryx2, no CAN needed), watched through `finforce::remote::client` on
+//! loopback: states arrive decimated and as published, the vehicle is listed with its
+//! heartbeat, a client without the password is refused, and a killed bridge shows as a lost
+//! link. With the daemon, commands and a remote `finctl` across vcan0: `tests/vcan/remote.rs`.
+//! `cargo test --release --test remote -- --ignored --nocapture` measures latency and
+//! bandwidth at 50 and 400 Hz.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::{mpsc, Mutex};
+use std::time::{Duration, Instant};
+
+use finforce::daemon::cycle::Publisher;
+use finforce::daemon::rt::monotonic_now_ns;
+use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
+use finforce::remote::client::{list, Link, Remote, RemoteOptions};
+use finforce::remote::encode_state;
+
+const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
+const WAIT: Duration = Duration::from_secs(60);
+/// The service admits a single publisher: one test at a time publishes.
+static PUBLISHING: Mutex<()> = Mutex::new(());
+
+fn sample(k: u64) -> CycleState {
+    let mut s = CycleState {
+        schema: SCHEMA_VERSION,
+        cycle: k,
+        period_s: 1.0 / 400.0,
+        published_mono_ns: monotonic_now_ns(),
+        ..CycleState::default()
+    };
+    s.links[2].force_n = 0.25 * k as f64;
+    s.links[1].u = f64::NAN;
+    s
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// `finctl bridge --vehicle tuna ARGS` on a free loopback port, once it serves.
+fn bridge(args: &[&str]) -> (Child, String) {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut c = Command::new(FINCTL)
+        .args(["bridge", "--vehicle", "tuna", "--listen", &endpoint])
+        .args(args)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = mpsc::channel();
+    let err = c.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            eprintln!("  [bridge] {l}");
+            let _ = tx.send(l);
+        }
+    });
+    loop {
+        let Ok(l) = rx.recv_timeout(WAIT) else {
+            let _ = c.kill();
+            let _ = c.wait();
+            panic!("the bridge never served");
+        };
+        if l.contains("bridge for vehicle tuna") {
+            return (c, endpoint);
+        }
+    }
+}
+
+fn opts(endpoint: &str, cred: Option<(&str, &str)>) -> RemoteOptions {
+    RemoteOptions {
+        endpoint: endpoint.into(),
+        credentials: cred.map(|(u, p)| (u.into(), p.into())),
+    }
+}
+
+/// Publish at the daemon's pace from cycle `*k` until `done` says so (bounded), handing every
+/// remote state to `got`.
+fn publish_until(
+    p: &mut StatePublisher,
+    k: &mut u64,
+    r: &Remote,
+    mut got: impl FnMut(CycleState) -> bool,
+) {
+    let end = Instant::now() + WAIT;
+    loop {
+        p.publish(&sample(*k));
+        *k += 1;
+        while let Some(s) = r.next().unwrap() {
+            if got(s) {
+                return;
+            }
+        }
+        assert!(Instant::now() < end, "never done");
+        std::thread::sleep(Duration::from_micros(2500));
+    }
+}
+
+#[test]
+fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() {
+    let _one = PUBLISHING.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("remote-host");
+    std::fs::create_dir_all(&dir).unwrap();
+    let users = dir.join("users");
+    std::fs::write(&users, "op:op-secret\n").unwrap();
+    let (mut b, endpoint) = bridge(&["--users", users.to_str().unwrap()]);
+    let mut p = StatePublisher::create().unwrap();
+    let mut k = 0;
+
+    // without the password: refused
+    let e = Remote::open(&opts(&endpoint, None), "tuna")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("refused this client"), "{e}");
+    let e = Remote::open(&opts(&endpoint, Some(("op", "nope"))), "tuna")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("refused this client"), "{e}");
+
+    let o = opts(&endpoint, Some(("op", "op-secret")));
+    let r = Remote::open(&o, "tuna").unwrap();
+    let mut seen = vec![];
+    publish_until(&mut p, &mut k, &r, |s| {
+        seen.push(s);
+        seen.len() == 20
+    });
+    let cycles: Vec<u64> = seen.iter().map(|s| s.cycle).collect();
+    // 50 Hz of 400: every 8th cycle, as published (the NaN too)
+    for w in cycles.windows(2) {
+        assert_eq!(w[1] - w[0], 8, "{cycles:?}");
+    }
+    for s in &seen {
+        assert_eq!(s.links[2].force_n, 0.25 * s.cycle as f64);
+        assert!(s.links[1].u.is_nan());
+    }
+    // listed, with a heartbeat that saw the daemon
+    let vehicles = list(&o, Duration::from_secs(2)).unwrap();
+    assert_eq!(vehicles.len(), 1, "{vehicles:?}");
+    assert_eq!(vehicles[0].0, "tuna");
+    let mut beat = None;
+    publish_until(&mut p, &mut k, &r, |_| {
+        beat = r.heartbeat();
+        beat.is_some()
+    });
+    let beat = beat.unwrap();
+    assert!(beat.daemon_running && !beat.commands, "{beat:?}");
+    // the bridge dies: the link shows lost
+    assert_eq!(r.link(), Link::Up);
+    b.kill().unwrap();
+    b.wait().unwrap();
+    let end = Instant::now() + WAIT;
+    while r.link() == Link::Up {
+        assert!(Instant::now() < end, "the lost link never showed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Latency (CLOCK_MONOTONIC publish -> remote receipt, one host) and payload bandwidth: a
+/// thread publishes at the daemon's pace, this one blocks on the remote receive.
+#[test]
+#[ignore]
+fn remote_latency_and_bandwidth() {
+    let _one = PUBLISHING.lock().unwrap_or_else(|e| e.into_inner());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    let publisher = std::thread::spawn(move || {
+        // iceoryx2 ports stay on the thread that made them
+        let mut p = StatePublisher::create().unwrap();
+        let mut k = 0;
+        while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+            p.publish(&sample(k));
+            k += 1;
+            std::thread::sleep(Duration::from_micros(2500));
+        }
+    });
+    for hz in ["50", "400"] {
+        let (mut b, endpoint) = bridge(&["--hz", hz]);
+        let r = Remote::open(&opts(&endpoint, None), "tuna").unwrap();
+        let (mut lat, mut bytes) = (vec![], 0usize);
+        let want = if hz == "50" { 500 } else { 4000 };
+        // the first states may be old (the service's history): from the second on
+        r.wait(WAIT).unwrap().expect("a first state");
+        let t0 = Instant::now();
+        while lat.len() < want {
+            let s = r.wait(WAIT).unwrap().expect("a state");
+            lat.push(monotonic_now_ns().saturating_sub(s.published_mono_ns));
+            bytes += encode_state(&s).len();
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        lat.sort_unstable();
+        let q = |f: f64| lat[((lat.len() - 1) as f64 * f) as usize] as f64 / 1e3;
+        println!(
+            "bridge --hz {hz}: {} states in {secs:.1} s ({:.0} Hz), latency p50 {:.0} us, p99 {:.0} us, \
+             max {:.0} us; payload {} bytes per state, {:.1} kB/s",
+            lat.len(),
+            lat.len() as f64 / secs,
+            q(0.5),
+            q(0.99),
+            q(1.0),
+            bytes / lat.len(),
+            bytes as f64 / secs / 1e3
+        );
+        b.kill().unwrap();
+        b.wait().unwrap();
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    publisher.join().unwrap();
+}
