@@ -4,15 +4,18 @@
 //! SIGKILL everything but the last chunk still reads. With the daemon across vcan0:
 //! `tests/vcan/`.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::Command;
 use std::time::Duration;
 
 use finforce::daemon::cycle::Publisher;
 use finforce::ipc::log::read;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
+
+#[allow(dead_code)]
+#[path = "support/procs.rs"]
+mod procs;
+use procs::Proc;
 
 const FINLOG: &str = env!("CARGO_BIN_EXE_finlog");
 
@@ -28,32 +31,11 @@ fn sample(k: u64) -> CycleState {
     s
 }
 
-fn start(dir: &Path) -> (Child, mpsc::Receiver<String>) {
-    let mut c = Command::new(FINLOG)
-        .args(["--out", dir.to_str().unwrap()])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = mpsc::channel();
-    let err = c.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for l in BufReader::new(err).lines().map_while(Result::ok) {
-            eprintln!("  [finlog] {l}");
-            let _ = tx.send(l);
-        }
-    });
-    (c, rx)
-}
-
-fn wait_for(rx: &mpsc::Receiver<String>, what: &str) -> String {
-    loop {
-        let l = rx
-            .recv_timeout(Duration::from_secs(30))
-            .unwrap_or_else(|_| panic!("finlog never said {what:?}"));
-        if l.contains(what) {
-            return l;
-        }
-    }
+fn start(dir: &Path) -> Proc {
+    Proc::start(
+        Command::new(FINLOG).args(["--out", dir.to_str().unwrap()]),
+        FINLOG,
+    )
 }
 
 /// At 1 kHz, 2.5 times the daemon's rate (the subscriber buffer holds 1 s of samples).
@@ -108,19 +90,17 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
 
     // a clean run, finished by SIGTERM
     let dir = base.join("clean");
-    let (c, rx) = start(&dir);
-    wait_for(&rx, "subscribed");
+    let c = start(&dir);
+    c.expect_line("subscribed");
     publish(&mut p, 0..1500);
     // then a burst, and the stop at once: what finlog has not written yet is still queued,
     // and a stop writes it
     for k in 1500..2000 {
         p.publish(&sample(k));
     }
-    // SAFETY: kill(2) on our own child; no memory is touched.
-    unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-    let line = wait_for(&rx, "stopped:");
-    let mut c = c;
-    assert!(c.wait().unwrap().success());
+    c.signal(libc::SIGTERM);
+    let line = c.expect_line("stopped:");
+    c.wait_success();
     assert!(
         line.contains("2000 samples") && line.contains(" 0 missed"),
         "{line}"
@@ -154,8 +134,8 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
 
     // SIGKILL mid-run: all but the last chunk can still be read
     let dir = base.join("killed");
-    let (mut c, rx) = start(&dir);
-    wait_for(&rx, "subscribed");
+    let c = start(&dir);
+    c.expect_line("subscribed");
     publish(&mut p, 2000..5000);
     // killed once 2000 samples are on disk, whatever the machine's speed
     let end = std::time::Instant::now() + Duration::from_secs(30);
@@ -170,8 +150,7 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    c.kill().unwrap();
-    c.wait().unwrap();
+    c.kill();
     let f = files(&dir);
     let msgs = read(&f[0]).unwrap();
     assert!(msgs.len() >= 2000, "only {} of 3000 readable", msgs.len());

@@ -5,16 +5,19 @@
 //! schema). The samples arrive as published, at the decimated rate, while finlog still logs
 //! every one; without `--out` it serves only; bad flags are errors that name them.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use finforce::daemon::cycle::Publisher;
 use finforce::ipc::log::read;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
 use serde_json::Value;
+
+#[allow(dead_code)]
+#[path = "support/procs.rs"]
+mod procs;
+use procs::Proc;
 
 const FINLOG: &str = env!("CARGO_BIN_EXE_finlog");
 const CLIENT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/foxglove_client.py");
@@ -31,37 +34,6 @@ fn sample(k: u64) -> CycleState {
     s.links[2].force_n = 0.25 * k as f64;
     s.links[2].mode = 3;
     s
-}
-
-/// A child whose stderr lines are forwarded and queued.
-fn spawn(cmd: &mut Command, tag: &'static str) -> (Child, mpsc::Receiver<String>) {
-    let mut c = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = mpsc::channel();
-    let err = c.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for l in BufReader::new(err).lines().map_while(Result::ok) {
-            eprintln!("  [{tag}] {l}");
-            let _ = tx.send(l);
-        }
-    });
-    (c, rx)
-}
-
-fn wait_for(rx: &mpsc::Receiver<String>, what: &str) -> String {
-    let end = Instant::now() + WAIT;
-    loop {
-        let left = end.saturating_duration_since(Instant::now());
-        let l = rx
-            .recv_timeout(left)
-            .unwrap_or_else(|_| panic!("never said {what:?}"));
-        if l.contains(what) {
-            return l;
-        }
-    }
 }
 
 /// Whether the client's Python packages are there (a loud skip otherwise, a failure where
@@ -92,8 +64,8 @@ struct Run {
 /// finlog with `args` (its live view on a free loopback port), the client for `count` samples
 /// while `p` publishes from cycle `*k` on at the daemon's rate, then SIGTERM.
 fn run(p: &mut StatePublisher, k: &mut u64, args: &[&str], count: usize) -> Run {
-    let (mut finlog, rx) = spawn(Command::new(FINLOG).args(args), "finlog");
-    let line = wait_for(&rx, "Foxglove live view on ws://");
+    let finlog = Proc::start(Command::new(FINLOG).args(args), FINLOG);
+    let line = finlog.expect_line("Foxglove live view on ws://");
     let url = line
         .split_whitespace()
         .find(|w| w.starts_with("ws://"))
@@ -101,28 +73,29 @@ fn run(p: &mut StatePublisher, k: &mut u64, args: &[&str], count: usize) -> Run 
         .to_string();
     assert!(url.starts_with("ws://127.0.0.1:"), "{line}");
     assert!(line.contains("this machine only"), "{line}");
-    wait_for(&rx, "subscribed to finforce/state");
-    let (mut client, crx) = spawn(
+    finlog.expect_line("subscribed to finforce/state");
+    let mut client = Proc::start(
         Command::new("python3")
             .arg(CLIENT)
             .arg(&url)
             .arg("/finforce/state")
-            .arg(count.to_string()),
-        "client",
+            .arg(count.to_string())
+            .stdout(Stdio::piped()),
+        CLIENT,
     );
     // its report is read as it comes (a report bigger than the pipe would block it)
-    let mut stdout = client.stdout.take().unwrap();
+    let mut stdout = client.child().stdout.take().unwrap();
     let report = std::thread::spawn(move || {
         let mut out = String::new();
         std::io::Read::read_to_string(&mut stdout, &mut out).map(|_| out)
     });
-    wait_for(&crx, "subscribed");
+    client.expect_line("subscribed");
     // publish until the client has its samples (its own 60 s bound ends it otherwise)
     let end = Instant::now() + WAIT * 2;
     let status = loop {
         p.publish(&sample(*k));
         *k += 1;
-        if let Some(st) = client.try_wait().unwrap() {
+        if let Some(st) = client.child().try_wait().unwrap() {
             break st;
         }
         assert!(Instant::now() < end, "the client never finished");
@@ -130,10 +103,9 @@ fn run(p: &mut StatePublisher, k: &mut u64, args: &[&str], count: usize) -> Run 
     };
     let out = report.join().unwrap().unwrap();
     assert!(status.success(), "the client failed ({status}): {out}");
-    // SAFETY: kill(2) on our own child; no memory is touched.
-    unsafe { libc::kill(finlog.id() as i32, libc::SIGTERM) };
-    let finlog_summary = wait_for(&rx, "stopped:");
-    assert!(finlog.wait().unwrap().success());
+    finlog.signal(libc::SIGTERM);
+    let finlog_summary = finlog.expect_line("stopped:");
+    finlog.wait_success();
     let client: Value = serde_json::from_str(out.trim()).unwrap();
     Run {
         samples: client["samples"].as_array().unwrap().clone(),
@@ -167,17 +139,16 @@ fn live_view_cpu() {
     let mut k = 0;
     let out = |n: &str| dir.join(n).to_str().unwrap().to_string();
     // logging only: the same pace, no live view
-    let (mut finlog, rx) = spawn(Command::new(FINLOG).args(["--out", &out("a")]), "finlog");
-    wait_for(&rx, "subscribed to finforce/state");
+    let finlog = Proc::start(Command::new(FINLOG).args(["--out", &out("a")]), FINLOG);
+    finlog.expect_line("subscribed to finforce/state");
     for _ in 0..4000 {
         p.publish(&sample(k));
         k += 1;
         std::thread::sleep(Duration::from_micros(2500));
     }
-    // SAFETY: kill(2) on our own child; no memory is touched.
-    unsafe { libc::kill(finlog.id() as i32, libc::SIGTERM) };
-    let line = wait_for(&rx, "stopped:");
-    finlog.wait().unwrap();
+    finlog.signal(libc::SIGTERM);
+    let line = finlog.expect_line("stopped:");
+    finlog.wait_success();
     let mut rows = vec![("logging only", line)];
     for (what, hz, n) in [
         ("+ live view, 50 Hz", "50", 500),

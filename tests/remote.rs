@@ -6,9 +6,7 @@
 //! `cargo test --release --test remote -- --ignored --nocapture` measures latency and
 //! bandwidth at 50 and 400 Hz.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::{mpsc, Mutex};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use finforce::daemon::cycle::Publisher;
@@ -16,6 +14,11 @@ use finforce::daemon::rt::monotonic_now_ns;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
 use finforce::remote::client::{list, Link, Remote, RemoteOptions};
 use finforce::remote::encode_state;
+
+#[allow(dead_code)]
+#[path = "support/procs.rs"]
+mod procs;
+use procs::{free_port, Proc};
 
 const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
 const WAIT: Duration = Duration::from_secs(60);
@@ -35,41 +38,18 @@ fn sample(k: u64) -> CycleState {
     s
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+/// `finctl bridge --vehicle tuna ARGS` on a free loopback port, once it serves.
+fn bridge(args: &[&str]) -> (Proc, String) {
+    bridge_for("tuna", args)
 }
 
-/// `finctl bridge --vehicle tuna ARGS` on a free loopback port, once it serves.
-fn bridge(args: &[&str]) -> (Child, String) {
+/// `finctl bridge --vehicle VEHICLE ARGS` on a free loopback port, once it serves.
+fn bridge_for(vehicle: &str, args: &[&str]) -> (Proc, String) {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut c = Command::new(FINCTL)
-        .args(["bridge", "--vehicle", "tuna", "--listen", &endpoint])
-        .args(args)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = mpsc::channel();
-    let err = c.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for l in BufReader::new(err).lines().map_while(Result::ok) {
-            eprintln!("  [bridge] {l}");
-            let _ = tx.send(l);
-        }
-    });
-    loop {
-        let Ok(l) = rx.recv_timeout(WAIT) else {
-            let _ = c.kill();
-            let _ = c.wait();
-            panic!("the bridge never served");
-        };
-        if l.contains("bridge for vehicle tuna") {
-            return (c, endpoint);
-        }
-    }
+    let mut a = vec!["bridge", "--vehicle", vehicle, "--listen", &endpoint];
+    a.extend_from_slice(args);
+    let ready = format!("bridge for vehicle {vehicle}");
+    (Proc::spawn(FINCTL, &a, &ready), endpoint)
 }
 
 fn opts(endpoint: &str, cred: Option<(&str, &str)>) -> RemoteOptions {
@@ -108,7 +88,7 @@ fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() 
     std::fs::create_dir_all(&dir).unwrap();
     let users = dir.join("users");
     std::fs::write(&users, "op:op-secret\n").unwrap();
-    let (mut b, endpoint) = bridge(&["--users", users.to_str().unwrap()]);
+    let (b, endpoint) = bridge(&["--users", users.to_str().unwrap()]);
     let mut p = StatePublisher::create().unwrap();
     let mut k = 0;
 
@@ -153,13 +133,54 @@ fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() 
     assert!(beat.daemon_running && !beat.commands, "{beat:?}");
     // the bridge dies: the link shows lost
     assert_eq!(r.link(), Link::Up);
-    b.kill().unwrap();
-    b.wait().unwrap();
+    b.kill();
     let end = Instant::now() + WAIT;
     while r.link() == Link::Up {
         assert!(Instant::now() < end, "the lost link never showed");
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// A fleet: a second vehicle's bridge links to the first (`--connect`), and a client of the
+/// first lists both, each with its own heartbeat, and watches either.
+#[test]
+fn a_client_of_one_bridge_lists_every_vehicle_linked_to_it() {
+    let _one = PUBLISHING.lock().unwrap_or_else(|e| e.into_inner());
+    let (tuna, endpoint) = bridge_for("tuna", &[]);
+    let (salmon, _) = bridge_for("salmon", &["--connect", &endpoint, "--hz", "20"]);
+    let mut p = StatePublisher::create().unwrap();
+    let mut k = 0;
+    let o = opts(&endpoint, None);
+    // the second router's liveliness token reaches the first once the two have linked
+    let end = Instant::now() + WAIT;
+    let vehicles = loop {
+        p.publish(&sample(k));
+        k += 1;
+        let v = list(&o, Duration::from_secs(2)).unwrap();
+        if v.len() == 2 && v.iter().all(|(_, h)| h.is_some()) {
+            break v;
+        }
+        assert!(Instant::now() < end, "never listed both vehicles: {v:?}");
+    };
+    let names: Vec<&str> = vehicles.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["salmon", "tuna"]);
+    for (name, beat) in &vehicles {
+        let beat = beat.as_ref().unwrap();
+        assert_eq!(&beat.vehicle, name);
+        assert_eq!(beat.hz, if name == "salmon" { 20.0 } else { 50.0 });
+    }
+    // the far vehicle's state comes through the near router
+    let r = Remote::open(&o, "salmon").unwrap();
+    let mut seen = vec![];
+    publish_until(&mut p, &mut k, &r, |s| {
+        seen.push(s.cycle);
+        seen.len() == 5
+    });
+    for w in seen.windows(2) {
+        assert_eq!(w[1] - w[0], 20, "{seen:?}");
+    }
+    salmon.kill();
+    tuna.kill();
 }
 
 /// Latency (CLOCK_MONOTONIC publish -> remote receipt, one host) and payload bandwidth: a
@@ -181,7 +202,7 @@ fn remote_latency_and_bandwidth() {
         }
     });
     for hz in ["50", "400"] {
-        let (mut b, endpoint) = bridge(&["--hz", hz]);
+        let (b, endpoint) = bridge(&["--hz", hz]);
         let r = Remote::open(&opts(&endpoint, None), "tuna").unwrap();
         let (mut lat, mut bytes) = (vec![], 0usize);
         let want = if hz == "50" { 500 } else { 4000 };
@@ -207,8 +228,7 @@ fn remote_latency_and_bandwidth() {
             bytes / lat.len(),
             bytes as f64 / secs / 1e3
         );
-        b.kill().unwrap();
-        b.wait().unwrap();
+        b.kill();
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     publisher.join().unwrap();

@@ -11,6 +11,7 @@
 //! `--out` may be left out (a live view without files).
 
 use std::io::Write;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -382,8 +383,6 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
             csv.display()
         );
     }
-    let report = finforce::ipc::log::read_checked(file)?;
-    let msgs = report.samples;
     let out = std::fs::File::create_new(csv).map_err(|e| {
         if e.kind() == std::io::ErrorKind::AlreadyExists {
             anyhow!(
@@ -395,18 +394,36 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
         }
     })?;
     let mut w = std::io::BufWriter::new(out);
-    for (i, m) in msgs.iter().enumerate() {
+    let (mut failed, mut written) = (None, 0usize);
+    // sample by sample: a long run's file never sits in memory as JSON
+    let report = finforce::ipc::log::scan(file, |m| {
         let mut cols = vec![];
-        flatten(m, "", &mut cols);
-        if i == 0 {
-            let names: Vec<&str> = cols.iter().map(|(k, _)| k.as_str()).collect();
-            writeln!(w, "{}", names.join(","))?;
+        flatten(&m, "", &mut cols);
+        let header = written == 0;
+        written += 1;
+        let r = (|| {
+            if header {
+                let names: Vec<&str> = cols.iter().map(|(k, _)| k.as_str()).collect();
+                writeln!(w, "{}", names.join(","))?;
+            }
+            let vals: Vec<&str> = cols.iter().map(|(_, v)| v.as_str()).collect();
+            writeln!(w, "{}", vals.join(","))
+        })();
+        match r {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(e) => {
+                failed = Some(e);
+                ControlFlow::Break(())
+            }
         }
-        let vals: Vec<&str> = cols.iter().map(|(_, v)| v.as_str()).collect();
-        writeln!(w, "{}", vals.join(","))?;
+    });
+    let report = report.inspect_err(|_| drop(std::fs::remove_file(csv)))?;
+    if let Some(e) = failed {
+        bail!("--csv {}: {e}", csv.display());
     }
-    w.flush()?;
-    eprintln!("finlog: {} samples to {}", msgs.len(), csv.display());
+    w.flush()
+        .map_err(|e| anyhow!("--csv {}: {e}", csv.display()))?;
+    eprintln!("finlog: {} samples to {}", report.samples, csv.display());
     if let Some(d) = &report.damage {
         eprintln!(
             "finlog: {}: {d}; the samples before it were exported",

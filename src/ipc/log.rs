@@ -13,6 +13,7 @@ use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::time::{Duration, Instant};
@@ -535,6 +536,36 @@ pub fn read(path: &Path) -> Result<Vec<Value>, LogError> {
 /// Every sound state message of an MCAP file, with chunk CRCs checked, and what is damaged:
 /// reading stops at the first damaged chunk or the truncated end.
 pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
+    let mut samples = vec![];
+    let r = scan(path, |v| {
+        samples.push(v);
+        ControlFlow::Continue(())
+    })?;
+    Ok(ReadReport {
+        samples,
+        configs: r.configs,
+        damage: r.damage,
+    })
+}
+
+/// What [`scan`] found besides the samples it handed over.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanReport {
+    /// How many sound state messages went to the caller.
+    pub samples: usize,
+    /// Every configuration message read, in order: (generation, TOML).
+    pub configs: Vec<(u64, String)>,
+    /// As [`ReadReport::damage`].
+    pub damage: Option<String>,
+}
+
+/// [`read_checked`] one sample at a time: `each` gets every sound state message in order and
+/// may stop the reading (`Break`). Memory is the file's bytes and one chunk, never every
+/// sample as JSON.
+pub fn scan(
+    path: &Path,
+    mut each: impl FnMut(Value) -> ControlFlow<()>,
+) -> Result<ScanReport, LogError> {
     let bytes = std::fs::read(path).map_err(|err| LogError::Io {
         path: path.into(),
         err,
@@ -550,9 +581,11 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
     let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
     let mut rest: &[u8] = &bytes;
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    let mut samples = vec![];
-    let mut configs = vec![];
-    let mut damage = None;
+    let mut out = ScanReport {
+        samples: 0,
+        configs: vec![],
+        damage: None,
+    };
     while let Some(event) = reader.next_event() {
         let record = match event {
             Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
@@ -573,57 +606,56 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
             }
             Ok(mcap::records::Record::Message { header, data }) => {
                 let topic = topics.get(&header.channel_id).map(String::as_str);
-                if let Err(d) = take_message(topic, &data, &mut samples, &mut configs) {
-                    damage = Some(d);
-                    break;
+                match take_message(topic, &data, &mut out) {
+                    Ok(Some(v)) => {
+                        out.samples += 1;
+                        if each(v).is_break() {
+                            break;
+                        }
+                    }
+                    Ok(None) => {}
+                    Err(d) => {
+                        out.damage = Some(d);
+                        break;
+                    }
                 }
             }
             Ok(_) => {}
             Err(e) => {
-                damage = Some(format!("damaged after sample {}: {e}", samples.len()));
+                out.damage = Some(format!("damaged after sample {}: {e}", out.samples));
                 break;
             }
         }
     }
-    Ok(ReadReport {
-        samples,
-        configs,
-        damage,
-    })
+    Ok(out)
 }
 
-/// A state or configuration message into its list; what is wrong with it otherwise.
+/// A state message (returned) or a configuration message (into `out`); what is wrong with
+/// it otherwise.
 fn take_message(
     topic: Option<&str>,
     data: &[u8],
-    samples: &mut Vec<Value>,
-    configs: &mut Vec<(u64, String)>,
-) -> Result<(), String> {
+    out: &mut ScanReport,
+) -> Result<Option<Value>, String> {
     match topic {
-        Some(TOPIC) => match serde_json::from_slice(data) {
-            Ok(v) => samples.push(v),
-            Err(e) => {
-                return Err(format!(
-                    "the sample after sample {} is not JSON ({e})",
-                    samples.len()
-                ))
-            }
-        },
+        Some(TOPIC) => serde_json::from_slice(data)
+            .map(Some)
+            .map_err(|e| format!("the sample after sample {} is not JSON ({e})", out.samples)),
         Some(CONFIG_TOPIC) => {
             let v: Value = serde_json::from_slice(data).unwrap_or(Value::Null);
             match (v["generation"].as_u64(), v["toml"].as_str()) {
-                (Some(g), Some(t)) => configs.push((g, t.to_string())),
-                _ => {
-                    return Err(format!(
-                        "the configuration message after sample {} is not {{generation, toml}}",
-                        samples.len()
-                    ))
+                (Some(g), Some(t)) => {
+                    out.configs.push((g, t.to_string()));
+                    Ok(None)
                 }
+                _ => Err(format!(
+                    "the configuration message after sample {} is not {{generation, toml}}",
+                    out.samples
+                )),
             }
         }
-        _ => {}
+        _ => Ok(None),
     }
-    Ok(())
 }
 
 /// Flatten a JSON sample into `(column, value)` pairs: `links.2.force_n` and so on.
@@ -682,6 +714,26 @@ mod tests {
         assert_eq!(all[200]["cycle"], 201);
         assert_eq!(all[200]["links"][2]["force_n"], 50.25);
         assert_eq!(all[0]["links"][0]["mode_name"], "off");
+        // scan hands over the same samples one by one, and stops when told
+        let mut cycles = vec![];
+        let r = scan(&log.paths[0], |v| {
+            cycles.push(v["cycle"].as_u64().unwrap());
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        let first = read(&log.paths[0]).unwrap();
+        assert_eq!((r.samples, r.damage), (first.len(), None));
+        assert!(cycles.iter().zip(&first).all(|(c, v)| v["cycle"] == *c));
+        let mut n = 0;
+        let r = scan(&log.paths[0], |_| {
+            n += 1;
+            if n == 3 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        });
+        assert_eq!(r.unwrap().samples, 3);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

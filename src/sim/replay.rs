@@ -15,6 +15,7 @@
 //! Offline, not real time: it allocates freely.
 
 use std::collections::BTreeMap;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -199,12 +200,26 @@ fn parse_sample(v: &Value, path: &Path, index: usize) -> Result<Logged, ReplayEr
 pub fn load(paths: &[PathBuf]) -> Result<Log, ReplayError> {
     let mut out = Log::default();
     for path in paths {
-        let r = log::read_checked(path)?;
-        if r.samples.is_empty() {
-            return Err(ReplayError::Empty { path: path.clone() });
+        let first = out.cycles.len();
+        // sample by sample: a long run's files never sit in memory as JSON
+        let mut bad = None;
+        let r = log::scan(path, |v| {
+            match parse_sample(&v, path, out.cycles.len() - first) {
+                Ok(c) => {
+                    out.cycles.push(c);
+                    ControlFlow::Continue(())
+                }
+                Err(e) => {
+                    bad = Some(e);
+                    ControlFlow::Break(())
+                }
+            }
+        })?;
+        if let Some(e) = bad {
+            return Err(e);
         }
-        for (index, v) in r.samples.iter().enumerate() {
-            out.cycles.push(parse_sample(v, path, index)?);
+        if r.samples == 0 {
+            return Err(ReplayError::Empty { path: path.clone() });
         }
         out.configs.extend(r.configs);
         if let Some(d) = r.damage {

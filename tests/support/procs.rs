@@ -1,5 +1,6 @@
 //! Child processes with watched stderr and a tap on vcan0: what the vcan tests
-//! (`tests/vcan`) and the fault matrix (`benches/faults.rs`, `tools/faults`) share. Included by
+//! (`tests/vcan`), the host tests of finlog, its live view and the zenoh bridge, and the
+//! fault matrix (`benches/faults.rs`, `tools/faults`) share. Included by
 //! path; every wait is a bound on a dead process, never a timing assumption.
 
 use std::io::{BufRead, BufReader};
@@ -22,19 +23,36 @@ pub struct Proc {
 impl Proc {
     /// Start `bin args` and wait for a stderr line containing `ready`.
     pub fn spawn(bin: &str, args: &[&str], ready: &str) -> Self {
-        let mut child = Command::new(bin)
-            .args(args)
+        let p = Self::start(Command::new(bin).args(args), bin);
+        p.expect_line(ready);
+        p
+    }
+
+    /// Start `cmd` (its stderr forwarded, tagged with the program's file name), not waiting
+    /// for anything.
+    pub fn start(cmd: &mut Command, bin: &str) -> Self {
+        let mut child = cmd
             .stderr(Stdio::piped())
             .spawn()
             .unwrap_or_else(|e| panic!("spawn {bin}: {e}"));
-        let lines = forward(child.stderr.take().unwrap());
-        let p = Self {
+        let tag = bin.rsplit('/').next().unwrap_or(bin).to_string();
+        let lines = forward(child.stderr.take().unwrap(), tag);
+        Self {
             child,
             lines,
             seen: Default::default(),
-        };
-        p.expect_line(ready);
-        p
+        }
+    }
+
+    /// The child itself (its stdout, `try_wait`).
+    pub fn child(&mut self) -> &mut Child {
+        &mut self.child
+    }
+
+    /// SIGKILL and reap.
+    pub fn kill(mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
     }
 
     /// `finsim can --iface vcan0 ARGS`, once it listens.
@@ -133,11 +151,21 @@ impl Drop for Proc {
     }
 }
 
-pub fn forward(r: ChildStderr) -> mpsc::Receiver<String> {
+/// A TCP port free on loopback just now (for a server the test starts next).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Each line of `r`, echoed to this stderr tagged `[tag]` and queued.
+pub fn forward(r: ChildStderr, tag: String) -> mpsc::Receiver<String> {
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
         for l in BufReader::new(r).lines().map_while(Result::ok) {
-            eprintln!("  [finsim] {l}");
+            eprintln!("  [{tag}] {l}");
             let _ = tx.send(l);
         }
     });

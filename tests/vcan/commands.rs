@@ -148,15 +148,24 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     emu.stop();
     let files = log_files(&dir);
     assert!(files.len() >= 2, "rotated at 1 MB: {files:?}");
-    let mut msgs = vec![];
+    // (cycle, link 3's Ks) of every logged state: a lock-step run has tens of thousands of
+    // them, too many to hold as JSON in the VM's memory
+    let mut msgs: Vec<(u64, f64)> = vec![];
     for f in &files {
-        msgs.extend(finforce::ipc::log::read(f).unwrap());
+        finforce::ipc::log::scan(f, |m| {
+            msgs.push((
+                m["cycle"].as_u64().unwrap(),
+                m["links"][2]["setpoint"]["ks_n_per_m"].as_f64().unwrap(),
+            ));
+            std::ops::ControlFlow::Continue(())
+        })
+        .unwrap();
     }
     // the run's cycles in order across the rotated files, from the first to the daemon's
     // last; every one there or counted as missed. In lock-step nothing paces the daemon, so
     // a logger the VM starves of CPU can fall past its buffer (it says so and counts them;
     // the 60-minute lock-step soak in docs/bench.md, alone on its machine, missed 0 of 880 670).
-    let cycles: Vec<u64> = msgs.iter().map(|m| m["cycle"].as_u64().unwrap()).collect();
+    let cycles: Vec<u64> = msgs.iter().map(|m| m.0).collect();
     assert_eq!(cycles[0], 0);
     assert!(cycles.windows(2).all(|w| w[0] < w[1]), "in order");
     let ran = stopped_after(&daemon_log);
@@ -172,9 +181,7 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     );
     assert_eq!(cycles.len() as u64 + gaps, ran);
     // and the spring change from exactly the cycle the reply named
-    for m in &msgs {
-        let k = m["cycle"].as_u64().unwrap();
-        let ks = m["links"][2]["setpoint"]["ks_n_per_m"].as_f64().unwrap();
+    for &(k, ks) in &msgs {
         let want = if k >= spring_from { 35000.0 } else { 20000.0 };
         assert_eq!(ks, want, "cycle {k}");
     }
@@ -307,9 +314,16 @@ fn the_demo_runs_tunes_logs_and_stops_cleanly() {
         .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
         .collect();
     assert_eq!(mcap.len(), 1, "{files:?}");
-    let msgs = finforce::ipc::log::read(mcap[0]).unwrap();
-    assert!(msgs.len() > 100);
-    assert_eq!(msgs.last().unwrap()["generation"], 2);
+    // sample by sample: the demo's seconds at 400 Hz are too many states to hold as JSON in
+    // the VM's memory
+    let mut last_generation = None;
+    let r = finforce::ipc::log::scan(mcap[0], |m| {
+        last_generation = m["generation"].as_u64();
+        std::ops::ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert!(r.samples > 100 && r.damage.is_none(), "{r:?}");
+    assert_eq!(last_generation, Some(2));
 }
 
 #[test]

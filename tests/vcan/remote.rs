@@ -12,17 +12,10 @@ use std::sync::mpsc;
 use serde_json::Value;
 
 use super::daemon::{finctl, lockstep_pair};
+use super::procs::free_port;
 use super::{vcan, Proc, WAIT};
 
 const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// `finctl --remote ENDPOINT [--vehicle tuna] [--user U, password P] ARGS`.
 fn remote(endpoint: &str, user: Option<(&str, &str)>, args: &[&str]) -> Output {

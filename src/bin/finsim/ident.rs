@@ -2,17 +2,18 @@
 //! emulator in-process, logged as finlog logs) and `finsim fit` (the link's hydraulics from
 //! such a log, finlog's MCAP or its CSV export).
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use finforce::contract::IdentStatus;
 use finforce::daemon::config::Config;
 use finforce::ipc::config_feed::config_text;
-use finforce::ipc::log::{read_checked, McapLog};
+use finforce::ipc::log::{scan, McapLog};
 use finforce::model::presets;
 use finforce::outln;
 use finforce::sim::fit::report::{analyse, write_plot};
-use finforce::sim::fit::{FitOptions, Range, Record};
+use finforce::sim::fit::{FitOptions, JsonRecord, Range, Record};
 use finforce::sim::ident_run::{record, with_experiment};
 
 #[path = "../common/excitation.rs"]
@@ -214,14 +215,28 @@ fn link_index(link: usize) -> Result<usize> {
 pub fn read_record(path: &Path, n: usize, range: Range) -> Result<Record> {
     let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
     if bytes.starts_with(mcap::MAGIC) {
-        let r = read_checked(path)?;
+        let mut rec = JsonRecord::new(n).with_context(|| path.display().to_string())?;
+        let mut bad = None;
+        // sample by sample: a long log never sits in memory as JSON
+        let r = scan(path, |v| match rec.push(&v) {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(e) => {
+                bad = Some(e);
+                ControlFlow::Break(())
+            }
+        })?;
+        if let Some(e) = bad {
+            return Err(e).with_context(|| path.display().to_string());
+        }
         if let Some(d) = &r.damage {
             eprintln!(
                 "finsim: {}: {d}; fitting the sound samples before it",
                 path.display()
             );
         }
-        Ok(Record::from_json(&r.samples, n, range).with_context(|| path.display().to_string())?)
+        Ok(rec
+            .finish(range)
+            .with_context(|| path.display().to_string())?)
     } else {
         let text = String::from_utf8(bytes)
             .map_err(|_| anyhow::anyhow!("{}: neither MCAP nor a CSV text", path.display()))?;

@@ -28,7 +28,7 @@ pub mod report;
 use nalgebra::{DMatrix, DVector, SMatrix};
 
 use crate::control::observer::expm;
-pub use record::{Range, Record, RecordError};
+pub use record::{JsonRecord, Range, Record, RecordError};
 
 /// Velocity scale of the Coulomb friction's tanh, m/s (the plant's).
 pub const FRICTION_VS: f64 = 1.0e-3;

@@ -96,23 +96,11 @@ struct Row {
 impl Record {
     /// From samples as JSON (finlog's MCAP messages).
     pub fn from_json(samples: &[Value], link: usize, range: Range) -> Result<Self, RecordError> {
-        check_link(link)?;
-        let rows = samples
-            .iter()
-            .map(|v| {
-                let get = |path: &str| -> Result<f64, RecordError> {
-                    path.split('.')
-                        .try_fold(v, |v, k| match k.parse::<usize>() {
-                            Ok(i) => v.get(i),
-                            Err(_) => v.get(k),
-                        })
-                        .and_then(Value::as_f64)
-                        .ok_or_else(|| RecordError::Column(path.to_string()))
-                };
-                row(&get, link)
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        Self::from_rows(&rows, link, range)
+        let mut r = JsonRecord::new(link)?;
+        for v in samples {
+            r.push(v)?;
+        }
+        r.finish(range)
     }
 
     /// From a CSV export (`finlog export`): a header of flattened names (`links.2.u`), then
@@ -241,6 +229,41 @@ fn check_link(link: usize) -> Result<(), RecordError> {
         Ok(())
     } else {
         Err(RecordError::Link(link.wrapping_add(1)))
+    }
+}
+
+/// A [`Record`] built one logged sample at a time, so a long MCAP log is never held as JSON
+/// (`finforce::ipc::log::scan`).
+pub struct JsonRecord {
+    link: usize,
+    rows: Vec<Row>,
+}
+
+impl JsonRecord {
+    /// For link `link` (1..=4).
+    pub fn new(link: usize) -> Result<Self, RecordError> {
+        check_link(link)?;
+        Ok(Self { link, rows: vec![] })
+    }
+
+    /// The next sample of the log (a state as JSON).
+    pub fn push(&mut self, v: &Value) -> Result<(), RecordError> {
+        let get = |path: &str| -> Result<f64, RecordError> {
+            path.split('.')
+                .try_fold(v, |v, k| match k.parse::<usize>() {
+                    Ok(i) => v.get(i),
+                    Err(_) => v.get(k),
+                })
+                .and_then(Value::as_f64)
+                .ok_or_else(|| RecordError::Column(path.to_string()))
+        };
+        self.rows.push(row(&get, self.link)?);
+        Ok(())
+    }
+
+    /// The record of the samples pushed, cut to `range`.
+    pub fn finish(self, range: Range) -> Result<Record, RecordError> {
+        Record::from_rows(&self.rows, self.link, range)
     }
 }
 
