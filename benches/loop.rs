@@ -32,7 +32,7 @@ use finforce::daemon::fault::Requests;
 use finforce::daemon::rt::{self, WallClock};
 use finforce::emu::{EmuConfig, Emulator, ReplayBus};
 use finforce::ipc::latency::LatencyHist;
-use finforce::ipc::{Receive, StatePublisher, StateSubscriber};
+use finforce::ipc::{Feed, Receive, StatePublisher, StateSubscriber};
 use finforce::model::presets;
 use serde_json::json;
 
@@ -84,7 +84,8 @@ fn receiver(mode: &str, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
     };
     let (tx, rx) = std::sync::mpsc::channel();
     let h = std::thread::spawn(move || {
-        let mut sub = StateSubscriber::open_or_create("finforce-bench-receiver").unwrap();
+        let mut sub =
+            StateSubscriber::open_or_create("finforce-bench-receiver", Feed::Direct).unwrap();
         sub.set_receive(mode);
         tx.send(()).unwrap();
         let mut n = 0;
@@ -204,7 +205,7 @@ struct LoopArgs {
 
 fn busy_subscriber(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<LatencyHist> {
     std::thread::spawn(move || {
-        let sub = StateSubscriber::open_or_create("finforce-bench-busy").unwrap();
+        let sub = StateSubscriber::open_or_create("finforce-bench-busy", Feed::Direct).unwrap();
         let mut h = LatencyHist::default();
         while !stop.load(Ordering::Relaxed) {
             while let Some(s) = sub.next().unwrap() {

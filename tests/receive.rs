@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use finforce::contract::{CycleState, SCHEMA_VERSION};
 use finforce::daemon::cycle::Publisher;
 use finforce::daemon::rt::{monotonic_now_ns, sleep_until_mono_ns};
-use finforce::ipc::{Receive, StatePublisher, StateSubscriber};
+use finforce::ipc::{Feed, Receive, StatePublisher, StateSubscriber};
 
 const SAMPLES: u64 = 800;
 const PERIOD_NS: u64 = 2_500_000;
@@ -40,6 +40,7 @@ fn receive(
     let mut sub = StateSubscriber::open_or_create(
         &format!("receive-test-{mode:?}")
             .replace(|c: char| !c.is_ascii_alphanumeric() && c != '-', ""),
+        Feed::Direct,
     )
     .unwrap();
     sub.set_receive(mode);

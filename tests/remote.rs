@@ -1,5 +1,5 @@
 //! The zenoh bridge (`finctl bridge`) as a process against an in-test publisher of
-//! `finforce/state` (iceoryx2, no CAN needed), watched through `finforce::remote::client` on
+//! `finforce/state` and the daemon's relay to `finforce/view` (iceoryx2, no CAN needed), watched through `finforce::remote::client` on
 //! loopback: states arrive decimated and as published, the vehicle is listed with its
 //! heartbeat, a client without the password is refused, and a killed bridge shows as a lost
 //! link. With the daemon, commands and a remote `finctl` across vcan0: `tests/vcan/remote.rs`.
@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use finforce::daemon::cycle::Publisher;
 use finforce::daemon::rt::monotonic_now_ns;
+use finforce::ipc::relay::Relay;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
 use finforce::remote::client::{list, Link, Remote, RemoteOptions};
 use finforce::remote::encode_state;
@@ -89,6 +90,8 @@ fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() 
     let users = dir.join("users");
     std::fs::write(&users, "op:op-secret\n").unwrap();
     let (b, endpoint) = bridge(&["--users", users.to_str().unwrap()]);
+    // as in finforced: the relay forwards to finforce/view, where the bridge attaches
+    let _relay = Relay::start().unwrap();
     let mut p = StatePublisher::create().unwrap();
     let mut k = 0;
 
@@ -148,6 +151,8 @@ fn a_client_of_one_bridge_lists_every_vehicle_linked_to_it() {
     let _one = PUBLISHING.lock().unwrap_or_else(|e| e.into_inner());
     let (tuna, endpoint) = bridge_for("tuna", &[]);
     let (salmon, _) = bridge_for("salmon", &["--connect", &endpoint, "--hz", "20"]);
+    // as in finforced: the relay forwards to finforce/view, where the bridge attaches
+    let _relay = Relay::start().unwrap();
     let mut p = StatePublisher::create().unwrap();
     let mut k = 0;
     let o = opts(&endpoint, None);
@@ -193,6 +198,8 @@ fn remote_latency_and_bandwidth() {
     let flag = stop.clone();
     let publisher = std::thread::spawn(move || {
         // iceoryx2 ports stay on the thread that made them
+        // as in finforced: the relay forwards to finforce/view, where the bridge attaches
+        let _relay = Relay::start().unwrap();
         let mut p = StatePublisher::create().unwrap();
         let mut k = 0;
         while !flag.load(std::sync::atomic::Ordering::Relaxed) {

@@ -1,6 +1,7 @@
 //! finforced: the real-time control daemon (issues #4, #5). Thin wiring: configuration, the
 //! CAN socket, memory locking, the SCHED_FIFO control thread running `daemon::cycle::run`
-//! (which publishes `finforce/state`), and the main thread's duties: the operator desk on
+//! (which publishes `finforce/state`), the relay thread forwarding it to the viewers'
+//! `finforce/view` (`ipc::relay`), and the main thread's duties: the operator desk on
 //! `finforce/command` (`ipc::desk`, polled every 10 ms), signals (SIGTERM/SIGINT stop
 //! after a neutral cycle, SIGHUP reloads, SIGUSR1 e-stops, SIGUSR2 resets every link and the
 //! e-stop), systemd notification (READY after the first healthy cycle, WATCHDOG only while
@@ -124,6 +125,16 @@ fn daemon(args: &Args) -> Result<()> {
     let mut signals =
         Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1, SIGUSR2]).context("signals")?;
     block_signals(true);
+    // the viewers' feed: its subscriber exists before the control thread's publisher, so
+    // their connection is made before the first cycle and a finctl coming and going never
+    // touches the control thread (`ipc::relay`)
+    let relay = match ipc::relay::Relay::start() {
+        Ok(r) => r,
+        Err(e) => {
+            block_signals(false);
+            return Err(e).context("the relay of finforce/state to finforce/view");
+        }
+    };
     let (tx, rx) = std::sync::mpsc::sync_channel::<Option<String>>(1);
     let thread_ctl = Arc::clone(&ctl);
     let (rt_cfg, lockstep, max_cycles) = (cfg.rt, args.lockstep, args.cycles);
@@ -192,9 +203,15 @@ fn daemon(args: &Args) -> Result<()> {
         .join()
         .map_err(|_| anyhow!("the control thread panicked"))??;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    // after the last cycle: the viewers get it too
+    let r = relay.stop();
     info!(
         "stopped after {} cycles, {} overruns; last valve commands neutral",
         summary.cycles, summary.overruns
+    );
+    info!(
+        "relay: {} states to finforce/view, {} not sent, {} receive errors",
+        r.forwarded, r.failed, r.receive_errors
     );
     let b = &summary.last.bus;
     if b.errors() > 0 {

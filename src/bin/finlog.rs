@@ -25,7 +25,7 @@ use finforce::ipc::config_feed::ConfigSubscriber;
 use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::live::{self, LiveView};
 use finforce::ipc::log::{flatten, McapLog};
-use finforce::ipc::{view, Receive, StateSubscriber};
+use finforce::ipc::{view, Feed, Receive, StateSubscriber};
 
 #[derive(Parser)]
 #[command(name = "finlog", version, about = "Log every finforced state sample")]
@@ -267,7 +267,8 @@ fn log(
     };
     // the subscriber holds the service open: it exists before the daemon's first cycle and
     // across a daemon restart, so every cycle of every run is received
-    let mut sub = StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()))?;
+    let mut sub =
+        StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()), Feed::Direct)?;
     sub.set_receive(receive);
     let configs =
         ConfigSubscriber::open_or_create(&format!("finlog-config-{}", std::process::id()))?;

@@ -5,6 +5,8 @@
 //! |---|---|---|---|
 //! | `finforce/state` | publish-subscribe | [`CycleState`] (schema [`SCHEMA_VERSION`]) | finforced publishes every cycle |
 //! | `finforce/state-ready` | event | - | finforced notifies after each sample; subscribers that sleep wait on it ([`subscriber`]) |
+//! | `finforce/view` | publish-subscribe | [`CycleState`], as the control thread stamped it | finforced's relay thread forwards every sample of `finforce/state` ([`relay`]); finctl and the bridge attach here |
+//! | `finforce/view-ready` | event | - | the relay notifies after each sample it forwards |
 //! | `finforce/command` | request-response | [`command::CommandRequest`] -> [`command::CommandReply`] (version [`command::COMMAND_VERSION`]) | finctl asks, finforced's main thread answers |
 //!
 //! iceoryx2 creates its shared memory 0600: only processes of the daemon's own user can
@@ -12,6 +14,14 @@
 //! handling disabled (iceoryx2 would otherwise take SIGTERM from signal-hook). The publisher
 //! never blocks: a subscriber that does not keep up loses its oldest samples (safe overflow),
 //! which it sees as a gap in the cycle counter.
+//!
+//! Two feeds of the same states ([`Feed`]): a subscriber that arrives while the control thread
+//! runs costs that thread the new connection in its next publish (shared-memory segments
+//! opened and mapped, a socket connected, about 100 allocations: 150-210 us here), and its
+//! leave as much. So only finlog, which starts before the daemon (its unit orders it so) and
+//! needs every sample soonest, attaches to `finforce/state` itself; every viewer that comes
+//! and goes (finctl status, attach, echo; the zenoh bridge) attaches to `finforce/view`, whose
+//! publisher is the daemon's relay thread: the control thread never sees it.
 //!
 //! Every port is of finforce's own service variant, [`Service`] (`ipc::Service` in all that
 //! iceoryx2 shares between processes; each loan's small shared state from a pool the control
@@ -26,6 +36,7 @@ pub mod log;
 pub mod monitor;
 pub mod pace;
 pub mod pool_rc;
+pub mod relay;
 pub mod service;
 pub mod subscriber;
 pub mod view;
@@ -44,6 +55,37 @@ pub use subscriber::{Receive, StateSubscriber};
 pub const STATE_SERVICE: &str = "finforce/state";
 /// The event raised after each state sample (for subscribers that sleep until the next one).
 pub const STATE_EVENT: &str = "finforce/state-ready";
+/// The viewers' copy of the state service, published by the daemon's relay thread.
+pub const VIEW_SERVICE: &str = "finforce/view";
+/// The event raised after each sample of [`VIEW_SERVICE`].
+pub const VIEW_EVENT: &str = "finforce/view-ready";
+
+/// Which of the daemon's two feeds of the same states a port is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Feed {
+    /// `finforce/state`, published by the control thread: finlog's.
+    Direct,
+    /// `finforce/view`, every sample forwarded by the relay thread: the viewers'.
+    View,
+}
+
+impl Feed {
+    /// The publish-subscribe service's name.
+    pub fn service(self) -> &'static str {
+        match self {
+            Self::Direct => STATE_SERVICE,
+            Self::View => VIEW_SERVICE,
+        }
+    }
+
+    /// The event service's name.
+    pub fn event(self) -> &'static str {
+        match self {
+            Self::Direct => STATE_EVENT,
+            Self::View => VIEW_EVENT,
+        }
+    }
+}
 /// Samples a subscriber can hold (5 s at 400 Hz: a logger that stalls for a file rotation or a
 /// slow disk, or trails a lock-step daemon in the emulated VM, loses nothing; 8 subscribers'
 /// buffers are about 18 MB of shared memory).
@@ -173,9 +215,10 @@ pub(crate) type StateService =
 
 pub(crate) fn state_builder(
     node: &Node<Service>,
+    feed: Feed,
 ) -> Result<iceoryx2::service::builder::publish_subscribe::Builder<CycleState, (), Service>, IpcError>
 {
-    let name = ServiceName::new(STATE_SERVICE).map_err(iox("service name"))?;
+    let name = ServiceName::new(feed.service()).map_err(iox("service name"))?;
     Ok(node
         .service_builder(&name)
         .publish_subscribe::<CycleState>()
@@ -190,8 +233,9 @@ pub(crate) type EventService = iceoryx2::service::port_factory::event::PortFacto
 
 pub(crate) fn event_builder(
     node: &Node<Service>,
+    feed: Feed,
 ) -> Result<iceoryx2::service::builder::event::Builder<Service>, IpcError> {
-    let name = ServiceName::new(STATE_EVENT).map_err(iox("service name"))?;
+    let name = ServiceName::new(feed.event()).map_err(iox("service name"))?;
     Ok(node
         .service_builder(&name)
         .event()
@@ -215,23 +259,37 @@ pub struct StatePublisher {
 }
 
 impl StatePublisher {
-    /// Create the service and its publisher (on the thread that will publish: iceoryx2's
-    /// ports are not `Send`).
+    /// Create `finforce/state` and its publisher (on the thread that will publish: iceoryx2's
+    /// ports are not `Send`): the control thread's.
     pub fn create() -> Result<Self, IpcError> {
+        Self::create_for(Feed::Direct)
+    }
+
+    /// Create `feed`'s service and its publisher, on the thread that will publish.
+    pub fn create_for(feed: Feed) -> Result<Self, IpcError> {
         // this thread's loans take their shared state from a pool, filled here, before the loop
         pool_rc::reserve(pool_rc::POOL_BLOCKS);
-        let node = node("finforced")?;
-        let service = state_builder(&node)?
+        let node = node(match feed {
+            Feed::Direct => "finforced",
+            Feed::View => "finforced-relay",
+        })?;
+        let service = state_builder(&node, feed)?
             .open_or_create()
-            .map_err(iox("create finforce/state"))?;
+            .map_err(iox(match feed {
+                Feed::Direct => "create finforce/state",
+                Feed::View => "create finforce/view",
+            }))?;
         let publisher = service
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(iox("create publisher"))?;
-        let events = event_builder(&node)?
+        let events = event_builder(&node, feed)?
             .open_or_create()
-            .map_err(iox("create finforce/state-ready"))?;
+            .map_err(iox(match feed {
+                Feed::Direct => "create finforce/state-ready",
+                Feed::View => "create finforce/view-ready",
+            }))?;
         let notifier = events
             .notifier_builder()
             .create()
@@ -247,17 +305,22 @@ impl StatePublisher {
             notify_failed: 0,
         })
     }
-}
 
-impl Publisher for StatePublisher {
-    fn publish(&mut self, s: &CycleState) {
+    /// Send `s` with the stamp it has (`published_mono_ns`), then raise the event.
+    pub fn forward(&mut self, s: &CycleState) {
+        self.send(s, false);
+    }
+
+    fn send(&mut self, s: &CycleState, stamp: bool) {
         let Ok(sample) = self.publisher.loan_uninit() else {
             self.failed += 1;
             return;
         };
         // one copy, into shared memory; the stamp is written in place just before the send
         let mut sample = sample.write_payload(*s);
-        sample.payload_mut().published_mono_ns = crate::daemon::rt::monotonic_now_ns();
+        if stamp {
+            sample.payload_mut().published_mono_ns = crate::daemon::rt::monotonic_now_ns();
+        }
         match sample.send() {
             Ok(_) => self.sent += 1,
             Err(_) => self.failed += 1,
@@ -270,15 +333,26 @@ impl Publisher for StatePublisher {
     }
 }
 
+impl Publisher for StatePublisher {
+    /// Send `s`, stamped with the time of the send.
+    fn publish(&mut self, s: &CycleState) {
+        self.send(s, true);
+    }
+}
+
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+
+    /// The state service admits one publisher: the tests of this binary that create it take
+    /// turns.
+    pub(crate) static PUBLISHING: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
     #[test]
     fn published_states_arrive_in_order_and_a_slow_reader_sees_gaps_only() {
-        // the only test of this binary that creates the service (it admits one publisher)
+        let _one = PUBLISHING.lock().unwrap_or_else(|e| e.into_inner());
         let mut p = StatePublisher::create().unwrap();
-        let sub = StateSubscriber::open("finforce-test").unwrap();
+        let sub = StateSubscriber::open("finforce-test", Feed::Direct).unwrap();
         for k in 0..10u64 {
             p.publish(&CycleState {
                 cycle: k,

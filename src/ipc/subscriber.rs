@@ -1,5 +1,6 @@
-//! The attached processes' side of `finforce/state` (finlog, finctl's attach, echo, status):
-//! one receive path for all of them (issue 14 item 2).
+//! The attached processes' side of the state feeds (finlog on `finforce/state`; finctl's
+//! attach, echo, status and the zenoh bridge on the relay's `finforce/view`, [`Feed`]): one
+//! receive path for all of them (issue 14 item 2).
 //!
 //! Waiting for the next sample is the [`Receive`] mode's:
 //! - `Paced` (the default): the daemon publishes on a 400 Hz deadline grid. The subscriber
@@ -8,7 +9,7 @@
 //!   queue until it comes: latency is the poll's, a few microseconds, and the CPU is the
 //!   lead's share of the period (plus the daemon's own lateness). Without a schedule (no grid
 //!   yet, a lock-step daemon, a stopped daemon: windows that pass without their sample soon
-//!   lose it) it waits on the `finforce/state-ready` event.
+//!   lose it) it waits on its feed's event (`finforce/state-ready`, `finforce/view-ready`).
 //! - `Event`: always the event. The control thread's `notify` then sends a datagram every
 //!   cycle (the listener consumed the previous one), and each sample costs a wake-up.
 //! - `Poll`: sleep a fixed interval between polls (finlog's earlier receive).
@@ -26,7 +27,7 @@ use iceoryx2::prelude::*;
 
 use super::pace::Pacer;
 use super::{
-    event_builder, iox, node, state_builder, CycleState, EventService, IpcError, Service,
+    event_builder, iox, node, state_builder, CycleState, EventService, Feed, IpcError, Service,
     StateService,
 };
 use crate::daemon::rt::{monotonic_now_ns, set_timer_slack_ns, sleep_until_mono_ns};
@@ -104,41 +105,50 @@ pub struct StateSubscriber {
 }
 
 impl StateSubscriber {
-    /// Attach to a running daemon's state (an error that says so when there is none).
-    pub fn open(name: &str) -> Result<Self, IpcError> {
+    /// Attach to a running daemon's `feed` (an error that says so when there is none).
+    pub fn open(name: &str, feed: Feed) -> Result<Self, IpcError> {
         let node = node(name)?;
-        let service = state_builder(&node)?.open().map_err(|e| {
+        let service = state_builder(&node, feed)?.open().map_err(|e| {
             use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
             match e {
                 E::DoesNotExist => IpcError::NoDaemon,
                 E::InsufficientPermissions => IpcError::OtherUser,
                 e => IpcError::Iceoryx {
-                    what: "open finforce/state",
-                    detail: format!("{e:?}"),
+                    what: "open the state service",
+                    detail: format!("{} {e:?}", feed.service()),
                 },
             }
         })?;
-        Self::subscribe(node, service)
+        Self::subscribe(node, service, feed)
     }
 
-    /// Attach, creating the service when no daemon has yet (finlog, started before the daemon:
-    /// its subscriber then exists from the daemon's very first cycle).
-    pub fn open_or_create(name: &str) -> Result<Self, IpcError> {
+    /// Attach, creating the service when no daemon has yet (finlog and the daemon's relay,
+    /// started before the control thread publishes: their subscribers then exist from its
+    /// very first cycle).
+    pub fn open_or_create(name: &str, feed: Feed) -> Result<Self, IpcError> {
         let node = node(name)?;
-        let service = state_builder(&node)?
-            .open_or_create()
-            .map_err(iox("open or create finforce/state"))?;
-        Self::subscribe(node, service)
+        let service =
+            state_builder(&node, feed)?
+                .open_or_create()
+                .map_err(|e| IpcError::Iceoryx {
+                    what: "open or create the state service",
+                    detail: format!("{} {e:?}", feed.service()),
+                })?;
+        Self::subscribe(node, service, feed)
     }
 
-    fn subscribe(node: Node<Service>, service: StateService) -> Result<Self, IpcError> {
+    fn subscribe(node: Node<Service>, service: StateService, feed: Feed) -> Result<Self, IpcError> {
         let sub = service
             .subscriber_builder()
             .create()
             .map_err(iox("create subscriber"))?;
-        let events = event_builder(&node)?
-            .open_or_create()
-            .map_err(iox("open or create finforce/state-ready"))?;
+        let events =
+            event_builder(&node, feed)?
+                .open_or_create()
+                .map_err(|e| IpcError::Iceoryx {
+                    what: "open or create the state event",
+                    detail: format!("{} {e:?}", feed.event()),
+                })?;
         let listener = events
             .listener_builder()
             .create()

@@ -4,8 +4,8 @@
 //! daemon's `finforce/command` service. Remote commands are off unless enabled, and enabling
 //! them needs zenoh's user/password authentication; the e-stop is always forwarded.
 //!
-//! Constraints: a process of its own, as the service user; it holds `finforce/state` open like
-//! finlog (so it follows a daemon restart) and never touches the control thread.
+//! Constraints: a process of its own, as the service user; it holds the relay's `finforce/view`
+//! open (so it follows a daemon restart) and never touches the control thread.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,7 +17,7 @@ use zenoh::Wait;
 use super::{bridge_config, encode_state, key, zerr, Heartbeat, RemoteError, RemoteReply};
 use crate::ipc::command::{CommandClient, CommandRequest};
 use crate::ipc::live::Decimator;
-use crate::ipc::StateSubscriber;
+use crate::ipc::{Feed, StateSubscriber};
 
 /// What the bridge does.
 #[derive(Debug, Clone)]
@@ -111,8 +111,8 @@ pub fn run(
         .wait()
         .map_err(zerr("declare the liveliness token"))?;
     let me = format!("finctl-bridge-{}", std::process::id());
-    let sub = StateSubscriber::open_or_create(&me).map_err(|e| RemoteError::Zenoh {
-        what: "subscribe to finforce/state".into(),
+    let sub = StateSubscriber::open_or_create(&me, Feed::View).map_err(|e| RemoteError::Zenoh {
+        what: "subscribe to finforce/view".into(),
         why: e.to_string(),
     })?;
     say(&format!(

@@ -15,7 +15,7 @@ use std::time::Duration;
 use finforce::can::codec::Msg;
 use finforce::can::decode;
 use finforce::contract::CycleState;
-use finforce::ipc::StateSubscriber;
+use finforce::ipc::{Feed, StateSubscriber};
 
 use super::daemon::lockstep_pair;
 use super::{vcan, Tap, IFACE};
@@ -48,7 +48,7 @@ fn subscribe() -> (Arc<AtomicBool>, std::thread::JoinHandle<Vec<CycleState>>) {
     let (ready, attached) = std::sync::mpsc::channel();
     // iceoryx2 ports stay on the thread that made them
     let h = std::thread::spawn(move || {
-        let sub = StateSubscriber::open("vcan-fuzz").expect("the daemon's state");
+        let sub = StateSubscriber::open("vcan-fuzz", Feed::View).expect("the daemon's state");
         ready.send(()).unwrap();
         let mut out = Vec::with_capacity(200_000);
         while !flag.load(Ordering::Relaxed) {

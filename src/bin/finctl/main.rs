@@ -1,6 +1,7 @@
 //! finctl: the supervisor CLI that attaches to a running finforced through iceoryx2 (issue #5).
-//! `status`, `echo`, `hz` and `attach` (the live view, `attach.rs`) read the
-//! `finforce/state` service; `set`, `swim`, `estop`, `reset`, `ident` (an identification
+//! `status`, `echo`, `hz` and `attach` (the live view, `attach.rs`) read the daemon's
+//! state as its relay thread forwards it (`finforce/view`: a finctl coming and going never
+//! touches the control thread); `set`, `swim`, `estop`, `reset`, `ident` (an identification
 //! experiment, `ident.rs`) are requests on `finforce/command`, each answered by the daemon: exit 0 when accepted
 //! (and, for `set`/`swim`, once the loop runs with it), 1 with the daemon's reason when
 //! rejected, 2 when there is no daemon or no answer.

@@ -1,5 +1,5 @@
 //! Where finctl's states come from and its commands go: the daemon on this machine
-//! (iceoryx2: `finforce/state`, `finforce/command`), or a vehicle's bridge over zenoh
+//! (iceoryx2: the relay's `finforce/view`, `finforce/command`), or a vehicle's bridge over zenoh
 //! (`--remote ENDPOINT --vehicle NAME`, `finforce::remote`). Every subcommand reads and
 //! commands through here, so a remote finctl works exactly as a local one.
 
@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::Result;
 use finforce::daemon::command::Command;
 use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest};
-use finforce::ipc::{CycleState, StateSubscriber};
+use finforce::ipc::{CycleState, Feed, StateSubscriber};
 use finforce::remote::client::{Link, Remote, RemoteOptions};
 
 /// A vehicle over zenoh.
@@ -44,7 +44,7 @@ impl Source {
     /// Open the configured source (`me`: this process's iceoryx2 node name).
     pub fn open(me: &str) -> Result<Self> {
         Ok(match remote() {
-            None => Source::Local(Box::new(StateSubscriber::open(me)?)),
+            None => Source::Local(Box::new(StateSubscriber::open(me, Feed::View)?)),
             Some(t) => Source::Remote(Box::new(Remote::open(&t.opts, &t.vehicle)?)),
         })
     }
