@@ -6,13 +6,14 @@
 //!   with `--publish` also the iceoryx2 publish and its event, `--subscriber event|poll` with
 //!   a subscriber thread that waits on the event or polls; `--priority P` at SCHED_FIFO) against a recorded bus ([`ReplayBus`]), timed
 //!   per cycle, with heap allocations counted.
-//! - `loop --seconds S [--priority P] [--finlog EXE] [--busy]`: the real loop (`run` with the
+//! - `loop --seconds S [--priority P] [--finlog EXE] [--relay] [--busy]`: the real loop (`run` with the
 //!   CLOCK_MONOTONIC wall clock at SCHED_FIFO, memory locked, CPU wake-up latency held at 0 as
 //!   finforced does) against the recorded bus,
 //!   publishing `finforce/state` through iceoryx2: wake-up latency per cycle, overruns,
 //!   allocations on the control thread after start-up; with `--finlog`, a real finlog process
 //!   subscribed (its stop line: samples, gaps, receive latency, CPU; `--finlog-args '--receive
-//!   event'` passes its receive flags); with `--busy`, a busy-polling
+//!   event'` passes its receive flags); with `--relay`, finforced's relay thread to
+//!   `finforce/view` (its forwarded count and CPU); with `--busy`, a busy-polling
 //!   subscriber thread measuring the transport's own latency; `--raw FILE` writes each
 //!   cycle's wake-up latency, ns, a line each.
 //! - `busload`: the DBC's worst-case bus load.
@@ -32,6 +33,7 @@ use finforce::daemon::fault::Requests;
 use finforce::daemon::rt::{self, WallClock};
 use finforce::emu::{EmuConfig, Emulator, ReplayBus};
 use finforce::ipc::latency::LatencyHist;
+use finforce::ipc::relay::Relay;
 use finforce::ipc::{Feed, Receive, StatePublisher, StateSubscriber};
 use finforce::model::presets;
 use serde_json::json;
@@ -197,6 +199,8 @@ struct LoopArgs {
     finlog: Option<String>,
     /// finlog's receive flags, one string (`--receive event`).
     finlog_args: Vec<String>,
+    /// finforced's relay thread beside the loop (`finforce/view`).
+    relay: bool,
     busy: bool,
     raw: Option<String>,
     /// Pin the control thread to this CPU (as finforced's `rt.cpu`).
@@ -272,6 +276,8 @@ fn realtime_loop(a: &LoopArgs) {
     let qos = rt::hold_cpu_wakeup_latency(0);
     let qos_refused = qos.as_ref().err().map(|e| e.to_string());
     let finlog = a.finlog.as_deref().map(|e| finlog_proc(e, &a.finlog_args));
+    // as finforced: the relay subscribes before the control thread's publisher exists
+    let relay = a.relay.then(|| Relay::start().unwrap());
     let stop = Arc::new(AtomicBool::new(false));
     let busy = a.busy.then(|| busy_subscriber(Arc::clone(&stop)));
     let (prio, cpu) = (a.priority, a.cpu);
@@ -307,6 +313,7 @@ fn realtime_loop(a: &LoopArgs) {
     std::thread::sleep(Duration::from_millis(200));
     stop.store(true, Ordering::Relaxed);
     let busy = busy.map(|b| b.join().unwrap());
+    let relayed = relay.map(Relay::stop);
     let finlog_line = finlog.map(finlog_stop);
     if let Some(path) = &a.raw {
         let lines: Vec<String> = wake_ns.iter().map(u64::to_string).collect();
@@ -336,6 +343,11 @@ fn realtime_loop(a: &LoopArgs) {
                 "max_us": h.max_ns as f64 / 1e3,
             })),
             "finlog": finlog_line,
+            "relay": relayed.map(|r| json!({
+                "forwarded": r.forwarded,
+                "failed": r.failed,
+                "cpu_percent": r.cpu_ns as f64 / 1e9 / wall * 100.0,
+            })),
         })
     );
 }
@@ -417,6 +429,7 @@ fn main() {
                 .map(|v| v.split_whitespace().map(String::from).collect())
                 .unwrap_or_default(),
             busy: args.contains(&"--busy"),
+            relay: args.contains(&"--relay"),
             raw: val("--raw").map(String::from),
             cpu: val("--cpu").map(|v| v.parse().unwrap()),
         }),
@@ -425,7 +438,7 @@ fn main() {
         _ => {
             eprintln!(
                 "usage: loop compute [--cycles N] [--publish [--subscriber event|poll]] [--all-arc] [--priority P] | loop [--seconds S] [--priority P] \
-                 [--cpu N] [--finlog EXE [--finlog-args 'ARGS']] [--busy] [--raw FILE] | busload"
+                 [--cpu N] [--finlog EXE [--finlog-args 'ARGS']] [--relay] [--busy] [--raw FILE] | busload"
             );
             std::process::exit(2);
         }

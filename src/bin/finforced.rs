@@ -210,8 +210,11 @@ fn daemon(args: &Args) -> Result<()> {
         summary.cycles, summary.overruns
     );
     info!(
-        "relay: {} states to finforce/view, {} not sent, {} receive errors",
-        r.forwarded, r.failed, r.receive_errors
+        "relay: {} states to finforce/view, {} not sent, {} receive errors, {:.1} s of CPU",
+        r.forwarded,
+        r.failed,
+        r.receive_errors,
+        r.cpu_ns as f64 / 1e9
     );
     let b = &summary.last.bus;
     if b.errors() > 0 {

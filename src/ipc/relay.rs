@@ -10,12 +10,12 @@
 //! viewers that come and go never touch the control thread. What it costs the control thread
 //! is one more paced subscriber: a few atomics per cycle.
 //!
-//! Not real-time: a normal thread that allocates when a viewer comes or goes. It receives the
-//! shared receive path's default way (paced: a few microseconds after each publish, the event
-//! when there is no schedule, as in lock-step), so viewers see a sample about as soon as
-//! finlog does. It never blocks the control thread: a relay that falls behind loses its
-//! oldest samples (the service's safe overflow) and the viewers see the gap in the cycle
-//! counter.
+//! Not real-time: a normal thread that allocates when a viewer comes or goes. It polls every
+//! [`POLL`] (never the event, so the control thread sends it no datagram, and never a paced
+//! spin that would compete with finlog's on a 2-core computer): a viewer sees a sample within
+//! half a millisecond of its publish, which is what a person watching and a 50 Hz bridge
+//! need. It never blocks the control thread: a relay that falls behind loses its oldest
+//! samples (the service's safe overflow) and the viewers see the gap in the cycle counter.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -23,7 +23,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use super::{Feed, IpcError, StatePublisher, StateSubscriber};
+use super::{Feed, IpcError, Receive, StatePublisher, StateSubscriber};
 
 /// What the relay did, for the daemon's stop line.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -34,6 +34,8 @@ pub struct RelayStats {
     pub failed: u64,
     /// Receive errors on `finforce/state`.
     pub receive_errors: u64,
+    /// CPU time the relay thread used, ns.
+    pub cpu_ns: u64,
 }
 
 /// The running relay thread (stopped when dropped, as by [`Relay::stop`]).
@@ -44,6 +46,8 @@ pub struct Relay {
 
 /// How long one wait lasts before the stop flag is looked at again.
 const WAIT: Duration = Duration::from_millis(50);
+/// The relay's poll interval.
+pub const POLL: Duration = Duration::from_micros(500);
 
 impl Relay {
     /// Start the relay thread; returns once its subscriber of `finforce/state` and its
@@ -60,7 +64,8 @@ impl Relay {
                 let ports = StateSubscriber::open_or_create("finforced-relay", Feed::Direct)
                     .and_then(|sub| Ok((sub, StatePublisher::create_for(Feed::View)?)));
                 match ports {
-                    Ok((sub, mut publ)) => {
+                    Ok((mut sub, mut publ)) => {
+                        sub.set_receive(Receive::Poll(POLL));
                         let _ = tx.send(Ok(()));
                         relay(&sub, &mut publ, &flag)
                     }
@@ -130,6 +135,7 @@ fn relay(sub: &StateSubscriber, publ: &mut StatePublisher, stop: &AtomicBool) ->
     }
     st.forwarded = publ.sent;
     st.failed = publ.failed;
+    st.cpu_ns = crate::daemon::rt::thread_cpu_ns();
     st
 }
 

@@ -3,15 +3,17 @@
 //! receive path for all of them (issue 14 item 2).
 //!
 //! Waiting for the next sample is the [`Receive`] mode's:
-//! - `Paced` (the default): the daemon publishes on a 400 Hz deadline grid. The subscriber
+//! - `Paced` (the default on `finforce/state`): the daemon publishes on a 400 Hz deadline grid. The subscriber
 //!   learns the grid's phase from the samples' stamps ([`super::pace`]), sleeps (an absolute
 //!   `clock_nanosleep`, 1 ns timer slack) until just before the next publish and polls the
 //!   queue until it comes: latency is the poll's, a few microseconds, and the CPU is the
 //!   lead's share of the period (plus the daemon's own lateness). Without a schedule (no grid
 //!   yet, a lock-step daemon, a stopped daemon: windows that pass without their sample soon
 //!   lose it) it waits on its feed's event (`finforce/state-ready`, `finforce/view-ready`).
-//! - `Event`: always the event. The control thread's `notify` then sends a datagram every
-//!   cycle (the listener consumed the previous one), and each sample costs a wake-up.
+//! - `Event` (the default on `finforce/view`, whose samples follow the relay's poll, not the
+//!   grid): always the event. The publisher's `notify` then sends a datagram every cycle (the
+//!   listener consumed the previous one), and each sample costs a wake-up; on the view the
+//!   publisher is the relay thread, never the control thread.
 //! - `Poll`: sleep a fixed interval between polls (finlog's earlier receive).
 //!
 //! The control thread's cost of a paced subscriber is a few atomics per cycle: iceoryx2
@@ -156,7 +158,13 @@ impl StateSubscriber {
         // the paced sleeps end on time (the default slack of a normal thread is 50 us); a
         // refusal only costs latency
         let _ = set_timer_slack_ns(1);
-        let mode = Receive::DEFAULT;
+        // the view's samples come from the relay's poll, up to its interval after the
+        // daemon's grid: a paced wait would spin that long; the relay's event costs the
+        // control thread nothing
+        let mode = match feed {
+            Feed::Direct => Receive::DEFAULT,
+            Feed::View => Receive::Event,
+        };
         Ok(Self {
             _node: node,
             _service: service,
