@@ -125,17 +125,9 @@ fn daemon(args: &Args) -> Result<()> {
     let mut signals =
         Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1, SIGUSR2]).context("signals")?;
     block_signals(true);
-    // the viewers' feed: its subscriber exists before the control thread's publisher, so
-    // their connection is made before the first cycle and a finctl coming and going never
-    // touches the control thread (`ipc::relay`)
-    let relay = match ipc::relay::Relay::start() {
-        Ok(r) => r,
-        Err(e) => {
-            block_signals(false);
-            return Err(e).context("the relay of finforce/state to finforce/view");
-        }
-    };
     let (tx, rx) = std::sync::mpsc::sync_channel::<Option<String>>(1);
+    // main's go once the relay runs: the control thread's publisher comes after its subscriber
+    let (go_tx, go_rx) = std::sync::mpsc::sync_channel::<bool>(1);
     let thread_ctl = Arc::clone(&ctl);
     let (rt_cfg, lockstep, max_cycles) = (cfg.rt, args.lockstep, args.cycles);
     let handle = std::thread::Builder::new()
@@ -151,7 +143,7 @@ fn daemon(args: &Args) -> Result<()> {
             };
             let fatal = refused.is_some() && !allow_non_rt;
             let _ = tx.send(refused);
-            if fatal {
+            if fatal || !go_rx.recv().unwrap_or(false) {
                 bail!("control thread not started");
             }
             rt::prefault_stack(256 * 1024);
@@ -194,6 +186,21 @@ fn daemon(args: &Args) -> Result<()> {
         if args.lockstep { " (lock-step)" } else { "" },
         cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
     );
+    // the viewers' feed: its subscriber exists before the control thread's publisher, so
+    // their connection is made before the first cycle and a finctl coming and going never
+    // touches the control thread (`ipc::relay`); spawned with the signals blocked, as that
+    // thread was
+    block_signals(true);
+    let relay = ipc::relay::Relay::start();
+    block_signals(false);
+    let _ = go_tx.send(relay.is_ok());
+    let relay = match relay {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = handle.join();
+            return Err(e).context("the relay of finforce/state to finforce/view");
+        }
+    };
     let server = ipc::command::CommandServer::create().context("finforce/command")?;
     let feed = ipc::config_feed::ConfigPublisher::create().context("finforce/config")?;
     let mut desk = Desk::new(cfg.clone(), Some(server)).with_feed(feed);
