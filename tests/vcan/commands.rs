@@ -9,7 +9,7 @@ use std::process::Output;
 use serde_json::Value;
 
 use super::daemon::{config_file, daemon, finctl, finlog, lockstep_pair, log_files, still};
-use super::{as_nobody, vcan, Proc};
+use super::{as_nobody, number_before, vcan, Proc};
 
 fn text(o: &Output) -> String {
     format!(
@@ -300,7 +300,6 @@ fn the_demo_runs_tunes_logs_and_stops_cleanly() {
         "link 3: spring Ks 60000 N/m",
         "finforced: running at cycle",
         "last valve commands neutral",
-        " 0 missed cycles",
         "the log is in target/demo/",
     ] {
         assert!(out.contains(want), "{want:?} not in:\n{out}");
@@ -316,14 +315,35 @@ fn the_demo_runs_tunes_logs_and_stops_cleanly() {
     assert_eq!(mcap.len(), 1, "{files:?}");
     // sample by sample: the demo's seconds at 400 Hz are too many states to hold as JSON in
     // the VM's memory
-    let mut last_generation = None;
+    let (mut last_generation, mut first, mut last, mut gaps) = (None, None, 0, 0);
     let r = finforce::ipc::log::scan(mcap[0], |m| {
         last_generation = m["generation"].as_u64();
+        let k = m["cycle"].as_u64().unwrap();
+        if first.is_some() {
+            assert!(k > last, "cycle {k} after {last}: in order");
+            gaps += k - last - 1;
+        } else {
+            first = Some(k);
+        }
+        last = k;
         std::ops::ControlFlow::Continue(())
     })
     .unwrap();
     assert!(r.samples > 100 && r.damage.is_none(), "{r:?}");
     assert_eq!(last_generation, Some(2));
+    // every cycle the daemon ran is in the file or counted as missed, from its first to its
+    // last (neutral) one. In lock-step nothing paces the daemon, so a logger the VM starves
+    // of CPU can fall past its buffer: the count is what a test can assert; that nothing is
+    // missed at the daemon's real pace is the benchmarks' and the soak's (docs/bench.md)
+    let ran = number_before(&out, "stopped after ", " cycles");
+    let finlog_line = out
+        .lines()
+        .find(|l| l.starts_with("demo: stopped: "))
+        .unwrap_or_else(|| panic!("finlog's stop line in {out}"));
+    let logged = number_before(finlog_line, "demo: stopped: ", " samples");
+    let missed = number_before(finlog_line, "), ", " missed cycles");
+    assert_eq!((first, last), (Some(0), ran - 1), "{out}");
+    assert_eq!((r.samples as u64, gaps), (logged, missed), "{out}");
 }
 
 #[test]

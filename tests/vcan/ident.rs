@@ -9,7 +9,7 @@ use std::process::Command;
 use finforce::model::presets;
 
 use super::daemon::{config_file, daemon, finctl, finlog, still};
-use super::{vcan, Proc, FINSIM};
+use super::{number_before, vcan, Proc, FINSIM};
 
 /// The still example with links 1, 2 and 4 off and link 3's spring at rest (x0 constant):
 /// the bench set-up for an experiment. The experiment holds the rod where it finds it, at a
@@ -144,11 +144,16 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
     assert!(text(&o).contains("exists"), "{}", text(&o));
 
     d.signal(libc::SIGTERM);
+    let ran = number_before(&d.expect_line("stopped after"), "stopped after ", " cycles");
     d.wait_success();
     log.signal(libc::SIGTERM);
     let line = log.expect_line("stopped:");
     log.wait_success();
     eprintln!("{line}");
-    assert!(line.contains(" 0 missed cycles"), "{line}");
+    // every cycle logged or counted as missed: in lock-step a logger the VM starves of CPU
+    // can fall past its buffer (the demo's test says more)
+    let logged = number_before(&line, "stopped: ", " samples");
+    let missed = number_before(&line, "), ", " missed cycles");
+    assert_eq!(logged + missed, ran, "{line}");
     emu.stop();
 }

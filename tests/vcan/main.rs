@@ -62,3 +62,18 @@ pub fn as_nobody(bin: &str, args: &[&str]) -> std::process::Output {
         .output()
         .expect("setpriv (util-linux)")
 }
+
+/// The number between `before` and `after` in `out`.
+pub fn number_before(out: &str, before: &str, after: &str) -> u64 {
+    let i = out
+        .find(before)
+        .unwrap_or_else(|| panic!("{before:?} in {out}"))
+        + before.len();
+    let j = out[i..]
+        .find(after)
+        .unwrap_or_else(|| panic!("{after:?} in {out}"));
+    out[i..i + j]
+        .trim()
+        .parse()
+        .unwrap_or_else(|e| panic!("{before:?}: {e}: {out}"))
+}
