@@ -63,6 +63,14 @@ fn subscriber(feed: Feed, step: Arc<AtomicU32>, received: Arc<AtomicU32>) {
     step.store(4, Ordering::Release);
 }
 
+fn wait_for_sample(received: &AtomicU32) {
+    let end = Instant::now() + Duration::from_secs(60);
+    while received.load(Ordering::Relaxed) == 0 {
+        assert!(Instant::now() < end, "no sample reached the subscriber");
+        std::thread::yield_now();
+    }
+}
+
 fn wait_for(step: &AtomicU32, value: u32) {
     let end = Instant::now() + Duration::from_secs(60);
     while step.load(Ordering::Acquire) != value {
@@ -116,6 +124,11 @@ fn the_cycle_allocates_nothing_while_viewers_come_and_go_and_a_direct_attach_is_
         }
         for &(at, who, set, until) in &events {
             if k == at {
+                if set == 3 {
+                    // a leave only once samples reached it (the viewer's come through the
+                    // relay's poll): an event to wait for, not a number of cycles
+                    wait_for_sample(&received[who]);
+                }
                 steps[who].store(set, Ordering::Release);
                 wait_for(&steps[who], until);
             }
