@@ -306,14 +306,27 @@ def config_variant(name, freq, amps, link3_position, position_hz=3.0, coupling=F
     return path
 
 
+# position mode's periodic feedforward learns the swim in about 20 s (its rates, 1/s and 0.5/s,
+# are at the coupled tail's stability edge: twice them diverged on the full wave), so the
+# configuration rows are judged from 20 s to 40 s, with the figure while it learns (5-20 s) beside
+LEARNED = ("--duration", "40", "--settle", "20")
+LEARNING = ("--duration", "20", "--settle", "5")
+
+
 def config_run(path):
-    out = subprocess.run([FINSIM, "config", "--config", path, "--json"], check=True,
-                         capture_output=True, text=True).stdout
-    return json.loads(out)
+    def one(window):
+        out = subprocess.run([FINSIM, "config", "--config", path, "--json", *window], check=True,
+                             capture_output=True, text=True).stdout
+        return json.loads(out)
+    learned, learning = one(LEARNED), one(LEARNING)
+    for l, w in zip(learned["links"], learning["links"]):
+        l["learning_pct"] = w["rms_error_pct"]
+    return learned
 
 
-PHEAD = ("| case | link | mode | RMS error | RMS reference | error % | goal | met | rod force peak/RMS | sat % | RMS du |\n"
-         "|---|---|---|---|---|---|---|---|---|---|---|")
+PHEAD = ("| case | link | mode | RMS error | RMS reference | error % | goal | met | rod force peak/RMS | sat % | RMS du "
+         "| error % while learning (5-20 s) |\n"
+         "|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def prow(label, n, l):
@@ -323,16 +336,22 @@ def prow(label, n, l):
     p = l["rms_error_pct"]
     met = p is not None and ((p <= 3.0 and l["force_peak_over_rms"] <= 2.0) if pos else p <= 1.0)
     ptxt = "-" if p is None else f"{p:.2f}"
+    lp = l.get("learning_pct")
+    ltxt = "-" if lp is None else f"{lp:.2f}"
     return (f"| {label} | {n + 1} | {l['mode']} | {l['rms_error'] * k:.3f} {unit} | {l['rms_reference'] * k:.3f} {unit} | "
             f"{ptxt} | {goal} | {'yes' if met else '**no**'} | {l['force_peak_over_rms']:.2f} | "
-            f"{100 * l['saturation_fraction']:.2f} | {l['u_rms_step']:.4f} |")
+            f"{100 * l['saturation_fraction']:.2f} | {l['u_rms_step']:.4f} | {ltxt} |")
 
 
 lines += ["## Position mode and the example configuration (`finsim config`)", "",
           "`finsim config --config FILE --json` runs a finforced configuration's four links offline: the daemon's "
           "own `Params`, per-link code and cycle feedforward, the swim wave, against the plant, no CAN and no "
           "fault logic. Position links are judged by the piston position against the swim reference, the rest "
-          "by the rod force.", "",
+          "by the rod force. These rows are judged from 20 s to 40 s (`finsim config --duration 40 --settle 20`): "
+          "the position loop's periodic feedforward (below) learns the swim in about 20 s, so the 5 s settle of "
+          "the force rows would judge its learning. The last column gives that figure, from 5 s to 20 s "
+          "(`--duration 20 --settle 5`). The learning rates are not raised to shorten it: twice them diverged on the "
+          "full wave (measured with the example at Ks 60 kN/m: 25-143 % error).", "",
           "Position mode with `position_hz` (the example: 3 Hz on links 1, 2 and 4) is a loop over arc "
           "(`src/control/position.rs`): the force reference is a spring of `kp = meff (2 pi position_hz)^2` to "
           "the swim position with damping 0.7 and an integral, plus two feedforwards. The first is the tail's "
@@ -383,11 +402,17 @@ lines += ["",
           "The example's spring is the thesis's Ks 20 kN/m, x0 4.14 mm at 1 Hz. With links 1 and 2 swimming, "
           "that soft spring lets link 3 swing into its 15 mm end stops (the first rows' link 3), where no "
           "force controller can hold a spring, and link 4 beside it follows worst; `tools/demo` stiffens it live "
-          "to 60 kN/m and calms the wave (the Ks 60 kN/m rows: the full wave). The coupling feedforward (the "
+          "to 60 kN/m and calms the wave (the Ks 60 kN/m rows: the full wave, where every position link meets "
+          "its goal once the periodic feedforward has learned). The coupling feedforward (the "
           "neighbours' measured accelerations, from each link's load observer, into every arc link's load "
           "model) helps a spring beside PID-held neighbours (issue 11's neighbour rows above) but, beside "
           "links on this loop, feeds a 16 Hz oscillation through links 2-4 and the spring (the last rows), so "
-          "the example turns it off.", "",
+          "the example turns it off. Two narrower couplings were tried on the Ks 60 kN/m example and not kept "
+          "(a throw-away build, 5-20 s figures, links 1-4): the spring link's observed acceleration in the "
+          "position links' inverse dynamics, 7.2 / 14.7 / 52 / 40 % (an oscillation, as above), against "
+          "1.0 / 1.7 / 1.09 / 5.9 %; the position links' reference accelerations (exact, noise-free) into the "
+          "spring's load model, 1.01 / 1.74 / 1.06 / 5.84 %: the spring gains 0.03 %, and the 2 Hz full "
+          "wave loses 0.6 % on every link.", "",
           "### The PID straight to the valve (`position_hz = 0`, coupling feedforward on: the earlier example)", "",
           PHEAD]
 lines += position_rows(0.0, True, "pid")

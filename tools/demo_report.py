@@ -19,13 +19,18 @@ for path in CSVS:
 if not rows:
     sys.exit(f"tools/demo-report: {LOGDIR} has no cycles")
 cycles = [int(r["cycle"]) for r in rows]
-gaps = sum(1 for a, b in zip(cycles, cycles[1:]) if b != a + 1)
-if gaps:
-    sys.exit(f"tools/demo-report: the log in {LOGDIR} has {gaps} gap(s) in its cycle numbers")
+if any(b <= a for a, b in zip(cycles, cycles[1:])):
+    sys.exit(f"tools/demo-report: the cycles in {LOGDIR} are out of order")
+# cycles finlog missed (counted in its stop line: in lock-step in the VM nothing paces the
+# daemon, and a starved finlog loses its oldest queued samples): the figures are over the
+# cycles logged, and the page says how many were not
+missing = cycles[-1] - cycles[0] + 1 - len(cycles)
 gen = [int(r["generation"]) for r in rows]
 last_change = max(i for i in range(len(rows)) if gen[i] == gen[-1] and (i == 0 or gen[i - 1] != gen[i]))
-start = last_change + int(SETTLE_S / PERIOD_S)
-window = rows[start:]
+start = cycles[last_change] + int(SETTLE_S / PERIOD_S)
+window = [r for r in rows if int(r["cycle"]) >= start]
+wcycles = [int(r["cycle"]) for r in window]
+wmissing = wcycles[-1] - wcycles[0] + 1 - len(wcycles) if window else 0
 if len(window) < 400:
     sys.exit(f"tools/demo-report: only {len(window)} cycles after the last change and {SETTLE_S} s; "
              "run the demo longer (--duration)")
@@ -37,7 +42,8 @@ with open("systemd/finforced.toml", "rb") as f:
 lines = ["# The demo, from its own log", "",
          "Written by `tools/demo-report` (rerun it to regenerate this page): `tools/demo` as shipped (the example "
          "configuration, tuned live by the demo: swim amplitudes 2, 3, 0, 4 deg, link 3 at Ks 60 kN/m), its MCAP "
-         f"log exported with `finlog export`, figures over {len(window)} cycles ({len(window) * PERIOD_S:.1f} s) "
+         f"log exported with `finlog export`, figures over the {len(window)} cycles logged ({len(window) * PERIOD_S:.1f} s; "
+         f"{wmissing} of the window's cycles not in the log) "
          f"from {SETTLE_S:.0f} s after the demo's last live change (configuration generation {gen[-1]}). Measured "
          "values: the load cell's 1 N and the DVRT's 5 um noise are in the errors. Goals from docs/control.md: "
          "position RMS error <= 3 % of the swing and rod-force peak/RMS <= 2, spring <= 1 %. "
@@ -66,7 +72,8 @@ for n in range(4):
     r = rms(ref)
     pct = 100 * e / r if r > 1e-9 else None
     peak = max(abs(x) for x in force) / max(rms(force), 1e-9)
-    du = rms([b - a for a, b in zip(u, u[1:])])
+    # the valve's step per cycle, between consecutive cycles only
+    du = rms([b - a for a, b, c0, c1 in zip(u, u[1:], wcycles, wcycles[1:]) if c1 == c0 + 1])
     if mode == "off":
         met = "-"
     elif pct is None:
@@ -80,7 +87,8 @@ for n in range(4):
                  f"{peak:.2f} | {du:.4f} |")
 faults = sorted({(n + 1, r[f"links.{n}.fault_name"]) for r in rows for n in range(4)
                  if r[f"links.{n}.fault_name"] not in ("", "none")})
-lines += ["", f"Cycles in the log: {len(rows)}; faults latched during the run: "
+lines += ["", f"Cycles in the log: {len(rows)} of {cycles[-1] - cycles[0] + 1} ({missing} missed by finlog); "
+          "faults latched during the run: "
           + (", ".join(f"link {n} {f}" for n, f in faults) if faults else "none") + ".", ""]
 with open(OUT, "w") as f:
     f.write("\n".join(lines))
