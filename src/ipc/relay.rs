@@ -10,11 +10,14 @@
 //! viewers that come and go never touch the control thread. What it costs the control thread
 //! is one more paced subscriber: a few atomics per cycle.
 //!
-//! Not real-time: a normal thread that allocates when a viewer comes or goes. It polls every
-//! [`POLL`] (never the event, so the control thread sends it no datagram, and never a paced
-//! spin that would compete with finlog's on a 2-core computer): a viewer sees a sample within
-//! half a millisecond of its publish, which is what a person watching and a 50 Hz bridge
-//! need. It never blocks the control thread: a relay that falls behind loses its oldest
+//! Not real-time: a normal thread that allocates when a viewer comes or goes. It never waits on
+//! the event (so the control thread sends it no datagram) and never spins (which would compete
+//! with finlog's paced window on a 2-core computer): it learns the daemon's schedule from the
+//! samples' stamps and sleeps until [`LAG`] after each expected publish, past finlog's window,
+//! polling every [`POLL`] after that and while there is no schedule (a lock-step daemon). It
+//! wakes about once a period (polling every 500 us woke it five times, each one able to
+//! preempt finlog's spin), and a viewer sees a sample within about a quarter of a millisecond
+//! of its publish, which is what a person watching and a 50 Hz bridge need. It never blocks the control thread: a relay that falls behind loses its oldest
 //! samples (the service's safe overflow) and the viewers see the gap in the cycle counter.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -46,7 +49,10 @@ pub struct Relay {
 
 /// How long one wait lasts before the stop flag is looked at again.
 const WAIT: Duration = Duration::from_millis(50);
-/// The relay's poll interval.
+/// How long after the daemon's expected publish the relay looks first: past finlog's paced
+/// window (it polls from 100 us before the publish until it has the sample, a few us after).
+pub const LAG: Duration = Duration::from_micros(200);
+/// The relay's poll interval after that, and while the daemon keeps no schedule.
 pub const POLL: Duration = Duration::from_micros(500);
 
 impl Relay {
@@ -65,7 +71,10 @@ impl Relay {
                     .and_then(|sub| Ok((sub, StatePublisher::create_for(Feed::View)?)));
                 match ports {
                     Ok((mut sub, mut publ)) => {
-                        sub.set_receive(Receive::Poll(POLL));
+                        sub.set_receive(Receive::Trailing {
+                            lag: LAG,
+                            poll: POLL,
+                        });
                         let _ = tx.send(Ok(()));
                         relay(&sub, &mut publ, &flag)
                     }

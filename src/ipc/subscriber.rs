@@ -50,6 +50,16 @@ pub enum Receive {
     Event,
     /// Sleep this long between polls.
     Poll(Duration),
+    /// Sleep until `lag` after the daemon's next expected publish, then poll every `poll`
+    /// until it comes; poll every `poll` when no schedule is known (a lock-step daemon). A
+    /// reader that must not compete with a paced one (finforced's relay beside finlog): it
+    /// wakes about once a period, after the paced reader's window, and never spins.
+    Trailing {
+        /// The first poll this long after the expected publish.
+        lag: Duration,
+        /// Then, and without a schedule, this long between polls.
+        poll: Duration,
+    },
 }
 
 impl Receive {
@@ -73,6 +83,11 @@ impl Receive {
             ),
             Self::Event => "event".into(),
             Self::Poll(d) => format!("poll every {} us", d.as_micros()),
+            Self::Trailing { lag, poll } => format!(
+                "trailing (lag {} us, then poll every {} us)",
+                lag.as_micros(),
+                poll.as_micros()
+            ),
         }
     }
 }
@@ -216,6 +231,12 @@ impl StateSubscriber {
             }
             match self.mode {
                 Receive::Poll(d) => std::thread::sleep(d.min(Duration::from_nanos(end - now))),
+                Receive::Trailing { lag, poll } => sleep_until_mono_ns(trailing_until(
+                    &self.pacer.get(),
+                    now,
+                    (lag.as_nanos() as u64, poll.as_nanos() as u64),
+                    end,
+                )),
                 Receive::Event => self.wait_event(end)?,
                 Receive::Paced { .. } => match self.pacer.get().window(now) {
                     Some(w) if w.start_ns < end => {
@@ -299,9 +320,75 @@ fn interrupted(e: ListenerWaitError) -> Result<u64, ListenerWaitError> {
     }
 }
 
+/// Until when a [`Receive::Trailing`] reader sleeps at `now_ns` without a sample: `lag` after
+/// the next expected publish while that is still ahead, otherwise `poll` on (no schedule, or
+/// the publish is late); never past `end_ns`. Its pacer's windows start at the publish (lead 0).
+fn trailing_until(pacer: &Pacer, now_ns: u64, (lag_ns, poll_ns): (u64, u64), end_ns: u64) -> u64 {
+    let first = pacer
+        .window(now_ns)
+        .map(|w| w.start_ns.saturating_add(lag_ns))
+        .filter(|&t| t > now_ns);
+    first.unwrap_or(now_ns.saturating_add(poll_ns)).min(end_ns)
+}
+
 fn pacer_for(mode: Receive) -> Pacer {
     match mode {
         Receive::Paced { lead, hold } => Pacer::new(lead.as_nanos() as u64, hold.as_nanos() as u64),
+        // its windows start at the expected publish itself
+        Receive::Trailing { .. } => Pacer::new(0, Receive::HOLD.as_nanos() as u64),
         _ => Pacer::new(0, 0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const P: u64 = 2_500_000;
+    const LAG: u64 = 200_000;
+    const POLL: u64 = 500_000;
+
+    /// A trailing pacer that has seen `n` publishes, 20 us after each point of a 2.5 ms grid.
+    fn on_grid(n: u64) -> (Pacer, u64) {
+        let mut p = pacer_for(Receive::Trailing {
+            lag: Duration::from_nanos(LAG),
+            poll: Duration::from_nanos(POLL),
+        });
+        let t0 = 5_000_000_000;
+        for k in 0..n {
+            p.observe(t0 + k * P + 20_000, 0.0025);
+        }
+        (p, t0 + n * P + 20_000)
+    }
+
+    #[test]
+    fn a_trailing_reader_sleeps_to_just_after_the_next_publish_once_it_knows_the_schedule() {
+        let (p, next) = on_grid(100);
+        let last = next - P;
+        let end = u64::MAX;
+        // right after the last sample: to `lag` after the next publish, not the poll interval
+        assert_eq!(
+            trailing_until(&p, last + 10_000, (LAG, POLL), end),
+            next + LAG
+        );
+        assert_eq!(trailing_until(&p, next - 1, (LAG, POLL), end), next + LAG);
+        // the publish is late (its first look passed): poll on
+        let late = next + LAG + 1;
+        assert_eq!(trailing_until(&p, late, (LAG, POLL), end), late + POLL);
+        // never past the caller's deadline
+        assert_eq!(trailing_until(&p, last + 10_000, (LAG, POLL), next), next);
+    }
+
+    #[test]
+    fn without_a_schedule_a_trailing_reader_polls() {
+        // too few samples to trust a grid (as in lock-step, where none fits one)
+        let (p, next) = on_grid(10);
+        let now = next - P + 10_000;
+        assert_eq!(trailing_until(&p, now, (LAG, POLL), u64::MAX), now + POLL);
+        let (fresh, _) = on_grid(0);
+        assert_eq!(
+            trailing_until(&fresh, now, (LAG, POLL), u64::MAX),
+            now + POLL
+        );
     }
 }
