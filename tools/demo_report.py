@@ -19,18 +19,25 @@ for path in CSVS:
 if not rows:
     sys.exit(f"tools/demo-report: {LOGDIR} has no cycles")
 cycles = [int(r["cycle"]) for r in rows]
+
+
+def not_logged(cs):
+    """Cycles between the first and the last of `cs` (in order) that are not in it."""
+    return cs[-1] - cs[0] + 1 - len(cs) if cs else 0
+
+
 if any(b <= a for a, b in zip(cycles, cycles[1:])):
     sys.exit(f"tools/demo-report: the cycles in {LOGDIR} are out of order")
 # cycles finlog missed (counted in its stop line: in lock-step in the VM nothing paces the
 # daemon, and a starved finlog loses its oldest queued samples): the figures are over the
 # cycles logged, and the page says how many were not
-missing = cycles[-1] - cycles[0] + 1 - len(cycles)
+missing = not_logged(cycles)
 gen = [int(r["generation"]) for r in rows]
 last_change = max(i for i in range(len(rows)) if gen[i] == gen[-1] and (i == 0 or gen[i - 1] != gen[i]))
 start = cycles[last_change] + int(SETTLE_S / PERIOD_S)
 window = [r for r in rows if int(r["cycle"]) >= start]
 wcycles = [int(r["cycle"]) for r in window]
-wmissing = wcycles[-1] - wcycles[0] + 1 - len(wcycles) if window else 0
+wmissing = not_logged(wcycles)
 if len(window) < 400:
     sys.exit(f"tools/demo-report: only {len(window)} cycles after the last change and {SETTLE_S} s; "
              "run the demo longer (--duration)")

@@ -17,8 +17,9 @@
 //! polling every [`POLL`] after that and while there is no schedule (a lock-step daemon). It
 //! wakes about once a period (polling every 500 us woke it five times, each one able to
 //! preempt finlog's spin), and a viewer sees a sample within about a quarter of a millisecond
-//! of its publish, which is what a person watching and a 50 Hz bridge need. It never blocks the control thread: a relay that falls behind loses its oldest
-//! samples (the service's safe overflow) and the viewers see the gap in the cycle counter.
+//! of its publish, which is what a person watching and a 50 Hz bridge need. It never blocks
+//! the control thread: a relay that falls behind loses its oldest samples (the service's safe
+//! overflow) and the viewers see the gap in the cycle counter.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
