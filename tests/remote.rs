@@ -2,15 +2,19 @@
 //! `finforce/state` and the daemon's relay to `finforce/view` (iceoryx2, no CAN needed), watched through `finforce::remote::client` on
 //! loopback: states arrive decimated and as published, the vehicle is listed with its
 //! heartbeat, a client without the password is refused, and a killed bridge shows as a lost
-//! link. With the daemon, commands and a remote `finctl` across vcan0: `tests/vcan/remote.rs`.
+//! link; an e-stop reaches an in-test `finforce/command` server that answers slowly, and a
+//! restarted one, within the remote client's `--timeout`. With the daemon, commands and a remote `finctl` across vcan0: `tests/vcan/remote.rs`.
 //! `cargo test --release --test remote -- --ignored --nocapture` measures latency and
 //! bandwidth at 50 and 400 Hz.
 
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use finforce::daemon::command::Command;
 use finforce::daemon::cycle::Publisher;
 use finforce::daemon::rt::monotonic_now_ns;
+use finforce::ipc::command::{CommandReply, CommandRequest, CommandServer};
 use finforce::ipc::relay::Relay;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
 use finforce::remote::client::{list, Link, Remote, RemoteOptions};
@@ -142,6 +146,63 @@ fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() 
         assert!(Instant::now() < end, "the lost link never showed");
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// The daemon's `finforce/command` server, played by the test: it answers every request
+/// `delay` after it came, accepted, with generation `id` and the count answered as the cycle,
+/// until `stop`. Returns once it serves.
+fn command_server(id: u64, delay: Duration, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
+    let (up, is_up) = std::sync::mpsc::channel();
+    let t = std::thread::spawn(move || {
+        let server = CommandServer::create().unwrap();
+        up.send(()).unwrap();
+        let mut answered = 0;
+        while !stop.load(Ordering::Relaxed) {
+            match server.receive().unwrap() {
+                Some(req) => {
+                    assert!(req.request().is_estop());
+                    std::thread::sleep(delay);
+                    answered += 1;
+                    let _ = req.reply(&CommandReply::accepted(id, answered, "latched"));
+                }
+                None => std::thread::sleep(Duration::from_millis(1)),
+            }
+        }
+    });
+    // the daemon is there before the test sends
+    is_up.recv().unwrap();
+    t
+}
+
+/// A remote e-stop waits for the daemon as long as its `--timeout` says, not the bridge's own
+/// 2 s (a loaded vehicle computer answered one after 2 s, and the remote finctl saw only
+/// zenoh's "Timeout"), and the bridge's kept client follows a daemon restart.
+#[test]
+fn a_remote_e_stop_waits_its_timeout_for_a_slow_daemon_and_reaches_a_restarted_one() {
+    let (_b, endpoint) = bridge(&[]);
+    let estop = CommandRequest::encode(&Command::EStop);
+    let stop = Arc::new(AtomicBool::new(false));
+    let slow = command_server(1, Duration::from_millis(2500), stop.clone());
+    let r = Remote::open(&opts(&endpoint, None), "tuna").unwrap();
+    let a = r.call(&estop, Duration::from_secs(10)).unwrap();
+    assert!(a.accepted, "{a:?}");
+    assert_eq!((a.generation, a.cycle), (1, 1), "{a:?}");
+    // a shorter --timeout than the daemon takes: no answer, said so, never an acceptance
+    // (from the bridge, or from this client when the bridge is late too)
+    match r.call(&estop, Duration::from_secs(1)) {
+        Ok(a) => assert!(!a.accepted && a.reason.contains("did not answer"), "{a:?}"),
+        Err(e) => assert!(e.to_string().contains("no answer"), "{e}"),
+    }
+    stop.store(true, Ordering::Relaxed);
+    slow.join().unwrap();
+    // the daemon restarts: the same bridge reaches the new one
+    let stop = Arc::new(AtomicBool::new(false));
+    let fresh = command_server(2, Duration::ZERO, stop.clone());
+    let a = r.call(&estop, Duration::from_secs(10)).unwrap();
+    assert!(a.accepted, "{a:?}");
+    assert_eq!((a.generation, a.cycle), (2, 1), "{a:?}");
+    stop.store(true, Ordering::Relaxed);
+    fresh.join().unwrap();
 }
 
 /// A fleet: a second vehicle's bridge links to the first (`--connect`), and a client of the

@@ -14,9 +14,12 @@ use std::time::{Duration, Instant};
 use zenoh::query::Query;
 use zenoh::Wait;
 
-use super::{bridge_config, encode_state, key, zerr, Heartbeat, RemoteError, RemoteReply};
-use crate::ipc::command::{CommandClient, CommandRequest};
+use super::{
+    bridge_config, encode_state, key, zerr, Heartbeat, RemoteError, RemoteReply, TIMEOUT_PARAMETER,
+};
+use crate::ipc::command::{CommandClient, CommandReply, CommandRequest};
 use crate::ipc::live::Decimator;
+use crate::ipc::IpcError;
 use crate::ipc::{Feed, StateSubscriber};
 
 /// What the bridge does.
@@ -127,6 +130,7 @@ pub fn run(
     ));
     let mut dec = Decimator::new(o.hz).expect("validated");
     let mut st = BridgeStats::default();
+    let mut daemon = DaemonLink::new(me.clone());
     let (mut last_cycle, mut last_seen) = (None::<u64>, None::<Instant>);
     let mut next_beat = Instant::now();
     while !stop.load(Ordering::Relaxed) {
@@ -143,7 +147,7 @@ pub fn run(
         }
         for (q, estop_key) in [(&commands, false), (&estops, true)] {
             while let Ok(Some(query)) = q.try_recv() {
-                answer(&query, estop_key, o, &me, &mut st);
+                answer(&query, estop_key, o, &mut daemon, &mut st);
             }
         }
         if Instant::now() >= next_beat {
@@ -173,8 +177,69 @@ fn refuse(reason: String) -> RemoteReply {
     }
 }
 
+/// The bridge's client of the daemon's `finforce/command`, opened once and kept: a remote
+/// e-stop does not pay for opening an iceoryx2 node and service (hundreds of ms on a loaded
+/// computer). Reopened when the daemon restarts.
+struct DaemonLink {
+    me: String,
+    client: Option<CommandClient>,
+}
+
+impl DaemonLink {
+    fn new(me: String) -> Self {
+        // the daemon may not run yet: then the first request opens it
+        let client = CommandClient::open(&me).ok();
+        Self { me, client }
+    }
+
+    /// Forward one request. A kept client that reaches no server (the daemon restarted, and
+    /// so nothing was delivered) is replaced once; any failure but a late answer drops it.
+    fn call(&mut self, req: &CommandRequest, timeout: Duration) -> Result<CommandReply, IpcError> {
+        let end = Instant::now() + timeout;
+        let kept = self.client.is_some();
+        let r = self.open()?.call_raw(req, timeout);
+        let r = match r {
+            Err(IpcError::NoDaemon) if kept => {
+                self.client = None;
+                let left = end.saturating_duration_since(Instant::now());
+                self.open()?
+                    .call_raw(req, left.max(Duration::from_millis(100)))
+            }
+            r => r,
+        };
+        // a late daemon is not the client's fault: it stays
+        if matches!(r, Err(ref e) if !matches!(e, IpcError::Timeout { .. })) {
+            self.client = None;
+        }
+        r
+    }
+
+    fn open(&mut self) -> Result<&CommandClient, IpcError> {
+        if self.client.is_none() {
+            self.client = Some(CommandClient::open(&self.me)?);
+        }
+        Ok(self.client.as_ref().expect("just opened"))
+    }
+}
+
+/// How long the bridge waits for the daemon's answer: the client's `timeout` selector
+/// parameter (its `--timeout`, s), within 0.1-60 s; 2 s from a client that gives none.
+pub fn daemon_timeout(parameter: Option<&str>) -> Duration {
+    let s = parameter
+        .and_then(|p| p.parse::<f64>().ok())
+        .filter(|s| s.is_finite())
+        .unwrap_or(2.0);
+    Duration::from_secs_f64(s.clamp(0.1, 60.0))
+}
+
 /// Answer one request: refused by the bridge, or the daemon's own answer.
-fn answer(q: &Query, estop_key: bool, o: &BridgeOptions, me: &str, st: &mut BridgeStats) {
+fn answer(
+    q: &Query,
+    estop_key: bool,
+    o: &BridgeOptions,
+    daemon: &mut DaemonLink,
+    st: &mut BridgeStats,
+) {
     let req: Result<CommandRequest, String> = match q.payload() {
         Some(p) => serde_json::from_slice(&p.to_bytes()).map_err(|e| e.to_string()),
         None => Err("no payload".into()),
@@ -193,8 +258,7 @@ fn answer(q: &Query, estop_key: bool, o: &BridgeOptions, me: &str, st: &mut Brid
              the e-stop always works",
             o.vehicle
         )),
-        Ok(r) => match CommandClient::open(me).and_then(|c| c.call_raw(&r, Duration::from_secs(2)))
-        {
+        Ok(r) => match daemon.call(&r, daemon_timeout(q.parameters().get(TIMEOUT_PARAMETER))) {
             Ok(reply) => RemoteReply::from(&reply),
             Err(e) => refuse(format!("vehicle {}: {e}", o.vehicle)),
         },
@@ -205,4 +269,23 @@ fn answer(q: &Query, estop_key: bool, o: &BridgeOptions, me: &str, st: &mut Brid
     st.answered += 1;
     let body = serde_json::to_vec(&reply).expect("a reply serialises");
     let _ = q.reply(q.key_expr().clone(), body).wait();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_daemon_wait_is_the_clients_timeout_within_bounds() {
+        assert_eq!(daemon_timeout(Some("5")), Duration::from_secs(5));
+        assert_eq!(daemon_timeout(Some("0.5")), Duration::from_millis(500));
+        // none, unreadable or not finite: the local default
+        for p in [None, Some(""), Some("soon"), Some("NaN"), Some("inf")] {
+            assert_eq!(daemon_timeout(p), Duration::from_secs(2), "{p:?}");
+        }
+        // a client cannot hold the bridge's loop for long, nor ask for no wait at all
+        assert_eq!(daemon_timeout(Some("3600")), Duration::from_secs(60));
+        assert_eq!(daemon_timeout(Some("-1")), Duration::from_millis(100));
+        assert_eq!(daemon_timeout(Some("0")), Duration::from_millis(100));
+    }
 }

@@ -16,7 +16,7 @@ use zenoh::{Session, Wait};
 
 use super::{
     check_vehicle, client_config, decode_state, key, vehicle_of, zerr, Heartbeat, RemoteError,
-    RemoteReply, ALIVE_ALL,
+    RemoteReply, ALIVE_ALL, BRIDGE_MARGIN, TIMEOUT_PARAMETER,
 };
 use crate::contract::CycleState;
 use crate::ipc::command::CommandRequest;
@@ -215,7 +215,8 @@ impl Remote {
         }
     }
 
-    /// Send a command (the e-stop to its own key) and wait up to `timeout` for the answer.
+    /// Send a command (the e-stop to its own key) and wait up to `timeout` for the daemon's
+    /// answer: the bridge waits that long for the daemon, this client [`BRIDGE_MARGIN`] more.
     pub fn call(
         &self,
         req: &CommandRequest,
@@ -223,12 +224,14 @@ impl Remote {
     ) -> Result<RemoteReply, RemoteError> {
         let what = if req.is_estop() { "estop" } else { "command" };
         let k = key(&self.vehicle, what);
+        let selector = format!("{k}?{TIMEOUT_PARAMETER}={}", timeout.as_secs_f64());
         let body = serde_json::to_vec(req).expect("a request serialises");
+        let total = timeout + BRIDGE_MARGIN;
         let replies = self
             .session
-            .get(&k)
+            .get(&selector)
             .payload(body)
-            .timeout(timeout)
+            .timeout(total)
             .wait()
             .map_err(zerr(format!("send to {k}")))?;
         match replies.recv() {
@@ -241,10 +244,16 @@ impl Remote {
                 }),
                 Err(e) => Err(RemoteError::Zenoh {
                     what: format!("vehicle {}", self.vehicle),
-                    why: e
-                        .payload()
-                        .try_to_string()
-                        .map_or("an error".into(), |s| s.into_owned()),
+                    why: match e.payload().try_to_string() {
+                        Ok(s) if s == "Timeout" => format!(
+                            "no answer from its bridge within {:.1} s: the link or the bridge \
+                             is slow, or it is gone (`finctl --remote ... list`); the command \
+                             may still have reached the daemon, so check `status`",
+                            total.as_secs_f64()
+                        ),
+                        Ok(s) => s.into_owned(),
+                        Err(_) => "an error".into(),
+                    },
                 }),
             },
             Err(_) => Err(RemoteError::Zenoh {
@@ -254,7 +263,7 @@ impl Remote {
                     Link::Up => format!(
                         "no answer within {:.1} s: your zenoh user has no command rights on \
                          vehicle {} (its bridge's --operators)",
-                        timeout.as_secs_f64(),
+                        total.as_secs_f64(),
                         self.vehicle
                     ),
                 },

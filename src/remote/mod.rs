@@ -109,6 +109,14 @@ pub fn check_vehicle(name: &str) -> Result<&str, RemoteError> {
     }
 }
 
+/// The selector parameter that carries a remote client's `--timeout` (s) to the bridge, which
+/// waits that long for the daemon's answer.
+pub const TIMEOUT_PARAMETER: &str = "timeout";
+
+/// How long past its `--timeout` a remote client waits for the bridge's answer: the network
+/// both ways and the bridge's own turn.
+pub const BRIDGE_MARGIN: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// The keys of vehicle `v`.
 pub fn key(v: &str, what: &str) -> String {
     format!("finforce/{v}/{what}")

@@ -18,6 +18,14 @@ use super::{vcan, Proc, WAIT};
 const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
 
 /// `finctl --remote ENDPOINT [--vehicle tuna] [--user U, password P] ARGS`.
+/// The longest wait for an answer that must come (`--timeout`, s): the VM under software
+/// emulation runs the daemon, the emulator, the relay, the bridge and finctl on two slow cores.
+/// A bound on an event, never a pace: the answer ends the wait.
+const SLOW: &str = "20";
+
+/// A remote e-stop that waits as long for its answer and for the state that shows it.
+const ESTOP: [&str; 5] = ["estop", "--timeout", SLOW, "--confirm-ms", "10000"];
+
 fn remote(endpoint: &str, user: Option<(&str, &str)>, args: &[&str]) -> Output {
     let mut c = Command::new(FINCTL);
     c.args(["--remote", endpoint]);
@@ -90,10 +98,18 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     let o = remote(&endpoint, viewer, &["set", "--link", "3", "--ks", "30000"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("no command rights"), "{}", text(&o));
-    let o = remote(&endpoint, op, &["set", "--link", "3", "--ks=-5"]);
+    let o = remote(
+        &endpoint,
+        op,
+        &["set", "--link", "3", "--ks=-5", "--timeout", SLOW],
+    );
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("rejected by finforced"), "{}", text(&o));
-    let o = remote(&endpoint, op, &["set", "--link", "3", "--ks", "30000"]);
+    let o = remote(
+        &endpoint,
+        op,
+        &["set", "--link", "3", "--ks", "30000", "--timeout", SLOW],
+    );
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("accepted"), "{}", text(&o));
     // the daemon runs with it (seen locally)
@@ -101,10 +117,10 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     let s: Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(s["links"][2]["setpoint"]["ks_n_per_m"], 30000.0);
     // the e-stop works for a viewer too, and the reset for the operator
-    let o = remote(&endpoint, viewer, &["estop"]);
+    let o = remote(&endpoint, viewer, &ESTOP);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("E-STOP latched"), "{}", text(&o));
-    let o = remote(&endpoint, op, &["reset"]);
+    let o = remote(&endpoint, op, &["reset", "--timeout", SLOW]);
     assert!(o.status.success(), "{}", text(&o));
 
     // a remote attach (no terminal: a block each interval), then the bridge dies
@@ -195,7 +211,11 @@ fn remote_commands_are_off_unless_the_bridge_opens_them_and_need_authentication(
         &["bridge", "--vehicle", "tuna", "--listen", &endpoint],
         "bridge for vehicle tuna",
     );
-    let o = remote(&endpoint, None, &["set", "--link", "3", "--ks", "30000"]);
+    let o = remote(
+        &endpoint,
+        None,
+        &["set", "--link", "3", "--ks", "30000", "--timeout", SLOW],
+    );
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(
         text(&o).contains("remote commands are off on vehicle tuna"),
@@ -203,7 +223,7 @@ fn remote_commands_are_off_unless_the_bridge_opens_them_and_need_authentication(
         text(&o)
     );
     // the e-stop always
-    let o = remote(&endpoint, None, &["estop"]);
+    let o = remote(&endpoint, None, &ESTOP);
     assert!(o.status.success(), "{}", text(&o));
     // an unknown vehicle is named
     let o = Command::new(FINCTL)
