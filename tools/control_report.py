@@ -24,14 +24,23 @@ def arc(*args, **kw):
     return run("--controller", "arc", *args, **kw)
 
 
-HEAD = ("| case | RMS err % | RMS err N | RMS ref N | goal | met | sat % | RMS du | max du | stable |\n"
-        "|---|---|---|---|---|---|---|---|---|---|")
+HEAD = ("| case | RMS err % | RMS err N | RMS ref N | goal | met | sat % | RMS du | max du | stable | smooth |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|")
+SMOOTH = []  # every row's smoothness verdict, for the summary
+
+
+def smooth(sat, du_rms, du_max):
+    """Issue 11's smoothness goal: saturation <= 1 % of cycles, RMS valve step <= 0.01, largest <= 0.25."""
+    ok = sat <= 0.01 and du_rms <= 0.01 and du_max <= 0.25
+    SMOOTH.append((ok, du_rms, du_max))
+    return "yes" if ok else "**no**"
 
 
 def row(label, d, goal, met):
     return (f"| {label} | {d['rms_error_pct']:.2f} | {d['rms_error_n']:.2f} | {d['rms_ref_n']:.1f} | {goal} | "
             f"{'yes' if met else '**no**'} | {100 * d['saturation_fraction']:.2f} | {d['u_rms_step']:.4f} | "
-            f"{d['u_max_step']:.3f} | {'yes' if d['stable'] else '**no**'} |")
+            f"{d['u_max_step']:.3f} | {'yes' if d['stable'] else '**no**'} | "
+            f"{smooth(d['saturation_fraction'], d['u_rms_step'], d['u_max_step'])} |")
 
 
 def pct(d, lim):
@@ -325,8 +334,8 @@ def config_run(path):
 
 
 PHEAD = ("| case | link | mode | RMS error | RMS reference | error % | goal | met | rod force peak/RMS | sat % | RMS du "
-         "| error % while learning (5-20 s) |\n"
-         "|---|---|---|---|---|---|---|---|---|---|---|---|")
+         "| max du | smooth | error % while learning (5-20 s) |\n"
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def prow(label, n, l):
@@ -340,7 +349,8 @@ def prow(label, n, l):
     ltxt = "-" if lp is None else f"{lp:.2f}"
     return (f"| {label} | {n + 1} | {l['mode']} | {l['rms_error'] * k:.3f} {unit} | {l['rms_reference'] * k:.3f} {unit} | "
             f"{ptxt} | {goal} | {'yes' if met else '**no**'} | {l['force_peak_over_rms']:.2f} | "
-            f"{100 * l['saturation_fraction']:.2f} | {l['u_rms_step']:.4f} | {ltxt} |")
+            f"{100 * l['saturation_fraction']:.2f} | {l['u_rms_step']:.4f} | {l['u_max_step']:.3f} | "
+            f"{smooth(l['saturation_fraction'], l['u_rms_step'], l['u_max_step'])} | {ltxt} |")
 
 
 lines += ["## Position mode and the example configuration (`finsim config`)", "",
@@ -418,6 +428,79 @@ lines += ["",
 lines += position_rows(0.0, True, "pid")
 lines += [""]
 
+
+# 10. smoothness: the valve step per cycle, at the velocity reversals and away from them
+def du_split(path, settle_s=5.0, half_window=4):
+    """RMS and largest valve step per cycle: all, within +-half_window cycles of a reversal of the
+    piston's velocity, and elsewhere; and the share of the step's energy above 50 Hz."""
+    import numpy as np
+    d = np.genfromtxt(path, delimiter=",", names=True)
+    t, u, x = d["t_s"], d["u"], d["x_m"]
+    du = np.r_[0.0, np.diff(u)]
+    v = np.convolve(np.gradient(x, t), np.ones(9) / 9, mode="same")
+    keep = t >= settle_s
+    near = np.zeros(len(t), dtype=bool)
+    for i in np.where((np.sign(v[1:]) != np.sign(v[:-1])) & keep[1:])[0]:
+        near[max(0, i - half_window):i + half_window + 1] = True
+    rms = lambda m: float(np.sqrt(np.mean(du[m] ** 2))) if m.any() else 0.0
+    top = lambda m: float(np.abs(du[m]).max()) if m.any() else 0.0
+    spec = np.abs(np.fft.rfft(du[keep])) ** 2
+    fr = np.fft.rfftfreq(int(keep.sum()), t[1] - t[0])
+    return {"all": (rms(keep), top(keep)), "near": (rms(keep & near), top(keep & near)),
+            "else": (rms(keep & ~near), top(keep & ~near)), "near_share": float((keep & near).sum() / keep.sum()),
+            "hf": float(spec[fr > 50.0].sum() / spec.sum())}
+
+
+n_ok = sum(1 for ok, _, _ in SMOOTH if ok)
+cases = [("link 3, `--scenario spring-1.5hz`", ["--scenario", "spring-1.5hz"]),
+         ("the same, both sensors quiet (a what-if plant, as in the noise budget)",
+          ["--scenario", "spring-1.5hz", "--plant", what_if_plant(0.01, 1e-7)]),
+         ("the same, no Coulomb friction (a what-if plant)",
+          ["--scenario", "spring-1.5hz", "--plant", what_if_plant(None, None, coulomb=0.0)])]
+for n in [1, 4]:
+    amp_mm = 8.0 / KA_DEG_PER_M[n - 1] * 1e3
+    ks = 20000.0 * AREA_RATIO[n - 1] * 4.14 / amp_mm
+    cases.append((f"link {n} at its own scale (as above)",
+                  ["--scenario", "spring-1.5hz", "--link", str(n), "--ks", f"{ks:.0f}", "--x0-amp-mm",
+                   f"{amp_mm:.2f}", "--force-limit", f"{450.0 * AREA_RATIO[n - 1]:.0f}"]))
+n_rms = sum(1 for _, r, _ in SMOOTH if r <= 0.01)
+n_rms2 = sum(1 for _, r, _ in SMOOTH if 0.01 < r <= 0.02)
+n_big = sum(1 for _, r, _ in SMOOTH if r > 0.05)
+n_top = sum(1 for _, _, m in SMOOTH if m > 0.25)
+lines += ["## Smoothness: the valve step per cycle", "",
+          f"Issue 11's goal for every row: saturation <= 1 % of cycles, RMS valve step <= 0.01 per cycle, "
+          f"largest <= 0.25 (the `smooth` column). **{n_ok} of the {len(SMOOTH)} rows above meet it: the RMS step "
+          f"misses.** {n_rms} rows have it within 0.01, {n_rms2} more within 0.02, {n_big} are above 0.05 (the "
+          "small link 4, the position tables, arc without its Kalman velocity). Saturation exceeds 1 % only in "
+          "slide3's row from Appendix B's estimates (the thesis's failure, reproduced). arc limits its own "
+          "command's step to 0.25 a cycle (`ArcTuning::rate_limit`), so its largest step meets the goal by "
+          f"construction in its force rows; {n_top} rows step further (slide3's from Appendix B's estimates, and "
+          "position rows: their `max du` column says which). Where the "
+          "RMS step comes from (`finsim run --controller arc --csv`, the step split at the piston's velocity "
+          "reversals, +-10 ms around each, from 5 s):", "",
+          "| case | RMS du | max du | RMS du at the reversals | max du at the reversals | RMS du elsewhere | "
+          "max du elsewhere | share of cycles at reversals | share of the step's energy above 50 Hz |",
+          "|---|---|---|---|---|---|---|---|---|"]
+for i, (label, args) in enumerate(cases):
+    path = f"{TMP}/smooth-{i}.csv"
+    arc(*args, csv_out=path)
+    q = du_split(path)
+    lines.append(f"| {label} | {q['all'][0]:.4f} | {q['all'][1]:.3f} | {q['near'][0]:.4f} | {q['near'][1]:.3f} | "
+                 f"{q['else'][0]:.4f} | {q['else'][1]:.3f} | {100 * q['near_share']:.1f} % | {100 * q['hf']:.0f} % |")
+lines += ["",
+          "On link 3's spring the step at the reversals is about five times the step elsewhere, and the largest "
+          "step of all is there: the velocity changes sign, and with it the friction compensation's "
+          "`tanh(v / vs)` switch of the estimated Coulomb force and the piston-flow feedforward. Without "
+          "Coulomb friction the reversal step halves; away from the reversals the step is at the goal, and half "
+          "of it is the sensors' noise (both quiet: 0.0046). So the 1.5 Hz spring misses the RMS goal by 0.007, "
+          "most of it the friction compensation at the 6.8 % of cycles around a reversal. On the small links "
+          "the step is the sensors' noise: link 4's force is a twentieth of link 1's, so the same 1 N of "
+          "load-cell noise and 5 um of DVRT noise are about twenty times more valve through the same 30 Hz pole "
+          "placement, and almost all of the step's energy is above 50 Hz, beyond what the loop tracks. Position "
+          "mode adds its outer loop's gains on the DVRT (the position tables' `RMS du`). What could meet the "
+          "goal, not built: poles placed per link for its force scale rather than link 3's 30 Hz, a command "
+          "filter above the loop's band, a smoother friction switch; each moves every tracking row above and "
+          "needs the whole report rerun against the goals it would trade.", ""]
 
 lines += ["## The demo, and the compute cost", "",
           "The demo's figures from its own MCAP log (the whole system over vcan0: emulator, finforced, finlog) are in "
