@@ -17,7 +17,6 @@ use super::{vcan, Proc, WAIT};
 
 const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
 
-/// `finctl --remote ENDPOINT [--vehicle tuna] [--user U, password P] ARGS`.
 /// The longest wait for an answer that must come (`--timeout`, s): the VM under software
 /// emulation runs the daemon, the emulator, the relay, the bridge and finctl on two slow cores.
 /// A bound on an event, never a pace: the answer ends the wait.
@@ -26,6 +25,7 @@ const SLOW: &str = "20";
 /// A remote e-stop that waits as long for its answer and for the state that shows it.
 const ESTOP: [&str; 5] = ["estop", "--timeout", SLOW, "--confirm-ms", "10000"];
 
+/// `finctl --remote ENDPOINT [--vehicle tuna] [--user U, password P] ARGS`.
 fn remote(endpoint: &str, user: Option<(&str, &str)>, args: &[&str]) -> Output {
     let mut c = Command::new(FINCTL);
     c.args(["--remote", endpoint]);
