@@ -3,7 +3,8 @@
 //! loopback: states arrive decimated and as published, the vehicle is listed with its
 //! heartbeat, a client without the password is refused, and a killed bridge shows as a lost
 //! link; an e-stop reaches an in-test `finforce/command` server that answers slowly, and a
-//! restarted one, within the remote client's `--timeout`. With the daemon, commands and a remote `finctl` across vcan0: `tests/vcan/remote.rs`.
+//! restarted one, within the remote client's `--timeout`. With the daemon, commands and a
+//! remote `finctl` across vcan0: `tests/vcan/remote.rs`.
 //! `cargo test --release --test remote -- --ignored --nocapture` measures latency and
 //! bandwidth at 50 and 400 Hz.
 

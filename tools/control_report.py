@@ -31,7 +31,8 @@ SMOOTH = []  # every row's smoothness verdict, for the summary
 
 def smooth(sat, du_rms, du_max):
     """Issue 11's smoothness goal: saturation <= 1 % of cycles, RMS valve step <= 0.01, largest <= 0.25."""
-    ok = sat <= 0.01 and du_rms <= 0.01 and du_max <= 0.25
+    # the step limit of 0.25 is met when reached (arc's own rate limit, up to rounding)
+    ok = sat <= 0.01 and du_rms <= 0.01 and du_max <= 0.25 + 1e-9
     SMOOTH.append((ok, du_rms, du_max))
     return "yes" if ok else "**no**"
 
@@ -466,7 +467,7 @@ for n in [1, 4]:
 n_rms = sum(1 for _, r, _ in SMOOTH if r <= 0.01)
 n_rms2 = sum(1 for _, r, _ in SMOOTH if 0.01 < r <= 0.02)
 n_big = sum(1 for _, r, _ in SMOOTH if r > 0.05)
-n_top = sum(1 for _, _, m in SMOOTH if m > 0.25)
+n_top = sum(1 for _, _, m in SMOOTH if m > 0.25 + 1e-9)
 lines += ["## Smoothness: the valve step per cycle", "",
           f"Issue 11's goal for every row: saturation <= 1 % of cycles, RMS valve step <= 0.01 per cycle, "
           f"largest <= 0.25 (the `smooth` column). **{n_ok} of the {len(SMOOTH)} rows above meet it: the RMS step "
