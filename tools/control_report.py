@@ -67,6 +67,21 @@ for f in ["0.25", "0.5"]:
     met = d["stable"] and d["rms_error_n"] <= 1.5
     lines.append(row(f"`--scenario spring-{f}hz` (judged in N)", d, "<= 1.5 N", met))
 lines += ["", "![arc, 1.5 Hz spring](img/arc-spring-1.5hz.png)", ""]
+lines += ["The slow springs cross the valve's 2 % overlap slowly at every velocity reversal. The dead-zone "
+          "inverse (step 4 of the design note) ramps across the overlap within `eps_dz` of a zero opening, "
+          "the note's \"about half of dz\": at 0.25 Hz that held the spool inside the overlap for tens of "
+          "milliseconds at each reversal, and the error came in 8 N bursts there (2.08 N RMS, finforce "
+          "54a3509; the same on a what-if plant without friction or sensor noise, 2.78 N: the overlap, not "
+          "the noise). `eps_dz` is now the width where the feedforward's sign is uncertain: three standard "
+          "deviations of the Kalman velocity's steady-state error as valve opening (`A sd(v) / (Kt sqrt(Ps))`, "
+          "0.7e-3 of the stroke on link 1 to 4.3e-3 on link 4), at most half the overlap. Narrower than "
+          "that, the inverse's slope passes the velocity noise to the spool as chatter. It gains on the slow "
+          "and soft springs and loses on links held still, whose valves now sit on a steeper ramp. The "
+          "figures before, with the fixed half of the overlap (54a3509), to compare with the tables: the "
+          "0.25 Hz spring 2.08 N (now within its goal), link 1 at its own scale 2.33 %, Ks 2 kN/m 98 %, the "
+          "example's spring at Ks 60 kN/m 1.07 %; in position mode beside still neighbours, link 2 alone "
+          "0.29 %, link 3 alone 0.57 %, link 4 alone 0.76 % with a rod-force peak/RMS of 2.12; the 1.5 Hz "
+          "spring's RMS valve step 0.0168.", ""]
 
 # 2. every link at its own scale: +-8 deg of x0, the force swing scaled with the piston area
 lines += ["## Every link, at its own scale (x0 = 8 deg through Ka, Ks scaled with the area), 1.5 Hz", "", HEAD]
@@ -482,18 +497,22 @@ lines += ["## Smoothness: the valve step per cycle", "",
           "| case | RMS du | max du | RMS du at the reversals | max du at the reversals | RMS du elsewhere | "
           "max du elsewhere | share of cycles at reversals | share of the step's energy above 50 Hz |",
           "|---|---|---|---|---|---|---|---|---|"]
+splits = []
 for i, (label, args) in enumerate(cases):
     path = f"{TMP}/smooth-{i}.csv"
     arc(*args, csv_out=path)
     q = du_split(path)
+    splits.append(q)
     lines.append(f"| {label} | {q['all'][0]:.4f} | {q['all'][1]:.3f} | {q['near'][0]:.4f} | {q['near'][1]:.3f} | "
                  f"{q['else'][0]:.4f} | {q['else'][1]:.3f} | {100 * q['near_share']:.1f} % | {100 * q['hf']:.0f} % |")
 lines += ["",
           "On link 3's spring the step at the reversals is about five times the step elsewhere, and the largest "
           "step of all is there: the velocity changes sign, and with it the friction compensation's "
           "`tanh(v / vs)` switch of the estimated Coulomb force and the piston-flow feedforward. Without "
-          "Coulomb friction the reversal step halves; away from the reversals the step is at the goal, and half "
-          "of it is the sensors' noise (both quiet: 0.0046). So the 1.5 Hz spring misses the RMS goal by 0.007, "
+          f"Coulomb friction the reversal step is {splits[2]['near'][0]:.4f} against {splits[0]['near'][0]:.4f}; "
+          f"away from the reversals the step is {splits[0]['else'][0]:.4f}, and half "
+          f"of it is the sensors' noise (both quiet: {splits[1]['else'][0]:.4f}). So the 1.5 Hz spring misses "
+          f"the RMS goal by {splits[0]['all'][0] - 0.01:.3f}, "
           "most of it the friction compensation at the 6.8 % of cycles around a reversal. On the small links "
           "the step is the sensors' noise: link 4's force is a twentieth of link 1's, so the same 1 N of "
           "load-cell noise and 5 um of DVRT noise are about twenty times more valve through the same 30 Hz pole "
@@ -501,7 +520,14 @@ lines += ["",
           "mode adds its outer loop's gains on the DVRT (the position tables' `RMS du`). What could meet the "
           "goal, not built: poles placed per link for its force scale rather than link 3's 30 Hz, a command "
           "filter above the loop's band, a smoother friction switch; each moves every tracking row above and "
-          "needs the whole report rerun against the goals it would trade.", ""]
+          "needs the whole report rerun against the goals it would trade. Tried and not kept (a throw-away "
+          "build, the whole report rerun, before the dead-zone ramp above): the disturbance observer's "
+          "bandwidth scaled with each link's piston area against link 3's 30 Hz (13.5 Hz on link 4, 67 and "
+          "135 Hz on links 2 and 1). Link 4 at its own scale went 4.88 -> 3.89 % and its RMS valve step "
+          "0.066 -> 0.040, links 2 and 1 1.75 -> 1.16 % and 2.33 -> 1.98 %, but the 2 Hz full wave in "
+          "position mode lost: link 3 2.41 -> 4.86 %, link 4 4.60 -> 6.94 %. Lowering only link 4's (13.5 Hz) "
+          "kept the 2 Hz wave within 0.2 % of its figures and gained link 4's spring and valve step as above, "
+          "but link 4 alone in position mode went 0.76 -> 0.93 % with its peak/RMS 2.12 -> 2.34.", ""]
 
 lines += ["## The demo, and the compute cost", "",
           "The demo's figures from its own MCAP log (the whole system over vcan0: emulator, finforced, finlog) are in "

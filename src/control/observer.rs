@@ -27,6 +27,9 @@ pub struct ObserverParams {
     l: Vector3<f64>,
     m: f64,
     b: f64,
+    /// The steady-state standard deviation of the velocity estimate's error, m/s (the
+    /// Riccati solution's, after the correction): what the sensor's noise leaves in `v`.
+    v_sd: f64,
 }
 
 /// Its state `[x, v, d]`, and the last force reading.
@@ -90,12 +93,18 @@ impl ObserverParams {
             l,
             m: mass,
             b,
+            v_sd: p[(1, 1)].max(0.0).sqrt(),
         }
+    }
+
+    /// The steady-state standard deviation of the velocity estimate's error, m/s.
+    pub fn velocity_sd(&self) -> f64 {
+        self.v_sd
     }
 
     /// Every gain finite.
     pub fn is_finite(&self) -> bool {
-        self.l.iter().chain(self.ad.iter()).all(|v| v.is_finite())
+        self.l.iter().chain(self.ad.iter()).all(|v| v.is_finite()) && self.v_sd.is_finite()
     }
 
     /// One sample: force reading `fm`, position reading `xm`, the coupling force `fc` over the

@@ -22,6 +22,12 @@ use crate::validate::{in_range, non_negative, positive, InvalidParam};
 /// Points inside one sample at which the modelled spool is evaluated for the mean opening.
 const NSUB: usize = 4;
 
+/// The dead-zone inverse's ramp, in standard deviations of the velocity noise's equivalent
+/// opening ([`ArcParams::new`]), and at most this share of the overlap (the design note's
+/// "about half of dz").
+const DZ_RAMP_SIGMAS: f64 = 3.0;
+const DZ_RAMP_MAX: f64 = 0.5;
+
 /// What `arc` knows of its link beyond [`Estimates`]: the load, friction, valve and sensors
 /// (data-sheet or identified values; [`crate::control::design::arc_model`] reads them off a
 /// plant description).
@@ -186,6 +192,7 @@ pub struct ArcParams {
     th1n: f64,
     th2n: f64,
     dz: f64,
+    /// Half-width of the dead-zone inverse's ramp, fraction of full stroke.
     eps_dz: f64,
     fc0: f64,
     tune: ArcTuning,
@@ -341,6 +348,14 @@ impl ArcParams {
         let sx = (model.position_noise_m.powi(2) + model.position_lsb_m.powi(2) / 12.0).sqrt();
         let th2n = est.area_m2 * est.area_m2 / bp;
         let noise = (2.0 * (1.0 - lp) / (1.0 + lp)).sqrt() * th2n * sx;
+        // the dead-zone inverse's ramp: where the feedforward's sign is uncertain, the piston
+        // flow `A v` of the observer's velocity error through the valve's gain `Kt sqrt(Ps)`
+        // (0.7-4.3e-3 of the stroke on the vehicle's links). The design note's fixed half of
+        // the overlap held the spool inside it through every slow velocity reversal (the
+        // 0.25 Hz spring's error came in 8 N bursts there); narrower than the noise, the
+        // inverse's slope would pass that noise to the spool as chatter.
+        let u_noise = est.area_m2 * obs.velocity_sd() / (est.kt * est.ps_pa.sqrt());
+        let eps_dz = (DZ_RAMP_SIGMAS * u_noise).min(DZ_RAMP_MAX * model.dead_zone);
         let out = Self {
             t: dt,
             area: est.area_m2,
@@ -348,7 +363,7 @@ impl ArcParams {
             th1n: est.area_m2 * est.kt / bp,
             th2n,
             dz: model.dead_zone,
-            eps_dz: 0.5 * model.dead_zone,
+            eps_dz,
             fc0: model.coulomb_n,
             tune,
             obs,

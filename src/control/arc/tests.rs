@@ -161,3 +161,47 @@ fn the_ablation_shows_what_each_piece_is_worth() {
     // measured 0.87 % and 15 %: adaptation and disturbance observer carry a Kt error
     assert!(whole < 1.2 && without > 5.0, "{whole} {without}");
 }
+
+#[test]
+fn the_slow_spring_crosses_the_overlap_at_its_reversals() {
+    // 0.25 Hz: the velocity passes zero slowly, so the valve crosses its 2 % overlap at every
+    // reversal; a dead-zone ramp as wide as half the overlap held the spool in it for tens of
+    // ms (8 N bursts, 2.08 N RMS). Measured 1.19 N against the goal's 1.5 N.
+    let m = metrics(&arc("spring-0.25hz"));
+    assert!(m.rms_error_n < 1.45, "{}", m.rms_error_n);
+}
+
+#[test]
+fn the_dead_zone_ramp_follows_the_velocity_noise_within_half_the_overlap() {
+    use super::{ArcParams, ArcTuning, DZ_RAMP_MAX};
+    use crate::control::design::{arc_model, nominal_estimates};
+    let plant = presets::load("vcuuv").unwrap();
+    let dt = 1.0 / 400.0;
+    let ramp = |n: usize, scale_noise: f64| {
+        let est = nominal_estimates(&plant, n);
+        let mut model = arc_model(&plant, n);
+        model.position_noise_m *= scale_noise;
+        model.position_lsb_m *= scale_noise;
+        let p = ArcParams::new(&est, &model, ArcTuning::DESIGN, dt).unwrap();
+        (p.eps_dz, model.dead_zone)
+    };
+    for n in 0..4 {
+        let (eps, dz) = ramp(n, 1.0);
+        assert!(eps > 0.0 && eps <= DZ_RAMP_MAX * dz + 1e-15, "link {}: {eps}", n + 1);
+        // a quieter position sensor: a less noisy velocity, a sharper inverse
+        let (quiet, _) = ramp(n, 0.1);
+        assert!(quiet < eps || eps == DZ_RAMP_MAX * dz, "link {}: {quiet} {eps}", n + 1);
+    }
+    // link 1's stiff cylinder moves its valve least for a velocity error: its ramp is narrowest
+    let (l1, _) = ramp(0, 1.0);
+    let (l3, _) = ramp(2, 1.0);
+    assert!(l1 < l3, "{l1} {l3}");
+    // no overlap, no ramp
+    let est = nominal_estimates(&plant, 2);
+    let model = super::ArcModel {
+        dead_zone: 0.0,
+        ..arc_model(&plant, 2)
+    };
+    let p = ArcParams::new(&est, &model, ArcTuning::DESIGN, dt).unwrap();
+    assert_eq!(p.eps_dz, 0.0);
+}
