@@ -187,10 +187,18 @@ fn the_dead_zone_ramp_follows_the_velocity_noise_within_half_the_overlap() {
     };
     for n in 0..4 {
         let (eps, dz) = ramp(n, 1.0);
-        assert!(eps > 0.0 && eps <= DZ_RAMP_MAX * dz + 1e-15, "link {}: {eps}", n + 1);
+        assert!(
+            eps > 0.0 && eps <= DZ_RAMP_MAX * dz + 1e-15,
+            "link {}: {eps}",
+            n + 1
+        );
         // a quieter position sensor: a less noisy velocity, a sharper inverse
         let (quiet, _) = ramp(n, 0.1);
-        assert!(quiet < eps || eps == DZ_RAMP_MAX * dz, "link {}: {quiet} {eps}", n + 1);
+        assert!(
+            quiet < eps || eps == DZ_RAMP_MAX * dz,
+            "link {}: {quiet} {eps}",
+            n + 1
+        );
     }
     // link 1's stiff cylinder moves its valve least for a velocity error: its ramp is narrowest
     let (l1, _) = ramp(0, 1.0);
