@@ -81,7 +81,12 @@ lines += ["The slow springs cross the valve's 2 % overlap slowly at every veloci
           "0.25 Hz spring 2.08 N (now within its goal), link 1 at its own scale 2.33 %, Ks 2 kN/m 98 %, the "
           "example's spring at Ks 60 kN/m 1.07 %; in position mode beside still neighbours, link 2 alone "
           "0.29 %, link 3 alone 0.57 %, link 4 alone 0.76 % with a rod-force peak/RMS of 2.12; the 1.5 Hz "
-          "spring's RMS valve step 0.0168.", ""]
+          "spring's RMS valve step 0.0168. A ramp scheduled by the operating point, measured and not kept "
+          "(a throw-away build, this report rerun): the ramp widened towards half the overlap while a "
+          "peak-hold envelope of the feedforward's opening (4 s decay) stays small. It gave the held links "
+          "back (links 2, 3 and 4 alone 0.29, 0.62, 0.58 %, link 4's peak/RMS 2.25) and kept the slow spring "
+          "(1.17 N), but lost Ks 2 kN/m (1.13 -> 5.73 N): there the spring's 8 N swing is below the seal's "
+          "20 N friction, the rod sticks, the feedforward stays small, and a narrow ramp is what tracks it.", ""]
 
 # 2. every link at its own scale: +-8 deg of x0, the force swing scaled with the piston area
 lines += ["## Every link, at its own scale (x0 = 8 deg through Ka, Ks scaled with the area), 1.5 Hz", "", HEAD]
