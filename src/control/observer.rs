@@ -28,7 +28,8 @@ pub struct ObserverParams {
     m: f64,
     b: f64,
     /// The steady-state standard deviation of the velocity estimate's error, m/s (the
-    /// Riccati solution's, after the correction): what the sensor's noise leaves in `v`.
+    /// Riccati solution's, after the correction): what the position sensor's noise and the
+    /// load force's random walk leave in `v`.
     v_sd: f64,
 }
 

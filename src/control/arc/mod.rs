@@ -22,10 +22,10 @@ use crate::validate::{in_range, non_negative, positive, InvalidParam};
 /// Points inside one sample at which the modelled spool is evaluated for the mean opening.
 const NSUB: usize = 4;
 
-/// The dead-zone inverse's ramp, in standard deviations of the velocity noise's equivalent
-/// opening ([`ArcParams::new`]), and at most this share of the overlap (the design note's
-/// "about half of dz").
+/// The dead-zone inverse's ramp half-width, in standard deviations of the observer velocity's
+/// error expressed as valve opening ([`ArcParams::new`]).
 const DZ_RAMP_SIGMAS: f64 = 3.0;
+/// The widest ramp, as a share of the overlap (the design note's "about half of dz").
 const DZ_RAMP_MAX: f64 = 0.5;
 
 /// What `arc` knows of its link beyond [`Estimates`]: the load, friction, valve and sensors
@@ -353,7 +353,9 @@ impl ArcParams {
         // (0.7-4.3e-3 of the stroke on the vehicle's links). The design note's fixed half of
         // the overlap held the spool inside it through every slow velocity reversal (the
         // 0.25 Hz spring's error came in 8 N bursts there); narrower than the noise, the
-        // inverse's slope would pass that noise to the spool as chatter.
+        // inverse's slope would pass that noise to the spool as chatter. The price is paid by
+        // links held still: their small corrections now cross the overlap on a steeper ramp
+        // (docs/control.md, the spring section).
         let u_noise = est.area_m2 * obs.velocity_sd() / (est.kt * est.ps_pa.sqrt());
         let eps_dz = (DZ_RAMP_SIGMAS * u_noise).min(DZ_RAMP_MAX * model.dead_zone);
         let out = Self {

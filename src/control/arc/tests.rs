@@ -166,7 +166,7 @@ fn the_ablation_shows_what_each_piece_is_worth() {
 fn the_slow_spring_crosses_the_overlap_at_its_reversals() {
     // 0.25 Hz: the velocity passes zero slowly, so the valve crosses its 2 % overlap at every
     // reversal; a dead-zone ramp as wide as half the overlap held the spool in it for tens of
-    // ms (8 N bursts, 2.08 N RMS). Measured 1.19 N against the goal's 1.5 N.
+    // ms (8 N bursts, 2.08 N RMS). Measured 1.18 N against the goal's 1.5 N.
     let m = metrics(&arc("spring-0.25hz"));
     assert!(m.rms_error_n < 1.45, "{}", m.rms_error_n);
 }
