@@ -71,3 +71,22 @@ fn the_learned_periodic_force_is_what_closes_the_last_percent() {
     println!("link 3 alone: {early:.2} % in its first second, {late:.2} % from 10 s");
     assert!(late < 1.5 && late < 0.5 * early, "{early} {late}");
 }
+
+#[test]
+fn links_held_beside_a_moving_one_stay_in_the_overlaps_lock() {
+    // link 4 swims alone, links 1-3 hold in position mode. The held links' arc plans no flow
+    // and drops its dead-zone inverse: their small corrections stay inside the spool overlap
+    // instead of working the valve at its edges, whose rod-force spikes reach link 4 through
+    // the chain (with the inverse on the held links, link 4 was 3-4 times further off)
+    let mut cfg = all_swimming(1.0, 3.0);
+    cfg.swim.amp_deg = [0.0, 0.0, 0.0, 12.0];
+    let r = run_config(&cfg, 20.0, 10.0, 1).unwrap();
+    assert!(r.stable);
+    let e = r.links[3].rms_error_pct.unwrap();
+    let pr = r.links[3].force_peak_over_rms;
+    println!("link 4 alone: {e:.2} %, peak/RMS {pr:.2}");
+    // measured 0.37 %, peak/RMS 1.94; with the inverse on the held links 1.66 %, 2.18 (the
+    // peak bound is a sanity bound, the position error is what tells them apart)
+    assert!(e < 0.8, "{e} %");
+    assert!(pr < 2.5, "{pr}");
+}

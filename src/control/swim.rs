@@ -117,6 +117,11 @@ impl SwimWave {
         (a * s, a * w * c, -a * w * w * s)
     }
 
+    /// The amplitude of link `n`'s joint rate now, rad/s (0 while it holds).
+    pub fn rate_amplitude(&self, n: usize) -> f64 {
+        self.current(n).0 * std::f64::consts::TAU * self.params.freq_hz
+    }
+
     /// Link `n`'s wave argument now (its angle is `amplitude * sin(argument)`), rad, and the
     /// wave's angular frequency, rad/s.
     pub fn argument(&self, n: usize) -> (f64, f64) {

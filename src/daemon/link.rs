@@ -390,6 +390,7 @@ impl LinkState {
             dt,
         };
         arc.reference = pl.ctl.step(&mut self.position, &inp);
+        arc.planned_speed_m_s = Some(swim.rate_amplitude(n) / ka.abs());
         let r = &arc.reference;
         let force = ForceInput {
             f_ref: -r.k * arc.x_meas + r.c,
@@ -456,6 +457,7 @@ impl LinkState {
             u_applied: self.gate.last_u,
             f_couple_n: f_couple,
             gap,
+            planned_speed_m_s: None,
         };
         let (u_raw, f_ref) = match self.mode {
             LinkMode::Off => (0.0, None),

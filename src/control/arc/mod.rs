@@ -194,6 +194,8 @@ pub struct ArcParams {
     dz: f64,
     /// Half-width of the dead-zone inverse's ramp, fraction of full stroke.
     eps_dz: f64,
+    /// Valve opening per m/s of piston speed, `A / (Kt sqrt(Ps))` at the estimates.
+    u_per_m_s: f64,
     fc0: f64,
     tune: ArcTuning,
     obs: ObserverParams,
@@ -281,6 +283,11 @@ pub struct ArcInput {
     /// observer and the force model run through the real elapsed time, with the command held
     /// (the valve held it); the adaptation, the disturbance rate and the friction level hold.
     pub gap: u32,
+    /// The amplitude of the piston speed the reference plans, m/s, when its motion is planned
+    /// ahead (position mode's swim wave); `None` when the reference follows the rod (a spring)
+    /// or is not known ahead. A planned hold (`Some(0.0)`) widens the dead-zone inverse's ramp
+    /// to half the overlap ([`ArcParams::ramp`]).
+    pub planned_speed_m_s: Option<f64>,
 }
 
 /// `arc`'s diagnostics for one sample.
@@ -353,10 +360,10 @@ impl ArcParams {
         // (0.7-4.3e-3 of the stroke on the vehicle's links). The design note's fixed half of
         // the overlap held the spool inside it through every slow velocity reversal (the
         // 0.25 Hz spring's error came in 8 N bursts there); narrower than the noise, the
-        // inverse's slope would pass that noise to the spool as chatter. The price is paid by
-        // links held still: their small corrections now cross the overlap on a steeper ramp
-        // (docs/control.md, the spring section).
-        let u_noise = est.area_m2 * obs.velocity_sd() / (est.kt * est.ps_pa.sqrt());
+        // inverse's slope would pass that noise to the spool as chatter. A link whose reference
+        // plans a hold drops the inverse instead ([`ArcParams::inverse_weight`]).
+        let u_per_m_s = est.area_m2 / (est.kt * est.ps_pa.sqrt());
+        let u_noise = u_per_m_s * obs.velocity_sd();
         let eps_dz = (DZ_RAMP_SIGMAS * u_noise).min(DZ_RAMP_MAX * model.dead_zone);
         let out = Self {
             t: dt,
@@ -366,6 +373,7 @@ impl ArcParams {
             th2n,
             dz: model.dead_zone,
             eps_dz,
+            u_per_m_s,
             fc0: model.coulomb_n,
             tune,
             obs,
@@ -535,6 +543,23 @@ impl ArcParams {
         (u, diag)
     }
 
+    /// How much of the dead-zone inverse a reference that plans `planned` piston speed
+    /// (amplitude, m/s) gets, 0..=1. Without a plan (a spring follows the rod's own motion), or
+    /// once the planned opening `A v / (Kt sqrt(Ps))` reaches the inverse's noise band, all of
+    /// it: the flow really sweeps through zero and must cross the overlap at once. Below that
+    /// it fades out linearly to none at a planned hold, where the overlap's hydraulic lock holds
+    /// the rod: with the inverse, a held link's small corrections worked the valve at the
+    /// overlap's edges and the force spikes reached the neighbours through the chain
+    /// (docs/control.md, the position section).
+    fn inverse_weight(&self, planned: Option<f64>) -> f64 {
+        match planned {
+            Some(speed) if self.eps_dz > 0.0 => {
+                (self.u_per_m_s * speed.abs() / self.eps_dz).min(1.0)
+            }
+            _ => 1.0,
+        }
+    }
+
     /// Steps 4 and 5: preview feedforward, dead-zone inverse, placement through the spool.
     fn command(&self, st: &ArcState, inp: &ArcInput, ps: f64, est: LoadEstimate) -> (f64, ArcDiag) {
         let t = self.t;
@@ -560,14 +585,15 @@ impl ArcParams {
         } else {
             (0.0, 0.0)
         };
+        let w = self.inverse_weight(inp.planned_speed_m_s);
         let inner = e_dz > 0.0 && (ueff / e_dz).abs() < 1.0;
         let spff = (1.0 - dz) * ueff
             + if e_dz > 0.0 {
-                dz * (ueff / e_dz).clamp(-1.0, 1.0)
+                w * dz * (ueff / e_dz).clamp(-1.0, 1.0)
             } else {
                 0.0
             };
-        let slope = (1.0 - dz) + if inner { dz / e_dz } else { 0.0 };
+        let slope = (1.0 - dz) + if inner { w * dz / e_dz } else { 0.0 };
         let fr_ddot = -r.k * acc + r.c_ddot;
         let sdot = slope * (fr_ddot + th2 * acc) / (th1 * sq);
         let vs_star = self.rv * sdot;

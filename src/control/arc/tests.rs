@@ -213,3 +213,29 @@ fn the_dead_zone_ramp_follows_the_velocity_noise_within_half_the_overlap() {
     let p = ArcParams::new(&est, &model, ArcTuning::DESIGN, dt).unwrap();
     assert_eq!(p.eps_dz, 0.0);
 }
+
+#[test]
+fn a_planned_hold_drops_the_dead_zone_inverse_and_a_planned_motion_keeps_it() {
+    use super::{ArcParams, ArcTuning};
+    use crate::control::design::{arc_model, nominal_estimates};
+    let plant = presets::load("vcuuv").unwrap();
+    for n in 0..4 {
+        let est = nominal_estimates(&plant, n);
+        let p =
+            ArcParams::new(&est, &arc_model(&plant, n), ArcTuning::DESIGN, 1.0 / 400.0).unwrap();
+        // a spring, or any reference not planned ahead: the whole inverse
+        assert_eq!(p.inverse_weight(None), 1.0);
+        // a planned hold: none of it
+        assert_eq!(p.inverse_weight(Some(0.0)), 0.0);
+        // the swim's speeds (tens of mm/s) plan openings well past the noise band: all of it
+        assert_eq!(p.inverse_weight(Some(0.02)), 1.0);
+        assert_eq!(p.inverse_weight(Some(-0.02)), 1.0);
+        // in between it grows with the planned speed
+        let v_band = p.eps_dz / p.u_per_m_s;
+        let (a, b) = (
+            p.inverse_weight(Some(0.25 * v_band)),
+            p.inverse_weight(Some(0.5 * v_band)),
+        );
+        assert!(0.0 < a && a < b && b < 1.0, "link {}: {a} {b}", n + 1);
+    }
+}
