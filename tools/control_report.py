@@ -453,6 +453,23 @@ lines += ["",
           "1.0 / 1.7 / 1.09 / 5.9 %; the position links' reference accelerations (exact, noise-free) into the "
           "spring's load model, 1.01 / 1.74 / 1.06 / 5.84 %: the spring gains 0.03 %, and the 2 Hz full "
           "wave loses 0.6 % on every link.", "",
+          "Links held still beside a moving one (the \"alone\" rows) drop `arc`'s dead-zone inverse: position "
+          "mode tells `arc` the piston speed the swim plans, and a planned hold stays inside the spool overlap "
+          "(the spring section above says why; before, 0.21 / 0.61 / 0.95 / 1.59 % and link 4's peak/RMS 2.80). "
+          "Link 4 alone still misses peak/RMS 2 (2.19): its own force is 7 N RMS, and the seal friction's "
+          "step at each velocity reversal (about 5 N) is what peaks.", "",
+          "Where the 2 Hz full wave's link 4 misses 3 %: 47 % of its error's power is at the 5th harmonic "
+          "(10 Hz), 7 % at the 9th, 4 % each at the fundamental and the 7th (a throw-away trace of this "
+          "table's run, 20-40 s). Learning the 5th harmonic as the others (through the loop's mass model "
+          "`1 / (kp - m w^2 + j kd w)`, rate 0.5/s; a throw-away build, this report rerun) diverged at 2 Hz: "
+          "20 / 44 / 81 / 89 % on links 1-4, because at 10 Hz the force loop's lag and the chain's "
+          "hydraulic modes are no longer that model. At a 1 Hz swim (5 Hz) it helped the shipped example "
+          "(links 1 / 2 / 4 0.73 / 1.03 / 6.89 % against 1.54 / 1.95 / 10.38 %) and cost the Ks 60 kN/m "
+          "rows (link 4 0.72 -> 0.93 %). Not kept: a harmonic past the loop's bandwidth needs its real "
+          "response, identified, not the mass model. For the same reason the loop does not reach beyond "
+          "2 Hz: all four swimming at 2.5 / 3 Hz (`finsim config`, this table's configuration) measured "
+          "22-57 % / 37-98 % on links 1-4, and 22-43 % at 2.5 Hz without the learned feedforward; the swim "
+          "accepts up to 5 Hz, so above 2 Hz position mode is stable but does not track.", "",
           "### The PID straight to the valve (`position_hz = 0`, coupling feedforward on: the earlier example)", "",
           PHEAD]
 lines += position_rows(0.0, True, "pid")
