@@ -158,7 +158,17 @@ lines += ["", "With both sensors quiet what is left is the model's residual (fri
           "Kalman `q_d` 1000 or 3000 N^2/s (shipped 10000) 0.76 / 1.26 % and 0.79 / 0.97 %, 30000 0.95 / 0.93 %; "
           "poles 20 Hz (shipped 30) 0.84 / 0.87 %, 40 Hz 0.86 / 0.90 %; the design note's final tuning, a 12 Hz "
           "disturbance observer with `q_d` 300, 0.97 / 2.47 % (it was found on a single link, not the chain). "
-          "The shipped tuning stays.", ""]
+          "The shipped tuning stays. The disturbance observer's two gains apart (a throw-away build, this "
+          "report rerun; shipped: a double pole at 30 Hz, `l1 = 0.61` on the force, `l2` on its rate): the "
+          "force gain raised to 1 (the force state is the load cell's reading) with the rate's pole slowed "
+          "to about 2 Hz took link 3's springs to 0.71 / 0.80 % (1.0 / 1.5 Hz), link 4 at its own scale to "
+          "4.00 %, the 2 Hz wave's link 4 to 3.73 % and the Ks 60 kN/m example's spring to 1.34 N (from "
+          "1.73), but lost links 1 and 2 at their own scale (1.53 -> 2.00 %, 1.76 -> 2.17 %), Ks 2 kN/m "
+          "(1.13 -> 1.89 N), link 4 moving beside the spring at 0.5 Hz (1.48 -> 2.23 N) and the combined "
+          "estimate corner (0.91 -> 1.39 %); without the adaptation at Kt -30 % it fell to 11.6 %. The force "
+          "gain alone at 1: 0.79 / 0.82 %, link 2 at its own scale 2.13 %. Not kept: a per-link steady-state "
+          "Kalman gain for the force and its rate (the prediction's noise from the observer's velocity "
+          "error times each link's hydraulic stiffness, against the load cell's) is the lead.", ""]
 
 # 3. neighbours, with and without the coupling feedforward
 lines += ["## Neighbours moving, link 3 spring (stationary x0), with and without the coupling feedforward", "", HEAD]
