@@ -166,9 +166,12 @@ lines += ["", "With both sensors quiet what is left is the model's residual (fri
           "1.73), but lost links 1 and 2 at their own scale (1.53 -> 2.00 %, 1.76 -> 2.17 %), Ks 2 kN/m "
           "(1.13 -> 1.89 N), link 4 moving beside the spring at 0.5 Hz (1.48 -> 2.23 N) and the combined "
           "estimate corner (0.91 -> 1.39 %); without the adaptation at Kt -30 % it fell to 11.6 %. The force "
-          "gain alone at 1: 0.79 / 0.82 %, link 2 at its own scale 2.13 %. Not kept: a per-link steady-state "
-          "Kalman gain for the force and its rate (the prediction's noise from the observer's velocity "
-          "error times each link's hydraulic stiffness, against the load cell's) is the lead.", ""]
+          "gain alone at 1: 0.79 / 0.82 %, link 2 at its own scale 2.13 %. Not kept. A Kalman gain from the "
+          "velocity noise would split the links the other way: the force prediction's noise per sample, "
+          "`th2 sd(v) T`, is 1.7 / 0.9 / 0.23 / 0.12 N on links 1-4 against the load cell's 1 N, so link 1 "
+          "should trust its load cell most and links 3-4 their model; links 3 and 4 gained from trusting "
+          "the load cell, so what their model misses is the residual (spool, overlap, friction), not the "
+          "velocity noise. Which split each link needs stays open.", ""]
 
 # 3. neighbours, with and without the coupling feedforward
 lines += ["## Neighbours moving, link 3 spring (stationary x0), with and without the coupling feedforward", "", HEAD]
