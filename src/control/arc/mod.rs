@@ -285,8 +285,8 @@ pub struct ArcInput {
     pub gap: u32,
     /// The amplitude of the piston speed the reference plans, m/s, when its motion is planned
     /// ahead (position mode's swim wave); `None` when the reference follows the rod (a spring)
-    /// or is not known ahead. A planned hold (`Some(0.0)`) widens the dead-zone inverse's ramp
-    /// to half the overlap ([`ArcParams::ramp`]).
+    /// or is not known ahead. Below the inverse's noise band the dead-zone inverse fades out, to
+    /// none at a planned hold (`Some(0.0)`): see `ArcParams::inverse_weight`.
     pub planned_speed_m_s: Option<f64>,
 }
 
