@@ -96,6 +96,11 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
     wide.amp_deg[0] = Some(40.0);
     let mut narrow = SwimChange::default();
     narrow.amp_deg[1] = Some(3.0);
+    // valid, but faster than position mode was measured to follow: applied, with a note
+    let fast = SwimChange {
+        freq_hz: Some(3.0),
+        ..SwimChange::default()
+    };
     let script = vec![
         CommandRequest::encode(&spring),
         CommandRequest::encode(&too_stiff),
@@ -103,6 +108,7 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         CommandRequest::encode(&Command::Swim(wide)),
         malformed(),
         CommandRequest::encode(&Command::Swim(narrow)),
+        CommandRequest::encode(&Command::Swim(fast)),
         CommandRequest::encode(&Command::EStop),
         CommandRequest::encode(&Command::Reset { mask: 0x0F }),
     ];
@@ -134,7 +140,7 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
     desk.close(&ctl);
     let seen = control.join().unwrap();
 
-    let [sp, stiff, nolink, wide, bad, narrow, estop, reset] = replies.try_into().unwrap();
+    let [sp, stiff, nolink, wide, bad, narrow, fast, estop, reset] = replies.try_into().unwrap();
     for (r, what) in [(&stiff, "stiff"), (&nolink, "no link"), (&wide, "wide")] {
         assert!(!r.is_accepted(), "{what}: {}", r.reason());
         assert!(r.reason().ends_with("nothing changed"), "{}", r.reason());
@@ -158,14 +164,33 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
     );
     assert!(!bad.is_accepted() && bad.reason().contains("version 9"));
     assert!(sp.is_accepted() && narrow.is_accepted() && estop.is_accepted() && reset.is_accepted());
-    assert_eq!((sp.generation, narrow.generation), (1, 2));
+    assert!(fast.is_accepted(), "{}", fast.reason());
+    assert_eq!(
+        (sp.generation, narrow.generation, fast.generation),
+        (1, 2, 3)
+    );
+    for r in [&sp, &narrow] {
+        assert!(!r.reason().contains("NOTE"), "{}", r.reason());
+    }
+    assert!(
+        fast.reason()
+            .contains("NOTE swim.freq_hz = 3 Hz is above 2 Hz")
+            && fast.reason().contains("links 1, 2, 4 will lag it"),
+        "{}",
+        fast.reason()
+    );
+    let advice = desk.take_advisories();
+    assert_eq!(advice.len(), 1, "logged once: {advice:?}");
+    assert!(desk.take_advisories().is_empty());
 
     // each change applies at exactly the cycle its reply names, and never before
-    for g in 0..=2 {
+    for g in 0..=3 {
         assert!(seen.iter().any(|s| s.generation == g), "generation {g} ran");
     }
     for s in &seen {
-        let g = if s.cycle >= narrow.cycle {
+        let g = if s.cycle >= fast.cycle {
+            3
+        } else if s.cycle >= narrow.cycle {
             2
         } else if s.cycle >= sp.cycle {
             1
@@ -203,11 +228,12 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
     }
     let last = seen.last().unwrap();
     assert!(!last.estop, "the reset of all links clears the e-stop");
-    // the desk's running configuration holds the two accepted changes only
+    // the desk's running configuration holds the three accepted changes only
     let mut expect = cfg.clone();
     expect.link[2].ks_n_per_m = 35_000.0;
     expect.link[2].x0_mm = 1.0;
     expect.swim.amp_deg[1] = 3.0;
+    expect.swim.freq_hz = 3.0;
     assert_eq!(desk.running(), &expect);
     let rejected = decisions
         .iter()

@@ -205,6 +205,51 @@ fn config_runs_the_example_configuration_offline() {
     }
 }
 
+/// A valid configuration outside the measured envelope runs, and both `finsim config` and
+/// `finforced --check-config` say so (`src/daemon/advisory.rs`).
+#[test]
+fn a_swim_faster_than_position_mode_follows_runs_with_a_note() {
+    let text = std::fs::read_to_string(EXAMPLE).unwrap();
+    assert!(
+        text.contains("freq_hz = 1.0\namp_deg"),
+        "the example's swim"
+    );
+    let p = std::env::temp_dir().join(format!("finsim-fast-{}.toml", std::process::id()));
+    std::fs::write(
+        &p,
+        text.replace("freq_hz = 1.0\namp_deg", "freq_hz = 3.0\namp_deg"),
+    )
+    .unwrap();
+    let note = "note: swim.freq_hz = 3 Hz is above 2 Hz, the fastest swim position mode was \
+                measured to follow; links 1, 2, 4 will lag it";
+    let o = finsim(&[
+        "config",
+        "--config",
+        p.to_str().unwrap(),
+        "--duration",
+        "1",
+        "--settle",
+        "0.5",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains(note), "{err}");
+    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
+        .args(["--config", p.to_str().unwrap(), "--check-config"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("valid") && out.contains(note), "{out}");
+    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
+        .args(["--config", EXAMPLE, "--check-config"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success() && !out.contains("note:"), "{out}");
+    let _ = std::fs::remove_file(&p);
+}
+
 #[test]
 fn force_mode_runs_a_wave_and_a_link_without_reference_has_no_percentage() {
     let v = json(&[

@@ -171,7 +171,22 @@ lines += ["", "With both sensors quiet what is left is the model's residual (fri
           "`th2 sd(v) T`, is 1.7 / 0.9 / 0.23 / 0.12 N on links 1-4 against the load cell's 1 N, so link 1 "
           "should trust its load cell most and links 3-4 their model; links 3 and 4 gained from trusting "
           "the load cell, so what their model misses is the residual (spool, overlap, friction), not the "
-          "velocity noise. Which split each link needs stays open.", ""]
+          "velocity noise. Which split each link needs stays open. One observer for both sensors, tried "
+          "and not kept (a throw-away build, this report rerun): a 5-state Kalman filter on position, "
+          "velocity, load disturbance, force and the force model's bias, fed by the DVRT and the load cell "
+          "and replacing the load observer and the disturbance observer (bias noise 3e6 N^2/s^3, gains at "
+          "the nominal `th2`). It gained link 3's springs (1.0 Hz 0.84 -> 0.80 %; 1.5 Hz unchanged, 0.86 %), "
+          "links 1 / 2 at their own scale (1.53 / 1.76 -> 1.31 / 1.48 %), Ks 5 kN/m (5.08 -> 4.20 %), the "
+          "2 Hz wave's link 4 (4.77 -> 4.39 %) and the Ks 60 kN/m example spring, but lost every estimate-"
+          "error corner (0.83-0.91 -> 0.89-1.49 %, breaking met goals), Appendix B (1.17 -> 1.34 %), link 4 "
+          "moving beside the spring at 0.5 Hz (12.3 -> 13.2 %) and the coupling-on example; with the load "
+          "cell quiet its 1.5 Hz spring got worse (1.19 N): the force model's residual and estimate errors "
+          "leak into the velocity once the load cell feeds it. The bias noise swept 1e5-1e8 traded the same "
+          "rows. The 1.5 Hz spring's error is broadband, not periodic (the harmonics of 1.5 Hz carry about "
+          "1.5 % of its power; 5-15 Hz 26 %, 15-30 Hz 19 %, 30-60 Hz 33 %), so learning it per period cannot "
+          "help, and it does not move with the dead-zone ramp's width (1-4 sigmas: 0.86-0.87 %). The design "
+          "note's 0.47 / 0.59 % were measured on a plant whose DVRT has only its 12-bit quantization, no "
+          "5 um noise: this table's DVRT-quiet column (the same what-if) is that figure's counterpart.", ""]
 
 # 3. neighbours, with and without the coupling feedforward
 lines += ["## Neighbours moving, link 3 spring (stationary x0), with and without the coupling feedforward", "", HEAD]
@@ -486,7 +501,10 @@ lines += ["",
           "past the loop's bandwidth needs its real response, identified, not the mass model. For the same reason the loop does not reach beyond "
           "2 Hz: all four swimming at 2.5 / 3 Hz (`finsim config`, this table's configuration) measured "
           "22-57 % / 37-98 % on links 1-4, and 22-43 % at 2.5 Hz without the learned feedforward; the swim "
-          "accepts up to 5 Hz, so above 2 Hz position mode is stable but does not track.", "",
+          "accepts up to 5 Hz, so above 2 Hz position mode is stable but does not track, and says so: "
+          "`finforced --check-config`, `finsim config` and finforced's log at start or reload name the "
+          "swimming position links, and the reply to a `finctl swim --freq` past 2 Hz carries the same "
+          "note (`src/daemon/advisory.rs`).", "",
           "### The PID straight to the valve (`position_hz = 0`, coupling feedforward on: the earlier example)", "",
           PHEAD]
 lines += position_rows(0.0, True, "pid")

@@ -93,7 +93,13 @@ fn daemon(args: &Args) -> Result<()> {
             cfg.rate_hz,
             cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
         );
+        for a in cfg.advisories() {
+            println!("{}: note: {a}", args.config.display());
+        }
         return Ok(());
+    }
+    for a in cfg.advisories() {
+        warn!("{}: {a}", args.config.display());
     }
     let allow_non_rt = args.allow_non_rt || args.lockstep;
     let mut bus = SocketBus::open(&cfg.interface, &LISTEN_IDS)?;
@@ -307,6 +313,9 @@ fn supervise(
         }
         for e in desk.take_feed_errors() {
             warn!("finforce/config: {e}");
+        }
+        for a in desk.take_advisories() {
+            warn!("configuration change: {a}");
         }
         let cycles = ctl.cycles.load(Ordering::Relaxed);
         if !ready && ctl.healthy_cycles.load(Ordering::Relaxed) > 0 {

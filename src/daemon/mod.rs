@@ -1,6 +1,7 @@
 //! finforced, the real-time control daemon: configuration, the pure safety logic (input
 //! checks, fault state machine, output gate), the per-link controllers and the loop body.
 //! The binary `src/bin/finforced.rs` only wires these to the OS.
+pub mod advisory;
 pub mod bus_health;
 pub mod command;
 pub mod config;

@@ -13,6 +13,7 @@ use super::command::{CommandReply, CommandServer, Incoming};
 use super::config_feed::{ConfigFeedError, ConfigPublisher};
 use super::IpcError;
 use crate::contract::{fault_name, CycleState, IdentStatus, LinkMode};
+use crate::daemon::advisory::Advisory;
 use crate::daemon::command::{Command, Rejected};
 use crate::daemon::config::{Config, NeedsRestart};
 use crate::daemon::cycle::{Control, Params};
@@ -64,7 +65,13 @@ pub struct Desk {
     server: Option<CommandServer>,
     running: Config,
     generation: u64,
-    pending: Vec<(Incoming, Command, u64)>,
+    /// Awaiting their generation: the request, its command, the generation and the note its
+    /// reply carries (the advisories it brings in).
+    pending: Vec<(Incoming, Command, u64, String)>,
+    /// What the last hand-over brought in outside the measured envelope.
+    fresh: Vec<Advisory>,
+    /// Advisories not yet taken for the log ([`Desk::take_advisories`]).
+    to_log: Vec<Advisory>,
     /// Per link, the generation that started the experiment `running` still asks for.
     experiment: [Option<u64>; N_LINKS],
     /// Where every generation's configuration goes (`finforce/config`), when published.
@@ -86,6 +93,8 @@ impl Desk {
             running,
             generation: 0,
             pending: Vec::new(),
+            fresh: Vec::new(),
+            to_log: Vec::new(),
             feed: None,
             feed_errors: Vec::new(),
             feed_failing: false,
@@ -113,6 +122,11 @@ impl Desk {
         &self.running
     }
 
+    /// The advisories that changes handed over since the last call brought in, for the log.
+    pub fn take_advisories(&mut self) -> Vec<Advisory> {
+        std::mem::take(&mut self.to_log)
+    }
+
     /// Hand `params` (built from `cfg`) to the loop as the next generation.
     fn hand_over(&mut self, cfg: Config, mut params: Params, ctl: &Control) -> u64 {
         self.generation += 1;
@@ -138,6 +152,8 @@ impl Desk {
                 self.feed_errors.push(e);
             }
         }
+        self.fresh = cfg.advisories_since(&self.running);
+        self.to_log.extend_from_slice(&self.fresh);
         self.running = cfg;
         self.generation
     }
@@ -241,7 +257,13 @@ impl Desk {
                 })
             }
             Ok((c, Some(g))) => {
-                self.pending.push((inc, c, g));
+                let note = self
+                    .fresh
+                    .iter()
+                    .map(ToString::to_string)
+                    .collect::<Vec<_>>()
+                    .join("; ");
+                self.pending.push((inc, c, g, note));
                 None
             }
             Err(reason) => {
@@ -261,16 +283,21 @@ impl Desk {
     fn settle(&mut self, ctl: &Control, out: &mut Vec<Decision>) {
         let applied = ctl.applied_gen.load(Ordering::Acquire);
         let cycle = ctl.applied_cycle.load(Ordering::Relaxed);
-        let (done, wait): (Vec<_>, Vec<_>) =
-            self.pending.drain(..).partition(|(_, _, g)| *g <= applied);
+        let (done, wait): (Vec<_>, Vec<_>) = self
+            .pending
+            .drain(..)
+            .partition(|(_, _, g, _)| *g <= applied);
         self.pending = wait;
-        for (inc, command, g) in done {
-            let note = if g == applied {
-                "applied"
+        for (inc, command, g, advice) in done {
+            let mut note = if g == applied {
+                "applied".to_string()
             } else {
-                "applied, together with a later change"
+                "applied, together with a later change".to_string()
             };
-            let _ = inc.reply(&CommandReply::accepted(applied, cycle, note));
+            if !advice.is_empty() {
+                note = format!("{note}; NOTE {advice}");
+            }
+            let _ = inc.reply(&CommandReply::accepted(applied, cycle, &note));
             out.push(Decision::Applied {
                 command,
                 generation: g,
@@ -303,7 +330,7 @@ impl Desk {
     pub fn close(&mut self, ctl: &Control) {
         let mut out = Vec::new();
         self.settle(ctl, &mut out);
-        for (inc, _, _) in self.pending.drain(..) {
+        for (inc, _, _, _) in self.pending.drain(..) {
             let _ = inc.reply(&CommandReply::rejected(
                 ctl.applied_gen.load(Ordering::Acquire),
                 ctl.cycles.load(Ordering::Relaxed),

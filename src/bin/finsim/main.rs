@@ -351,6 +351,9 @@ fn config_run(
         bail!("--settle {settle}: must be in [0, --duration) s");
     }
     let cfg = finforce::daemon::config::Config::load(path)?;
+    for a in cfg.advisories() {
+        eprintln!("finsim: {}: note: {a}", path.display());
+    }
     let r = finforce::sim::config_run::run_config(&cfg, duration, settle, seed)?;
     if !r.stable {
         bail!("{}: the run diverged; no figure is valid", path.display());
