@@ -593,7 +593,14 @@ lines += ["",
           "0.066 -> 0.040, links 2 and 1 1.75 -> 1.16 % and 2.33 -> 1.98 %, but the 2 Hz full wave in "
           "position mode lost: link 3 2.41 -> 4.86 %, link 4 4.60 -> 6.94 %. Lowering only link 4's (13.5 Hz) "
           "kept the 2 Hz wave within 0.2 % of its figures and gained link 4's spring and valve step as above, "
-          "but link 4 alone in position mode went 0.76 -> 0.93 % with its peak/RMS 2.12 -> 2.34.", ""]
+          "but link 4 alone in position mode went 0.76 -> 0.93 % with its peak/RMS 2.12 -> 2.34. The friction "
+          "switch's velocity scale `ArcTuning::friction_vs`, swept (throw-away builds, the whole report rerun; "
+          "shipped 1.25 mm/s, the plant's seal 1 mm/s): 0.8 / 2.5 / 5 mm/s took the 1.5 Hz spring to 0.88 / "
+          "0.98 / 1.33 % and its RMS valve step to 0.0250 / 0.0136 / 0.0128 (shipped 0.85 %, 0.0176). A "
+          "smoother switch trades tracking for a step that still misses 0.01, on every spring row (5 mm/s: "
+          "links 1 / 2 / 4 at their own scale 1.95 / 2.41 / 7.64 %, every estimate corner 1.30-1.37 %, "
+          "breaking met goals); a sharper one loses both. Link 4 alone's peak/RMS stayed at 2.15-2.20: "
+          "what peaks there is the seal's own step, not its compensation.", ""]
 
 lines += ["## The demo, and the compute cost", "",
           "The demo's figures from its own MCAP log (the whole system over vcan0: emulator, finforced, finlog) are in "
