@@ -345,7 +345,13 @@ for pe in [None, "kt=-0.3"]:
         lines.append(row(f"`{' '.join(args[2:]) or 'the whole design'}`", d, "-", True))
 lines += ["", "The goal column does not apply here; `met` is always yes. Adaptation and the disturbance "
           "observer cover each other: with nominal estimates either can go, at Kt -30 % removing both costs "
-          "15 %.", ""]
+          "15 %. Without the disturbance observer on every force row above (`--arc-without "
+          "disturbance-observer` added to each; no build needed) link 3's springs gain (1.0 / 1.5 Hz 0.68 / "
+          "0.79 %) and so do link 4 at its own scale (3.76 %) and Ks 50 / 100 kN/m (1.17 / 1.54 %), but the "
+          "slow and mis-estimated cases lose: the 0.25 Hz spring 1.68 N (against its 1.5 N goal), Ks 2 kN/m "
+          "3.34 N, links 1 / 2 at their own scale 2.45 / 2.16 %, link 4 moving beside the spring at 0.5 Hz "
+          "27.5 %, the estimate corner Be +50 %, Kt +30 %, A +15 %, Vt -30 % 2.79 % (against 1 %), Appendix "
+          "B 1.56 %. It stays on.", ""]
 
 # 9. position mode, as deployed (the position PID), through the daemon's own configuration
 import re

@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use super::emulator::{EmuStats, Emulator};
-use crate::can::bus::{BusError, CanBus, RxEvent};
+use crate::can::bus::{BusError, BusErrorKind, CanBus, RxEvent};
 use crate::can::Frame;
 
 /// Identifiers the emulator listens to.
@@ -38,11 +38,19 @@ pub struct ServeStats {
 struct Broken {
     since: Option<Instant>,
     retry_at: Instant,
+    /// The interface went away since: the kernel has unbound the socket for good, so only a
+    /// reopen heals it. A frame read after that error proves nothing: it was queued before
+    /// (the error is reported first), and trusting it left a deaf socket that, in lock-step,
+    /// never sends and so never errs again (a vcan test stalled on it).
+    gone: bool,
 }
 
 impl Broken {
-    fn failed(&mut self, stats: &mut ServeStats) {
+    fn failed(&mut self, stats: &mut ServeStats, kind: BusErrorKind) {
         stats.bus_errors += 1;
+        if kind == BusErrorKind::NoSuchInterface {
+            self.gone = true;
+        }
         if self.since.is_none() {
             let now = Instant::now();
             self.since = Some(now);
@@ -51,14 +59,15 @@ impl Broken {
         }
     }
 
-    /// A frame received (`alive`) or a reopened socket clears it: a socket reports an
-    /// interface going down or away once, and is silent after, so silence proves nothing.
+    /// A frame received (`alive`, unless the interface went away) or a reopened socket clears
+    /// it: a socket reports an interface going down or away once, and is silent after, so
+    /// silence proves nothing.
     fn heal<B: CanBus>(&mut self, bus: &mut B, stats: &mut ServeStats, alive: bool) {
         if self.since.is_none() {
             return;
         }
-        let mut back = alive;
-        if !alive && Instant::now() >= self.retry_at {
+        let mut back = alive && !self.gone;
+        if !back && Instant::now() >= self.retry_at {
             self.retry_at = Instant::now() + Duration::from_secs(1);
             if bus.reopen().is_ok() {
                 stats.reopened += 1;
@@ -67,6 +76,7 @@ impl Broken {
         }
         if back {
             self.since = None;
+            self.gone = false;
             tracing::info!("CAN bus back");
         }
     }
@@ -91,6 +101,7 @@ pub fn serve<B: CanBus>(
     let mut broken = Broken {
         since: None,
         retry_at: origin,
+        gone: false,
     };
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
@@ -102,7 +113,7 @@ pub fn serve<B: CanBus>(
             Ok(ev) => ev,
             Err(e) => {
                 if e.kind().breaks_the_socket() {
-                    broken.failed(&mut stats);
+                    broken.failed(&mut stats, e.kind());
                 }
                 // nothing to pace an erroring socket: wait as an idle loop would
                 std::thread::sleep(idle.min(deadline.saturating_duration_since(Instant::now())));
@@ -160,7 +171,7 @@ fn send<B: CanBus>(bus: &mut B, f: &Frame, stats: &mut ServeStats, broken: &mut 
     match bus.send(f) {
         Ok(()) => {}
         Err(BusError::TxQueueFull { .. }) => stats.tx_full += 1,
-        Err(_) => broken.failed(stats),
+        Err(e) => broken.failed(stats, e.kind()),
     }
 }
 
@@ -197,6 +208,63 @@ mod tests {
         fn drain(&mut self) -> Result<usize, BusError> {
             Ok(0)
         }
+    }
+
+    /// Counts reopens.
+    #[derive(Default)]
+    struct Reopens(u32);
+
+    impl CanBus for Reopens {
+        fn send(&mut self, _f: &Frame) -> Result<(), BusError> {
+            Ok(())
+        }
+        fn recv(&mut self, _deadline: Instant) -> Result<Option<RxEvent>, BusError> {
+            Ok(None)
+        }
+        fn drain(&mut self) -> Result<usize, BusError> {
+            Ok(0)
+        }
+        fn reopen(&mut self) -> Result<(), BusError> {
+            self.0 += 1;
+            Ok(())
+        }
+    }
+
+    fn broken_now() -> Broken {
+        Broken {
+            since: None,
+            retry_at: Instant::now(),
+            gone: false,
+        }
+    }
+
+    #[test]
+    fn a_frame_after_the_interface_went_away_does_not_heal_the_socket_a_reopen_does() {
+        let (mut stats, mut bus) = (ServeStats::default(), Reopens::default());
+        let mut b = broken_now();
+        b.failed(&mut stats, BusErrorKind::NoSuchInterface);
+        b.retry_at = Instant::now() + Duration::from_secs(3600);
+        // a frame queued before the interface went away: still broken, no reopen yet
+        b.heal(&mut bus, &mut stats, true);
+        assert!(b.since.is_some() && bus.0 == 0);
+        // its time comes: reopened even though frames arrive
+        b.retry_at = Instant::now();
+        b.heal(&mut bus, &mut stats, true);
+        assert!(b.since.is_none() && !b.gone);
+        assert_eq!((bus.0, stats.reopened, stats.bus_errors), (1, 1, 1));
+    }
+
+    #[test]
+    fn a_frame_after_the_interface_went_down_heals_the_socket_without_a_reopen() {
+        let (mut stats, mut bus) = (ServeStats::default(), Reopens::default());
+        let mut b = broken_now();
+        b.failed(&mut stats, BusErrorKind::InterfaceDown);
+        b.retry_at = Instant::now() + Duration::from_secs(3600);
+        b.heal(&mut bus, &mut stats, false);
+        assert!(b.since.is_some(), "silence proves nothing");
+        b.heal(&mut bus, &mut stats, true);
+        assert!(b.since.is_none());
+        assert_eq!((bus.0, stats.reopened), (0, 0));
     }
 
     #[test]
