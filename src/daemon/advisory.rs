@@ -1,8 +1,8 @@
 //! Settings that pass validation but leave the envelope finforce was measured in
 //! (docs/control.md). They are not errors: a researcher may mean to go there, so the daemon
-//! runs them and says so. `finforced --check-config` prints them, finforced logs each one that a start, a
-//! reload or a command brings in, and finctl's reply to that command carries it. Built off the
-//! control thread (allocates).
+//! runs them and says so. `finforced --check-config` prints them, finforced logs each one
+//! that a start, a reload or a command brings in, and finctl's reply to that command carries
+//! it. Built off the control thread (allocates).
 
 use std::fmt;
 
