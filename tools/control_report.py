@@ -209,11 +209,25 @@ lines.append("")
 
 # 5. the thesis's failure
 lines += ["## The thesis's failure: Appendix B's ballpark estimates (Vt 0.02 m^3, 127 times the vehicle's)", "", HEAD]
+appb = f"{TMP}/appendix-b.csv"
 for c in ["slide3", "arc"]:
-    d = run("--scenario", "spring-1.5hz", "--controller", c, "--estimates", "appendix-b")
+    d = run("--scenario", "spring-1.5hz", "--controller", c, "--estimates", "appendix-b",
+            csv_out=appb if c == "arc" else None)
     lines.append(row(f"`--controller {c} --estimates appendix-b`", d, "arc <= 1 %, no saturation",
                      pct(d, 1.0) if c == "arc" else False))
-lines.append("")
+with open(appb) as f:
+    ab = list(csv.DictReader(f))
+ab5 = min(ab, key=lambda x: abs(float(x["t_s"]) - 5.0))
+lines += ["",
+          "Appendix B's volume makes arc's factors about 116 and 118 (where they settle over 80 s, "
+          "`--duration 80`), and arc starts them at 1. With the design note's covariance (`P0 = I`, trace(P) "
+          "bounded at 4) they were 54 / 65 at 5 s and 82 / 90 at 20 s, and the row missed at 1.17 % (finforce "
+          "13c9499): an absolute bound of 4 is a standard deviation of about 1.4, a percent of a factor near 100, so the update treated the factors as nearly known. The bound is now relative "
+          "(4 times the larger factor's square) and the start trusts the estimates to an order of magnitude "
+          f"(variance 100; `ArcTuning::DESIGN`): at 5 s rho1 = {float(ab5['rho1']):.1f}, rho2 = "
+          f"{float(ab5['rho2']):.1f}, at 20 s {float(ab[-1]['rho1']):.1f}, {float(ab[-1]['rho2']):.1f}. "
+          "Every other row moved by run-to-run noise (link 4 at its own scale 4.88 -> 5.10 %, within its "
+          "4.6-5.1 % over seeds 1-4), except the example's coupling-on rows, where link 3 is in its end stops.", ""]
 
 # 6. stiffness range
 lines += ["## Stiffness range (1.0 Hz spring)", "", HEAD]

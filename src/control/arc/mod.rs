@@ -85,6 +85,12 @@ pub struct ArcTuning {
     pub adapt_lp_hz: f64,
     /// Projection bounds of both adapted factors.
     pub rho_range: (f64, f64),
+    /// The least squares' starting covariance of each factor (its variance, the factors being
+    /// 1 at the start).
+    pub rho_var0: f64,
+    /// The covariance's largest trace, per square of the larger factor: the bound is relative,
+    /// so the update is as quick for estimates 100 times off as for estimates 2 times off.
+    pub rho_trace_rel: f64,
     /// Velocity scale of the modelled Coulomb friction, m/s.
     pub friction_vs: f64,
     /// Normalised-LMS step of the friction adaptation.
@@ -157,7 +163,11 @@ impl Default for ArcPieces {
 }
 
 impl ArcTuning {
-    /// The design note's values for the hard case (second-order spool with friction).
+    /// The design note's values for the hard case (second-order spool with friction), but for
+    /// the adaptation's range and covariance: the note's `0.3..4`, `P0 = I` and `trace(P) <= 4`
+    /// cannot follow Appendix B's estimates (a volume 127 times the vehicle's: both factors
+    /// near 120), so the range reaches 200, the start trusts the estimates to an order of
+    /// magnitude (variance 100) and the trace bound scales with the factors.
     pub const DESIGN: Self = Self {
         poles_hz: [30.0, 80.0, 150.0],
         observer_hz: 30.0,
@@ -165,6 +175,8 @@ impl ArcTuning {
         forgetting_400hz: 0.9995,
         adapt_lp_hz: 10.0,
         rho_range: (0.3, 200.0),
+        rho_var0: 100.0,
+        rho_trace_rel: 4.0,
         friction_vs: 1.25e-3,
         friction_mu: 0.05,
         rate_limit: 0.25,
@@ -440,9 +452,13 @@ impl ArcParams {
         st.rho[0] = (st.rho[0] + gain[0] * err).clamp(lo, hi);
         st.rho[1] = (st.rho[1] + gain[1] * err).clamp(lo, hi);
         let mut pn = (p - gain * pr.transpose()) / self.lam;
+        // bounded relative to the factors: an absolute bound held Appendix B's estimates (the
+        // factors near 120) to steps of a few hundredths, and they were still converging at 20 s
+        let scale = st.rho[0].abs().max(st.rho[1].abs()).max(1.0);
+        let bound = self.tune.rho_trace_rel * scale * scale;
         let tr = pn.trace();
-        if tr > 4.0 {
-            pn *= 4.0 / tr;
+        if tr > bound {
+            pn *= bound / tr;
         }
         let sym = 0.5 * (pn[(0, 1)] + pn[(1, 0)]);
         st.p = [[pn[(0, 0)], sym], [sym, pn[(1, 1)]]];
@@ -464,7 +480,7 @@ impl ArcParams {
                 0.0
             },
             rho: [1.0, 1.0],
-            p: [[1.0, 0.0], [0.0, 1.0]],
+            p: [[self.tune.rho_var0, 0.0], [0.0, self.tune.rho_var0]],
             f: [0.0; 3],
             fr_prev: f64::NAN,
         };

@@ -74,12 +74,30 @@ fn estimates_far_off_cost_little() {
     // measured 0.91 %
     assert!(m.rms_error_pct < 1.2, "{}", m.rms_error_pct);
     // the thesis's failure: Appendix B's ballpark (Vt 127 times the vehicle's)
-    let b = metrics(&Scenario {
+    let appendix_b = Scenario {
         estimates: EstimateSource::AppendixB,
         ..arc("spring-1.5hz")
-    });
-    assert!(b.rms_error_pct < 2.0, "{}", b.rms_error_pct);
+    };
+    let b = metrics(&appendix_b);
+    // measured 0.85 % (the goal is 1 %; 1.17 % with the design note's absolute trace bound)
+    assert!(b.rms_error_pct < 1.0, "{}", b.rms_error_pct);
     assert!(b.saturation_fraction < 0.01, "{}", b.saturation_fraction);
+}
+
+#[test]
+fn factors_a_hundred_times_off_adapt_as_quickly_as_factors_twice_off() {
+    // Appendix B's volume: both factors are about 117 (where they settle over 80 s)
+    let s = Scenario {
+        estimates: EstimateSource::AppendixB,
+        duration_s: 6.0,
+        ..arc("spring-1.5hz")
+    };
+    let tr = rho_trace(&s);
+    let at5 = &tr[(5.0 * s.rate_hz) as usize];
+    // measured 99.7 and 104.2 (54 and 65 with an absolute trace bound of 4)
+    for r in at5 {
+        assert!((85.0..140.0).contains(r), "{at5:?}");
+    }
 }
 
 #[test]
