@@ -112,7 +112,23 @@ for n in [1, 2, 4]:
 lines += ["", "The force limit scales with the area too (link 3's 450 N, the thesis's largest expected load; the "
           "example configuration gives links 1, 2 and 4 2000 N): at link 3's 450 N link 1's spring, whose "
           f"reference peaks above it (RMS {at450['rms_ref_n']:.0f} N), has its valve closed at every crest and "
-          f"misses by {at450['rms_error_pct']:.1f} %.", ""]
+          f"misses by {at450['rms_error_pct']:.1f} %.", "",
+          "Where link 1's error is (a trace of its row, bins by the true piston speed): the 3.1 % of cycles "
+          "within 1 mm/s of a velocity reversal carry 27 % of its error power (14 N RMS there), 1-5 mm/s "
+          "another 14 %, the rest of the stroke 59 % (4.1 N RMS): its hydraulic stiffness (`th2` about "
+          "4 MN/m) turns the observer's velocity noise into force as on link 3, and its seal's 30 N Coulomb "
+          "force flips at each reversal. With both sensors quiet (a what-if plant, as below) the row is "
+          "unchanged (5.0 N) and 90 % of the error is at the reversals. Measured in throw-away builds and not "
+          "kept (link 1 / link 3 1.0 / 1.5 Hz / 0.25 Hz, against the shipped 1.47 / 0.84 / 0.85 % / 1.18 N): "
+          "the friction feedforward's speed change taken half a sample earlier, 1.32 / 0.86 / 0.76 % / 1.19 N, "
+          "but the 2 Hz swim's links 1 / 3 / 4 2.07 / 2.56 / 4.72 -> 2.72 / 2.85 / 5.08 % (a full sample "
+          "earlier: 1.33 / 0.95 / 0.79 %; later: worse everywhere), so the best timing follows the "
+          "acceleration at the reversal, which is the friction's shape, not its time; the dead-zone inverse's "
+          "slope in the spool feedforward taken as a secant over one sample instead of the tangent (its "
+          "one-sample spike as the opening crosses the overlap is what overshoots link 1's reversals by "
+          "30 N): 1.42 % on link 1 (before the adaptation's change below; 1.53 % then), the rest unchanged. "
+          "The coupling feedforward, which helps a spring beside a moving neighbour, costs link 1 here: "
+          "with it off (`--coupling off`) the row is 1.00 %, link 2's 1.92 %, link 4's 5.04 %.", ""]
 
 # 2b. noise budget: the 1.5 Hz spring with each sensor made quiet (a what-if: the shipped plant is unchanged)
 def what_if_plant(force_noise, position_noise, coulomb=None):
@@ -620,7 +636,15 @@ lines += ["",
           "smoother switch trades tracking for a step that still misses 0.01, on every spring row (5 mm/s: "
           "links 1 / 2 / 4 at their own scale 1.95 / 2.41 / 7.64 %, every estimate corner 1.30-1.37 %, "
           "breaking met goals); a sharper one loses both. Link 4 alone's peak/RMS stayed at 2.15-2.20: "
-          "what peaks there is the seal's own step, not its compensation.", ""]
+          "what peaks there is the seal's own step, not its compensation. The spool's two placed poles "
+          "(`ArcTuning::poles_hz`, 80 and 150 Hz, faster than the spool's own 60 Hz) brought down to 60 and "
+          "90 Hz (a throw-away build, the whole report rerun): 12 rows smooth instead of 8, the 1.5 Hz "
+          "spring's step 0.0176 -> 0.0129 at the same 0.84 %, the 1.0 Hz spring's 0.0135 -> 0.009 (smooth), "
+          "link 4's 0.068 -> 0.048; but three met goals broken (link 2 moving at 1.0 Hz without the coupling "
+          "feedforward 0.86 -> 1.04 %, the 2 Hz swim's link 3 2.56 -> 3.13 %, the Ks 60 kN/m example spring "
+          "0.95 -> 1.07 %), and the 0.25 Hz spring 1.18 -> 1.38 N, link 1 1.47 -> 1.61 %, the 5 Hz sine "
+          "3.44 -> 3.63 %. 56 / 105 Hz gave 11 smooth rows and broke the same three. The whole placement "
+          "at 0.7 times the design's (21 / 56 / 105 Hz) broke the 0.25 Hz spring (1.75 N).", ""]
 
 lines += ["## The demo, and the compute cost", "",
           "The demo's figures from its own MCAP log (the whole system over vcan0: emulator, finforced, finlog) are in "
