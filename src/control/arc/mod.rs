@@ -85,8 +85,9 @@ pub struct ArcTuning {
     pub adapt_lp_hz: f64,
     /// Projection bounds of both adapted factors.
     pub rho_range: (f64, f64),
-    /// The least squares' starting covariance of each factor (its variance, the factors being
-    /// 1 at the start).
+    /// The least squares' starting covariance of each factor (its variance; the factors start
+    /// at 1). It sets the first update's step: 100 lets that step move them by about ten, then
+    /// every update bounds the covariance by `rho_trace_rel`.
     pub rho_var0: f64,
     /// The covariance's largest trace, per square of the larger factor: the bound is relative,
     /// so the update is as quick for estimates 100 times off as for estimates 2 times off.

@@ -257,3 +257,46 @@ fn a_planned_hold_drops_the_dead_zone_inverse_and_a_planned_motion_keeps_it() {
         assert!(0.0 < a && a < b && b < 1.0, "link {}: {a} {b}", n + 1);
     }
 }
+
+#[test]
+fn the_covariance_is_bounded_relative_to_the_factors() {
+    use super::{ArcParams, ArcState, ArcTuning};
+    use crate::control::design::{arc_model, nominal_estimates};
+    let plant = presets::load("vcuuv").unwrap();
+    let tune = ArcTuning::DESIGN;
+    let p = ArcParams::new(
+        &nominal_estimates(&plant, 2),
+        &arc_model(&plant, 2),
+        tune,
+        1.0 / 400.0,
+    )
+    .unwrap();
+    let mut st = ArcState {
+        rho: [1.0, 1.0],
+        p: [[tune.rho_var0, 0.0], [0.0, tune.rho_var0]],
+        ..ArcState::default()
+    };
+    // a model 100 times too weak in both factors, excited well above the noise threshold
+    let big = 20.0 * p.excitation_n;
+    let mut updated = false;
+    for k in 0..4000 {
+        let w = 0.05 * k as f64;
+        let (r1, r2) = (big * w.sin(), -0.8 * big * (w + 0.3).sin());
+        p.rls(&mut st, 100.0 * (r1 + r2), r1, r2);
+        let trace = st.p[0][0] + st.p[1][1];
+        // the starting variance sets the first update's step; every update then bounds it
+        updated |= trace != 2.0 * tune.rho_var0;
+        if !updated {
+            continue;
+        }
+        let scale = st.rho[0].abs().max(st.rho[1].abs()).max(1.0);
+        assert!(
+            trace <= tune.rho_trace_rel * scale * scale * (1.0 + 1e-9),
+            "sample {k}: trace {trace} for factors {:?}",
+            st.rho
+        );
+    }
+    for r in st.rho {
+        assert!((r / 100.0 - 1.0).abs() < 0.02, "{:?}", st.rho);
+    }
+}
