@@ -247,6 +247,22 @@ fn a_swim_faster_than_position_mode_follows_runs_with_a_note() {
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success() && !out.contains("note:"), "{out}");
+    // link 3's spring driven near its resonance with its load
+    let wave = "x0_amp_mm = 4.14\nx0_freq_hz = 1.0";
+    assert!(text.contains(wave), "the example's spring wave");
+    std::fs::write(&p, text.replace(wave, "x0_amp_mm = 6.0\nx0_freq_hz = 1.2")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
+        .args(["--config", p.to_str().unwrap(), "--check-config"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        out.contains(
+            "note: link 3: the spring (ks_n_per_m = 20000 N/m) and its load resonate at 1.22 Hz"
+        ) && out.contains("past the 13 mm soft limit"),
+        "{out}"
+    );
     let _ = std::fs::remove_file(&p);
 }
 
