@@ -109,10 +109,17 @@ for n in [1, 2, 4]:
     lines.append(row(f"`{' '.join(args)}`", d, "<= 1 %", pct(d, 1.0)))
     if n == 1:
         at450 = arc(*args[:-2], "--force-limit", "450")
+    if n == 2:
+        res2 = arc("--scenario", "spring-1.0hz", *args[2:])
 lines += ["", "The force limit scales with the area too (link 3's 450 N, the thesis's largest expected load; the "
           "example configuration gives links 1, 2 and 4 2000 N): at link 3's 450 N link 1's spring, whose "
           f"reference peaks above it (RMS {at450['rms_ref_n']:.0f} N), has its valve closed at every crest and "
           f"misses by {at450['rms_error_pct']:.1f} %.", "",
+          "A spring and its load have a resonance, `sqrt(Ks / m)`: link 2's row at 1.0 Hz instead of 1.5 "
+          f"(`--scenario spring-1.0hz` with its other flags) is {res2['rms_error_pct']:.0f} %, its rod swinging "
+          "into the 15 mm end stops because 25.2 kN/m and its 566 kg resonate at 1.06 Hz. finforced names such "
+          "a spring (an advisory, README's configuration section) when its predicted swing passes the soft "
+          "position limit.", "",
           "Where link 1's error is (a trace of its row, bins by the true piston speed): the 3.1 % of cycles "
           "within 1 mm/s of a velocity reversal carry 27 % of its error power (14 N RMS there), 1-5 mm/s "
           "another 14 %, the rest of the stroke 59 % (4.1 N RMS): its hydraulic stiffness (`th2` about "
