@@ -453,8 +453,9 @@ impl ArcParams {
         st.rho[0] = (st.rho[0] + gain[0] * err).clamp(lo, hi);
         st.rho[1] = (st.rho[1] + gain[1] * err).clamp(lo, hi);
         let mut pn = (p - gain * pr.transpose()) / self.lam;
-        // bounded relative to the factors: an absolute bound held Appendix B's estimates (the
-        // factors near 120) to steps of a few hundredths, and they were still converging at 20 s
+        // bounded relative to the factors: an absolute bound of 4 treats factors near 120 (from
+        // Appendix B's estimates) as known to about a percent, and they were still converging
+        // at 20 s
         let scale = st.rho[0].abs().max(st.rho[1].abs()).max(1.0);
         let bound = self.tune.rho_trace_rel * scale * scale;
         let tr = pn.trace();
