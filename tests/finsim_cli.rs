@@ -1,6 +1,6 @@
 //! `finsim` as a user runs it: JSON output, files, and clear errors for bad input.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const EXAMPLE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/systemd/finforced.toml");
@@ -205,8 +205,21 @@ fn config_runs_the_example_configuration_offline() {
     }
 }
 
+/// `finforced --check-config` on `path`: it succeeds; its stdout.
+fn check_config(path: &Path) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
+        .arg("--config")
+        .arg(path)
+        .arg("--check-config")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 /// A valid configuration outside the measured envelope runs, and both `finsim config` and
-/// `finforced --check-config` say so (`src/daemon/advisory.rs`).
+/// `finforced --check-config` say so (`src/daemon/advisory.rs`): a swim faster than position
+/// mode follows, a spring driven near its resonance.
 #[test]
 fn a_swim_faster_than_position_mode_follows_runs_with_a_note() {
     let text = std::fs::read_to_string(EXAMPLE).unwrap();
@@ -234,29 +247,15 @@ fn a_swim_faster_than_position_mode_follows_runs_with_a_note() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(err.contains(note), "{err}");
-    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
-        .args(["--config", p.to_str().unwrap(), "--check-config"])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = check_config(&p);
     assert!(out.contains("valid") && out.contains(note), "{out}");
-    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
-        .args(["--config", EXAMPLE, "--check-config"])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success() && !out.contains("note:"), "{out}");
+    let out = check_config(Path::new(EXAMPLE));
+    assert!(!out.contains("note:"), "{out}");
     // link 3's spring driven near its resonance with its load
     let wave = "x0_amp_mm = 4.14\nx0_freq_hz = 1.0";
     assert!(text.contains(wave), "the example's spring wave");
     std::fs::write(&p, text.replace(wave, "x0_amp_mm = 6.0\nx0_freq_hz = 1.2")).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
-        .args(["--config", p.to_str().unwrap(), "--check-config"])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = check_config(&p);
     assert!(
         out.contains(
             "note: link 3: the spring (ks_n_per_m = 20000 N/m) and its load resonate at 1.22 Hz"

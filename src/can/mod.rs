@@ -10,6 +10,8 @@ pub mod messages;
 pub use codec::{decode, encode, Msg, Rx, RxError};
 pub use frame::Frame;
 pub mod bus;
+#[cfg(test)]
+pub mod fake;
 pub mod socket;
 
 pub use bus::{BusError, CanBus, RxEvent, RxFrame};

@@ -91,36 +91,8 @@ impl BusHealth {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::can::bus::{BusError, RxEvent};
-    use crate::can::Frame;
-    use std::time::Instant;
 
-    /// Counts reopens; the next `fail_reopens` of them fail.
-    #[derive(Default)]
-    struct Reopens {
-        n: u32,
-        fail_reopens: u32,
-    }
-
-    impl CanBus for Reopens {
-        fn send(&mut self, _: &Frame) -> Result<(), BusError> {
-            Ok(())
-        }
-        fn recv(&mut self, _: Instant) -> Result<Option<RxEvent>, BusError> {
-            Ok(None)
-        }
-        fn drain(&mut self) -> Result<usize, BusError> {
-            Ok(0)
-        }
-        fn reopen(&mut self) -> Result<(), BusError> {
-            self.n += 1;
-            if self.fail_reopens > 0 {
-                self.fail_reopens -= 1;
-                return Err(BusError::BadName);
-            }
-            Ok(())
-        }
-    }
+    use crate::can::fake::Reopens;
 
     #[test]
     fn a_full_queue_is_counted_and_breaks_nothing() {

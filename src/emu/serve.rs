@@ -46,6 +46,15 @@ struct Broken {
 }
 
 impl Broken {
+    /// A healthy socket, whose first reopen may come at `retry_at`.
+    fn new(retry_at: Instant) -> Self {
+        Self {
+            since: None,
+            retry_at,
+            gone: false,
+        }
+    }
+
     fn failed(&mut self, stats: &mut ServeStats, kind: BusErrorKind) {
         stats.bus_errors += 1;
         if kind == BusErrorKind::NoSuchInterface {
@@ -98,11 +107,7 @@ pub fn serve<B: CanBus>(
     let mut late: Vec<(Instant, Frame)> = Vec::with_capacity(64);
     let mut stats = ServeStats::default();
     let mut warned = false;
-    let mut broken = Broken {
-        since: None,
-        retry_at: origin,
-        gone: false,
-    };
+    let mut broken = Broken::new(origin);
     while !stop.load(Ordering::Relaxed) {
         let now = Instant::now();
         let mut deadline = now + idle;
@@ -179,6 +184,7 @@ fn send<B: CanBus>(bus: &mut B, f: &Frame, stats: &mut ServeStats, broken: &mut 
 mod tests {
     use super::*;
     use crate::can::codec::{self, Msg, Sync};
+    use crate::can::fake::Reopens;
     use crate::emu::{EmuConfig, Watchdog};
     use crate::model::presets;
 
@@ -210,61 +216,33 @@ mod tests {
         }
     }
 
-    /// Counts reopens.
-    #[derive(Default)]
-    struct Reopens(u32);
-
-    impl CanBus for Reopens {
-        fn send(&mut self, _f: &Frame) -> Result<(), BusError> {
-            Ok(())
-        }
-        fn recv(&mut self, _deadline: Instant) -> Result<Option<RxEvent>, BusError> {
-            Ok(None)
-        }
-        fn drain(&mut self) -> Result<usize, BusError> {
-            Ok(0)
-        }
-        fn reopen(&mut self) -> Result<(), BusError> {
-            self.0 += 1;
-            Ok(())
-        }
-    }
-
-    fn broken_now() -> Broken {
-        Broken {
-            since: None,
-            retry_at: Instant::now(),
-            gone: false,
-        }
-    }
-
     #[test]
     fn a_frame_after_the_interface_went_away_does_not_heal_the_socket_a_reopen_does() {
         let (mut stats, mut bus) = (ServeStats::default(), Reopens::default());
-        let mut b = broken_now();
+        let mut b = Broken::new(Instant::now());
         b.failed(&mut stats, BusErrorKind::NoSuchInterface);
         b.retry_at = Instant::now() + Duration::from_secs(3600);
         // a frame queued before the interface went away: still broken, no reopen yet
         b.heal(&mut bus, &mut stats, true);
-        assert!(b.since.is_some() && bus.0 == 0);
+        assert!(b.since.is_some() && bus.n == 0);
         // its time comes: reopened even though frames arrive
         b.retry_at = Instant::now();
         b.heal(&mut bus, &mut stats, true);
         assert!(b.since.is_none() && !b.gone);
-        assert_eq!((bus.0, stats.reopened, stats.bus_errors), (1, 1, 1));
+        assert_eq!((bus.n, stats.reopened, stats.bus_errors), (1, 1, 1));
     }
 
     #[test]
     fn a_frame_after_the_interface_went_down_heals_the_socket_without_a_reopen() {
         let (mut stats, mut bus) = (ServeStats::default(), Reopens::default());
-        let mut b = broken_now();
+        let mut b = Broken::new(Instant::now());
         b.failed(&mut stats, BusErrorKind::InterfaceDown);
         b.retry_at = Instant::now() + Duration::from_secs(3600);
         b.heal(&mut bus, &mut stats, false);
         assert!(b.since.is_some(), "silence proves nothing");
         b.heal(&mut bus, &mut stats, true);
         assert!(b.since.is_none());
-        assert_eq!((bus.0, stats.reopened), (0, 0));
+        assert_eq!((bus.n, stats.reopened), (0, 0));
     }
 
     #[test]
