@@ -217,6 +217,39 @@ fn check_config(path: &Path) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// finforced's `--logger-wait-s` is checked before anything opens: a value out of range, or
+/// one without `--lockstep` (only a lock-step daemon waits for its loggers), is named.
+#[test]
+fn a_bad_logger_wait_is_named() {
+    for (args, want) in [
+        (
+            &["--lockstep", "--logger-wait-s", "0"][..],
+            "--logger-wait-s 0: must be from 0.1 to 3600 s",
+        ),
+        (
+            &["--lockstep", "--logger-wait-s", "NaN"],
+            "--logger-wait-s NaN: must be from 0.1 to 3600 s",
+        ),
+        (
+            &["--lockstep", "--logger-wait-s", "7200"],
+            "--logger-wait-s 7200: must be from 0.1",
+        ),
+        (
+            &["--logger-wait-s", "5"],
+            "--logger-wait-s 5: only a lock-step daemon",
+        ),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
+            .args(["--config", EXAMPLE, "--iface", "nonexistent0"])
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
+
 /// A valid configuration outside the measured envelope runs, and both `finsim config` and
 /// `finforced --check-config` say so (`src/daemon/advisory.rs`): a swim faster than position
 /// mode follows, a spring driven near its resonance.

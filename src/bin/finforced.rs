@@ -49,6 +49,29 @@ struct Args {
     /// Stop after this many cycles (tests).
     #[arg(long)]
     cycles: Option<u64>,
+    /// Lock-step: the longest wait, s, for a logger that trails by half its buffer and takes
+    /// no sample meanwhile (a stopped or hung finlog); then the daemon goes on without it
+    /// until it reads again (0.1 to 3600; default 10).
+    #[arg(long, value_name = "S")]
+    logger_wait_s: Option<f64>,
+}
+
+impl Args {
+    /// `--logger-wait-s`, checked.
+    fn logger_wait(&self) -> Result<Duration> {
+        let Some(s) = self.logger_wait_s else {
+            return Ok(ipc::progress::DEFAULT_WAIT);
+        };
+        if !self.lockstep {
+            bail!(
+                "--logger-wait-s {s}: only a lock-step daemon (--lockstep) waits for its loggers"
+            );
+        }
+        if !(0.1..=3600.0).contains(&s) {
+            bail!("--logger-wait-s {s}: must be from 0.1 to 3600 s");
+        }
+        Ok(Duration::from_secs_f64(s))
+    }
 }
 
 fn load(args: &Args) -> Result<Config> {
@@ -83,6 +106,7 @@ fn main() -> ExitCode {
 }
 
 fn daemon(args: &Args) -> Result<()> {
+    let logger_wait = args.logger_wait()?;
     let cfg = load(args)?;
     let params = Box::new(Params::build(&cfg)?);
     if args.check_config {
@@ -155,6 +179,9 @@ fn daemon(args: &Args) -> Result<()> {
             rt::prefault_stack(256 * 1024);
             // iceoryx2 ports are not Send: the publisher is made on the thread that uses it
             let mut publ = ipc::StatePublisher::create()?;
+            if lockstep {
+                publ.pace_loggers(logger_wait)?;
+            }
             let mut d = Daemon::new(params, Instant::now());
             let mut go = |clock: &mut dyn Clock| {
                 run(&mut d, &mut bus, clock, &mut publ, &thread_ctl, max_cycles)
@@ -167,6 +194,15 @@ fn daemon(args: &Args) -> Result<()> {
                 go(&mut WallClock::new())
             };
             thread_ctl.stop.store(true, Ordering::Relaxed);
+            if let Some(p) = publ.pace_stats().filter(|p| p.held > 0) {
+                info!(
+                    "lock-step: {} cycle(s) waited for a logger, {:.1} s in all; {} logger(s) \
+                     given up",
+                    p.held,
+                    p.held_ns as f64 / 1e9,
+                    p.given_up
+                );
+            }
             Ok(s)
         })
         .context("spawn the control thread")?;

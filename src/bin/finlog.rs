@@ -25,6 +25,7 @@ use finforce::ipc::config_feed::ConfigSubscriber;
 use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::live::{self, LiveView};
 use finforce::ipc::log::{flatten, McapLog};
+use finforce::ipc::progress::ProgressReporter;
 use finforce::ipc::{view, Feed, Receive, StateSubscriber};
 
 #[derive(Parser)]
@@ -272,6 +273,12 @@ fn log(
     sub.set_receive(receive);
     let configs =
         ConfigSubscriber::open_or_create(&format!("finlog-config-{}", std::process::id()))?;
+    // what it has taken, so that a lock-step daemon never outruns it (`ipc::progress`)
+    let mut progress = Progress(
+        ProgressReporter::create(&format!("finlog-progress-{}", std::process::id()))
+            .map_err(|e| Progress::off(&e))
+            .ok(),
+    );
     eprintln!(
         "finlog: subscribed to finforce/state, receiving {}; waiting for finforced",
         receive.describe()
@@ -283,6 +290,7 @@ fn log(
     while !stop.load(Ordering::Relaxed) {
         match sub.wait(Duration::from_millis(100))? {
             Some(s) => {
+                progress.took(s.cycle);
                 latency.record_since(s.published_mono_ns);
                 if !attached {
                     eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
@@ -311,12 +319,14 @@ fn log(
     let mut drained = 0;
     while drained < finforce::ipc::STATE_BUFFER {
         let Some(s) = sub.next()? else { break };
+        progress.took(s.cycle);
         latency.record_since(s.published_mono_ns);
         if let Some(sink) = &mut sink {
             sink.write(&s)?;
         }
         drained += 1;
     }
+    progress.leave();
     let written = match &mut sink {
         Some(sink) => {
             sink.write_configs(&configs)?;
@@ -347,6 +357,32 @@ fn log(
 }
 
 /// The file sink in `out`.
+/// The progress reports, off (said once) when they fail: the log goes on without them.
+struct Progress(Option<ProgressReporter>);
+
+impl Progress {
+    fn off(e: &finforce::ipc::IpcError) {
+        eprintln!(
+            "finlog: not reporting progress on finforce/log-progress ({e}): a lock-step daemon \
+             may outrun this logger (it counts the missed cycles)"
+        );
+    }
+
+    fn took(&mut self, cycle: u64) {
+        if let Some(Err(e)) = self.0.as_mut().map(|p| p.took(cycle)) {
+            Self::off(&e);
+            self.0 = None;
+        }
+    }
+
+    fn leave(&mut self) {
+        if let Some(Err(e)) = self.0.as_mut().map(ProgressReporter::leave) {
+            Self::off(&e);
+        }
+        self.0 = None;
+    }
+}
+
 fn open_sink(out: &Path, format: &str, rotate_mb: u64) -> Result<Sink> {
     let sink = match format {
         "mcap" => Sink::Mcap(Box::new(McapLog::new(out, rotate_mb)?)),

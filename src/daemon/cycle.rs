@@ -82,6 +82,10 @@ impl Clock for LockstepClock {
 pub trait Publisher {
     /// Hand over one cycle's state; must not block.
     fn publish(&mut self, s: &CycleState);
+    /// Lock-step only, before cycle `next`: wait (bounded, until `stop`) while a reader that
+    /// must see every state trails too far (a lock-step daemon never outruns its logger:
+    /// `ipc::progress`). A real-time loop never calls it.
+    fn keep_pace(&mut self, _next: u64, _stop: &AtomicBool) {}
 }
 
 /// Publishes nothing.
@@ -644,6 +648,8 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             // in lock-step nothing paces a failing bus: keep the period
             let now = clock.now();
             clock.sleep_until(now + period);
+        } else {
+            publ.keep_pace(d.cycle, &ctl.stop);
         }
         let rep = run_cycle(d, bus, clock, publ, req, next, false);
         last = rep.state;

@@ -7,13 +7,15 @@
 //! | `finforce/state-ready` | event | - | finforced notifies after each sample; subscribers that sleep wait on it ([`subscriber`]) |
 //! | `finforce/view` | publish-subscribe | [`CycleState`], as the control thread stamped it | finforced's relay thread forwards every sample of `finforce/state` ([`relay`]); finctl and the bridge attach here |
 //! | `finforce/view-ready` | event | - | the relay notifies after each sample it forwards |
+//! | `finforce/log-progress` | publish-subscribe | [`progress::LogProgress`] | each finlog reports the cycles it has taken; a lock-step finforced waits for a logger that trails ([`progress`]) |
 //! | `finforce/command` | request-response | [`command::CommandRequest`] -> [`command::CommandReply`] (version [`command::COMMAND_VERSION`]) | finctl asks, finforced's main thread answers |
 //!
 //! iceoryx2 creates its shared memory 0600: only processes of the daemon's own user can
 //! attach (on the vehicle `sudo -u finforce finctl ...`). Nodes are created with signal
 //! handling disabled (iceoryx2 would otherwise take SIGTERM from signal-hook). The publisher
 //! never blocks: a subscriber that does not keep up loses its oldest samples (safe overflow),
-//! which it sees as a gap in the cycle counter.
+//! which it sees as a gap in the cycle counter. Only a lock-step daemon (tests, the demo),
+//! before a cycle, waits for a logger that trails by half its buffer ([`progress`]).
 //!
 //! Two feeds of the same states ([`Feed`]): a subscriber that arrives while the control thread
 //! runs costs that thread the new connection in its next publish (shared-memory segments
@@ -36,6 +38,7 @@ pub mod log;
 pub mod monitor;
 pub mod pace;
 pub mod pool_rc;
+pub mod progress;
 pub mod relay;
 pub mod service;
 pub mod subscriber;
@@ -256,6 +259,8 @@ pub struct StatePublisher {
     pub sent: u64,
     /// Events that could not be raised.
     pub notify_failed: u64,
+    /// Lock-step: the loggers it waits for.
+    pace: Option<progress::LoggerPace>,
 }
 
 impl StatePublisher {
@@ -303,7 +308,20 @@ impl StatePublisher {
             failed: 0,
             sent: 0,
             notify_failed: 0,
+            pace: None,
         })
+    }
+
+    /// Lock-step only: wait for the loggers before each cycle ([`progress`]), giving one up
+    /// after `wait` without progress. Made on the control thread, as the publisher is.
+    pub fn pace_loggers(&mut self, wait: std::time::Duration) -> Result<(), IpcError> {
+        self.pace = Some(progress::LoggerPace::create(wait)?);
+        Ok(())
+    }
+
+    /// What the waits for the loggers came to (`None` unless [`Self::pace_loggers`]).
+    pub fn pace_stats(&self) -> Option<progress::PaceStats> {
+        self.pace.as_ref().map(|p| p.stats)
     }
 
     /// Send `s` with the stamp it has (`published_mono_ns`), then raise the event.
@@ -337,6 +355,12 @@ impl Publisher for StatePublisher {
     /// Send `s`, stamped with the time of the send.
     fn publish(&mut self, s: &CycleState) {
         self.send(s, true);
+    }
+
+    fn keep_pace(&mut self, next: u64, stop: &std::sync::atomic::AtomicBool) {
+        if let Some(p) = &mut self.pace {
+            p.keep_pace(next, stop);
+        }
     }
 }
 

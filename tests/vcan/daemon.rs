@@ -640,3 +640,33 @@ fn killing_finlog_and_finctl_mid_run_leaves_the_loop_untouched() {
         .iter()
         .all(|c| c.heartbeat.is_none_or(|h| h.link_fault == [false; 4])));
 }
+
+#[test]
+fn a_lock_step_daemon_waits_for_a_stopped_finlog_and_the_log_has_every_cycle() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("stopped-finlog.toml", &still());
+    let emu = Proc::emu(&["--lockstep"]);
+    let mut syncs = SocketBus::open(IFACE, &[codec::id::SYNC]).unwrap();
+    let (dir, log) = finlog("finlog-stopped", &[]);
+    // runs until the test stops it; the logger's wait is far longer than this test
+    let d = daemon(&cfg, &["--lockstep", "--logger-wait-s", "3600"]);
+    log.expect_line("attached");
+    // a logger that takes nothing (stopped): the daemon waits for it at half its buffer
+    log.signal(libc::SIGSTOP);
+    let line = d.expect_line("waits for the logger");
+    let held = super::number_before(&line, "cycle ", " waits");
+    assert!(held > finforce::ipc::progress::HOLD_LAG, "{line}");
+    log.signal(libc::SIGCONT);
+    // it reads again, and the daemon goes on: well past a buffer's worth more
+    let buffer = finforce::ipc::STATE_BUFFER as u64;
+    wait_cycle(&mut syncs, u16::try_from(held + 2 * buffer).unwrap());
+    let n = stop_daemon(d);
+    log.signal(libc::SIGTERM);
+    let line = log.expect_line("stopped:");
+    log.wait_success();
+    emu.stop();
+    // every cycle the daemon ran is in the log, none missed
+    assert!(line.contains(&format!(" {n} samples in ")), "{n}: {line}");
+    assert!(line.contains(" 0 missed cycles"), "{line}");
+    assert_eq!(log_files(&dir).len(), 1, "{line}");
+}
