@@ -28,9 +28,9 @@ def not_logged(cs):
 
 if any(b <= a for a, b in zip(cycles, cycles[1:])):
     sys.exit(f"tools/demo-report: the cycles in {LOGDIR} are out of order")
-# cycles finlog missed (counted in its stop line: in lock-step in the VM nothing paces the
-# daemon, and a starved finlog loses its oldest queued samples): the figures are over the
-# cycles logged, and the page says how many were not
+# cycles finlog missed (counted in its stop line; a lock-step daemon waits for a logger that
+# trails, src/ipc/progress.rs, so none are expected, and a real-time one never waits): the
+# figures are over the cycles logged, and the page says how many were not
 missing = not_logged(cycles)
 gen = [int(r["generation"]) for r in rows]
 last_change = max(i for i in range(len(rows)) if gen[i] == gen[-1] and (i == 0 or gen[i - 1] != gen[i]))
