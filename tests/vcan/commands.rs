@@ -162,9 +162,9 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
         .unwrap();
     }
     // the run's cycles in order across the rotated files, from the first to the daemon's
-    // last; every one there or counted as missed. In lock-step nothing paces the daemon, so
-    // a logger the VM starves of CPU can fall past its buffer (it says so and counts them;
-    // the 60-minute lock-step soak in docs/bench.md, alone on its machine, missed 0 of 880 670).
+    // last; every one there or counted as missed (a lock-step daemon waits for a logger that
+    // trails, `src/ipc/progress.rs`, so none are expected; one given up after the daemon's
+    // --logger-wait-s would count them).
     let cycles: Vec<u64> = msgs.iter().map(|m| m.0).collect();
     assert_eq!(cycles[0], 0);
     assert!(cycles.windows(2).all(|w| w[0] < w[1]), "in order");
@@ -332,9 +332,9 @@ fn the_demo_runs_tunes_logs_and_stops_cleanly() {
     assert!(r.samples > 100 && r.damage.is_none(), "{r:?}");
     assert_eq!(last_generation, Some(2));
     // every cycle the daemon ran is in the file or counted as missed, from its first to its
-    // last (neutral) one. In lock-step nothing paces the daemon, so a logger the VM starves
-    // of CPU can fall past its buffer: the count is what a test can assert; that nothing is
-    // missed at the daemon's real pace is the benchmarks' and the soak's (docs/bench.md)
+    // last (neutral) one (in lock-step the daemon waits for a logger that trails,
+    // `src/ipc/progress.rs`; that nothing is missed at the daemon's real pace is the
+    // benchmarks' and the soak's, docs/bench.md)
     let ran = number_before(&out, "stopped after ", " cycles");
     let finlog_line = out
         .lines()

@@ -150,8 +150,8 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
     let line = log.expect_line("stopped:");
     log.wait_success();
     eprintln!("{line}");
-    // every cycle logged or counted as missed: in lock-step a logger the VM starves of CPU
-    // can fall past its buffer (the demo's test says more)
+    // every cycle logged or counted as missed (the fit above needed every cycle of its
+    // segment: a lock-step daemon waits for a logger that trails, `src/ipc/progress.rs`)
     let logged = number_before(&line, "stopped: ", " samples");
     let missed = number_before(&line, "), ", " missed cycles");
     assert_eq!(logged + missed, ran, "{line}");
