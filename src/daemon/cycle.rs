@@ -82,10 +82,10 @@ impl Clock for LockstepClock {
 pub trait Publisher {
     /// Hand over one cycle's state; must not block.
     fn publish(&mut self, s: &CycleState);
-    /// Lock-step only, before cycle `next`: wait (bounded, until `stop`) while a reader that
-    /// must see every state trails too far (a lock-step daemon never outruns its logger:
-    /// `ipc::progress`). A real-time loop never calls it.
-    fn keep_pace(&mut self, _next: u64, _stop: &AtomicBool) {}
+    /// Lock-step only, before cycle `next`: wait (bounded, and ended as soon as `now` says so)
+    /// while a reader that must see every state trails too far (a lock-step daemon never
+    /// outruns its logger: `ipc::progress`). A real-time loop never calls it.
+    fn keep_pace(&mut self, _next: u64, _now: &dyn Fn() -> bool) {}
 }
 
 /// Publishes nothing.
@@ -124,6 +124,16 @@ pub struct Control {
     pub applied_cycle: AtomicU64,
     /// The latest state and timing, for the main thread (taken with `try_lock` only).
     pub snapshot: Mutex<Snapshot>,
+}
+
+impl Control {
+    /// Whether the next cycle should come now: a stop, an e-stop or a reset is asked for (a
+    /// lock-step wait for the loggers ends on it).
+    pub fn wants_a_cycle(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+            || self.estop.load(Ordering::Relaxed)
+            || self.reset.load(Ordering::Relaxed) != 0
+    }
 }
 
 /// What the main thread reads for logging.
@@ -638,10 +648,6 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     let mut last = CycleState::default();
     while !ctl.stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| d.cycle < m) {
         take_reload(d, ctl);
-        let req = Requests {
-            estop: ctl.estop.swap(false, Ordering::Relaxed),
-            reset: ctl.reset.swap(0, Ordering::Relaxed),
-        };
         if !clock.lockstep() {
             clock.sleep_until(next);
         } else if d.bus.broken() || d.bus.erred_last_cycle() {
@@ -649,8 +655,13 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             let now = clock.now();
             clock.sleep_until(now + period);
         } else {
-            publ.keep_pace(d.cycle, &ctl.stop);
+            publ.keep_pace(d.cycle, &|| ctl.wants_a_cycle());
         }
+        // after the wait: what was asked meanwhile goes into this cycle
+        let req = Requests {
+            estop: ctl.estop.swap(false, Ordering::Relaxed),
+            reset: ctl.reset.swap(0, Ordering::Relaxed),
+        };
         let rep = run_cycle(d, bus, clock, publ, req, next, false);
         last = rep.state;
         ctl.cycles.store(d.cycle, Ordering::Relaxed);

@@ -357,9 +357,9 @@ impl Publisher for StatePublisher {
         self.send(s, true);
     }
 
-    fn keep_pace(&mut self, next: u64, stop: &std::sync::atomic::AtomicBool) {
+    fn keep_pace(&mut self, next: u64, now: &dyn Fn() -> bool) {
         if let Some(p) = &mut self.pace {
-            p.keep_pace(next, stop);
+            p.keep_pace(next, now);
         }
     }
 }

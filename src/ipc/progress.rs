@@ -13,13 +13,13 @@
 //! - not at all for a logger that said it leaves ([`LEAVING`], finlog's last report) or whose
 //!   process is gone (a SIGKILL: checked in `/proc` while waiting);
 //! - not for a logger that has read nothing yet: one that attaches mid-run gets its first
-//!   sample only with the daemon's next publish.
+//!   sample only with the daemon's next publish;
+//! - never past a stop, an e-stop or a reset: that cycle comes at once.
 //!
 //! Each logger reports every [`REPORT_EVERY`] samples ([`ProgressReporter`]), so it never
 //! trails by more than `HOLD_LAG + REPORT_EVERY` samples, well inside its buffer. Not real
 //! time (lock-step and finlog only): the waits sleep, a give-up logs.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
@@ -287,8 +287,9 @@ impl LoggerPace {
     }
 
     /// Before cycle `next`: return at once unless a logger trails by [`HOLD_LAG`]; then wait
-    /// until none does, `stop` is set, or each that holds is given up or gone.
-    pub fn keep_pace(&mut self, next: u64, stop: &AtomicBool) {
+    /// until none does, each that holds is given up or gone, or `now` says the cycle must come
+    /// (a stop, an e-stop, a reset: checked every millisecond).
+    pub fn keep_pace(&mut self, next: u64, now: &dyn Fn() -> bool) {
         let t0 = Instant::now();
         self.read(t0);
         let Some(pid) = self.loggers.holding(next) else {
@@ -303,7 +304,7 @@ impl LoggerPace {
         }
         self.stats.held += 1;
         let mut checked = t0;
-        while !stop.load(Ordering::Relaxed) {
+        while !now() {
             std::thread::sleep(Duration::from_millis(1));
             let now = Instant::now();
             self.read(now);
@@ -331,6 +332,7 @@ impl LoggerPace {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::sync::atomic::{AtomicBool, Ordering};
 
     const WAIT: Duration = Duration::from_secs(10);
     /// The tests that report progress under this process's pid take turns.
@@ -436,22 +438,26 @@ mod tests {
             r.took(c).unwrap();
         }
         // only cycle 0 was reported: it holds from HOLD_LAG cycles past it
-        pace.keep_pace(0, &stop);
+        pace.keep_pace(0, &|| stop.load(Ordering::Relaxed));
         let me = u64::from(std::process::id());
         assert_eq!(pace.loggers.holding(1 + HOLD_LAG), Some(me));
         assert_eq!(pace.loggers.holding(HOLD_LAG), None);
         r.took(REPORT_EVERY).unwrap();
-        pace.keep_pace(0, &stop);
+        pace.keep_pace(0, &|| stop.load(Ordering::Relaxed));
         assert_eq!(pace.loggers.holding(1 + HOLD_LAG), None);
         assert_eq!(pace.loggers.holding(REPORT_EVERY + 1 + HOLD_LAG), Some(me));
-        // a wait while the logger is this process (alive, reading no more): stopped by `stop`
+        // a wait while the logger is this process (alive, reading no more): ended by a stop
         stop.store(true, Ordering::Relaxed);
-        pace.keep_pace(REPORT_EVERY + 1 + HOLD_LAG, &stop);
+        pace.keep_pace(REPORT_EVERY + 1 + HOLD_LAG, &|| {
+            stop.load(Ordering::Relaxed)
+        });
         assert_eq!(pace.stats.held, 1);
         assert_eq!(pace.stats.given_up, 0);
         r.leave().unwrap();
         stop.store(false, Ordering::Relaxed);
-        pace.keep_pace(REPORT_EVERY + 1 + HOLD_LAG, &stop);
+        pace.keep_pace(REPORT_EVERY + 1 + HOLD_LAG, &|| {
+            stop.load(Ordering::Relaxed)
+        });
         assert_eq!(pace.stats.held, 1, "a logger that left holds nothing");
     }
 }

@@ -646,7 +646,6 @@ fn a_lock_step_daemon_waits_for_a_stopped_finlog_and_the_log_has_every_cycle() {
     let Some(_bus) = vcan() else { return };
     let cfg = config_file("stopped-finlog.toml", &still());
     let emu = Proc::emu(&["--lockstep"]);
-    let mut syncs = SocketBus::open(IFACE, &[codec::id::SYNC]).unwrap();
     let (dir, log) = finlog("finlog-stopped", &[]);
     // runs until the test stops it; the logger's wait is far longer than this test
     let d = daemon(&cfg, &["--lockstep", "--logger-wait-s", "3600"]);
@@ -656,6 +655,13 @@ fn a_lock_step_daemon_waits_for_a_stopped_finlog_and_the_log_has_every_cycle() {
     let line = d.expect_line("waits for the logger");
     let held = super::number_before(&line, "cycle ", " waits");
     assert!(held > finforce::ipc::progress::HOLD_LAG, "{line}");
+    // opened now (the held cycle's SYNC is not sent yet), so that no backlog of a thousand
+    // SYNCs overflows the socket's buffer
+    let mut syncs = SocketBus::open(IFACE, &[codec::id::SYNC]).unwrap();
+    // an e-stop does not wait for the logger: the held cycle runs at once
+    let o = finctl(&["estop"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(wait_cycle(&mut syncs, held as u16), held as u16);
     log.signal(libc::SIGCONT);
     // it reads again, and the daemon goes on: well past a buffer's worth more
     let buffer = finforce::ipc::STATE_BUFFER as u64;
