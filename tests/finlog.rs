@@ -38,9 +38,11 @@ fn start(dir: &Path) -> Proc {
     )
 }
 
-/// At 1 kHz, 2.5 times the daemon's rate (the subscriber buffer holds 1 s of samples).
+/// At 1 kHz, 2.5 times the daemon's rate, paced as a lock-step daemon is (never more than
+/// half the subscriber's buffer ahead of finlog's reports, so a loaded machine loses nothing).
 fn publish(p: &mut StatePublisher, range: std::ops::Range<u64>) {
     for k in range {
+        p.keep_pace(k, &|| false);
         p.publish(&sample(k));
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -87,6 +89,7 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
     let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finlog");
     let _ = std::fs::remove_dir_all(&base);
     let mut p = StatePublisher::create().unwrap();
+    p.pace_loggers(Duration::from_secs(30)).unwrap();
 
     // a clean run, finished by SIGTERM
     let dir = base.join("clean");
@@ -98,24 +101,32 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
     for k in 1500..2000 {
         p.publish(&sample(k));
     }
+    // cycles that never come (a logger past its buffer sees the same): said as they go
+    publish(&mut p, 2010..2020);
+    let gap = c.expect_line("missed before cycle");
+    assert!(
+        gap.contains("10 cycle(s) missed before cycle 2010 (10 in all)"),
+        "{gap}"
+    );
     c.signal(libc::SIGTERM);
     let line = c.expect_line("stopped:");
     c.wait_success();
     assert!(
-        line.contains("2000 samples") && line.contains(" 0 missed"),
+        line.contains("2010 samples") && line.contains(" 10 missed"),
         "{line}"
     );
     let f = files(&dir);
     assert_eq!(f.len(), 1);
     let msgs = read(&f[0]).unwrap();
-    assert_eq!(msgs.len(), 2000);
-    for (k, m) in msgs.iter().enumerate() {
+    assert_eq!(msgs.len(), 2010);
+    for (k, m) in msgs.iter().take(2000).enumerate() {
         assert_eq!(m["cycle"], k as u64);
         assert_eq!(m["links"][2]["force_n"], 0.25 * k as f64);
     }
     assert_eq!(msgs[7]["links"][2]["mode_name"], "spring");
+    assert_eq!(msgs[2000]["cycle"], 2010);
     if let Some(n) = python_mcap_count(&f[0]) {
-        assert_eq!(n, 2000, "the independent reader");
+        assert_eq!(n, 2010, "the independent reader");
     }
     let csv = dir.join("out.csv");
     let o = Command::new(FINLOG)
@@ -129,14 +140,14 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = std::fs::read_to_string(&csv).unwrap();
-    assert_eq!(text.lines().count(), 2001);
+    assert_eq!(text.lines().count(), 2011);
     assert!(text.lines().next().unwrap().contains("links.2.force_n"));
 
     // SIGKILL mid-run: all but the last chunk can still be read
     let dir = base.join("killed");
     let c = start(&dir);
     c.expect_line("subscribed");
-    publish(&mut p, 2000..5000);
+    publish(&mut p, 2020..5020);
     // killed once 2000 samples are on disk, whatever the machine's speed
     let end = std::time::Instant::now() + Duration::from_secs(30);
     while files(&dir)
@@ -154,9 +165,9 @@ fn finlog_keeps_every_sample_and_survives_sigkill() {
     let f = files(&dir);
     let msgs = read(&f[0]).unwrap();
     assert!(msgs.len() >= 2000, "only {} of 3000 readable", msgs.len());
-    // a new subscriber first gets the service's history sample (the last one, 1999)
+    // a new subscriber first gets the service's history sample (the last one, 2019)
     let first = msgs[0]["cycle"].as_u64().unwrap();
-    assert!(first == 1999 || first == 2000, "{first}");
+    assert!(first == 2019 || first == 2020, "{first}");
     assert!(msgs
         .iter()
         .enumerate()

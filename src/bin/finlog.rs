@@ -284,6 +284,7 @@ fn log(
         receive.describe()
     );
     let (cpu0, wall0) = (process_cpu_ns(), monotonic_now_ns());
+    let mut gaps = Gaps::default();
     let mut attached = false;
     let mut last = Instant::now();
     let mut latency = LatencyHist::default();
@@ -291,6 +292,7 @@ fn log(
         match sub.wait(Duration::from_millis(100))? {
             Some(s) => {
                 progress.took(s.cycle);
+                gaps.saw(s.cycle);
                 latency.record_since(s.published_mono_ns);
                 if !attached {
                     eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
@@ -320,6 +322,7 @@ fn log(
     while drained < finforce::ipc::STATE_BUFFER {
         let Some(s) = sub.next()? else { break };
         progress.took(s.cycle);
+        gaps.saw(s.cycle);
         latency.record_since(s.published_mono_ns);
         if let Some(sink) = &mut sink {
             sink.write(&s)?;
@@ -357,6 +360,41 @@ fn log(
 }
 
 /// The file sink in `out`.
+/// Says when cycles go missing, as it happens (the first gap at once, then at most every
+/// [`Gaps::EVERY`] with what went missing since): a logger that falls past its buffer is seen
+/// in the journal when it does, not only in the stop line's count.
+#[derive(Default)]
+struct Gaps {
+    last: Option<u64>,
+    unsaid: u64,
+    total: u64,
+    said: Option<Instant>,
+}
+
+impl Gaps {
+    const EVERY: Duration = Duration::from_secs(10);
+
+    fn saw(&mut self, cycle: u64) {
+        // a smaller cycle is a daemon that restarted (counted by the sink), not a gap
+        if let Some(missed) = self.last.and_then(|l| cycle.checked_sub(l + 1)) {
+            self.unsaid += missed;
+            self.total += missed;
+        }
+        self.last = Some(cycle);
+        if self.unsaid > 0 && self.said.is_none_or(|t| t.elapsed() >= Self::EVERY) {
+            eprintln!(
+                "finlog: {} cycle(s) missed before cycle {cycle} ({} in all): this logger fell \
+                 more than its {} samples behind finforced (a starved CPU or a slow disk)",
+                self.unsaid,
+                self.total,
+                finforce::ipc::STATE_BUFFER
+            );
+            self.unsaid = 0;
+            self.said = Some(Instant::now());
+        }
+    }
+}
+
 /// The progress reports, off (said once) when they fail: the log goes on without them.
 struct Progress(Option<ProgressReporter>);
 
