@@ -33,7 +33,7 @@ use crate::contract::{
     controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE,
     SCHEMA_VERSION,
 };
-use crate::control::coupling::CouplingState;
+use crate::control::coupling::{CouplingOut, CouplingState};
 use crate::control::inverse::LinkMotion;
 use crate::control::swim::SwimWave;
 use crate::model::N_LINKS;
@@ -351,7 +351,8 @@ impl Daemon {
                 meas: input.sensor[n],
                 allowed,
                 supply_pa: self.supply_pa,
-                f_couple: f_couple[n],
+                f_couple: f_couple.force_n[n],
+                load: f_couple.load.map(|l| l[n]),
                 gap: input.gap,
                 ff: ff[n],
             };
@@ -380,9 +381,9 @@ impl Daemon {
 
     /// The force the neighbours' accelerations put on each link (zero without the coupling
     /// feedforward); a link whose frame failed counts with its last reading.
-    fn coupling_forces(&mut self, input: &CycleInput) -> [f64; N_LINKS] {
+    fn coupling_forces(&mut self, input: &CycleInput) -> CouplingOut {
         let Some(c) = &self.params.coupling else {
-            return [0.0; N_LINKS];
+            return CouplingOut::default();
         };
         let meas = std::array::from_fn(|n| input.sensor[n].unwrap_or(self.links[n].last_meas()));
         let force = meas.map(|m| m.0);

@@ -16,6 +16,7 @@ use crate::control::arc::{ArcInput, ArcModel, RefPreview};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 pub use crate::control::inverse::Feedforward;
 use crate::control::limits::{LimitState, OutputLimits};
+use crate::control::observer::LoadEstimate;
 use crate::control::pid::{PidParams, PidState};
 use crate::control::position::{PositionInput, PositionParams, PositionState};
 use crate::control::power::{PowerInput, PowerParams, PowerSample, PowerState};
@@ -208,6 +209,9 @@ pub struct LinkInput {
     /// The force the neighbours' accelerations put on this link's load, N (0 without the
     /// coupling feedforward).
     pub f_couple: f64,
+    /// The whole-chain observer's estimate of this link's load (with the coupling
+    /// feedforward; [`crate::control::coupling`]): `arc` takes it in the spring and force modes.
+    pub load: Option<LoadEstimate>,
     /// Periods skipped before this cycle (an overrun; 0 on time). The estimators and the
     /// position loop's derivative and integral run on the real elapsed time; the references,
     /// the fade-in and the gate advance by one period (continuous, the slew limit per cycle).
@@ -417,6 +421,7 @@ impl LinkState {
             allowed,
             supply_pa,
             f_couple,
+            load,
             gap,
             ff,
         } = inp;
@@ -456,6 +461,7 @@ impl LinkState {
             ps_pa: supply_pa,
             u_applied: self.gate.last_u,
             f_couple_n: f_couple,
+            load: None,
             gap,
             planned_speed_m_s: None,
         };
@@ -506,6 +512,7 @@ impl LinkState {
                     v,
                     arc: ArcInput {
                         reference: preview,
+                        load,
                         ..arc_in
                     },
                 };
@@ -596,6 +603,7 @@ mod tests {
             allowed: true,
             supply_pa: 8.0e6,
             f_couple: 0.0,
+            load: None,
             gap: 0,
             ff: Feedforward::default(),
         }

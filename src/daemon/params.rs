@@ -104,7 +104,8 @@ impl Params {
             area_m2: area,
             coupling: cfg.coupling_feedforward.then(|| {
                 let models = std::array::from_fn(|n| arc_model(&plant, n));
-                CouplingParams::new(&plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
+                let tune = ArcTuning::DESIGN;
+                CouplingParams::new(&plant, &models, tune.kalman_qd, tune.chain_qd, dt)
             }),
             inverse: InverseDynamics::new(&plant),
             generation: 0,

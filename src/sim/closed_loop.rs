@@ -10,7 +10,7 @@ use thiserror::Error;
 use super::metrics::{Metrics, Sample};
 use super::scenario::{EstimateSource, Scenario};
 use crate::control::arc::{ArcModel, ArcTuning};
-use crate::control::coupling::{CouplingParams, CouplingState};
+use crate::control::coupling::{CouplingOut, CouplingParams, CouplingState};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 use crate::control::limits::OutputLimits;
 use crate::control::power::PowerParams;
@@ -243,7 +243,8 @@ impl ScenarioController {
             swim: SwimWave::new(swim, 0.0),
             coupling: scn.coupling.then(|| {
                 let models = std::array::from_fn(|n| crate::control::design::arc_model(plant, n));
-                CouplingParams::new(plant, &models, ArcTuning::DESIGN.kalman_qd, dt)
+                let tune = ArcTuning::DESIGN;
+                CouplingParams::new(plant, &models, tune.kalman_qd, tune.chain_qd, dt)
             }),
             coupling_st: CouplingState::default(),
         })
@@ -264,7 +265,7 @@ impl ScenarioController {
         let t = k as f64 * self.dt;
         let f_couple = match &self.coupling {
             Some(c) => c.step(&mut self.coupling_st, &meas.force_n, &meas.position_m, 0),
-            None => [0.0; N_LINKS],
+            None => CouplingOut::default(),
         };
         let outs: [LinkOut; N_LINKS] = std::array::from_fn(|n| {
             let inp = LinkInput {
@@ -272,7 +273,8 @@ impl ScenarioController {
                 meas: Some((meas.force_n[n], meas.position_m[n])),
                 allowed: true,
                 supply_pa: meas.supply_pa,
-                f_couple: f_couple[n],
+                f_couple: f_couple.force_n[n],
+                load: f_couple.load.map(|l| l[n]),
                 gap: 0,
                 ff: Default::default(),
             };

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use super::SimError;
 use crate::contract::LinkMode;
-use crate::control::coupling::CouplingState;
+use crate::control::coupling::{CouplingOut, CouplingState};
 use crate::control::swim::SwimWave;
 use crate::daemon::config::Config;
 use crate::daemon::cycle::{position_feedforward, BuildError, Params};
@@ -90,9 +90,12 @@ pub fn run_config(
     for k in 0..steps {
         let t = k as f64 * dt;
         let meas = plant.measure(&st, &mut rng);
-        let fc = params.coupling.as_ref().map_or([0.0; N_LINKS], |c| {
-            c.step(&mut coupling, &meas.force_n, &meas.position_m, 0)
-        });
+        let fc = params
+            .coupling
+            .as_ref()
+            .map_or(CouplingOut::default(), |c| {
+                c.step(&mut coupling, &meas.force_n, &meas.position_m, 0)
+            });
         let ff = position_feedforward(&params, &links, &swim, coupling.acc());
         let outs: [_; N_LINKS] = std::array::from_fn(|n| {
             let inp = LinkInput {
@@ -100,7 +103,8 @@ pub fn run_config(
                 meas: Some((meas.force_n[n], meas.position_m[n])),
                 allowed: true,
                 supply_pa: meas.supply_pa,
-                f_couple: fc[n],
+                f_couple: fc.force_n[n],
+                load: fc.load.map(|l| l[n]),
                 gap: 0,
                 ff: ff[n],
             };

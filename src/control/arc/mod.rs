@@ -79,6 +79,10 @@ pub struct ArcTuning {
     pub observer_hz: f64,
     /// Random-walk intensity of the Kalman observer's load force, N^2/s.
     pub kalman_qd: f64,
+    /// Random-walk intensity of each link's load force in the whole-chain observer
+    /// ([`super::chain_observer`], with the coupling feedforward), N^2/s: a tenth of the
+    /// per-link observer's, whose load force also had to absorb the coupling the chain models.
+    pub chain_qd: f64,
     /// RLS forgetting factor per sample at 400 Hz (scaled to the period).
     pub forgetting_400hz: f64,
     /// Low-pass of the adaptation's signals, Hz.
@@ -173,6 +177,7 @@ impl ArcTuning {
         poles_hz: [30.0, 80.0, 150.0],
         observer_hz: 30.0,
         kalman_qd: 10000.0,
+        chain_qd: 1000.0,
         forgetting_400hz: 0.9995,
         adapt_lp_hz: 10.0,
         rho_range: (0.3, 200.0),
@@ -292,6 +297,10 @@ pub struct ArcInput {
     /// The force the neighbours' accelerations put on this link's load over the last sample,
     /// N ([`super::coupling`]; 0 without the coupling feedforward).
     pub f_couple_n: f64,
+    /// The whole-chain observer's estimate of this link's load ([`super::chain_observer`],
+    /// with the coupling feedforward, in the spring and force modes): when given it replaces
+    /// the link's own observer's (which still runs, so that it is warm when this goes).
+    pub load: Option<LoadEstimate>,
     /// Periods skipped since the last sample (an overrun; 0 on time): the spool, the load
     /// observer and the force model run through the real elapsed time, with the command held
     /// (the valve held it); the adaptation, the disturbance rate and the friction level hold.
@@ -496,7 +505,8 @@ impl ArcParams {
         let (fm, xm) = (inp.f_meas, inp.x_meas);
         let est = if !st.started {
             self.start(st, inp);
-            self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, 0)
+            let own = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, 0);
+            inp.load.unwrap_or(own)
         } else {
             let gap = inp.gap.min(MAX_COAST);
             let on_time = gap == 0;
@@ -509,6 +519,9 @@ impl ArcParams {
                 / f64::from(gap + 1);
             // 1: the load observer, input the mean measured force over the sample
             let mut est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, gap);
+            if let Some(load) = inp.load {
+                est = load;
+            }
             if !on.kalman_velocity {
                 let v = (xm - st.xm_prev) / te;
                 est = LoadEstimate {
