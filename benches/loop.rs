@@ -44,14 +44,20 @@ mod counting;
 const WARMUP: u64 = 100;
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
-/// The example configuration, or (`all_arc`) with every link a virtual spring on `arc`: the
-/// costliest controller on all four links.
+/// The example configuration, or (`all_arc`) with every link a virtual spring on `arc` and the
+/// coupling feedforward on: the costliest controller on all four links, with the whole-chain
+/// observer.
 fn setup(all_arc: bool) -> (Params, ReplayBus) {
     let text = if all_arc {
-        EXAMPLE.replace(
-            "mode = \"position\"\n",
-            "mode = \"spring\"\ncontroller = \"arc\"\nks_n_per_m = 20000.0\n",
-        )
+        EXAMPLE
+            .replace(
+                "mode = \"position\"\n",
+                "mode = \"spring\"\ncontroller = \"arc\"\nks_n_per_m = 20000.0\n",
+            )
+            .replace(
+                "coupling_feedforward = false",
+                "coupling_feedforward = true",
+            )
     } else {
         EXAMPLE.to_string()
     };
@@ -61,6 +67,7 @@ fn setup(all_arc: bool) -> (Params, ReplayBus) {
             .link
             .iter()
             .all(|l| l.controller == finforce::control::force::ControllerKind::Arc));
+        assert!(cfg.coupling_feedforward);
     }
     let params = Params::build(&cfg).unwrap();
     let emu = Emulator::new(presets::load("vcuuv").unwrap(), EmuConfig::lockstep(1));

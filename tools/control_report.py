@@ -99,18 +99,21 @@ lines += ["The slow springs cross the valve's 2 % overlap slowly at every veloci
 
 # 2. every link at its own scale: +-8 deg of x0, the force swing scaled with the piston area
 lines += ["## Every link, at its own scale (x0 = 8 deg through Ka, Ks scaled with the area), 1.5 Hz", "", HEAD]
+own_args = []
 for n in [1, 2, 4]:
     amp_mm = 8.0 / KA_DEG_PER_M[n - 1] * 1e3
     ks = 20000.0 * AREA_RATIO[n - 1] * 4.14 / amp_mm
     limit = 450.0 * AREA_RATIO[n - 1]
     args = ["--scenario", "spring-1.5hz", "--link", str(n), "--ks", f"{ks:.0f}", "--x0-amp-mm", f"{amp_mm:.2f}",
             "--force-limit", f"{limit:.0f}"]
+    own_args.append(args)
     d = arc(*args)
     lines.append(row(f"`{' '.join(args)}`", d, "<= 1 %", pct(d, 1.0)))
     if n == 1:
         at450 = arc(*args[:-2], "--force-limit", "450")
     if n == 2:
         res2 = arc("--scenario", "spring-1.0hz", *args[2:])
+own_off = [arc(*args, "--coupling", "off")["rms_error_pct"] for args in own_args]
 lines += ["", "The force limit scales with the area too (link 3's 450 N, the thesis's largest expected load; the "
           "example configuration gives links 1, 2 and 4 2000 N): at link 3's 450 N link 1's spring, whose "
           f"reference peaks above it (RMS {at450['rms_ref_n']:.0f} N), has its valve closed at every crest and "
@@ -134,8 +137,11 @@ lines += ["", "The force limit scales with the area too (link 3's 450 N, the the
           "slope in the spool feedforward taken as a secant over one sample instead of the tangent (its "
           "one-sample spike as the opening crosses the overlap is what overshoots link 1's reversals by "
           "30 N): 1.42 % on link 1 (before the adaptation's change below; 1.53 % then), the rest unchanged. "
-          "The coupling feedforward, which helps a spring beside a moving neighbour, costs link 1 here: "
-          "with it off (`--coupling off`) the row is 1.00 %, link 2's 1.92 %, link 4's 5.04 %.", ""]
+          "These figures were measured with the per-link observers (finforce d090842, shipped then: link 1 "
+          "1.47 %, link 3's springs 0.84 / 0.85 %, 0.25 Hz 1.18 N); the whole-chain observer (below, under "
+          "Neighbours) took link 1's row to the figure in the table. Without the coupling feedforward "
+          f"(`--coupling off`, the per-link observers without any coupling) links 1 / 2 / 4 are "
+          f"{' / '.join(f'{d:.2f}' for d in own_off)} %.", ""]
 
 # 2b. noise budget: the 1.5 Hz spring with each sensor made quiet (a what-if: the shipped plant is unchanged)
 def what_if_plant(force_noise, position_noise, coulomb=None):
@@ -218,7 +224,39 @@ for name in ["neighbor-link2-0.5hz", "neighbor-link2-1.0hz", "neighbor-link4-0.5
         d = arc("--scenario", name, "--coupling", c)
         lines.append(row(f"`--scenario {name} --coupling {c}`", d, "<= 1 %", pct(d, 1.0)))
 lines += ["", "A stationary spring's reference is only tens of newtons: the 0.5 Hz rows' percentages are of "
-          "that small force (see RMS err N).", ""]
+          "that small force (see RMS err N).", "",
+          "**The whole-chain observer** (`src/control/chain_observer.rs`; `--coupling on`, the spring and force "
+          "modes). The load cells measure the whole force each actuator puts on the chain (seal friction and end "
+          "stops included), so the four of them give every link's acceleration through the chain's "
+          "`M(theta)^-1` (thesis 2.4, Table 2.3). One steady-state Kalman filter on the four links' position, "
+          "velocity and load force takes all four load cells as inputs and all four DVRTs as measurements; its "
+          "gains are designed on the tail straight, and each sample adds the configuration's and the "
+          "velocities' share (`M` at the measured angles, `c` at the estimated velocities) to its prediction. "
+          "Its estimate of each link's load replaces that link's own observer's in `arc`. Before it, each link's "
+          "observer took the force its neighbours' accelerations put on it, from their own observers one "
+          "sample old, each absorbing its own coupling in its random-walk force: on link 4's spring at its own "
+          "scale that force was 5.0 N RMS from the truth against 0.73 N from the chain's inverse (a throw-away "
+          "dump of the 20 s run with the load cell quiet). Measured against the per-link coupling (finforce "
+          "d090842's report): link 3's springs 0.84 / 0.85 % -> 0.69 / 0.63 % (1.0 / 1.5 Hz), links 1 / 2 / 4 at "
+          "their own scale 1.47 / 1.79 / 5.10 % -> 0.74 / 0.57 / 4.10 %, link 2 moving at 1.0 Hz 1.69 % -> 0.60 %, "
+          "link 4 at 1.0 Hz 1.28 % -> 0.95 %, Ks 2 / 5 / 50 / 100 kN/m 17.4 / 5.10 / 1.43 / 2.03 % -> 13.3 / "
+          "4.22 / 1.27 / 1.79 %, the 5 Hz force sine 3.44 % -> 2.33 %, Appendix B 0.85 % -> 0.64 %; no force "
+          "row lost (the adaptation's settling did: see Adaptation). The noise budget moved with it: the "
+          "DVRT's share of the 1.5 Hz spring fell from 0.74 N to the table's, the load cell's is now most of "
+          "what is left. Its random walk is 1000 N^2/s per link, a tenth of the per-link observers' 10000, whose "
+          "load force also had to absorb the coupling the chain now models (300 / 1000 / 3000 measured in throw-away builds: the 1.5 Hz spring 0.62 / 0.63 / 0.65 %, link 4 "
+          "at 1.0 Hz 0.93 / 0.95 / 0.98 %, links 1 / 4 at their own scale 0.65 / 0.74 / 0.85 % and 3.7 / 4.1 / "
+          "4.5 %; 300 is a little better on the vcuuv plant, whose water is only added mass and drag: 1000 "
+          "is kept so that the filter still follows the water's forces the chain does not model). Two simpler forms were measured and not kept: the chain's inverse alone as each "
+          "link's coupling force (the per-link observers kept), which gained links 1 and 3 but lost link 2 "
+          "(1.79 -> 1.95 %), link 4 (5.10 -> 6.72 %) and the 5 Hz sine (3.44 -> 3.74 %), and the filter with "
+          "the tail straight and no velocity terms (link 4 at 1.0 Hz 1.75 %). Position mode over `arc` keeps the "
+          "per-link coupling force: the chain's acceleration carries the neighbours' load-cell noise, which "
+          "the position loop's stiffness (its reference is a spring of the loop's gain) turns into valve "
+          "noise, and the 1 Hz swim of all four links with the coupling on went from 0.17 / 0.25 / 0.39 / "
+          "0.73 % to 14.6 / 35.9 / 43.8 / 33.1 % (a throw-away build); position mode's coupling is the "
+          "chain's inverse dynamics of the planned motion already. Cost: `cargo bench --bench loop -- compute "
+          "--cycles 20000 --all-arc` (every link on arc with the coupling on) p99 4.6 us, from 2.9 us.", ""]
 
 # 4. estimates off
 lines += ["## Estimates off (1.5 Hz spring)", "", HEAD]
@@ -242,15 +280,17 @@ with open(appb) as f:
     ab = list(csv.DictReader(f))
 ab5 = min(ab, key=lambda x: abs(float(x["t_s"]) - 5.0))
 lines += ["",
-          "Appendix B's volume makes arc's factors about 116 and 118 (where they settle over 80 s, "
-          "`--duration 80`), and arc starts them at 1. With the design note's covariance (`P0 = I`, trace(P) "
+          "Appendix B's volume makes arc's factors about 105 and 109 at 80 s (`--duration 80`; 116 and 118 "
+          "with the per-link observers, finforce d090842: where they settle moved as in Adaptation below), "
+          "and arc starts them at 1. With the design note's covariance (`P0 = I`, trace(P) "
           "bounded at 4) they were 54 / 65 at 5 s and 82 / 90 at 20 s, and the row missed at 1.17 % (finforce "
           "13c9499): an absolute bound of 4 is a standard deviation of about 1.4, a percent of a factor near 100, so the update treated the factors as nearly known. The bound is now relative "
           "(4 times the larger factor's square) and the start trusts the estimates to an order of magnitude "
           f"(variance 100; `ArcTuning::DESIGN`): at 5 s rho1 = {float(ab5['rho1']):.1f}, rho2 = "
           f"{float(ab5['rho2']):.1f}, at 20 s {float(ab[-1]['rho1']):.1f}, {float(ab[-1]['rho2']):.1f}. "
-          "Every other row moved by run-to-run noise (link 4 at its own scale 4.88 -> 5.10 %, within its "
-          "4.6-5.1 % over seeds 1-4), except the example's coupling-on rows, where link 3 is in its end stops.", ""]
+          "When the relative bound came in, every other row moved by run-to-run noise (link 4 at its own "
+          "scale 4.88 -> 5.10 %, within its 4.6-5.1 % over seeds 1-4), except the example's coupling-on rows, "
+          "where link 3 was in its end stops.", ""]
 
 # 6. stiffness range
 lines += ["## Stiffness range (1.0 Hz spring)", "", HEAD]
@@ -356,11 +396,20 @@ lines += ["## Adaptation", "",
           "With the link still (`--x0-amp-mm 0`) over 30 s: rho1 in "
           f"[{min(s1):.3f}, {max(s1):.3f}], rho2 in [{min(s2):.3f}, {max(s2):.3f}] (no drift: the update is held "
           "while the regressor is below the position noise a raw position difference would carry, and trace(P) is bounded).", "",
-          "Where the factors settle with exact estimates (true value about 1; the model lacks the plant's seal "
-          f"drag and cross-port leakage, and on a spring the flow and velocity regressors are nearly collinear, "
-          f"so a small unmodelled term moves both together): the 1.5 Hz spring at 20 s rho1 = {n1[-1]:.3f}, "
-          f"rho2 = {n2[-1]:.3f}; link 1 at its own scale (the first row of the table above) {l1[-1]:.3f}, "
-          f"{l2[-1]:.3f}. The regression's piston term is the observer's mean velocity over the sample, as in the "
+          "Where the factors settle with exact estimates (true value 1): the 1.5 Hz spring at 20 s rho1 = "
+          f"{n1[-1]:.3f}, rho2 = {n2[-1]:.3f}; link 1 at its own scale (the first row of the table above) "
+          f"{l1[-1]:.3f}, {l2[-1]:.3f}. So the Be -50 % case at 5 s is {r1[k5] / (2 * n1[k5]):.3f} and "
+          f"{r2[k5] / (2 * n2[k5]):.3f} times twice the exact run's factors at 5 s: the Be error is taken out "
+          "in 5 s, and what keeps the factors from the truth (the goal's 10 % is missed) is where they settle. "
+          "On a spring the piston-flow and velocity terms of the force rate nearly cancel (their difference, "
+          "`Ks / th2`, is 9 % of each on link 3), so the regressors are nearly collinear and a 2 % residual "
+          "of the flow model moves both factors by about 16 %. Not the seal drag or the leakage (1e-14 "
+          "m^3/s/Pa: 0.3 % of the piston flow), nor the friction or the noise: the what-if plants without "
+          "Coulomb friction or without sensor noise settle at 0.83 / 0.86 too (a throw-away run), so the "
+          "residual is in the valve's flow (overlap, spool, orifice). With the per-link observers "
+          "(finforce d090842) the factors settled at 0.943 / 0.958 and the Be -50 % case was 8 % / 6 % from 2: "
+          "those observers' velocity, which missed the neighbours' coupling, moved the same collinear fit; "
+          "with the coupling off it settled at 0.84 as now. The regression's piston term is the observer's mean velocity over the sample, as in the "
           "disturbance observer. The design note's raw position difference `xm[k] - xm[k-1]` carries the DVRT's "
           "noise times the hydraulic stiffness (4 MN/m on link 1: tens of newtons a sample), which the loop feeds "
           "back into the flow regressor. With it the factors settled at 0.84 (link 3) and 0.41 (link 1), and the "
@@ -515,10 +564,11 @@ lines += ["",
           "force controller can hold a spring, and link 4 beside it follows worst; `tools/demo` stiffens it live "
           "to 60 kN/m and calms the wave (the Ks 60 kN/m rows: the full wave, where every position link meets "
           "its goal once the periodic feedforward has learned). The coupling feedforward (the "
-          "neighbours' measured accelerations, from each link's load observer, into every arc link's load "
-          "model) helps a spring beside PID-held neighbours (issue 11's neighbour rows above) but, beside "
-          "links on this loop, feeds a 16 Hz oscillation through links 2-4 and the spring (the last rows), so "
-          "the example turns it off. Two narrower couplings were tried on the Ks 60 kN/m example and not kept "
+          "whole-chain observer for the spring, the neighbours' measured accelerations for the position "
+          "links' load models) helps a spring beside PID-held neighbours (issue 11's neighbour rows above) "
+          "but, beside links on this loop, the position links' part feeds an oscillation through links 2-4 "
+          "(the last rows; with the per-link observers on the spring too, finforce d090842, they were 7.1 / "
+          "16.8 / 75.5 / 48.1 %), so the example turns it off. Two narrower couplings were tried on the Ks 60 kN/m example and not kept "
           "(a throw-away build, 5-20 s figures, links 1-4): the spring link's observed acceleration in the "
           "position links' inverse dynamics, 7.2 / 14.7 / 52 / 40 % (an oscillation, as above), against "
           "1.0 / 1.7 / 1.09 / 5.9 %; the position links' reference accelerations (exact, noise-free) into the "

@@ -36,6 +36,15 @@ pub enum Advisory {
         /// `safety.soft_position_limit_mm`, mm.
         limit_mm: f64,
     },
+    /// The coupling feedforward on, with spring or force links on `arc` beside position links
+    /// on their loop over `arc` (`position_hz` > 0): measured to feed an oscillation through
+    /// them (docs/control.md, the position section's "coupling feedforward on" rows).
+    CouplingBesidePositionLoop {
+        /// The spring and force links on `arc`, bit `n` for link `n + 1`.
+        force_links: u8,
+        /// The position links on the loop over `arc`, bit `n` for link `n + 1`.
+        position_links: u8,
+    },
     /// Position links swim faster than position mode was measured to follow.
     SwimFasterThanTracked {
         /// `swim.freq_hz`, Hz.
@@ -62,23 +71,37 @@ impl fmt::Display for Advisory {
                  reach about {swing_mm:.1} mm with the other links still, past the {limit_mm} mm \
                  soft limit, where the valve stops driving out and the spring is not held"
             ),
-            Self::SwimFasterThanTracked { freq_hz, links } => {
-                write!(f, "swim.freq_hz = {freq_hz} Hz is above {SWIM_TRACKED_MAX_HZ} Hz, the fastest swim position mode was measured to follow; link")?;
-                let named: Vec<String> = (0..N_LINKS)
-                    .filter(|n| links & (1 << n) != 0)
-                    .map(|n| (n + 1).to_string())
-                    .collect();
-                if named.len() > 1 {
-                    write!(f, "s")?;
-                }
-                write!(
-                    f,
-                    " {} will lag it (2.5-3 Hz: 22-98 % RMS error, docs/control.md)",
-                    named.join(", ")
-                )
-            }
+            Self::CouplingBesidePositionLoop {
+                force_links,
+                position_links,
+            } => write!(
+                f,
+                "coupling_feedforward = true with {} on arc beside {} on the position loop over arc \
+                 (position_hz > 0): measured to feed an oscillation through them (the example with \
+                 its spring at 60 kN/m: 4.7-27 % RMS error on every link, 0.1-1.0 % with it off, \
+                 docs/control.md); it helps a spring or force link beside neighbours on the PID",
+                links_named(force_links),
+                links_named(position_links)
+            ),
+            Self::SwimFasterThanTracked { freq_hz, links } => write!(
+                f,
+                "swim.freq_hz = {freq_hz} Hz is above {SWIM_TRACKED_MAX_HZ} Hz, the fastest swim \
+                 position mode was measured to follow; {} will lag it (2.5-3 Hz: 22-98 % RMS \
+                 error, docs/control.md)",
+                links_named(links)
+            ),
         }
     }
+}
+
+/// `link 3` or `links 1, 2, 4` from a mask, bit `n` for link `n + 1`.
+fn links_named(mask: u8) -> String {
+    let named: Vec<String> = (0..N_LINKS)
+        .filter(|n| mask & (1 << n) != 0)
+        .map(|n| (n + 1).to_string())
+        .collect();
+    let s = if named.len() > 1 { "s" } else { "" };
+    format!("link{s} {}", named.join(", "))
 }
 
 /// How far a spring link's rod swings, mm, in steady state with the other links still: the
@@ -115,6 +138,9 @@ impl Config {
         let swimming = (0..N_LINKS)
             .filter(|&n| self.link[n].mode == LinkMode::Position && self.swim.amp_deg[n] > 0.0)
             .fold(0u8, |m, n| m | (1 << n));
+        if let Some(a) = self.coupling_advisory() {
+            out.push(a);
+        }
         if swimming != 0 && self.swim.freq_hz > SWIM_TRACKED_MAX_HZ {
             out.push(Advisory::SwimFasterThanTracked {
                 freq_hz: self.swim.freq_hz,
@@ -122,6 +148,27 @@ impl Config {
             });
         }
         out
+    }
+
+    /// The coupling feedforward beside position links on their loop over `arc`.
+    fn coupling_advisory(&self) -> Option<Advisory> {
+        if !self.coupling_feedforward {
+            return None;
+        }
+        let mask = |f: &dyn Fn(&super::config::LinkConfig) -> bool| {
+            (0..N_LINKS)
+                .filter(|&n| f(&self.link[n]))
+                .fold(0u8, |m, n| m | (1 << n))
+        };
+        let force_links = mask(&|l| {
+            matches!(l.mode, LinkMode::Spring | LinkMode::Force)
+                && l.controller == crate::control::force::ControllerKind::Arc
+        });
+        let position_links = mask(&|l| l.mode == LinkMode::Position && l.position_hz > 0.0);
+        (force_links != 0 && position_links != 0).then_some(Advisory::CouplingBesidePositionLoop {
+            force_links,
+            position_links,
+        })
     }
 
     /// The spring links predicted to swing past the soft limit on `plant`.
@@ -194,6 +241,27 @@ mod tests {
         let mut faster = c.clone();
         faster.swim.freq_hz = 3.5;
         assert_eq!(faster.advisories_since(&c).len(), 1);
+    }
+
+    #[test]
+    fn the_coupling_beside_the_position_loop_is_named() {
+        let mut c = example();
+        c.coupling_feedforward = true;
+        let a = c.advisories();
+        assert_eq!(a.len(), 1, "{a:?}");
+        let text = a[0].to_string();
+        // the example: link 3 a spring on arc, links 1, 2 and 4 on the loop over arc
+        assert!(
+            text.starts_with("coupling_feedforward = true with link 3 on arc beside links 1, 2, 4"),
+            "{text}"
+        );
+        assert_eq!(c.advisories_since(&example()), a);
+        // beside neighbours on the PID (position_hz = 0) the coupling is what helps
+        let mut pid = c.clone();
+        for l in &mut pid.link {
+            l.position_hz = 0.0;
+        }
+        assert_eq!(pid.advisories(), vec![]);
     }
 
     #[test]

@@ -40,7 +40,7 @@ fn rho_trace(s: &Scenario) -> Vec<[f64; 2]> {
 #[test]
 fn holds_the_1_5_hz_spring() {
     let m = metrics(&arc("spring-1.5hz"));
-    // measured 0.62 % (the goal is 0.6 %; 0.85 % before the chain observer)
+    // measured 0.63 % (the goal is 0.6 %; 0.85 % before the chain observer)
     assert!(m.rms_error_pct < 0.8, "{}", m.rms_error_pct);
     assert!(m.saturation_fraction < 0.01);
 }
@@ -54,7 +54,7 @@ fn a_moving_neighbour_with_the_coupling_fed_forward() {
         ..s
     })
     .rms_error_pct;
-    // measured 0.94 % with, 3.10 % without (1.28 % with the per-link coupling force)
+    // measured 0.95 % with, 3.10 % without (1.28 % with the per-link coupling force)
     assert!(on < 1.3 && on < off, "{on} {off}");
     // link 2 swinging +-8 deg at 1 Hz: measured 0.60 % with (1.69 % with the per-link
     // coupling force, 0.86 % without any)
@@ -78,8 +78,8 @@ fn own_scale(link: usize, ks: f64, x0_mm: f64, force_limit_n: f64) -> Scenario {
 
 #[test]
 fn every_link_holds_its_own_spring() {
-    // measured 0.65 / 0.53 / 3.72 % on links 1 / 2 / 4 (goal 1 %; 1.47 / 1.79 / 5.10 % with
-    // the per-link observers): link 4's force is 20 N RMS, its error 0.7 N, the load cell's 1 N
+    // measured 0.74 / 0.57 / 4.10 % on links 1 / 2 / 4 (goal 1 %; 1.47 / 1.79 / 5.10 % with
+    // the per-link observers): link 4's force is 20 N RMS, its error 0.8 N, the load cell's 1 N
     for (link, ks, x0, fl, bound) in [
         (1, 46966.0, 7.93, 2025.0, 0.9),
         (2, 25239.0, 7.38, 1012.0, 0.8),
@@ -103,7 +103,7 @@ fn estimates_far_off_cost_little() {
         ..arc("spring-1.5hz")
     };
     let m = metrics(&s);
-    // measured 0.89 %
+    // measured 0.90 %
     assert!(m.rms_error_pct < 1.2, "{}", m.rms_error_pct);
     // the thesis's failure: Appendix B's ballpark (Vt 127 times the vehicle's)
     let appendix_b = Scenario {
@@ -111,14 +111,14 @@ fn estimates_far_off_cost_little() {
         ..arc("spring-1.5hz")
     };
     let b = metrics(&appendix_b);
-    // measured 0.63 % (the goal is 1 %; 1.17 % with the design note's absolute trace bound)
+    // measured 0.64 % (the goal is 1 %; 1.17 % with the design note's absolute trace bound)
     assert!(b.rms_error_pct < 1.0, "{}", b.rms_error_pct);
     assert!(b.saturation_fraction < 0.01, "{}", b.saturation_fraction);
 }
 
 #[test]
 fn factors_a_hundred_times_off_adapt_as_quickly_as_factors_twice_off() {
-    // Appendix B's volume: both factors are about 117 (where they settle over 80 s)
+    // Appendix B's volume: both factors are about 105 / 109 at 80 s
     let s = Scenario {
         estimates: EstimateSource::AppendixB,
         duration_s: 6.0,
@@ -126,7 +126,7 @@ fn factors_a_hundred_times_off_adapt_as_quickly_as_factors_twice_off() {
     };
     let tr = rho_trace(&s);
     let at5 = &tr[(5.0 * s.rate_hz) as usize];
-    // measured 99.7 and 104.2 (54 and 65 with an absolute trace bound of 4)
+    // measured 97.6 and 102.5 (54 and 65 with an absolute trace bound of 4)
     for r in at5 {
         assert!((85.0..140.0).contains(r), "{at5:?}");
     }

@@ -179,8 +179,9 @@ pub struct Config {
     /// Travelling-wave reference of the position-mode links.
     #[serde(default = "d_swim")]
     pub swim: SwimParams,
-    /// Feed the chain's inertia coupling (the neighbours' measured accelerations) forward into
-    /// every `arc` link's load observer.
+    /// Feed the chain's inertia coupling forward: a spring or force link on `arc` takes its
+    /// load estimate from the whole-chain observer, a position link on `arc` the force its
+    /// neighbours' accelerations put on it ([`crate::control::coupling`]).
     #[serde(default = "d_true")]
     pub coupling_feedforward: bool,
     /// The four links, tail-root first.
