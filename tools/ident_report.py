@@ -279,11 +279,10 @@ estimates or the file `finsim fit` wrote. The goal for `arc` is 0.6 %.
 {arc}
 
 What this shows: `arc` misses its 0.6 % already on the nominal plant with exact estimates (the
-gap issue 11 leaves open: the residual is the second-order spool with friction and the load-cell
-noise, not the estimates), and its adaptation absorbs most estimate errors, so the fitted
-estimates move it little; where the overlap is wrong (4 % against the nominal 2 %) they help the
-most. slide3 stays at 15-27 % with or without: its trouble on this plant is its structure, not
-its estimates.
+gap issue 11 leaves open: most of what is left is the load cell's 1 N of noise, docs/control.md's
+noise budget, not the estimates), and its adaptation absorbs the estimate errors, so the fitted
+estimates move it little (the "all of them at once" plant gains the most). slide3 stays at
+11-27 % with or without: its trouble on this plant is its structure, not its estimates.
 
 ## The signals (nominal plant)
 
