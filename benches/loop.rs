@@ -1,7 +1,7 @@
 //! The daemon loop's benchmark harness (issue #6), run by `tools/bench`, which writes
 //! `docs/bench.md`. Each mode prints one JSON line of figures; nothing here asserts.
 //!
-//! - `compute --cycles N [--publish] [--all-arc]`: `run_cycle` (SYNC encode, decode and check six node
+//! - `compute --cycles N [--publish] [--all-arc] [--coupling]`: `run_cycle` (SYNC encode, decode and check six node
 //!   frames, fault logic, four links' estimate and control, gate, encode two valve frames;
 //!   with `--publish` also the iceoryx2 publish and its event, `--subscriber event|poll` with
 //!   a subscriber thread that waits on the event or polls; `--priority P` at SCHED_FIFO) against a recorded bus ([`ReplayBus`]), timed
@@ -44,31 +44,32 @@ mod counting;
 const WARMUP: u64 = 100;
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
-/// The example configuration, or (`all_arc`) with every link a virtual spring on `arc` and the
-/// coupling feedforward on: the costliest controller on all four links, with the whole-chain
-/// observer.
-fn setup(all_arc: bool) -> (Params, ReplayBus) {
-    let text = if all_arc {
-        EXAMPLE
-            .replace(
-                "mode = \"position\"\n",
-                "mode = \"spring\"\ncontroller = \"arc\"\nks_n_per_m = 20000.0\n",
-            )
-            .replace(
-                "coupling_feedforward = false",
-                "coupling_feedforward = true",
-            )
+/// The example configuration, or (`all_arc`) with every link a virtual spring on `arc`: the
+/// costliest controller on all four links; `coupling` turns the coupling feedforward on (with
+/// `all_arc`, the whole-chain observer every cycle).
+fn setup(all_arc: bool, coupling: bool) -> (Params, ReplayBus) {
+    let mut text = if all_arc {
+        EXAMPLE.replace(
+            "mode = \"position\"\n",
+            "mode = \"spring\"\ncontroller = \"arc\"\nks_n_per_m = 20000.0\n",
+        )
     } else {
         EXAMPLE.to_string()
     };
+    if coupling {
+        text = text.replace(
+            "coupling_feedforward = false",
+            "coupling_feedforward = true",
+        );
+    }
     let cfg = Config::from_toml(&text, "systemd/finforced.toml").unwrap();
     if all_arc {
         assert!(cfg
             .link
             .iter()
             .all(|l| l.controller == finforce::control::force::ControllerKind::Arc));
-        assert!(cfg.coupling_feedforward);
     }
+    assert_eq!(cfg.coupling_feedforward, coupling);
     let params = Params::build(&cfg).unwrap();
     let emu = Emulator::new(presets::load("vcuuv").unwrap(), EmuConfig::lockstep(1));
     // 10 s of the example's motion: spring on link 3, the others swimming
@@ -113,10 +114,11 @@ fn compute(
     cycles: usize,
     publish: bool,
     all_arc: bool,
+    coupling: bool,
     subscriber: Option<&str>,
     prio: Option<u8>,
 ) {
-    let (params, mut bus) = setup(all_arc);
+    let (params, mut bus) = setup(all_arc, coupling);
     let refused = prio.and_then(|p| rt::make_realtime(p, None).err().map(|e| e.to_string()));
     let mut publ = publish.then(|| StatePublisher::create().unwrap());
     let stop = Arc::new(AtomicBool::new(false));
@@ -167,6 +169,7 @@ fn compute(
         json!({
             "mode": "compute",
             "links_on_arc": if all_arc { 4 } else { 1 },
+            "coupling": coupling,
             "cycles": cycles,
             "publish": publish,
             "subscriber": subscriber,
@@ -275,7 +278,7 @@ fn finlog_stop(mut c: std::process::Child) -> String {
 }
 
 fn realtime_loop(a: &LoopArgs) {
-    let (params, bus) = setup(false);
+    let (params, bus) = setup(false, false);
     let rate = params.config.rate_hz;
     let cycles = (a.seconds * rate) as u64;
     let mem = rt::lock_memory().err().map(|e| e.to_string());
@@ -425,6 +428,7 @@ fn main() {
             val("--cycles").map_or(20_000, |v| v.parse().unwrap()),
             args.contains(&"--publish"),
             args.contains(&"--all-arc"),
+            args.contains(&"--coupling"),
             val("--subscriber"),
             val("--priority").map(|v| v.parse().unwrap()),
         ),
@@ -444,7 +448,7 @@ fn main() {
         Some("plot") => plot(args.get(1).copied(), args.get(2).copied()),
         _ => {
             eprintln!(
-                "usage: loop compute [--cycles N] [--publish [--subscriber event|poll]] [--all-arc] [--priority P] | loop [--seconds S] [--priority P] \
+                "usage: loop compute [--cycles N] [--publish [--subscriber event|poll]] [--all-arc] [--coupling] [--priority P] | loop [--seconds S] [--priority P] \
                  [--cpu N] [--finlog EXE [--finlog-args 'ARGS']] [--relay] [--busy] [--raw FILE] | busload"
             );
             std::process::exit(2);

@@ -457,3 +457,35 @@ fn a_fault_ends_an_experiment_neutral_and_a_reset_brings_the_spring_back() {
     );
     assert!(rig.wire(2).1);
 }
+
+#[test]
+fn a_neighbour_whose_sensor_fails_leaves_the_spring_tracking() {
+    // link 3's spring on arc with the coupling feedforward (the whole-chain observer, fed by
+    // every link's load cell and DVRT); link 4's sensor frames stop for good at 2 s: the link
+    // faults, and the chain's model of it is stale. The spring must not notice.
+    let cycles = 3200;
+    let rms = |states: &[CycleState]| {
+        let tail = &states[1600..];
+        let se: f64 = tail
+            .iter()
+            .map(|s| (s.links[2].reference - s.links[2].force_n).powi(2))
+            .sum();
+        (se / tail.len() as f64).sqrt()
+    };
+    let (clean, _) = run_daemon(&still_config(), &[], cycles);
+    let (failed, _) = run_daemon(
+        &still_config(),
+        &["drop:link=4,at=2.0,count=1000000"],
+        cycles,
+    );
+    let last = failed.last().unwrap();
+    assert_ne!(last.links[3].fault, 0, "link 4 faulted");
+    assert_eq!(last.links[2].fault, 0, "link 3 runs on");
+    let (a, b) = (rms(&clean), rms(&failed));
+    println!(
+        "link 3's spring from 4 s: {a:.3} N without the fault, {b:.3} N with link 4's sensor gone"
+    );
+    // measured 1.26 N clean, 1.31 N with link 4 gone (the load cell's 1 N is in both): the
+    // spring holds within a fifth of the clean run
+    assert!(b < 1.2 * a, "{a} {b}");
+}

@@ -255,8 +255,9 @@ lines += ["", "A stationary spring's reference is only tens of newtons: the 0.5 
           "the position loop's stiffness (its reference is a spring of the loop's gain) turns into valve "
           "noise, and the 1 Hz swim of all four links with the coupling on went from 0.17 / 0.25 / 0.39 / "
           "0.73 % to 14.6 / 35.9 / 43.8 / 33.1 % (a throw-away build); position mode's coupling is the "
-          "chain's inverse dynamics of the planned motion already. Cost: `cargo bench --bench loop -- compute "
-          "--cycles 20000 --all-arc` (every link on arc with the coupling on) p99 4.6 us, from 2.9 us.", ""]
+          "chain's inverse dynamics of the planned motion already. Cost, a timing on this machine (so not rerun here): `cargo bench --bench "
+          "loop -- compute --cycles 20000 --all-arc --coupling` (every link on arc, the chain observer every "
+          "cycle) p99 4.6 us, against 2.9 us with `--all-arc` alone (docs/bench.md); the goal is 10 us.", ""]
 
 # 4. estimates off
 lines += ["## Estimates off (1.5 Hz spring)", "", HEAD]

@@ -380,7 +380,11 @@ impl Daemon {
     }
 
     /// The force the neighbours' accelerations put on each link (zero without the coupling
-    /// feedforward); a link whose frame failed counts with its last reading.
+    /// feedforward), and the whole-chain observer's estimates; a link whose frame failed counts
+    /// with its last reading. While any link's frame is missing (a lost frame, a failed check,
+    /// a faulted sensor) the chain's estimates are not handed on: its model of that link is
+    /// stale, and each `arc` runs on its own observer, which kept running (measured with link
+    /// 4's sensor gone, link 3's spring 1.31 N RMS, 1.34 N on the stale chain, 1.26 N clean).
     fn coupling_forces(&mut self, input: &CycleInput) -> CouplingOut {
         let Some(c) = &self.params.coupling else {
             return CouplingOut::default();
@@ -388,7 +392,11 @@ impl Daemon {
         let meas = std::array::from_fn(|n| input.sensor[n].unwrap_or(self.links[n].last_meas()));
         let force = meas.map(|m| m.0);
         let pos = meas.map(|m| m.1);
-        c.step(&mut self.coupling, &force, &pos, input.gap)
+        let mut out = c.step(&mut self.coupling, &force, &pos, input.gap);
+        if input.sensor.iter().any(Option::is_none) {
+            out.load = None;
+        }
+        out
     }
 }
 
