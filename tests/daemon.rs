@@ -485,7 +485,7 @@ fn a_neighbour_whose_sensor_fails_leaves_the_spring_tracking() {
     println!(
         "link 3's spring from 4 s: {a:.3} N without the fault, {b:.3} N with link 4's sensor gone"
     );
-    // measured 1.26 N clean, 1.31 N with link 4 gone (the load cell's 1 N is in both): the
+    // measured 1.25 N clean, 1.31 N with link 4 gone (the load cell's 1 N is in both): the
     // spring holds within a fifth of the clean run
     assert!(b < 1.2 * a, "{a} {b}");
 }

@@ -46,6 +46,7 @@ pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
         meff_kg: plant.meff(n),
         viscous_n_s_per_m: l.load_viscous_n_s_per_m,
         coulomb_n: l.seal_coulomb_n,
+        seal_viscous_n_s_per_m: l.seal_viscous_n_s_per_m,
         dead_zone: l.valve.dead_zone,
         spool_hz,
         spool_damping: spool_damping.clamp(0.1, 2.0),

@@ -6,6 +6,8 @@
 //!
 //! Force model (the design note's): `dF/dt = th1 ue sqrt(Ps - sgn(ue) F/A) - th2 v + dF`,
 //! `th1 = rho1 A Kt / Bp`, `th2 = rho2 A^2 / Bp`, `Bp = Vt / (4 Be)`; `rho1`, `rho2` adapted.
+//! `F` is the load cell's: the pressure's force less the seals' friction, Coulomb (adapted)
+//! and viscous (`b v`, from the model), whose rate `arc` adds back where it uses the model.
 //!
 //! Every gain (observer Riccati solution, spool discretisation, Ackermann placement) is computed
 //! in [`ArcParams::new`]; [`ArcParams::step`] is a few hundred flops on fixed-size state: no
@@ -40,6 +42,9 @@ pub struct ArcModel {
     pub viscous_n_s_per_m: f64,
     /// Coulomb seal friction, N (starting value of its adaptation).
     pub coulomb_n: f64,
+    /// Viscous seal friction between the pressure and the load cell, N s/m (the force rate
+    /// the load cell sees is the pressure's less this times the rod's acceleration).
+    pub seal_viscous_n_s_per_m: f64,
     /// Spool overlap, fraction of full stroke.
     pub dead_zone: f64,
     /// Spool bandwidth, Hz (second order).
@@ -60,6 +65,7 @@ impl ArcModel {
         positive("meff_kg", self.meff_kg, 1.0e5)?;
         non_negative("viscous_n_s_per_m", self.viscous_n_s_per_m, 1.0e6)?;
         non_negative("coulomb_n", self.coulomb_n, 1.0e4)?;
+        non_negative("seal_viscous_n_s_per_m", self.seal_viscous_n_s_per_m, 1.0e5)?;
         in_range("dead_zone", self.dead_zone, 0.0, 0.3)?;
         positive("spool_hz", self.spool_hz, 2000.0)?;
         in_range("spool_damping", self.spool_damping, 0.1, 2.0)?;
@@ -120,7 +126,7 @@ pub struct ArcPieces {
     pub kalman_velocity: bool,
     /// The smooth dead-zone inverse (off: the effective opening commanded as it is).
     pub dead_zone_inverse: bool,
-    /// Friction feedforward and its adaptation (off: none).
+    /// Friction feedforward, the seals' Coulomb (adapted) and viscous drag (off: none).
     pub friction: bool,
 }
 
@@ -215,6 +221,8 @@ pub struct ArcParams {
     /// Valve opening per m/s of piston speed, `A / (Kt sqrt(Ps))` at the estimates.
     u_per_m_s: f64,
     fc0: f64,
+    /// The seal's viscous friction, N s/m (0 without the friction piece).
+    bs: f64,
     tune: ArcTuning,
     obs: ObserverParams,
     spool: SpoolZoh,
@@ -397,6 +405,11 @@ impl ArcParams {
             eps_dz,
             u_per_m_s,
             fc0: model.coulomb_n,
+            bs: if tune.pieces.friction {
+                model.seal_viscous_n_s_per_m
+            } else {
+                0.0
+            },
             tune,
             obs,
             spool,
@@ -534,7 +547,9 @@ impl ArcParams {
             let v = est.v;
             let vs = self.tune.friction_vs;
             let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
-            let dff = st.fc * dtq;
+            // the seals' friction change over the sample, Coulomb and viscous: the load cell
+            // sees the pressure's force less both
+            let dff = st.fc * dtq + self.bs * (v - st.v_prev);
             // the observer's mean velocity over the sample: the piston's flow in the adaptation
             // and the disturbance observer alike
             let vbar = 0.5 * (st.v_prev + v);
@@ -608,7 +623,8 @@ impl ArcParams {
         let vc = v + acc * t;
         let vn = vc + acc * t;
         let wff = (frn - fr) / t + th2 * (v + 0.5 * acc * t) - st.dfh
-            + st.fc * ((vn / vs).tanh() - (vc / vs).tanh()) / t;
+            + st.fc * ((vn / vs).tanh() - (vc / vs).tanh()) / t
+            + self.bs * acc;
         let sq = self.sq(ps, st.fh, wff);
         let ueff = wff / (th1 * sq);
         let (dz, e_dz) = if self.tune.pieces.dead_zone_inverse {

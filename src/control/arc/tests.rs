@@ -126,7 +126,8 @@ fn factors_a_hundred_times_off_adapt_as_quickly_as_factors_twice_off() {
     };
     let tr = rho_trace(&s);
     let at5 = &tr[(5.0 * s.rate_hz) as usize];
-    // measured 97.6 and 102.5 (54 and 65 with an absolute trace bound of 4)
+    // measured 104.3 and 108.1 (97.6 / 102.5 before the seal viscous friction was modelled, 54
+    // and 65 with an absolute trace bound of 4)
     for r in at5 {
         assert!((85.0..140.0).contains(r), "{at5:?}");
     }
@@ -146,22 +147,22 @@ fn adaptation_converges_and_stays_bounded_when_still() {
     let tr = rho_trace(&s);
     let at5 = tr[(5.0 * s.rate_hz) as usize];
     eprintln!("rho at 5 s {at5:?}, at 10 s {:?}", tr.last().unwrap());
-    // where the factors settle with exact estimates: below 1, as the spring's flow and
-    // velocity regressors are nearly collinear and a 2 % residual of the flow model moves both
-    // (docs/control.md, Adaptation). Measured 0.86 / 0.89 at 5 s.
+    // where the factors settle with exact estimates: a little below 1, as the spring's flow
+    // and velocity regressors are nearly collinear and a residual of the flow model moves both
+    // (docs/control.md, Adaptation). Measured 0.93 / 0.95 at 5 s (0.86 / 0.89 before the seal's
+    // viscous friction was modelled).
     let exact = rho_trace(&Scenario {
         duration_s: 6.0,
         ..arc("spring-1.5hz")
     })[(5.0 * s.rate_hz) as usize];
-    // measured 1.73 and 1.78 at 5 s: twice the exact run's within 0.1 %, so the Be error is
-    // taken out in 5 s; against the truth 2 they are 14 % and 11 % off (the goal's 10 % is
-    // missed by the bias above, which the note reports)
+    // measured 1.854 and 1.890 at 5 s: 7.3 % and 5.5 % from the truth 2 (the goal is
+    // 10 %), and twice the exact run's within 0.3 %, so the Be error is taken out in 5 s
     for (r, e) in at5.iter().zip(exact) {
         assert!(
             (r / (2.0 * e) - 1.0).abs() < 0.03,
             "{at5:?} against {exact:?}"
         );
-        assert!((r / 2.0 - 1.0).abs() < 0.18, "{at5:?}");
+        assert!((r / 2.0 - 1.0).abs() < 0.09, "{at5:?}");
     }
     // the link still: nothing drifts
     let still = Scenario {
@@ -187,7 +188,8 @@ fn a_stiff_link_adapts_to_its_truth_not_to_the_position_noise() {
     let tr = rho_trace(&s);
     let last = tr.last().unwrap();
     eprintln!("link 1: rho at 10 s {last:?}");
-    // measured 0.86 and 0.87 (1.11 and 1.11 with the per-link observers: the factors absorb a
+    // measured 0.91 and 0.92 (0.86 / 0.87 before the seal viscous friction was modelled, 1.11
+    // and 1.11 with the per-link observers: the factors absorb a
     // residual of the flow model, docs/control.md, Adaptation)
     for r in last {
         assert!((0.8..1.3).contains(r), "{last:?}");
