@@ -67,6 +67,15 @@ for f in ["0.25", "0.5"]:
     met = d["stable"] and d["rms_error_n"] <= 1.5
     lines.append(row(f"`--scenario spring-{f}hz` (judged in N)", d, "<= 1.5 N", met))
 lines += ["", "![arc, 1.5 Hz spring](img/arc-spring-1.5hz.png)", ""]
+# the noise seed's share of the verdict: the table is seed 1
+spread = []
+for f in ["1.0", "1.5"]:
+    e = [arc("--scenario", f"spring-{f}hz", "--seed", str(s))["rms_error_pct"] for s in range(1, 6)]
+    spread.append(f"{f} Hz {min(e):.2f}-{max(e):.2f} % (mean {sum(e) / len(e):.2f} %, "
+                  f"{sum(x <= 0.6 for x in e)} of 5 within 0.6 %)")
+lines += ["The table's runs are noise seed 1. Over seeds 1-5 (`--seed N`): " + ", ".join(spread) +
+          ". The load cell's noise alone is about 0.5 % of these references (the noise budget below), so "
+          "a verdict at 0.6 % rests on a few hundredths.", ""]
 lines += ["The slow springs cross the valve's 2 % overlap slowly at every velocity reversal. The dead-zone "
           "inverse (step 4 of the design note) ramps across the overlap within `eps_dz` of a zero opening, "
           "the note's \"about half of dz\": at 0.25 Hz that held the spool inside the overlap for tens of "
@@ -187,6 +196,16 @@ lines += ["", "With both sensors quiet what is left is the model's residual (fri
           "Kalman `q_d` 1000 or 3000 N^2/s (shipped 10000) 0.76 / 1.26 % and 0.79 / 0.97 %, 30000 0.95 / 0.93 %; "
           "poles 20 Hz (shipped 30) 0.84 / 0.87 %, 40 Hz 0.86 / 0.90 %; the design note's final tuning, a 12 Hz "
           "disturbance observer with `q_d` 300, 0.97 / 2.47 % (it was found on a single link, not the chain). "
+          "Again with the seal's viscous friction modelled (throw-away builds, seed 1; rows: 1.0 / 1.5 Hz, the "
+          "0.25 Hz spring in N, link 4 and link 1 at their own scale, the estimate corner Be +50 %, Kt +30 %, "
+          "A +15 %, Vt -30 %, the 5 Hz force sine, Ks 100 kN/m; shipped 0.67 / 0.61 %, 1.09 N, 3.91 / 0.74 %, "
+          "0.73 %, 2.37 %, 1.78 %): the disturbance observer at 20 Hz 0.65 / 0.59 %, 1.27 N, 3.43 %, 0.84 %, "
+          "2.47 %, 1.70 %; at 25 Hz 0.66 / 0.59 %, 1.18 N, 3.54 %, 0.76 %, 2.42 %, 1.74 %; the force "
+          "pole at 20 Hz with it at 20 Hz 0.66 / 0.60 %, 1.65 N (the slow spring's goal lost), 3.31 %, 0.94 %; "
+          "Kalman `q_d` 3000 0.67 / 0.61 %, 0.75 N, 3.81 / 0.76 %, 0.73 %, 2.48 %, and 5000 with the observer "
+          "at 25 Hz 0.66 / 0.59 %, 0.82 N, 3.54 / 0.78 %, 0.76 %, 2.47 %, 1.73 %. Each trades the slow spring, "
+          "the estimate corner or the 5 Hz sine for a hundredth or two on the springs, within the seeds' "
+          "spread above, and none brings the 1.0 Hz spring within 0.6 %. "
           "The shipped tuning stays. The disturbance observer's two gains apart (a throw-away build, this "
           "report rerun; shipped: a double pole at 30 Hz, `l1 = 0.61` on the force, `l2` on its rate): the "
           "force gain raised to 1 (the force state is the load cell's reading) with the rate's pole slowed "
