@@ -190,7 +190,7 @@ for f in ["1.0", "1.5"]:
 lines += ["", "With both sensors quiet what is left is the model's residual (friction at the reversals, the "
           "overlap, the chain). Position noise reaches the force through the observer's velocity, which the "
           "piston-flow feedforward multiplies by the hydraulic stiffness (`th2`, about 216 kN/m on link 3: "
-          "0.1 mm/s of velocity noise is 22 N/s of force rate). Retuning brings neither spring within 0.6 % "
+          "0.1 mm/s of velocity noise is 22 N/s of force rate). Retuning the design note's double-pole form brought neither spring within 0.6 % "
           "(measured in throw-away builds with `ArcTuning::DESIGN` edited, before the adaptation's regressor "
           "change described under Adaptation, 1.0 / 1.5 Hz, against 0.85 / 0.88 % then): "
           "Kalman `q_d` 1000 or 3000 N^2/s (shipped 10000) 0.76 / 1.26 % and 0.79 / 0.97 %, 30000 0.95 / 0.93 %; "
@@ -205,16 +205,35 @@ lines += ["", "With both sensors quiet what is left is the model's residual (fri
           "Kalman `q_d` 3000 0.67 / 0.61 %, 0.75 N, 3.81 / 0.76 %, 0.73 %, 2.48 %, and 5000 with the observer "
           "at 25 Hz 0.66 / 0.59 %, 0.82 N, 3.54 / 0.78 %, 0.76 %, 2.47 %, 1.73 %. Each trades the slow spring, "
           "the estimate corner or the 5 Hz sine for a hundredth or two on the springs, within the seeds' "
-          "spread above, and none brings the 1.0 Hz spring within 0.6 %. "
-          "The shipped tuning stays. The disturbance observer's two gains apart (a throw-away build, this "
-          "report rerun; shipped: a double pole at 30 Hz, `l1 = 0.61` on the force, `l2` on its rate): the "
-          "force gain raised to 1 (the force state is the load cell's reading) with the rate's pole slowed "
-          "to about 2 Hz took link 3's springs to 0.71 / 0.80 % (1.0 / 1.5 Hz), link 4 at its own scale to "
-          "4.00 %, the 2 Hz wave's link 4 to 3.73 % and the Ks 60 kN/m example's spring to 1.34 N (from "
-          "1.73), but lost links 1 and 2 at their own scale (1.53 -> 2.00 %, 1.76 -> 2.17 %), Ks 2 kN/m "
-          "(1.13 -> 1.89 N), link 4 moving beside the spring at 0.5 Hz (1.48 -> 2.23 N) and the combined "
-          "estimate corner (0.91 -> 1.39 %); without the adaptation at Kt -30 % it fell to 11.6 %. The force "
-          "gain alone at 1: 0.79 / 0.82 %, link 2 at its own scale 2.13 %. Not kept. A Kalman gain from the "
+          "spread above, and none brings the 1.0 Hz spring within 0.6 % (those figures are with the "
+          "design note's double-pole disturbance observer, since replaced: next). "
+          "**The disturbance observer's form.** The design note's double pole at 30 Hz (`l1 = 0.61` on the "
+          "force, `l2` on its rate) makes the force state the model's prediction corrected by 61 % of the "
+          "load cell's residual: a model-filtered force in the feedback. Shipped now "
+          "(`DobTuning::Measured`, `ArcTuning::DESIGN`): the force state is the load cell's reading "
+          "(`l1 = 1`), and the disturbance rate follows the model's one-sample residual with a pole at "
+          "3 Hz. Against the double pole (finforce 395b80f, the projection's floor already 0.1, seed 1): "
+          "link 3's springs 0.67 / 0.61 -> 0.59 / 0.55 % (both goals met; over seeds 1-5 0.55-0.59 and "
+          "0.49-0.55 %), link 4 at its own scale 3.91 -> 3.05 %, Ks 50 / 100 kN/m 1.25 / 1.78 -> 1.07 / 1.48 %, "
+          "link 2 / 4 moving at 1.0 Hz 0.46 / 0.84 -> 0.39 / 0.70 %, every estimate-error case 0.54-0.58 % "
+          "(from 0.59-0.64), Appendix B 0.62 -> 0.55 %; lost: links 1 / 2 at their own scale 0.74 / 0.61 -> "
+          "0.90 / 0.70 % (still within 1 %), Ks 2 / 5 kN/m 0.88 -> 1.22 N and 4.17 -> 4.39 % and link 2 / 4 "
+          "moving at 0.5 Hz 1.20 -> 1.41 N and 1.29 -> 2.13 N (all four missed before too: these references "
+          "are 7-24 N RMS, the load cell's noise 1 N), and the ablation's Kt -30 % without the adaptation "
+          "2.4 -> 8.4 %: a 3 Hz rate no longer covers a gain error alone, the adaptation does. The rate's "
+          "pole swept (throw-away builds; springs 1.0 / 1.5 Hz, Ks 2 kN/m, link 4 moving at 0.5 Hz): 1 Hz "
+          "0.57 / 0.52 %, 1.72 N, 23.9 %; 3 Hz (shipped) 0.59 / 0.55 %, 1.22 N, 19.7 %; 10 Hz 0.64 / 0.57 %, "
+          "0.92 N, 13.4 %; `l1 = 0.9` with 5 Hz 0.61 / 0.56 %, 1.01 N, 16.3 %; no disturbance observer at all "
+          "0.55 / 0.51 %, 2.09 N, 25.6 % (and the 0.25 Hz spring 1.27 N). Under position mode's outer loop "
+          "the force loop keeps the double pole (`ArcTuning::POSITION`): with the measured form there, "
+          "the example with the coupling feedforward on beside its position links went from 4.9 / 5.0 / "
+          "24.5 % on links 1 / 2 / 4 to 14.9 / 162 / 54.8 % (the position loop's stiffness on the load "
+          "cell's noise and the coupling force's), and the position rows gained nothing. "
+          "The projection's floor is 0.1 (the design note's 0.3): the estimate corner Be +50 %, Kt +30 %, "
+          "A +15 %, Vt -30 % needs factors near 0.3 and sat on the floor (0.73 -> 0.64 % with the double "
+          "pole; without the disturbance observer 2.80 -> 0.54 %); no other row moved. "
+          "An earlier try of the measured form (before the chain observer and the seal's viscous friction, "
+          "a 2 Hz rate) lost more than it gained and was not kept then. A Kalman gain from the "
           "velocity noise would split the links the other way: the force prediction's noise per sample, "
           "`th2 sd(v) T`, is 1.7 / 0.9 / 0.23 / 0.12 N on links 1-4 against the load cell's 1 N, so link 1 "
           "should trust its load cell most and links 3-4 their model; links 3 and 4 gained from trusting "
@@ -457,15 +476,34 @@ for pe in [None, "kt=-0.3"]:
             args += ["--arc-without", piece]
         d = arc(*args)
         lines.append(row(f"`{' '.join(args[2:]) or 'the whole design'}`", d, "-", True))
-lines += ["", "The goal column does not apply here; `met` is always yes. Adaptation and the disturbance "
-          "observer cover each other: with nominal estimates either can go, at Kt -30 % removing both costs "
-          "15 %. Without the disturbance observer on every force row above (`--arc-without "
-          "disturbance-observer` added to each; no build needed) link 3's springs gain (1.0 / 1.5 Hz 0.68 / "
-          "0.79 %) and so do link 4 at its own scale (3.76 %) and Ks 50 / 100 kN/m (1.17 / 1.54 %), but the "
-          "slow and mis-estimated cases lose: the 0.25 Hz spring 1.68 N (against its 1.5 N goal), Ks 2 kN/m "
-          "3.34 N, links 1 / 2 at their own scale 2.45 / 2.16 %, link 4 moving beside the spring at 0.5 Hz "
-          "27.5 %, the estimate corner Be +50 %, Kt +30 %, A +15 %, Vt -30 % 2.79 % (against 1 %), Appendix "
-          "B 1.56 %. It stays on.", ""]
+# the disturbance observer's worth on the rows it matters for, measured live
+DOB_ROWS = [("link 3's springs at 1.0 Hz", ["--scenario", "spring-1.0hz"], "pct"),
+            ("at 1.5 Hz", ["--scenario", "spring-1.5hz"], "pct"),
+            ("the 0.25 Hz spring", ["--scenario", "spring-0.25hz"], "n"),
+            ("Ks 2 kN/m", ["--scenario", "spring-1.0hz", "--ks", "2000"], "n"),
+            ("Ks 100 kN/m", ["--scenario", "spring-1.0hz", "--ks", "100000"], "pct"),
+            ("link 1 at its own scale", ["--scenario", "spring-1.5hz", "--link", "1", "--ks", "46966",
+                                         "--x0-amp-mm", "7.93", "--force-limit", "2025"], "pct"),
+            ("link 4 at its own scale", ["--scenario", "spring-1.5hz", "--link", "4", "--ks", "11421",
+                                         "--x0-amp-mm", "3.26", "--force-limit", "202"], "pct"),
+            ("link 4 moving beside the spring at 0.5 Hz", ["--scenario", "neighbor-link4-0.5hz", "--coupling",
+                                                           "on"], "n"),
+            ("the estimate corner Be +50 %, Kt +30 %, A +15 %, Vt -30 %",
+             ["--scenario", "spring-1.5hz", "--param-error", "be=0.5,kt=0.3,a=0.15,vt=-0.3"], "pct"),
+            ("Appendix B", ["--scenario", "spring-1.5hz", "--estimates", "appendix-b"], "pct")]
+dob = []
+for label, a, unit in DOB_ROWS:
+    w, wo = arc(*a), arc(*a, "--arc-without", "disturbance-observer")
+    f = (lambda d: f"{d['rms_error_n']:.2f} N") if unit == "n" else (lambda d: f"{d['rms_error_pct']:.2f} %")
+    dob.append(f"{label} {f(w)} -> {f(wo)}")
+lines += ["", "The goal column does not apply here; `met` is always yes. With nominal estimates the "
+          "adaptation or the disturbance observer can go; at Kt -30 % the adaptation carries the gain "
+          "error (the disturbance rate's 3 Hz pole does not), and without both the error is 15 %. The "
+          "disturbance observer on the rows it matters for, with -> without (`--arc-without "
+          "disturbance-observer` added; no build needed): " + "; ".join(dob) + ". Without it the springs "
+          "and the stiff cases gain a few hundredths; the slow, soft and neighbour-driven cases, where the "
+          "force the model misses changes slower than the loop, lose the most, and nothing stands behind "
+          "the adaptation. It stays on.", ""]
 
 # 9. position mode, as deployed (the position PID), through the daemon's own configuration
 import re

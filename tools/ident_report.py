@@ -278,10 +278,12 @@ estimates or the file `finsim fit` wrote. The goal for `arc` is 0.6 %.
 |---|---|---|---|---|---|
 {arc}
 
-What this shows: `arc` misses its 0.6 % already on the nominal plant with exact estimates (the
-gap issue 11 leaves open: most of what is left is the load cell's 1 N of noise, docs/control.md's
-noise budget, not the estimates), and its adaptation absorbs the estimate errors, so the fitted
-estimates move it little (the "all of them at once" plant gains the most). slide3 stays at
+What this shows: `arc` adapts away most of an estimate error by itself, so the fitted
+estimates move it by hundredths on the single-change plants and most on the "all of them at
+once" one, which neither start brings within the goal. Where `arc` misses 0.6 % here, it misses
+with exact estimates too (the Coulomb 15 N plant: its seal friction flips at every reversal, the
+largest piece of the error that is left, docs/control.md); the load cell's 1 N of noise is about
+0.5 % of this spring on every plant (docs/control.md's noise budget). slide3 stays at
 11-27 % with or without: its trouble on this plant is its structure, not its estimates.
 
 ## The signals (nominal plant)

@@ -12,7 +12,7 @@ use super::config::{LinkConfig, LinkMode, SafetyConfig};
 use super::gate::{Gate, GateFlags, GateInput};
 use super::ident::{IdentConfig, IdentParams, IdentRun};
 use crate::contract::IdentStatus;
-use crate::control::arc::{ArcInput, ArcModel, RefPreview};
+use crate::control::arc::{ArcInput, ArcModel, ArcTuning, RefPreview};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 pub use crate::control::inverse::Feedforward;
 use crate::control::limits::{LimitState, OutputLimits};
@@ -93,8 +93,15 @@ impl LinkParams {
         spring.validate()?;
         let position = if c.position_hz > 0.0 {
             let ctl = PositionParams::new(arc_model.meff_kg, c.position_hz, c.force_limit_n)?;
-            let (force, force_init) =
-                ForceController::build(ControllerKind::Arc, est, arc_model, dt, 0.0, 0.0)?;
+            let (force, force_init) = ForceController::build_tuned(
+                ControllerKind::Arc,
+                est,
+                arc_model,
+                ArcTuning::POSITION,
+                dt,
+                0.0,
+                0.0,
+            )?;
             Some(PositionLoop {
                 ctl,
                 force,

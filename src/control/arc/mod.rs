@@ -75,14 +75,47 @@ impl ArcModel {
     }
 }
 
+/// The force disturbance observer's form (step 3 of the design note).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DobTuning {
+    /// The design note's: a double pole at `hz` on the force and its disturbance rate, the
+    /// force state the model's prediction corrected by part of the load cell's residual.
+    DoublePole {
+        /// Bandwidth, Hz.
+        hz: f64,
+    },
+    /// The force state is the load cell's reading; the disturbance rate follows the
+    /// one-sample residual of the model with a pole at `rate_hz`.
+    Measured {
+        /// The disturbance rate's bandwidth, Hz.
+        rate_hz: f64,
+    },
+}
+
+impl DobTuning {
+    /// The gains `(l1, l2)` on the residual at period `dt`: the force's and its rate's, 1/s.
+    fn gains(self, dt: f64) -> (f64, f64) {
+        match self {
+            Self::DoublePole { hz } => {
+                let p = (-std::f64::consts::TAU * hz * dt).exp();
+                (1.0 - p * p, (1.0 - p) * (1.0 - p) / dt)
+            }
+            Self::Measured { rate_hz } => (
+                1.0,
+                (1.0 - (-std::f64::consts::TAU * rate_hz * dt).exp()) / dt,
+            ),
+        }
+    }
+}
+
 /// The design's tuning, in Hz and physical units (never per-sample numbers: the gains follow
 /// the period).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArcTuning {
     /// Closed-loop poles of the force error and the spool, Hz.
     pub poles_hz: [f64; 3],
-    /// Disturbance-observer bandwidth, Hz.
-    pub observer_hz: f64,
+    /// How the force disturbance observer weighs the load cell against the model.
+    pub observer: DobTuning,
     /// Random-walk intensity of the Kalman observer's load force, N^2/s.
     pub kalman_qd: f64,
     /// Random-walk intensity of each link's load force in the whole-chain observer
@@ -175,24 +208,39 @@ impl Default for ArcPieces {
 
 impl ArcTuning {
     /// The design note's values for the hard case (second-order spool with friction), but for
-    /// the adaptation's range and covariance: the note's `0.3..4`, `P0 = I` and `trace(P) <= 4`
-    /// cannot follow Appendix B's estimates (a volume 127 times the vehicle's: both factors
-    /// near 120), so the range reaches 200, the start trusts the estimates to an order of
-    /// magnitude (variance 100) and the trace bound scales with the factors.
+    /// the adaptation's range and covariance and the disturbance observer. The note's `0.3..4`,
+    /// `P0 = I` and `trace(P) <= 4` cannot follow Appendix B's estimates (a volume 127 times
+    /// the vehicle's: both factors near 120), so the range reaches 200, the start trusts the
+    /// estimates to an order of magnitude (variance 100) and the trace bound scales with the
+    /// factors; the range starts at 0.1, as estimates three times too stiff need factors near
+    /// 0.3 (the corner Be +50 %, Kt +30 %, A +15 %, Vt -30 % sat on 0.3). The force state is the
+    /// load cell's reading, the disturbance rate a 3 Hz pole (the note's double pole at 30 Hz
+    /// filters the reading through the model, and cost the springs a tenth of a percent:
+    /// docs/control.md, the disturbance observer).
     pub const DESIGN: Self = Self {
         poles_hz: [30.0, 80.0, 150.0],
-        observer_hz: 30.0,
+        observer: DobTuning::Measured { rate_hz: 3.0 },
         kalman_qd: 10000.0,
         chain_qd: 1000.0,
         forgetting_400hz: 0.9995,
         adapt_lp_hz: 10.0,
-        rho_range: (0.3, 200.0),
+        rho_range: (0.1, 200.0),
         rho_var0: 100.0,
         rho_trace_rel: 4.0,
         friction_vs: 1.25e-3,
         friction_mu: 0.05,
         rate_limit: 0.25,
         pieces: ArcPieces::ALL_ON,
+    };
+
+    /// The force loop under position mode's outer loop: [`Self::DESIGN`] with the design note's
+    /// double pole at 30 Hz in the disturbance observer, whose model-filtered force keeps the
+    /// position loop's stiffness from working the valve on the load cell's noise (with the
+    /// coupling feedforward on beside position links the measured form went unstable:
+    /// docs/control.md, the disturbance observer).
+    pub const POSITION: Self = Self {
+        observer: DobTuning::DoublePole { hz: 30.0 },
+        ..Self::DESIGN
     };
 }
 
@@ -377,7 +425,7 @@ impl ArcParams {
             .try_inverse()
             .map(|i| i * Vector2::new(dt, 0.0))
             .ok_or_else(|| InvalidParam::new("spool_hz", model.spool_hz, "a spool model"))?;
-        let p = (-std::f64::consts::TAU * tune.observer_hz * dt).exp();
+        let (l1, l2) = tune.observer.gains(dt);
         let lp = (-std::f64::consts::TAU * tune.adapt_lp_hz * dt).exp();
         // the adaptation's excitation threshold, N: the rms position noise a raw position
         // difference would put in the low-passed regressor r2 (the observer's velocity that r2
@@ -416,8 +464,8 @@ impl ArcParams {
             k,
             rv: r[0],
             rdl: r[1],
-            l1: 1.0 - p * p,
-            l2: (1.0 - p) * (1.0 - p) / dt,
+            l1,
+            l2,
             lam: tune.forgetting_400hz.powf(400.0 * dt),
             lp,
             excitation_n: 4.0 * noise,

@@ -40,8 +40,9 @@ fn rho_trace(s: &Scenario) -> Vec<[f64; 2]> {
 #[test]
 fn holds_the_1_5_hz_spring() {
     let m = metrics(&arc("spring-1.5hz"));
-    // measured 0.63 % (the goal is 0.6 %; 0.85 % before the chain observer)
-    assert!(m.rms_error_pct < 0.8, "{}", m.rms_error_pct);
+    // measured 0.55 %, the goal 0.6 % (0.61 % with the design note's double-pole
+    // disturbance observer, 0.85 % before the chain observer)
+    assert!(m.rms_error_pct < 0.6, "{}", m.rms_error_pct);
     assert!(m.saturation_fraction < 0.01);
 }
 
@@ -54,12 +55,12 @@ fn a_moving_neighbour_with_the_coupling_fed_forward() {
         ..s
     })
     .rms_error_pct;
-    // measured 0.95 % with, 3.10 % without (1.28 % with the per-link coupling force)
-    assert!(on < 1.3 && on < off, "{on} {off}");
-    // link 2 swinging +-8 deg at 1 Hz: measured 0.60 % with (1.69 % with the per-link
-    // coupling force, 0.86 % without any)
+    // measured 0.70 % with, 2.14 % without (1.28 % with the per-link coupling force)
+    assert!(on < 1.0 && on < off, "{on} {off}");
+    // link 2 swinging +-8 deg at 1 Hz: measured 0.39 % with (1.69 % with the per-link
+    // coupling force, 0.68 % without any)
     let l2 = metrics(&arc("neighbor-link2-1.0hz")).rms_error_pct;
-    assert!(l2 < 0.8, "{l2}");
+    assert!(l2 < 0.6, "{l2}");
 }
 
 /// Link `link`'s spring at its own scale (docs/control.md, "Every link").
@@ -78,12 +79,13 @@ fn own_scale(link: usize, ks: f64, x0_mm: f64, force_limit_n: f64) -> Scenario {
 
 #[test]
 fn every_link_holds_its_own_spring() {
-    // measured 0.74 / 0.57 / 4.10 % on links 1 / 2 / 4 (goal 1 %; 1.47 / 1.79 / 5.10 % with
-    // the per-link observers): link 4's force is 20 N RMS, its error 0.8 N, the load cell's 1 N
+    // measured 0.90 / 0.70 / 3.05 % on links 1 / 2 / 4 (goal 1 %; 0.74 / 0.61 / 3.91 % with the
+    // design note's double-pole disturbance observer, 1.47 / 1.79 / 5.10 % with the per-link
+    // observers): link 4's force is 20 N RMS, its error 0.6 N, the load cell's 1 N
     for (link, ks, x0, fl, bound) in [
-        (1, 46966.0, 7.93, 2025.0, 0.9),
-        (2, 25239.0, 7.38, 1012.0, 0.8),
-        (4, 11421.0, 3.26, 202.0, 5.0),
+        (1, 46966.0, 7.93, 2025.0, 1.0),
+        (2, 25239.0, 7.38, 1012.0, 0.85),
+        (4, 11421.0, 3.26, 202.0, 4.0),
     ] {
         let e = metrics(&own_scale(link, ks, x0, fl)).rms_error_pct;
         assert!(e < bound, "link {link}: {e} %");
@@ -103,16 +105,17 @@ fn estimates_far_off_cost_little() {
         ..arc("spring-1.5hz")
     };
     let m = metrics(&s);
-    // measured 0.90 %
-    assert!(m.rms_error_pct < 1.2, "{}", m.rms_error_pct);
+    // measured 0.57 % (0.90 % while the factors' projection stopped at 0.3, which this corner's
+    // factors need to pass)
+    assert!(m.rms_error_pct < 0.8, "{}", m.rms_error_pct);
     // the thesis's failure: Appendix B's ballpark (Vt 127 times the vehicle's)
     let appendix_b = Scenario {
         estimates: EstimateSource::AppendixB,
         ..arc("spring-1.5hz")
     };
     let b = metrics(&appendix_b);
-    // measured 0.64 % (the goal is 1 %; 1.17 % with the design note's absolute trace bound)
-    assert!(b.rms_error_pct < 1.0, "{}", b.rms_error_pct);
+    // measured 0.55 % (the goal is 1 %; 1.17 % with the design note's absolute trace bound)
+    assert!(b.rms_error_pct < 0.8, "{}", b.rms_error_pct);
     assert!(b.saturation_fraction < 0.01, "{}", b.saturation_fraction);
 }
 
@@ -126,7 +129,7 @@ fn factors_a_hundred_times_off_adapt_as_quickly_as_factors_twice_off() {
     };
     let tr = rho_trace(&s);
     let at5 = &tr[(5.0 * s.rate_hz) as usize];
-    // measured 104.3 and 108.1 (97.6 / 102.5 before the seal viscous friction was modelled, 54
+    // measured 105.3 and 109.0 (97.6 / 102.5 before the seal viscous friction was modelled, 54
     // and 65 with an absolute trace bound of 4)
     for r in at5 {
         assert!((85.0..140.0).contains(r), "{at5:?}");
@@ -155,7 +158,7 @@ fn adaptation_converges_and_stays_bounded_when_still() {
         duration_s: 6.0,
         ..arc("spring-1.5hz")
     })[(5.0 * s.rate_hz) as usize];
-    // measured 1.854 and 1.890 at 5 s: 7.3 % and 5.5 % from the truth 2 (the goal is
+    // measured 1.861 and 1.896 at 5 s: 7.0 % and 5.2 % from the truth 2 (the goal is
     // 10 %), and twice the exact run's within 0.3 %, so the Be error is taken out in 5 s
     for (r, e) in at5.iter().zip(exact) {
         assert!(
@@ -188,7 +191,7 @@ fn a_stiff_link_adapts_to_its_truth_not_to_the_position_noise() {
     let tr = rho_trace(&s);
     let last = tr.last().unwrap();
     eprintln!("link 1: rho at 10 s {last:?}");
-    // measured 0.91 and 0.92 (0.86 / 0.87 before the seal viscous friction was modelled, 1.11
+    // measured 0.92 and 0.93 (0.86 / 0.87 before the seal viscous friction was modelled, 1.11
     // and 1.11 with the per-link observers: the factors absorb a
     // residual of the flow model, docs/control.md, Adaptation)
     for r in last {
@@ -217,15 +220,15 @@ fn the_ablation_shows_what_each_piece_is_worth() {
         ..kt_low
     })
     .rms_error_pct;
-    // measured 0.87 % and 15 %: adaptation and disturbance observer carry a Kt error
-    assert!(whole < 1.2 && without > 5.0, "{whole} {without}");
+    // measured 0.55 % and 15 %: adaptation and disturbance observer carry a Kt error
+    assert!(whole < 0.8 && without > 5.0, "{whole} {without}");
 }
 
 #[test]
 fn the_slow_spring_crosses_the_overlap_at_its_reversals() {
     // 0.25 Hz: the velocity passes zero slowly, so the valve crosses its 2 % overlap at every
     // reversal; a dead-zone ramp as wide as half the overlap held the spool in it for tens of
-    // ms (8 N bursts, 2.08 N RMS). Measured 1.18 N against the goal's 1.5 N.
+    // ms (8 N bursts, 2.08 N RMS). Measured 1.06 N against the goal's 1.5 N.
     let m = metrics(&arc("spring-0.25hz"));
     assert!(m.rms_error_n < 1.45, "{}", m.rms_error_n);
 }
