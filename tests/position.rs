@@ -90,3 +90,25 @@ fn links_held_beside_a_moving_one_stay_in_the_overlaps_lock() {
     assert!(e < 0.8, "{e} %");
     assert!(pr < 2.5, "{pr}");
 }
+
+#[test]
+fn the_position_loops_force_loop_keeps_the_model_filtered_force_beside_the_coupling() {
+    // the example with link 3 at Ks 60 kN/m and the coupling feedforward on beside its position
+    // links (an advisory names it: docs/control.md). The position loop's `arc` keeps the
+    // design note's double-pole disturbance observer (`ArcTuning::POSITION`): with the spring
+    // modes' measured form there, links 1 / 2 / 4 went from 4.9 / 5.0 / 24 % to 15 / 162 / 55 %.
+    let text = EXAMPLE
+        .replace("ks_n_per_m = 20000.0", "ks_n_per_m = 60000.0")
+        .replace(
+            "coupling_feedforward = false",
+            "coupling_feedforward = true",
+        );
+    let cfg = Config::from_toml(&text, "coupled.toml").unwrap();
+    assert!(cfg.coupling_feedforward);
+    let e = errors(&run_config(&cfg, 40.0, 20.0, 1).unwrap());
+    println!("coupling on beside the position loops: {e:.2?} %");
+    // measured 4.93 / 5.01 / 4.07 / 24.2 %
+    for (n, bound) in [10.0, 10.0, 10.0, 40.0].into_iter().enumerate() {
+        assert!(e[n] < bound, "link {}: {} %", n + 1, e[n]);
+    }
+}
