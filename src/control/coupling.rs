@@ -19,8 +19,9 @@
 //!
 //! Fixed-size state, no allocation.
 
-use super::arc::ArcModel;
+use super::arc::{ArcModel, ArcTuning};
 use super::chain_observer::{ChainObserverParams, ChainObserverState};
+use super::design::arc_model;
 use super::observer::{LoadEstimate, ObserverParams, ObserverState};
 use crate::model::plant::LoadParams;
 use crate::model::{PlantParams, N_LINKS};
@@ -90,6 +91,14 @@ impl CouplingParams {
         }
     }
 
+    /// The daemon's and the simulator's: each link's `arc` model read off the plant
+    /// description, the observers' random walks of [`ArcTuning::DESIGN`].
+    pub fn for_plant(plant: &PlantParams, t: f64) -> Self {
+        let models = std::array::from_fn(|n| arc_model(plant, n));
+        let tune = ArcTuning::DESIGN;
+        Self::new(plant, &models, tune.kalman_qd, tune.chain_qd, t)
+    }
+
     /// One sample: every link's force and position reading in, `gap` periods skipped since the
     /// last (0 on time); per link, the coupling force over the sample just past (from the
     /// accelerations one sample old) and the chain observer's estimate.
@@ -119,7 +128,6 @@ impl CouplingParams {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::design::arc_model;
     use crate::model::presets;
 
     #[test]

@@ -11,7 +11,6 @@ use thiserror::Error;
 use super::config::{Config, LinkMode};
 use super::fault::FaultParams;
 use super::link::LinkParams;
-use crate::control::arc::ArcTuning;
 use crate::control::coupling::CouplingParams;
 use crate::control::design::{arc_model, hold_gains, nominal_estimates, position_gains};
 use crate::control::inverse::InverseDynamics;
@@ -102,11 +101,9 @@ impl Params {
             swim: cfg.swim,
             links: links.try_into().expect("validated: four links"),
             area_m2: area,
-            coupling: cfg.coupling_feedforward.then(|| {
-                let models = std::array::from_fn(|n| arc_model(&plant, n));
-                let tune = ArcTuning::DESIGN;
-                CouplingParams::new(&plant, &models, tune.kalman_qd, tune.chain_qd, dt)
-            }),
+            coupling: cfg
+                .coupling_feedforward
+                .then(|| CouplingParams::for_plant(&plant, dt)),
             inverse: InverseDynamics::new(&plant),
             generation: 0,
         })

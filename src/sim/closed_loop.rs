@@ -241,11 +241,7 @@ impl ScenarioController {
             links: std::array::from_fn(|n| LinkState::new(&params[n])),
             params,
             swim: SwimWave::new(swim, 0.0),
-            coupling: scn.coupling.then(|| {
-                let models = std::array::from_fn(|n| crate::control::design::arc_model(plant, n));
-                let tune = ArcTuning::DESIGN;
-                CouplingParams::new(plant, &models, tune.kalman_qd, tune.chain_qd, dt)
-            }),
+            coupling: scn.coupling.then(|| CouplingParams::for_plant(plant, dt)),
             coupling_st: CouplingState::default(),
         })
     }
