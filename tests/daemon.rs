@@ -64,12 +64,15 @@ fn daemon_spring_tracks_as_the_offline_simulator() {
     let mut scn = scenario::by_name("spring-1.0hz").unwrap();
     // the example configuration's controller
     scn.controller = finforce::control::force::ControllerKind::Arc;
-    scn.duration_s = 8.0;
-    scn.settle_s = 3.0;
+    // the reports' run: 20 s, judged after 5 s. Two runs of a noisy closed loop that differ
+    // by a rounding drift apart, so the RMS errors of a short window differ by chance: over
+    // 5 s after 3 s they were 1.3 % apart, over 15 s after 5 s 0.5 %, over 75 s 0.2 %
+    scn.duration_s = 20.0;
+    scn.settle_s = 5.0;
     let plant = presets::load(&scn.plant).unwrap();
     let off = run_on(&scn, &plant).unwrap();
-    let (states, _) = run_daemon(&still_config(), &[], 3200);
-    let settle = 1200;
+    let (states, _) = run_daemon(&still_config(), &[], 8000);
+    let settle = 2000;
     let mut se_off = 0.0;
     let mut se_d = 0.0;
     let mut max_du = 0.0f64;
@@ -79,7 +82,7 @@ fn daemon_spring_tracks_as_the_offline_simulator() {
         se_d += (s.reference - s.force_n).powi(2);
         max_du = max_du.max((o.u - s.u).abs());
     }
-    let n = (3200 - settle) as f64;
+    let n = (8000 - settle) as f64;
     let (r_off, r_d) = ((se_off / n).sqrt(), (se_d / n).sqrt());
     println!("offline {r_off:.3} N, daemon {r_d:.3} N, max du {max_du:.2e}");
     // the daemon soft-starts (its commands fade in over 0.25 s) and rounds its commands to

@@ -46,6 +46,7 @@ pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
         meff_kg: plant.meff(n),
         viscous_n_s_per_m: l.load_viscous_n_s_per_m,
         coulomb_n: l.seal_coulomb_n,
+        coulomb_v_scale_m_s: crate::model::plant::COULOMB_V_SCALE_M_S,
         seal_viscous_n_s_per_m: l.seal_viscous_n_s_per_m,
         dead_zone: l.valve.dead_zone,
         spool_hz,

@@ -180,6 +180,7 @@ mod tests {
             meff_kg: 342.0,
             viscous_n_s_per_m: 1000.0,
             coulomb_n: 0.0,
+            coulomb_v_scale_m_s: 1e-3,
             seal_viscous_n_s_per_m: 0.0,
             dead_zone: 0.0,
             spool_hz: 60.0,

@@ -24,8 +24,10 @@ use super::valve::{SpoolDynamics, ValveParams};
 use super::N_LINKS;
 use crate::validate::{in_range, non_negative, positive, InvalidParam};
 
-/// Velocity below which Coulomb friction is smoothed (tanh), m/s.
-const COULOMB_V_EPS: f64 = 1.0e-3;
+/// The seal's Coulomb friction law `Fc tanh(v / vs)`: its velocity scale `vs`, m/s. One law for
+/// the plant, the identification's fit ([`crate::sim::fit`]) and `arc`'s friction model
+/// ([`crate::control::arc::ArcModel::coulomb_v_scale_m_s`]).
+pub const COULOMB_V_SCALE_M_S: f64 = 1.0e-3;
 const NX: usize = 5;
 /// Length of the continuous state vector.
 pub const STATE_LEN: usize = NX * N_LINKS;
@@ -270,7 +272,8 @@ impl PlantParams {
             hydraulic_w: hydraulic,
             throttle_w: hydraulic - pu * q,
             rod_w: self.rod_force(st, n) * v,
-            seal_w: (l.seal_viscous_n_s_per_m * v + l.seal_coulomb_n * (v / COULOMB_V_EPS).tanh())
+            seal_w: (l.seal_viscous_n_s_per_m * v
+                + l.seal_coulomb_n * (v / COULOMB_V_SCALE_M_S).tanh())
                 * v,
             leakage_w: l.leakage_m3_s_per_pa * pu * pu,
             stop_w: self.end_stop_force(n, x, v) * v,
@@ -302,7 +305,7 @@ impl PlantParams {
         let (x, v, pu) = (y[NX * n], y[NX * n + 1], y[NX * n + 2]);
         l.area_m2 * pu
             - l.seal_viscous_n_s_per_m * v
-            - l.seal_coulomb_n * (v / COULOMB_V_EPS).tanh()
+            - l.seal_coulomb_n * (v / COULOMB_V_SCALE_M_S).tanh()
             + self.end_stop_force(n, x, v)
     }
 

@@ -3,7 +3,7 @@
 //! configuration errors and SIGHUP reloads. Lock-step wherever a result is asserted.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use finforce::can::bus::{CanBus, RxEvent};
 use finforce::can::codec::{self, Heartbeat, Msg, Sync, WireMode};
@@ -87,18 +87,23 @@ fn daemon_holds_the_spring_with_the_offline_tracking() {
     let cfg = config_file("still.toml", &still());
     let emu = Proc::emu(&["--lockstep", "--seed", "1"]);
     let rec = Tap::start();
-    let d = daemon(&cfg, &["--lockstep", "--cycles", "3200"]);
-    d.expect_line("stopped after 3201 cycles");
+    // the reports' run: 20 s, judged after 5 s (a shorter window differs by chance: see
+    // tests/daemon.rs, daemon_spring_tracks_as_the_offline_simulator)
+    let d = daemon(&cfg, &["--lockstep", "--cycles", "8000"]);
+    // 8000 lock-step round trips take a minute or more in the emulated VM: the wait is for
+    // the daemon's own word that it finished, bounded only to report a hang
+    d.line_within("stopped after 8001 cycles", Duration::from_secs(900))
+        .expect("the daemon never said it stopped after its 8000 cycles");
     d.wait_success();
     let frames = rec.finish();
     emu.stop();
     let cyc = cycles(&frames);
-    assert_eq!(cyc.len(), 3201);
+    assert_eq!(cyc.len(), 8001);
     let mut scn = scenario::by_name("spring-1.0hz").unwrap();
     // the example configuration's controller
     scn.controller = finforce::control::force::ControllerKind::Arc;
-    scn.duration_s = 8.0;
-    scn.settle_s = 3.0;
+    scn.duration_s = 20.0;
+    scn.settle_s = 5.0;
     let off = run_on(&scn, &presets::load(&scn.plant).unwrap()).unwrap();
     // the daemon's reference, from the wire: F_ref = -Ks (x - 4.14 mm sin(2 pi 1 Hz t))
     let f_ref = |k: usize, x: f64| {
@@ -106,12 +111,12 @@ fn daemon_holds_the_spring_with_the_offline_tracking() {
         -20_000.0 * (x - 4.14e-3 * (std::f64::consts::TAU * t).sin())
     };
     let (mut se_off, mut se_d, mut max_du) = (0.0, 0.0, 0.0f64);
-    for (k, (o, c)) in off.samples.iter().zip(&cyc).enumerate().skip(1200) {
+    for (k, (o, c)) in off.samples.iter().zip(&cyc).enumerate().skip(2000) {
         se_off += (o.f_ref - o.force_meas_n).powi(2);
         se_d += (f_ref(k, c.position[2]) - c.force[2]).powi(2);
         max_du = max_du.max((o.u - c.spool[2]).abs());
     }
-    let (r_off, r_d) = ((se_off / 2000.0).sqrt(), (se_d / 2000.0).sqrt());
+    let (r_off, r_d) = ((se_off / 6000.0).sqrt(), (se_d / 6000.0).sqrt());
     eprintln!(
         "spring over vcan0: offline {r_off:.3} N rms, daemon {r_d:.3} N rms, max |du| {max_du:.2e}"
     );

@@ -42,6 +42,9 @@ pub struct ArcModel {
     pub viscous_n_s_per_m: f64,
     /// Coulomb seal friction, N (starting value of its adaptation).
     pub coulomb_n: f64,
+    /// The Coulomb friction law's velocity scale `vs` in `coulomb_n tanh(v / vs)`, m/s (the
+    /// plant description's [`crate::model::plant::COULOMB_V_SCALE_M_S`], the fit's law).
+    pub coulomb_v_scale_m_s: f64,
     /// Viscous seal friction between the pressure and the load cell, N s/m (the force rate
     /// the load cell sees is the pressure's less this times the rod's acceleration).
     pub seal_viscous_n_s_per_m: f64,
@@ -65,6 +68,7 @@ impl ArcModel {
         positive("meff_kg", self.meff_kg, 1.0e5)?;
         non_negative("viscous_n_s_per_m", self.viscous_n_s_per_m, 1.0e6)?;
         non_negative("coulomb_n", self.coulomb_n, 1.0e4)?;
+        positive("coulomb_v_scale_m_s", self.coulomb_v_scale_m_s, 1.0)?;
         non_negative("seal_viscous_n_s_per_m", self.seal_viscous_n_s_per_m, 1.0e5)?;
         in_range("dead_zone", self.dead_zone, 0.0, 0.3)?;
         positive("spool_hz", self.spool_hz, 2000.0)?;
@@ -135,8 +139,6 @@ pub struct ArcTuning {
     /// The covariance's largest trace, per square of the larger factor: the bound is relative,
     /// so the update is as quick for estimates 100 times off as for estimates 2 times off.
     pub rho_trace_rel: f64,
-    /// Velocity scale of the modelled Coulomb friction, m/s.
-    pub friction_vs: f64,
     /// Normalised-LMS step of the friction adaptation.
     pub friction_mu: f64,
     /// Largest command change per sample.
@@ -227,7 +229,6 @@ impl ArcTuning {
         rho_range: (0.1, 200.0),
         rho_var0: 100.0,
         rho_trace_rel: 4.0,
-        friction_vs: 1.25e-3,
         friction_mu: 0.05,
         rate_limit: 0.25,
         pieces: ArcPieces::ALL_ON,
@@ -269,6 +270,9 @@ pub struct ArcParams {
     /// Valve opening per m/s of piston speed, `A / (Kt sqrt(Ps))` at the estimates.
     u_per_m_s: f64,
     fc0: f64,
+    /// The friction feedforward's velocity scale, m/s: the seal law's widened by the
+    /// observer's velocity error ([`friction_scale`]).
+    vs: f64,
     /// The seal's viscous friction, N s/m (0 without the friction piece).
     bs: f64,
     tune: ArcTuning,
@@ -453,6 +457,7 @@ impl ArcParams {
             eps_dz,
             u_per_m_s,
             fc0: model.coulomb_n,
+            vs: friction_scale(model.coulomb_v_scale_m_s, obs.velocity_sd()),
             bs: if tune.pieces.friction {
                 model.seal_viscous_n_s_per_m
             } else {
@@ -593,7 +598,7 @@ impl ArcParams {
                 };
             }
             let v = est.v;
-            let vs = self.tune.friction_vs;
+            let vs = self.vs;
             let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
             // the seals' friction change over the sample, Coulomb and viscous: the load cell
             // sees the pressure's force less both
@@ -667,7 +672,7 @@ impl ArcParams {
             // without the preview: the reference keeps its last sample's rate
             2.0 * fr - st.fr_prev
         };
-        let vs = self.tune.friction_vs;
+        let vs = self.vs;
         let vc = v + acc * t;
         let vn = vc + acc * t;
         let wff = (frn - fr) / t + th2 * (v + 0.5 * acc * t) - st.dfh
@@ -717,6 +722,17 @@ impl ArcParams {
         };
         (u, diag)
     }
+}
+
+/// The velocity scale of the seal's friction `Fc tanh(v / vs)` as the feedforward sees it,
+/// through a velocity estimate with a Gaussian error of standard deviation `sd`: the expected
+/// friction. With `tanh(x) ~ erf(sqrt(pi) x / 2)`, `E[erf(a (v + e))] = erf(a v / sqrt(1 + 2 a^2
+/// sd^2))`, so `E[tanh((v + e) / vs)] ~ tanh(v / sqrt(vs^2 + pi sd^2 / 2))`. The seal's own
+/// `vs` switches the force faster than the estimate knows the velocity's sign: on link 4 (the
+/// noisiest velocity, 1.1 mm/s against the seal's 1 mm/s) the widened scale is 1.7 mm/s, on
+/// link 1 1.02 mm/s (docs/control.md, smoothness).
+pub(crate) fn friction_scale(vs: f64, sd: f64) -> f64 {
+    (vs * vs + std::f64::consts::FRAC_PI_2 * sd * sd).sqrt()
 }
 
 /// Exact zero-order hold of `s'' = wn^2 (u - s) - 2 zeta wn s'` over `t`, its sample mean and

@@ -344,3 +344,51 @@ fn the_covariance_is_bounded_relative_to_the_factors() {
         assert!((r / 100.0 - 1.0).abs() < 0.02, "{:?}", st.rho);
     }
 }
+
+#[test]
+fn the_friction_scale_is_the_seal_law_in_expectation_over_the_velocity_error() {
+    use super::friction_scale;
+    // E[tanh((v + e) / vs)] for e ~ N(0, sd^2), by quadrature on a grid of 2001 points
+    let expected = |v: f64, vs: f64, sd: f64| {
+        let (mut num, mut den) = (0.0, 0.0);
+        for i in 0..=2000 {
+            let z = -6.0 + 12.0 * f64::from(i) / 2000.0;
+            let w = (-0.5 * z * z).exp();
+            num += w * ((v + sd * z) / vs).tanh();
+            den += w;
+        }
+        num / den
+    };
+    let vs = 1.0e-3;
+    for sd in [0.0, 0.25e-3, 0.5e-3, 1.0e-3, 2.0e-3, 4.0e-3] {
+        let eff = friction_scale(vs, sd);
+        assert!(eff >= vs && eff <= vs + 1.26 * sd, "{sd}: {eff}");
+        for i in -60..=60 {
+            let v = 1.0e-4 * f64::from(i);
+            let (e, a) = (expected(v, vs, sd), (v / eff).tanh());
+            // the erf approximation of tanh: 0.031 at most on this grid
+            assert!((e - a).abs() < 0.035, "sd {sd} v {v}: {e} vs {a}");
+        }
+    }
+    // a quiet estimate leaves the seal's own law
+    assert_eq!(friction_scale(vs, 0.0), vs);
+}
+
+#[test]
+fn the_noisiest_velocity_gets_the_widest_friction_switch() {
+    use super::{ArcParams, ArcTuning};
+    use crate::control::design::{arc_model, nominal_estimates};
+    let plant = presets::load("vcuuv").unwrap();
+    let vs: Vec<f64> = (0..4)
+        .map(|n| {
+            let est = nominal_estimates(&plant, n);
+            let p = ArcParams::new(&est, &arc_model(&plant, n), ArcTuning::DESIGN, 1.0 / 400.0)
+                .unwrap();
+            p.vs
+        })
+        .collect();
+    // every link's scale is at least the seal law's 1 mm/s; link 4's velocity is the
+    // noisiest (its observer's 1.1 mm/s), link 1's the quietest
+    assert!(vs.iter().all(|&v| v >= 1.0e-3), "{vs:?}");
+    assert!(vs[3] > 1.5e-3 && vs[0] < 1.05e-3, "{vs:?}");
+}

@@ -30,8 +30,8 @@ use nalgebra::{DMatrix, DVector, SMatrix};
 use crate::control::observer::expm;
 pub use record::{JsonRecord, Range, Record, RecordError};
 
-/// Velocity scale of the Coulomb friction's tanh, m/s (the plant's).
-pub const FRICTION_VS: f64 = 1.0e-3;
+/// Velocity scale of the Coulomb friction's tanh, m/s: the plant description's law.
+pub use crate::model::plant::COULOMB_V_SCALE_M_S as FRICTION_VS;
 /// Spool sub-steps per sample for `phibar`.
 const NSUB: usize = 4;
 
