@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use finforce::contract::CycleState;
+use finforce::daemon::advisory::Advisory;
 use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, Publisher};
@@ -76,8 +77,10 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         keep.0
     });
     let mut desk = Desk::new(cfg.clone(), Some(CommandServer::create().unwrap()));
+    // stiff enough to stay inside the soft limit beside the swim (at 35 kN/m and 1 mm the rod
+    // is predicted at 13.5 mm, past it: a note)
     let spring = set3(LinkChange {
-        ks_n_per_m: Some(35_000.0),
+        ks_n_per_m: Some(40_000.0),
         x0_mm: Some(1.0),
         ..LinkChange::default()
     });
@@ -179,8 +182,18 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         "{}",
         fast.reason()
     );
+    // the 3 Hz swim also pushes link 3's spring past the soft limit through the chain (no
+    // spring up to 100 kN/m holds it there): logged, after the swim's own note in the reply
     let advice = desk.take_advisories();
-    assert_eq!(advice.len(), 1, "logged once: {advice:?}");
+    assert_eq!(advice.len(), 2, "logged once each: {advice:?}");
+    assert!(
+        matches!(advice[0], Advisory::SwimFasterThanTracked { .. })
+            && matches!(
+                advice[1],
+                Advisory::SpringSwingsPastSoftLimit { link: 3, .. }
+            ),
+        "{advice:?}"
+    );
     assert!(desk.take_advisories().is_empty());
 
     // each change applies at exactly the cycle its reply names, and never before
@@ -199,7 +212,7 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         };
         assert_eq!(s.generation, g, "cycle {}", s.cycle);
         let (ks, x0) = if g >= 1 {
-            (35_000.0, 1e-3)
+            (40_000.0, 1e-3)
         } else {
             (20_000.0, 0.0)
         };
@@ -230,7 +243,7 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
     assert!(!last.estop, "the reset of all links clears the e-stop");
     // the desk's running configuration holds the three accepted changes only
     let mut expect = cfg.clone();
-    expect.link[2].ks_n_per_m = 35_000.0;
+    expect.link[2].ks_n_per_m = 40_000.0;
     expect.link[2].x0_mm = 1.0;
     expect.swim.amp_deg[1] = 3.0;
     expect.swim.freq_hz = 3.0;

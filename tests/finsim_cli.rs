@@ -282,8 +282,16 @@ fn a_swim_faster_than_position_mode_follows_runs_with_a_note() {
     assert!(err.contains(note), "{err}");
     let out = check_config(&p);
     assert!(out.contains("valid") && out.contains(note), "{out}");
+    // the example's soft spring beside the swim: named, with the stiffness that keeps it in
+    // (tools/demo stiffens it live to 60 kN/m)
     let out = check_config(Path::new(EXAMPLE));
-    assert!(!out.contains("note:"), "{out}");
+    assert!(
+        out.contains("note: link 3: the spring (ks_n_per_m = 20000 N/m)")
+            && out.contains("beside the swim of links 1, 2, 4")
+            && out.contains("N/m keeps it within")
+            && out.matches("note:").count() == 1,
+        "{out}"
+    );
     // link 3's spring driven near its resonance with its load
     let wave = "x0_amp_mm = 4.14\nx0_freq_hz = 1.0";
     assert!(text.contains(wave), "the example's spring wave");

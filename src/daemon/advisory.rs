@@ -7,9 +7,14 @@
 
 use std::fmt;
 
+use nalgebra::{Complex, Vector4};
+
 use super::config::Config;
 use crate::contract::LinkMode;
-use crate::model::{presets, PlantParams, N_LINKS};
+use crate::control::swim::SwimParams;
+use crate::model::{presets, LoadParams, PlantParams, N_LINKS};
+
+type Complex64 = Complex<f64>;
 
 /// The fastest swim position mode was measured to follow (docs/control.md, the position
 /// section): at 1 and 2 Hz every link meets 3 % but link 4 at 2 Hz (4.8 %); all four swimming at
@@ -19,9 +24,11 @@ pub const SWIM_TRACKED_MAX_HZ: f64 = 2.0;
 /// One setting outside the measured envelope.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Advisory {
-    /// A spring whose rest-position wave drives its load near their joint resonance, so that
-    /// the rod is predicted to swing past the soft position limit (docs/control.md: link 2 at
-    /// its own scale, 1.0 Hz, resonates at 1.06 Hz and hits its end stops).
+    /// A spring whose rod is predicted to swing past the soft position limit: its rest-position
+    /// wave drives its load near their joint resonance (docs/control.md: link 2 at its own
+    /// scale, 1.0 Hz, resonates at 1.06 Hz and hits its end stops), or the swimming links'
+    /// accelerations push it through the chain (the example's 20 kN/m spring beside the swim:
+    /// 24 mm predicted, its end stops in the simulator).
     SpringSwingsPastSoftLimit {
         /// The link, 1-4.
         link: usize,
@@ -31,8 +38,17 @@ pub enum Advisory {
         x0_freq_hz: f64,
         /// The spring and load's natural frequency, `sqrt(Ks / m) / 2 pi`, Hz.
         natural_hz: f64,
-        /// The predicted rod swing about its rest position plus the offset, mm.
+        /// The predicted rod swing about its rest position plus the offset with the other
+        /// links still, mm.
+        still_mm: f64,
+        /// The same beside the swim of the position links in `swimming` (equal to `still_mm`
+        /// when none swims), mm.
         swing_mm: f64,
+        /// The swimming position links, bit `n` for link `n + 1`.
+        swimming: u8,
+        /// The softest `ks_n_per_m` from this one up to `safety.ks_max_n_per_m` whose predicted
+        /// swing stays within the limit, and every stiffer one's too (`None`: none does), N/m.
+        ks_within_n_per_m: Option<f64>,
         /// `safety.soft_position_limit_mm`, mm.
         limit_mm: f64,
     },
@@ -62,15 +78,36 @@ impl fmt::Display for Advisory {
                 ks_n_per_m,
                 x0_freq_hz,
                 natural_hz,
+                still_mm,
                 swing_mm,
+                swimming,
+                ks_within_n_per_m,
                 limit_mm,
-            } => write!(
-                f,
-                "link {link}: the spring (ks_n_per_m = {ks_n_per_m} N/m) and its load resonate at \
-                 {natural_hz:.2} Hz; driven at x0_freq_hz = {x0_freq_hz} Hz the rod is predicted to \
-                 reach about {swing_mm:.1} mm with the other links still, past the {limit_mm} mm \
-                 soft limit, where the valve stops driving out and the spring is not held"
-            ),
+            } => {
+                write!(
+                    f,
+                    "link {link}: the spring (ks_n_per_m = {ks_n_per_m} N/m) and its load \
+                     resonate at {natural_hz:.2} Hz; driven at x0_freq_hz = {x0_freq_hz} Hz the rod \
+                     is predicted to reach about {still_mm:.1} mm with the other links still"
+                )?;
+                if swimming != 0 {
+                    write!(
+                        f,
+                        " and {swing_mm:.1} mm beside the swim of {} (their accelerations \
+                         through the chain)",
+                        links_named(swimming)
+                    )?;
+                }
+                write!(
+                    f,
+                    ", past the {limit_mm} mm soft limit, where the valve stops driving out and \
+                     the spring is not held"
+                )?;
+                match ks_within_n_per_m {
+                    Some(ks) => write!(f, "; ks_n_per_m >= {ks:.0} N/m keeps it within"),
+                    None => write!(f, "; no spring up to safety.ks_max_n_per_m keeps it within"),
+                }
+            }
             Self::CouplingBesidePositionLoop {
                 force_links,
                 position_links,
@@ -118,34 +155,86 @@ pub fn spring_swing(
     f_hz: f64,
 ) -> (f64, f64) {
     let m = plant.meff(n);
-    let b = plant.links[n].load_viscous_n_s_per_m;
-    let w = std::f64::consts::TAU * f_hz;
-    let (re, im) = (ks - m * w * w, b * w);
-    let gain = if ks > 0.0 { ks / re.hypot(im) } else { 0.0 };
     (
-        x0_mm.abs() + amp_mm * gain,
+        x0_mm.abs() + 1e3 * (load_response(plant, n, ks, f_hz) * (ks * amp_mm * 1e-3)).norm(),
         (ks / m).sqrt() / std::f64::consts::TAU,
     )
 }
 
+/// The load's displacement per newton at `f_hz` on a spring `ks`, `1 / (Ks - m w^2 + j b w)`,
+/// m/N (zero without a spring: the swing is then not bounded by it and is not predicted).
+fn load_response(plant: &PlantParams, n: usize, ks: f64, f_hz: f64) -> nalgebra::Complex<f64> {
+    if ks <= 0.0 {
+        return nalgebra::Complex::new(0.0, 0.0);
+    }
+    let (m, b) = (plant.meff(n), plant.links[n].load_viscous_n_s_per_m);
+    let w = std::f64::consts::TAU * f_hz;
+    nalgebra::Complex::new(ks - m * w * w, b * w).inv()
+}
+
+/// The force the swimming position links' planned accelerations put on link `n`'s piston, as
+/// a phasor against `sin(2 pi f t)` at the swim's frequency, N: row `n` of the chain with the
+/// tail straight (thesis 2.4, Table 2.3; [`crate::control::coupling`]'s piston form),
+/// `-sum_j M_nj theta_j'' / d_n` for `theta_j = A_j sin(2 pi f t - phi_j)`, `d_n` the crank.
+/// Zero on a plant without the chain.
+pub fn swim_coupling(plant: &PlantParams, swim: &SwimParams, swimming: u8, n: usize) -> Complex64 {
+    let LoadParams::Chain { chain } = &plant.load else {
+        return Complex64::new(0.0, 0.0);
+    };
+    let (m, _) = chain.dynamics(&Vector4::zeros(), &Vector4::zeros());
+    let w = std::f64::consts::TAU * swim.freq_hz;
+    let d = plant.links[n].crank_m;
+    (0..N_LINKS)
+        .filter(|&j| j != n && swimming & (1 << j) != 0)
+        .map(|j| {
+            let a = swim.amp_deg[j].to_radians();
+            Complex64::from_polar(m[(n, j)] * w * w * a / d, -swim.phase_deg[j].to_radians())
+        })
+        .sum()
+}
+
+/// [`spring_swing`] beside the swim: the rest-position wave's and the swim's forces on the
+/// load added as phasors when both run at one frequency (the spring's wave and the swim start
+/// together, at the daemon's start), as amplitudes when they do not, mm. Against the offline
+/// simulator (`finsim config`, the example with link 3 at 35-100 kN/m) the rod force it
+/// implies is within 4 %.
+pub fn spring_swing_beside(
+    plant: &PlantParams,
+    n: usize,
+    l: &super::config::LinkConfig,
+    swim: &SwimParams,
+    swimming: u8,
+) -> f64 {
+    let ks = l.ks_n_per_m;
+    let wave = Complex64::new(ks * l.x0_amp_mm * 1e-3, 0.0);
+    let push = swim_coupling(plant, swim, swimming, n);
+    let at = |f: f64| load_response(plant, n, ks, f);
+    let x_m = if (l.x0_freq_hz - swim.freq_hz).abs() < 1e-9 {
+        ((wave + push) * at(l.x0_freq_hz)).norm()
+    } else {
+        (wave * at(l.x0_freq_hz)).norm() + (push * at(swim.freq_hz)).norm()
+    };
+    l.x0_mm.abs() + 1e3 * x_m
+}
+
 impl Config {
     /// What in this (valid) configuration leaves the measured envelope; empty when nothing.
+    /// The shortest first: a `finctl` reply carries as many as its 240 bytes hold (finforced's
+    /// log has every one whole).
     pub fn advisories(&self) -> Vec<Advisory> {
         let mut out = Vec::new();
-        if let Ok(plant) = presets::load(&self.plant) {
-            out.extend(self.spring_advisories(&plant));
-        }
-        let swimming = (0..N_LINKS)
-            .filter(|&n| self.link[n].mode == LinkMode::Position && self.swim.amp_deg[n] > 0.0)
-            .fold(0u8, |m, n| m | (1 << n));
-        if let Some(a) = self.coupling_advisory() {
-            out.push(a);
-        }
+        let swimming = self.swimming();
         if swimming != 0 && self.swim.freq_hz > SWIM_TRACKED_MAX_HZ {
             out.push(Advisory::SwimFasterThanTracked {
                 freq_hz: self.swim.freq_hz,
                 links: swimming,
             });
+        }
+        if let Some(a) = self.coupling_advisory() {
+            out.push(a);
+        }
+        if let Ok(plant) = presets::load(&self.plant) {
+            out.extend(self.spring_advisories(&plant));
         }
         out
     }
@@ -171,25 +260,62 @@ impl Config {
         })
     }
 
-    /// The spring links predicted to swing past the soft limit on `plant`.
+    /// The position links that swim (a non-zero amplitude), bit `n` for link `n + 1`.
+    fn swimming(&self) -> u8 {
+        (0..N_LINKS)
+            .filter(|&n| self.link[n].mode == LinkMode::Position && self.swim.amp_deg[n] > 0.0)
+            .fold(0u8, |m, n| m | (1 << n))
+    }
+
+    /// The spring links predicted to swing past the soft limit on `plant`, with the other
+    /// links still or beside the swim.
     fn spring_advisories(&self, plant: &PlantParams) -> Vec<Advisory> {
         let limit_mm = self.safety.soft_position_limit_mm;
+        let swimming = self.swimming();
         (0..N_LINKS.min(plant.links.len()))
             .filter(|&n| self.link[n].mode == LinkMode::Spring)
             .filter_map(|n| {
                 let l = &self.link[n];
-                let (swing_mm, natural_hz) =
+                let (still_mm, natural_hz) =
                     spring_swing(plant, n, l.ks_n_per_m, l.x0_mm, l.x0_amp_mm, l.x0_freq_hz);
-                (swing_mm > limit_mm).then_some(Advisory::SpringSwingsPastSoftLimit {
+                let beside = |ks: f64| {
+                    let l = super::config::LinkConfig {
+                        ks_n_per_m: ks,
+                        ..*l
+                    };
+                    spring_swing_beside(plant, n, &l, &self.swim, swimming)
+                };
+                let swing_mm = beside(l.ks_n_per_m).max(still_mm);
+                (swing_mm > limit_mm).then(|| Advisory::SpringSwingsPastSoftLimit {
                     link: n + 1,
                     ks_n_per_m: l.ks_n_per_m,
                     x0_freq_hz: l.x0_freq_hz,
                     natural_hz,
+                    still_mm,
                     swing_mm,
+                    swimming: swimming & !(1 << n),
+                    ks_within_n_per_m: self.ks_within(l.ks_n_per_m, &|ks| {
+                        let still = spring_swing(plant, n, ks, l.x0_mm, l.x0_amp_mm, l.x0_freq_hz);
+                        beside(ks).max(still.0) <= limit_mm
+                    }),
                     limit_mm,
                 })
             })
             .collect()
+    }
+
+    /// The softest stiffness from `ks` up to `safety.ks_max_n_per_m`, on a grid of 1 % steps,
+    /// from which every stiffer grid point passes `within`; `None` when the stiffest does not.
+    fn ks_within(&self, ks: f64, within: &dyn Fn(f64) -> bool) -> Option<f64> {
+        let top = self.safety.ks_max_n_per_m;
+        let mut k = top;
+        let mut found = None;
+        while k >= ks.max(1.0) && within(k) {
+            found = Some(k);
+            k /= 1.01;
+        }
+        // round up to a figure an operator types: 1000 N/m
+        found.map(|k| ((k / 1000.0).ceil() * 1000.0).min(top))
     }
 
     /// The advisories of `self` that the `before` configuration did not have (a changed value
@@ -211,14 +337,96 @@ mod tests {
         Config::from_toml(include_str!("../../systemd/finforced.toml"), "t.toml").unwrap()
     }
 
+    /// The example with its spring at 60 kN/m, as `tools/demo` sets it live.
+    fn inside() -> Config {
+        let mut c = example();
+        c.link[2].ks_n_per_m = 60_000.0;
+        c
+    }
+
+    /// The example with link 3 off: only the position links, for the swim's own advisories.
+    fn swim_only() -> Config {
+        let mut c = example();
+        c.link[2].mode = LinkMode::Off;
+        c
+    }
+
     #[test]
-    fn the_example_is_inside_the_envelope() {
-        assert_eq!(example().advisories(), vec![]);
+    fn the_examples_soft_spring_beside_the_swim_is_named_and_at_60_kn_m_it_is_inside() {
+        let a = example().advisories();
+        assert_eq!(a.len(), 1, "{a:?}");
+        let Advisory::SpringSwingsPastSoftLimit {
+            link,
+            still_mm,
+            swing_mm,
+            swimming,
+            ks_within_n_per_m,
+            ..
+        } = a[0]
+        else {
+            panic!("{a:?}");
+        };
+        // 9.1 mm with the other links still, 24 mm beside links 1, 2 and 4 swimming (in the
+        // simulator the rod reaches its 15 mm end stops)
+        assert_eq!((link, swimming), (3, 0b1011));
+        assert!((still_mm - 9.13).abs() < 0.05, "{still_mm}");
+        assert!((swing_mm - 24.3).abs() < 0.2, "{swing_mm}");
+        let ks = ks_within_n_per_m.unwrap();
+        assert!(ks > 30_000.0 && ks < 40_000.0, "{ks}");
+        let text = a[0].to_string();
+        assert!(
+            text.contains(
+                "9.1 mm with the other links still and 24.3 mm beside the swim of links 1, 2, 4"
+            ) && text.contains("past the 13 mm soft limit")
+                && text.ends_with(&format!("ks_n_per_m >= {ks:.0} N/m keeps it within")),
+            "{text}"
+        );
+        // what it names is enough
+        let mut c = example();
+        c.link[2].ks_n_per_m = ks;
+        assert_eq!(c.advisories(), vec![]);
+        assert_eq!(inside().advisories(), vec![]);
+    }
+
+    #[test]
+    fn the_swim_prediction_follows_the_offline_simulator() {
+        // `finsim config` on the example with link 3 at 35 / 40 / 60 / 100 kN/m (rms rod force
+        // from 5 s of 20: 218.3 / 207.7 / 182.3 / 166.0 N), against the force the predicted
+        // swing implies, `Ks |x - x0|` (the spring held)
+        let p = presets::vcuuv();
+        let c = example();
+        for (ks, sim) in [
+            (35_000.0, 218.3),
+            (40_000.0, 207.7),
+            (60_000.0, 182.3),
+            (100_000.0, 166.0),
+        ] {
+            let l = &c.link[2];
+            let wave = Complex64::new(ks * l.x0_amp_mm * 1e-3, 0.0);
+            let x = (wave + swim_coupling(&p, &c.swim, 0b1011, 2)) * load_response(&p, 2, ks, 1.0);
+            let f = ks * (x - Complex64::new(l.x0_amp_mm * 1e-3, 0.0)).norm() / 2f64.sqrt();
+            assert!((f / sim - 1.0).abs() < 0.05, "{ks}: {f} vs {sim}");
+            let l = super::super::config::LinkConfig {
+                ks_n_per_m: ks,
+                ..*l
+            };
+            assert!(
+                (spring_swing_beside(&p, 2, &l, &c.swim, 0b1011) - 1e3 * x.norm()).abs() < 1e-9
+            );
+        }
+        // a link does not push itself; nothing swims, nothing pushes; no chain, no coupling
+        assert_eq!(swim_coupling(&p, &c.swim, 0b0100, 2).norm(), 0.0);
+        assert_eq!(swim_coupling(&p, &c.swim, 0, 2).norm(), 0.0);
+        let mut free = p.clone();
+        free.load = LoadParams::Independent {
+            meff_kg: [342.0; 4],
+        };
+        assert_eq!(swim_coupling(&free, &c.swim, 0b1011, 2).norm(), 0.0);
     }
 
     #[test]
     fn a_swim_past_two_hertz_names_the_swimming_position_links() {
-        let mut c = example();
+        let mut c = swim_only();
         c.swim.freq_hz = 3.0;
         let swimming: Vec<usize> = (0..N_LINKS)
             .filter(|&n| c.link[n].mode == LinkMode::Position && c.swim.amp_deg[n] > 0.0)
@@ -236,7 +444,7 @@ mod tests {
         let named = format!("; link{s} {} will lag it", list.join(", "));
         assert!(text.contains(&named), "{text} should say {named}");
         // what the command would bring in, once
-        assert_eq!(c.advisories_since(&example()), a);
+        assert_eq!(c.advisories_since(&swim_only()), a);
         assert_eq!(c.advisories_since(&c), vec![]);
         let mut faster = c.clone();
         faster.swim.freq_hz = 3.5;
@@ -245,7 +453,7 @@ mod tests {
 
     #[test]
     fn the_coupling_beside_the_position_loop_is_named() {
-        let mut c = example();
+        let mut c = inside();
         c.coupling_feedforward = true;
         let a = c.advisories();
         assert_eq!(a.len(), 1, "{a:?}");
@@ -255,7 +463,7 @@ mod tests {
             text.starts_with("coupling_feedforward = true with link 3 on arc beside links 1, 2, 4"),
             "{text}"
         );
-        assert_eq!(c.advisories_since(&example()), a);
+        assert_eq!(c.advisories_since(&inside()), a);
         // beside neighbours on the PID (position_hz = 0) the coupling is what helps
         let mut pid = c.clone();
         for l in &mut pid.link {
@@ -309,7 +517,11 @@ mod tests {
 
     #[test]
     fn a_spring_driven_near_its_resonance_past_the_soft_limit_is_named() {
-        let mut c = example();
+        // the other links held still (no swim): the spring's own resonance alone
+        let mut still = example();
+        still.swim.amp_deg = [0.0; N_LINKS];
+        assert_eq!(still.advisories(), vec![]);
+        let mut c = still.clone();
         // link 3's load is 342 kg: at Ks 20 kN/m it resonates at 1.22 Hz
         c.link[2].x0_freq_hz = 1.2;
         c.link[2].x0_amp_mm = 6.0;
@@ -344,15 +556,46 @@ mod tests {
         let mut wide = c.clone();
         wide.safety.soft_position_limit_mm = swing_mm + 0.1;
         assert_eq!(wide.advisories(), vec![]);
+        assert!(text.contains("with the other links still, past"), "{text}");
         // what a command bringing it in adds, once
-        assert_eq!(c.advisories_since(&example()), a);
+        assert_eq!(c.advisories_since(&still), a);
         assert_eq!(c.advisories_since(&c), vec![]);
     }
 
     #[test]
     fn two_hertz_itself_is_inside() {
-        let mut c = example();
+        let mut c = swim_only();
         c.swim.freq_hz = SWIM_TRACKED_MAX_HZ;
         assert_eq!(c.advisories(), vec![]);
+    }
+
+    #[test]
+    fn a_two_hertz_swim_drives_the_60_kn_m_spring_at_its_resonance() {
+        // the spring and link 3's 342 kg resonate at 2.11 Hz: beside a 2 Hz swim the rod is
+        // predicted past 40 mm, and `finsim config` agrees (link 3 93.6 % RMS error in its end
+        // stops, rod-force peak/RMS 7.55; links 1, 2, 4 14-68 %)
+        let mut c = inside();
+        c.swim.freq_hz = 2.0;
+        let a = c.advisories();
+        assert_eq!(a.len(), 1, "{a:?}");
+        let Advisory::SpringSwingsPastSoftLimit {
+            swing_mm,
+            natural_hz,
+            ks_within_n_per_m,
+            ..
+        } = a[0]
+        else {
+            panic!("{a:?}");
+        };
+        assert!(swing_mm > 40.0 && (natural_hz - 2.11).abs() < 0.01, "{a:?}");
+        // at 2 Hz the swim's push (four times the 1 Hz one) passes the limit on every spring up
+        // to the 100 kN/m bound: none is named
+        assert_eq!(ks_within_n_per_m, None, "{a:?}");
+        assert!(
+            a[0].to_string()
+                .ends_with("no spring up to safety.ks_max_n_per_m keeps it within"),
+            "{}",
+            a[0]
+        );
     }
 }
