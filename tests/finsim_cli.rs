@@ -298,9 +298,9 @@ fn a_swim_faster_than_position_mode_follows_runs_with_a_note() {
     std::fs::write(&p, text.replace(wave, "x0_amp_mm = 6.0\nx0_freq_hz = 1.2")).unwrap();
     let out = check_config(&p);
     assert!(
-        out.contains(
-            "note: link 3: the spring (ks_n_per_m = 20000 N/m) and its load resonate at 1.22 Hz"
-        ) && out.contains("past the 13 mm soft limit"),
+        out.contains("note: link 3: the spring (ks_n_per_m = 20000 N/m) is predicted to swing")
+            && out.contains("resonate at 1.22 Hz")
+            && out.contains("past the 13 mm soft limit"),
         "{out}"
     );
     let _ = std::fs::remove_file(&p);

@@ -84,29 +84,36 @@ impl fmt::Display for Advisory {
                 ks_within_n_per_m,
                 limit_mm,
             } => {
+                // what to do first: a finctl reply carries the first 240 bytes
                 write!(
                     f,
-                    "link {link}: the spring (ks_n_per_m = {ks_n_per_m} N/m) and its load \
-                     resonate at {natural_hz:.2} Hz; driven at x0_freq_hz = {x0_freq_hz} Hz the rod \
-                     is predicted to reach about {still_mm:.1} mm with the other links still"
+                    "link {link}: the spring (ks_n_per_m = {ks_n_per_m} N/m) is predicted to \
+                     swing to {swing_mm:.1} mm"
                 )?;
+                if swimming != 0 {
+                    write!(f, " beside the swim of {}", links_named(swimming))?;
+                } else {
+                    write!(f, " with the other links still")?;
+                }
+                write!(f, ", past the {limit_mm} mm soft limit; ")?;
+                match ks_within_n_per_m {
+                    Some(ks) => write!(f, "ks_n_per_m >= {ks:.0} N/m keeps it within")?,
+                    None => write!(f, "no spring up to safety.ks_max_n_per_m keeps it within")?,
+                }
+                write!(f, " (")?;
                 if swimming != 0 {
                     write!(
                         f,
-                        " and {swing_mm:.1} mm beside the swim of {} (their accelerations \
-                         through the chain)",
-                        links_named(swimming)
+                        "{still_mm:.1} mm with them still, their accelerations pushing it \
+                         through the chain; "
                     )?;
                 }
                 write!(
                     f,
-                    ", past the {limit_mm} mm soft limit, where the valve stops driving out and \
-                     the spring is not held"
-                )?;
-                match ks_within_n_per_m {
-                    Some(ks) => write!(f, "; ks_n_per_m >= {ks:.0} N/m keeps it within"),
-                    None => write!(f, "; no spring up to safety.ks_max_n_per_m keeps it within"),
-                }
+                    "the spring and its load resonate at {natural_hz:.2} Hz, x0 driven at \
+                     x0_freq_hz = {x0_freq_hz} Hz; past the limit the valve stops driving out and \
+                     the spring is not held)"
+                )
             }
             Self::CouplingBesidePositionLoop {
                 force_links,
@@ -375,10 +382,11 @@ mod tests {
         assert!(ks > 30_000.0 && ks < 40_000.0, "{ks}");
         let text = a[0].to_string();
         assert!(
-            text.contains(
-                "9.1 mm with the other links still and 24.3 mm beside the swim of links 1, 2, 4"
-            ) && text.contains("past the 13 mm soft limit")
-                && text.ends_with(&format!("ks_n_per_m >= {ks:.0} N/m keeps it within")),
+            text.starts_with(&format!(
+                "link 3: the spring (ks_n_per_m = 20000 N/m) is predicted to swing to 24.3 mm \
+                 beside the swim of links 1, 2, 4, past the 13 mm soft limit; ks_n_per_m >= \
+                 {ks:.0} N/m keeps it within (9.1 mm with them still"
+            )) && text.contains("resonate at 1.22 Hz"),
             "{text}"
         );
         // what it names is enough
@@ -540,9 +548,8 @@ mod tests {
         assert!(swing_mm > 13.0 && (natural_hz - 1.22).abs() < 0.01, "{a:?}");
         let text = a[0].to_string();
         assert!(
-            text.starts_with(
-                "link 3: the spring (ks_n_per_m = 20000 N/m) and its load resonate at 1.22 Hz"
-            ),
+            text.starts_with("link 3: the spring (ks_n_per_m = 20000 N/m) is predicted to swing")
+                && text.contains("resonate at 1.22 Hz"),
             "{text}"
         );
         assert!(text.contains("past the 13 mm soft limit"), "{text}");
@@ -556,7 +563,10 @@ mod tests {
         let mut wide = c.clone();
         wide.safety.soft_position_limit_mm = swing_mm + 0.1;
         assert_eq!(wide.advisories(), vec![]);
-        assert!(text.contains("with the other links still, past"), "{text}");
+        assert!(
+            text.contains(" mm with the other links still, past"),
+            "{text}"
+        );
         // what a command bringing it in adds, once
         assert_eq!(c.advisories_since(&still), a);
         assert_eq!(c.advisories_since(&c), vec![]);
@@ -593,7 +603,7 @@ mod tests {
         assert_eq!(ks_within_n_per_m, None, "{a:?}");
         assert!(
             a[0].to_string()
-                .ends_with("no spring up to safety.ks_max_n_per_m keeps it within"),
+                .contains("; no spring up to safety.ks_max_n_per_m keeps it within ("),
             "{}",
             a[0]
         );

@@ -78,6 +78,9 @@ pub struct CommandRequest {
 /// Longest reason a reply carries, bytes.
 pub const REASON_LEN: usize = 240;
 
+/// What ends a reason cut to [`REASON_LEN`].
+const CUT: &str = "...";
+
 /// A reply on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -112,12 +115,22 @@ impl CommandReply {
 
     fn new(accepted: bool, generation: u64, cycle: u64, text: &str) -> Self {
         let mut reason = [0u8; REASON_LEN];
-        // cut at a character boundary
-        let mut n = text.len().min(REASON_LEN);
+        // cut at a character boundary, and say so: a text longer than the reply ends in "..."
+        // (finforced's log has every note whole)
+        let fits = text.len() <= REASON_LEN;
+        let mut n = if fits {
+            text.len()
+        } else {
+            REASON_LEN - CUT.len()
+        };
         while !text.is_char_boundary(n) {
             n -= 1;
         }
         reason[..n].copy_from_slice(&text.as_bytes()[..n]);
+        if !fits {
+            reason[n..n + CUT.len()].copy_from_slice(CUT.as_bytes());
+            n += CUT.len();
+        }
         Self {
             version: COMMAND_VERSION,
             accepted: u8::from(accepted),
@@ -611,6 +624,18 @@ mod tests {
         let long = "é".repeat(200);
         let r = CommandReply::accepted(1, 2, &long);
         assert!(r.is_accepted());
-        assert_eq!(r.reason(), "é".repeat(REASON_LEN / 2));
+        // 237 bytes for the text: 118 two-byte characters, then the cut's mark
+        assert_eq!(
+            r.reason(),
+            format!("{}...", "é".repeat((REASON_LEN - 3) / 2))
+        );
+        assert!(r.reason().len() <= REASON_LEN);
+        // exactly full: not cut
+        let full = "a".repeat(REASON_LEN);
+        assert_eq!(CommandReply::accepted(1, 2, &full).reason(), full);
+        let over = "a".repeat(REASON_LEN + 1);
+        let r = CommandReply::accepted(1, 2, &over);
+        assert_eq!(r.reason().len(), REASON_LEN);
+        assert!(r.reason().ends_with("a..."), "{}", r.reason());
     }
 }
