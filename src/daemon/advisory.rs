@@ -170,13 +170,13 @@ pub fn spring_swing(
 
 /// The load's displacement per newton at `f_hz` on a spring `ks`, `1 / (Ks - m w^2 + j b w)`,
 /// m/N (zero without a spring: the swing is then not bounded by it and is not predicted).
-fn load_response(plant: &PlantParams, n: usize, ks: f64, f_hz: f64) -> nalgebra::Complex<f64> {
+fn load_response(plant: &PlantParams, n: usize, ks: f64, f_hz: f64) -> Complex64 {
     if ks <= 0.0 {
-        return nalgebra::Complex::new(0.0, 0.0);
+        return Complex64::new(0.0, 0.0);
     }
     let (m, b) = (plant.meff(n), plant.links[n].load_viscous_n_s_per_m);
     let w = std::f64::consts::TAU * f_hz;
-    nalgebra::Complex::new(ks - m * w * w, b * w).inv()
+    Complex64::new(ks - m * w * w, b * w).inv()
 }
 
 /// The force the swimming position links' planned accelerations put on link `n`'s piston, as
@@ -283,16 +283,18 @@ impl Config {
             .filter(|&n| self.link[n].mode == LinkMode::Spring)
             .filter_map(|n| {
                 let l = &self.link[n];
-                let (still_mm, natural_hz) =
-                    spring_swing(plant, n, l.ks_n_per_m, l.x0_mm, l.x0_amp_mm, l.x0_freq_hz);
-                let beside = |ks: f64| {
-                    let l = super::config::LinkConfig {
+                let still =
+                    |ks: f64| spring_swing(plant, n, ks, l.x0_mm, l.x0_amp_mm, l.x0_freq_hz);
+                // the larger of the two: the swim may also stop, or cancel part of the wave
+                let swing = |ks: f64| {
+                    let at = super::config::LinkConfig {
                         ks_n_per_m: ks,
                         ..*l
                     };
-                    spring_swing_beside(plant, n, &l, &self.swim, swimming)
+                    spring_swing_beside(plant, n, &at, &self.swim, swimming).max(still(ks).0)
                 };
-                let swing_mm = beside(l.ks_n_per_m).max(still_mm);
+                let (still_mm, natural_hz) = still(l.ks_n_per_m);
+                let swing_mm = swing(l.ks_n_per_m);
                 (swing_mm > limit_mm).then(|| Advisory::SpringSwingsPastSoftLimit {
                     link: n + 1,
                     ks_n_per_m: l.ks_n_per_m,
@@ -300,11 +302,9 @@ impl Config {
                     natural_hz,
                     still_mm,
                     swing_mm,
-                    swimming: swimming & !(1 << n),
-                    ks_within_n_per_m: self.ks_within(l.ks_n_per_m, &|ks| {
-                        let still = spring_swing(plant, n, ks, l.x0_mm, l.x0_amp_mm, l.x0_freq_hz);
-                        beside(ks).max(still.0) <= limit_mm
-                    }),
+                    // a spring link is not among the swimming (position) links
+                    swimming,
+                    ks_within_n_per_m: self.ks_within(l.ks_n_per_m, &|ks| swing(ks) <= limit_mm),
                     limit_mm,
                 })
             })

@@ -28,10 +28,9 @@ pub mod report;
 use nalgebra::{DMatrix, DVector, SMatrix};
 
 use crate::control::observer::expm;
+use crate::model::plant::COULOMB_V_SCALE_M_S;
 pub use record::{JsonRecord, Range, Record, RecordError};
 
-/// Velocity scale of the Coulomb friction's tanh, m/s: the plant description's law.
-pub use crate::model::plant::COULOMB_V_SCALE_M_S as FRICTION_VS;
 /// Spool sub-steps per sample for `phibar`.
 const NSUB: usize = 4;
 
@@ -275,7 +274,7 @@ impl<'a> Prepared<'a> {
             .map(|k| -rec.dt * 0.5 * (rec.f[k] + rec.f[k + 1]))
             .collect();
         let r4: Vec<f64> = (0..m).map(|k| -(v[k + 1] - v[k])).collect();
-        let th = |v: f64| (v / FRICTION_VS).tanh();
+        let th = |v: f64| (v / COULOMB_V_SCALE_M_S).tanh();
         let r5: Vec<f64> = (0..m).map(|k| -(th(v[k + 1]) - th(v[k]))).collect();
         Self {
             rec,
