@@ -12,14 +12,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use finforce::daemon::command::Command;
+use finforce::daemon::command::{Command, SwimChange};
 use finforce::daemon::cycle::Publisher;
 use finforce::daemon::rt::monotonic_now_ns;
 use finforce::ipc::command::{CommandReply, CommandRequest, CommandServer};
 use finforce::ipc::relay::Relay;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
 use finforce::remote::client::{list, Link, Remote, RemoteOptions};
-use finforce::remote::encode_state;
+use finforce::remote::{client_config, encode_state, RemoteReply};
+use zenoh::query::QueryTarget;
+use zenoh::Wait;
 
 #[allow(dead_code)]
 #[path = "support/procs.rs"]
@@ -30,6 +32,8 @@ const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
 const WAIT: Duration = Duration::from_secs(60);
 /// The service admits a single publisher: one test at a time publishes.
 static PUBLISHING: Mutex<()> = Mutex::new(());
+/// And a single command server: one test at a time plays the daemon.
+static SERVING: Mutex<()> = Mutex::new(());
 
 fn sample(k: u64) -> CycleState {
     let mut s = CycleState {
@@ -94,6 +98,26 @@ fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() 
     std::fs::create_dir_all(&dir).unwrap();
     let users = dir.join("users");
     std::fs::write(&users, "op:op-secret\n").unwrap();
+    // readable by others: refused, naming the file and its mode
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&users, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let out = std::process::Command::new(FINCTL)
+        .args([
+            "bridge",
+            "--vehicle",
+            "tuna",
+            "--users",
+            users.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{e}");
+    assert!(
+        e.contains("mode 0644") && e.contains(users.to_str().unwrap()),
+        "{e}"
+    );
+    std::fs::set_permissions(&users, std::fs::Permissions::from_mode(0o600)).unwrap();
     let (b, endpoint) = bridge(&["--users", users.to_str().unwrap()]);
     // as in finforced: the relay forwards to finforce/view, where the bridge attaches
     let _relay = Relay::start().unwrap();
@@ -151,28 +175,66 @@ fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() 
 
 /// The daemon's `finforce/command` server, played by the test: it answers every request
 /// `delay` after it came, accepted, with generation `id` and the count answered as the cycle,
-/// until `stop`. Returns once it serves.
-fn command_server(id: u64, delay: Duration, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
-    let (up, is_up) = std::sync::mpsc::channel();
-    let t = std::thread::spawn(move || {
-        let server = CommandServer::create().unwrap();
-        up.send(()).unwrap();
-        let mut answered = 0;
-        while !stop.load(Ordering::Relaxed) {
-            match server.receive().unwrap() {
-                Some(req) => {
-                    assert!(req.request().is_estop());
-                    std::thread::sleep(delay);
-                    answered += 1;
-                    let _ = req.reply(&CommandReply::accepted(id, answered, "latched"));
+/// and records it in `log`. Serves from its return until it is stopped or dropped (so that a
+/// failed test leaves no server behind for the next).
+struct FakeDaemon {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl FakeDaemon {
+    fn start(id: u64, delay: Duration, log: Arc<Mutex<Vec<CommandRequest>>>) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let (up, is_up) = std::sync::mpsc::channel();
+        let t = std::thread::spawn(move || {
+            let server = CommandServer::create().unwrap();
+            up.send(()).unwrap();
+            let mut answered = 0;
+            while !flag.load(Ordering::Relaxed) {
+                match server.receive().unwrap() {
+                    Some(req) => {
+                        log.lock().unwrap().push(*req.request());
+                        std::thread::sleep(delay);
+                        answered += 1;
+                        let _ = req.reply(&CommandReply::accepted(id, answered, "latched"));
+                    }
+                    None => std::thread::sleep(Duration::from_millis(1)),
                 }
-                None => std::thread::sleep(Duration::from_millis(1)),
             }
+        });
+        // the daemon is there before the test sends
+        is_up.recv().unwrap();
+        Self {
+            stop,
+            thread: Some(t),
         }
-    });
-    // the daemon is there before the test sends
-    is_up.recv().unwrap();
-    t
+    }
+
+    fn stop(mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap();
+    }
+}
+
+impl Drop for FakeDaemon {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// A users file only its owner reads, as the bridge requires.
+fn users_file(name: &str, text: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("remote-users");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join(name);
+    std::fs::write(&f, text).unwrap();
+    std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o600)).unwrap();
+    f
 }
 
 /// A remote e-stop waits for the daemon as long as its `--timeout` says, not the bridge's own
@@ -180,10 +242,11 @@ fn command_server(id: u64, delay: Duration, stop: Arc<AtomicBool>) -> std::threa
 /// zenoh's "Timeout"), and the bridge's kept client follows a daemon restart.
 #[test]
 fn a_remote_e_stop_waits_its_timeout_for_a_slow_daemon_and_reaches_a_restarted_one() {
+    let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
     let (_b, endpoint) = bridge(&[]);
     let estop = CommandRequest::encode(&Command::EStop);
-    let stop = Arc::new(AtomicBool::new(false));
-    let slow = command_server(1, Duration::from_millis(2500), stop.clone());
+    let log = Arc::new(Mutex::new(vec![]));
+    let slow = FakeDaemon::start(1, Duration::from_millis(2500), log.clone());
     let r = Remote::open(&opts(&endpoint, None), "tuna").unwrap();
     let a = r.call(&estop, Duration::from_secs(10)).unwrap();
     assert!(a.accepted, "{a:?}");
@@ -194,16 +257,168 @@ fn a_remote_e_stop_waits_its_timeout_for_a_slow_daemon_and_reaches_a_restarted_o
         Ok(a) => assert!(!a.accepted && a.reason.contains("did not answer"), "{a:?}"),
         Err(e) => assert!(e.to_string().contains("no answer"), "{e}"),
     }
-    stop.store(true, Ordering::Relaxed);
-    slow.join().unwrap();
+    slow.stop();
     // the daemon restarts: the same bridge reaches the new one
-    let stop = Arc::new(AtomicBool::new(false));
-    let fresh = command_server(2, Duration::ZERO, stop.clone());
+    let fresh = FakeDaemon::start(2, Duration::ZERO, log.clone());
     let a = r.call(&estop, Duration::from_secs(10)).unwrap();
     assert!(a.accepted, "{a:?}");
     assert_eq!((a.generation, a.cycle), (2, 1), "{a:?}");
-    stop.store(true, Ordering::Relaxed);
-    fresh.join().unwrap();
+    fresh.stop();
+    assert!(log.lock().unwrap().iter().all(CommandRequest::is_estop));
+}
+
+/// zenoh sessions as a hostile or careless remote would open them.
+fn session(endpoint: &str, cred: Option<(&str, &str)>) -> zenoh::Session {
+    zenoh::open(client_config(endpoint, cred).unwrap())
+        .wait()
+        .unwrap()
+}
+
+fn swim_request() -> CommandRequest {
+    CommandRequest::encode(&Command::Swim(SwimChange {
+        freq_hz: Some(0.5),
+        ..SwimChange::default()
+    }))
+}
+
+/// A viewer, a user whose line in the users file has spaces around the name (zenoh trims
+/// them), a client of a fleet router linked with `--connect` (no user name), each asking with
+/// the command's key and with wider selectors that include it: none reaches the daemon. The
+/// operator, by the exact key, does; by a wider selector, does not.
+#[test]
+fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
+    let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
+    let users = users_file("acl", "op:op-pw\nviewer:view-pw\n  bob :bob-pw\n");
+    let (_tuna, endpoint) = bridge(&[
+        "--commands",
+        "--users",
+        users.to_str().unwrap(),
+        "--operators",
+        "op",
+    ]);
+    let (_salmon, fleet) = bridge_for("salmon", &["--connect", &endpoint]);
+    let log = Arc::new(Mutex::new(vec![]));
+    let server = FakeDaemon::start(7, Duration::ZERO, log.clone());
+    let body = serde_json::to_vec(&swim_request()).unwrap();
+    let wide = [
+        "finforce/tuna/command",
+        "finforce/tuna/*",
+        "finforce/tuna/**",
+        "finforce/*/command",
+        "finforce/**",
+        "**",
+    ];
+    let sessions = [
+        ("viewer", session(&endpoint, Some(("viewer", "view-pw")))),
+        ("bob", session(&endpoint, Some(("bob", "bob-pw")))),
+        ("a client of the fleet router", session(&fleet, None)),
+        ("the operator", session(&endpoint, Some(("op", "op-pw")))),
+    ];
+    // every attempt at once, each bounded by its own timeout
+    let mut pending = vec![];
+    for (who, s) in &sessions {
+        for sel in wide {
+            if *who == "the operator" && sel == "finforce/tuna/command" {
+                continue;
+            }
+            let replies = s
+                .get(sel)
+                .payload(body.clone())
+                .target(QueryTarget::All)
+                .timeout(Duration::from_secs(3))
+                .wait()
+                .unwrap();
+            pending.push((who, sel, replies));
+        }
+    }
+    for (who, sel, replies) in pending {
+        while let Ok(r) = replies.recv() {
+            if let Ok(sample) = r.result() {
+                let a: RemoteReply = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                assert!(!a.accepted, "{who} got {sel} accepted: {a:?}");
+            }
+        }
+    }
+    // the operator's own command, by its key: the daemon's answer, after every attempt
+    let o = opts(&endpoint, Some(("op", "op-pw")));
+    let a = Remote::open(&o, "tuna")
+        .unwrap()
+        .call(&swim_request(), Duration::from_secs(10))
+        .unwrap();
+    assert!(a.accepted && a.generation == 7, "{a:?}");
+    server.stop();
+    let got = log.lock().unwrap();
+    assert_eq!(
+        got.len(),
+        1,
+        "only the operator's command reached the daemon: {got:?}"
+    );
+    assert_eq!(got[0], swim_request());
+}
+
+/// A viewer that declares complete queryables under the vehicle's keys answering "accepted",
+/// and its liveliness token, cannot swallow an operator's e-stop: the daemon gets it, and the
+/// answer is the daemon's.
+#[test]
+fn a_viewer_that_answers_in_the_bridges_place_cannot_swallow_an_e_stop() {
+    let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
+    let users = users_file("rogue", "op:op-pw\nviewer:view-pw\n");
+    let (_b, endpoint) = bridge(&[
+        "--commands",
+        "--users",
+        users.to_str().unwrap(),
+        "--operators",
+        "op",
+    ]);
+    let log = Arc::new(Mutex::new(vec![]));
+    let server = FakeDaemon::start(3, Duration::ZERO, log.clone());
+    let rogue = session(&endpoint, Some(("viewer", "view-pw")));
+    let swallowed = serde_json::to_vec(&RemoteReply {
+        accepted: true,
+        generation: 99,
+        cycle: 99,
+        reason: "swallowed".into(),
+    })
+    .unwrap();
+    let mut held = vec![];
+    for k in [
+        "finforce/tuna/**",
+        "finforce/tuna/estop",
+        "finforce/*/estop",
+        "finforce/**",
+    ] {
+        let body = swallowed.clone();
+        held.push(
+            rogue
+                .declare_queryable(k)
+                .complete(true)
+                .callback(move |q| {
+                    let _ = q.reply(q.key_expr().clone(), body.clone()).wait();
+                })
+                .wait()
+                .unwrap(),
+        );
+    }
+    let _token = rogue
+        .liveliness()
+        .declare_token("finforce/tuna/alive")
+        .wait()
+        .unwrap();
+    let o = opts(&endpoint, Some(("op", "op-pw")));
+    let r = Remote::open(&o, "tuna").unwrap();
+    let a = r
+        .call(
+            &CommandRequest::encode(&Command::EStop),
+            Duration::from_secs(10),
+        )
+        .unwrap();
+    assert!(
+        a.accepted && a.generation == 3 && a.reason == "latched",
+        "{a:?}"
+    );
+    server.stop();
+    assert_eq!(log.lock().unwrap().len(), 1);
+    drop(held);
 }
 
 /// A fleet: a second vehicle's bridge links to the first (`--connect`), and a client of the

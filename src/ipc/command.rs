@@ -261,9 +261,14 @@ impl CommandRequest {
         r
     }
 
-    /// The typed command, or why it cannot be one.
+    /// The typed command, or why it cannot be one. An e-stop is an e-stop whatever its version
+    /// or its other fields hold: a finctl of another release, or a garbled request, still
+    /// stops the tail.
     pub fn decode(&self) -> Result<Command, Rejected> {
         let bad = |what: String| Err(Rejected::Malformed(what));
+        if self.is_estop() {
+            return Ok(Command::EStop);
+        }
         if self.version != COMMAND_VERSION {
             return bad(format!(
                 "command version {} (this finforced speaks {COMMAND_VERSION}): use the finctl \
@@ -588,7 +593,7 @@ mod tests {
 
     #[test]
     fn malformed_requests_are_named() {
-        let mut r = CommandRequest::encode(&Command::EStop);
+        let mut r = CommandRequest::encode(&Command::Swim(SwimChange::default()));
         r.version = 7;
         assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("version 7")));
         let mut r = CommandRequest::encode(&Command::EStop);
@@ -614,6 +619,30 @@ mod tests {
         r.mode = KEEP;
         r.controller = ControllerKind::ALL.len() as u8;
         assert!(matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("controller")));
+    }
+
+    #[test]
+    fn an_e_stop_is_latched_whatever_else_it_holds() {
+        let garbled = [
+            CommandRequest {
+                version: 0,
+                kind: KIND_ESTOP,
+                ..CommandRequest::default()
+            },
+            CommandRequest {
+                version: u32::MAX,
+                kind: KIND_ESTOP,
+                link: 200,
+                mode: 9,
+                controller: 77,
+                present: u32::MAX,
+                _pad: 5,
+                values: [f64::NAN; 9],
+            },
+        ];
+        for r in garbled {
+            assert_eq!(r.decode(), Ok(Command::EStop), "{r:?}");
+        }
     }
 
     #[test]

@@ -11,7 +11,8 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use zenoh::query::Query;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::query::{Query, Queryable};
 use zenoh::Wait;
 
 use super::{
@@ -79,7 +80,9 @@ pub struct BridgeStats {
     pub refused: u64,
 }
 
-/// Run until `stop`; `say` gets one line per event worth a log line.
+/// Run until `stop`; `say` gets one line per event worth a log line. The state and the
+/// heartbeat go out from this thread; commands and e-stops are answered on a thread each, so
+/// that neither a slow command nor a forwarded state can delay an e-stop.
 pub fn run(
     o: &BridgeOptions,
     stop: &AtomicBool,
@@ -100,12 +103,15 @@ pub fn run(
         .declare_publisher(key(v, "heartbeat"))
         .wait()
         .map_err(zerr("declare the heartbeat publisher"))?;
+    // complete: this bridge alone holds the whole answer for its keys
     let commands = session
         .declare_queryable(key(v, "command"))
+        .complete(true)
         .wait()
         .map_err(zerr("declare the command queryable"))?;
     let estops = session
         .declare_queryable(key(v, "estop"))
+        .complete(true)
         .wait()
         .map_err(zerr("declare the e-stop queryable"))?;
     let _alive = session
@@ -128,11 +134,41 @@ pub fn run(
             "off (the e-stop always)".into()
         }
     ));
+    std::thread::scope(|scope| {
+        let spawn = |queryable, kind: Kind| {
+            let name = format!("{me}-{}", kind.name());
+            scope.spawn(move || serve(queryable, kind, o, stop, &name))
+        };
+        let estop_thread = spawn(&estops, Kind::EStop);
+        let command_thread = spawn(&commands, Kind::Command);
+        let forwarded = forward(o, &session, &sub, &state, &beat, stop);
+        // the answering threads end with `stop`, or with this one's failure
+        stop.store(true, Ordering::Relaxed);
+        let mut st = BridgeStats::default();
+        for t in [estop_thread, command_thread] {
+            let (answered, refused) = t.join().expect("an answering thread never panics");
+            st.answered += answered;
+            st.refused += refused;
+        }
+        st.forwarded = forwarded?;
+        Ok(st)
+    })
+}
+
+/// Forward decimated states and publish the heartbeat until `stop`: the count forwarded.
+fn forward(
+    o: &BridgeOptions,
+    session: &zenoh::Session,
+    sub: &StateSubscriber,
+    state: &zenoh::pubsub::Publisher<'_>,
+    beat: &zenoh::pubsub::Publisher<'_>,
+    stop: &AtomicBool,
+) -> Result<u64, RemoteError> {
     let mut dec = Decimator::new(o.hz).expect("validated");
-    let mut st = BridgeStats::default();
-    let mut daemon = DaemonLink::new(me.clone());
+    let mut forwarded = 0;
     let (mut last_cycle, mut last_seen) = (None::<u64>, None::<Instant>);
     let mut next_beat = Instant::now();
+    let bridge = session.zid().to_string();
     while !stop.load(Ordering::Relaxed) {
         if let Some(s) = sub.wait(Duration::from_millis(10)).unwrap_or(None) {
             last_cycle = Some(s.cycle);
@@ -142,12 +178,7 @@ pub fn run(
                     .put(encode_state(&s))
                     .wait()
                     .map_err(zerr("publish a state"))?;
-                st.forwarded += 1;
-            }
-        }
-        for (q, estop_key) in [(&commands, false), (&estops, true)] {
-            while let Ok(Some(query)) = q.try_recv() {
-                answer(&query, estop_key, o, &mut daemon, &mut st);
+                forwarded += 1;
             }
         }
         if Instant::now() >= next_beat {
@@ -156,16 +187,58 @@ pub fn run(
                 vehicle: o.vehicle.clone(),
                 daemon_running: last_seen.is_some_and(|t| t.elapsed() < Duration::from_secs(1)),
                 last_cycle,
-                forwarded: st.forwarded,
+                forwarded,
                 hz: o.hz,
                 commands: o.commands,
+                bridge: bridge.clone(),
             };
             beat.put(serde_json::to_vec(&h).expect("a heartbeat serialises"))
                 .wait()
                 .map_err(zerr("publish the heartbeat"))?;
         }
     }
-    Ok(st)
+    Ok(forwarded)
+}
+
+/// Which queryable a thread answers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Command,
+    EStop,
+}
+
+impl Kind {
+    fn name(self) -> &'static str {
+        match self {
+            Kind::Command => "command",
+            Kind::EStop => "estop",
+        }
+    }
+}
+
+/// Answer one queryable's requests until `stop`, with a daemon client of this thread's own
+/// (an iceoryx2 port stays on the thread that made it): the counts answered and refused.
+fn serve(
+    queryable: &Queryable<FifoChannelHandler<Query>>,
+    kind: Kind,
+    o: &BridgeOptions,
+    stop: &AtomicBool,
+    me: &str,
+) -> (u64, u64) {
+    let mut daemon = DaemonLink::new(me.to_string());
+    let (mut answered, mut refused) = (0, 0);
+    while !stop.load(Ordering::Relaxed) {
+        if let Ok(Some(query)) = queryable.recv_timeout(Duration::from_millis(50)) {
+            let reply = answer(&query, kind, o, &mut daemon);
+            if !reply.accepted && reply.generation == 0 && reply.cycle == 0 {
+                refused += 1;
+            }
+            answered += 1;
+            let body = serde_json::to_vec(&reply).expect("a reply serialises");
+            let _ = query.reply(query.key_expr().clone(), body).wait();
+        }
+    }
+    (answered, refused)
 }
 
 fn refuse(reason: String) -> RemoteReply {
@@ -232,19 +305,48 @@ pub fn daemon_timeout(parameter: Option<&str>) -> Duration {
     Duration::from_secs_f64(s.clamp(0.1, 60.0))
 }
 
-/// Answer one request: refused by the bridge, or the daemon's own answer.
-fn answer(
-    q: &Query,
-    estop_key: bool,
-    o: &BridgeOptions,
-    daemon: &mut DaemonLink,
-    st: &mut BridgeStats,
-) {
-    let req: Result<CommandRequest, String> = match q.payload() {
-        Some(p) => serde_json::from_slice(&p.to_bytes()).map_err(|e| e.to_string()),
-        None => Err("no payload".into()),
-    };
-    let reply = match req {
+/// The request in a query's payload. On the e-stop key, any JSON object of the e-stop's kind
+/// is the e-stop, whatever its version or other fields (a remote finctl of another release
+/// still stops the tail).
+fn request_of(bytes: &[u8], estop_key: bool) -> Result<CommandRequest, String> {
+    match serde_json::from_slice::<CommandRequest>(bytes) {
+        Ok(r) => Ok(r),
+        Err(e) => {
+            let kind = serde_json::from_slice::<serde_json::Value>(bytes)
+                .ok()
+                .and_then(|v| v.get("kind")?.as_u64());
+            let estop = CommandRequest::encode(&crate::daemon::command::Command::EStop);
+            if estop_key && kind == Some(u64::from(estop.kind)) {
+                Ok(estop)
+            } else {
+                Err(e.to_string())
+            }
+        }
+    }
+}
+
+/// The longest an e-stop waits for the daemon's answer, whatever the client asks: the
+/// request is delivered at once, and the wait only confirms it.
+pub const ESTOP_WAIT_MAX: Duration = Duration::from_secs(5);
+
+/// Answer one request: refused by the bridge, or the daemon's own answer. Only a query of
+/// exactly this bridge's own key is forwarded (a wider selector that reached it is refused).
+fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut DaemonLink) -> RemoteReply {
+    let own = key(&o.vehicle, kind.name());
+    if q.key_expr().as_str() != own {
+        return refuse(format!(
+            "{} is not {own}: this bridge answers only its own keys, exactly",
+            q.key_expr()
+        ));
+    }
+    let estop_key = kind == Kind::EStop;
+    let req = q
+        .payload()
+        .map(|p| p.to_bytes())
+        .ok_or_else(|| "no payload".to_string())
+        .and_then(|b| request_of(&b, estop_key));
+    let wait = daemon_timeout(q.parameters().get(TIMEOUT_PARAMETER));
+    match req {
         Err(e) => refuse(format!("not a finforce command request: {e}")),
         Ok(r) if estop_key && !r.is_estop() => refuse(format!(
             "only the e-stop goes to {}",
@@ -258,22 +360,40 @@ fn answer(
              the e-stop always works",
             o.vehicle
         )),
-        Ok(r) => match daemon.call(&r, daemon_timeout(q.parameters().get(TIMEOUT_PARAMETER))) {
-            Ok(reply) => RemoteReply::from(&reply),
-            Err(e) => refuse(format!("vehicle {}: {e}", o.vehicle)),
-        },
-    };
-    if !reply.accepted && reply.generation == 0 && reply.cycle == 0 {
-        st.refused += 1;
+        Ok(r) => {
+            let wait = if estop_key {
+                wait.min(ESTOP_WAIT_MAX)
+            } else {
+                wait
+            };
+            match daemon.call(&r, wait) {
+                Ok(reply) => RemoteReply::from(&reply),
+                Err(e) => refuse(format!("vehicle {}: {e}", o.vehicle)),
+            }
+        }
     }
-    st.answered += 1;
-    let body = serde_json::to_vec(&reply).expect("a reply serialises");
-    let _ = q.reply(q.key_expr().clone(), body).wait();
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_e_stop_of_any_shape_is_an_e_stop_on_its_key_only() {
+        let estop = CommandRequest::encode(&crate::daemon::command::Command::EStop);
+        for odd in [
+            r#"{"kind": 3}"#,
+            r#"{"version": 99, "kind": 3, "values": "?"}"#,
+        ] {
+            assert_eq!(request_of(odd.as_bytes(), true), Ok(estop), "{odd}");
+            assert!(request_of(odd.as_bytes(), false).is_err(), "{odd}");
+        }
+        for junk in [&b"{\"kind\": 1}"[..], b"[3]", b"\xff", b""] {
+            assert!(request_of(junk, true).is_err());
+        }
+        let whole = serde_json::to_vec(&estop).unwrap();
+        assert_eq!(request_of(&whole, false), Ok(estop));
+    }
 
     #[test]
     fn the_daemon_wait_is_the_clients_timeout_within_bounds() {

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
+use zenoh::query::{QueryTarget, Reply};
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
@@ -227,45 +228,104 @@ impl Remote {
         let selector = format!("{k}?{TIMEOUT_PARAMETER}={}", timeout.as_secs_f64());
         let body = serde_json::to_vec(req).expect("a request serialises");
         let total = timeout + BRIDGE_MARGIN;
+        // every queryable that matches hears it: one that answers first in the bridge's
+        // place cannot hide the bridge's own answer, which alone is taken
         let replies = self
             .session
             .get(&selector)
             .payload(body)
+            .target(QueryTarget::All)
             .timeout(total)
             .wait()
             .map_err(zerr(format!("send to {k}")))?;
-        match replies.recv() {
-            Ok(r) => match r.result() {
-                Ok(s) => serde_json::from_slice(&s.payload().to_bytes()).map_err(|e| {
-                    RemoteError::Decode {
-                        vehicle: self.vehicle.clone(),
-                        why: format!("its answer: {e}"),
+        // the bridge's answer is the one from the zenoh id its heartbeat names (a vehicle's
+        // own keys take no remote put, so the heartbeat is the bridge's); the request is out
+        // already, and only the answer waits for a first heartbeat
+        let end = Instant::now() + total;
+        let (mut held, mut others, mut done) = (vec![], vec![], false);
+        while Instant::now() < end {
+            if !done {
+                let left = end.saturating_duration_since(Instant::now());
+                match replies.recv_timeout(left.min(Duration::from_millis(50))) {
+                    Ok(Some(r)) => held.push(r),
+                    Ok(None) => {}
+                    Err(_) => done = true,
+                }
+            } else {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let bridge = self.heartbeat().map(|h| h.bridge);
+            while let Some(r) = held.pop() {
+                let from = r.replier_id().map(|id| id.zid().to_string());
+                match (&from, &bridge) {
+                    // zenoh's own word (its timeout) comes from no replier, never an answer
+                    (None, _) if r.result().is_err() => return self.reply_of(r, total),
+                    (Some(f), Some(b)) if f == b => return self.reply_of(r, total),
+                    (_, None) => {
+                        held.push(r);
+                        break;
                     }
-                }),
-                Err(e) => Err(RemoteError::Zenoh {
-                    what: format!("vehicle {}", self.vehicle),
-                    why: match e.payload().try_to_string() {
-                        Ok(s) if s == "Timeout" => format!(
-                            "no answer from its bridge within {:.1} s: the link or the bridge \
-                             is slow, or it is gone (`finctl --remote ... list`); the command \
-                             may still have reached the daemon, so check `status`",
-                            total.as_secs_f64()
-                        ),
-                        Ok(s) => s.into_owned(),
-                        Err(_) => "an error".into(),
-                    },
-                }),
+                    _ => others.push(from.unwrap_or_else(|| "an unnamed replier".into())),
+                }
+            }
+            if done && held.is_empty() {
+                break;
+            }
+        }
+        if !req.is_estop() && self.heartbeat().is_some_and(|h| !h.commands) {
+            // the bridge's access control dropped it: commands are off there for everyone
+            return Ok(RemoteReply {
+                accepted: false,
+                generation: 0,
+                cycle: 0,
+                reason: format!(
+                    "remote commands are off on vehicle {} (its bridge runs without \
+                     --commands); the e-stop always works",
+                    self.vehicle
+                ),
+            });
+        }
+        Err(RemoteError::Zenoh {
+            what: format!("refused: {k}"),
+            why: match self.link() {
+                Link::Lost(_) => "the link to the vehicle's bridge is lost".into(),
+                Link::Up if !others.is_empty() => format!(
+                    "no answer from the vehicle's bridge within {:.1} s; ignored answers from \
+                     {} (not the bridge behind {})",
+                    total.as_secs_f64(),
+                    others.join(", "),
+                    key(&self.vehicle, "alive")
+                ),
+                Link::Up => format!(
+                    "no answer within {:.1} s: your zenoh user has no command rights on \
+                     vehicle {} (its bridge's --operators)",
+                    total.as_secs_f64(),
+                    self.vehicle
+                ),
             },
-            Err(_) => Err(RemoteError::Zenoh {
-                what: format!("refused: {k}"),
-                why: match self.link() {
-                    Link::Lost(_) => "the link to the vehicle's bridge is lost".into(),
-                    Link::Up => format!(
-                        "no answer within {:.1} s: your zenoh user has no command rights on \
-                         vehicle {} (its bridge's --operators)",
-                        total.as_secs_f64(),
-                        self.vehicle
+        })
+    }
+
+    /// The bridge's reply, decoded.
+    fn reply_of(&self, r: Reply, total: Duration) -> Result<RemoteReply, RemoteError> {
+        match r.result() {
+            Ok(s) => {
+                serde_json::from_slice(&s.payload().to_bytes()).map_err(|e| RemoteError::Decode {
+                    vehicle: self.vehicle.clone(),
+                    why: format!("its answer: {e}"),
+                })
+            }
+            Err(e) => Err(RemoteError::Zenoh {
+                what: format!("vehicle {}", self.vehicle),
+                why: match e.payload().try_to_string() {
+                    Ok(s) if s == "Timeout" => format!(
+                        "no answer from its bridge within {:.1} s: the link or the bridge \
+                         is slow, or it is gone (`finctl --remote ... list`); the command \
+                         may still have reached the daemon, so check `status`",
+                        total.as_secs_f64()
                     ),
+                    Ok(s) => s.into_owned(),
+                    Err(_) => "an error".into(),
                 },
             }),
         }

@@ -16,8 +16,11 @@
 //! Constraints: none of this runs on the control thread; the bridge is a process of its own
 //! beside finlog and finctl.
 
+pub mod acl;
 pub mod bridge;
 pub mod client;
+
+pub use acl::read_users;
 
 use std::path::Path;
 
@@ -142,6 +145,9 @@ pub struct Heartbeat {
     pub hz: f64,
     /// Whether remote commands (other than the e-stop) are open.
     pub commands: bool,
+    /// The bridge's zenoh id: a remote finctl takes a command's answer from it alone.
+    #[serde(default)]
+    pub bridge: String,
 }
 
 /// A command's answer on the wire (the daemon's [`CommandReply`], or the bridge's refusal).
@@ -275,72 +281,32 @@ pub fn bridge_config(
         &serde_json::to_string(&k).unwrap(),
     )?;
     insert(&mut c, "scouting/multicast/enabled", "false")?;
-    if let Some((file, operators)) = users {
-        let names = read_users(file)?;
-        for o in operators {
-            if !names.contains(o) {
-                return Err(RemoteError::Credentials {
-                    what: format!("--operators {o}: not a user of {}", file.display()),
-                });
+    let operators: &[String] = match users {
+        Some((file, operators)) => {
+            let names = read_users(file)?;
+            for o in operators {
+                if !names.contains(o) {
+                    return Err(RemoteError::Credentials {
+                        what: format!("--operators {o}: not a user of {}", file.display()),
+                    });
+                }
             }
+            insert(
+                &mut c,
+                "transport/auth/usrpwd/dictionary_file",
+                &serde_json::to_string(&file.display().to_string()).unwrap(),
+            )?;
+            operators
         }
-        insert(
-            &mut c,
-            "transport/auth/usrpwd/dictionary_file",
-            &serde_json::to_string(&file.display().to_string()).unwrap(),
-        )?;
-        let viewers: Vec<&String> = names.iter().filter(|n| !operators.contains(n)).collect();
-        if !viewers.is_empty() {
-            // the command queryable is neither visible to nor reachable by a viewer
-            let acl = serde_json::json!({
-                "enabled": true,
-                "default_permission": "allow",
-                "rules": [{
-                    "id": "no-commands",
-                    "permission": "deny",
-                    "flows": ["ingress", "egress"],
-                    "messages": ["query", "declare_queryable"],
-                    "key_exprs": [key(vehicle, "command")],
-                }],
-                "subjects": [{ "id": "viewers", "usernames": viewers }],
-                "policies": [{ "rules": ["no-commands"], "subjects": ["viewers"] }],
-            });
-            insert(&mut c, "access_control", &acl.to_string())?;
-        }
-    }
+        None => &[],
+    };
+    // always on: without users every remote session is a viewer
+    insert(
+        &mut c,
+        "access_control",
+        &acl::access_control(vehicle, operators).to_string(),
+    )?;
     Ok(c)
-}
-
-/// The user names of a zenoh user/password dictionary (`user:password` per line).
-pub fn read_users(file: &Path) -> Result<Vec<String>, RemoteError> {
-    let text = std::fs::read_to_string(file).map_err(|e| RemoteError::Credentials {
-        what: format!("--users {}: {e}", file.display()),
-    })?;
-    let mut names = vec![];
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() {
-            continue;
-        }
-        match line.split_once(':') {
-            Some((u, p)) if !u.is_empty() && !p.is_empty() => names.push(u.to_string()),
-            _ => {
-                return Err(RemoteError::Credentials {
-                    what: format!(
-                        "--users {} line {}: not user:password",
-                        file.display(),
-                        i + 1
-                    ),
-                })
-            }
-        }
-    }
-    if names.is_empty() {
-        return Err(RemoteError::Credentials {
-            what: format!("--users {}: no user:password line", file.display()),
-        });
-    }
-    Ok(names)
 }
 
 #[cfg(test)]
@@ -395,6 +361,8 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let f = dir.join("users");
         std::fs::write(&f, "op:secret\nview:pw\n").unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o600)).unwrap();
         assert_eq!(read_users(&f).unwrap(), ["op", "view"]);
         let l = [DEFAULT_LISTEN.to_string()];
         assert!(bridge_config("t", &l, &[], Some((&f, &["op".into()]))).is_ok());

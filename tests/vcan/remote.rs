@@ -10,6 +10,7 @@ use std::process::{Command, Output, Stdio};
 use std::sync::mpsc;
 
 use serde_json::Value;
+use zenoh::Wait;
 
 use super::daemon::{finctl, lockstep_pair};
 use super::procs::free_port;
@@ -55,6 +56,8 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     std::fs::create_dir_all(&dir).unwrap();
     let users = dir.join("users");
     std::fs::write(&users, "op:op-secret\nviewer:view-secret\n").unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&users, std::fs::Permissions::from_mode(0o600)).unwrap();
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let bridge = Proc::spawn(
@@ -116,7 +119,48 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     let o = finctl(&["status", "--json"]);
     let s: Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(s["links"][2]["setpoint"]["ks_n_per_m"], 30000.0);
-    // the e-stop works for a viewer too, and the reset for the operator
+    // the e-stop works for a viewer too, and the reset for the operator; a viewer that
+    // answers "accepted" in the bridge's place, on every key that includes the e-stop's,
+    // swallows none: the daemon latches it
+    let rogue = zenoh::open(
+        finforce::remote::client_config(&endpoint, Some(("viewer", "view-secret"))).unwrap(),
+    )
+    .wait()
+    .unwrap();
+    let swallowed = serde_json::to_vec(&finforce::remote::RemoteReply {
+        accepted: true,
+        generation: 99,
+        cycle: 99,
+        reason: "swallowed".into(),
+    })
+    .unwrap();
+    let mut held = vec![];
+    for k in [
+        "finforce/tuna/**",
+        "finforce/tuna/estop",
+        "finforce/*/estop",
+        "finforce/**",
+    ] {
+        let body = swallowed.clone();
+        held.push(
+            rogue
+                .declare_queryable(k)
+                .complete(true)
+                .callback(move |q| {
+                    let _ = q.reply(q.key_expr().clone(), body.clone()).wait();
+                })
+                .wait()
+                .unwrap(),
+        );
+    }
+    let o = remote(&endpoint, op, &ESTOP);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("E-STOP latched"), "{}", text(&o));
+    assert!(!text(&o).contains("swallowed"), "{}", text(&o));
+    drop(held);
+    drop(rogue);
+    let o = remote(&endpoint, op, &["reset", "--timeout", SLOW]);
+    assert!(o.status.success(), "{}", text(&o));
     let o = remote(&endpoint, viewer, &ESTOP);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("E-STOP latched"), "{}", text(&o));

@@ -1,0 +1,324 @@
+//! The bridge's zenoh access control and its users file: who may do what on a vehicle's
+//! router. It fails closed: `default_permission` is deny, and each right is an explicit
+//! allow for a key that *includes* the message's key (zenoh's rule), so a wide selector such
+//! as `finforce/V/*` or `finforce/**` matches no allow and is dropped.
+//!
+//! Subjects: every remote session (a client, or a router linked with `--connect`, with or
+//! without a user name) is a viewer; the users named in `--operators` are operators too.
+//! - viewers: subscribe to `state` and `heartbeat`, follow and query `alive`, query `estop`;
+//!   receive what those carry; relay another vehicle's keys through a fleet link;
+//! - operators: also query `command` and receive its reply;
+//! - nobody remote may put, delete, reply, or declare a queryable or liveliness token under
+//!   this vehicle's own `finforce/V/**`, and no query under it leaves this router: only the
+//!   bridge's own session (not a transport face, so outside the ACL) answers for V.
+//!
+//! The users file is zenoh's user/password dictionary, read here as zenoh reads it (the first
+//! `:` splits; user and password trimmed), so that an `--operators` name means the user zenoh
+//! authenticates.
+//!
+//! Constraints: built once at the bridge's start; no state.
+
+use std::os::unix::fs::MetadataExt;
+use std::path::Path;
+
+use serde_json::{json, Value};
+
+use super::{key, RemoteError};
+
+/// One rule: `(id, permission, flow, messages, keys)`.
+type Rule = (
+    &'static str,
+    &'static str,
+    &'static str,
+    Vec<&'static str>,
+    Vec<String>,
+);
+
+/// The rule sets of a vehicle's router.
+fn rules(vehicle: &str) -> Vec<Rule> {
+    let any = |what: &str| format!("finforce/*/{what}");
+    let feeds = vec![any("state"), any("heartbeat")];
+    let own = vec![format!("finforce/{vehicle}/**")];
+    vec![
+        // what a viewer asks of this router
+        (
+            "watch",
+            "allow",
+            "ingress",
+            vec!["declare_subscriber"],
+            feeds.clone(),
+        ),
+        (
+            "follow",
+            "allow",
+            "ingress",
+            vec!["declare_liveliness_subscriber", "liveliness_query"],
+            vec![any("alive")],
+        ),
+        (
+            "estop",
+            "allow",
+            "ingress",
+            vec!["query"],
+            vec![any("estop")],
+        ),
+        // what it receives
+        ("feeds", "allow", "egress", vec!["put"], feeds.clone()),
+        (
+            "alive",
+            "allow",
+            "egress",
+            vec!["liveliness_token"],
+            vec![any("alive")],
+        ),
+        (
+            "estop-replies",
+            "allow",
+            "egress",
+            vec!["reply", "declare_queryable"],
+            vec![any("estop")],
+        ),
+        // a fleet link relays another vehicle's keys both ways
+        (
+            "fleet-feeds",
+            "allow",
+            "ingress",
+            vec!["put"],
+            feeds.clone(),
+        ),
+        (
+            "fleet-alive",
+            "allow",
+            "ingress",
+            vec!["liveliness_token"],
+            vec![any("alive")],
+        ),
+        (
+            "fleet-estop",
+            "allow",
+            "ingress",
+            vec!["declare_queryable", "reply"],
+            vec![any("estop")],
+        ),
+        (
+            "fleet-watch",
+            "allow",
+            "egress",
+            vec!["declare_subscriber"],
+            feeds,
+        ),
+        (
+            "fleet-follow",
+            "allow",
+            "egress",
+            vec!["declare_liveliness_subscriber", "liveliness_query"],
+            vec![any("alive")],
+        ),
+        (
+            "fleet-query",
+            "allow",
+            "egress",
+            vec!["query"],
+            vec![any("estop")],
+        ),
+        // nobody remote speaks for this vehicle, nor hears its queries
+        (
+            "own-keys",
+            "deny",
+            "ingress",
+            vec![
+                "put",
+                "delete",
+                "reply",
+                "declare_queryable",
+                "liveliness_token",
+            ],
+            own.clone(),
+        ),
+        (
+            "own-queries",
+            "deny",
+            "egress",
+            vec!["query", "liveliness_query"],
+            own,
+        ),
+        // an operator's rights: this vehicle's command queryable
+        (
+            "command",
+            "allow",
+            "ingress",
+            vec!["query"],
+            vec![key(vehicle, "command")],
+        ),
+        (
+            "command-replies",
+            "allow",
+            "egress",
+            vec!["reply", "declare_queryable"],
+            vec![key(vehicle, "command")],
+        ),
+    ]
+}
+
+/// The operators' rule ids; every other rule applies to every remote subject.
+const OPERATOR_RULES: [&str; 2] = ["command", "command-replies"];
+
+/// zenoh's `access_control` for vehicle `vehicle`'s router: default deny, viewers' rights for
+/// every remote subject, the command for `operators` (user names zenoh authenticated).
+pub fn access_control(vehicle: &str, operators: &[String]) -> Value {
+    let rules = rules(vehicle);
+    let viewer_ids: Vec<&str> = rules
+        .iter()
+        .map(|r| r.0)
+        .filter(|id| !OPERATOR_RULES.contains(id))
+        .collect();
+    let rules_json: Vec<Value> = rules
+        .iter()
+        .map(|(id, permission, flow, messages, keys)| {
+            json!({
+                "id": id,
+                "permission": permission,
+                "flows": [flow],
+                "messages": messages,
+                "key_exprs": keys,
+            })
+        })
+        .collect();
+    // a subject with no property matches every session, whichever way it arrived
+    let mut subjects = vec![json!({ "id": "remote" })];
+    let mut policies = vec![json!({ "rules": viewer_ids, "subjects": ["remote"] })];
+    if !operators.is_empty() {
+        subjects.push(json!({ "id": "operators", "usernames": operators }));
+        policies.push(json!({ "rules": OPERATOR_RULES, "subjects": ["operators"] }));
+    }
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules_json,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}
+
+/// The user names of a zenoh user/password dictionary (`user:password` per line), as zenoh
+/// reads them: split at the first `:`, user and password trimmed, neither empty, each user
+/// once. The file must be a regular file that nobody but its owner can read or write.
+pub fn read_users(file: &Path) -> Result<Vec<String>, RemoteError> {
+    let shown = file.display();
+    let bad = |what: String| RemoteError::Credentials { what };
+    let meta = std::fs::metadata(file).map_err(|e| bad(format!("--users {shown}: {e}")))?;
+    if meta.is_file() && meta.mode() & 0o077 != 0 {
+        return Err(bad(format!(
+            "--users {shown}: mode {:04o} lets others than its owner read or change the \
+             passwords: chmod 600 {shown}",
+            meta.mode() & 0o7777
+        )));
+    }
+    let text = crate::files::read_text(file).map_err(|e| bad(format!("--users {shown}: {e}")))?;
+    let mut names: Vec<String> = vec![];
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let at = |why: &str| bad(format!("--users {shown} line {}: {why}", i + 1));
+        let (u, p) = line
+            .split_once(':')
+            .ok_or_else(|| at("not user:password"))?;
+        let (u, p) = (u.trim(), p.trim());
+        if u.is_empty() || p.is_empty() {
+            return Err(at("not user:password (an empty user or password)"));
+        }
+        if names.iter().any(|n| n == u) {
+            return Err(at(&format!(
+                "user {u:?} again (zenoh keeps only one password)"
+            )));
+        }
+        names.push(u.to_string());
+    }
+    if names.is_empty() {
+        return Err(bad(format!("--users {shown}: no user:password line")));
+    }
+    Ok(names)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    fn private(f: &Path, text: &str) {
+        std::fs::write(f, text).unwrap();
+        std::fs::set_permissions(f, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+
+    #[test]
+    fn users_are_read_as_zenoh_reads_them() {
+        let dir = std::env::temp_dir().join(format!("finforce-acl-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("users");
+        private(&f, "op:secret\n  bob :pw \nview: a:b\n");
+        assert_eq!(read_users(&f).unwrap(), ["op", "bob", "view"]);
+        for (text, why) in [
+            ("op\n", "line 1: not user:password"),
+            (" :pw\n", "line 1: not user:password"),
+            ("op: \n", "line 1: not user:password"),
+            ("op:a\nop :b\n", "line 2: user \"op\" again"),
+            ("\n\n", "no user:password line"),
+        ] {
+            private(&f, text);
+            let e = read_users(&f).unwrap_err().to_string();
+            assert!(e.contains(why) && e.contains("--users"), "{text:?}: {e}");
+        }
+        private(&f, "op:secret\n");
+        for mode in [0o640, 0o604, 0o620] {
+            std::fs::set_permissions(&f, std::fs::Permissions::from_mode(mode)).unwrap();
+            let e = read_users(&f).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("mode {mode:04o}")) && e.contains("chmod 600"),
+                "{e}"
+            );
+        }
+        let e = read_users(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(read_users(&f).unwrap_err().to_string().contains("--users"));
+    }
+
+    #[test]
+    fn the_acl_denies_by_default_and_gives_the_command_to_operators_only() {
+        let acl = access_control("tuna", &["op".to_string()]);
+        assert_eq!(acl["default_permission"], "deny");
+        let rules = acl["rules"].as_array().unwrap();
+        let rule = |id: &str| rules.iter().find(|r| r["id"] == id).unwrap().clone();
+        assert_eq!(
+            rule("command")["key_exprs"],
+            json!(["finforce/tuna/command"])
+        );
+        // no allow rule names the command key but the operators'
+        for r in rules.iter().filter(|r| r["permission"] == "allow") {
+            let keys = r["key_exprs"].to_string();
+            let command = keys.contains("command");
+            assert_eq!(
+                command,
+                OPERATOR_RULES.contains(&r["id"].as_str().unwrap()),
+                "{r}"
+            );
+        }
+        assert_eq!(rule("own-keys")["key_exprs"], json!(["finforce/tuna/**"]));
+        let policies = acl["policies"].as_array().unwrap();
+        assert_eq!(policies[1]["subjects"], json!(["operators"]));
+        assert_eq!(acl["subjects"][1]["usernames"], json!(["op"]));
+        // without operators: viewers only
+        let acl = access_control("tuna", &[]);
+        assert_eq!(acl["policies"].as_array().unwrap().len(), 1);
+        assert_eq!(acl["subjects"].as_array().unwrap().len(), 1);
+        // zenoh takes it
+        let mut c = zenoh::Config::default();
+        c.insert_json5(
+            "access_control",
+            &access_control("tuna", &["op".into()]).to_string(),
+        )
+        .unwrap();
+    }
+}
