@@ -19,7 +19,7 @@ use finforce::ipc::command::{CommandReply, CommandRequest, CommandServer};
 use finforce::ipc::relay::Relay;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
 use finforce::remote::client::{list, Link, Remote, RemoteOptions};
-use finforce::remote::{client_config, encode_state, RemoteReply};
+use finforce::remote::{client_config, encode_state, RemoteReply, TlsFiles};
 use zenoh::query::QueryTarget;
 use zenoh::Wait;
 
@@ -66,6 +66,7 @@ fn opts(endpoint: &str, cred: Option<(&str, &str)>) -> RemoteOptions {
     RemoteOptions {
         endpoint: endpoint.into(),
         credentials: cred.map(|(u, p)| (u.into(), p.into())),
+        tls: TlsFiles::default(),
     }
 }
 
@@ -237,6 +238,136 @@ fn users_file(name: &str, text: &str) -> std::path::PathBuf {
     f
 }
 
+/// A CA, a second CA nobody trusts, and certificates the first signed for 127.0.0.1 (a
+/// bridge) and for a client, made with openssl in `name`'s own directory; `None` (the test
+/// skipped, loudly) where openssl is missing and the tools are not required.
+fn certs(name: &str) -> Option<std::path::PathBuf> {
+    use std::process::Command;
+    if Command::new("openssl").arg("version").output().is_err() {
+        assert!(
+            std::env::var_os("FINFORCE_REQUIRE_TOOLS").is_none(),
+            "openssl is missing (apt-get install openssl)"
+        );
+        eprintln!("SKIPPED: openssl is missing (apt-get install openssl)");
+        return None;
+    }
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("tls-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |args: &[&str]| {
+        let o = Command::new("openssl")
+            .args(args)
+            .current_dir(&dir)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    let ec = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:P-256",
+        "-nodes",
+    ];
+    for ca in ["ca", "rogue-ca"] {
+        let (key, pem, subj) = (
+            format!("{ca}.key"),
+            format!("{ca}.pem"),
+            format!("/CN={ca}"),
+        );
+        let mut a = vec!["req", "-x509"];
+        a.extend_from_slice(&ec);
+        a.extend_from_slice(&["-keyout", &key, "-out", &pem, "-days", "2", "-subj", &subj]);
+        run(&a);
+    }
+    std::fs::write(
+        dir.join("leaf.ext"),
+        "subjectAltName=IP:127.0.0.1,DNS:localhost\nextendedKeyUsage=serverAuth,clientAuth\n\
+         basicConstraints=CA:FALSE\n",
+    )
+    .unwrap();
+    for leaf in ["bridge", "client"] {
+        let (key, csr, pem) = (
+            format!("{leaf}.key"),
+            format!("{leaf}.csr"),
+            format!("{leaf}.pem"),
+        );
+        let subj = format!("/CN={leaf}");
+        let mut a = vec!["req"];
+        a.extend_from_slice(&ec);
+        a.extend_from_slice(&["-keyout", &key, "-out", &csr, "-subj", &subj]);
+        run(&a);
+        run(&[
+            "x509",
+            "-req",
+            "-in",
+            &csr,
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            &pem,
+            "-days",
+            "2",
+            "-extfile",
+            "leaf.ext",
+        ]);
+    }
+    Some(dir)
+}
+
+fn path(dir: &std::path::Path, f: &str) -> String {
+    dir.join(f).to_str().unwrap().to_string()
+}
+
+/// TLS files of a client: the CA `ca`, and the client's certificate when `cert`.
+fn client_tls(dir: &std::path::Path, ca: &str, cert: bool) -> TlsFiles {
+    TlsFiles {
+        ca: Some(dir.join(ca)),
+        cert: cert.then(|| dir.join("client.pem")),
+        key: cert.then(|| dir.join("client.key")),
+    }
+}
+
+/// `finctl bridge --vehicle VEHICLE` on a free loopback TLS port with the test CA's bridge
+/// certificate, and ARGS; once it serves.
+fn tls_bridge(vehicle: &str, dir: &std::path::Path, args: &[&str]) -> (Proc, String) {
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let (cert, key) = (path(dir, "bridge.pem"), path(dir, "bridge.key"));
+    let mut a = vec!["bridge", "--vehicle", vehicle, "--listen", &endpoint];
+    a.extend_from_slice(&["--tls-cert", &cert, "--tls-key", &key]);
+    a.extend_from_slice(args);
+    let ready = format!("bridge for vehicle {vehicle}");
+    (Proc::spawn(FINCTL, &a, &ready), endpoint)
+}
+
+/// A second vehicle's bridge linked to `endpoint` over TLS, as user `salmon` of that bridge.
+fn salmon_linked_to(endpoint: &str, dir: &std::path::Path, args: &[&str]) -> (Proc, String) {
+    let users = users_file("salmon", "op:op-pw\n");
+    let password = users_file("salmon-password", "salmon-pw\n");
+    let ca = path(dir, "ca.pem");
+    let mut a = vec![
+        "--user",
+        "salmon",
+        "--password-file",
+        password.to_str().unwrap(),
+        "--connect",
+        endpoint,
+        "--tls-ca",
+        &ca,
+        "--users",
+        users.to_str().unwrap(),
+    ];
+    a.extend_from_slice(args);
+    bridge_for("salmon", &a)
+}
+
 /// A remote e-stop waits for the daemon as long as its `--timeout` says, not the bridge's own
 /// 2 s (a loaded vehicle computer answered one after 2 s, and the remote finctl saw only
 /// zenoh's "Timeout"), and the bridge's kept client follows a daemon restart.
@@ -268,8 +399,8 @@ fn a_remote_e_stop_waits_its_timeout_for_a_slow_daemon_and_reaches_a_restarted_o
 }
 
 /// zenoh sessions as a hostile or careless remote would open them.
-fn session(endpoint: &str, cred: Option<(&str, &str)>) -> zenoh::Session {
-    zenoh::open(client_config(endpoint, cred).unwrap())
+fn session(endpoint: &str, cred: Option<(&str, &str)>, tls: &TlsFiles) -> zenoh::Session {
+    zenoh::open(client_config(endpoint, cred, tls).unwrap())
         .wait()
         .unwrap()
 }
@@ -287,16 +418,25 @@ fn swim_request() -> CommandRequest {
 /// operator, by the exact key, does; by a wider selector, does not.
 #[test]
 fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
+    let Some(dir) = certs("acl") else { return };
     let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
-    let users = users_file("acl", "op:op-pw\nviewer:view-pw\n  bob :bob-pw\n");
-    let (_tuna, endpoint) = bridge(&[
-        "--commands",
-        "--users",
-        users.to_str().unwrap(),
-        "--operators",
-        "op",
-    ]);
-    let (_salmon, fleet) = bridge_for("salmon", &["--connect", &endpoint]);
+    let users = users_file(
+        "acl",
+        "op:op-pw\nviewer:view-pw\n  bob :bob-pw\nsalmon:salmon-pw\n",
+    );
+    let (_tuna, endpoint) = tls_bridge(
+        "tuna",
+        &dir,
+        &[
+            "--commands",
+            "--users",
+            users.to_str().unwrap(),
+            "--operators",
+            "op",
+        ],
+    );
+    let (_salmon, fleet) = salmon_linked_to(&endpoint, &dir, &[]);
+    let tls = client_tls(&dir, "ca.pem", false);
     let log = Arc::new(Mutex::new(vec![]));
     let server = FakeDaemon::start(7, Duration::ZERO, log.clone());
     let body = serde_json::to_vec(&swim_request()).unwrap();
@@ -308,11 +448,25 @@ fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
         "finforce/**",
         "**",
     ];
+    let plain = TlsFiles::default();
     let sessions = [
-        ("viewer", session(&endpoint, Some(("viewer", "view-pw")))),
-        ("bob", session(&endpoint, Some(("bob", "bob-pw")))),
-        ("a client of the fleet router", session(&fleet, None)),
-        ("the operator", session(&endpoint, Some(("op", "op-pw")))),
+        (
+            "viewer",
+            session(&endpoint, Some(("viewer", "view-pw")), &tls),
+        ),
+        ("bob", session(&endpoint, Some(("bob", "bob-pw")), &tls)),
+        (
+            "the fleet router's user",
+            session(&endpoint, Some(("salmon", "salmon-pw")), &tls),
+        ),
+        (
+            "a client of the fleet router",
+            session(&fleet, Some(("op", "op-pw")), &plain),
+        ),
+        (
+            "the operator",
+            session(&endpoint, Some(("op", "op-pw")), &tls),
+        ),
     ];
     // every attempt at once, each bounded by its own timeout
     let mut pending = vec![];
@@ -340,7 +494,10 @@ fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
         }
     }
     // the operator's own command, by its key: the daemon's answer, after every attempt
-    let o = opts(&endpoint, Some(("op", "op-pw")));
+    let o = RemoteOptions {
+        tls,
+        ..opts(&endpoint, Some(("op", "op-pw")))
+    };
     let a = Remote::open(&o, "tuna")
         .unwrap()
         .call(&swim_request(), Duration::from_secs(10))
@@ -372,7 +529,7 @@ fn a_viewer_that_answers_in_the_bridges_place_cannot_swallow_an_e_stop() {
     ]);
     let log = Arc::new(Mutex::new(vec![]));
     let server = FakeDaemon::start(3, Duration::ZERO, log.clone());
-    let rogue = session(&endpoint, Some(("viewer", "view-pw")));
+    let rogue = session(&endpoint, Some(("viewer", "view-pw")), &TlsFiles::default());
     let swallowed = serde_json::to_vec(&RemoteReply {
         accepted: true,
         generation: 99,
@@ -421,18 +578,132 @@ fn a_viewer_that_answers_in_the_bridges_place_cannot_swallow_an_e_stop() {
     drop(held);
 }
 
+/// Over TLS with client certificates: an operator's command reaches the daemon; a client
+/// without a certificate, or trusting another CA, is refused at the connection; and a bridge
+/// refuses at start to listen beyond loopback on plain TCP, or without users, and to link to
+/// a router without TLS.
+#[test]
+fn tls_carries_the_bridge_and_plain_links_beyond_loopback_are_refused() {
+    let Some(dir) = certs("mtls") else { return };
+    let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
+    let users = users_file("mtls", "op:op-pw\n");
+    let ca = path(&dir, "ca.pem");
+    let (_b, endpoint) = tls_bridge(
+        "tuna",
+        &dir,
+        &[
+            "--tls-ca",
+            &ca,
+            "--users",
+            users.to_str().unwrap(),
+            "--commands",
+            "--operators",
+            "op",
+        ],
+    );
+    let log = Arc::new(Mutex::new(vec![]));
+    let server = FakeDaemon::start(5, Duration::ZERO, log.clone());
+    let o = RemoteOptions {
+        tls: client_tls(&dir, "ca.pem", true),
+        ..opts(&endpoint, Some(("op", "op-pw")))
+    };
+    let a = Remote::open(&o, "tuna")
+        .unwrap()
+        .call(&swim_request(), Duration::from_secs(10))
+        .unwrap();
+    assert!(a.accepted && a.generation == 5, "{a:?}");
+    for (tls, who) in [
+        (client_tls(&dir, "ca.pem", false), "no client certificate"),
+        (client_tls(&dir, "rogue-ca.pem", true), "another CA"),
+    ] {
+        let e = Remote::open(&RemoteOptions { tls, ..o.clone() }, "tuna")
+            .err()
+            .unwrap_or_else(|| panic!("{who}: connected"))
+            .to_string();
+        assert!(e.contains("cannot reach"), "{who}: {e}");
+    }
+    server.stop();
+    assert_eq!(log.lock().unwrap().len(), 1);
+    let far = format!("0.0.0.0:{}", free_port());
+    let (tcp_far, tls_far) = (format!("tcp/{far}"), format!("tls/{far}"));
+    let (cert, key) = (path(&dir, "bridge.pem"), path(&dir, "bridge.key"));
+    let local = format!("tcp/127.0.0.1:{}", free_port());
+    for (args, says) in [
+        (vec!["--listen", &tcp_far], "only with TLS"),
+        (
+            vec!["--listen", &tls_far, "--tls-cert", &cert, "--tls-key", &key],
+            "every client must authenticate: --users FILE",
+        ),
+        (
+            vec!["--listen", &local, "--connect", &endpoint],
+            "--users FILE",
+        ),
+        (
+            vec![
+                "--listen",
+                &local,
+                "--users",
+                users.to_str().unwrap(),
+                "--connect",
+                &local,
+            ],
+            "needs TLS",
+        ),
+    ] {
+        let out = std::process::Command::new(FINCTL)
+            .args(["bridge", "--vehicle", "tuna"])
+            .args(&args)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(says), "{args:?}: {e}");
+    }
+}
+
+/// With remote commands off, a command is refused by the bridge's access control for every
+/// user, and the remote finctl says why (the bridge's heartbeat tells it); the e-stop still
+/// goes through.
+#[test]
+fn with_remote_commands_off_a_command_is_refused_and_said_so() {
+    let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
+    let (_b, endpoint) = bridge(&[]);
+    let log = Arc::new(Mutex::new(vec![]));
+    let server = FakeDaemon::start(4, Duration::ZERO, log.clone());
+    let r = Remote::open(&opts(&endpoint, None), "tuna").unwrap();
+    let a = r.call(&swim_request(), Duration::from_secs(5)).unwrap();
+    assert!(
+        !a.accepted && a.reason.contains("remote commands are off"),
+        "{a:?}"
+    );
+    let a = r
+        .call(
+            &CommandRequest::encode(&Command::EStop),
+            Duration::from_secs(10),
+        )
+        .unwrap();
+    assert!(a.accepted && a.generation == 4, "{a:?}");
+    server.stop();
+    assert!(log.lock().unwrap().iter().all(CommandRequest::is_estop));
+}
+
 /// A fleet: a second vehicle's bridge links to the first (`--connect`), and a client of the
 /// first lists both, each with its own heartbeat, and watches either.
 #[test]
 fn a_client_of_one_bridge_lists_every_vehicle_linked_to_it() {
+    let Some(dir) = certs("fleet") else { return };
     let _one = PUBLISHING.lock().unwrap_or_else(|e| e.into_inner());
-    let (tuna, endpoint) = bridge_for("tuna", &[]);
-    let (salmon, _) = bridge_for("salmon", &["--connect", &endpoint, "--hz", "20"]);
+    let users = users_file("fleet", "op:op-pw\nsalmon:salmon-pw\n");
+    let (tuna, endpoint) = tls_bridge("tuna", &dir, &["--users", users.to_str().unwrap()]);
+    let (salmon, _) = salmon_linked_to(&endpoint, &dir, &["--hz", "20"]);
     // as in finforced: the relay forwards to finforce/view, where the bridge attaches
     let _relay = Relay::start().unwrap();
     let mut p = StatePublisher::create().unwrap();
     let mut k = 0;
-    let o = opts(&endpoint, None);
+    let o = RemoteOptions {
+        tls: client_tls(&dir, "ca.pem", false),
+        ..opts(&endpoint, Some(("op", "op-pw")))
+    };
     // the second router's liveliness token reaches the first once the two have linked
     let end = Instant::now() + WAIT;
     let vehicles = loop {

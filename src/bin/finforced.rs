@@ -231,26 +231,35 @@ fn daemon(args: &Args) -> Result<()> {
     // the viewers' feed: its subscriber exists before the control thread's publisher, so
     // their connection is made before the first cycle and a finctl coming and going never
     // touches the control thread (`ipc::relay`); spawned with the signals blocked, as that
-    // thread was
+    // thread was. The operator's desk (commands, the config feed) exists before the first
+    // cycle too: the loop never drives a valve without an e-stop path.
     block_signals(true);
-    let relay = ipc::relay::Relay::start();
+    let relay = ipc::relay::Relay::start().context("the relay of finforce/state to finforce/view");
     block_signals(false);
-    let _ = go_tx.send(relay.is_ok());
-    let relay = match relay {
-        Ok(r) => r,
-        Err(e) => {
+    let desk = relay.as_ref().ok().map(|_| -> Result<Desk> {
+        let server = ipc::command::CommandServer::create().context("finforce/command")?;
+        let feed = ipc::config_feed::ConfigPublisher::create().context("finforce/config")?;
+        Ok(Desk::new(cfg.clone(), Some(server)).with_feed(feed))
+    });
+    let (relay, mut desk) = match (relay, desk) {
+        (Ok(r), Some(Ok(d))) => (r, d),
+        (relay, desk) => {
+            let _ = go_tx.send(false);
             let _ = handle.join();
-            return Err(e).context("the relay of finforce/state to finforce/view");
+            let e = match (relay, desk) {
+                (Err(e), _) | (_, Some(Err(e))) => e,
+                _ => anyhow!("the operator's desk was not made"),
+            };
+            return Err(e.context("no valve was enabled: the control loop never started"));
         }
     };
-    let server = ipc::command::CommandServer::create().context("finforce/command")?;
-    let feed = ipc::config_feed::ConfigPublisher::create().context("finforce/config")?;
-    let mut desk = Desk::new(cfg.clone(), Some(server)).with_feed(feed);
-    supervise(args, &mut desk, &ctl, &mut signals, &handle);
+    let _ = go_tx.send(true);
+    let supervised = supervise(args, &mut desk, &ctl, &mut signals, &handle);
     desk.close(&ctl);
     let summary = handle
         .join()
         .map_err(|_| anyhow!("the control thread panicked"))??;
+    supervised?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     // after the last cycle: the viewers get it too
     let r = relay.stop();
@@ -315,8 +324,10 @@ fn supervise(
     ctl: &Control,
     signals: &mut Signals,
     handle: &std::thread::JoinHandle<Result<RunSummary>>,
-) {
+) -> Result<()> {
     let watchdog = sd_notify::watchdog_enabled();
+    let mut desk_failing = None::<Instant>;
+    let mut result = Ok(());
     let mut ready = false;
     let mut fed_at = 0u64;
     let mut last_feed = Instant::now();
@@ -344,8 +355,23 @@ fn supervise(
             }
         }
         match desk.poll(ctl) {
-            Ok(decisions) => decisions.iter().for_each(log_decision),
-            Err(e) => warn!("finforce/command: {e}"),
+            Ok(decisions) => {
+                decisions.iter().for_each(log_decision);
+                desk_failing = None;
+            }
+            Err(e) => {
+                warn!("finforce/command: {e}");
+                // a desk that stays broken is no e-stop path: stop on a neutral cycle
+                let since = *desk_failing.get_or_insert_with(Instant::now);
+                if since.elapsed() >= DESK_GRACE && result.is_ok() {
+                    error!(
+                        "finforce/command failing for {} s: valves to neutral, stopping",
+                        DESK_GRACE.as_secs()
+                    );
+                    ctl.stop.store(true, Ordering::Relaxed);
+                    result = Err(anyhow!("finforce/command failed: {e}"));
+                }
+            }
         }
         for e in desk.take_feed_errors() {
             warn!("finforce/config: {e}");
@@ -404,7 +430,12 @@ fn supervise(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    result
 }
+
+/// How long the operator's desk may fail before the loop stops: a passing fault of iceoryx2
+/// is ridden out, a broken e-stop path is not.
+const DESK_GRACE: Duration = Duration::from_secs(1);
 
 /// What the bus lines said last.
 #[derive(Default)]

@@ -549,6 +549,57 @@ impl CommandClient {
     }
 }
 
+/// A client of `finforce/command` opened once and kept (the bridge's, `finctl attach`'s): a
+/// later command, the e-stop above all, does not pay for opening an iceoryx2 node and service
+/// (hundreds of ms on a loaded computer). Reopened when the daemon restarts.
+pub struct KeptClient {
+    me: String,
+    client: Option<CommandClient>,
+}
+
+impl KeptClient {
+    /// Open now when the daemon runs; otherwise the first request opens it.
+    pub fn new(me: &str) -> Self {
+        Self {
+            me: me.to_string(),
+            client: CommandClient::open(me).ok(),
+        }
+    }
+
+    /// Forward one request. A kept client that reaches no server (the daemon restarted, and
+    /// so nothing was delivered) is replaced once; any failure but a late answer drops it.
+    pub fn call(
+        &mut self,
+        req: &CommandRequest,
+        timeout: Duration,
+    ) -> Result<CommandReply, IpcError> {
+        let end = Instant::now() + timeout;
+        let kept = self.client.is_some();
+        let r = self.open()?.call_raw(req, timeout);
+        let r = match r {
+            Err(IpcError::NoDaemon) if kept => {
+                self.client = None;
+                let left = end.saturating_duration_since(Instant::now());
+                self.open()?
+                    .call_raw(req, left.max(Duration::from_millis(100)))
+            }
+            r => r,
+        };
+        // a late daemon is not the client's fault: it stays
+        if matches!(r, Err(ref e) if !matches!(e, IpcError::Timeout { .. })) {
+            self.client = None;
+        }
+        r
+    }
+
+    fn open(&mut self) -> Result<&CommandClient, IpcError> {
+        if self.client.is_none() {
+            self.client = Some(CommandClient::open(&self.me)?);
+        }
+        Ok(self.client.as_ref().expect("just opened"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

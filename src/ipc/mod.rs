@@ -32,6 +32,7 @@
 pub mod command;
 pub mod config_feed;
 pub mod desk;
+pub mod estop;
 pub mod latency;
 pub mod live;
 pub mod log;
@@ -191,26 +192,10 @@ fn permission_error() -> IpcError {
 
 /// Whether a process named `finforced` runs as user `uid` (from `/proc/*/status`).
 fn finforced_runs_as(uid: u32) -> bool {
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return true; // cannot tell: say what is most likely
-    };
-    dir.flatten()
-        .filter(|e| {
-            e.file_name()
-                .to_string_lossy()
-                .bytes()
-                .all(|b| b.is_ascii_digit())
-        })
-        .filter_map(|e| std::fs::read_to_string(e.path().join("status")).ok())
-        .any(|st| {
-            let field = |k: &str| {
-                st.lines()
-                    .find_map(|l| l.strip_prefix(k))
-                    .map(|v| v.split_whitespace().next().unwrap_or("").to_string())
-            };
-            field("Name:").as_deref() == Some("finforced")
-                && field("Uid:").is_some_and(|u| u == uid.to_string())
-        })
+    match estop::daemons() {
+        Some(d) => d.iter().any(|p| p.uid == uid),
+        None => true, // cannot tell: say what is most likely
+    }
 }
 
 pub(crate) type StateService =

@@ -16,11 +16,11 @@ use zenoh::query::{Query, Queryable};
 use zenoh::Wait;
 
 use super::{
-    bridge_config, encode_state, key, zerr, Heartbeat, RemoteError, RemoteReply, TIMEOUT_PARAMETER,
+    bridge_config, encode_state, key, zerr, BridgeLinks, Heartbeat, RemoteError, RemoteReply,
+    TlsFiles, TIMEOUT_PARAMETER,
 };
-use crate::ipc::command::{CommandClient, CommandReply, CommandRequest};
+use crate::ipc::command::{CommandRequest, KeptClient};
 use crate::ipc::live::Decimator;
-use crate::ipc::IpcError;
 use crate::ipc::{Feed, StateSubscriber};
 
 /// What the bridge does.
@@ -40,6 +40,10 @@ pub struct BridgeOptions {
     pub users: Option<PathBuf>,
     /// The users who may command (the others only watch and e-stop).
     pub operators: Vec<String>,
+    /// TLS: the bridge's certificate and key, and the CA of its clients and linked routers.
+    pub tls: TlsFiles,
+    /// The user and password this bridge presents on its `connect` links.
+    pub link_credentials: Option<(String, String)>,
 }
 
 impl BridgeOptions {
@@ -89,8 +93,17 @@ pub fn run(
     say: &mut dyn FnMut(&str),
 ) -> Result<BridgeStats, RemoteError> {
     o.validate()?;
-    let users = o.users.as_deref().map(|f| (f, o.operators.as_slice()));
-    let config = bridge_config(&o.vehicle, &o.listen, &o.connect, users)?;
+    let links = BridgeLinks {
+        listen: &o.listen,
+        connect: &o.connect,
+        users: o.users.as_deref().map(|f| (f, o.operators.as_slice())),
+        tls: o.tls.clone(),
+        link_credentials: o
+            .link_credentials
+            .as_ref()
+            .map(|(u, p)| (u.as_str(), p.as_str())),
+    };
+    let config = bridge_config(&o.vehicle, &links)?;
     let session = zenoh::open(config)
         .wait()
         .map_err(zerr(format!("zenoh router on {}", o.listen.join(", "))))?;
@@ -225,7 +238,7 @@ fn serve(
     stop: &AtomicBool,
     me: &str,
 ) -> (u64, u64) {
-    let mut daemon = DaemonLink::new(me.to_string());
+    let mut daemon = KeptClient::new(me);
     let (mut answered, mut refused) = (0, 0);
     while !stop.load(Ordering::Relaxed) {
         if let Ok(Some(query)) = queryable.recv_timeout(Duration::from_millis(50)) {
@@ -247,51 +260,6 @@ fn refuse(reason: String) -> RemoteReply {
         generation: 0,
         cycle: 0,
         reason,
-    }
-}
-
-/// The bridge's client of the daemon's `finforce/command`, opened once and kept: a remote
-/// e-stop does not pay for opening an iceoryx2 node and service (hundreds of ms on a loaded
-/// computer). Reopened when the daemon restarts.
-struct DaemonLink {
-    me: String,
-    client: Option<CommandClient>,
-}
-
-impl DaemonLink {
-    fn new(me: String) -> Self {
-        // the daemon may not run yet: then the first request opens it
-        let client = CommandClient::open(&me).ok();
-        Self { me, client }
-    }
-
-    /// Forward one request. A kept client that reaches no server (the daemon restarted, and
-    /// so nothing was delivered) is replaced once; any failure but a late answer drops it.
-    fn call(&mut self, req: &CommandRequest, timeout: Duration) -> Result<CommandReply, IpcError> {
-        let end = Instant::now() + timeout;
-        let kept = self.client.is_some();
-        let r = self.open()?.call_raw(req, timeout);
-        let r = match r {
-            Err(IpcError::NoDaemon) if kept => {
-                self.client = None;
-                let left = end.saturating_duration_since(Instant::now());
-                self.open()?
-                    .call_raw(req, left.max(Duration::from_millis(100)))
-            }
-            r => r,
-        };
-        // a late daemon is not the client's fault: it stays
-        if matches!(r, Err(ref e) if !matches!(e, IpcError::Timeout { .. })) {
-            self.client = None;
-        }
-        r
-    }
-
-    fn open(&mut self) -> Result<&CommandClient, IpcError> {
-        if self.client.is_none() {
-            self.client = Some(CommandClient::open(&self.me)?);
-        }
-        Ok(self.client.as_ref().expect("just opened"))
     }
 }
 
@@ -331,7 +299,7 @@ pub const ESTOP_WAIT_MAX: Duration = Duration::from_secs(5);
 
 /// Answer one request: refused by the bridge, or the daemon's own answer. Only a query of
 /// exactly this bridge's own key is forwarded (a wider selector that reached it is refused).
-fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut DaemonLink) -> RemoteReply {
+fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut KeptClient) -> RemoteReply {
     let own = key(&o.vehicle, kind.name());
     if q.key_expr().as_str() != own {
         return refuse(format!(

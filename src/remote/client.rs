@@ -17,7 +17,7 @@ use zenoh::{Session, Wait};
 
 use super::{
     check_vehicle, client_config, decode_state, key, vehicle_of, zerr, Heartbeat, RemoteError,
-    RemoteReply, ALIVE_ALL, BRIDGE_MARGIN, TIMEOUT_PARAMETER,
+    RemoteReply, TlsFiles, ALIVE_ALL, BRIDGE_MARGIN, TIMEOUT_PARAMETER,
 };
 use crate::contract::CycleState;
 use crate::ipc::command::CommandRequest;
@@ -29,6 +29,9 @@ pub struct RemoteOptions {
     pub endpoint: String,
     /// zenoh user and password, when the bridge asks for them.
     pub credentials: Option<(String, String)>,
+    /// TLS for a `tls/` endpoint: the CA of the bridge's certificate; a client certificate
+    /// and key where the bridge asks for one.
+    pub tls: TlsFiles,
 }
 
 /// The link to the vehicle's bridge.
@@ -46,7 +49,7 @@ pub fn open_session(o: &RemoteOptions) -> Result<Session, RemoteError> {
         .credentials
         .as_ref()
         .map(|(u, p)| (u.as_str(), p.as_str()));
-    let config = client_config(&o.endpoint, cred)?;
+    let config = client_config(&o.endpoint, cred, &o.tls)?;
     zenoh::open(config).wait().map_err(|e| RemoteError::Zenoh {
         what: format!(
             "cannot reach {} (no bridge there, or it refused this client: a bridge with --users \
@@ -271,6 +274,11 @@ impl Remote {
             if done && held.is_empty() {
                 break;
             }
+        }
+        // the router may end an unanswered query at once: a first heartbeat (within a
+        // second of the session opening) tells why
+        while self.heartbeat().is_none() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(20));
         }
         if !req.is_estop() && self.heartbeat().is_some_and(|h| !h.commands) {
             // the bridge's access control dropped it: commands are off there for everyone

@@ -19,20 +19,17 @@
 pub mod acl;
 pub mod bridge;
 pub mod client;
+pub mod config;
 
 pub use acl::read_users;
-
-use std::path::Path;
+pub use config::{bridge_config, client_config, BridgeLinks, TlsFiles, DEFAULT_LISTEN};
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
-use zenoh::Config;
 
 use crate::contract::{CycleState, SCHEMA_VERSION};
 use crate::ipc::command::CommandReply;
 
-/// The default endpoint a bridge listens on: loopback only.
-pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
 /// Every vehicle's liveliness token.
 pub const ALIVE_ALL: &str = "finforce/*/alive";
 
@@ -204,111 +201,6 @@ pub fn decode_state(vehicle: &str, bytes: &[u8]) -> Result<CycleState, RemoteErr
     Ok(s)
 }
 
-fn endpoint(flag: &'static str, text: &str) -> Result<String, RemoteError> {
-    let bad = |why: &str| RemoteError::Endpoint {
-        flag,
-        text: text.into(),
-        why: why.into(),
-    };
-    let rest = text
-        .strip_prefix("tcp/")
-        .ok_or_else(|| bad("only tcp/ is built in"))?;
-    let (host, port) = rest.rsplit_once(':').ok_or_else(|| bad("no :PORT"))?;
-    if host.is_empty() || port.parse::<u16>().is_err() {
-        return Err(bad("HOST:PORT with a port 0-65535"));
-    }
-    Ok(text.to_string())
-}
-
-fn insert(c: &mut Config, key: &str, json5: &str) -> Result<(), RemoteError> {
-    c.insert_json5(key, json5).map_err(|e| RemoteError::Zenoh {
-        what: format!("zenoh configuration {key}"),
-        why: e.to_string(),
-    })
-}
-
-/// A remote finctl's configuration: a client of `endpoint`, with `user`/`password` when given.
-pub fn client_config(
-    endpoint_text: &str,
-    credentials: Option<(&str, &str)>,
-) -> Result<Config, RemoteError> {
-    let e = endpoint("--remote", endpoint_text)?;
-    let mut c = Config::default();
-    insert(&mut c, "mode", "\"client\"")?;
-    insert(
-        &mut c,
-        "connect/endpoints",
-        &serde_json::to_string(&[e]).unwrap(),
-    )?;
-    insert(&mut c, "scouting/multicast/enabled", "false")?;
-    if let Some((user, password)) = credentials {
-        insert(
-            &mut c,
-            "transport/auth/usrpwd",
-            &serde_json::json!({ "user": user, "password": password }).to_string(),
-        )?;
-    }
-    Ok(c)
-}
-
-/// The bridge's configuration: a router on `listen`, linked to the routers in `connect`;
-/// with `users`, zenoh's user/password dictionary (`user:password` lines) is required of every
-/// client, and only `operators` may reach `finforce/V/command`.
-pub fn bridge_config(
-    vehicle: &str,
-    listen: &[String],
-    connect: &[String],
-    users: Option<(&Path, &[String])>,
-) -> Result<Config, RemoteError> {
-    let mut c = Config::default();
-    insert(&mut c, "mode", "\"router\"")?;
-    let l: Vec<String> = listen
-        .iter()
-        .map(|e| endpoint("--listen", e))
-        .collect::<Result<_, _>>()?;
-    let k: Vec<String> = connect
-        .iter()
-        .map(|e| endpoint("--connect", e))
-        .collect::<Result<_, _>>()?;
-    insert(
-        &mut c,
-        "listen/endpoints",
-        &serde_json::to_string(&l).unwrap(),
-    )?;
-    insert(
-        &mut c,
-        "connect/endpoints",
-        &serde_json::to_string(&k).unwrap(),
-    )?;
-    insert(&mut c, "scouting/multicast/enabled", "false")?;
-    let operators: &[String] = match users {
-        Some((file, operators)) => {
-            let names = read_users(file)?;
-            for o in operators {
-                if !names.contains(o) {
-                    return Err(RemoteError::Credentials {
-                        what: format!("--operators {o}: not a user of {}", file.display()),
-                    });
-                }
-            }
-            insert(
-                &mut c,
-                "transport/auth/usrpwd/dictionary_file",
-                &serde_json::to_string(&file.display().to_string()).unwrap(),
-            )?;
-            operators
-        }
-        None => &[],
-    };
-    // always on: without users every remote session is a viewer
-    insert(
-        &mut c,
-        "access_control",
-        &acl::access_control(vehicle, operators).to_string(),
-    )?;
-    Ok(c)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,16 +214,6 @@ mod tests {
         }
         assert_eq!(key("tuna", "state"), "finforce/tuna/state");
         assert_eq!(vehicle_of("finforce/tuna/alive"), Some("tuna"));
-        assert!(client_config("tcp/127.0.0.1:7447", None).is_ok());
-        for bad in [
-            "127.0.0.1:7447",
-            "udp/1.2.3.4:5",
-            "tcp/:5",
-            "tcp/host:99999",
-        ] {
-            let e = client_config(bad, None).unwrap_err().to_string();
-            assert!(e.contains("--remote") && e.contains(bad), "{e}");
-        }
     }
 
     #[test]
@@ -365,10 +247,19 @@ mod tests {
         std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o600)).unwrap();
         assert_eq!(read_users(&f).unwrap(), ["op", "view"]);
         let l = [DEFAULT_LISTEN.to_string()];
-        assert!(bridge_config("t", &l, &[], Some((&f, &["op".into()]))).is_ok());
-        let e = bridge_config("t", &l, &[], Some((&f, &["nobody".into()])))
-            .unwrap_err()
-            .to_string();
+        let (op, nobody) = (["op".to_string()], ["nobody".to_string()]);
+        let with = |ops: &[String]| {
+            bridge_config(
+                "t",
+                &BridgeLinks {
+                    listen: &l,
+                    users: Some((&f, ops)),
+                    ..BridgeLinks::default()
+                },
+            )
+        };
+        assert!(with(&op).is_ok());
+        let e = with(&nobody).unwrap_err().to_string();
         assert!(e.contains("--operators nobody"), "{e}");
         std::fs::write(&f, "op\n").unwrap();
         assert!(read_users(&f).unwrap_err().to_string().contains("line 1"));

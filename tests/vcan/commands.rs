@@ -367,3 +367,36 @@ fn iceoryx2_files_left_by_root_are_named_as_such_when_no_daemon_runs() {
     );
     assert!(!t.contains("finforced runs as another user"), "{t}");
 }
+
+/// Every client slot of `finforce/command` and every view slot taken: `finctl estop` still
+/// gets through (by SIGUSR1, and says so; it cannot confirm without a view, and says that
+/// too), and the daemon latches it.
+#[test]
+fn an_e_stop_gets_through_with_every_command_and_view_slot_taken() {
+    use finforce::ipc::command::{CommandClient, MAX_CLIENTS};
+    use finforce::ipc::{Feed, StateSubscriber, MAX_SUBSCRIBERS};
+    let Some(_bus) = vcan() else { return };
+    let (_emu, d, _cfg) = lockstep_pair("estop-full.toml");
+    let clients: Vec<CommandClient> = (0..=MAX_CLIENTS)
+        .map_while(|i| CommandClient::open(&format!("filler-command-{i}")).ok())
+        .collect();
+    assert_eq!(clients.len(), MAX_CLIENTS);
+    let views: Vec<StateSubscriber> = (0..=MAX_SUBSCRIBERS)
+        .map_while(|i| StateSubscriber::open(&format!("filler-view-{i}"), Feed::View).ok())
+        .collect();
+    assert!(StateSubscriber::open("one-view-more", Feed::View).is_err());
+    let o = finctl(&["estop", "--timeout", "20"]);
+    let t = text(&o);
+    assert!(t.contains("e-stop sent as SIGUSR1 to finforced"), "{t}");
+    assert!(t.contains("no state can confirm it"), "{t}");
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    d.expect_line("SIGUSR1: E-STOP");
+    drop(views);
+    drop(clients);
+    status_until("the e-stop latched", |s| s["estop"] == 1);
+    // with a slot free, the ordinary way, confirmed
+    let out = ok(&["estop", "--timeout", "20", "--confirm-ms", "10000"]);
+    assert!(out.contains("E-STOP latched (accepted at cycle"), "{out}");
+    d.signal(libc::SIGTERM);
+    d.expect_line("stopped after");
+}

@@ -681,3 +681,30 @@ fn a_lock_step_daemon_waits_for_a_stopped_finlog_and_the_log_has_every_cycle() {
     assert!(line.contains(" 0 missed cycles"), "{line}");
     assert_eq!(log_files(&dir).len(), 1, "{line}");
 }
+
+/// With `finforce/command` held by another server (the service admits one), finforced never
+/// starts its loop: it exits non-zero naming the service, and no valve is ever enabled.
+#[test]
+fn a_daemon_without_its_command_service_never_enables_a_valve() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("no-desk.toml", &still());
+    let emu = Proc::emu(&["--lockstep"]);
+    let rec = Tap::start();
+    let holder = finforce::ipc::command::CommandServer::create().unwrap();
+    let c = cfg.to_str().unwrap();
+    let d = Proc::start(
+        std::process::Command::new(FINFORCED).args(["--config", c, "--iface", IFACE, "--lockstep"]),
+        FINFORCED,
+    );
+    let e = d.expect_line("finforce/command");
+    assert!(e.contains("no valve was enabled"), "{e}");
+    let status = d.wait();
+    assert_eq!(status.code(), Some(2), "{status}");
+    drop(holder);
+    let cyc = cycles(&rec.finish());
+    assert!(
+        cyc.iter().all(|c| c.enable == [false; 4]),
+        "a valve was enabled"
+    );
+    emu.stop();
+}

@@ -123,7 +123,12 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     // answers "accepted" in the bridge's place, on every key that includes the e-stop's,
     // swallows none: the daemon latches it
     let rogue = zenoh::open(
-        finforce::remote::client_config(&endpoint, Some(("viewer", "view-secret"))).unwrap(),
+        finforce::remote::client_config(
+            &endpoint,
+            Some(("viewer", "view-secret")),
+            &finforce::remote::TlsFiles::default(),
+        )
+        .unwrap(),
     )
     .wait()
     .unwrap();

@@ -69,6 +69,7 @@ pub fn attach(args: &AttachArgs, me: &str) -> Result<()> {
     }
     let mut term = ratatui::init();
     let mut ui = Ui::default();
+    let mut cmd = crate::source::Commander::new(&format!("{me}-key"));
     let res = (|| -> Result<()> {
         while !done() {
             while let Some(s) = sub.next()? {
@@ -89,9 +90,11 @@ pub fn attach(args: &AttachArgs, me: &str) -> Result<()> {
                         _ if ctrl_c => break,
                         KeyCode::Char('q') | KeyCode::Esc => break,
                         KeyCode::Char('e') | KeyCode::Char(' ') => {
-                            ui.message = send(me, &Command::EStop)
+                            ui.message = send(&mut cmd, &sub, &Command::EStop)
                         }
-                        KeyCode::Char('r') => ui.message = send(me, &Command::Reset { mask: 0x0F }),
+                        KeyCode::Char('r') => {
+                            ui.message = send(&mut cmd, &sub, &Command::Reset { mask: 0x0F })
+                        }
                         KeyCode::Char(c @ '1'..='4') => ui.link = usize::from(c as u8 - b'1'),
                         _ => {}
                     }
@@ -105,8 +108,8 @@ pub fn attach(args: &AttachArgs, me: &str) -> Result<()> {
 }
 
 /// A command from a key, answered in one line.
-fn send(me: &str, c: &Command) -> String {
-    let r = crate::source::call(&format!("{me}-key"), c, Duration::from_secs(2));
+fn send(cmd: &mut crate::source::Commander, sub: &Source, c: &Command) -> String {
+    let r = cmd.call(sub, c, Duration::from_secs(2));
     match r {
         Ok(r) if r.is_accepted() => format!("{c}: accepted at cycle {}: {}", r.cycle, r.reason()),
         Ok(r) => format!("{c}: REJECTED: {}", r.reason()),

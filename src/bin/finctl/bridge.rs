@@ -33,11 +33,21 @@ pub struct BridgeArgs {
     /// The users of --users who may command (comma-separated); the others watch and e-stop.
     #[arg(long, value_delimiter = ',')]
     operators: Vec<String>,
+    /// The bridge's TLS certificate (PEM), for tls/ listeners (and links).
+    #[arg(long, value_name = "FILE")]
+    tls_cert: Option<PathBuf>,
+    /// The key of --tls-cert (PEM).
+    #[arg(long, value_name = "FILE")]
+    tls_key: Option<PathBuf>,
+    /// The CA of this bridge's peers (PEM): clients on a tls/ listener must show a certificate
+    /// it signed (mutual TLS), and a tls/ --connect router's certificate is checked against it.
+    #[arg(long, value_name = "FILE")]
+    tls_ca: Option<PathBuf>,
 }
 
 /// Run the bridge for `vehicle` (finctl's --vehicle: its keys are finforce/NAME/...) until
-/// SIGTERM/SIGINT.
-pub fn run(a: &BridgeArgs, vehicle: Option<&str>) -> Result<()> {
+/// SIGTERM/SIGINT; `link`: finctl's --user and its password, presented on --connect links.
+pub fn run(a: &BridgeArgs, vehicle: Option<&str>, link: Option<(String, String)>) -> Result<()> {
     let Some(vehicle) = vehicle else {
         anyhow::bail!("finctl bridge needs --vehicle NAME (letters, digits, '-', '_')");
     };
@@ -49,6 +59,12 @@ pub fn run(a: &BridgeArgs, vehicle: Option<&str>) -> Result<()> {
         commands: a.commands,
         users: a.users.clone(),
         operators: a.operators.clone(),
+        tls: finforce::remote::TlsFiles {
+            ca: a.tls_ca.clone(),
+            cert: a.tls_cert.clone(),
+            key: a.tls_key.clone(),
+        },
+        link_credentials: link,
     };
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {

@@ -46,6 +46,15 @@ struct Cli {
     /// A file holding the zenoh password (its first line).
     #[arg(long, global = true)]
     password_file: Option<std::path::PathBuf>,
+    /// With --remote tls/HOST:PORT: the CA that signed the bridge's certificate (PEM).
+    #[arg(long, global = true, value_name = "FILE")]
+    ca: Option<std::path::PathBuf>,
+    /// With --remote tls/...: this client's certificate, for a bridge that asks for one.
+    #[arg(long, global = true, value_name = "FILE")]
+    cert: Option<std::path::PathBuf>,
+    /// With --remote tls/...: the key of --cert.
+    #[arg(long, global = true, value_name = "FILE")]
+    key: Option<std::path::PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -220,7 +229,11 @@ impl std::error::Error for Refused {}
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let vehicle = cli.vehicle.clone();
-    match remote_target(&cli).and_then(|()| run(cli.cmd, vehicle.as_deref())) {
+    let link = matches!(cli.cmd, Cmd::Bridge(_))
+        .then(|| credentials(&cli))
+        .transpose();
+    let started = remote_target(&cli).and(link);
+    match started.and_then(|link| run(cli.cmd, vehicle.as_deref(), link.flatten())) {
         Ok(()) => ExitCode::SUCCESS,
         // the reader went away (`finctl echo | head`): stop quietly
         Err(e) if finforce::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
@@ -239,29 +252,14 @@ pub(crate) fn me() -> String {
     format!("finctl-{}", std::process::id())
 }
 
-/// `--remote`, `--vehicle`, `--user`, the password: checked, and set for every subcommand.
-fn remote_target(cli: &Cli) -> Result<()> {
-    use finforce::remote::client::RemoteOptions;
-    let Some(endpoint) = &cli.remote else {
-        let bridge = matches!(cli.cmd, Cmd::Bridge(_));
-        for (flag, given) in [
-            ("--vehicle", cli.vehicle.is_some() && !bridge),
-            ("--user", cli.user.is_some()),
-            ("--password-file", cli.password_file.is_some()),
-        ] {
-            if given {
-                bail!("{flag} is for --remote ENDPOINT");
-            }
-        }
-        source::set_target(None);
-        return Ok(());
-    };
-    let credentials = match &cli.user {
+/// `--user` and its password (FINCTL_PASSWORD or `--password-file`, never the command line).
+pub(crate) fn credentials(cli: &Cli) -> Result<Option<(String, String)>> {
+    match &cli.user {
         None if cli.password_file.is_some() => bail!("--password-file needs --user"),
-        None => None,
+        None => Ok(None),
         Some(u) => {
             let password = match &cli.password_file {
-                Some(f) => std::fs::read_to_string(f)
+                Some(f) => finforce::files::read_text(f)
                     .map_err(|e| anyhow::anyhow!("--password-file {}: {e}", f.display()))?
                     .lines()
                     .next()
@@ -274,12 +272,40 @@ fn remote_target(cli: &Cli) -> Result<()> {
             if password.is_empty() {
                 bail!("--user {u}: the password is empty");
             }
-            Some((u.clone(), password))
+            Ok(Some((u.clone(), password)))
         }
+    }
+}
+
+/// `--remote`, `--vehicle`, `--user`, the password, the TLS files: checked, and set for every
+/// subcommand.
+fn remote_target(cli: &Cli) -> Result<()> {
+    use finforce::remote::client::RemoteOptions;
+    let Some(endpoint) = &cli.remote else {
+        let bridge = matches!(cli.cmd, Cmd::Bridge(_));
+        for (flag, given) in [
+            ("--vehicle", cli.vehicle.is_some() && !bridge),
+            ("--user", cli.user.is_some() && !bridge),
+            ("--password-file", cli.password_file.is_some() && !bridge),
+            ("--ca", cli.ca.is_some()),
+            ("--cert", cli.cert.is_some()),
+            ("--key", cli.key.is_some()),
+        ] {
+            if given {
+                bail!("{flag} is for --remote ENDPOINT");
+            }
+        }
+        source::set_target(None);
+        return Ok(());
     };
     let opts = RemoteOptions {
         endpoint: endpoint.clone(),
-        credentials,
+        credentials: credentials(cli)?,
+        tls: finforce::remote::TlsFiles {
+            ca: cli.ca.clone(),
+            cert: cli.cert.clone(),
+            key: cli.key.clone(),
+        },
     };
     let vehicle = match (&cli.cmd, &cli.vehicle) {
         (Cmd::List, _) => String::new(),
@@ -294,9 +320,9 @@ fn remote_target(cli: &Cli) -> Result<()> {
     Ok(())
 }
 
-fn run(cmd: Cmd, vehicle: Option<&str>) -> Result<()> {
+fn run(cmd: Cmd, vehicle: Option<&str>, link: Option<(String, String)>) -> Result<()> {
     match cmd {
-        Cmd::Bridge(a) => bridge::run(&a, vehicle),
+        Cmd::Bridge(a) => bridge::run(&a, vehicle, link),
         Cmd::List => match source::remote() {
             Some(t) => bridge::list(&t.opts),
             None => bail!("finctl list is for --remote ENDPOINT"),
@@ -414,11 +440,31 @@ fn parse_confirm_ms(s: &str) -> Result<f64, String> {
     }
 }
 
-/// E-stop, reported done only once a published state shows it latched and every valve
-/// neutral (the subscriber is opened first, so no state is missed).
+/// E-stop: sent first (`source::send_estop`), then reported done only once a published
+/// state shows it latched and every valve neutral.
 fn estop(timeout: f64, confirm_ms: f64) -> Result<()> {
-    let sub = Source::open(&me())?;
-    let r = command(&Command::EStop, timeout)?;
+    let sent = source::send_estop(&me(), Duration::from_secs_f64(timeout))?;
+    let (how, note) = match &sent {
+        source::EStopSent::Command(r) if !r.is_accepted() => {
+            return Err(Refused(r.reason().to_string()).into())
+        }
+        source::EStopSent::Command(r) => (
+            format!("accepted at cycle {}", r.cycle),
+            r.reason().to_string(),
+        ),
+        source::EStopSent::Signal(why, pids) => {
+            let pids: Vec<String> = pids.iter().map(ToString::to_string).collect();
+            let how = format!("sent as SIGUSR1 to finforced (pid {})", pids.join(", "));
+            eprintln!("finctl: finforce/command unreachable ({why}): e-stop {how}");
+            (how, "by signal".to_string())
+        }
+    };
+    let sub = Source::open(&me()).map_err(|e| {
+        anyhow::anyhow!(
+            "e-stop {how}, but no state can confirm it ({e:#}): check `finctl status`, and \
+             stop the hydraulics another way if it does not show"
+        )
+    })?;
     // a remote state comes decimated and across the network: at least 1 s to show it
     let confirm_ms = if source::remote().is_some() {
         confirm_ms.max(1000.0)
@@ -431,20 +477,17 @@ fn estop(timeout: f64, confirm_ms: f64) -> Result<()> {
         if let Some(s) = sub.wait(left)? {
             if s.estop == 1 && s.links.iter().all(|l| l.u == 0.0) {
                 outln!(
-                    "E-STOP latched at cycle {}: every valve neutral from cycle {} ({})",
-                    r.cycle,
-                    s.cycle,
-                    r.reason()
+                    "E-STOP latched ({how}): every valve neutral from cycle {} ({note})",
+                    s.cycle
                 )?;
                 return Ok(());
             }
         }
     }
     bail!(
-        "e-stop accepted at cycle {}, but no published state shows it latched with every valve \
-         neutral within {confirm_ms} ms: check `finctl status`, and stop the hydraulics another \
-         way if it does not show",
-        r.cycle
+        "e-stop {how}, but no published state shows it latched with every valve neutral \
+         within {confirm_ms} ms: check `finctl status`, and stop the hydraulics another way if \
+         it does not show"
     )
 }
 

@@ -8,7 +8,8 @@ use std::time::Duration;
 
 use anyhow::Result;
 use finforce::daemon::command::Command;
-use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest};
+use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest, KeptClient};
+use finforce::ipc::IpcError;
 use finforce::ipc::{CycleState, Feed, StateSubscriber};
 use finforce::remote::client::{Link, Remote, RemoteOptions};
 
@@ -101,6 +102,82 @@ impl Source {
             ),
         }
     }
+}
+
+/// Commands from a process that stays (`finctl attach`): the local client is opened once and
+/// kept, the remote view's own session carries them, so that an e-stop key costs no new
+/// connection.
+pub struct Commander {
+    local: KeptClient,
+}
+
+impl Commander {
+    /// Open the local client now, when there is a daemon.
+    pub fn new(me: &str) -> Self {
+        Self {
+            local: KeptClient::new(me),
+        }
+    }
+
+    /// Send one command (through `source`'s own session when remote); its reply.
+    pub fn call(
+        &mut self,
+        source: &Source,
+        c: &Command,
+        timeout: Duration,
+    ) -> Result<CommandReply> {
+        let req = CommandRequest::encode(c);
+        Ok(match source {
+            Source::Local(_) => self.local.call(&req, timeout)?,
+            Source::Remote(r) => CommandReply::from(&r.call(&req, timeout)?),
+        })
+    }
+}
+
+/// How an e-stop reached the daemon.
+pub enum EStopSent {
+    /// By `finforce/command`: the daemon's answer.
+    Command(Box<CommandReply>),
+    /// By SIGUSR1, because `finforce/command` could not be reached (why, and the pids).
+    Signal(String, Vec<i32>),
+}
+
+/// The e-stop, sent before anything else is opened: by `finforce/command`, and where that
+/// cannot be reached (every client slot taken, the service gone, iceoryx2 refusing a port),
+/// by SIGUSR1 to every finforced this user may signal. A daemon that got the request but
+/// answers late is not signalled again: the error says so.
+pub fn send_estop(me: &str, timeout: Duration) -> Result<EStopSent> {
+    if let Some(t) = remote() {
+        let r = Remote::open(&t.opts, &t.vehicle)?;
+        let reply = r.call(&CommandRequest::encode(&Command::EStop), timeout)?;
+        return Ok(EStopSent::Command(Box::new(CommandReply::from(&reply))));
+    }
+    let why = match CommandClient::open(me).map(|c| c.call(&Command::EStop, timeout)) {
+        Ok(Ok(r)) => return Ok(EStopSent::Command(Box::new(r))),
+        Ok(Err(e @ IpcError::Timeout { .. })) => return Err(e.into()),
+        Ok(Err(e)) | Err(e) => e.to_string(),
+    };
+    let s = finforce::ipc::estop::signal_estop();
+    if s.sent.is_empty() {
+        let refused: Vec<String> = s
+            .refused
+            .iter()
+            .map(|(d, e)| format!("pid {} (uid {}): {e}", d.pid, d.uid))
+            .collect();
+        anyhow::bail!(
+            "E-STOP NOT SENT: finforce/command: {why}; and SIGUSR1 reached no finforced ({}): \
+             stop the hydraulics another way, or run `sudo finctl estop`",
+            if refused.is_empty() {
+                "none runs, or none is visible to this user".to_string()
+            } else {
+                refused.join(", ")
+            }
+        );
+    }
+    Ok(EStopSent::Signal(
+        why,
+        s.sent.iter().map(|d| d.pid).collect(),
+    ))
 }
 
 /// Send one command to the daemon (through the bridge when remote); its reply.
