@@ -54,7 +54,8 @@ fn set3(change: LinkChange) -> Command {
 }
 
 fn malformed() -> CommandRequest {
-    let mut r = CommandRequest::encode(&Command::EStop);
+    // not an e-stop: an e-stop is latched whatever its version
+    let mut r = CommandRequest::encode(&Command::Reset { mask: 0x0F });
     r.version = 9;
     r
 }

@@ -286,6 +286,14 @@ fn bad_live_view_flags_are_errors_that_name_them() {
     assert!(e.contains("--foxglove-hz 5000"), "{e}");
     let e = refused(&["--out", "/nonexistent-never", "--foxglove-hz", "50"]);
     assert!(e.contains("add --foxglove"), "{e}");
+    // beyond loopback only when the user says it is unauthenticated
+    let e = refused(&["--foxglove", "0.0.0.0:0"]);
+    assert!(
+        e.contains("--foxglove 0.0.0.0:0") && e.contains("--foxglove-unauthenticated"),
+        "{e}"
+    );
+    let e = refused(&["--out", "/nonexistent-never", "--foxglove-unauthenticated"]);
+    assert!(e.contains("add --foxglove IP:PORT"), "{e}");
     let e = refused(&[]);
     assert!(
         e.contains("--out DIR is required") && e.contains("--foxglove"),

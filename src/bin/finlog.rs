@@ -61,10 +61,13 @@ struct Cli {
     #[arg(long, value_parser = clap::value_parser!(u64).range(10..=100_000))]
     poll_us: Option<u64>,
     /// Also serve the state live to Foxglove (WebSocket, "Open connection" in Foxglove) on
-    /// IP:PORT; alone, on 127.0.0.1:8765 (this machine only). Another address only when given
-    /// (0.0.0.0:8765: every interface, without authentication).
+    /// IP:PORT; alone, on 127.0.0.1:8765 (this machine only). Another address only when given,
+    /// with --foxglove-unauthenticated (0.0.0.0:8765: every interface, no authentication).
     #[arg(long, value_name = "IP:PORT", num_args = 0..=1, default_missing_value = live::DEFAULT_BIND)]
     foxglove: Option<String>,
+    /// Let --foxglove listen beyond loopback: anyone who reaches the port reads the state.
+    #[arg(long)]
+    foxglove_unauthenticated: bool,
     /// The live view's rate, Hz (default 50; the daemon's rate or more: every sample).
     #[arg(long, value_name = "HZ")]
     foxglove_hz: Option<f64>,
@@ -98,9 +101,19 @@ impl Cli {
             if let Some(hz) = self.foxglove_hz {
                 bail!("--foxglove-hz {hz} is for the live view: add --foxglove");
             }
+            if self.foxglove_unauthenticated {
+                bail!("--foxglove-unauthenticated is for the live view: add --foxglove IP:PORT");
+            }
             return Ok(None);
         };
         let addr = live::parse_addr(addr)?;
+        if !addr.ip().is_loopback() && !self.foxglove_unauthenticated {
+            bail!(
+                "--foxglove {addr}: beyond loopback anyone who reaches the port reads the \
+                 vehicle's state, without authentication: add --foxglove-unauthenticated to \
+                 mean it, or reach 127.0.0.1 through an SSH tunnel"
+            );
+        }
         let hz = self.foxglove_hz.unwrap_or(live::DEFAULT_HZ);
         let view = LiveView::start(addr, hz)?;
         let reach = if addr.ip().is_loopback() {

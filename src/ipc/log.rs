@@ -36,6 +36,10 @@ const CONFIGS_KEPT: usize = 16;
 pub const CHUNK_BYTES: u64 = 256 * 1024;
 /// Free space a full directory needs before logging resumes, bytes (a few compressed chunks).
 pub const RESUME_BYTES: u64 = 4 * CHUNK_BYTES;
+/// The longest record (a chunk, compressed or not; a message) a reader takes: far above
+/// finlog's own (a chunk is `CHUNK_BYTES` and one message), far below what a crafted length
+/// could make it reserve.
+pub const MAX_RECORD_BYTES: usize = 64 * CHUNK_BYTES as usize;
 /// How often a full directory is checked for space.
 const RETRY_EVERY: Duration = Duration::from_secs(1);
 
@@ -566,18 +570,28 @@ pub fn scan(
     path: &Path,
     mut each: impl FnMut(Value) -> ControlFlow<()>,
 ) -> Result<ScanReport, LogError> {
-    let bytes = std::fs::read(path).map_err(|err| LogError::Io {
+    let io = |err| LogError::Io {
         path: path.into(),
         err,
-    })?;
+    };
+    // stat first: opening a FIFO would block until a writer comes
+    if !std::fs::metadata(path).map_err(io)?.is_file() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file",
+        )));
+    }
+    let bytes = std::fs::read(path).map_err(io)?;
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(LogError::NotMcap { path: path.into() });
     }
     // every chunk's CRC checked before any of its messages is read: a damaged chunk gives
-    // nothing, never a flipped number that still parses
+    // nothing, never a flipped number that still parses; no record may claim more than
+    // MAX_RECORD_BYTES, so a crafted length reserves nothing
     let opts = mcap::sans_io::LinearReaderOptions::default()
         .with_validate_chunk_crcs(true)
-        .with_prevalidate_chunk_crcs(true);
+        .with_prevalidate_chunk_crcs(true)
+        .with_record_length_limit(MAX_RECORD_BYTES);
     let mut reader = mcap::sans_io::LinearReader::new_with_options(opts);
     let mut rest: &[u8] = &bytes;
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
@@ -734,6 +748,37 @@ mod tests {
             }
         });
         assert_eq!(r.unwrap().samples, 3);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_chunk_that_claims_a_terabyte_is_damage_not_an_allocation() {
+        let dir = std::env::temp_dir().join(format!("finlog-huge-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut log = McapLog::new(&dir, 1).unwrap();
+        for k in 0..50 {
+            log.write(&sample(k), k).unwrap();
+        }
+        log.finish_file().unwrap();
+        let path = log.paths[0].clone();
+        let mut bytes = std::fs::read(&path).unwrap();
+        // records after the magic: opcode, u64 length, content; the first chunk (0x06)
+        // holds start, end, then its uncompressed size
+        let mut at = mcap::MAGIC.len();
+        while bytes[at] != 0x06 {
+            let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap());
+            at += 9 + len as usize;
+        }
+        let size = at + 9 + 16;
+        bytes[size..size + 8].copy_from_slice(&(1u64 << 40).to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let r = scan(&path, |_| ControlFlow::Continue(())).unwrap();
+        assert_eq!(r.samples, 0);
+        assert!(r.damage.is_some(), "{r:?}");
+        let e = scan(Path::new("/dev/zero"), |_| ControlFlow::Continue(()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a regular file"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
