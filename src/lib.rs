@@ -14,6 +14,7 @@
 pub mod can;
 pub mod contract;
 pub mod control;
+pub mod csv;
 pub mod daemon;
 pub mod emu;
 pub mod files;

@@ -671,7 +671,8 @@ fn with_remote_commands_off_a_command_is_refused_and_said_so() {
     let log = Arc::new(Mutex::new(vec![]));
     let server = FakeDaemon::start(4, Duration::ZERO, log.clone());
     let r = Remote::open(&opts(&endpoint, None), "tuna").unwrap();
-    let a = r.call(&swim_request(), Duration::from_secs(5)).unwrap();
+    // the bound is on an event (the bridge's first heartbeat), never a pace
+    let a = r.call(&swim_request(), WAIT).unwrap();
     assert!(
         !a.accepted && a.reason.contains("remote commands are off"),
         "{a:?}"

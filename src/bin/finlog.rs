@@ -20,6 +20,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
+use finforce::csv;
 use finforce::daemon::rt::{monotonic_now_ns, process_cpu_ns};
 use finforce::ipc::config_feed::ConfigSubscriber;
 use finforce::ipc::latency::LatencyHist;
@@ -221,12 +222,10 @@ impl Sink {
                 let mut cols = vec![];
                 flatten(&view::to_json(s), "", &mut cols);
                 if !*header {
-                    let names: Vec<&str> = cols.iter().map(|(k, _)| k.as_str()).collect();
-                    writeln!(w, "{}", names.join(","))?;
+                    writeln!(w, "{}", csv::line(cols.iter().map(|(k, _)| k.as_str())))?;
                     *header = true;
                 }
-                let vals: Vec<&str> = cols.iter().map(|(_, v)| v.as_str()).collect();
-                writeln!(w, "{}", vals.join(","))?;
+                writeln!(w, "{}", csv::line(cols.iter().map(|(_, v)| v.as_str())))?;
                 *written += 1;
                 Ok(())
             }
@@ -482,20 +481,33 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
         }
     })?;
     let mut w = std::io::BufWriter::new(out);
-    let (mut failed, mut written) = (None, 0usize);
+    let mut failed = None;
+    // one header, the first sample's columns; every later sample in that order (a column it
+    // lacks empty), and a column the header lacks counted and reported, never silently lost
+    let mut header: Vec<String> = vec![];
+    let (mut reshaped, mut first_new) = (0usize, None::<String>);
     // sample by sample: a long run's file never sits in memory as JSON
     let report = finforce::ipc::log::scan(file, |m| {
         let mut cols = vec![];
         flatten(&m, "", &mut cols);
-        let header = written == 0;
-        written += 1;
         let r = (|| {
-            if header {
-                let names: Vec<&str> = cols.iter().map(|(k, _)| k.as_str()).collect();
-                writeln!(w, "{}", names.join(","))?;
+            if header.is_empty() {
+                header = cols.iter().map(|(k, _)| k.clone()).collect();
+                writeln!(w, "{}", csv::line(header.iter().map(String::as_str)))?;
             }
-            let vals: Vec<&str> = cols.iter().map(|(_, v)| v.as_str()).collect();
-            writeln!(w, "{}", vals.join(","))
+            if cols.len() == header.len() && cols.iter().zip(&header).all(|((k, _), h)| k == h) {
+                return writeln!(w, "{}", csv::line(cols.iter().map(|(_, v)| v.as_str())));
+            }
+            reshaped += 1;
+            if let Some((k, _)) = cols.iter().find(|(k, _)| !header.contains(k)) {
+                first_new.get_or_insert_with(|| k.clone());
+            }
+            let value = |h: &String| {
+                cols.iter()
+                    .find(|(k, _)| k == h)
+                    .map_or("", |(_, v)| v.as_str())
+            };
+            writeln!(w, "{}", csv::line(header.iter().map(value)))
         })();
         match r {
             Ok(()) => ControlFlow::Continue(()),
@@ -512,11 +524,20 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
     w.flush()
         .map_err(|e| anyhow!("--csv {}: {e}", csv.display()))?;
     eprintln!("finlog: {} samples to {}", report.samples, csv.display());
+    if reshaped > 0 {
+        eprintln!(
+            "finlog: {reshaped} sample(s) had other columns than the header's (the first \
+             sample's){}: written in the header's columns",
+            first_new.map_or(String::new(), |k| format!(
+                "; columns the header lacks, such as {k}, are not in the CSV"
+            ))
+        );
+    }
     if let Some(d) = &report.damage {
         eprintln!(
             "finlog: {}: {d}; the samples before it were exported",
             file.display()
         );
     }
-    Ok(report.damage.is_none())
+    Ok(report.damage.is_none() && reshaped == 0)
 }

@@ -108,17 +108,17 @@ impl Record {
     pub fn from_csv(text: &str, link: usize, range: Range) -> Result<Self, RecordError> {
         check_link(link)?;
         let mut lines = text.lines();
-        let header: Vec<&str> = lines
+        let first = lines
             .next()
-            .ok_or_else(|| RecordError::Empty("the CSV is empty".into()))?
-            .split(',')
-            .collect();
+            .ok_or_else(|| RecordError::Empty("the CSV is empty".into()))?;
+        let header = crate::csv::split(first).map_err(|why| RecordError::Csv { line: 1, why })?;
         let mut rows = vec![];
         for (i, line) in lines.enumerate() {
             if line.trim().is_empty() {
                 continue;
             }
-            let cells: Vec<&str> = line.split(',').collect();
+            let cells =
+                crate::csv::split(line).map_err(|why| RecordError::Csv { line: i + 2, why })?;
             if cells.len() != header.len() {
                 return Err(RecordError::Csv {
                     line: i + 2,
