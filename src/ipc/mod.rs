@@ -314,6 +314,14 @@ impl StatePublisher {
         self.send(s, false);
     }
 
+    /// Connect the subscribers that came since the last send, handing each the service's
+    /// history (the last state): a finctl that attaches while the daemon is held (a
+    /// lock-step daemon waiting for its logger) still sees where it stands.
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.publisher.update_connections();
+    }
+
     fn send(&mut self, s: &CycleState, stamp: bool) {
         let Ok(sample) = self.publisher.loan_uninit() else {
             self.failed += 1;

@@ -133,7 +133,8 @@ fn relay(sub: &StateSubscriber, publ: &mut StatePublisher, stop: &AtomicBool) ->
         match sub.wait(WAIT) {
             Ok(Some(s)) => publ.forward(&s),
             Ok(None) if stop.load(Ordering::Relaxed) => break,
-            Ok(None) => {}
+            // idle: a viewer that came meanwhile gets the last state now, not at the next
+            Ok(None) => publ.update_connections(),
             Err(_) => {
                 st.receive_errors += 1;
                 if stop.load(Ordering::Relaxed) {

@@ -105,8 +105,8 @@ enum Cmd {
         #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
         timeout: f64,
         /// Longest wait, after the answer, for a published state that shows the e-stop
-        /// latched and every valve neutral, ms (10-10000).
-        #[arg(long, default_value_t = 100.0, value_parser = parse_confirm_ms)]
+        /// latched and every valve neutral, ms (10-10000; it ends as soon as one does).
+        #[arg(long, default_value_t = 1000.0, value_parser = parse_confirm_ms)]
         confirm_ms: f64,
     },
     /// Reset latched faults (and, for all links, the e-stop).
