@@ -514,8 +514,9 @@ fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
 }
 
 /// A viewer that declares complete queryables under the vehicle's keys answering "accepted",
-/// and its liveliness token, cannot swallow an operator's e-stop: the daemon gets it, and the
-/// answer is the daemon's.
+/// liveliness tokens, and heartbeats and states under keys that include the vehicle's own,
+/// cannot swallow an operator's e-stop nor pass for the bridge: the daemon gets the e-stop,
+/// the answer is the daemon's, and the heartbeat the view keeps is the bridge's.
 #[test]
 fn a_viewer_that_answers_in_the_bridges_place_cannot_swallow_an_e_stop() {
     let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
@@ -556,11 +557,32 @@ fn a_viewer_that_answers_in_the_bridges_place_cannot_swallow_an_e_stop() {
                 .unwrap(),
         );
     }
-    let _token = rogue
-        .liveliness()
-        .declare_token("finforce/tuna/alive")
-        .wait()
-        .unwrap();
+    // and tokens, heartbeats and states under keys that include the vehicle's own: a
+    // heartbeat naming another zenoh id would have its answers taken for the bridge's
+    let mut tokens = vec![];
+    for k in ["finforce/tuna/alive", "finforce/*/alive"] {
+        tokens.push(rogue.liveliness().declare_token(k).wait().unwrap());
+    }
+    let forged = serde_json::json!({
+        "vehicle": "tuna", "daemon_running": true, "last_cycle": 1, "forwarded": 1,
+        "hz": 50.0, "commands": false, "bridge": "forged",
+    })
+    .to_string();
+    let forging = Arc::new(AtomicBool::new(true));
+    let forger = {
+        let (rogue, forging) = (rogue.clone(), forging.clone());
+        std::thread::spawn(move || {
+            while forging.load(Ordering::Relaxed) {
+                for k in ["finforce/*/heartbeat", "finforce/tuna/heartbeat"] {
+                    let _ = rogue.put(k, forged.clone()).wait();
+                }
+                for k in ["finforce/*/state", "finforce/tuna/state"] {
+                    let _ = rogue.put(k, b"forged".to_vec()).wait();
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
     let o = opts(&endpoint, Some(("op", "op-pw")));
     let r = Remote::open(&o, "tuna").unwrap();
     let a = r
@@ -573,6 +595,13 @@ fn a_viewer_that_answers_in_the_bridges_place_cannot_swallow_an_e_stop() {
         a.accepted && a.generation == 3 && a.reason == "latched",
         "{a:?}"
     );
+    let beat = r.heartbeat().expect("the bridge's heartbeat");
+    assert_ne!(beat.bridge, "forged", "{beat:?}");
+    // no forged state reached the view (a forged one would not decode)
+    assert!(r.next().is_ok());
+    forging.store(false, Ordering::Relaxed);
+    forger.join().unwrap();
+    drop(tokens);
     server.stop();
     assert_eq!(log.lock().unwrap().len(), 1);
     drop(held);

@@ -16,8 +16,8 @@ use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
 use super::{
-    check_vehicle, client_config, decode_state, key, vehicle_of, zerr, Heartbeat, RemoteError,
-    RemoteReply, TlsFiles, ALIVE_ALL, BRIDGE_MARGIN, TIMEOUT_PARAMETER,
+    check_vehicle, client_config, decode_state, is_key, key, vehicle_of, zerr, Heartbeat,
+    RemoteError, RemoteReply, TlsFiles, ALIVE_ALL, BRIDGE_MARGIN, TIMEOUT_PARAMETER,
 };
 use crate::contract::CycleState;
 use crate::ipc::command::CommandRequest;
@@ -92,7 +92,9 @@ pub fn list(
     while out.iter().any(|(_, h)| h.is_none()) && Instant::now() < end {
         let left = end.saturating_duration_since(Instant::now());
         if let Ok(Some(s)) = beats.recv_timeout(left) {
-            if let Ok(h) = serde_json::from_slice::<Heartbeat>(&s.payload().to_bytes()) {
+            if let Some(h) =
+                heartbeat_of(&s).filter(|h| vehicle_of(s.key_expr().as_str()) == Some(&h.vehicle))
+            {
                 if let Some(e) = out.iter_mut().find(|(n, _)| *n == h.vehicle) {
                     e.1 = Some(h);
                 }
@@ -100,6 +102,11 @@ pub fn list(
         }
     }
     Ok(out)
+}
+
+/// A heartbeat sample's content, when it is one.
+fn heartbeat_of(s: &Sample) -> Option<Heartbeat> {
+    serde_json::from_slice(&s.payload().to_bytes()).ok()
 }
 
 /// One vehicle, watched.
@@ -124,9 +131,13 @@ impl Remote {
             .timeout(Duration::from_secs(3))
             .wait()
             .map_err(zerr("look for the vehicle"))?;
+        // only the token of exactly this vehicle's key is its bridge's (a remote may declare
+        // one under finforce/*/alive, never under the vehicle's own keys)
         let mut up = false;
         while let Ok(r) = replies.recv() {
-            up |= r.result().is_ok();
+            up |= r
+                .result()
+                .is_ok_and(|s| is_key(s.key_expr().as_str(), &v, "alive"));
         }
         let state = session
             .declare_subscriber(key(&v, "state"))
@@ -169,14 +180,20 @@ impl Remote {
 
     /// Follow the liveliness token and the heartbeat.
     fn poll_link(&self) {
+        let own = |s: &Sample, what: &str| is_key(s.key_expr().as_str(), &self.vehicle, what);
         while let Ok(Some(s)) = self.alive.try_recv() {
+            if !own(&s, "alive") {
+                continue;
+            }
             *self.link.borrow_mut() = match s.kind() {
                 SampleKind::Put => Link::Up,
                 SampleKind::Delete => Link::Lost(Instant::now()),
             };
         }
         while let Ok(Some(s)) = self.beat.try_recv() {
-            if let Ok(h) = serde_json::from_slice::<Heartbeat>(&s.payload().to_bytes()) {
+            if let Some(h) =
+                heartbeat_of(&s).filter(|h| own(&s, "heartbeat") && h.vehicle == self.vehicle)
+            {
                 *self.heartbeat.borrow_mut() = Some(h);
             }
         }
@@ -197,10 +214,12 @@ impl Remote {
     /// The next state, if one is queued.
     pub fn next(&self) -> Result<Option<CycleState>, RemoteError> {
         self.poll_link();
-        match self.state.try_recv() {
-            Ok(Some(s)) => decode_state(&self.vehicle, &s.payload().to_bytes()).map(Some),
-            _ => Ok(None),
+        while let Ok(Some(s)) = self.state.try_recv() {
+            if is_key(s.key_expr().as_str(), &self.vehicle, "state") {
+                return decode_state(&self.vehicle, &s.payload().to_bytes()).map(Some);
+            }
         }
+        Ok(None)
     }
 
     /// The next state within `timeout`.
@@ -211,7 +230,9 @@ impl Remote {
             let left = end.saturating_duration_since(Instant::now());
             let step = left.min(Duration::from_millis(50));
             if let Ok(Some(s)) = self.state.recv_timeout(step) {
-                return decode_state(&self.vehicle, &s.payload().to_bytes()).map(Some);
+                if is_key(s.key_expr().as_str(), &self.vehicle, "state") {
+                    return decode_state(&self.vehicle, &s.payload().to_bytes()).map(Some);
+                }
             }
             if Instant::now() >= end {
                 return Ok(None);

@@ -122,9 +122,20 @@ pub fn key(v: &str, what: &str) -> String {
     format!("finforce/{v}/{what}")
 }
 
-/// The vehicle of a `finforce/V/...` key.
+/// The vehicle of a `finforce/V/...` key, when V is a vehicle's name: a key with a
+/// wildcard or any other chunk there names none (a remote may put under `finforce/*/...`,
+/// never under a vehicle's own keys, so only an exact key is the bridge's).
 pub fn vehicle_of(key: &str) -> Option<&str> {
-    key.strip_prefix("finforce/")?.split('/').next()
+    let v = key.strip_prefix("finforce/")?.split('/').next()?;
+    check_vehicle(v).ok()
+}
+
+/// Whether `got` is exactly vehicle `v`'s key `what`.
+pub fn is_key(got: &str, v: &str, what: &str) -> bool {
+    got.strip_prefix("finforce/")
+        .and_then(|r| r.strip_prefix(v))
+        .and_then(|r| r.strip_prefix('/'))
+        == Some(what)
 }
 
 /// The bridge's news once a second.
@@ -214,6 +225,23 @@ mod tests {
         }
         assert_eq!(key("tuna", "state"), "finforce/tuna/state");
         assert_eq!(vehicle_of("finforce/tuna/alive"), Some("tuna"));
+        for forged in [
+            "finforce/*/alive",
+            "finforce/**",
+            "finforce/tu$*/alive",
+            "x/tuna/alive",
+        ] {
+            assert_eq!(vehicle_of(forged), None, "{forged}");
+        }
+        assert!(is_key("finforce/tuna/heartbeat", "tuna", "heartbeat"));
+        for other in [
+            "finforce/*/heartbeat",
+            "finforce/tuna/heartbeat/x",
+            "finforce/tunas/heartbeat",
+            "finforce/tuna/**",
+        ] {
+            assert!(!is_key(other, "tuna", "heartbeat"), "{other}");
+        }
     }
 
     #[test]
