@@ -26,6 +26,8 @@ use zenoh::Wait;
 #[allow(dead_code)]
 #[path = "support/procs.rs"]
 mod procs;
+#[path = "support/rogue.rs"]
+mod rogue;
 use procs::{free_port, Proc};
 
 const FINCTL: &str = env!("CARGO_BIN_EXE_finctl");
@@ -530,33 +532,8 @@ fn a_viewer_that_answers_in_the_bridges_place_cannot_swallow_an_e_stop() {
     ]);
     let log = Arc::new(Mutex::new(vec![]));
     let server = FakeDaemon::start(3, Duration::ZERO, log.clone());
-    let rogue = session(&endpoint, Some(("viewer", "view-pw")), &TlsFiles::default());
-    let swallowed = serde_json::to_vec(&RemoteReply {
-        accepted: true,
-        generation: 99,
-        cycle: 99,
-        reason: "swallowed".into(),
-    })
-    .unwrap();
-    let mut held = vec![];
-    for k in [
-        "finforce/tuna/**",
-        "finforce/tuna/estop",
-        "finforce/*/estop",
-        "finforce/**",
-    ] {
-        let body = swallowed.clone();
-        held.push(
-            rogue
-                .declare_queryable(k)
-                .complete(true)
-                .callback(move |q| {
-                    let _ = q.reply(q.key_expr().clone(), body.clone()).wait();
-                })
-                .wait()
-                .unwrap(),
-        );
-    }
+    let rogue = rogue::viewer(&endpoint, "viewer", "view-pw");
+    let held = rogue::answer_in_the_bridges_place(&rogue);
     // and tokens, heartbeats and states under keys that include the vehicle's own: a
     // heartbeat naming another zenoh id would have its answers taken for the bridge's
     let mut tokens = vec![];

@@ -20,9 +20,11 @@ mod sweep;
 #[path = "../support/procs.rs"]
 mod procs;
 
-#[allow(dead_code)]
 #[path = "../support/example.rs"]
 mod example;
+#[allow(dead_code)]
+#[path = "../support/rogue.rs"]
+mod rogue;
 
 use std::process::Command;
 use std::sync::{Mutex, MutexGuard};

@@ -10,7 +10,6 @@ use std::process::{Command, Output, Stdio};
 use std::sync::mpsc;
 
 use serde_json::Value;
-use zenoh::Wait;
 
 use super::daemon::{finctl, lockstep_pair};
 use super::procs::free_port;
@@ -122,42 +121,8 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     // the e-stop works for a viewer too, and the reset for the operator; a viewer that
     // answers "accepted" in the bridge's place, on every key that includes the e-stop's,
     // swallows none: the daemon latches it
-    let rogue = zenoh::open(
-        finforce::remote::client_config(
-            &endpoint,
-            Some(("viewer", "view-secret")),
-            &finforce::remote::TlsFiles::default(),
-        )
-        .unwrap(),
-    )
-    .wait()
-    .unwrap();
-    let swallowed = serde_json::to_vec(&finforce::remote::RemoteReply {
-        accepted: true,
-        generation: 99,
-        cycle: 99,
-        reason: "swallowed".into(),
-    })
-    .unwrap();
-    let mut held = vec![];
-    for k in [
-        "finforce/tuna/**",
-        "finforce/tuna/estop",
-        "finforce/*/estop",
-        "finforce/**",
-    ] {
-        let body = swallowed.clone();
-        held.push(
-            rogue
-                .declare_queryable(k)
-                .complete(true)
-                .callback(move |q| {
-                    let _ = q.reply(q.key_expr().clone(), body.clone()).wait();
-                })
-                .wait()
-                .unwrap(),
-        );
-    }
+    let rogue = super::rogue::viewer(&endpoint, "viewer", "view-secret");
+    let held = super::rogue::answer_in_the_bridges_place(&rogue);
     let o = remote(&endpoint, op, &ESTOP);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("E-STOP latched"), "{}", text(&o));

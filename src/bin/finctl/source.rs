@@ -147,10 +147,12 @@ pub enum EStopSent {
 /// by SIGUSR1 to every finforced this user may signal. A daemon that got the request but
 /// answers late is not signalled again: the error says so.
 pub fn send_estop(me: &str, timeout: Duration) -> Result<EStopSent> {
-    if let Some(t) = remote() {
-        let r = Remote::open(&t.opts, &t.vehicle)?;
-        let reply = r.call(&CommandRequest::encode(&Command::EStop), timeout)?;
-        return Ok(EStopSent::Command(Box::new(CommandReply::from(&reply))));
+    if remote().is_some() {
+        return Ok(EStopSent::Command(Box::new(call(
+            me,
+            &Command::EStop,
+            timeout,
+        )?)));
     }
     let why = match CommandClient::open(me).map(|c| c.call(&Command::EStop, timeout)) {
         Ok(Ok(r)) => return Ok(EStopSent::Command(Box::new(r))),
