@@ -14,7 +14,7 @@ use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, Publisher};
 use finforce::emu::{EmuConfig, Emulator, LocalBus};
-use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest, CommandServer};
+use finforce::ipc::command::{unix_ms, CommandClient, CommandReply, CommandRequest, CommandServer};
 use finforce::ipc::desk::{Decision, Desk};
 use finforce::model::presets;
 
@@ -127,14 +127,24 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
             // let the loop run between commands
             std::thread::sleep(Duration::from_millis(20));
         }
-        replies
+        // a recorded request, sent again as it is, and one past its expiry: refused
+        let mut r = CommandRequest::encode(&Command::Reset { mask: 0x0F });
+        (r.session, r.seq, r.expires_ms) = (42, 1, unix_ms() + 30_000);
+        let wait = Duration::from_secs(10);
+        let again = [
+            c.call_exact(&r, wait).unwrap(),
+            c.call_exact(&r, wait).unwrap(),
+        ];
+        (r.seq, r.expires_ms) = (2, unix_ms() - 1);
+        let late = c.call_exact(&r, wait).unwrap();
+        (replies, again, late)
     });
     let mut decisions = vec![];
     while !operator.is_finished() {
         decisions.extend(desk.poll(&ctl).unwrap());
         std::thread::sleep(Duration::from_millis(1));
     }
-    let replies = operator.join().unwrap();
+    let (replies, again, late) = operator.join().unwrap();
     // a few more cycles after the reset, then stop
     let after = ctl.cycles.load(Ordering::Relaxed) + 50;
     while ctl.cycles.load(Ordering::Relaxed) < after {
@@ -249,9 +259,27 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
     expect.swim.amp_deg[1] = 3.0;
     expect.swim.freq_hz = 3.0;
     assert_eq!(desk.running(), &expect);
+    assert!(again[0].is_accepted(), "{}", again[0].reason());
+    assert!(
+        !again[1].is_accepted() && again[1].reason().contains("already taken"),
+        "{}",
+        again[1].reason()
+    );
+    assert!(
+        !late.is_accepted() && late.reason().contains("expired"),
+        "{}",
+        late.reason()
+    );
     let rejected = decisions
         .iter()
         .filter(|d| matches!(d, Decision::Rejected { .. }))
         .count();
-    assert_eq!(rejected, 4);
+    assert_eq!(rejected, 6);
+    // every decision names its sender: this test's own process
+    let me = format!("(pid {}, uid ", std::process::id());
+    for d in &decisions {
+        let (Decision::Applied { from, .. } | Decision::Rejected { from, .. }) = d;
+        assert!(from.to_string().contains(&me), "{from}");
+        assert_eq!(from.remote_user, None);
+    }
 }

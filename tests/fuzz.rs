@@ -397,8 +397,8 @@ fn request() -> impl Strategy<Value = CommandRequest> {
                 mode,
                 controller,
                 present,
-                _pad: 0,
                 values,
+                ..CommandRequest::default()
             },
         )
 }

@@ -443,6 +443,10 @@ fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
     let server = FakeDaemon::start(7, Duration::ZERO, log.clone());
     let body = serde_json::to_vec(&swim_request()).unwrap();
     let wide = [
+        "finforce/tuna/command/op",
+        "finforce/tuna/command/bob",
+        "finforce/tuna/command/*",
+        "finforce/tuna/command/**",
         "finforce/tuna/command",
         "finforce/tuna/*",
         "finforce/tuna/**",
@@ -474,7 +478,7 @@ fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
     let mut pending = vec![];
     for (who, s) in &sessions {
         for sel in wide {
-            if *who == "the operator" && sel == "finforce/tuna/command" {
+            if *who == "the operator" && sel == "finforce/tuna/command/op" {
                 continue;
             }
             let replies = s
@@ -512,7 +516,14 @@ fn only_an_operator_reaches_the_command_and_only_by_its_own_key() {
         1,
         "only the operator's command reached the daemon: {got:?}"
     );
-    assert_eq!(got[0], swim_request());
+    // the bridge forwards it as sent, stamped, and names the operator it came from
+    let (sent, want) = (got[0], swim_request());
+    assert_eq!((sent.kind, sent.values), (want.kind, want.values));
+    assert_eq!(sent.origin(), Some("op"));
+    assert!(
+        sent.session != 0 && sent.seq >= 1 && sent.expires_ms > 0,
+        "{sent:?}"
+    );
 }
 
 /// A viewer that declares complete queryables under the vehicle's keys answering "accepted",

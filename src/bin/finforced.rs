@@ -239,7 +239,10 @@ fn daemon(args: &Args) -> Result<()> {
     let desk = relay.as_ref().ok().map(|_| -> Result<Desk> {
         let server = ipc::command::CommandServer::create().context("finforce/command")?;
         let feed = ipc::config_feed::ConfigPublisher::create().context("finforce/config")?;
-        Ok(Desk::new(cfg.clone(), Some(server)).with_feed(feed))
+        let audit = ipc::audit::AuditPublisher::create().context("finforce/audit")?;
+        Ok(Desk::new(cfg.clone(), Some(server))
+            .with_feed(feed)
+            .with_audit(audit))
     });
     let (relay, mut desk) = match (relay, desk) {
         (Ok(r), Some(Ok(d))) => (r, d),
@@ -496,13 +499,20 @@ fn log_bus(log: &mut BusLog, now: &BusCounts, cycle: u64) {
 fn log_decision(d: &Decision) {
     match d {
         Decision::Applied {
+            from,
             command,
             generation,
             cycle,
-        } => info!("command {command}: accepted, generation {generation} from cycle {cycle}"),
-        Decision::Rejected { command, reason } => {
+        } => info!(
+            "command {command} from {from}: accepted, generation {generation} from cycle {cycle}"
+        ),
+        Decision::Rejected {
+            from,
+            command,
+            reason,
+        } => {
             let c = command.map_or_else(|| "(undecodable)".into(), |c| c.to_string());
-            warn!("command {c}: REJECTED, nothing changed: {reason}")
+            warn!("command {c} from {from}: REJECTED, nothing changed: {reason}")
         }
     }
 }

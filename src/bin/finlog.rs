@@ -22,6 +22,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
 use finforce::csv;
 use finforce::daemon::rt::{monotonic_now_ns, process_cpu_ns};
+use finforce::ipc::audit::AuditSubscriber;
 use finforce::ipc::config_feed::ConfigSubscriber;
 use finforce::ipc::latency::LatencyHist;
 use finforce::ipc::live::{self, LiveView};
@@ -201,6 +202,20 @@ impl Sink {
         Ok(())
     }
 
+    /// The audit records published since the last call (MCAP only, as the configurations).
+    fn write_audits(&mut self, audits: &AuditSubscriber) -> Result<()> {
+        let (got, bad) = audits.drain()?;
+        if bad > 0 {
+            eprintln!("finlog: {bad} audit sample(s) not UTF-8: not logged");
+        }
+        if let Sink::Mcap(l) = self {
+            for a in got {
+                l.write_audit(&a, now_ns())?;
+            }
+        }
+        Ok(())
+    }
+
     fn write(&mut self, s: &finforce::ipc::CycleState) -> Result<()> {
         match self {
             Sink::Mcap(l) => {
@@ -237,9 +252,13 @@ impl Sink {
             Sink::Mcap(l) => {
                 l.finish_file()?;
                 let s = l.stats;
+                let audits = match s.lost_audits {
+                    0 => String::new(),
+                    n => format!(", {n} audit record(s) lost to refused writes"),
+                };
                 Ok(format!(
                     "{} samples in {} file(s) ({}), {} missed cycles, {} daemon restart(s), \
-                     {} lost to refused writes ({} stop(s))",
+                     {} lost to refused writes ({} stop(s)){audits}",
                     s.written,
                     s.files,
                     match l.paths.as_slice() {
@@ -285,6 +304,7 @@ fn log(
     sub.set_receive(receive);
     let configs =
         ConfigSubscriber::open_or_create(&format!("finlog-config-{}", std::process::id()))?;
+    let audits = AuditSubscriber::open_or_create(&format!("finlog-audit-{}", std::process::id()))?;
     // what it has taken, so that a lock-step daemon never outruns it (`ipc::progress`)
     let mut progress = Progress(
         ProgressReporter::create(&format!("finlog-progress-{}", std::process::id()))
@@ -312,6 +332,7 @@ fn log(
                 }
                 if let Some(sink) = &mut sink {
                     sink.write_configs(&configs)?;
+                    sink.write_audits(&audits)?;
                     sink.write(&s)?;
                 }
                 if let Some(v) = &mut live {
@@ -345,6 +366,7 @@ fn log(
     let written = match &mut sink {
         Some(sink) => {
             sink.write_configs(&configs)?;
+            sink.write_audits(&audits)?;
             sink.finish()?
         }
         None => "no files (live view only)".to_string(),

@@ -114,6 +114,9 @@ pub enum Rejected {
     /// Not in the daemon's present state (a faulted link asked for an experiment).
     #[error("{0}")]
     NotNow(String),
+    /// Expired, or already taken: a late or replayed request.
+    #[error("stale request: {0}")]
+    Stale(String),
 }
 
 impl LinkChange {

@@ -12,6 +12,7 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 
+use super::audit::Sender;
 use super::{iox, node, IpcError, Service};
 use crate::contract::controller_of;
 use crate::control::excitation::Signal;
@@ -24,7 +25,9 @@ use crate::model::N_LINKS;
 /// The command service.
 pub const COMMAND_SERVICE: &str = "finforce/command";
 /// Bumped on every change of the wire types.
-pub const COMMAND_VERSION: u32 = 2;
+pub const COMMAND_VERSION: u32 = 3;
+/// The longest a request may live (its expiry from when it was sent), ms.
+pub const MAX_LIFETIME_MS: u64 = 60_000;
 /// Clients the service admits at once.
 pub const MAX_CLIENTS: usize = 8;
 /// "Keep the running value" in the `mode` and `controller` fields.
@@ -73,7 +76,24 @@ pub struct CommandRequest {
     /// Estimates: area m^2, Kt, Ps Pa, volume m^3, bulk modulus Pa, overlap, spool Hz, spool
     /// damping, Coulomb friction N.
     pub values: [f64; 9],
+    /// The sending client's session: random, one per client ([`CommandClient`] stamps it).
+    pub session: u64,
+    /// The request's number in its session, from 1; the daemon takes each number once.
+    pub seq: u64,
+    /// Unix time, ms, after which the daemon refuses it (a recorded request cannot be
+    /// replayed later).
+    pub expires_ms: u64,
+    /// Bytes of `origin` used.
+    pub origin_len: u32,
+    /// Padding.
+    pub _pad2: u32,
+    /// Who the sender forwards for (the bridge: the remote operator's zenoh user), UTF-8;
+    /// empty from a local finctl.
+    pub origin: [u8; ORIGIN_LEN],
 }
+
+/// Longest remote user name a request carries, bytes.
+pub const ORIGIN_LEN: usize = 32;
 
 /// Longest reason a reply carries, bytes.
 pub const REASON_LEN: usize = 240;
@@ -169,6 +189,27 @@ impl CommandRequest {
     /// Whether it asks for the e-stop (whatever else it holds).
     pub fn is_estop(&self) -> bool {
         self.kind == KIND_ESTOP
+    }
+
+    /// Say whom it is forwarded for (a remote operator's user name); `false`, nothing set,
+    /// when the name is longer than [`ORIGIN_LEN`] bytes.
+    pub fn set_origin(&mut self, who: &str) -> bool {
+        let Some(dst) = self.origin.get_mut(..who.len()) else {
+            return false;
+        };
+        dst.copy_from_slice(who.as_bytes());
+        self.origin[who.len()..].fill(0);
+        self.origin_len = who.len() as u32;
+        true
+    }
+
+    /// Whom it is forwarded for (`None`: a local sender, or a length or text that is not
+    /// valid).
+    pub fn origin(&self) -> Option<&str> {
+        let n = usize::try_from(self.origin_len).ok()?;
+        std::str::from_utf8(self.origin.get(..n)?)
+            .ok()
+            .filter(|s| !s.is_empty())
     }
 
     /// The wire form of a command.
@@ -428,12 +469,18 @@ pub struct CommandServer {
 /// A received request that still owes its reply.
 pub struct Incoming {
     req: ActiveRequest<Service, CommandRequest, (), CommandReply, ()>,
+    from: Sender,
 }
 
 impl Incoming {
     /// The request as sent.
     pub fn request(&self) -> &CommandRequest {
         self.req.payload()
+    }
+
+    /// Who sent it.
+    pub fn sender(&self) -> &Sender {
+        &self.from
     }
 
     /// Is the client still waiting?
@@ -467,19 +514,63 @@ impl CommandServer {
 
     /// The next request, if one is queued; never blocks.
     pub fn receive(&self) -> Result<Option<Incoming>, IpcError> {
-        Ok(self
-            .server
-            .receive()
-            .map_err(iox("receive a command"))?
-            .map(|req| Incoming { req }))
+        let Some(req) = self.server.receive().map_err(iox("receive a command"))? else {
+            return Ok(None);
+        };
+        let from = Sender::of(self.pid_of(req.origin()), req.payload().origin());
+        Ok(Some(Incoming { req, from }))
+    }
+
+    /// The process whose client sent a request (from the service's list of clients).
+    fn pid_of(&self, client: iceoryx2::identifiers::UniqueClientId) -> Option<i32> {
+        use iceoryx2::service::port_factory::PortFactory;
+        let mut node = None;
+        self._service.dynamic_config().list_clients(|c| {
+            if c.client_id == client {
+                node = Some(c.node_id);
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        node?.pid::<Service>().ok().map(|p| p.value())
     }
 }
 
-/// finctl's side.
+/// finctl's side. Every request it sends is stamped with its session, the next sequence
+/// number and an expiry (see [`CommandRequest::seq`]).
 pub struct CommandClient {
     node: Node<Service>,
     _service: CommandService,
     client: Client<Service, CommandRequest, (), CommandReply, ()>,
+    session: u64,
+    seq: std::cell::Cell<u64>,
+}
+
+/// A random session number (never 0).
+fn new_session() -> u64 {
+    use std::io::Read;
+    let mut b = [0u8; 8];
+    let random = std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut b));
+    let n = match random {
+        Ok(()) => u64::from_le_bytes(b),
+        // no /dev/urandom: distinct enough between the clients of one computer
+        Err(_) => {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64);
+            t ^ (u64::from(std::process::id()) << 40)
+        }
+    };
+    n.max(1)
+}
+
+/// Unix time now, ms (0 before 1970: every expiry is then in the future, and the daemon's
+/// own clock decides).
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
 }
 
 impl CommandClient {
@@ -509,6 +600,8 @@ impl CommandClient {
             node,
             _service: service,
             client,
+            session: new_session(),
+            seq: std::cell::Cell::new(0),
         })
     }
 
@@ -517,8 +610,24 @@ impl CommandClient {
         self.call_raw(&CommandRequest::encode(cmd), timeout)
     }
 
-    /// Send a wire request as is (tests send malformed ones).
+    /// Send a wire request (a forwarded one, or a malformed one from a test), stamped with
+    /// this client's session, its next number, and an expiry `timeout` from now.
     pub fn call_raw(
+        &self,
+        req: &CommandRequest,
+        timeout: Duration,
+    ) -> Result<CommandReply, IpcError> {
+        let mut r = *req;
+        self.seq.set(self.seq.get() + 1);
+        r.session = self.session;
+        r.seq = self.seq.get();
+        let lifetime = u64::try_from(timeout.as_millis()).unwrap_or(u64::MAX);
+        r.expires_ms = unix_ms().saturating_add(lifetime.min(MAX_LIFETIME_MS));
+        self.call_exact(&r, timeout)
+    }
+
+    /// Send a wire request exactly as it is, stamps and all (a test replays one).
+    pub fn call_exact(
         &self,
         req: &CommandRequest,
         timeout: Duration,
@@ -689,11 +798,31 @@ mod tests {
                 present: u32::MAX,
                 _pad: 5,
                 values: [f64::NAN; 9],
+                session: 0,
+                seq: 0,
+                expires_ms: 0,
+                origin_len: 99,
+                _pad2: 1,
+                origin: [0xFF; ORIGIN_LEN],
             },
         ];
         for r in garbled {
             assert_eq!(r.decode(), Ok(Command::EStop), "{r:?}");
         }
+    }
+
+    #[test]
+    fn a_request_names_whom_it_is_forwarded_for() {
+        let mut r = CommandRequest::default();
+        assert_eq!(r.origin(), None);
+        assert!(r.set_origin("op"));
+        assert_eq!(r.origin(), Some("op"));
+        assert!(!r.set_origin(&"x".repeat(ORIGIN_LEN + 1)));
+        assert_eq!(r.origin(), Some("op"), "unchanged");
+        assert!(r.set_origin(""));
+        assert_eq!(r.origin(), None);
+        r.origin_len = ORIGIN_LEN as u32 + 1;
+        assert_eq!(r.origin(), None);
     }
 
     #[test]

@@ -9,7 +9,8 @@
 
 use std::sync::atomic::Ordering;
 
-use super::command::{CommandReply, CommandServer, Incoming};
+use super::audit::{AuditPublisher, AuditRecord, ReplayGuard, Sender};
+use super::command::{unix_ms, CommandReply, CommandServer, Incoming};
 use super::config_feed::{ConfigFeedError, ConfigPublisher};
 use super::IpcError;
 use crate::contract::{fault_name, CycleState, IdentStatus, LinkMode};
@@ -44,6 +45,8 @@ fn refuse_experiment(link: usize, s: &CycleState) -> Result<(), Rejected> {
 pub enum Decision {
     /// Accepted; applies from `cycle` with configuration `generation`.
     Applied {
+        /// Who sent it.
+        from: Sender,
         /// The command.
         command: Command,
         /// Generation in force.
@@ -53,6 +56,8 @@ pub enum Decision {
     },
     /// Refused; nothing changed.
     Rejected {
+        /// Who sent it.
+        from: Sender,
         /// The command, when the request decoded.
         command: Option<Command>,
         /// Why.
@@ -68,6 +73,10 @@ pub struct Desk {
     /// Awaiting their generation: the request, its command, the generation and the note its
     /// reply carries (the advisories it brings in).
     pending: Vec<(Incoming, Command, u64, String)>,
+    /// Refuses late and replayed requests.
+    replay: ReplayGuard,
+    /// Where every decision goes (`finforce/audit`), when published.
+    audit: Option<AuditPublisher>,
     /// What the last hand-over brought in outside the measured envelope.
     fresh: Vec<Advisory>,
     /// Advisories not yet taken for the log ([`Desk::take_advisories`]).
@@ -93,6 +102,8 @@ impl Desk {
             running,
             generation: 0,
             pending: Vec::new(),
+            replay: ReplayGuard::default(),
+            audit: None,
             fresh: Vec::new(),
             to_log: Vec::new(),
             feed: None,
@@ -109,6 +120,12 @@ impl Desk {
             self.feed_errors.push(e);
         }
         self.feed = Some(feed);
+        self
+    }
+
+    /// Publish every decision on `audit`.
+    pub fn with_audit(mut self, audit: AuditPublisher) -> Self {
+        self.audit = Some(audit);
         self
     }
 
@@ -217,6 +234,10 @@ impl Desk {
                 Ok(()) => self.feed_failing = false,
             }
         }
+        if let Some(audit) = &self.audit {
+            // a failure here shows as the next publish's
+            let _ = audit.update();
+        }
         let mut out = Vec::new();
         if let Ok(s) = ctl.snapshot.try_lock() {
             let state = s.state;
@@ -240,8 +261,15 @@ impl Desk {
         let now = ctl.cycles.load(Ordering::Relaxed);
         let applied = ctl.applied_gen.load(Ordering::Acquire);
         let cmd = inc.request().decode();
+        // the e-stop is taken whatever it holds; anything else only once, and in time
+        let fresh = |c: Command, replay: &mut ReplayGuard| match c {
+            Command::EStop => Ok(c),
+            _ => replay.check(inc.request(), unix_ms()).map(|()| c),
+        };
+        let from = inc.sender().clone();
         match cmd
             .clone()
+            .and_then(|c| fresh(c, &mut self.replay))
             .and_then(|c| self.submit(&c, ctl).map(|g| (c, g)))
         {
             Ok((c, None)) => {
@@ -250,11 +278,16 @@ impl Desk {
                     _ => "reset requested: links come back if their inputs are healthy",
                 };
                 let _ = inc.reply(&CommandReply::accepted(applied, now, note));
-                Some(Decision::Applied {
-                    command: c,
-                    generation: applied,
-                    cycle: now,
-                })
+                Some(self.audited(
+                    Decision::Applied {
+                        from,
+                        command: c,
+                        generation: applied,
+                        cycle: now,
+                    },
+                    note,
+                    now,
+                ))
             }
             Ok((c, Some(g))) => {
                 let note = self
@@ -267,15 +300,14 @@ impl Desk {
                 None
             }
             Err(reason) => {
-                let _ = inc.reply(&CommandReply::rejected(
-                    applied,
-                    now,
-                    &format!("{reason}; nothing changed"),
-                ));
-                Some(Decision::Rejected {
+                let text = format!("{reason}; nothing changed");
+                let _ = inc.reply(&CommandReply::rejected(applied, now, &text));
+                let d = Decision::Rejected {
+                    from,
                     command: cmd.ok(),
                     reason,
-                })
+                };
+                Some(self.audited(d, &text, now))
             }
         }
     }
@@ -297,13 +329,46 @@ impl Desk {
             if !advice.is_empty() {
                 note = format!("{note}; NOTE {advice}");
             }
+            let from = inc.sender().clone();
             let _ = inc.reply(&CommandReply::accepted(applied, cycle, &note));
-            out.push(Decision::Applied {
+            let d = Decision::Applied {
+                from,
                 command,
                 generation: g,
                 cycle,
-            });
+            };
+            out.push(self.audited(d, &note, cycle));
         }
+    }
+
+    /// Publish `d` on the audit feed (a failure goes to the log with the feed's), and pass
+    /// it on.
+    fn audited(&mut self, d: Decision, note: &str, cycle: u64) -> Decision {
+        let Some(audit) = &self.audit else { return d };
+        let (from, command, accepted, generation) = match &d {
+            Decision::Applied {
+                from,
+                command,
+                generation,
+                ..
+            } => (from, Some(command.to_string()), true, *generation),
+            Decision::Rejected { from, command, .. } => {
+                (from, command.map(|c| c.to_string()), false, self.generation)
+            }
+        };
+        let r = AuditRecord {
+            unix_ms: unix_ms(),
+            cycle,
+            generation,
+            from: from.clone(),
+            command,
+            accepted,
+            reason: note.to_string(),
+        };
+        if let Err(e) = audit.publish(&r) {
+            self.feed_errors.push(e.into());
+        }
+        d
     }
 
     /// An experiment the loop reports over (done or aborted) is over in the running

@@ -30,6 +30,11 @@ pub const TOPIC: &str = "/finforce/state";
 /// The MCAP topic of the configurations, one message per generation (`{generation, toml}`,
 /// from `finforce/config`); every file carries the ones it needs, written when it opens.
 pub const CONFIG_TOPIC: &str = "/finforce/config";
+/// The MCAP topic of the command audit, one message per command the daemon decided on (an
+/// `ipc::audit::AuditRecord` as JSON, from `finforce/audit`).
+pub const AUDIT_TOPIC: &str = "/finforce/audit";
+/// Audit records kept while no file is open (writing stopped), written into the next one.
+const AUDITS_KEPT: usize = 1024;
 /// Configurations kept for the next file (the newest generations).
 const CONFIGS_KEPT: usize = 16;
 /// Chunk size, bytes: with a flush per chunk, a killed logger loses at most the last one.
@@ -129,6 +134,8 @@ pub struct ReadReport {
     pub samples: Vec<Value>,
     /// Every configuration message (`/finforce/config`), in order: (generation, TOML).
     pub configs: Vec<(u64, String)>,
+    /// Every audit record (`/finforce/audit`), in order.
+    pub audits: Vec<Value>,
     /// What is damaged and where (a chunk whose CRC fails, a truncated end, a sample that is
     /// not JSON); `None` for a sound, finished file.
     pub damage: Option<String>,
@@ -176,6 +183,8 @@ pub struct LogStats {
     pub lost: u64,
     /// Times writing stopped on a refused write.
     pub stops: u32,
+    /// Audit records dropped while writing stopped (past what is kept for the next file).
+    pub lost_audits: u64,
 }
 
 /// A rotating MCAP writer.
@@ -183,8 +192,10 @@ pub struct McapLog {
     dir: PathBuf,
     stem: String,
     rotate_bytes: u64,
-    /// The file being written, its writer and its channels (state, configuration).
-    current: Option<(PathBuf, Writer, [u16; 2])>,
+    /// The file being written, its writer and its channels (state, configuration, audit).
+    current: Option<(PathBuf, Writer, [u16; 3])>,
+    /// Audit records not yet in a file (none open, or writing stopped).
+    audits: Vec<String>,
     /// The newest configurations by generation, for the files still to open.
     configs: BTreeMap<u64, String>,
     bytes: u64,
@@ -221,6 +232,7 @@ impl McapLog {
             stem: format!("finforce-{stamp}-{}", std::process::id()),
             rotate_bytes: rotate_mb.saturating_mul(1 << 20),
             current: None,
+            audits: Vec::new(),
             configs: BTreeMap::new(),
             bytes: 0,
             failed: Rc::new(RefCell::new(None)),
@@ -285,11 +297,24 @@ impl McapLog {
         let ccid = w
             .add_channel(csid, CONFIG_TOPIC, "json", &BTreeMap::new())
             .map_err(mcap_err)?;
+        let asid = w
+            .add_schema(
+                "finforce.AuditRecord",
+                "jsonschema",
+                b"{\"type\": \"object\"}",
+            )
+            .map_err(mcap_err)?;
+        let acid = w
+            .add_channel(asid, AUDIT_TOPIC, "json", &BTreeMap::new())
+            .map_err(mcap_err)?;
         self.paths.push(path.clone());
-        self.current = Some((path, w, [cid, ccid]));
+        self.current = Some((path, w, [cid, ccid, acid]));
         let known: Vec<(u64, String)> = self.configs.iter().map(|(g, t)| (*g, t.clone())).collect();
         for (g, t) in known {
             self.write_config_message(g, &t, log_time_ns)?;
+        }
+        for a in std::mem::take(&mut self.audits) {
+            self.put(2, 0, [log_time_ns; 2], a.as_bytes())?;
         }
         self.bytes = 0;
         self.file_written = 0;
@@ -332,7 +357,23 @@ impl McapLog {
         Ok(())
     }
 
-    /// One message on channel `which` (0 state, 1 configuration) of the open file.
+    /// Log one audit record (JSON) into the current file; kept for the next file while none
+    /// is open or writing stopped (the oldest dropped past a bound, counted as lost).
+    pub fn write_audit(&mut self, json: &str, log_time_ns: u64) -> Result<(), LogError> {
+        if self.current.is_none() || self.stopped.is_some() {
+            if self.audits.len() >= AUDITS_KEPT {
+                self.audits.remove(0);
+                self.stats.lost_audits += 1;
+            }
+            self.audits.push(json.to_string());
+            return Ok(());
+        }
+        self.put(2, 0, [log_time_ns; 2], json.as_bytes())?;
+        self.refused();
+        Ok(())
+    }
+
+    /// One message on channel `which` (0 state, 1 configuration, 2 audit) of the open file.
     fn put(
         &mut self,
         which: usize,
@@ -548,6 +589,7 @@ pub fn read_checked(path: &Path) -> Result<ReadReport, LogError> {
     Ok(ReadReport {
         samples,
         configs: r.configs,
+        audits: r.audits,
         damage: r.damage,
     })
 }
@@ -559,6 +601,8 @@ pub struct ScanReport {
     pub samples: usize,
     /// Every configuration message read, in order: (generation, TOML).
     pub configs: Vec<(u64, String)>,
+    /// Every audit record read, in order.
+    pub audits: Vec<Value>,
     /// As [`ReadReport::damage`].
     pub damage: Option<String>,
 }
@@ -598,6 +642,7 @@ pub fn scan(
     let mut out = ScanReport {
         samples: 0,
         configs: vec![],
+        audits: vec![],
         damage: None,
     };
     while let Some(event) = reader.next_event() {
@@ -668,6 +713,16 @@ fn take_message(
                 )),
             }
         }
+        Some(AUDIT_TOPIC) => match serde_json::from_slice::<Value>(data) {
+            Ok(v) if v.is_object() => {
+                out.audits.push(v);
+                Ok(None)
+            }
+            _ => Err(format!(
+                "the audit record after sample {} is not a JSON object",
+                out.samples
+            )),
+        },
         _ => Ok(None),
     }
 }

@@ -29,6 +29,7 @@
 //! iceoryx2 shares between processes; each loan's small shared state from a pool the control
 //! thread fills before its loop, so that its publish allocates nothing: `pool_rc`).
 
+pub mod audit;
 pub mod command;
 pub mod config_feed;
 pub mod desk;

@@ -142,26 +142,59 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             vec!["query", "liveliness_query"],
             own,
         ),
-        // an operator's rights: this vehicle's command queryable
-        (
-            "command",
-            "allow",
-            "ingress",
-            vec!["query"],
-            vec![key(vehicle, "command")],
-        ),
+        // what every operator receives: the command queryable and its replies (an operator
+        // queries only its own key: `operator_rule`)
         (
             "command-replies",
             "allow",
             "egress",
             vec!["reply", "declare_queryable"],
-            vec![key(vehicle, "command")],
+            vec![key(vehicle, "command/*")],
         ),
     ]
 }
 
-/// The operators' rule ids; every other rule applies to every remote subject.
-const OPERATOR_RULES: [&str; 2] = ["command", "command-replies"];
+/// The rule ids every operator shares; every other shared rule applies to every remote
+/// subject.
+const OPERATOR_RULES: [&str; 1] = ["command-replies"];
+
+/// Operator `user`'s own right: a query of its own command key, `finforce/V/command/USER`,
+/// so that the bridge knows who sent a command by the key it came on.
+fn operator_rule(vehicle: &str, user: &str) -> Value {
+    json!({
+        "id": format!("command-{user}"),
+        "permission": "allow",
+        "flows": ["ingress"],
+        "messages": ["query"],
+        "key_exprs": [command_key(vehicle, user)],
+    })
+}
+
+/// Operator `user`'s command key on vehicle `vehicle`.
+pub fn command_key(vehicle: &str, user: &str) -> String {
+    key(vehicle, &format!("command/{user}"))
+}
+
+/// An operator's name must be one key chunk and fit a request's origin: letters, digits,
+/// `-`, `_`, `.`, `@`, at most [`ORIGIN_LEN`](crate::ipc::command::ORIGIN_LEN) bytes.
+pub fn check_operator(user: &str) -> Result<&str, RemoteError> {
+    let ok = !user.is_empty()
+        && user.len() <= crate::ipc::command::ORIGIN_LEN
+        && user
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.@".contains(c));
+    if ok {
+        Ok(user)
+    } else {
+        Err(RemoteError::Credentials {
+            what: format!(
+                "--operators {user:?}: an operator's name is 1-{} letters, digits, '-', '_', \
+                 '.' or '@' (it names the operator's command key)",
+                crate::ipc::command::ORIGIN_LEN
+            ),
+        })
+    }
+}
 
 /// zenoh's `access_control` for vehicle `vehicle`'s router: default deny, viewers' rights for
 /// every remote subject, the command for `operators` (user names zenoh authenticated).
@@ -172,7 +205,7 @@ pub fn access_control(vehicle: &str, operators: &[String]) -> Value {
         .map(|r| r.0)
         .filter(|id| !OPERATOR_RULES.contains(id))
         .collect();
-    let rules_json: Vec<Value> = rules
+    let mut rules_json: Vec<Value> = rules
         .iter()
         .map(|(id, permission, flow, messages, keys)| {
             json!({
@@ -190,6 +223,12 @@ pub fn access_control(vehicle: &str, operators: &[String]) -> Value {
     if !operators.is_empty() {
         subjects.push(json!({ "id": "operators", "usernames": operators }));
         policies.push(json!({ "rules": OPERATOR_RULES, "subjects": ["operators"] }));
+    }
+    for (i, user) in operators.iter().enumerate() {
+        let subject = format!("operator-{i}");
+        rules_json.push(operator_rule(vehicle, user));
+        subjects.push(json!({ "id": subject, "usernames": [user] }));
+        policies.push(json!({ "rules": [format!("command-{user}")], "subjects": [subject] }));
     }
     json!({
         "enabled": true,
@@ -291,17 +330,23 @@ mod tests {
         assert_eq!(acl["default_permission"], "deny");
         let rules = acl["rules"].as_array().unwrap();
         let rule = |id: &str| rules.iter().find(|r| r["id"] == id).unwrap().clone();
+        // an operator queries its own key only; every operator receives the replies
         assert_eq!(
-            rule("command")["key_exprs"],
-            json!(["finforce/tuna/command"])
+            rule("command-op")["key_exprs"],
+            json!(["finforce/tuna/command/op"])
         );
-        // no allow rule names the command key but the operators'
+        assert_eq!(rule("command-op")["messages"], json!(["query"]));
+        assert_eq!(
+            rule("command-replies")["key_exprs"],
+            json!(["finforce/tuna/command/*"])
+        );
+        // no allow rule names a command key but the operators'
         for r in rules.iter().filter(|r| r["permission"] == "allow") {
-            let keys = r["key_exprs"].to_string();
-            let command = keys.contains("command");
+            let id = r["id"].as_str().unwrap();
+            let command = r["key_exprs"].to_string().contains("command");
             assert_eq!(
                 command,
-                OPERATOR_RULES.contains(&r["id"].as_str().unwrap()),
+                OPERATOR_RULES.contains(&id) || id == "command-op",
                 "{r}"
             );
         }
@@ -309,6 +354,12 @@ mod tests {
         let policies = acl["policies"].as_array().unwrap();
         assert_eq!(policies[1]["subjects"], json!(["operators"]));
         assert_eq!(acl["subjects"][1]["usernames"], json!(["op"]));
+        assert_eq!(policies[2]["rules"], json!(["command-op"]));
+        assert_eq!(acl["subjects"][2]["usernames"], json!(["op"]));
+        for bad in ["", "a/b", "a*", "$x", "x?y", "é", &"a".repeat(33)] {
+            assert!(check_operator(bad).is_err(), "{bad:?}");
+        }
+        assert_eq!(check_operator("op.one-2@ship").unwrap(), "op.one-2@ship");
         // without operators: viewers only
         let acl = access_control("tuna", &[]);
         assert_eq!(acl["policies"].as_array().unwrap().len(), 1);

@@ -69,6 +69,9 @@ impl BridgeOptions {
         if self.commands && self.operators.is_empty() {
             return cred("--commands needs --operators NAME,...: the users who may command");
         }
+        for o in &self.operators {
+            super::acl::check_operator(o)?;
+        }
         Ok(())
     }
 }
@@ -116,9 +119,10 @@ pub fn run(
         .declare_publisher(key(v, "heartbeat"))
         .wait()
         .map_err(zerr("declare the heartbeat publisher"))?;
-    // complete: this bridge alone holds the whole answer for its keys
+    // complete: this bridge alone holds the whole answer for its keys. Each operator
+    // queries its own key (`acl`), so the key names who sent a command.
     let commands = session
-        .declare_queryable(key(v, "command"))
+        .declare_queryable(key(v, "command/*"))
         .complete(true)
         .wait()
         .map_err(zerr("declare the command queryable"))?;
@@ -300,11 +304,23 @@ pub const ESTOP_WAIT_MAX: Duration = Duration::from_secs(5);
 /// Answer one request: refused by the bridge, or the daemon's own answer. Only a query of
 /// exactly this bridge's own key is forwarded (a wider selector that reached it is refused).
 fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut KeptClient) -> RemoteReply {
-    let own = key(&o.vehicle, kind.name());
-    if q.key_expr().as_str() != own {
+    let got = q.key_expr().as_str();
+    let operator = o
+        .operators
+        .iter()
+        .find(|u| got == super::acl::command_key(&o.vehicle, u));
+    let own = match kind {
+        Kind::EStop => got == key(&o.vehicle, "estop"),
+        // with commands off, said so below
+        Kind::Command => operator.is_some() || !o.commands,
+    };
+    if !own {
         return refuse(format!(
-            "{} is not {own}: this bridge answers only its own keys, exactly",
-            q.key_expr()
+            "{got} is not {}: this bridge answers only its own keys, exactly",
+            match kind {
+                Kind::EStop => key(&o.vehicle, "estop"),
+                Kind::Command => super::acl::command_key(&o.vehicle, "OPERATOR"),
+            }
         ));
     }
     let estop_key = kind == Kind::EStop;
@@ -328,12 +344,14 @@ fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut KeptClient) -> 
              the e-stop always works",
             o.vehicle
         )),
-        Ok(r) => {
+        Ok(mut r) => {
             let wait = if estop_key {
                 wait.min(ESTOP_WAIT_MAX)
             } else {
                 wait
             };
+            // the daemon's audit names the operator; an e-stop names nobody (anyone's goes)
+            r.set_origin(operator.map_or("", String::as_str));
             match daemon.call(&r, wait) {
                 Ok(reply) => RemoteReply::from(&reply),
                 Err(e) => refuse(format!("vehicle {}: {e}", o.vehicle)),

@@ -118,6 +118,8 @@ pub struct Remote {
     beat: Subscriber<FifoChannelHandler<Sample>>,
     link: RefCell<Link>,
     heartbeat: RefCell<Option<Heartbeat>>,
+    /// The zenoh user this session authenticated as: its commands go to its own key.
+    user: Option<String>,
 }
 
 impl Remote {
@@ -170,6 +172,7 @@ impl Remote {
             beat,
             link: RefCell::new(Link::Up),
             heartbeat: RefCell::new(None),
+            user: o.credentials.as_ref().map(|(u, _)| u.trim().to_string()),
         })
     }
 
@@ -247,8 +250,11 @@ impl Remote {
         req: &CommandRequest,
         timeout: Duration,
     ) -> Result<RemoteReply, RemoteError> {
-        let what = if req.is_estop() { "estop" } else { "command" };
-        let k = key(&self.vehicle, what);
+        let k = match (req.is_estop(), &self.user) {
+            (true, _) => key(&self.vehicle, "estop"),
+            (false, Some(u)) => super::acl::command_key(&self.vehicle, u),
+            (false, None) => return self.anonymous(timeout),
+        };
         let selector = format!("{k}?{TIMEOUT_PARAMETER}={}", timeout.as_secs_f64());
         let body = serde_json::to_vec(req).expect("a request serialises");
         let total = timeout + BRIDGE_MARGIN;
@@ -332,6 +338,34 @@ impl Remote {
                     self.vehicle
                 ),
             },
+        })
+    }
+
+    /// A command from a session without a user: no bridge takes it. The heartbeat (within a
+    /// second of the session opening) tells whether the bridge takes commands at all.
+    fn anonymous(&self, timeout: Duration) -> Result<RemoteReply, RemoteError> {
+        let end = Instant::now() + timeout + BRIDGE_MARGIN;
+        while self.heartbeat().is_none() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let reason = if self.heartbeat().is_some_and(|h| h.commands) {
+            format!(
+                "vehicle {} takes commands only from its operators: give --user NAME \
+                 (and --password-file) of one",
+                self.vehicle
+            )
+        } else {
+            format!(
+                "remote commands are off on vehicle {} (its bridge runs without --commands); \
+                 the e-stop always works",
+                self.vehicle
+            )
+        };
+        Ok(RemoteReply {
+            accepted: false,
+            generation: 0,
+            cycle: 0,
+            reason,
         })
     }
 

@@ -142,6 +142,10 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     d.wait_success();
     let rejected = daemon_log.iter().filter(|l| l.contains("REJECTED")).count();
     assert_eq!(rejected, 4, "{daemon_log:#?}");
+    let decisions = |l: &&String| l.contains("REJECTED") || l.contains(": accepted, generation");
+    for l in daemon_log.iter().filter(decisions) {
+        assert!(l.contains(" from finctl (pid "), "{l}");
+    }
     log.signal(libc::SIGTERM);
     let line = log.expect_line("stopped:");
     log.wait_success();
@@ -151,8 +155,9 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     // (cycle, link 3's Ks) of every logged state: a lock-step run has tens of thousands of
     // them, too many to hold as JSON in the VM's memory
     let mut msgs: Vec<(u64, f64)> = vec![];
+    let mut audits = vec![];
     for f in &files {
-        finforce::ipc::log::scan(f, |m| {
+        let report = finforce::ipc::log::scan(f, |m| {
             msgs.push((
                 m["cycle"].as_u64().unwrap(),
                 m["links"][2]["setpoint"]["ks_n_per_m"].as_f64().unwrap(),
@@ -160,7 +165,20 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
             std::ops::ControlFlow::Continue(())
         })
         .unwrap();
+        audits.extend(report.audits);
     }
+    // every command the daemon decided on is in the files once, with its sender
+    let decided = daemon_log.iter().filter(decisions).count();
+    assert_eq!(audits.len(), decided, "{audits:#?}");
+    assert_eq!(audits.len(), 9, "{audits:#?}");
+    for a in &audits {
+        assert_eq!(a["from"]["program"], "finctl", "{a}");
+        assert!(a["from"]["remote_user"].is_null(), "{a}");
+    }
+    let refused_ks = audits
+        .iter()
+        .filter(|a| a["accepted"] == false && a["reason"].as_str().unwrap().contains("ks_n_per_m"));
+    assert_eq!(refused_ks.count(), 1, "{audits:#?}");
     // the run's cycles in order across the rotated files, from the first to the daemon's
     // last; every one there or counted as missed (a lock-step daemon waits for a logger that
     // trails, `src/ipc/progress.rs`, so none are expected; one given up after the daemon's

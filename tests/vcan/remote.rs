@@ -107,6 +107,12 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     );
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("rejected by finforced"), "{}", text(&o));
+    // the daemon's log names the operator, and the bridge that forwarded it
+    let l = d.expect_line("REJECTED");
+    assert!(
+        l.contains("from remote user \"op\" via finctl (pid "),
+        "{l}"
+    );
     let o = remote(
         &endpoint,
         op,
