@@ -114,11 +114,8 @@ fn the_finlog_unit_runs_as_the_service_user_into_var_log_before_the_daemon() {
     assert_eq!(key(FINLOG_UNIT, "ProtectSystem"), ["strict"]);
     // the same iceoryx2 directory as the daemon's
     assert_eq!(
-        key(FINLOG_UNIT, "ExecStartPre"),
-        key(UNIT, "ExecStartPre")
-            .into_iter()
-            .filter(|c| c.starts_with('+'))
-            .collect::<Vec<_>>()
+        key(FINLOG_UNIT, "RuntimeDirectory"),
+        key(UNIT, "RuntimeDirectory")
     );
 }
 
@@ -213,16 +210,21 @@ fn the_unit_is_a_notify_service_with_watchdog_rt_limits_and_hardening() {
     let rtprio: u32 = key(UNIT, "LimitRTPRIO")[0].parse().unwrap();
     let prio: u32 = key(EXAMPLE, "priority ")[0].trim().parse().unwrap();
     assert!(rtprio >= prio, "{rtprio} < {prio}");
-    // /tmp/iceoryx2 exists, the service user's, before the sandbox makes it writable
-    let pre = key(UNIT, "ExecStartPre");
-    assert!(
-        pre.iter().any(|c| c.starts_with('+')
-            && c.contains("-o finforce")
-            && c.ends_with("/tmp/iceoryx2")),
-        "{pre:?}"
-    );
-    let rw = key(UNIT, "ReadWritePaths");
-    assert!(rw[0].split(' ').any(|p| p == "/tmp/iceoryx2"), "{rw:?}");
+    // iceoryx2's directory is the units' shared runtime directory, never a /tmp path
+    for unit in [UNIT, FINLOG_UNIT, BRIDGE_UNIT] {
+        assert_eq!(
+            key(unit, "RuntimeDirectory"),
+            [std::path::Path::new(finforce::ipc::dir::RUNTIME_DIR)
+                .file_name()
+                .unwrap()
+                .to_str()
+                .unwrap()]
+        );
+        assert_eq!(key(unit, "RuntimeDirectoryMode"), ["0750"]);
+        assert_eq!(key(unit, "RuntimeDirectoryPreserve"), ["yes"]);
+        assert!(!unit.contains("/tmp/iceoryx2"));
+        assert_eq!(key(unit, "ReadWritePaths"), ["/dev/shm"]);
+    }
     // the configuration path is the documented one
     assert!(key(UNIT, "ExecStart")[0].contains("--config /etc/finforce/finforced.toml"));
 }

@@ -33,6 +33,7 @@ pub mod audit;
 pub mod command;
 pub mod config_feed;
 pub mod desk;
+pub mod dir;
 pub mod estop;
 pub mod latency;
 pub mod live;
@@ -95,8 +96,6 @@ impl Feed {
 /// slow disk, or trails a lock-step daemon in the emulated VM, loses nothing; 8 subscribers'
 /// buffers are about 18 MB of shared memory).
 pub const STATE_BUFFER: usize = 2000;
-/// Where iceoryx2 keeps its node files (its default configuration).
-pub const IOX_NODES: &str = "/tmp/iceoryx2/nodes";
 /// Subscribers the state service admits.
 pub const MAX_SUBSCRIBERS: usize = 8;
 
@@ -120,13 +119,19 @@ pub enum IpcError {
     #[error(
         "{path} belongs to uid {uid} and no finforced runs as that user: a process of that \
          user (for example `sudo finctl status`) left iceoryx2's directory behind, and nobody \
-         else can use it; remove it (`sudo rm -rf /tmp/iceoryx2`) and start again"
+         else can use it; remove it (`sudo rm -rf {path}`) and start again"
     )]
     ForeignDirectory {
         /// The directory.
         path: String,
         /// Its owner.
         uid: u32,
+    },
+    /// iceoryx2's directory cannot be used (`dir`).
+    #[error("iceoryx2's directory: {why}")]
+    Directory {
+        /// What is wrong, naming the directory.
+        why: String,
     },
     /// The daemon did not answer a command in time.
     #[error("finforced did not answer within {seconds} s (is its control loop running?)")]
@@ -155,15 +160,19 @@ pub(crate) fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> I
 pub fn node(name: &str) -> Result<Node<Service>, IpcError> {
     set_log_level_from_env_or(LogLevel::Error);
     let name = NodeName::new(name).map_err(iox("node name"))?;
+    let config = dir::config()?;
     NodeBuilder::new()
         .name(&name)
+        .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Service>()
         .map_err(|e| {
             // another user's iceoryx2 directories (0750, files 0600) refuse even a new node;
             // iceoryx2 reports that as an internal error, so look for ourselves
-            let denied = std::fs::read_dir(IOX_NODES)
-                .is_err_and(|e| e.kind() == std::io::ErrorKind::PermissionDenied);
+            let denied = dir::dir().is_ok_and(|d| {
+                std::fs::read_dir(d.join("nodes"))
+                    .is_err_and(|e| e.kind() == std::io::ErrorKind::PermissionDenied)
+            });
             if denied || format!("{e:?}").contains("Permission") {
                 permission_error()
             } else {
@@ -179,12 +188,16 @@ fn permission_error() -> IpcError {
     let Ok(me) = std::fs::metadata("/proc/self").map(|m| m.uid()) else {
         return IpcError::OtherUser;
     };
-    let foreign = ["/tmp/iceoryx2", IOX_NODES, "/tmp/iceoryx2/services"]
-        .iter()
-        .find_map(|p| {
-            let uid = std::fs::metadata(p).ok()?.uid();
-            (uid != me).then(|| (p.to_string(), uid))
-        });
+    // iceoryx2's own directories in ours (ours may well be another user's: root's, the
+    // service user's)
+    let Ok(root) = dir::dir() else {
+        return IpcError::OtherUser;
+    };
+    let foreign = ["nodes", "services"].iter().find_map(|p| {
+        let p = root.join(p);
+        let uid = std::fs::metadata(&p).ok()?.uid();
+        (uid != me).then(|| (p.display().to_string(), uid))
+    });
     match foreign {
         Some((path, uid)) if !finforced_runs_as(uid) => IpcError::ForeignDirectory { path, uid },
         _ => IpcError::OtherUser,

@@ -380,7 +380,7 @@ fn iceoryx2_files_left_by_root_are_named_as_such_when_no_daemon_runs() {
     assert_eq!(o.status.code(), Some(2), "{t}");
     assert!(
         t.contains("belongs to uid 0 and no finforced runs as that user")
-            && t.contains("sudo rm -rf /tmp/iceoryx2"),
+            && t.contains("sudo rm -rf /run/finforce/nodes"),
         "{t}"
     );
     assert!(!t.contains("finforced runs as another user"), "{t}");

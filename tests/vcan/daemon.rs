@@ -543,7 +543,13 @@ pub(super) fn log_files(dir: &Path) -> Vec<PathBuf> {
 /// iceoryx2's files of this user.
 fn iox_files() -> Vec<String> {
     let mut v = vec![];
-    for d in ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
+    let root = finforce::ipc::dir::dir().unwrap();
+    let (nodes, services) = (root.join("nodes"), root.join("services"));
+    for d in [
+        "/dev/shm",
+        nodes.to_str().unwrap(),
+        services.to_str().unwrap(),
+    ] {
         if let Ok(rd) = std::fs::read_dir(d) {
             for e in rd.flatten() {
                 let n = e.file_name().to_string_lossy().into_owned();
