@@ -292,6 +292,25 @@ fn a_swim_faster_than_position_mode_follows_runs_with_a_note() {
             && out.matches("note:").count() == 1,
         "{out}"
     );
+    // without the example's explicit allowance, finforced refuses that spring, naming the
+    // stiffness that keeps it within and the key that runs it anyway
+    let allow = "allow_past_soft_limit = true";
+    assert!(text.contains(allow), "the example's allowance");
+    std::fs::write(&p, text.replace(allow, "allow_past_soft_limit = false")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
+        .arg("--config")
+        .arg(&p)
+        .arg("--check-config")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("refused: link 3: the spring (ks_n_per_m = 20000 N/m)")
+            && err.contains("ks_n_per_m >= 34000 N/m keeps it within")
+            && err.contains("link 3's allow_past_soft_limit = true"),
+        "{err}"
+    );
     // link 3's spring driven near its resonance with its load
     let wave = "x0_amp_mm = 4.14\nx0_freq_hz = 1.0";
     assert!(text.contains(wave), "the example's spring wave");

@@ -3,6 +3,7 @@
 //! the Debian package's contents (`[package.metadata.deb]` in Cargo.toml) agree with each
 //! other and with the DBC. tests/package/vm-test installs the package itself.
 
+use finforce::daemon::config::{Config, LinkMode};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -180,10 +181,54 @@ fn the_package_ships_what_the_units_run_and_every_source_exists() {
         }
     }
     assert!(shipped("etc/finforce/finforced.toml"));
-    // the installed configuration is written by tools/package from the example, on can0
+    assert!(shipped("usr/share/doc/finforce/examples/finforced.toml"));
+    // the installed configuration is written by tools/package from the example
     let tool = include_str!("../tools/package");
-    assert!(tool.contains(r#"s/^interface = "vcan0"$/interface = "can0"/"#));
-    assert!(EXAMPLE.lines().any(|l| l == r#"interface = "vcan0""#));
+    assert!(tool.contains("tools/installed-config systemd/finforced.toml"));
+}
+
+/// The installed configuration, as tools/installed-config makes it, reads back as finforced
+/// reads it: on can0, every link off, nothing refused; everything else the example's.
+#[test]
+fn the_installed_configuration_moves_nothing() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let out = Command::new(format!("{root}/tools/installed-config"))
+        .arg(format!("{root}/systemd/finforced.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let installed = Config::from_toml(&text, "installed").unwrap();
+    let example = Config::from_toml(EXAMPLE, "example").unwrap();
+    assert_eq!(installed.interface, "can0");
+    assert!(installed.link.iter().all(|l| l.mode == LinkMode::Off));
+    assert_eq!(installed.refuse_swing(), Ok(()));
+    assert!(
+        installed.advisories().is_empty(),
+        "{:?}",
+        installed.advisories()
+    );
+    let mut back = installed.clone();
+    back.interface = example.interface.clone();
+    for (b, e) in back.link.iter_mut().zip(&example.link) {
+        b.mode = e.mode;
+        b.allow_past_soft_limit = e.allow_past_soft_limit;
+    }
+    assert_eq!(back, example);
+    // a missing line is named, not skipped
+    let bad = std::env::temp_dir().join(format!("finforce-noiface-{}.toml", std::process::id()));
+    std::fs::write(&bad, EXAMPLE.replace("interface = \"vcan0\"", "")).unwrap();
+    let out = Command::new(format!("{root}/tools/installed-config"))
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("interface = \"vcan0\""));
+    std::fs::remove_file(&bad).unwrap();
 }
 
 fn key<'a>(text: &'a str, k: &str) -> Vec<&'a str> {

@@ -81,6 +81,8 @@ fn load(args: &Args) -> Result<Config> {
         cfg.validate()
             .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
     }
+    cfg.refuse_swing()
+        .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
     Ok(cfg)
 }
 

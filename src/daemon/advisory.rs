@@ -224,6 +224,27 @@ pub fn spring_swing_beside(
     l.x0_mm.abs() + 1e3 * x_m
 }
 
+/// A spring finforced does not run: predicted past the soft limit, and not allowed there.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SwingRefused(pub Advisory);
+
+impl std::fmt::Display for SwingRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let link = match self.0 {
+            Advisory::SpringSwingsPastSoftLimit { link, .. } => link,
+            _ => 0,
+        };
+        write!(
+            f,
+            "refused: {}. To run it anyway, say so in the configuration: link {link}'s \
+             allow_past_soft_limit = true",
+            self.0
+        )
+    }
+}
+
+impl std::error::Error for SwingRefused {}
+
 impl Config {
     /// What in this (valid) configuration leaves the measured envelope; empty when nothing.
     /// The shortest first: a `finctl` reply carries as many as its 240 bytes hold (finforced's
@@ -323,6 +344,22 @@ impl Config {
         }
         // round up to a figure an operator types: 1000 N/m
         found.map(|k| ((k / 1000.0).ceil() * 1000.0).min(top))
+    }
+
+    /// The first spring predicted to swing past the soft position limit whose link does not
+    /// say `allow_past_soft_limit = true`: finforced refuses to run it.
+    pub fn refuse_swing(&self) -> Result<(), SwingRefused> {
+        let plant = match presets::load(&self.plant) {
+            Ok(p) => p,
+            Err(_) => return Ok(()), // validate() names an unknown plant
+        };
+        match self.spring_advisories(&plant).into_iter().find(|a| {
+            matches!(a, Advisory::SpringSwingsPastSoftLimit { link, .. }
+                if !self.link[link - 1].allow_past_soft_limit)
+        }) {
+            Some(a) => Err(SwingRefused(a)),
+            None => Ok(()),
+        }
     }
 
     /// The advisories of `self` that the `before` configuration did not have (a changed value

@@ -114,6 +114,9 @@ pub enum Rejected {
     /// Not in the daemon's present state (a faulted link asked for an experiment).
     #[error("{0}")]
     NotNow(String),
+    /// A spring predicted past the soft position limit, not allowed there.
+    #[error("{0}")]
+    PastSoftLimit(String),
     /// Expired, or already taken: a late or replayed request.
     #[error("stale request: {0}")]
     Stale(String),
@@ -299,6 +302,8 @@ impl Command {
         let Some(cfg) = self.apply_to(running)? else {
             return Ok(None);
         };
+        cfg.refuse_swing()
+            .map_err(|e| Rejected::PastSoftLimit(e.to_string()))?;
         Params::build(&cfg).map(Some).map_err(|e| match e {
             BuildError::Invalid(i) => Rejected::OutOfBounds(i),
             e => Rejected::Build(e.to_string()),
@@ -316,6 +321,30 @@ mod tests {
 
     fn set(link: usize, change: LinkChange) -> Command {
         Command::SetLink { link, change }
+    }
+
+    #[test]
+    fn a_command_that_swings_a_spring_past_the_soft_limit_is_refused_unless_allowed() {
+        let mut run = example();
+        // the example's spring at 40 kN/m stays within beside the swim; 20 kN/m does not
+        run.link[2].ks_n_per_m = 40_000.0;
+        run.link[2].allow_past_soft_limit = false;
+        let soft = set(
+            2,
+            LinkChange {
+                ks_n_per_m: Some(20_000.0),
+                ..LinkChange::default()
+            },
+        );
+        let e = soft.decide(&run).map(|_| ()).unwrap_err();
+        assert!(matches!(e, Rejected::PastSoftLimit(_)), "{e}");
+        let text = e.to_string();
+        assert!(
+            text.contains("refused: link 3") && text.contains("allow_past_soft_limit = true"),
+            "{text}"
+        );
+        run.link[2].allow_past_soft_limit = true;
+        assert!(soft.decide(&run).unwrap().is_some());
     }
 
     #[test]

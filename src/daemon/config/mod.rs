@@ -150,6 +150,11 @@ pub struct LinkConfig {
     /// The identification experiment of `ident` mode (required in that mode).
     #[serde(default)]
     pub ident: Option<IdentConfig>,
+    /// Run this spring even where it is predicted to swing past the soft position limit
+    /// (towards its end stops); finforced refuses such a spring otherwise, at start, at a
+    /// reload and in a command ([`Config::refuse_swing`]).
+    #[serde(default)]
+    pub allow_past_soft_limit: bool,
 }
 
 /// The whole configuration.
