@@ -64,6 +64,17 @@ struct Run {
 /// finlog with `args` (its live view on a free loopback port), the client for `count` samples
 /// while `p` publishes from cycle `*k` on at the daemon's rate, then SIGTERM.
 fn run(p: &mut StatePublisher, k: &mut u64, args: &[&str], count: usize) -> Run {
+    run_as(p, k, args, count, "foxglove.sdk.v1")
+}
+
+/// [`run`] with a client that offers `subprotocol` alone.
+fn run_as(
+    p: &mut StatePublisher,
+    k: &mut u64,
+    args: &[&str],
+    count: usize,
+    subprotocol: &str,
+) -> Run {
     let finlog = Proc::start(Command::new(FINLOG).args(args), FINLOG);
     let line = finlog.expect_line("Foxglove live view on ws://");
     let url = line
@@ -80,6 +91,7 @@ fn run(p: &mut StatePublisher, k: &mut u64, args: &[&str], count: usize) -> Run 
             .arg(&url)
             .arg("/finforce/state")
             .arg(count.to_string())
+            .arg(subprotocol)
             .stdout(Stdio::piped()),
         CLIENT,
     );
@@ -268,6 +280,126 @@ fn foxglove_clients_get_the_logged_samples_decimated_and_validated() {
         .map(|s| s["cycle"].as_u64().unwrap())
         .collect();
     assert!(cycles.windows(2).all(|w| w[1] == w[0] + 1), "{cycles:?}");
+
+    // a client that speaks the protocol's older name (Lichtblick, PlotJuggler) gets the same
+    let r = run_as(
+        &mut p,
+        &mut k,
+        &["--foxglove", "127.0.0.1:0", "--foxglove-hz", "400"],
+        20,
+        "foxglove.websocket.v1",
+    );
+    assert_eq!(r.client["topic"], "/finforce/state");
+    assert_eq!(r.samples.len(), 20);
+}
+
+/// A WebSocket upgrade request to `addr` by hand, with `extra` header lines: the response's
+/// status line and head, and the connection (open while the server keeps it).
+fn upgrade(addr: &str, extra: &[&str]) -> (String, std::net::TcpStream) {
+    use std::io::{BufRead, BufReader, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(WAIT)).unwrap();
+    let mut req = format!(
+        "GET / HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+    );
+    for h in extra {
+        req.push_str(h);
+        req.push_str("\r\n");
+    }
+    req.push_str("\r\n");
+    s.write_all(req.as_bytes()).unwrap();
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    let mut head = String::new();
+    loop {
+        let mut l = String::new();
+        if r.read_line(&mut l).unwrap() == 0 || l == "\r\n" {
+            break;
+        }
+        head.push_str(&l);
+    }
+    // a refusal's body, for the message it names
+    if !head.starts_with("HTTP/1.1 101") {
+        let mut body = String::new();
+        let _ = std::io::Read::read_to_string(&mut r, &mut body);
+        head.push_str(&body);
+    }
+    (head, s)
+}
+
+/// A request with a browser's Origin that the operator did not allow is refused (403), one
+/// client more than `--foxglove-max-clients` is refused (503) and admitted once a slot is
+/// free, an allowed Origin is admitted, and a client that offers only the protocol's older
+/// name hears it back: each before a byte reaches the Foxglove server.
+#[test]
+fn the_live_view_refuses_foreign_origins_and_one_client_too_many() {
+    let finlog = Proc::start(
+        Command::new(FINLOG).args([
+            "--foxglove",
+            "127.0.0.1:0",
+            "--foxglove-max-clients",
+            "1",
+            "--foxglove-origin",
+            "https://app.foxglove.dev",
+        ]),
+        FINLOG,
+    );
+    let line = finlog.expect_line("Foxglove live view on ws://");
+    let addr = line
+        .split_whitespace()
+        .find_map(|w| w.strip_prefix("ws://"))
+        .unwrap()
+        .to_string();
+    let sdk = "Sec-WebSocket-Protocol: foxglove.sdk.v1";
+    let (head, _) = upgrade(&addr, &[sdk, "Origin: http://evil.example"]);
+    assert!(head.starts_with("HTTP/1.1 403"), "{head}");
+    assert!(
+        head.contains("--foxglove-origin http://evil.example"),
+        "{head}"
+    );
+    let (head, first) = upgrade(&addr, &[sdk]);
+    assert!(head.starts_with("HTTP/1.1 101"), "{head}");
+    let (head, _) = upgrade(&addr, &[sdk, "Origin: https://app.foxglove.dev"]);
+    assert!(head.starts_with("HTTP/1.1 503"), "{head}");
+    assert!(head.contains("--foxglove-max-clients 1"), "{head}");
+    drop(first);
+    // the slot frees once the server has seen the first one go: wait for that event
+    let end = Instant::now() + WAIT;
+    let (head, second) = loop {
+        let (head, s) = upgrade(&addr, &[sdk, "Origin: https://app.foxglove.dev"]);
+        if !head.starts_with("HTTP/1.1 503") || Instant::now() > end {
+            break (head, s);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(head.starts_with("HTTP/1.1 101"), "{head}");
+    drop(second);
+    let end = Instant::now() + WAIT;
+    let head = loop {
+        let (head, s) = upgrade(&addr, &["Sec-WebSocket-Protocol: foxglove.websocket.v1"]);
+        drop(s);
+        if !head.starts_with("HTTP/1.1 503") || Instant::now() > end {
+            break head;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(head.starts_with("HTTP/1.1 101"), "{head}");
+    assert!(
+        head.to_ascii_lowercase()
+            .contains("sec-websocket-protocol: foxglove.websocket.v1"),
+        "{head}"
+    );
+    finlog.signal(libc::SIGTERM);
+    let summary = finlog.expect_line("stopped:");
+    finlog.wait_success();
+    assert!(summary.contains(" refused"), "{summary}");
+    let refused: u64 = summary
+        .split(", ")
+        .find_map(|p| p.strip_suffix(" refused"))
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{summary}"));
+    // the 403, the 503, and any 503 while the slot was freeing
+    assert!(refused >= 2, "{summary}");
 }
 
 fn refused(args: &[&str]) -> String {
@@ -299,6 +431,17 @@ fn bad_live_view_flags_are_errors_that_name_them() {
         e.contains("--out DIR is required") && e.contains("--foxglove"),
         "{e}"
     );
+    let e = refused(&[
+        "--foxglove",
+        "127.0.0.1:0",
+        "--foxglove-origin",
+        "app.foxglove.dev",
+    ]);
+    assert!(e.contains("--foxglove-origin app.foxglove.dev"), "{e}");
+    let e = refused(&["--foxglove", "127.0.0.1:0", "--foxglove-max-clients", "0"]);
+    assert!(e.contains("--foxglove-max-clients 0"), "{e}");
+    let e = refused(&["--out", "/nonexistent-never", "--foxglove-max-clients", "3"]);
+    assert!(e.contains("add --foxglove"), "{e}");
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
     let e = refused(&["--foxglove", &addr]);

@@ -3,13 +3,14 @@
 package speaking the Foxglove protocol (subprotocol foxglove.sdk.v1) by hand, none of
 finforce's or Foxglove's code.
 
-    foxglove_client.py URL TOPIC COUNT
+    foxglove_client.py URL TOPIC COUNT [SUBPROTOCOL]
 
 Connects, reads serverInfo and the advertised channels, checks the channel of TOPIC (JSON
 messages, a jsonschema schema), subscribes, receives COUNT message-data frames, decodes each
 one and validates it against the advertised schema (jsonschema, draft 2020-12), and prints one
 JSON object on stdout: the server's name, the channel, and per sample the cycle, the frame's
-log time and link 3's force. Says "subscribed" on stderr once the subscribe is sent. Any
+log time and link 3's force. SUBPROTOCOL is the one name it offers (default
+foxglove.sdk.v1; foxglove.websocket.v1 is the protocol's older name). Says "subscribed" on stderr once the subscribe is sent. Any
 protocol error, timeout or invalid message exits 1 with the reason."""
 
 import asyncio
@@ -29,9 +30,9 @@ async def recv(ws):
     return await asyncio.wait_for(ws.recv(), TIMEOUT_S)
 
 
-async def main(url, topic, count):
-    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
-        if ws.subprotocol != SUBPROTOCOL:
+async def main(url, topic, count, subprotocol):
+    async with websockets.connect(url, subprotocols=[subprotocol], max_size=None) as ws:
+        if ws.subprotocol != subprotocol:
             raise SystemExit(f"server chose subprotocol {ws.subprotocol!r}")
         info, channel = None, None
         while channel is None:
@@ -87,6 +88,7 @@ async def main(url, topic, count):
 
 if __name__ == "__main__":
     try:
-        asyncio.run(main(sys.argv[1], sys.argv[2], int(sys.argv[3])))
+        offered = sys.argv[4] if len(sys.argv) > 4 else SUBPROTOCOL
+        asyncio.run(main(sys.argv[1], sys.argv[2], int(sys.argv[3]), offered))
     except (OSError, asyncio.TimeoutError, websockets.WebSocketException) as e:
         raise SystemExit(f"foxglove_client: {type(e).__name__}: {e}")

@@ -73,6 +73,13 @@ struct Cli {
     /// The live view's rate, Hz (default 50; the daemon's rate or more: every sample).
     #[arg(long, value_name = "HZ")]
     foxglove_hz: Option<f64>,
+    /// A browser origin the live view admits (repeatable; e.g. https://app.foxglove.dev).
+    /// A request with any other Origin is refused: a web page may not read the state.
+    #[arg(long, value_name = "URL")]
+    foxglove_origin: Vec<String>,
+    /// Foxglove clients at once (1 to 64; default 4); one more is refused.
+    #[arg(long, value_name = "N")]
+    foxglove_max_clients: Option<usize>,
 }
 
 impl Cli {
@@ -106,8 +113,15 @@ impl Cli {
             if self.foxglove_unauthenticated {
                 bail!("--foxglove-unauthenticated is for the live view: add --foxglove IP:PORT");
             }
+            if let Some(o) = self.foxglove_origin.first() {
+                bail!("--foxglove-origin {o} is for the live view: add --foxglove");
+            }
+            if let Some(n) = self.foxglove_max_clients {
+                bail!("--foxglove-max-clients {n} is for the live view: add --foxglove");
+            }
             return Ok(None);
         };
+        let policy = live::policy(&self.foxglove_origin, self.foxglove_max_clients)?;
         let addr = live::parse_addr(addr)?;
         if !addr.ip().is_loopback() && !self.foxglove_unauthenticated {
             bail!(
@@ -117,7 +131,7 @@ impl Cli {
             );
         }
         let hz = self.foxglove_hz.unwrap_or(live::DEFAULT_HZ);
-        let view = LiveView::start(addr, hz)?;
+        let view = LiveView::start(addr, hz, policy)?;
         let reach = if addr.ip().is_loopback() {
             "this machine only"
         } else {
@@ -373,9 +387,10 @@ fn log(
     };
     let shown = live.as_ref().map_or(String::new(), |v| {
         format!(
-            "; live view: {} samples sent, {} client(s) at the end",
+            "; live view: {} samples sent, {} client(s) at the end, {} refused",
             v.sent,
-            v.clients()
+            v.clients(),
+            v.refused()
         )
     });
     let cpu = (process_cpu_ns() - cpu0) as f64 / (monotonic_now_ns() - wall0).max(1) as f64;

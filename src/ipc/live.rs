@@ -8,7 +8,10 @@
 //! Constraints: it runs in finlog's process, never on the control thread. finlog's receive
 //! loop offers each sample; only a decimated sample is serialised, and only while a client is
 //! subscribed; the SDK's own threads send it, and a slow client's backlog drops messages
-//! instead of blocking the logger. Bound to loopback unless an address is given.
+//! instead of blocking the logger. The SDK's server listens on loopback only, on a port the
+//! system picks; the operator's address is the gate's ([`super::live_gate`]: the `Origin`
+//! check, the client limit, the protocol's older name). Bound to loopback unless an address
+//! is given.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -19,6 +22,7 @@ use foxglove::{
 };
 use thiserror::Error;
 
+use super::live_gate::{Gate, GatePolicy, MAX_CLIENTS_LIMIT};
 use super::{log::state_schema, view, CycleState};
 
 /// Where the live view listens unless told otherwise: loopback only (Foxglove's usual port).
@@ -45,6 +49,21 @@ pub enum LiveError {
         /// What was given, Hz.
         hz: f64,
     },
+    /// An `--foxglove-origin` that is not a browser's origin.
+    #[error(
+        "--foxglove-origin {text}: not an origin as a browser sends it (scheme://host[:port], \
+         no path: e.g. https://app.foxglove.dev)"
+    )]
+    Origin {
+        /// What was given.
+        text: String,
+    },
+    /// A client limit out of range.
+    #[error("--foxglove-max-clients {n}: must be from 1 to {MAX_CLIENTS_LIMIT}")]
+    MaxClients {
+        /// What was given.
+        n: usize,
+    },
     /// The server could not start (the port in use, an address not on this machine).
     #[error("the Foxglove server on {addr}: {why}")]
     Start {
@@ -53,6 +72,31 @@ pub enum LiveError {
         /// The SDK's error.
         why: String,
     },
+}
+
+/// `--foxglove-origin` values and `--foxglove-max-clients`, checked.
+pub fn policy(origins: &[String], max_clients: Option<usize>) -> Result<GatePolicy, LiveError> {
+    for o in origins {
+        let ok = o.split_once("://").is_some_and(|(scheme, rest)| {
+            !scheme.is_empty()
+                && scheme
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "+.-".contains(c))
+                && !rest.is_empty()
+                && !rest.contains(['/', ' ', '?', '#'])
+        });
+        if !ok {
+            return Err(LiveError::Origin { text: o.clone() });
+        }
+    }
+    let max_clients = max_clients.unwrap_or(super::live_gate::DEFAULT_MAX_CLIENTS);
+    if !(1..=MAX_CLIENTS_LIMIT).contains(&max_clients) {
+        return Err(LiveError::MaxClients { n: max_clients });
+    }
+    Ok(GatePolicy {
+        origins: origins.to_vec(),
+        max_clients,
+    })
 }
 
 /// `--foxglove ADDR`, checked.
@@ -96,6 +140,8 @@ impl Decimator {
 
 /// The running server and its channel.
 pub struct LiveView {
+    // dropped first: no new client reaches the server while it stops
+    gate: Option<Gate>,
     server: Option<WebSocketServerHandle>,
     // the channel and the server find each other through it: held for as long as they run
     _ctx: Arc<Context>,
@@ -107,8 +153,8 @@ pub struct LiveView {
 }
 
 impl LiveView {
-    /// Start serving on `addr` at `hz`.
-    pub fn start(addr: SocketAddr, hz: f64) -> Result<Self, LiveError> {
+    /// Start serving on `addr` at `hz`, clients admitted by `policy`.
+    pub fn start(addr: SocketAddr, hz: f64, policy: GatePolicy) -> Result<Self, LiveError> {
         let decimator = Decimator::new(hz)?;
         let start = |why: String| LiveError::Start { addr, why };
         // a context of its own: nothing else in the process logs to this server
@@ -121,14 +167,18 @@ impl LiveView {
             .context(&ctx)
             .build_raw()
             .map_err(|e| start(e.to_string()))?;
+        // the SDK on loopback, where only the gate reaches it
         let server = WebSocketServer::new()
             .name("finforce finlog")
-            .bind(addr.ip().to_string(), addr.port())
+            .bind("127.0.0.1", 0)
             .context(&ctx)
             .start_blocking()
             .map_err(|e| start(e.to_string()))?;
-        let addr = SocketAddr::new(addr.ip(), server.port());
+        let upstream = SocketAddr::from(([127, 0, 0, 1], server.port()));
+        let gate = Gate::start(addr, upstream, policy).map_err(|e| start(e.to_string()))?;
+        let addr = gate.addr();
         Ok(Self {
+            gate: Some(gate),
             server: Some(server),
             _ctx: ctx,
             channel,
@@ -162,10 +212,16 @@ impl LiveView {
     pub fn clients(&self) -> usize {
         self.server.as_ref().map_or(0, |s| s.client_count())
     }
+
+    /// Clients the gate refused (an origin not allowed, one too many).
+    pub fn refused(&self) -> usize {
+        self.gate.as_ref().map_or(0, Gate::refused)
+    }
 }
 
 impl Drop for LiveView {
     fn drop(&mut self) {
+        drop(self.gate.take());
         if let Some(s) = self.server.take() {
             s.stop().wait_blocking();
         }
@@ -226,11 +282,38 @@ mod tests {
     fn a_port_in_use_is_a_clear_error() {
         let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         let addr = taken.local_addr().unwrap();
-        let e = LiveView::start(addr, 50.0)
+        let e = LiveView::start(addr, 50.0, GatePolicy::default())
             .err()
             .expect("port in use")
             .to_string();
         assert!(e.contains(&addr.to_string()), "{e}");
+    }
+
+    #[test]
+    fn origins_and_the_client_limit_are_checked() {
+        let o = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let p = policy(
+            &o(&["https://app.foxglove.dev", "http://127.0.0.1:8080"]),
+            Some(2),
+        )
+        .unwrap();
+        assert_eq!(p.max_clients, 2);
+        assert_eq!(policy(&[], None).unwrap(), GatePolicy::default());
+        for bad in [
+            "app.foxglove.dev",
+            "https://",
+            "https://a/b",
+            "://x",
+            "https://a b",
+            "*",
+        ] {
+            let e = policy(&o(&[bad]), None).unwrap_err().to_string();
+            assert!(e.contains("--foxglove-origin") && e.contains(bad), "{e}");
+        }
+        for n in [0, MAX_CLIENTS_LIMIT + 1] {
+            let e = policy(&[], Some(n)).unwrap_err().to_string();
+            assert!(e.contains(&format!("--foxglove-max-clients {n}")), "{e}");
+        }
     }
 
     /// `docs/foxglove-layout.json`'s message paths: `/finforce/state.a.b[2].c`.

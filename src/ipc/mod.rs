@@ -37,6 +37,7 @@ pub mod dir;
 pub mod estop;
 pub mod latency;
 pub mod live;
+pub mod live_gate;
 pub mod log;
 pub mod monitor;
 pub mod pace;
