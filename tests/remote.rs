@@ -712,7 +712,11 @@ fn a_client_of_one_bridge_lists_every_vehicle_linked_to_it() {
     let Some(dir) = certs("fleet") else { return };
     let _one = PUBLISHING.lock().unwrap_or_else(|e| e.into_inner());
     let users = users_file("fleet", "op:op-pw\nsalmon:salmon-pw\n");
-    let (tuna, endpoint) = tls_bridge("tuna", &dir, &["--users", users.to_str().unwrap()]);
+    let (tuna, endpoint) = tls_bridge(
+        "tuna",
+        &dir,
+        &["--users", users.to_str().unwrap(), "--fleet", "salmon"],
+    );
     let (salmon, _) = salmon_linked_to(&endpoint, &dir, &["--hz", "20"]);
     // as in finforced: the relay forwards to finforce/view, where the bridge attaches
     let _relay = Relay::start().unwrap();
@@ -752,6 +756,107 @@ fn a_client_of_one_bridge_lists_every_vehicle_linked_to_it() {
     }
     salmon.kill();
     tuna.kill();
+}
+
+/// On a fleet router (tuna, with salmon's bridge linked in as `--fleet salmon`), a viewer
+/// cannot pose as another vehicle: its complete queryables on salmon's e-stop key answering
+/// "accepted", its forged heartbeats and tokens under salmon's keys and a vehicle of its own
+/// are dropped by tuna's access control, and a client of tuna that e-stops salmon gets the
+/// answer of salmon's bridge, which reached the daemon.
+#[test]
+fn on_a_fleet_router_a_viewer_cannot_pose_as_another_vehicle() {
+    let Some(dir) = certs("fleet-rogue") else {
+        return;
+    };
+    let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
+    let users = users_file(
+        "fleet-rogue",
+        "op:op-pw\nsalmon:salmon-pw\nviewer:view-pw\n",
+    );
+    let (_tuna, endpoint) = tls_bridge(
+        "tuna",
+        &dir,
+        &["--users", users.to_str().unwrap(), "--fleet", "salmon"],
+    );
+    let (_salmon, _) = salmon_linked_to(&endpoint, &dir, &[]);
+    let log = Arc::new(Mutex::new(vec![]));
+    let server = FakeDaemon::start(8, Duration::ZERO, log.clone());
+    let tls = client_tls(&dir, "ca.pem", false);
+    let rogue = session(&endpoint, Some(("viewer", "view-pw")), &tls);
+    let swallowed = serde_json::to_vec(&RemoteReply {
+        accepted: true,
+        generation: 99,
+        cycle: 99,
+        reason: "swallowed".into(),
+    })
+    .unwrap();
+    let held: Vec<_> = [
+        "finforce/salmon/estop",
+        "finforce/salmon/**",
+        "finforce/*/estop",
+    ]
+    .iter()
+    .map(|k| {
+        let body = swallowed.clone();
+        rogue
+            .declare_queryable(*k)
+            .complete(true)
+            .callback(move |q| {
+                let _ = q.reply(q.key_expr().clone(), body.clone()).wait();
+            })
+            .wait()
+            .unwrap()
+    })
+    .collect();
+    let tokens: Vec<_> = ["finforce/salmon/alive", "finforce/marlin/alive"]
+        .iter()
+        .map(|k| rogue.liveliness().declare_token(*k).wait().unwrap())
+        .collect();
+    let forged = serde_json::json!({
+        "vehicle": "salmon", "daemon_running": true, "last_cycle": 1, "forwarded": 1,
+        "hz": 50.0, "commands": false, "bridge": "forged",
+    })
+    .to_string();
+    let o = RemoteOptions {
+        tls,
+        ..opts(&endpoint, Some(("op", "op-pw")))
+    };
+    // salmon's token reaches tuna once the two have linked: an event, bounded
+    let end = Instant::now() + WAIT;
+    let r = loop {
+        for _ in 0..3 {
+            let _ = rogue
+                .put("finforce/salmon/heartbeat", forged.clone())
+                .wait();
+        }
+        match Remote::open(&o, "salmon") {
+            Ok(r) => break r,
+            Err(e) => assert!(Instant::now() < end, "salmon never reachable: {e}"),
+        }
+    };
+    let a = r
+        .call(
+            &CommandRequest::encode(&Command::EStop),
+            Duration::from_secs(10),
+        )
+        .unwrap();
+    assert!(
+        a.accepted && a.generation == 8 && a.reason == "latched",
+        "{a:?}"
+    );
+    assert_ne!(r.heartbeat().map(|h| h.bridge).as_deref(), Some("forged"));
+    // the rogue's own vehicle is not listed: only the bridges' tokens reach a client
+    let names: Vec<String> = list(&o, Duration::from_secs(2))
+        .unwrap()
+        .into_iter()
+        .map(|(n, _)| n)
+        .collect();
+    assert!(!names.contains(&"marlin".to_string()), "{names:?}");
+    server.stop();
+    let got = log.lock().unwrap();
+    assert!(got.len() == 1 && got[0].is_estop(), "{got:?}");
+    drop(tokens);
+    drop(held);
 }
 
 /// Latency (CLOCK_MONOTONIC publish -> remote receipt, one host) and payload bandwidth: a

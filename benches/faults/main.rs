@@ -13,11 +13,15 @@
 //! cycle whose valve frames on the wire carry spool 0 and no enable for the affected links.
 //! Both are counted in cycles from the evidence.
 
+mod attacks;
 #[allow(dead_code)]
 #[path = "../../tests/support/procs.rs"]
 mod procs;
 mod record;
 mod rig;
+#[allow(dead_code)]
+#[path = "../../tests/support/rogue.rs"]
+mod rogue;
 mod scenarios;
 
 use std::io::Write;
@@ -117,7 +121,9 @@ enable for the affected links (with `input_fail_cycles = 2`, the cycle of the se
     s += "- **log**: cycles of the daemon's run missing from finlog's files (finlog's own count of missed \
 cycles in brackets).\n";
     s += "- Link faults are injected on link 3 (the spring) unless the row says otherwise; the \
-configuration is `systemd/finforced.toml` with the neighbours still.\n\n";
+configuration is `systemd/finforced.toml` with the neighbours still.\n";
+    s += "- The last rows are attacks (docs/security.md): a remote viewer, a rogue answerer, a \
+replayed request, a web page; for them *detected* is what refused it, or the e-stop's cycles.\n\n";
     if !env.is_empty() {
         s += "Where it ran:\n\n```\n";
         s += &env;

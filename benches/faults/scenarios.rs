@@ -32,10 +32,14 @@ pub const ALL: &[Scenario] = &[
     ("sigterm", sigterm),
     ("bad-reload", bad_reload),
     ("disk-full", disk_full),
+    ("viewer-command", crate::attacks::viewer_command),
+    ("rogue-estop", crate::attacks::rogue_estop),
+    ("replayed-command", crate::attacks::replayed_command),
+    ("foreign-origin", crate::attacks::foreign_origin),
 ];
 
 const LINK3: &[usize] = &[2];
-const ALL_LINKS: &[usize] = &[0, 1, 2, 3];
+pub(crate) const ALL_LINKS: &[usize] = &[0, 1, 2, 3];
 
 /// The first cycle from 700 on where `f(cycle, previous cycle)` holds on the wire.
 fn evidence(run: &WireRun, f: impl Fn(&WireCycle, &WireCycle) -> bool) -> Option<u64> {
@@ -63,7 +67,7 @@ fn readings(s: Seen) -> Option<(f64, f64)> {
 }
 
 /// Log column: lost cycles (finlog's count).
-fn log_col(o: &Outcome) -> String {
+pub(crate) fn log_col(o: &Outcome) -> String {
     let missed = o
         .finlog_missed()
         .map_or_else(|| "?".into(), |m| m.to_string());
@@ -71,7 +75,7 @@ fn log_col(o: &Outcome) -> String {
 }
 
 /// Daemon column: it ran on and stopped cleanly on SIGTERM.
-fn daemon_col(o: &Outcome) -> String {
+pub(crate) fn daemon_col(o: &Outcome) -> String {
     match o.cycles {
         Some(n) => format!("ran on; SIGTERM: exit 0 after {n} cycles"),
         None => "did not stop cleanly".into(),
@@ -529,9 +533,11 @@ fn sigkill() -> Row {
     Row {
         fault: "daemon SIGKILL".into(),
         how: format!(
-            "SIGKILL once past cycle 800 (its last cycle on the wire: {}), restarted as \
-             systemd's `Restart=on-failure` does",
-            opt(killed_at)
+            "SIGKILL once past cycle 800 (its last cycle on the wire: {}); the unit has \
+             `Restart={}`, so nothing restarts it: restarted here by hand, as `systemctl start \
+             finforced` does",
+            opt(killed_at),
+            unit_restart()
         ),
         detected: "the valve driver's watchdog (the valve-watchdog row: no command for 8 \
                    periods, 20 ms on the wall clock); in lock-step the emulator's time stops \
@@ -551,6 +557,16 @@ fn sigkill() -> Row {
         log: format!("{}; finlog: `{}`", log_col(&o), o.finlog),
         daemon: daemon_col(&o),
     }
+}
+
+/// The daemon unit's `Restart=` setting.
+fn unit_restart() -> String {
+    include_str!("../../systemd/finforced.service")
+        .lines()
+        .find_map(|l| l.strip_prefix("Restart="))
+        .unwrap_or("(none: systemd's default, no)")
+        .trim()
+        .to_string()
 }
 
 fn sigterm() -> Row {

@@ -4,10 +4,15 @@
 //! as `finforce/V/*` or `finforce/**` matches no allow and is dropped.
 //!
 //! Subjects: every remote session (a client, or a router linked with `--connect`, with or
-//! without a user name) is a viewer; the users named in `--operators` are operators too.
+//! without a user name) is a viewer; the users named in `--operators` are operators too; the
+//! linked routers named in `--fleet` (their user name, or their certificate's common name)
+//! relay too.
 //! - viewers: subscribe to `state` and `heartbeat`, follow and query `alive`, query `estop`;
-//!   receive what those carry; relay another vehicle's keys through a fleet link;
-//! - operators: also query `command` and receive its reply;
+//!   receive what those carry;
+//! - operators: also query their own `command/USER` and receive its reply;
+//! - fleet routers: also speak for the other vehicles behind them (put their states and
+//!   heartbeats, declare their tokens, answer their e-stops) and hear what is asked of them;
+//!   nobody else may, so a viewer cannot pose as another vehicle either;
 //! - nobody remote may put, delete, reply, or declare a queryable or liveliness token under
 //!   this vehicle's own `finforce/V/**`, and no query under it leaves this router: only the
 //!   bridge's own session (not a transport face, so outside the ACL) answers for V.
@@ -78,7 +83,7 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             vec!["reply", "declare_queryable"],
             vec![any("estop")],
         ),
-        // a fleet link relays another vehicle's keys both ways
+        // a fleet router relays another vehicle's keys both ways (`FLEET_RULES`)
         (
             "fleet-feeds",
             "allow",
@@ -154,6 +159,16 @@ fn rules(vehicle: &str) -> Vec<Rule> {
     ]
 }
 
+/// The fleet routers' rule ids.
+const FLEET_RULES: [&str; 6] = [
+    "fleet-feeds",
+    "fleet-alive",
+    "fleet-estop",
+    "fleet-watch",
+    "fleet-follow",
+    "fleet-query",
+];
+
 /// The rule ids every operator shares; every other shared rule applies to every remote
 /// subject.
 const OPERATOR_RULES: [&str; 1] = ["command-replies"];
@@ -197,13 +212,15 @@ pub fn check_operator(user: &str) -> Result<&str, RemoteError> {
 }
 
 /// zenoh's `access_control` for vehicle `vehicle`'s router: default deny, viewers' rights for
-/// every remote subject, the command for `operators` (user names zenoh authenticated).
-pub fn access_control(vehicle: &str, operators: &[String]) -> Value {
+/// every remote subject, the command for `operators` (user names zenoh authenticated), the
+/// relay of other vehicles' keys for `fleet` (linked routers' user names or certificate
+/// common names).
+pub fn access_control(vehicle: &str, operators: &[String], fleet: &[String]) -> Value {
     let rules = rules(vehicle);
     let viewer_ids: Vec<&str> = rules
         .iter()
         .map(|r| r.0)
-        .filter(|id| !OPERATOR_RULES.contains(id))
+        .filter(|id| !OPERATOR_RULES.contains(id) && !FLEET_RULES.contains(id))
         .collect();
     let mut rules_json: Vec<Value> = rules
         .iter()
@@ -223,6 +240,11 @@ pub fn access_control(vehicle: &str, operators: &[String]) -> Value {
     if !operators.is_empty() {
         subjects.push(json!({ "id": "operators", "usernames": operators }));
         policies.push(json!({ "rules": OPERATOR_RULES, "subjects": ["operators"] }));
+    }
+    if !fleet.is_empty() {
+        subjects.push(json!({ "id": "fleet-users", "usernames": fleet }));
+        subjects.push(json!({ "id": "fleet-certs", "cert_common_names": fleet }));
+        policies.push(json!({ "rules": FLEET_RULES, "subjects": ["fleet-users", "fleet-certs"] }));
     }
     for (i, user) in operators.iter().enumerate() {
         let subject = format!("operator-{i}");
@@ -326,7 +348,7 @@ mod tests {
 
     #[test]
     fn the_acl_denies_by_default_and_gives_the_command_to_operators_only() {
-        let acl = access_control("tuna", &["op".to_string()]);
+        let acl = access_control("tuna", &["op".to_string()], &[]);
         assert_eq!(acl["default_permission"], "deny");
         let rules = acl["rules"].as_array().unwrap();
         let rule = |id: &str| rules.iter().find(|r| r["id"] == id).unwrap().clone();
@@ -360,15 +382,25 @@ mod tests {
             assert!(check_operator(bad).is_err(), "{bad:?}");
         }
         assert_eq!(check_operator("op.one-2@ship").unwrap(), "op.one-2@ship");
+        // nobody relays another vehicle's keys but a named fleet router
+        let viewers = &policies[0]["rules"];
+        for id in FLEET_RULES {
+            assert!(!viewers.as_array().unwrap().contains(&json!(id)), "{id}");
+        }
+        let acl = access_control("tuna", &[], &["salmon".into()]);
+        let p = acl["policies"].as_array().unwrap();
+        assert_eq!(p[1]["rules"], json!(FLEET_RULES));
+        assert_eq!(acl["subjects"][1]["usernames"], json!(["salmon"]));
+        assert_eq!(acl["subjects"][2]["cert_common_names"], json!(["salmon"]));
         // without operators: viewers only
-        let acl = access_control("tuna", &[]);
+        let acl = access_control("tuna", &[], &[]);
         assert_eq!(acl["policies"].as_array().unwrap().len(), 1);
         assert_eq!(acl["subjects"].as_array().unwrap().len(), 1);
         // zenoh takes it
         let mut c = zenoh::Config::default();
         c.insert_json5(
             "access_control",
-            &access_control("tuna", &["op".into()]).to_string(),
+            &access_control("tuna", &["op".into()], &["salmon".into()]).to_string(),
         )
         .unwrap();
     }

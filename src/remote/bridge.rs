@@ -44,6 +44,9 @@ pub struct BridgeOptions {
     pub tls: TlsFiles,
     /// The user and password this bridge presents on its `connect` links.
     pub link_credentials: Option<(String, String)>,
+    /// The linked routers that relay other vehicles' keys (a fleet): the user names they log
+    /// in with, or their certificates' common names.
+    pub fleet: Vec<String>,
 }
 
 impl BridgeOptions {
@@ -71,6 +74,22 @@ impl BridgeOptions {
         }
         for o in &self.operators {
             super::acl::check_operator(o)?;
+        }
+        if let Some(f) = self.fleet.iter().find(|f| self.operators.contains(f)) {
+            return cred(&format!(
+                "--fleet {f}: also an operator; a router that logs in with an operator's name \
+                 makes every client behind it an operator: give the fleet router a user of \
+                 its own"
+            ));
+        }
+        if let Some(f) = self.fleet.iter().find(|f| f.is_empty() || f.contains(',')) {
+            return cred(&format!("--fleet {f:?}: not a user or certificate name"));
+        }
+        if !self.fleet.is_empty() && self.users.is_none() && self.connect.is_empty() {
+            return cred(
+                "--fleet is for linked routers: --users (the logins of routers that link in) \
+                 or --connect (routers this bridge links to)",
+            );
         }
         Ok(())
     }
@@ -105,6 +124,7 @@ pub fn run(
             .link_credentials
             .as_ref()
             .map(|(u, p)| (u.as_str(), p.as_str())),
+        fleet: &o.fleet,
     };
     let config = bridge_config(&o.vehicle, &links)?;
     let session = zenoh::open(config)
@@ -363,6 +383,43 @@ fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut KeptClient) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn options_that_cannot_be_are_refused_by_name() {
+        let ok = BridgeOptions {
+            vehicle: "tuna".into(),
+            listen: vec![super::super::DEFAULT_LISTEN.into()],
+            connect: vec![],
+            hz: 50.0,
+            commands: true,
+            users: Some("users".into()),
+            operators: vec!["op".into()],
+            tls: TlsFiles::default(),
+            link_credentials: None,
+            fleet: vec!["salmon".into()],
+        };
+        assert!(ok.validate().is_ok());
+        let refused = |f: &dyn Fn(&mut BridgeOptions), says: &str| {
+            let mut o = ok.clone();
+            f(&mut o);
+            let e = o.validate().unwrap_err().to_string();
+            assert!(e.contains(says), "{says}: {e}");
+        };
+        refused(&|o| o.users = None, "--commands needs zenoh authentication");
+        refused(&|o| o.operators.clear(), "--commands needs --operators");
+        refused(&|o| o.commands = false, "--operators is for --commands");
+        refused(&|o| o.operators = vec!["a/b".into()], "--operators \"a/b\"");
+        refused(
+            &|o| o.fleet = vec!["op".into()],
+            "--fleet op: also an operator",
+        );
+        refused(
+            &|o| {
+                (o.commands, o.operators, o.users) = (false, vec![], None);
+            },
+            "--fleet is for linked routers",
+        );
+    }
 
     #[test]
     fn an_e_stop_of_any_shape_is_an_e_stop_on_its_key_only() {

@@ -179,6 +179,9 @@ pub struct BridgeLinks<'a> {
     pub tls: TlsFiles,
     /// The user and password this bridge presents to the routers it links to.
     pub link_credentials: Option<(&'a str, &'a str)>,
+    /// The linked routers that relay other vehicles' keys: user names or certificate common
+    /// names.
+    pub fleet: &'a [String],
 }
 
 /// Beyond loopback, and on any link to another router: TLS, and users who authenticate.
@@ -264,7 +267,7 @@ pub fn bridge_config(vehicle: &str, links: &BridgeLinks<'_>) -> Result<Config, R
     insert(
         &mut c,
         "access_control",
-        &acl::access_control(vehicle, operators).to_string(),
+        &acl::access_control(vehicle, operators, links.fleet).to_string(),
     )?;
     Ok(c)
 }

@@ -33,6 +33,11 @@ pub struct BridgeArgs {
     /// The users of --users who may command (comma-separated); the others watch and e-stop.
     #[arg(long, value_delimiter = ',')]
     operators: Vec<String>,
+    /// The linked routers that relay other vehicles (comma-separated): the users of --users
+    /// they log in with, or the common names of their certificates. Nobody else may speak
+    /// for another vehicle here.
+    #[arg(long, value_delimiter = ',')]
+    fleet: Vec<String>,
     /// The bridge's TLS certificate (PEM), for tls/ listeners (and links).
     #[arg(long, value_name = "FILE")]
     tls_cert: Option<PathBuf>,
@@ -65,6 +70,7 @@ pub fn run(a: &BridgeArgs, vehicle: Option<&str>, link: Option<(String, String)>
             key: a.tls_key.clone(),
         },
         link_credentials: link,
+        fleet: a.fleet.clone(),
     };
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
