@@ -783,31 +783,10 @@ fn on_a_fleet_router_a_viewer_cannot_pose_as_another_vehicle() {
     let server = FakeDaemon::start(8, Duration::ZERO, log.clone());
     let tls = client_tls(&dir, "ca.pem", false);
     let rogue = session(&endpoint, Some(("viewer", "view-pw")), &tls);
-    let swallowed = serde_json::to_vec(&RemoteReply {
-        accepted: true,
-        generation: 99,
-        cycle: 99,
-        reason: "swallowed".into(),
-    })
-    .unwrap();
-    let held: Vec<_> = [
-        "finforce/salmon/estop",
-        "finforce/salmon/**",
-        "finforce/*/estop",
-    ]
-    .iter()
-    .map(|k| {
-        let body = swallowed.clone();
-        rogue
-            .declare_queryable(*k)
-            .complete(true)
-            .callback(move |q| {
-                let _ = q.reply(q.key_expr().clone(), body.clone()).wait();
-            })
-            .wait()
-            .unwrap()
-    })
-    .collect();
+    let held = rogue::answer_on(
+        &rogue,
+        &["finforce/salmon/estop", "finforce/salmon/**", "finforce/*/estop"],
+    );
     let tokens: Vec<_> = ["finforce/salmon/alive", "finforce/marlin/alive"]
         .iter()
         .map(|k| rogue.liveliness().declare_token(*k).wait().unwrap())

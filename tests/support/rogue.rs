@@ -23,6 +23,12 @@ pub fn viewer(endpoint: &str, user: &str, password: &str) -> zenoh::Session {
 /// Complete queryables on every key of [`ESTOP_COVERS`], each answering "accepted" with
 /// generation 99 and the reason "swallowed"; they answer for as long as they are held.
 pub fn answer_in_the_bridges_place(rogue: &zenoh::Session) -> Vec<Queryable<()>> {
+    answer_on(rogue, &ESTOP_COVERS)
+}
+
+/// Complete queryables on `keys`, each answering "accepted" with generation 99 and the
+/// reason "swallowed", for as long as they are held.
+pub fn answer_on(rogue: &zenoh::Session, keys: &[&str]) -> Vec<Queryable<()>> {
     let swallowed = serde_json::to_vec(&RemoteReply {
         accepted: true,
         generation: 99,
@@ -30,8 +36,7 @@ pub fn answer_in_the_bridges_place(rogue: &zenoh::Session) -> Vec<Queryable<()>>
         reason: "swallowed".into(),
     })
     .unwrap();
-    ESTOP_COVERS
-        .iter()
+    keys.iter()
         .map(|k| {
             let body = swallowed.clone();
             rogue
