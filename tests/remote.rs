@@ -785,7 +785,11 @@ fn on_a_fleet_router_a_viewer_cannot_pose_as_another_vehicle() {
     let rogue = session(&endpoint, Some(("viewer", "view-pw")), &tls);
     let held = rogue::answer_on(
         &rogue,
-        &["finforce/salmon/estop", "finforce/salmon/**", "finforce/*/estop"],
+        &[
+            "finforce/salmon/estop",
+            "finforce/salmon/**",
+            "finforce/*/estop",
+        ],
     );
     let tokens: Vec<_> = ["finforce/salmon/alive", "finforce/marlin/alive"]
         .iter()

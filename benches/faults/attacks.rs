@@ -193,12 +193,8 @@ pub fn foreign_origin() -> Row {
     use std::io::{Read, Write};
     let mut rig = Rig::start("foreign-origin", &[], None);
     rig.at(800);
-    let live = Proc::spawn(
-        FINLOG,
-        &["--foxglove", "127.0.0.1:0"],
-        "Foxglove live view on",
-    );
-    let line = live.expect_line("ws://");
+    let live = Proc::start(Cmd::new(FINLOG).args(["--foxglove", "127.0.0.1:0"]), FINLOG);
+    let line = live.expect_line("Foxglove live view on ws://");
     let addr = line
         .split_whitespace()
         .find_map(|w| w.strip_prefix("ws://"))
@@ -214,9 +210,18 @@ pub fn foreign_origin() -> Row {
              Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
              Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n{o}\r\n"
         );
-        let mut buf = vec![0u8; 4096];
-        let n = s.read(&mut buf).unwrap_or(0);
-        let text = String::from_utf8_lossy(&buf[..n]).to_string();
+        // the head, and a refusal's body up to its close (an upgrade stays open)
+        let mut got = vec![];
+        let mut chunk = [0u8; 1024];
+        loop {
+            let n = s.read(&mut chunk).unwrap_or(0);
+            got.extend_from_slice(&chunk[..n]);
+            let head_done = got.windows(4).any(|w| w == b"\r\n\r\n");
+            if n == 0 || (head_done && got.starts_with(b"HTTP/1.1 101")) {
+                break;
+            }
+        }
+        let text = String::from_utf8_lossy(&got).to_string();
         let status = text.lines().next().unwrap_or("(no answer)").to_string();
         let body = text
             .split("\r\n\r\n")

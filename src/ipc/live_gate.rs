@@ -14,8 +14,9 @@
 //! Then it copies bytes both ways until either side closes.
 //!
 //! Constraints: finlog's process, threads of its own (one to accept, two per client); a
-//! request head is read within [`HEAD_TIMEOUT`] and [`HEAD_MAX`] bytes, so a client that
-//! sends nothing or too much holds no slot. Never on the control thread.
+//! request head is read within [`HEAD_TIMEOUT`] and [`HEAD_MAX`] bytes, at most
+//! [`MAX_PENDING`] at once, so clients that send nothing or too much hold no slot and no more
+//! than that many threads. Never on the control thread.
 
 use std::io::{Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
@@ -38,6 +39,9 @@ pub const HEAD_TIMEOUT: Duration = Duration::from_secs(5);
 pub const DEFAULT_MAX_CLIENTS: usize = 4;
 /// The most `--foxglove-max-clients` may allow.
 pub const MAX_CLIENTS_LIMIT: usize = 64;
+/// Connections whose request head is still being read, at most: one more is closed at once,
+/// so that connections that never send a head cannot take a thread each.
+pub const MAX_PENDING: usize = 16;
 
 /// Who may connect.
 #[derive(Debug, Clone, PartialEq)]
@@ -203,6 +207,7 @@ impl Gate {
         let stop = Arc::new(AtomicBool::new(false));
         let refused = Arc::new(AtomicUsize::new(0));
         let active = Arc::new(AtomicUsize::new(0));
+        let pending = Arc::new(AtomicUsize::new(0));
         let (flag, count) = (stop.clone(), refused.clone());
         let acceptor = std::thread::Builder::new()
             .name("finlog-live-gate".into())
@@ -212,10 +217,19 @@ impl Gate {
                         break;
                     }
                     let Ok(s) = s else { continue };
+                    if pending.fetch_add(1, Ordering::AcqRel) >= MAX_PENDING {
+                        pending.fetch_sub(1, Ordering::AcqRel);
+                        count.fetch_add(1, Ordering::Relaxed);
+                        continue; // dropped: closed
+                    }
                     let (policy, active, count) = (policy.clone(), active.clone(), count.clone());
-                    let _ = std::thread::Builder::new()
+                    let waiting = pending.clone();
+                    let spawned = std::thread::Builder::new()
                         .name("finlog-live-client".into())
-                        .spawn(move || serve(s, upstream, &policy, &active, &count));
+                        .spawn(move || serve(s, upstream, &policy, &active, &count, &waiting));
+                    if spawned.is_err() {
+                        pending.fetch_sub(1, Ordering::AcqRel);
+                    }
                 }
             })?;
         Ok(Self {
@@ -273,9 +287,12 @@ fn serve(
     policy: &GatePolicy,
     active: &AtomicUsize,
     refused: &AtomicUsize,
+    pending: &AtomicUsize,
 ) {
     let _ = client.set_read_timeout(Some(HEAD_TIMEOUT));
-    let Some((head, rest)) = read_head(&mut client) else {
+    let head = read_head(&mut client);
+    pending.fetch_sub(1, Ordering::AcqRel);
+    let Some((head, rest)) = head else {
         return;
     };
     // the slot is taken before the verdict, so that two clients at once cannot both be the
@@ -288,12 +305,13 @@ fn serve(
             drop(slot);
             refused.fetch_add(1, Ordering::Relaxed);
             let body = format!("{reason}\n");
-            let _ = write!(
-                client,
+            // one write: a client reading once sees the whole answer
+            let answer = format!(
                 "HTTP/1.1 {status}\r\nContent-Type: text/plain; charset=utf-8\r\nContent-Length: \
                  {}\r\nConnection: close\r\n\r\n{body}",
                 body.len()
             );
+            let _ = client.write_all(answer.as_bytes());
             return;
         }
     };
