@@ -14,7 +14,9 @@ use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, Publisher};
 use finforce::emu::{EmuConfig, Emulator, LocalBus};
-use finforce::ipc::command::{unix_ms, CommandClient, CommandReply, CommandRequest, CommandServer};
+use finforce::ipc::command::{
+    stamp_ms, CommandClient, CommandReply, CommandRequest, CommandServer,
+};
 use finforce::ipc::desk::{Decision, Desk};
 use finforce::model::presets;
 
@@ -129,13 +131,13 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         }
         // a recorded request, sent again as it is, and one past its expiry: refused
         let mut r = CommandRequest::encode(&Command::Reset { mask: 0x0F });
-        (r.session, r.seq, r.expires_ms) = (42, 1, unix_ms() + 30_000);
+        (r.session, r.seq, r.expires_ms) = (42, 1, stamp_ms() + 30_000);
         let wait = Duration::from_secs(10);
         let again = [
             c.call_exact(&r, wait).unwrap(),
             c.call_exact(&r, wait).unwrap(),
         ];
-        (r.seq, r.expires_ms) = (2, unix_ms() - 1);
+        (r.seq, r.expires_ms) = (2, stamp_ms() - 1);
         let late = c.call_exact(&r, wait).unwrap();
         (replies, again, late)
     });

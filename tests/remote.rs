@@ -762,7 +762,8 @@ fn a_client_of_one_bridge_lists_every_vehicle_linked_to_it() {
 /// cannot pose as another vehicle: its complete queryables on salmon's e-stop key answering
 /// "accepted", its forged heartbeats and tokens under salmon's keys and a vehicle of its own
 /// are dropped by tuna's access control, and a client of tuna that e-stops salmon gets the
-/// answer of salmon's bridge, which reached the daemon.
+/// answer of salmon's bridge, which reached the daemon. The fleet router's own login cannot
+/// speak for tuna either.
 #[test]
 fn on_a_fleet_router_a_viewer_cannot_pose_as_another_vehicle() {
     let Some(dir) = certs("fleet-rogue") else {
@@ -817,17 +818,22 @@ fn on_a_fleet_router_a_viewer_cannot_pose_as_another_vehicle() {
             Err(e) => assert!(Instant::now() < end, "salmon never reachable: {e}"),
         }
     };
-    let a = r
-        .call(
-            &CommandRequest::encode(&Command::EStop),
-            Duration::from_secs(10),
-        )
-        .unwrap();
-    assert!(
-        a.accepted && a.generation == 8 && a.reason == "latched",
-        "{a:?}"
-    );
-    assert_ne!(r.heartbeat().map(|h| h.bridge).as_deref(), Some("forged"));
+    // the e-stop of `r`'s vehicle, answered by that vehicle's own bridge (the daemon's reply)
+    let estop_answered_by_its_bridge = |r: &Remote| {
+        let a = r
+            .call(
+                &CommandRequest::encode(&Command::EStop),
+                Duration::from_secs(10),
+            )
+            .unwrap();
+        assert!(
+            a.accepted && a.generation == 8 && a.reason == "latched",
+            "{}: {a:?}",
+            r.vehicle()
+        );
+        assert_ne!(r.heartbeat().map(|h| h.bridge).as_deref(), Some("forged"));
+    };
+    estop_answered_by_its_bridge(&r);
     // the rogue's own vehicle is not listed: only the bridges' tokens reach a client
     let names: Vec<String> = list(&o, Duration::from_secs(2))
         .unwrap()
@@ -835,9 +841,25 @@ fn on_a_fleet_router_a_viewer_cannot_pose_as_another_vehicle() {
         .map(|(n, _)| n)
         .collect();
     assert!(!names.contains(&"marlin".to_string()), "{names:?}");
+    // nor may the fleet router itself speak for tuna: a session with its login answers on
+    // tuna's e-stop keys and forges tuna's heartbeat; tuna's own bridge answers
+    let fleet_rogue = session(&endpoint, Some(("salmon", "salmon-pw")), &o.tls);
+    let held_by_fleet =
+        rogue::answer_on(&fleet_rogue, &["finforce/tuna/estop", "finforce/tuna/**"]);
+    let forged_tuna = forged.replace("salmon", "tuna");
+    for _ in 0..3 {
+        let _ = fleet_rogue
+            .put("finforce/tuna/heartbeat", forged_tuna.clone())
+            .wait();
+    }
+    estop_answered_by_its_bridge(&Remote::open(&o, "tuna").unwrap());
     server.stop();
     let got = log.lock().unwrap();
-    assert!(got.len() == 1 && got[0].is_estop(), "{got:?}");
+    assert!(
+        got.len() == 2 && got.iter().all(CommandRequest::is_estop),
+        "{got:?}"
+    );
+    drop(held_by_fleet);
     drop(tokens);
     drop(held);
 }

@@ -11,7 +11,7 @@ use std::process::Command as Cmd;
 use std::time::Duration;
 
 use finforce::daemon::command::{Command, LinkChange};
-use finforce::ipc::command::{unix_ms, CommandClient, CommandRequest};
+use finforce::ipc::command::{stamp_ms, CommandClient, CommandRequest};
 
 use crate::procs::{free_port, Proc};
 use crate::record::{first_log, first_wire};
@@ -150,11 +150,11 @@ pub fn replayed_command() -> Row {
             ..LinkChange::default()
         },
     });
-    (r.session, r.seq, r.expires_ms) = (0x5EED, 1, unix_ms() + 10_000);
+    (r.session, r.seq, r.expires_ms) = (0x5EED, 1, stamp_ms() + 10_000);
     let wait = Duration::from_secs(10);
     let first = c.call_exact(&r, wait).expect("reply");
     let again = c.call_exact(&r, wait).expect("reply");
-    (r.seq, r.expires_ms) = (2, unix_ms().saturating_sub(1));
+    (r.seq, r.expires_ms) = (2, stamp_ms().saturating_sub(1));
     let late = c.call_exact(&r, wait).expect("reply");
     let after = generation();
     rig.at(rig.seen + 100);

@@ -162,21 +162,34 @@ pub fn spring_swing(
     f_hz: f64,
 ) -> (f64, f64) {
     let m = plant.meff(n);
+    let wave = Complex64::new(ks * amp_mm * 1e-3, 0.0);
     (
-        x0_mm.abs() + 1e3 * (load_response(plant, n, ks, f_hz) * (ks * amp_mm * 1e-3)).norm(),
+        x0_mm.abs() + 1e3 * driven(wave, load_response(plant, n, ks, f_hz)).norm(),
         (ks / m).sqrt() / std::f64::consts::TAU,
     )
 }
 
-/// The load's displacement per newton at `f_hz` on a spring `ks`, `1 / (Ks - m w^2 + j b w)`,
-/// m/N (zero without a spring: the swing is then not bounded by it and is not predicted).
-fn load_response(plant: &PlantParams, n: usize, ks: f64, f_hz: f64) -> Complex64 {
-    if ks <= 0.0 {
-        return Complex64::new(0.0, 0.0);
+/// The displacement force `f` drives through response `r`: none without a force (an
+/// unbounded response to nothing is no motion).
+fn driven(f: Complex64, r: Complex64) -> Complex64 {
+    if f.norm() == 0.0 {
+        Complex64::new(0.0, 0.0)
+    } else {
+        f * r
     }
+}
+
+/// The load's displacement per newton at `f_hz` on a spring `ks`, `1 / (Ks - m w^2 + j b w)`,
+/// m/N: without a spring, the free load's (its mass and drag); unbounded (infinite) where
+/// nothing holds it at all (no spring, no motion).
+fn load_response(plant: &PlantParams, n: usize, ks: f64, f_hz: f64) -> Complex64 {
     let (m, b) = (plant.meff(n), plant.links[n].load_viscous_n_s_per_m);
     let w = std::f64::consts::TAU * f_hz;
-    Complex64::new(ks - m * w * w, b * w).inv()
+    let d = Complex64::new(ks.max(0.0) - m * w * w, b * w);
+    if d.norm() == 0.0 {
+        return Complex64::new(f64::INFINITY, 0.0);
+    }
+    d.inv()
 }
 
 /// The force the swimming position links' planned accelerations put on link `n`'s piston, as
@@ -217,9 +230,9 @@ pub fn spring_swing_beside(
     let push = swim_coupling(plant, swim, swimming, n);
     let at = |f: f64| load_response(plant, n, ks, f);
     let x_m = if (l.x0_freq_hz - swim.freq_hz).abs() < 1e-9 {
-        ((wave + push) * at(l.x0_freq_hz)).norm()
+        driven(wave + push, at(l.x0_freq_hz)).norm()
     } else {
-        (wave * at(l.x0_freq_hz)).norm() + (push * at(swim.freq_hz)).norm()
+        driven(wave, at(l.x0_freq_hz)).norm() + driven(push, at(swim.freq_hz)).norm()
     };
     l.x0_mm.abs() + 1e3 * x_m
 }
@@ -301,7 +314,13 @@ impl Config {
         let limit_mm = self.safety.soft_position_limit_mm;
         let swimming = self.swimming();
         (0..N_LINKS.min(plant.links.len()))
-            .filter(|&n| self.link[n].mode == LinkMode::Spring)
+            // a spring now, or the spring an experiment hands over to when it ends
+            .filter(|&n| {
+                let l = &self.link[n];
+                l.mode == LinkMode::Spring
+                    || (l.mode == LinkMode::Ident
+                        && l.ident.is_some_and(|i| i.then == LinkMode::Spring))
+            })
             .filter_map(|n| {
                 let l = &self.link[n];
                 let still =
@@ -316,17 +335,21 @@ impl Config {
                 };
                 let (still_mm, natural_hz) = still(l.ks_n_per_m);
                 let swing_mm = swing(l.ks_n_per_m);
-                (swing_mm > limit_mm).then(|| Advisory::SpringSwingsPastSoftLimit {
-                    link: n + 1,
-                    ks_n_per_m: l.ks_n_per_m,
-                    x0_freq_hz: l.x0_freq_hz,
-                    natural_hz,
-                    still_mm,
-                    swing_mm,
-                    // a spring link is not among the swimming (position) links
-                    swimming,
-                    ks_within_n_per_m: self.ks_within(l.ks_n_per_m, &|ks| swing(ks) <= limit_mm),
-                    limit_mm,
+                // a prediction that is not a number is not within the limit either
+                (swing_mm > limit_mm || swing_mm.is_nan()).then(|| {
+                    Advisory::SpringSwingsPastSoftLimit {
+                        link: n + 1,
+                        ks_n_per_m: l.ks_n_per_m,
+                        x0_freq_hz: l.x0_freq_hz,
+                        natural_hz,
+                        still_mm,
+                        swing_mm,
+                        // a spring link is not among the swimming (position) links
+                        swimming,
+                        ks_within_n_per_m: self
+                            .ks_within(l.ks_n_per_m, &|ks| swing(ks) <= limit_mm),
+                        limit_mm,
+                    }
                 })
             })
             .collect()
@@ -379,6 +402,39 @@ mod tests {
 
     fn example() -> Config {
         Config::from_toml(include_str!("../../systemd/finforced.toml"), "t.toml").unwrap()
+    }
+
+    #[test]
+    fn a_spring_an_experiment_hands_over_to_is_refused_and_a_free_rod_is_predicted() {
+        let mut c = example();
+        c.link[2].allow_past_soft_limit = false;
+        assert!(
+            c.refuse_swing().is_err(),
+            "the example's spring, not allowed"
+        );
+        c.link[2].mode = LinkMode::Ident;
+        c.link[2].ident = Some(crate::daemon::ident::IdentConfig {
+            then: LinkMode::Spring,
+            ..crate::daemon::ident::IdentConfig::default()
+        });
+        let e = c.refuse_swing().unwrap_err().to_string();
+        assert!(
+            e.contains("link 3") && e.contains("allow_past_soft_limit"),
+            "{e}"
+        );
+        c.link[2].allow_past_soft_limit = true;
+        assert_eq!(c.refuse_swing(), Ok(()));
+        // no stiffness beside the swim: the free load's swing, not none
+        let plant = presets::load(&c.plant).unwrap();
+        let free = super::super::config::LinkConfig {
+            ks_n_per_m: 0.0,
+            x0_amp_mm: 0.0,
+            ..c.link[2]
+        };
+        let swing = spring_swing_beside(&plant, 2, &free, &c.swim, c.swimming());
+        assert!(swing.is_finite() && swing > 1.0, "{swing}");
+        // and nothing pushing it: no motion
+        assert_eq!(spring_swing(&plant, 2, 0.0, 0.0, 0.0, 0.0).0, 0.0);
     }
 
     /// The example with its spring at 60 kN/m, as `tools/demo` sets it live.

@@ -28,6 +28,8 @@ pub const AUDIT_SERVICE: &str = "finforce/audit";
 pub const AUDIT_BYTES: usize = 2048;
 /// Records kept for a subscriber that attaches later (finlog restarting).
 pub const AUDIT_HISTORY: usize = 16;
+/// Longest command text a record carries, bytes.
+const COMMAND_MAX: usize = 512;
 /// Sessions whose numbers the daemon remembers at once.
 pub const MAX_SESSIONS: usize = 256;
 
@@ -100,7 +102,8 @@ pub struct ReplayGuard {
 }
 
 impl ReplayGuard {
-    /// Take `r` at Unix time `now_ms`, or say why not. The e-stop is never checked here.
+    /// Take `r` at `now_ms` (the stamps' clock, [`super::command::stamp_ms`]), or say why not.
+    /// The e-stop is never checked here.
     pub fn check(&mut self, r: &CommandRequest, now_ms: u64) -> Result<(), Rejected> {
         let stale = |what: String| Err(Rejected::Stale(what));
         self.sessions.retain(|s| s.2 > now_ms);
@@ -179,6 +182,10 @@ impl AuditSample {
     /// `r` on the wire; a reason too long for it is cut (the daemon's log has it whole).
     pub fn new(r: &AuditRecord) -> Self {
         let mut r = r.clone();
+        // a command of many long numbers is cut first (the log has it whole)
+        if let Some(c) = &mut r.command {
+            cut(c, COMMAND_MAX);
+        }
         let mut text = serde_json::to_string(&r).expect("a record serialises");
         // cut the reason by a quarter at a time until the record fits (escapes make the
         // JSON longer than the text)
@@ -191,6 +198,11 @@ impl AuditSample {
             if n > 0 {
                 r.reason.push_str("...");
             }
+            text = serde_json::to_string(&r).expect("a record serialises");
+        }
+        if text.len() > AUDIT_BYTES {
+            // what is left is bounded far below the sample: never a record cut mid-JSON
+            r.command = None;
             text = serde_json::to_string(&r).expect("a record serialises");
         }
         let mut s = Self {
@@ -209,6 +221,19 @@ impl AuditSample {
         let n = usize::try_from(self.len).ok()?;
         std::str::from_utf8(self.json.get(..n)?).ok()
     }
+}
+
+/// `s` cut to at most `max` bytes at a character boundary, ending in "..." when cut.
+fn cut(s: &mut String, max: usize) {
+    if s.len() <= max {
+        return;
+    }
+    let mut n = max.saturating_sub(3);
+    while !s.is_char_boundary(n) {
+        n -= 1;
+    }
+    s.truncate(n);
+    s.push_str("...");
 }
 
 type AuditService =
@@ -391,5 +416,11 @@ mod tests {
         r.reason = "fine".into();
         let back: AuditRecord = serde_json::from_str(AuditSample::new(&r).text().unwrap()).unwrap();
         assert_eq!(back, r);
+        // a command of nine 300-digit numbers: the record stays whole JSON
+        r.command = Some(format!("swim {}", "1e300=".repeat(9) + &"9".repeat(2700)));
+        r.reason = "x".repeat(5000);
+        let s = AuditSample::new(&r);
+        let back: AuditRecord = serde_json::from_str(s.text().unwrap()).unwrap();
+        assert!(back.command.unwrap().len() <= COMMAND_MAX);
     }
 }

@@ -80,8 +80,8 @@ pub struct CommandRequest {
     pub session: u64,
     /// The request's number in its session, from 1; the daemon takes each number once.
     pub seq: u64,
-    /// Unix time, ms, after which the daemon refuses it (a recorded request cannot be
-    /// replayed later).
+    /// When the daemon stops taking it, [`stamp_ms`] (a recorded request cannot be replayed
+    /// later).
     pub expires_ms: u64,
     /// Bytes of `origin` used.
     pub origin_len: u32,
@@ -565,8 +565,24 @@ fn new_session() -> u64 {
     n.max(1)
 }
 
-/// Unix time now, ms (0 before 1970: every expiry is then in the future, and the daemon's
-/// own clock decides).
+/// The clock of a request's expiry, ms: `CLOCK_BOOTTIME`, which every process of this
+/// computer shares and which never steps back (a wall clock set back would make a forgotten
+/// session's recorded requests young again). Stamps never leave this computer: the bridge
+/// stamps what it forwards. 0 when the clock cannot be read: every expiry is then refused.
+pub fn stamp_ms() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec through the pointer, which is valid for it.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_BOOTTIME, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    (ts.tv_sec as u64).saturating_mul(1000) + ts.tv_nsec as u64 / 1_000_000
+}
+
+/// Unix time now, ms (0 before 1970), for the audit's records.
 pub fn unix_ms() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -622,7 +638,7 @@ impl CommandClient {
         r.session = self.session;
         r.seq = self.seq.get();
         let lifetime = u64::try_from(timeout.as_millis()).unwrap_or(u64::MAX);
-        r.expires_ms = unix_ms().saturating_add(lifetime.min(MAX_LIFETIME_MS));
+        r.expires_ms = stamp_ms().saturating_add(lifetime.min(MAX_LIFETIME_MS));
         self.call_exact(&r, timeout)
     }
 

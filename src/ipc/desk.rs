@@ -10,7 +10,7 @@
 use std::sync::atomic::Ordering;
 
 use super::audit::{AuditPublisher, AuditRecord, ReplayGuard, Sender};
-use super::command::{unix_ms, CommandReply, CommandServer, Incoming};
+use super::command::{stamp_ms, unix_ms, CommandReply, CommandServer, Incoming};
 use super::config_feed::{ConfigFeedError, ConfigPublisher};
 use super::IpcError;
 use crate::contract::{fault_name, CycleState, IdentStatus, LinkMode};
@@ -264,7 +264,7 @@ impl Desk {
         // the e-stop is taken whatever it holds; anything else only once, and in time
         let fresh = |c: Command, replay: &mut ReplayGuard| match c {
             Command::EStop => Ok(c),
-            _ => replay.check(inc.request(), unix_ms()).map(|()| c),
+            _ => replay.check(inc.request(), stamp_ms()).map(|()| c),
         };
         let from = inc.sender().clone();
         match cmd

@@ -8,8 +8,8 @@
 //! Constraints: it runs in finlog's process, never on the control thread. finlog's receive
 //! loop offers each sample; only a decimated sample is serialised, and only while a client is
 //! subscribed; the SDK's own threads send it, and a slow client's backlog drops messages
-//! instead of blocking the logger. The SDK's server listens on loopback only, on a port the
-//! system picks; the operator's address is the gate's ([`super::live_gate`]: the `Origin`
+//! instead of blocking the logger. The SDK's server listens on a random loopback address and
+//! a port the system picks; the operator's address is the gate's ([`super::live_gate`]: the `Origin`
 //! check, the client limit, the protocol's older name). Bound to loopback unless an address
 //! is given.
 
@@ -99,6 +99,20 @@ pub fn policy(origins: &[String], max_clients: Option<usize>) -> Result<GatePoli
     })
 }
 
+/// A random address of 127.0.0.0/8 other than 127.0.0.x (Linux routes all of it to `lo`).
+fn hidden_loopback() -> std::net::Ipv4Addr {
+    use std::io::Read;
+    let mut b = [0u8; 3];
+    let random = std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut b));
+    if random.is_err() {
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        b = [(t >> 8) as u8, (t >> 16) as u8, (t >> 24) as u8];
+    }
+    std::net::Ipv4Addr::new(127, b[0].max(1), b[1], b[2].clamp(1, 254))
+}
+
 /// `--foxglove ADDR`, checked.
 pub fn parse_addr(text: &str) -> Result<SocketAddr, LiveError> {
     text.parse().map_err(|_| LiveError::Addr {
@@ -167,14 +181,16 @@ impl LiveView {
             .context(&ctx)
             .build_raw()
             .map_err(|e| start(e.to_string()))?;
-        // the SDK on loopback, where only the gate reaches it
+        // the SDK on a random loopback address and port, where the gate reaches it and a web
+        // page cannot guess it (a local process can still find it: as it can reach the gate)
+        let hidden = hidden_loopback();
         let server = WebSocketServer::new()
             .name("finforce finlog")
-            .bind("127.0.0.1", 0)
+            .bind(hidden.to_string(), 0)
             .context(&ctx)
             .start_blocking()
             .map_err(|e| start(e.to_string()))?;
-        let upstream = SocketAddr::from(([127, 0, 0, 1], server.port()));
+        let upstream = SocketAddr::new(hidden.into(), server.port());
         let gate = Gate::start(addr, upstream, policy).map_err(|e| start(e.to_string()))?;
         let addr = gate.addr();
         Ok(Self {

@@ -1,7 +1,9 @@
 //! The live view's gate: the TCP front of finlog's Foxglove server ([`super::live`]). The
 //! Foxglove SDK's server takes every WebSocket client that reaches it and speaks only the
-//! subprotocol names `foxglove.sdk.v1` and `.v1.1`; so the SDK listens on loopback only, on a
-//! port the system picks, and the operator's address is this gate's. Per connection it reads
+//! subprotocol names `foxglove.sdk.v1` and `.v1.1`; so the SDK listens on a random loopback
+//! address and a port the system picks, and the operator's address is this gate's. A local
+//! process can still find the SDK's port (as it can reach the gate); a web page cannot guess
+//! it. Per connection it reads
 //! the HTTP upgrade request and, before a byte reaches the server:
 //! - refuses (403) a request whose `Origin` is not one the operator allowed
 //!   (`--foxglove-origin`): a web page in a browser on the vehicle, or one that rebinds a
@@ -33,8 +35,10 @@ pub const SDK_V1_1: &str = "foxglove.sdk.v1.1";
 pub const LEGACY_V1: &str = "foxglove.websocket.v1";
 /// The longest request or response head taken, bytes.
 pub const HEAD_MAX: usize = 16 * 1024;
-/// How long a client has to send its request head.
+/// How long a client has to send its whole request head.
 pub const HEAD_TIMEOUT: Duration = Duration::from_secs(5);
+/// How often the acceptor looks for a connection (and for the stop).
+const ACCEPT_POLL: Duration = Duration::from_millis(20);
 /// Clients at once unless told otherwise.
 pub const DEFAULT_MAX_CLIENTS: usize = 4;
 /// The most `--foxglove-max-clients` may allow.
@@ -165,12 +169,20 @@ pub fn legacy_response(head: &str) -> String {
         .join("\r\n")
 }
 
-/// Read up to the end of an HTTP head (`\r\n\r\n`): the head (without its blank line) and any
-/// bytes after it; `None` when the peer closed, sent more than [`HEAD_MAX`], or not UTF-8.
+/// Read up to the end of an HTTP head (`\r\n\r\n`) within [`HEAD_TIMEOUT`] in all: the head
+/// (without its blank line) and any bytes after it; `None` when the peer closed, was too slow,
+/// sent more than [`HEAD_MAX`], or not UTF-8.
 fn read_head(s: &mut TcpStream) -> Option<(String, Vec<u8>)> {
+    let end = std::time::Instant::now() + HEAD_TIMEOUT;
     let mut buf = Vec::with_capacity(1024);
     let mut chunk = [0u8; 1024];
     loop {
+        // a deadline for the whole head, not per read: a byte every few seconds holds nothing
+        let left = end.saturating_duration_since(std::time::Instant::now());
+        if left.is_zero() {
+            return None;
+        }
+        s.set_read_timeout(Some(left)).ok()?;
         let n = s.read(&mut chunk).ok()?;
         if n == 0 {
             return None;
@@ -209,14 +221,23 @@ impl Gate {
         let active = Arc::new(AtomicUsize::new(0));
         let pending = Arc::new(AtomicUsize::new(0));
         let (flag, count) = (stop.clone(), refused.clone());
+        // polled, so that stopping never depends on a connection reaching it
+        listener.set_nonblocking(true)?;
         let acceptor = std::thread::Builder::new()
             .name("finlog-live-gate".into())
             .spawn(move || {
-                for s in listener.incoming() {
-                    if flag.load(Ordering::Relaxed) {
-                        break;
+                while !flag.load(Ordering::Relaxed) {
+                    let s = match listener.accept() {
+                        Ok((s, _)) => s,
+                        // none waiting (or one that failed before it was taken)
+                        Err(_) => {
+                            std::thread::sleep(ACCEPT_POLL);
+                            continue;
+                        }
+                    };
+                    if s.set_nonblocking(false).is_err() {
+                        continue;
                     }
-                    let Ok(s) = s else { continue };
                     if pending.fetch_add(1, Ordering::AcqRel) >= MAX_PENDING {
                         pending.fetch_sub(1, Ordering::AcqRel);
                         count.fetch_add(1, Ordering::Relaxed);
@@ -254,17 +275,6 @@ impl Gate {
 impl Drop for Gate {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        // wake the acceptor: it sees the flag at its next connection
-        let wake = match self.addr {
-            SocketAddr::V4(a) if a.ip().is_unspecified() => {
-                SocketAddr::from(([127, 0, 0, 1], a.port()))
-            }
-            SocketAddr::V6(a) if a.ip().is_unspecified() => {
-                SocketAddr::from((std::net::Ipv6Addr::LOCALHOST, a.port()))
-            }
-            a => a,
-        };
-        let _ = TcpStream::connect_timeout(&wake, Duration::from_secs(1));
         if let Some(t) = self.acceptor.take() {
             let _ = t.join();
         }
@@ -289,7 +299,6 @@ fn serve(
     refused: &AtomicUsize,
     pending: &AtomicUsize,
 ) {
-    let _ = client.set_read_timeout(Some(HEAD_TIMEOUT));
     let head = read_head(&mut client);
     pending.fetch_sub(1, Ordering::AcqRel);
     let Some((head, rest)) = head else {
@@ -328,7 +337,6 @@ fn serve(
     }
     if legacy {
         // the server's answer, with the client's protocol name
-        let _ = server.set_read_timeout(Some(HEAD_TIMEOUT));
         let Some((answer, after)) = read_head(&mut server) else {
             return;
         };

@@ -159,6 +159,9 @@ fn rules(vehicle: &str) -> Vec<Rule> {
     ]
 }
 
+/// The rules that keep every remote from speaking for this vehicle or hearing its queries.
+const OWN_DENIES: [&str; 2] = ["own-keys", "own-queries"];
+
 /// The fleet routers' rule ids.
 const FLEET_RULES: [&str; 6] = [
     "fleet-feeds",
@@ -177,12 +180,17 @@ const OPERATOR_RULES: [&str; 1] = ["command-replies"];
 /// so that the bridge knows who sent a command by the key it came on.
 fn operator_rule(vehicle: &str, user: &str) -> Value {
     json!({
-        "id": format!("command-{user}"),
+        "id": operator_rule_id(user),
         "permission": "allow",
         "flows": ["ingress"],
         "messages": ["query"],
         "key_exprs": [command_key(vehicle, user)],
     })
+}
+
+/// The id of operator `user`'s rule (a prefix no shared rule's id has).
+fn operator_rule_id(user: &str) -> String {
+    format!("operator-command-{user}")
 }
 
 /// Operator `user`'s command key on vehicle `vehicle`.
@@ -191,9 +199,11 @@ pub fn command_key(vehicle: &str, user: &str) -> String {
 }
 
 /// An operator's name must be one key chunk and fit a request's origin: letters, digits,
-/// `-`, `_`, `.`, `@`, at most [`ORIGIN_LEN`](crate::ipc::command::ORIGIN_LEN) bytes.
+/// `-`, `_`, `.`, `@` (not first: zenoh takes such a chunk verbatim, and `command/*` would not
+/// match it), at most [`ORIGIN_LEN`](crate::ipc::command::ORIGIN_LEN) bytes.
 pub fn check_operator(user: &str) -> Result<&str, RemoteError> {
     let ok = !user.is_empty()
+        && !user.starts_with('@')
         && user.len() <= crate::ipc::command::ORIGIN_LEN
         && user
             .chars()
@@ -204,7 +214,7 @@ pub fn check_operator(user: &str) -> Result<&str, RemoteError> {
         Err(RemoteError::Credentials {
             what: format!(
                 "--operators {user:?}: an operator's name is 1-{} letters, digits, '-', '_', \
-                 '.' or '@' (it names the operator's command key)",
+                 '.' or '@', not starting with '@' (it names the operator's command key)",
                 crate::ipc::command::ORIGIN_LEN
             ),
         })
@@ -237,20 +247,30 @@ pub fn access_control(vehicle: &str, operators: &[String], fleet: &[String]) -> 
     // a subject with no property matches every session, whichever way it arrived
     let mut subjects = vec![json!({ "id": "remote" })];
     let mut policies = vec![json!({ "rules": viewer_ids, "subjects": ["remote"] })];
+    // zenoh lets a deny win over an allow only within one subject (any subject that allows
+    // lets a message through): every subject's policy carries the vehicle's own denies
+    let with_denies = |rules: Vec<String>| {
+        let mut r = rules;
+        r.extend(OWN_DENIES.iter().map(|d| d.to_string()));
+        r
+    };
     if !operators.is_empty() {
         subjects.push(json!({ "id": "operators", "usernames": operators }));
-        policies.push(json!({ "rules": OPERATOR_RULES, "subjects": ["operators"] }));
+        let rules = with_denies(OPERATOR_RULES.iter().map(|r| r.to_string()).collect());
+        policies.push(json!({ "rules": rules, "subjects": ["operators"] }));
     }
     if !fleet.is_empty() {
         subjects.push(json!({ "id": "fleet-users", "usernames": fleet }));
         subjects.push(json!({ "id": "fleet-certs", "cert_common_names": fleet }));
-        policies.push(json!({ "rules": FLEET_RULES, "subjects": ["fleet-users", "fleet-certs"] }));
+        let rules = with_denies(FLEET_RULES.iter().map(|r| r.to_string()).collect());
+        policies.push(json!({ "rules": rules, "subjects": ["fleet-users", "fleet-certs"] }));
     }
     for (i, user) in operators.iter().enumerate() {
         let subject = format!("operator-{i}");
         rules_json.push(operator_rule(vehicle, user));
         subjects.push(json!({ "id": subject, "usernames": [user] }));
-        policies.push(json!({ "rules": [format!("command-{user}")], "subjects": [subject] }));
+        let rules = with_denies(vec![operator_rule_id(user)]);
+        policies.push(json!({ "rules": rules, "subjects": [subject] }));
     }
     json!({
         "enabled": true,
@@ -354,10 +374,10 @@ mod tests {
         let rule = |id: &str| rules.iter().find(|r| r["id"] == id).unwrap().clone();
         // an operator queries its own key only; every operator receives the replies
         assert_eq!(
-            rule("command-op")["key_exprs"],
+            rule("operator-command-op")["key_exprs"],
             json!(["finforce/tuna/command/op"])
         );
-        assert_eq!(rule("command-op")["messages"], json!(["query"]));
+        assert_eq!(rule("operator-command-op")["messages"], json!(["query"]));
         assert_eq!(
             rule("command-replies")["key_exprs"],
             json!(["finforce/tuna/command/*"])
@@ -368,7 +388,7 @@ mod tests {
             let command = r["key_exprs"].to_string().contains("command");
             assert_eq!(
                 command,
-                OPERATOR_RULES.contains(&id) || id == "command-op",
+                OPERATOR_RULES.contains(&id) || id == "operator-command-op",
                 "{r}"
             );
         }
@@ -376,9 +396,20 @@ mod tests {
         let policies = acl["policies"].as_array().unwrap();
         assert_eq!(policies[1]["subjects"], json!(["operators"]));
         assert_eq!(acl["subjects"][1]["usernames"], json!(["op"]));
-        assert_eq!(policies[2]["rules"], json!(["command-op"]));
+        assert_eq!(
+            policies[2]["rules"],
+            json!(["operator-command-op", "own-keys", "own-queries"])
+        );
+        // every subject that allows something also carries the vehicle's own denies
+        for p in policies {
+            let r = p["rules"].as_array().unwrap();
+            assert!(
+                r.contains(&json!("own-keys")) && r.contains(&json!("own-queries")),
+                "{p}"
+            );
+        }
         assert_eq!(acl["subjects"][2]["usernames"], json!(["op"]));
-        for bad in ["", "a/b", "a*", "$x", "x?y", "é", &"a".repeat(33)] {
+        for bad in ["", "a/b", "a*", "$x", "x?y", "é", "@op", &"a".repeat(33)] {
             assert!(check_operator(bad).is_err(), "{bad:?}");
         }
         assert_eq!(check_operator("op.one-2@ship").unwrap(), "op.one-2@ship");
@@ -389,7 +420,9 @@ mod tests {
         }
         let acl = access_control("tuna", &[], &["salmon".into()]);
         let p = acl["policies"].as_array().unwrap();
-        assert_eq!(p[1]["rules"], json!(FLEET_RULES));
+        let mut fleet_rules: Vec<&str> = FLEET_RULES.to_vec();
+        fleet_rules.extend(OWN_DENIES);
+        assert_eq!(p[1]["rules"], json!(fleet_rules));
         assert_eq!(acl["subjects"][1]["usernames"], json!(["salmon"]));
         assert_eq!(acl["subjects"][2]["cert_common_names"], json!(["salmon"]));
         // without operators: viewers only
