@@ -498,9 +498,14 @@ impl CommandServer {
     /// Create the service and its one server (finforced, on the thread that polls it).
     pub fn create() -> Result<Self, IpcError> {
         let node = node("finforced-command")?;
-        let service = command_builder(&node)?
-            .open_or_create()
-            .map_err(iox("create finforce/command"))?;
+        let mut service = command_builder(&node)?.open_or_create();
+        // a client of a process killed with SIGKILL keeps the last daemon's service marked for
+        // destruction until its dead node is cleaned up: clean, then once more
+        if service.is_err() {
+            super::clean_dead_nodes();
+            service = command_builder(&node)?.open_or_create();
+        }
+        let service = service.map_err(iox("create finforce/command"))?;
         let server = service
             .server_builder()
             .create()

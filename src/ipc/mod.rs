@@ -182,6 +182,17 @@ pub fn node(name: &str) -> Result<Node<Service>, IpcError> {
         })
 }
 
+/// Remove what processes that died (SIGKILL) left registered in iceoryx2's directory.
+pub(crate) fn clean_dead_nodes() {
+    let Ok(config) = dir::config() else { return };
+    let _ = Node::<Service>::list(&config, |state| {
+        if let iceoryx2::node::NodeState::<Service>::Dead(view) = state {
+            let _ = view.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    });
+}
+
 /// Another user's iceoryx2 files refused us: a daemon of that user, or a directory left behind.
 fn permission_error() -> IpcError {
     use std::os::unix::fs::MetadataExt;
