@@ -210,3 +210,63 @@ fn a_log_that_cannot_replay_exactly_says_why() {
     .unwrap();
     assert!(r.identical());
 }
+
+/// The tail controller is composed once: the daemon's cycle across the bus (codec, receiver,
+/// fault logic around it), `finsim config`'s offline loop (a [`TailController`] on the
+/// configuration's [`Params`]) and `finsim run`'s scenario loop ([`ScenarioController`] on
+/// the scenario's study of that configuration) compute the same commands, bit for bit, from
+/// the same inputs.
+#[test]
+fn the_daemon_finsim_config_and_finsim_run_command_alike() {
+    use finforce::daemon::cycle::{CycleInput, TailController};
+    use finforce::sim::closed_loop::ScenarioController;
+    let mut scn = finforce::sim::scenario::by_name("spring-1.0hz").unwrap();
+    scn.controller = ControllerKind::Arc;
+    let plant = presets::load(&scn.plant).unwrap();
+    let cfg = scn.config();
+    let studied = Params::build_study(&cfg, &plant, &scn.studies(&plant).unwrap()).unwrap();
+    for (what, params) in [("config", Params::build(&cfg).unwrap()), ("run", studied)] {
+        let emu = Emulator::new(plant.clone(), EmuConfig::lockstep(3));
+        let mut bus = LocalBus::new(emu);
+        let mut clock = LockstepClock {
+            timeout: Duration::from_millis(50),
+        };
+        let mut d = Daemon::new(Box::new(params.clone()), Instant::now());
+        let mut states: Vec<CycleState> = vec![];
+        for _ in 0..2000 {
+            let (req, now) = (Requests::default(), Instant::now());
+            run_cycle(&mut d, &mut bus, &mut clock, &mut states, req, now, false);
+        }
+        let mut offline = TailController::new(Box::new(params));
+        let mut scenario = (what == "run").then(|| ScenarioController::new(&scn, &plant).unwrap());
+        let mut moved = 0.0f64;
+        for s in &states {
+            let input = CycleInput::from_sample(&s.inputs);
+            let cmds = offline.step(&input);
+            let sc = scenario.as_mut().map(|c| c.step_input(&input));
+            for n in 0..4 {
+                let logged = s.links[n].u;
+                moved = moved.max(logged.abs());
+                assert_eq!(
+                    cmds.outs[n].u.to_bits(),
+                    logged.to_bits(),
+                    "finsim {what}, cycle {} link {}",
+                    s.cycle,
+                    n + 1
+                );
+                if let Some(sc) = &sc {
+                    assert_eq!(sc.u[n].to_bits(), logged.to_bits(), "cycle {}", s.cycle);
+                }
+            }
+            assert_eq!(
+                cmds.enable
+                    .map(u8::from)
+                    .iter()
+                    .enumerate()
+                    .fold(0, |a, (n, &e)| a | e << n),
+                s.valve_enable
+            );
+        }
+        assert!(moved > 0.05, "finsim {what}: the valves moved ({moved})");
+    }
+}

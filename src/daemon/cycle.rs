@@ -24,8 +24,9 @@ use super::config::LinkMode;
 use super::fault::{Requests, Supervisor};
 pub use super::inputs::CycleInput;
 use super::inputs::Receiver;
-use super::link::{Feedforward, LinkInput, LinkOut, LinkState, BLEND_S};
+use super::link::LinkState;
 pub use super::params::{BuildError, Params};
+pub use super::tail::{Commands, TailController};
 use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
@@ -33,9 +34,6 @@ use crate::contract::{
     controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE,
     SCHEMA_VERSION,
 };
-use crate::control::coupling::{CouplingOut, CouplingState};
-use crate::control::inverse::LinkMotion;
-use crate::control::swim::SwimWave;
 use crate::model::N_LINKS;
 
 /// Heartbeat rate, Hz (`FINFORCED_STATUS`'s `FinRateHz`).
@@ -145,29 +143,15 @@ pub struct Snapshot {
     pub timing: CycleTiming,
 }
 
-/// The daemon's loop state.
+/// The daemon's loop state: the tail controller and the I/O around it.
 #[derive(Debug)]
 pub struct Daemon {
-    params: Box<Params>,
-    links: [LinkState; N_LINKS],
-    sup: Supervisor,
+    tail: TailController,
     rx: Receiver,
-    tracking: [bool; N_LINKS],
-    cycle: u64,
-    t: f64,
     heartbeat_alive: u8,
     heartbeat_every: u64,
-    supply_pa: f64,
-    coupling: CouplingState,
-    ever_healthy: bool,
     origin: Instant,
     bus: BusHealth,
-    /// The valve enables sent last cycle (what the driver's `active` bits must confirm).
-    enabled: [bool; N_LINKS],
-    /// Links whose computation went non-finite last cycle.
-    non_finite: [bool; N_LINKS],
-    /// The running swim wave (bumpless across changes).
-    swim: SwimWave,
     /// Periods skipped before the next cycle (an overrun), handed to the estimators.
     gap: u32,
     /// Phase histograms.
@@ -177,42 +161,34 @@ pub struct Daemon {
 impl Daemon {
     /// A daemon at rest with `params`.
     pub fn new(params: Box<Params>, origin: Instant) -> Self {
-        let links = std::array::from_fn(|n| LinkState::new(&params.links[n]));
         let stuck_cycles = params.config.faults.stuck_cycles;
         // reopen a broken socket about once a second
         let bus = BusHealth::new((1.0 / params.dt).round() as u64);
-        let swim = SwimWave::new(params.swim, BLEND_S);
         Self {
-            sup: Supervisor::new(params.faults),
             heartbeat_every: ((1.0 / params.dt) / HEARTBEAT_HZ).round().max(1.0) as u64,
-            links,
-            params,
             rx: Receiver::new(stuck_cycles),
-            tracking: [false; N_LINKS],
-            cycle: 0,
-            t: 0.0,
+            tail: TailController::new(params),
             heartbeat_alive: 0,
-            supply_pa: f64::NAN,
-            coupling: CouplingState::default(),
-            ever_healthy: false,
             origin,
             bus,
-            enabled: [false; N_LINKS],
-            non_finite: [false; N_LINKS],
-            swim,
             gap: 0,
             timing: CycleTiming::default(),
         }
     }
 
+    /// The tail controller.
+    pub fn tail(&self) -> &TailController {
+        &self.tail
+    }
+
     /// The parameters in force.
     pub fn params(&self) -> &Params {
-        &self.params
+        self.tail.params()
     }
 
     /// Cycles run.
     pub fn cycles(&self) -> u64 {
-        self.cycle
+        self.tail.cycles()
     }
 
     /// `periods` periods were skipped before the next cycle (an overrun): its estimators run
@@ -221,42 +197,43 @@ impl Daemon {
         self.gap = periods;
     }
 
-    /// Start at cycle `cycle` instead of 0, the time and the swim wave advanced through the
-    /// cycles before it as the loop advances them (replay of a log that starts mid-run; the
-    /// estimators and the fault logic still start fresh).
+    /// Start at cycle `cycle` instead of 0 ([`TailController::skip_to`]).
     pub fn skip_to(&mut self, cycle: u64) {
-        let dt = self.params.dt;
-        for _ in self.cycle..cycle {
-            self.t += dt;
-            self.swim.advance(dt);
-        }
-        self.cycle = self.cycle.max(cycle);
+        self.tail.skip_to(cycle);
     }
 
     /// The fault logic.
     pub fn supervisor(&self) -> &Supervisor {
-        &self.sup
+        self.tail.supervisor()
     }
 
     /// Swap in new parameters between two cycles, bumplessly; returns the old ones.
     pub fn apply(&mut self, new: Box<Params>) -> Box<Params> {
-        for n in 0..N_LINKS {
-            self.links[n].retune(&new.links[n], new.generation);
-        }
-        self.swim.retarget(new.swim);
-        self.sup.set_params(new.faults);
         self.rx.stuck_cycles = new.config.faults.stuck_cycles;
-        std::mem::replace(&mut self.params, new)
+        self.tail.apply(new)
+    }
+
+    /// One cycle's control on `input` ([`TailController::step`]); a link whose computation
+    /// went non-finite is counted beside its input checks.
+    pub fn control(&mut self, input: &CycleInput) -> Commands {
+        let cmds = self.tail.step(input);
+        for n in 0..N_LINKS {
+            if cmds.outs[n].non_finite {
+                self.rx.count_non_finite(n);
+            }
+        }
+        cmds
     }
 
     fn state_code(&self, neutral: bool) -> DaemonState {
+        let sup = self.tail.supervisor();
         if neutral {
             DaemonState::Stopping
-        } else if self.sup.estop() {
+        } else if sup.estop() {
             DaemonState::EStop
-        } else if (0..N_LINKS).any(|n| self.sup.code(n).is_some()) {
+        } else if (0..N_LINKS).any(|n| sup.code(n).is_some()) {
             DaemonState::Fault
-        } else if !self.ever_healthy {
+        } else if !self.tail.ever_healthy() {
             DaemonState::Init
         } else {
             DaemonState::Running
@@ -277,134 +254,11 @@ pub struct CycleReport {
     pub state: CycleState,
 }
 
-/// Position mode's inverse-dynamics feedforward for every link (zero unless a link runs
-/// position mode over the force loop): links in position mode move on their swim references,
-/// the others are held where they were last measured, accelerating as the coupling's load
-/// observers estimate (0 without the coupling feedforward).
-pub fn position_feedforward(
-    p: &Params,
-    links: &[LinkState; N_LINKS],
-    swim: &SwimWave,
-    acc: [f64; N_LINKS],
-) -> [Feedforward; N_LINKS] {
-    let over_force =
-        |n: usize| links[n].mode() == LinkMode::Position && p.links[n].position.is_some();
-    if !(0..N_LINKS).any(over_force) {
-        return [Feedforward::default(); N_LINKS];
-    }
-    let dt = p.dt;
-    let motion = std::array::from_fn(|n| {
-        if links[n].mode() == LinkMode::Position {
-            LinkMotion::Reference {
-                at: [0.0, dt, 2.0 * dt].map(|a| swim.angle_ahead(n, a)),
-                offset_m: p.links[n].position_offset_m,
-            }
-        } else {
-            LinkMotion::Measured {
-                x_m: links[n].last_meas().1,
-                acc: acc[n],
-            }
-        }
-    });
-    p.inverse.feedforward(&motion, dt)
-}
-
-/// What one cycle's control decided.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Commands {
-    /// The cycle it ran (the counter before it advanced).
-    pub cycle: u64,
-    /// Per link: the command and its diagnostics.
-    pub outs: [LinkOut; N_LINKS],
-    /// Per link: the valve enabled.
-    pub enable: [bool; N_LINKS],
-    /// Every link's inputs were healthy.
-    pub healthy: bool,
-}
-
-impl Daemon {
-    /// One cycle's control on `input`: the fault logic, the coupling, every link's controller
-    /// and gate, the swim wave; then the cycle counter and the time advance. No I/O, no clock,
-    /// no allocation: a logged input gives the same commands bit for bit.
-    pub fn control(&mut self, input: &CycleInput) -> Commands {
-        let mut health = input.checks;
-        health.tracking = self.tracking;
-        health.non_finite = std::mem::take(&mut self.non_finite);
-        if let Some(active) = input.valve_active {
-            health.spool_inactive = std::array::from_fn(|n| self.enabled[n] && !active[n]);
-        }
-        let _transitions = self.sup.step(&health, input.req);
-        let healthy = health.link.iter().all(Option::is_none) && health.hpu.is_none();
-        self.ever_healthy |= healthy;
-        if let Some(pa) = input.supply_pa {
-            self.supply_pa = pa;
-        }
-        let f_couple = self.coupling_forces(input);
-        let p = &*self.params;
-        let ff = position_feedforward(p, &self.links, &self.swim, self.coupling.acc());
-        let mut outs = [LinkOut::default(); N_LINKS];
-        let mut enable = [false; N_LINKS];
-        for n in 0..N_LINKS {
-            let allowed = self.sup.allowed(n) && !input.neutral;
-            let li = LinkInput {
-                t: self.t,
-                meas: input.sensor[n],
-                allowed,
-                supply_pa: self.supply_pa,
-                f_couple: f_couple.force_n[n],
-                load: f_couple.load.map(|l| l[n]),
-                gap: input.gap,
-                ff: ff[n],
-            };
-            outs[n] = self.links[n].step(&p.links[n], &self.swim, n, li, p.dt);
-            let mode = self.links[n].mode();
-            let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
-            self.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
-            enable[n] = allowed && mode != LinkMode::Off && !outs[n].non_finite;
-            self.non_finite[n] = outs[n].non_finite;
-            if outs[n].non_finite {
-                self.rx.count_non_finite(n);
-            }
-        }
-        self.enabled = enable;
-        self.swim.advance(p.dt);
-        let cycle = self.cycle;
-        self.cycle += 1;
-        self.t += p.dt;
-        Commands {
-            cycle,
-            outs,
-            enable,
-            healthy,
-        }
-    }
-
-    /// The force the neighbours' accelerations put on each link (zero without the coupling
-    /// feedforward), and the whole-chain observer's estimates; a link whose frame failed counts
-    /// with its last reading. While any link's frame is missing (a lost frame, a failed check,
-    /// a faulted sensor) the chain's estimates are not handed on: its model of that link is
-    /// stale, and each `arc` runs on its own observer, which kept running (measured with link
-    /// 4's sensor gone, link 3's spring 1.31 N RMS, 1.34 N on the stale chain, 1.26 N clean).
-    fn coupling_forces(&mut self, input: &CycleInput) -> CouplingOut {
-        let Some(c) = &self.params.coupling else {
-            return CouplingOut::default();
-        };
-        let meas = std::array::from_fn(|n| input.sensor[n].unwrap_or(self.links[n].last_meas()));
-        let force = meas.map(|m| m.0);
-        let pos = meas.map(|m| m.1);
-        let mut out = c.step(&mut self.coupling, &force, &pos, input.gap);
-        if input.sensor.iter().any(Option::is_none) {
-            out.load = None;
-        }
-        out
-    }
-}
-
 fn send_or_count<B: CanBus>(d: &mut Daemon, bus: &mut B, f: &crate::can::Frame) -> bool {
     match bus.send(f) {
         Ok(()) => true,
         Err(e) => {
-            d.bus.record(e.kind(), d.cycle);
+            d.bus.record(e.kind(), d.tail.cycles());
             false
         }
     }
@@ -424,9 +278,9 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
 ) -> CycleReport {
     let t_wake = clock.now();
     let gap = std::mem::take(&mut d.gap);
-    let p = &*d.params;
+    let p = d.tail.params();
     let dt = p.dt;
-    let cycle16 = d.cycle as u16;
+    let cycle16 = d.tail.cycles() as u16;
     let alive = alive_of(cycle16);
     let sync = Msg::Sync(Sync {
         cycle: cycle16,
@@ -435,7 +289,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     let sync_frame = codec::encode(&sync, 0).expect("a validated rate encodes");
     let sync_sys = SystemTime::now();
     let synced = send_or_count(d, bus, &sync_frame);
-    let p = &*d.params;
+    let p = d.tail.params();
     let t_sync = clock.now();
     // without a SYNC out nothing answers: take only what is queued
     let deadline = if synced {
@@ -447,7 +301,7 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     let inp =
         d.rx.collect(bus, deadline, alive, sync_sys, max_age, p.hpu_min_pa);
     if let Some(k) = inp.bus_error {
-        d.bus.record(k, d.cycle);
+        d.bus.record(k, d.tail.cycles());
     }
     let t_in = clock.now();
     let input = CycleInput {
@@ -478,10 +332,10 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         let hb = Heartbeat {
             state: state_code,
             fault_code: (0..N_LINKS)
-                .find_map(|n| d.sup.code(n))
+                .find_map(|n| d.tail.supervisor().code(n))
                 .map_or(0, |c| c as u8),
-            modes: std::array::from_fn(|n| LinkMode::wire(d.links[n].mode())),
-            link_fault: std::array::from_fn(|n| d.sup.code(n).is_some()),
+            modes: std::array::from_fn(|n| LinkMode::wire(d.tail.link(n).mode())),
+            link_fault: std::array::from_fn(|n| d.tail.supervisor().code(n).is_some()),
         };
         let f = codec::encode(&Msg::Heartbeat(hb), d.heartbeat_alive).expect("heartbeat encodes");
         d.heartbeat_alive = (d.heartbeat_alive + 1) & 0x0F;
@@ -513,15 +367,15 @@ fn fill_state(
     [t_wake, t_in, t_sent]: [Instant; 3],
     wake: Option<Duration>,
 ) -> CycleState {
-    let p = &d.params;
+    let p = d.tail.params();
     let links = std::array::from_fn(|n| {
         let o = &cmds.outs[n];
-        let mode = d.links[n].mode();
+        let mode = d.tail.link(n).mode();
         let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
         LinkSample {
             mode: mode.code(),
             controller: controller_code(p.links[n].kind),
-            fault: d.sup.code(n).map_or(0, |c| c as u8),
+            fault: d.tail.supervisor().code(n).map_or(0, |c| c as u8),
             gate: o.flags.bits(),
             input_ok: u8::from(input.sensor[n].is_some()),
             _pad: [0; 3],
@@ -550,14 +404,14 @@ fn fill_state(
                 u_ff: o.diag.arc.u_ff,
                 u_fb: o.diag.arc.u_fb,
             },
-            ident: ident_sample(&d.links[n], &p.links[n]),
+            ident: ident_sample(d.tail.link(n), &p.links[n]),
             power: o.power.into(),
         }
     });
     CycleState {
         schema: SCHEMA_VERSION,
         state: code as u8,
-        estop: u8::from(d.sup.estop()),
+        estop: u8::from(d.tail.supervisor().estop()),
         hpu_ok: u8::from(input.supply_pa.is_some()),
         valve_enable: (0..N_LINKS).fold(0, |a, n| a | u8::from(cmds.enable[n]) << n),
         cycle: cmds.cycle,
@@ -565,7 +419,7 @@ fn fill_state(
         t_inputs_ns: d.ns(t_in),
         t_sent_ns: d.ns(t_sent),
         links,
-        supply_pa: d.supply_pa,
+        supply_pa: d.tail.supply_pa(),
         wake_latency_ns: match wake {
             None => NO_SCHEDULE,
             Some(w) => u64::try_from(w.as_nanos()).unwrap_or(u64::MAX - 1),
@@ -637,7 +491,7 @@ fn take_reload(d: &mut Daemon, ctl: &Control) {
     if let Some(new) = ctl.reload.try_lock().ok().and_then(|mut s| s.take()) {
         let generation = new.generation;
         *retired = Some(d.apply(new));
-        ctl.applied_cycle.store(d.cycle, Ordering::Relaxed);
+        ctl.applied_cycle.store(d.tail.cycles(), Ordering::Relaxed);
         ctl.applied_gen.store(generation, Ordering::Release);
     }
 }
@@ -652,10 +506,10 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     ctl: &Control,
     max_cycles: Option<u64>,
 ) -> RunSummary {
-    let period = Duration::from_secs_f64(d.params.dt);
+    let period = Duration::from_secs_f64(d.tail.params().dt);
     let mut next = clock.now();
     let mut last = CycleState::default();
-    while !ctl.stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| d.cycle < m) {
+    while !ctl.stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| d.tail.cycles() < m) {
         take_reload(d, ctl);
         if !clock.lockstep() {
             clock.sleep_until(next);
@@ -664,7 +518,7 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             let now = clock.now();
             clock.sleep_until(now + period);
         } else {
-            publ.keep_pace(d.cycle, &|| ctl.wants_a_cycle());
+            publ.keep_pace(d.tail.cycles(), &|| ctl.wants_a_cycle());
         }
         // after the wait: what was asked meanwhile goes into this cycle
         let req = Requests {
@@ -673,11 +527,11 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         };
         let rep = run_cycle(d, bus, clock, publ, req, next, false);
         last = rep.state;
-        ctl.cycles.store(d.cycle, Ordering::Relaxed);
+        ctl.cycles.store(d.tail.cycles(), Ordering::Relaxed);
         if rep.healthy {
             ctl.healthy_cycles.fetch_add(1, Ordering::Relaxed);
         }
-        if d.cycle.is_multiple_of(d.heartbeat_every) {
+        if d.tail.cycles().is_multiple_of(d.heartbeat_every) {
             if let Ok(mut s) = ctl.snapshot.try_lock() {
                 s.state = rep.state;
                 s.timing = d.timing;
@@ -698,14 +552,14 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     }
     let now = clock.now();
     let rep = run_cycle(d, bus, clock, publ, Requests::default(), now, true);
-    ctl.cycles.store(d.cycle, Ordering::Relaxed);
+    ctl.cycles.store(d.tail.cycles(), Ordering::Relaxed);
     if let Ok(mut s) = ctl.snapshot.try_lock() {
         s.state = rep.state;
         s.timing = d.timing;
     }
     RunSummary {
-        cycles: d.cycle,
+        cycles: d.tail.cycles(),
         overruns: d.timing.overruns,
-        last: if d.cycle > 0 { rep.state } else { last },
+        last: if d.tail.cycles() > 0 { rep.state } else { last },
     }
 }

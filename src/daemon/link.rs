@@ -12,7 +12,7 @@ use super::config::{LinkConfig, LinkMode, SafetyConfig};
 use super::gate::{Gate, GateFlags, GateInput};
 use super::ident::{IdentConfig, IdentParams, IdentRun};
 use crate::contract::IdentStatus;
-use crate::control::arc::{ArcInput, ArcModel, ArcTuning, RefPreview};
+use crate::control::arc::{ArcInput, ArcModel, ArcPieces, ArcTuning, RefPreview};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 pub use crate::control::inverse::Feedforward;
 use crate::control::limits::{LimitState, OutputLimits};
@@ -68,9 +68,43 @@ pub struct LinkParams {
     pub power: PowerParams,
 }
 
+/// What an offline study changes in a link's build beyond its configuration: the thesis's
+/// runs start their spring from a moving piston, ablate `arc`'s pieces, pass the command
+/// through only the saturation (no soft position or tracking limit), start without a fade and
+/// may differentiate the position raw. The daemon builds every link with [`Self::DAEMON`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkStudy {
+    /// `arc`'s pieces.
+    pub arc_pieces: ArcPieces,
+    /// The piston's velocity at the start, m/s (slide3's boundary layer starts there).
+    pub initial_velocity_m_s: f64,
+    /// `Some(limits)`: a gate of only these limits in place of the configured one.
+    pub open_gate: Option<OutputLimits>,
+    /// Fade-in of a new mode's command, s.
+    pub fade_in_s: f64,
+    /// `Some`: this velocity estimate in place of the configured cutoff.
+    pub velocity: Option<VelocityParams>,
+    /// `Some`: these hydraulic estimates in place of the configured (or nominal) ones.
+    pub estimates: Option<Estimates>,
+}
+
+impl LinkStudy {
+    /// The daemon's build: the configuration as it stands.
+    pub const DAEMON: Self = Self {
+        arc_pieces: ArcPieces::ALL_ON,
+        initial_velocity_m_s: 0.0,
+        open_gate: None,
+        fade_in_s: BLEND_S,
+        velocity: None,
+        estimates: None,
+    };
+}
+
 impl LinkParams {
     /// Build from the configuration, the controller's estimates, the position gains and the
-    /// link's kinematics, at period `dt`.
+    /// link's kinematics, at period `dt`; `study` changes what an offline study changes
+    /// ([`LinkStudy::DAEMON`]: nothing).
+    #[allow(clippy::too_many_arguments)]
     pub fn build(
         c: &LinkConfig,
         safety: &SafetyConfig,
@@ -79,9 +113,21 @@ impl LinkParams {
         [pid, hold]: [PidParams; 2],
         ka_rad_per_m: f64,
         dt: f64,
+        study: &LinkStudy,
     ) -> Result<Self, InvalidParam> {
-        let (force, force_init) =
-            ForceController::build(c.controller, est, arc_model, dt, c.ks_n_per_m, 0.0)?;
+        let tune = ArcTuning {
+            pieces: study.arc_pieces,
+            ..ArcTuning::DESIGN
+        };
+        let (force, force_init) = ForceController::build_tuned(
+            c.controller,
+            est,
+            arc_model,
+            tune,
+            dt,
+            c.ks_n_per_m,
+            study.initial_velocity_m_s,
+        )?;
         pid.validate().map_err(|e| e.within("position_gains"))?;
         hold.validate().map_err(|e| e.within("hold_gains"))?;
         let spring = SpringParams {
@@ -110,10 +156,26 @@ impl LinkParams {
         } else {
             None
         };
-        let velocity = VelocityParams {
+        let velocity = study.velocity.unwrap_or(VelocityParams {
             cutoff_hz: Some(c.velocity_cutoff_hz),
-        };
+        });
         velocity.validate()?;
+        let gate = match study.open_gate {
+            Some(limits) => Gate {
+                limits,
+                soft_limit_m: f64::INFINITY,
+                tracking_limit_n: f64::INFINITY,
+            },
+            None => Gate {
+                limits: OutputLimits {
+                    u_max: safety.u_max,
+                    slew_per_s: Some(safety.slew_per_s),
+                    force_limit_n: Some(c.force_limit_n),
+                },
+                soft_limit_m: safety.soft_position_limit_mm * 1e-3,
+                tracking_limit_n: safety.tracking_limit_n,
+            },
+        };
         Ok(Self {
             mode: c.mode,
             kind: c.controller,
@@ -127,16 +189,8 @@ impl LinkParams {
             position,
             velocity,
             ka_rad_per_m,
-            gate: Gate {
-                limits: OutputLimits {
-                    u_max: safety.u_max,
-                    slew_per_s: Some(safety.slew_per_s),
-                    force_limit_n: Some(c.force_limit_n),
-                },
-                soft_limit_m: safety.soft_position_limit_mm * 1e-3,
-                tracking_limit_n: safety.tracking_limit_n,
-            },
-            fade_in_s: BLEND_S,
+            gate,
+            fade_in_s: study.fade_in_s,
             ident: c
                 .ident
                 .map(|i| IdentParams::new(i, safety.u_max, safety.soft_position_limit_mm))

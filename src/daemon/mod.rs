@@ -13,4 +13,5 @@ pub mod inputs;
 pub mod link;
 pub mod params;
 pub mod rt;
+pub mod tail;
 pub mod timing;

@@ -10,13 +10,13 @@ use thiserror::Error;
 
 use super::config::{Config, LinkMode};
 use super::fault::FaultParams;
-use super::link::LinkParams;
+use super::link::{LinkParams, LinkStudy};
 use crate::control::coupling::CouplingParams;
 use crate::control::design::{arc_model, hold_gains, nominal_estimates, position_gains};
 use crate::control::inverse::InverseDynamics;
 use crate::control::swim::SwimParams;
 use crate::model::presets::{self, PlantError};
-use crate::model::N_LINKS;
+use crate::model::{PlantParams, N_LINKS};
 use crate::validate::InvalidParam;
 
 /// Everything a cycle needs, validated and discretised; swapped whole on a reload.
@@ -64,27 +64,50 @@ impl Params {
         cfg.validate()?;
         let plant = presets::load(&cfg.plant)?;
         check_plant(cfg, &plant)?;
+        for (n, l) in cfg.link.iter().enumerate() {
+            if l.mode == LinkMode::Position {
+                check_excursion(cfg, n, plant.links[n].ka_rad_per_m)?;
+            }
+        }
+        Self::assemble(cfg, &plant, &[LinkStudy::DAEMON; N_LINKS])
+    }
+
+    /// An offline study's parameters (`finsim run`'s scenarios): `cfg` on `plant`, each link
+    /// built as its `study` says. The study has validated what it sets; the configuration's
+    /// rate and safety limits are not checked against the bus and the vehicle (no bus, and a
+    /// study's gate is its own).
+    pub fn build_study(
+        cfg: &Config,
+        plant: &PlantParams,
+        study: &[LinkStudy; N_LINKS],
+    ) -> Result<Self, BuildError> {
+        Self::assemble(cfg, plant, study)
+    }
+
+    fn assemble(
+        cfg: &Config,
+        plant: &PlantParams,
+        study: &[LinkStudy; N_LINKS],
+    ) -> Result<Self, BuildError> {
         let dt = cfg.period_s();
         let mut links = Vec::with_capacity(N_LINKS);
         let mut area = [0.0; N_LINKS];
         for (n, l) in cfg.link.iter().enumerate() {
             let given = l.estimates;
-            let est = given.map_or_else(|| nominal_estimates(&plant, n), |e| e.hydraulics());
-            let model =
-                given.map_or_else(|| arc_model(&plant, n), |e| e.model(arc_model(&plant, n)));
+            let est = study[n].estimates.unwrap_or_else(|| {
+                given.map_or_else(|| nominal_estimates(plant, n), |e| e.hydraulics())
+            });
+            let model = given.map_or_else(|| arc_model(plant, n), |e| e.model(arc_model(plant, n)));
             area[n] = est.area_m2;
-            let ka = plant.links[n].ka_rad_per_m;
-            if l.mode == LinkMode::Position {
-                check_excursion(cfg, n, ka)?;
-            }
             let p = LinkParams::build(
                 l,
                 &cfg.safety,
                 &est,
                 &model,
-                [position_gains(&plant, n), hold_gains(&plant, n)],
-                ka,
+                [position_gains(plant, n), hold_gains(plant, n)],
+                plant.links[n].ka_rad_per_m,
                 dt,
+                &study[n],
             )
             .map_err(|e| e.within_link(n))?;
             links.push(p);
@@ -99,12 +122,14 @@ impl Params {
                 tracking_cycles: cfg.safety.tracking_cycles,
             },
             swim: cfg.swim,
-            links: links.try_into().expect("validated: four links"),
+            links: links
+                .try_into()
+                .map_err(|_| InvalidParam::new("link", cfg.link.len(), "four links"))?,
             area_m2: area,
             coupling: cfg
                 .coupling_feedforward
-                .then(|| CouplingParams::for_plant(&plant, dt)),
-            inverse: InverseDynamics::new(&plant),
+                .then(|| CouplingParams::for_plant(plant, dt)),
+            inverse: InverseDynamics::new(plant),
             generation: 0,
         })
     }

@@ -1,7 +1,7 @@
-//! A finforced configuration run offline: the daemon's own [`Params`] (its four
-//! [`LinkParams`], the swim wave, the coupling feedforward) and [`LinkState::step`] against the
-//! plant with zero-order hold, every link driving, no CAN and no fault logic (`finsim config`,
-//! `tools/control-report`'s position rows). Position links are judged by their piston position
+//! A finforced configuration run offline: the daemon's own [`Params`] and its
+//! [`TailController`] (fault logic, coupling, feedforward, every link, the swim wave) against
+//! the plant with zero-order hold, every frame arriving and passing its checks, no CAN
+//! (`finsim config`, `tools/control-report`'s position rows). Position links are judged by their piston position
 //! against the swim reference, force and spring links by their rod force against theirs; both
 //! by the true plant values after `settle_s`.
 
@@ -9,11 +9,8 @@ use serde::Serialize;
 
 use super::SimError;
 use crate::contract::LinkMode;
-use crate::control::coupling::{CouplingOut, CouplingState};
-use crate::control::swim::SwimWave;
 use crate::daemon::config::Config;
-use crate::daemon::cycle::{position_feedforward, BuildError, Params};
-use crate::daemon::link::{LinkInput, LinkState};
+use crate::daemon::cycle::{BuildError, CycleInput, Params, TailController};
 use crate::model::presets;
 use crate::model::sensors::Rng;
 use crate::model::N_LINKS;
@@ -78,9 +75,7 @@ pub fn run_config(
     })?;
     let plant = presets::load(&cfg.plant)?;
     let dt = params.dt;
-    let mut links: [LinkState; N_LINKS] = std::array::from_fn(|n| LinkState::new(&params.links[n]));
-    let mut coupling = CouplingState::default();
-    let mut swim = SwimWave::new(params.swim, 0.0);
+    let mut tail = TailController::new(Box::new(params));
     let mut rng = Rng::new(seed);
     let mut st = plant.initial_state();
     let mut acc = [Acc::default(); N_LINKS];
@@ -90,33 +85,13 @@ pub fn run_config(
     for k in 0..steps {
         let t = k as f64 * dt;
         let meas = plant.measure(&st, &mut rng);
-        let fc = params
-            .coupling
-            .as_ref()
-            .map_or(CouplingOut::default(), |c| {
-                c.step(&mut coupling, &meas.force_n, &meas.position_m, 0)
-            });
-        let ff = position_feedforward(&params, &links, &swim, coupling.acc());
-        let outs: [_; N_LINKS] = std::array::from_fn(|n| {
-            let inp = LinkInput {
-                t,
-                meas: Some((meas.force_n[n], meas.position_m[n])),
-                allowed: true,
-                supply_pa: meas.supply_pa,
-                f_couple: fc.force_n[n],
-                load: fc.load.map(|l| l[n]),
-                gap: 0,
-                ff: ff[n],
-            };
-            links[n].step(&params.links[n], &swim, n, inp, dt)
-        });
-        swim.advance(dt);
+        let outs = tail.step(&CycleInput::measured(&meas)).outs;
         if t >= settle_s {
             for n in 0..N_LINKS {
                 let o = &outs[n];
                 let a = &mut acc[n];
                 let f = plant.rod_force(&st, n);
-                let truth = if links[n].mode() == LinkMode::Position {
+                let truth = if tail.link(n).mode() == LinkMode::Position {
                     st.x(n)
                 } else {
                     f
@@ -144,7 +119,7 @@ pub fn run_config(
         let m = a.n.max(1) as f64;
         let (rms_e, rms_r, rms_f) = ((a.se / m).sqrt(), (a.sr / m).sqrt(), (a.sf / m).sqrt());
         LinkFigures {
-            mode: links[n].mode().name(),
+            mode: tail.link(n).mode().name(),
             rms_error: rms_e,
             rms_reference: rms_r,
             rms_error_pct: (rms_r > 1e-9).then(|| 100.0 * rms_e / rms_r),

@@ -120,7 +120,7 @@ pub fn drive<B: CanBus>(
         bus.send(&codec::encode(&sync, 0).map_err(enc)?)?;
         let ans = collect(bus, k, alive_of(cycle), &mut last_alive, timeout)?;
         let meas = ans.measurement();
-        let out = ctl.step(k, &meas);
+        let out = ctl.step(&meas);
         for v in ValveCmd::pairs(&out.u, &[true; N_LINKS]) {
             bus.send(&codec::encode(&Msg::ValveCmd(v), alive_of(cycle)).map_err(enc)?)?;
         }

@@ -7,9 +7,13 @@ use serde::{Deserialize, Serialize};
 use crate::control::arc::ArcPieces;
 use crate::control::force::ControllerKind;
 use crate::control::limits::OutputLimits;
+use crate::control::swim::SwimParams;
 use crate::control::velocity::VelocityParams;
 use crate::control::waveform::ForceWave;
-use crate::model::N_LINKS;
+use crate::control::Estimates;
+use crate::daemon::config::{Config, LinkMode};
+use crate::daemon::link::LinkStudy;
+use crate::model::{presets, PlantParams, N_LINKS};
 use crate::validate::{in_range, positive, InvalidParam};
 
 /// A neighbouring link moved by position control, `theta = amp sin(2 pi f t)`.
@@ -148,6 +152,114 @@ impl Scenario {
         in_range("rate_hz", self.rate_hz, 50.0, 20_000.0)?;
         self.limits.validate().map_err(|e| e.within("limits"))?;
         self.velocity.validate().map_err(|e| e.within("velocity"))
+    }
+}
+
+impl Scenario {
+    /// The loop this scenario runs, in the daemon's vocabulary: the example configuration on
+    /// the scenario's plant and rate, the force-controlled link in spring mode (force mode with
+    /// [`Self::force`]) with the scenario's controller and spring, the other links in position
+    /// mode, still or swinging as the neighbour, the coupling feedforward as asked.
+    pub fn config(&self) -> Config {
+        let mut c = Config::example();
+        let fl = self.link - 1;
+        c.plant = self.plant.clone();
+        c.rate_hz = self.rate_hz;
+        c.coupling_feedforward = self.coupling;
+        c.swim = SwimParams {
+            freq_hz: self.neighbor.map_or(0.0, |nb| nb.freq_hz),
+            amp_deg: std::array::from_fn(|n| match self.neighbor {
+                Some(nb) if nb.link - 1 == n => nb.amp_deg,
+                _ => 0.0,
+            }),
+            phase_deg: [0.0; N_LINKS],
+        };
+        let wave = self.force.unwrap_or_default();
+        for (n, l) in c.link.iter_mut().enumerate() {
+            l.mode = match (n == fl, self.force.is_some()) {
+                (true, true) => LinkMode::Force,
+                (true, false) => LinkMode::Spring,
+                (false, _) => LinkMode::Position,
+            };
+            l.controller = self.controller;
+            l.ks_n_per_m = self.ks_n_per_m;
+            l.x0_mm = 0.0;
+            l.x0_amp_mm = self.x0_amp_m * 1e3;
+            l.x0_freq_hz = self.x0_freq_hz;
+            l.force_n = wave.offset_n;
+            l.force_amp_n = wave.amp_n;
+            l.force_freq_hz = wave.freq_hz;
+            l.force_wave = wave.shape;
+            l.position_mm = 0.0;
+            l.position_hz = 0.0;
+            l.ident = None;
+            l.estimates = match self.estimates {
+                EstimateSource::Given(e) if n == fl => Some(e),
+                _ => None,
+            };
+        }
+        c
+    }
+
+    /// What the thesis's runs change in each link's build beyond [`Self::config`]: the
+    /// force-controlled link's estimates ([`Self::estimates`]) and limits, the initial piston
+    /// velocity, `arc`'s pieces, the velocity estimate, and no fade-in, soft position limit or
+    /// tracking limit on any link.
+    pub fn studies(&self, plant: &PlantParams) -> Result<[LinkStudy; N_LINKS], InvalidParam> {
+        let fl = self.link - 1;
+        if let EstimateSource::Given(e) = self.estimates {
+            e.validate().map_err(|e| e.within("estimates"))?;
+        }
+        let est = self.estimates(plant, fl);
+        est.validate().map_err(|e| e.within("estimates"))?;
+        Ok(std::array::from_fn(|n| LinkStudy {
+            arc_pieces: self.arc_pieces,
+            initial_velocity_m_s: if n == fl {
+                self.initial_velocity_m_s
+            } else {
+                0.0
+            },
+            open_gate: Some(if n == fl {
+                self.limits
+            } else {
+                OutputLimits::NONE
+            }),
+            fade_in_s: 0.0,
+            velocity: Some(self.velocity),
+            estimates: (n == fl).then_some(est),
+        }))
+    }
+
+    /// The controller's estimates of link `n`: from the scenario's source, with its errors.
+    pub fn estimates(&self, plant: &PlantParams, n: usize) -> Estimates {
+        let base = match self.estimates {
+            EstimateSource::Nominal => crate::control::design::nominal_estimates(plant, n),
+            EstimateSource::Given(e) => e.hydraulics(),
+            EstimateSource::AppendixB => {
+                // defcons: "KtE = Kt*0.9; A_E = A; PsE = Ps; BpE = Bp;" (slide3 only; slide2
+                // uses Kt)
+                let kt_factor = if self.controller == ControllerKind::Slide3 {
+                    0.9
+                } else {
+                    1.0
+                };
+                Estimates {
+                    area_m2: presets::A3_M2,
+                    kt: 9.6e-9 * kt_factor,
+                    ps_pa: 8.27e6,
+                    volume_m3: 0.02,
+                    bulk_modulus_pa: presets::BE_PA,
+                }
+            }
+        };
+        let pe = &self.param_error;
+        Estimates {
+            area_m2: base.area_m2 * (1.0 + pe.a),
+            kt: base.kt * (1.0 + pe.kt),
+            ps_pa: base.ps_pa * (1.0 + pe.ps),
+            volume_m3: base.volume_m3 * (1.0 + pe.vt),
+            bulk_modulus_pa: base.bulk_modulus_pa * (1.0 + pe.be),
+        }
     }
 }
 

@@ -53,8 +53,8 @@ enum Cmd {
         #[command(flatten)]
         run: Box<RunArgs>,
     },
-    /// Run a finforced configuration's four links offline against its plant (the daemon's own
-    /// per-link code, no CAN) and print each link's tracking figures.
+    /// Run a finforced configuration offline against its plant (the daemon's tail controller,
+    /// every frame arriving, no CAN) and print each link's tracking figures.
     Config {
         /// finforced configuration file (TOML).
         #[arg(long)]

@@ -28,9 +28,9 @@ fn rho_trace(s: &Scenario) -> Vec<[f64; 2]> {
     let mut st = plant.initial_state();
     let steps = (s.duration_s * s.rate_hz) as usize;
     (0..steps)
-        .map(|k| {
+        .map(|_| {
             let meas = plant.measure(&st, &mut rng);
-            let out = ctl.step(k, &meas);
+            let out = ctl.step(&meas);
             plant.step(&mut st, &out.u, ctl.dt());
             out.diag.arc.rho
         })

@@ -358,7 +358,16 @@ pub fn load_estimates(path: &Path) -> Result<LinkEstimates, ConfigError> {
     Ok(f.estimates)
 }
 
+/// The annotated example configuration the package installs (`systemd/finforced.toml`).
+pub const EXAMPLE_TOML: &str = include_str!("../../../systemd/finforced.toml");
+
 impl Config {
+    /// The annotated example ([`EXAMPLE_TOML`]), which the offline studies overlay.
+    pub fn example() -> Self {
+        Self::from_toml(EXAMPLE_TOML, "systemd/finforced.toml")
+            .expect("the shipped example configuration parses and validates (a unit test)")
+    }
+
     /// Parse and validate TOML text (`origin` names it in errors).
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {

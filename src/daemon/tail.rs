@@ -1,0 +1,246 @@
+//! The tail's controller, the one composition every loop runs: the fault logic
+//! ([`super::fault`]), the inertia coupling and the whole-chain observer
+//! ([`crate::control::coupling`]), position mode's inverse-dynamics feedforward, every link's
+//! controller and output gate ([`super::link`]) and the swim wave, in that order, once per
+//! period. Inputs in SI (the checked sensor readings, the operator's requests), commands and
+//! diagnostics out.
+//!
+//! The daemon's cycle ([`super::cycle`]) wraps it in its I/O (receiver, bus health,
+//! heartbeat, publisher); the offline simulator (`finsim run`, `finsim config`, the sweeps),
+//! the identification runs, log replay and every report step this same type, so a figure
+//! measured offline is a figure of the code on the vehicle.
+//!
+//! Pure: validated parameters ([`Params`]) and separate state, no I/O, no clock, no
+//! allocation in [`TailController::step`]: a logged input gives the same commands bit for bit.
+
+use super::config::LinkMode;
+use super::fault::Supervisor;
+use super::inputs::CycleInput;
+use super::link::{Feedforward, LinkInput, LinkOut, LinkState, BLEND_S};
+use super::params::Params;
+use crate::control::coupling::{CouplingOut, CouplingState};
+use crate::control::inverse::LinkMotion;
+use crate::control::swim::SwimWave;
+use crate::model::{Measurement, N_LINKS};
+
+/// The tail controller's state over its parameters.
+#[derive(Debug)]
+pub struct TailController {
+    params: Box<Params>,
+    links: [LinkState; N_LINKS],
+    sup: Supervisor,
+    /// Links whose force loop flagged a tracking error last cycle (a fault input).
+    tracking: [bool; N_LINKS],
+    cycle: u64,
+    t: f64,
+    /// The last supply pressure that passed its checks, Pa (NaN before the first).
+    supply_pa: f64,
+    coupling: CouplingState,
+    ever_healthy: bool,
+    /// The valve enables of last cycle (what the driver's `active` bits must confirm).
+    enabled: [bool; N_LINKS],
+    /// Links whose computation went non-finite last cycle.
+    non_finite: [bool; N_LINKS],
+    /// The running swim wave (bumpless across changes).
+    swim: SwimWave,
+}
+
+/// What one period's control decided.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Commands {
+    /// The cycle it ran (the counter before it advanced).
+    pub cycle: u64,
+    /// Per link: the command and its diagnostics.
+    pub outs: [LinkOut; N_LINKS],
+    /// Per link: the valve enabled.
+    pub enable: [bool; N_LINKS],
+    /// Every link's inputs were healthy.
+    pub healthy: bool,
+}
+
+impl TailController {
+    /// At rest with `params`, cycle 0.
+    pub fn new(params: Box<Params>) -> Self {
+        Self {
+            links: std::array::from_fn(|n| LinkState::new(&params.links[n])),
+            sup: Supervisor::new(params.faults),
+            swim: SwimWave::new(params.swim, BLEND_S),
+            params,
+            tracking: [false; N_LINKS],
+            cycle: 0,
+            t: 0.0,
+            supply_pa: f64::NAN,
+            coupling: CouplingState::default(),
+            ever_healthy: false,
+            enabled: [false; N_LINKS],
+            non_finite: [false; N_LINKS],
+        }
+    }
+
+    /// The parameters in force.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// Cycles run.
+    pub fn cycles(&self) -> u64 {
+        self.cycle
+    }
+
+    /// The fault logic.
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.sup
+    }
+
+    /// Link `n`'s controller state.
+    pub fn link(&self, n: usize) -> &LinkState {
+        &self.links[n]
+    }
+
+    /// The last supply pressure that passed its checks, Pa (NaN before the first).
+    pub fn supply_pa(&self) -> f64 {
+        self.supply_pa
+    }
+
+    /// Every link's inputs were healthy in some cycle.
+    pub fn ever_healthy(&self) -> bool {
+        self.ever_healthy
+    }
+
+    /// Start at cycle `cycle` instead of 0, the time and the swim wave advanced through the
+    /// cycles before it as [`Self::step`] advances them (replay of a log that starts mid-run;
+    /// the estimators and the fault logic still start fresh).
+    pub fn skip_to(&mut self, cycle: u64) {
+        let dt = self.params.dt;
+        for _ in self.cycle..cycle {
+            self.t += dt;
+            self.swim.advance(dt);
+        }
+        self.cycle = self.cycle.max(cycle);
+    }
+
+    /// Swap in new parameters between two cycles, bumplessly; returns the old ones.
+    pub fn apply(&mut self, new: Box<Params>) -> Box<Params> {
+        for n in 0..N_LINKS {
+            self.links[n].retune(&new.links[n], new.generation);
+        }
+        self.swim.retarget(new.swim);
+        self.sup.set_params(new.faults);
+        std::mem::replace(&mut self.params, new)
+    }
+
+    /// One period on `input`: the fault logic, the coupling, every link's controller and
+    /// gate, the swim wave; then the cycle counter and the time advance.
+    pub fn step(&mut self, input: &CycleInput) -> Commands {
+        let mut health = input.checks;
+        health.tracking = self.tracking;
+        health.non_finite = std::mem::take(&mut self.non_finite);
+        if let Some(active) = input.valve_active {
+            health.spool_inactive = std::array::from_fn(|n| self.enabled[n] && !active[n]);
+        }
+        let _transitions = self.sup.step(&health, input.req);
+        let healthy = health.link.iter().all(Option::is_none) && health.hpu.is_none();
+        self.ever_healthy |= healthy;
+        if let Some(pa) = input.supply_pa {
+            self.supply_pa = pa;
+        }
+        let f_couple = self.coupling_forces(input);
+        let p = &*self.params;
+        let ff = position_feedforward(p, &self.links, &self.swim, self.coupling.acc());
+        let mut outs = [LinkOut::default(); N_LINKS];
+        let mut enable = [false; N_LINKS];
+        for n in 0..N_LINKS {
+            let allowed = self.sup.allowed(n) && !input.neutral;
+            let li = LinkInput {
+                t: self.t,
+                meas: input.sensor[n],
+                allowed,
+                supply_pa: self.supply_pa,
+                f_couple: f_couple.force_n[n],
+                load: f_couple.load.map(|l| l[n]),
+                gap: input.gap,
+                ff: ff[n],
+            };
+            outs[n] = self.links[n].step(&p.links[n], &self.swim, n, li, p.dt);
+            let mode = self.links[n].mode();
+            let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
+            self.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
+            enable[n] = allowed && mode != LinkMode::Off && !outs[n].non_finite;
+            self.non_finite[n] = outs[n].non_finite;
+        }
+        self.enabled = enable;
+        self.swim.advance(p.dt);
+        let cycle = self.cycle;
+        self.cycle += 1;
+        self.t += p.dt;
+        Commands {
+            cycle,
+            outs,
+            enable,
+            healthy,
+        }
+    }
+
+    /// The force the neighbours' accelerations put on each link (zero without the coupling
+    /// feedforward), and the whole-chain observer's estimates; a link whose frame failed counts
+    /// with its last reading. While any link's frame is missing (a lost frame, a failed check,
+    /// a faulted sensor) the chain's estimates are not handed on: its model of that link is
+    /// stale, and each `arc` runs on its own observer, which kept running.
+    fn coupling_forces(&mut self, input: &CycleInput) -> CouplingOut {
+        let Some(c) = &self.params.coupling else {
+            return CouplingOut::default();
+        };
+        let meas = std::array::from_fn(|n| input.sensor[n].unwrap_or(self.links[n].last_meas()));
+        let force = meas.map(|m| m.0);
+        let pos = meas.map(|m| m.1);
+        let mut out = c.step(&mut self.coupling, &force, &pos, input.gap);
+        if input.sensor.iter().any(Option::is_none) {
+            out.load = None;
+        }
+        out
+    }
+}
+
+impl CycleInput {
+    /// A period whose every frame came and passed its checks, carrying `meas` (the offline
+    /// loops: a plant's sensors read directly, no bus).
+    pub fn measured(meas: &Measurement) -> Self {
+        Self {
+            sensor: std::array::from_fn(|n| Some((meas.force_n[n], meas.position_m[n]))),
+            supply_pa: Some(meas.supply_pa),
+            ..Self::default()
+        }
+    }
+}
+
+/// Position mode's inverse-dynamics feedforward for every link (zero unless a link runs
+/// position mode over the force loop): links in position mode move on their swim references,
+/// the others are held where they were last measured, accelerating as the coupling's load
+/// observers estimate (0 without the coupling feedforward).
+fn position_feedforward(
+    p: &Params,
+    links: &[LinkState; N_LINKS],
+    swim: &SwimWave,
+    acc: [f64; N_LINKS],
+) -> [Feedforward; N_LINKS] {
+    let over_force =
+        |n: usize| links[n].mode() == LinkMode::Position && p.links[n].position.is_some();
+    if !(0..N_LINKS).any(over_force) {
+        return [Feedforward::default(); N_LINKS];
+    }
+    let dt = p.dt;
+    let motion = std::array::from_fn(|n| {
+        if links[n].mode() == LinkMode::Position {
+            LinkMotion::Reference {
+                at: [0.0, dt, 2.0 * dt].map(|a| swim.angle_ahead(n, a)),
+                offset_m: p.links[n].position_offset_m,
+            }
+        } else {
+            LinkMotion::Measured {
+                x_m: links[n].last_meas().1,
+                acc: acc[n],
+            }
+        }
+    });
+    p.inverse.feedforward(&motion, dt)
+}
