@@ -181,6 +181,77 @@ impl FaultCode {
         Self::NonFinite,
     ];
 
+    /// What an operator does about it, before `finctl reset`.
+    pub fn remedy(self) -> &'static str {
+        match self {
+            Self::SensorMissing => {
+                "Check the link's sensor node: power, its CAN connector and the bus \
+                 termination; `candump` should show its `SENSOR_Ln` frame after every SYNC."
+            }
+            Self::SensorLate => {
+                "The node answers too late for the receive deadline: check the bus load and \
+                 the node's firmware, or raise `receive_deadline_us` (it must stay below the \
+                 period)."
+            }
+            Self::BadCrc => {
+                "Frames are corrupted on the wire: check the cabling, the termination and \
+                 the node's firmware version against can-dbc/finforce.dbc."
+            }
+            Self::CounterStuck => {
+                "The node repeats an old frame: its firmware has stopped updating; power-cycle \
+                 the node."
+            }
+            Self::OutOfRange => {
+                "The load cell or position sensor reads outside its range or flags itself \
+                 invalid: check the transducer, its amplifier and its calibration."
+            }
+            Self::HpuLowPressure => {
+                "The supply pressure is below `faults.hpu_min_mpa` (or the HPU node is \
+                 silent): check the pump, the accumulator and the HPU node; reset once the \
+                 pressure is back."
+            }
+            Self::ValveWatchdog => {
+                "The valve driver stopped seeing commands in time and put its spools to \
+                 neutral: look for overruns (`finctl status`) and bus errors; reset once the \
+                 commands flow again."
+            }
+            Self::ForceLimit | Self::PositionLimit => {
+                "Reserved: not raised (the output gate limits the command instead and shows \
+                 it in the link's gate flags)."
+            }
+            Self::Overrun => {
+                "Reserved: not raised (overruns are counted in `finctl status`; many of them \
+                 mean the control thread is not real-time: see its start-up warning)."
+            }
+            Self::TrackingLimit => {
+                "The force followed its reference worse than `safety.tracking_limit_n` for \
+                 `safety.tracking_cycles`: the link may be blocked or the estimates far off; \
+                 check the link moves freely, identify it again (`finctl ident`) before a \
+                 stiffer spring."
+            }
+            Self::EStop => {
+                "Someone pressed the e-stop: make the tail safe, then `finctl reset` (all \
+                 links) clears it."
+            }
+            Self::SensorStuck => {
+                "Force and position readings frozen while the node's counter advances: the \
+                 transducer or its amplifier has failed; check them."
+            }
+            Self::ValveDriverSilent => {
+                "The valve driver's `VALVE_STATUS` frame is missing or corrupt: check its \
+                 power and connector; nothing confirms the spools follow their commands."
+            }
+            Self::SpoolInactive => {
+                "The driver reports the spool inactive although enabled: check the valve's \
+                 enable line, its coil and the driver."
+            }
+            Self::NonFinite => {
+                "A computation gave NaN or infinity: keep the log (finlog) and report it; \
+                 check the link's estimates for absurd values before a reset."
+            }
+        }
+    }
+
     /// Lower-case name for logs and the supervisor.
     pub fn name(self) -> &'static str {
         match self {

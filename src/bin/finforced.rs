@@ -31,8 +31,12 @@ use tracing::{error, info, warn};
 #[command(name = "finforced", version, about = "VCUUV tail force-control daemon")]
 struct Args {
     /// Configuration file (on the vehicle /etc/finforce/finforced.toml).
-    #[arg(long)]
-    config: PathBuf,
+    #[arg(long, required_unless_present = "reference")]
+    config: Option<PathBuf>,
+    /// Print the reference of every configuration key (description, default, accepted
+    /// values) and every fault code, as Markdown (docs/reference.md), and exit.
+    #[arg(long, conflicts_with_all = ["config", "check_config"])]
+    reference: bool,
     /// CAN interface, overriding the configuration's.
     #[arg(long)]
     iface: Option<String>,
@@ -74,15 +78,24 @@ impl Args {
     }
 }
 
+impl Args {
+    /// `--config` (clap makes it present unless `--reference` is).
+    fn config(&self) -> &std::path::Path {
+        self.config
+            .as_deref()
+            .unwrap_or(std::path::Path::new("--config"))
+    }
+}
+
 fn load(args: &Args) -> Result<Config> {
-    let mut cfg = Config::load(&args.config)?;
+    let mut cfg = Config::load(args.config())?;
     if let Some(i) = &args.iface {
         cfg.interface = i.clone();
         cfg.validate()
-            .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
+            .map_err(|e| anyhow!("{}: {e}", args.config().display()))?;
     }
     cfg.refuse_swing()
-        .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
+        .map_err(|e| anyhow!("{}: {e}", args.config().display()))?;
     Ok(cfg)
 }
 
@@ -108,24 +121,28 @@ fn main() -> ExitCode {
 }
 
 fn daemon(args: &Args) -> Result<()> {
+    if args.reference {
+        print!("{}", finforce::daemon::reference::markdown());
+        return Ok(());
+    }
     let logger_wait = args.logger_wait()?;
     let cfg = load(args)?;
     let params = Box::new(Params::build(&cfg)?);
     if args.check_config {
         println!(
             "{}: valid: {} at {} Hz, links {:?}",
-            args.config.display(),
+            args.config().display(),
             cfg.interface,
             cfg.rate_hz,
             cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
         );
         for a in cfg.advisories() {
-            println!("{}: note: {a}", args.config.display());
+            println!("{}: note: {a}", args.config().display());
         }
         return Ok(());
     }
     for a in cfg.advisories() {
-        warn!("{}: {a}", args.config.display());
+        warn!("{}: {a}", args.config().display());
     }
     let allow_non_rt = args.allow_non_rt || args.lockstep;
     let mut bus = SocketBus::open(&cfg.interface, &LISTEN_IDS)?;

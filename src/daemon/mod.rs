@@ -12,6 +12,7 @@ pub mod ident;
 pub mod inputs;
 pub mod link;
 pub mod params;
+pub mod reference;
 pub mod rt;
 pub mod tail;
 pub mod timing;
