@@ -1,4 +1,4 @@
-//! The daemon loop's benchmark harness (issue #6), run by `tools/bench`, which writes
+//! The daemon loop's benchmark harness, run by `tools/bench`, which writes
 //! `docs/bench.md`. Each mode prints one JSON line of figures; nothing here asserts.
 //!
 //! - `compute --cycles N [--publish] [--all-arc] [--coupling]`: `run_cycle` (SYNC encode, decode and check six node

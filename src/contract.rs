@@ -344,7 +344,7 @@ pub struct CheckCounts {
     pub non_finite: u32,
 }
 
-/// Bus errors so far, per kind, and the socket's state (issue 12: a bus error never ends the
+/// Bus errors so far, per kind, and the socket's state (a bus error never ends the
 /// loop; it is counted, the cycle's missing inputs go through the fault logic, and a socket
 /// whose interface went down or away is reopened about once a second).
 #[derive(
@@ -389,7 +389,7 @@ impl BusCounts {
 /// Bumped on every layout change.
 ///
 /// 2: the setpoints in force per link ([`LinkSetpoint`]), the swim frequency, the
-/// configuration generation (issue #5's commands) and the publish time on CLOCK_MONOTONIC.
+/// configuration generation (the commands) and the publish time on CLOCK_MONOTONIC.
 /// 3: `arc`'s diagnostics per link ([`ArcSample`]).
 /// 4: force mode's wave (`force_amp_n`, `force_freq_hz`, `force_wave` in [`LinkSetpoint`]);
 /// bus errors per kind and the socket's state ([`BusCounts`]).

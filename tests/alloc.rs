@@ -1,4 +1,4 @@
-//! Heap allocations on the control thread (issue 14 item 1): the daemon's real cycle
+//! Heap allocations on the control thread: the daemon's real cycle
 //! (`run_cycle`: the bus frames, the fault logic, four links' control, the valve frames) with the
 //! real iceoryx2 publisher of `finforce/state` and the daemon's relay thread
 //! (`ipc::relay`, subscribed before the first cycle as in finforced), 14 000 cycles. A viewer

@@ -1,4 +1,4 @@
-//! Bus errors never end the loop (issue 12 item 2), in-process: the daemon's own `run_cycle`
+//! Bus errors never end the loop, in-process: the daemon's own `run_cycle`
 //! against the lock-step emulator behind a bus that fails on command. Each error is counted
 //! by kind, the cycle's inputs are missing and the fault logic takes the links down, a broken
 //! socket is reopened about once a second, and after the bus is back a reset brings the links

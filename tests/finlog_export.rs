@@ -1,4 +1,4 @@
-//! `finlog export` on bad input (issue 12 item 10): a file that is not MCAP, a CSV target that
+//! `finlog export` on bad input: a file that is not MCAP, a CSV target that
 //! is the input or already exists, a flipped bit in a chunk, a truncated file. It never writes
 //! over anything, exports what is sound, says what is damaged and where, and exits non-zero
 //! when anything was lost. And finlog's receive flags: a bad one is an error naming it.

@@ -1,4 +1,4 @@
-//! Fuzzing (issue 12 item 6), as property tests with 10 000 cases each, in release
+//! Fuzzing, as property tests with 10 000 cases each, in release
 //! (`tools/test` runs this target with `--release`; in a debug build each property runs a
 //! tenth of the cases):
 //! - the CAN decoders over random identifiers, lengths and payloads: never panic; whatever

@@ -1,4 +1,4 @@
-//! Identification (issue 13) against plants the fit has not seen: the daemon's own `ident`
+//! Identification against plants the fit has not seen: the daemon's own `ident`
 //! mode over the emulator's nodes in-process (`finforce::sim::ident_run`), the fit told only
 //! the nominal geometry (area, volume). Release only (`tools/test` runs it so: each
 //! experiment is 20 s of the coupled plant).

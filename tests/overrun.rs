@@ -1,4 +1,4 @@
-//! Issue 12 item 4, "time is honest": the daemon's real loop ([`run`]) on a virtual clock,
+//! "time is honest": the daemon's real loop ([`run`]) on a virtual clock,
 //! against the in-process emulator whose plant runs on through every skipped period, with
 //! stalls of 1, 3 and 10 periods injected. After each the valve command moves no more than
 //! it does in an ordinary cycle (and never beyond the slew limit), the references stay

@@ -1,4 +1,4 @@
-//! Position mode, closed loop and offline (issue 11, item 6): the daemon's own per-link code
+//! Position mode, closed loop and offline: the daemon's own per-link code
 //! and cycle feedforward (`finsim config`'s run) against the `vcuuv` plant, deterministic
 //! (seeded noise). The loop over `arc` with the tail's inverse dynamics and the learned
 //! periodic force follows the travelling wave of all four links within the goal (3 % of the

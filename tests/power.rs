@@ -1,4 +1,4 @@
-//! Issue 15 item 1: the power and energy figures against the plant. The plant's own balance
+//! The power and energy figures against the plant. The plant's own balance
 //! closes (what the supply gives is what the valve throttles, the rod delivers, the seals and
 //! the leakage lose and the fluid stores), and the daemon's live figures, estimated from the
 //! sensors, the commands and the estimates, match the plant's truth over each period of a

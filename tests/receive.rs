@@ -1,4 +1,4 @@
-//! The receive path of finlog and finctl (issue 14 item 2) against the real iceoryx2 services:
+//! The receive path of finlog and finctl against the real iceoryx2 services:
 //! a publisher thread on a 400 Hz absolute-deadline grid, as finforced's loop, and three
 //! subscribers, one per [`Receive`] mode. Each receives every sample, in order and intact, and
 //! once the publisher stops its `wait` returns empty within its timeout (a paced subscriber

@@ -1,4 +1,4 @@
-//! Issue 15 item 3: replay of a logged run through the daemon's own cycle code. A run of the
+//! Replay of a logged run through the daemon's own cycle code. A run of the
 //! daemon's real cycle ([`run_cycle`]) against the in-process emulator, with a configuration
 //! change, an overrun's skipped periods, an e-stop and a reset in it, is logged by finlog's own
 //! writer ([`McapLog`], rotated into several files, each configuration as `finforce/config`

@@ -30,7 +30,7 @@ SMOOTH = []  # every row's smoothness verdict, for the summary
 
 
 def smooth(sat, du_rms, du_max):
-    """Issue 11's smoothness goal: saturation <= 1 % of cycles, RMS valve step <= 0.01, largest <= 0.25."""
+    """The smoothness goal: saturation <= 1 % of cycles, RMS valve step <= 0.01, largest <= 0.25."""
     # the step limit of 0.25 is met when reached (arc's own rate limit, up to rounding)
     ok = sat <= 0.01 and du_rms <= 0.01 and du_max <= 0.25 + 1e-9
     SMOOTH.append((ok, du_rms, du_max))
@@ -637,7 +637,7 @@ lines += ["",
           "to 60 kN/m and calms the wave (the Ks 60 kN/m rows: the full wave, where every position link meets "
           "its goal once the periodic feedforward has learned). The coupling feedforward (the "
           "whole-chain observer for the spring, the neighbours' measured accelerations for the position "
-          "links' load models) helps a spring beside PID-held neighbours (issue 11's neighbour rows above) "
+          "links' load models) helps a spring beside PID-held neighbours (the neighbour rows above) "
           "but, beside links on this loop, the position links' part feeds an oscillation through links 2-4 "
           "(the last rows; with the per-link observers on the spring too, finforce d090842, they were 7.1 / "
           "16.8 / 75.5 / 48.1 %), so the example turns it off. Two narrower couplings were tried on the Ks 60 kN/m example and not kept "
@@ -715,7 +715,7 @@ n_rms2 = sum(1 for _, r, _ in SMOOTH if 0.01 < r <= 0.02)
 n_big = sum(1 for _, r, _ in SMOOTH if r > 0.05)
 n_top = sum(1 for _, _, m in SMOOTH if m > 0.25 + 1e-9)
 lines += ["## Smoothness: the valve step per cycle", "",
-          f"Issue 11's goal for every row: saturation <= 1 % of cycles, RMS valve step <= 0.01 per cycle, "
+          f"The goal for every row: saturation <= 1 % of cycles, RMS valve step <= 0.01 per cycle, "
           f"largest <= 0.25 (the `smooth` column). **{n_ok} of the {len(SMOOTH)} rows above meet it: the RMS step "
           f"misses.** {n_rms} rows have it within 0.01, {n_rms2} more within 0.02, {n_big} are above 0.05 (the "
           "small link 4, the position tables, arc without its Kalman velocity). Saturation exceeds 1 % only in "

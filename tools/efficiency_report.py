@@ -57,7 +57,7 @@ lines = [
     "the valve whatever the spring. Off resonance it is a few percent or less.",
     "- **Tracking is what limits the choice.** The spring is held within a few percent over most of the map, "
     "but not at the lowest frequencies (the forces are tens of newtons and the seal friction at each reversal "
-    "dominates: issue 11) nor on the resonance at the stiffest springs, where the fin's motion is largest and the "
+    "dominates) nor on the resonance at the stiffest springs, where the fin's motion is largest and the "
     "force swings fastest.",
     "",
     "## Choosing a tail stiffness",

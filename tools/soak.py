@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The soak run of `tools/bench --soak MINUTES` (issue 12 item 9).
+"""The soak run of `tools/bench --soak MINUTES`.
 
   soak.py run MINUTES      on a machine with vcan0 up (natively, or inside tools/vcan-vm):
                            `finsim can`, `finforced`, finlog rotating its files, an attached

@@ -1,4 +1,4 @@
-//! The fault matrix (issue 12 item 8), run by `tools/faults` on vcan0 (in the VM when the
+//! The fault matrix, run by `tools/faults` on vcan0 (in the VM when the
 //! kernel has none): every fault the project knows is injected into a running lock-step pair
 //! (`finsim can --lockstep`, `finforced --lockstep`, finlog recording), and each row of
 //! `docs/reliability.md` is measured from what the run left: the frames on the wire (tap) and

@@ -1,4 +1,4 @@
-//! finforced: the real-time control daemon (issues #4, #5). Thin wiring: configuration, the
+//! finforced: the real-time control daemon. Thin wiring: configuration, the
 //! CAN socket, memory locking, the SCHED_FIFO control thread running `daemon::cycle::run`
 //! (which publishes `finforce/state`), the relay thread forwarding it to the viewers'
 //! `finforce/view` (`ipc::relay`), and the main thread's duties: the operator desk on

@@ -1,4 +1,4 @@
-//! finlog: the logger (issue #5). A separate process that subscribes to finforced's
+//! finlog: the logger. A separate process that subscribes to finforced's
 //! `finforce/state` and writes every sample to MCAP (JSON schema + JSON, chunked, zstd,
 //! rotated by size) or CSV, counting gaps through the cycle counter. It starts before or after
 //! the daemon and follows a restart; SIGTERM/SIGINT finish the file properly and report the

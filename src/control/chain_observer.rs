@@ -1,4 +1,4 @@
-//! One load observer for the whole tail (issue 11's coupling item; the thesis's "poor when
+//! One load observer for the whole tail (the coupling item; the thesis's "poor when
 //! neighbour links move"): a steady-state Kalman filter on the four links together,
 //! `z = [x_1..4, v_1..4, d_1..4]`, fed by all four load cells and all four DVRTs.
 //!

@@ -1,5 +1,5 @@
 //! The coupling feedforward between the four links (the thesis's "poor when neighbour links
-//! move", issue 11's MIMO item), in two forms.
+//! move"), in two forms.
 //!
 //! For the spring and force modes, the whole-chain observer ([`super::chain_observer`]): one
 //! Kalman filter on all four links, fed by every load cell and DVRT, whose prediction is the

@@ -1,4 +1,4 @@
-//! The excitation of an identification experiment (`ident` mode, issue 13): a valve-command
+//! The excitation of an identification experiment (`ident` mode): a valve-command
 //! signal added to a position hold, bounded by its amplitude and faded in and out.
 //!
 //! - `chirp`: a logarithmic sweep `amp sin(phi(t))` from `f0_hz` to `f1_hz` over the duration,

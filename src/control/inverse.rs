@@ -1,4 +1,4 @@
-//! Inverse dynamics of the tail, for position mode's feedforward (issue 11, item 6): the rod
+//! Inverse dynamics of the tail, for position mode's feedforward: the rod
 //! force each piston must deliver for given piston positions, velocities and accelerations of
 //! all four links. On the chain (thesis 2.4, Table 2.3, [`crate::model::chain`]) it is row `n`
 //! of `M(theta) theta'' + c(theta, theta') = tau` with `theta = Ka x` (2.12) and

@@ -6,7 +6,7 @@
 //! noise and the discrete Riccati solution are computed in [`ObserverParams::new`]; the step
 //! is a handful of flops, no allocation. Replaces the thesis's differentiated position.
 //!
-//! After an overrun (`gap` periods skipped, issue 12 item 4) the filter predicts through the
+//! After an overrun (`gap` periods skipped) the filter predicts through the
 //! skipped periods (at most [`MAX_COAST`]), the force input interpolated between the two
 //! readings, and corrects once: the estimate follows the real elapsed time with the gains
 //! designed for the period.

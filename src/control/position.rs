@@ -1,4 +1,4 @@
-//! Position mode as a loop over the force loop (issue 11, item 6): the piston follows its
+//! Position mode as a loop over the force loop: the piston follows its
 //! swim reference because the force reference the `arc` loop tracks is
 //! `F_ref = -kp (x - x_ref) + kd (v_ref - v) + ki int(x_ref - x) + F_ff + F_per`, where
 //! - `F_ff` is the tail's inverse dynamics along every link's reference

@@ -1,4 +1,4 @@
-//! Power and energy of one link (issue 15 item 1), what a swimming-efficiency experiment
+//! Power and energy of one link, what a swimming-efficiency experiment
 //! reads: every cycle the mechanical power into the fin, the hydraulic power drawn from the
 //! supply and the valve's throttling loss; per period of the link's reference (the spring's
 //! rest-position sinusoid, the swim wave, force mode's wave), the work, the energy returned to

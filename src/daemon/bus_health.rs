@@ -1,4 +1,4 @@
-//! What the loop does about bus errors (issue 12 item 2): it never stops for one. Each error is
+//! What the loop does about bus errors: it never stops for one. Each error is
 //! counted by kind ([`BusCounts`], published in the cycle state); a cycle whose SYNC could not
 //! be sent or whose frames could not be read is a cycle with missing inputs, and the normal
 //! fault logic takes the links down after `input_fail_cycles`. An error that says the

@@ -1,4 +1,4 @@
-//! Operator commands (issue #5: `finctl set`, `swim`, `estop`, `reset`; issue 13: `finctl
+//! Operator commands (`finctl set`, `swim`, `estop`, `reset`; `finctl
 //! ident`, `finctl set --estimates`) and how the daemon
 //! decides on them. Pure: a command is applied to a copy of the running [`Config`], the copy
 //! is validated whole against the configuration's own bounds (the same `validate()` a file

@@ -1,4 +1,4 @@
-//! The control cycle (issue #4) as one function, [`run_cycle`], generic over the bus, the
+//! The control cycle as one function, [`run_cycle`], generic over the bus, the
 //! clock and the publisher, and the loop around it, [`run`]: absolute deadlines, overruns
 //! counted and skipped (never made up in a burst), configuration swaps and operator requests
 //! applied between two cycles, and a final neutral cycle on stop.
@@ -76,7 +76,7 @@ impl Clock for LockstepClock {
     }
 }
 
-/// Where each cycle's state goes (iceoryx2 in issue #5).
+/// Where each cycle's state goes (iceoryx2 on the vehicle).
 pub trait Publisher {
     /// Hand over one cycle's state; must not block.
     fn publish(&mut self, s: &CycleState);

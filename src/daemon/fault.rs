@@ -1,4 +1,4 @@
-//! The daemon's fault logic, a pure state machine (issue #4's safety rules, after openpilot's
+//! The daemon's fault logic, a pure state machine (the safety rules, after openpilot's
 //! panda): a link whose inputs fail `input_fail_cycles` consecutive cycles latches a fault and
 //! its valve goes neutral; HPU pressure below the threshold (or an HPU frame failing as long)
 //! faults every link; a tracking error beyond the limit for `tracking_cycles` faults the link;

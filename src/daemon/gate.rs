@@ -1,4 +1,4 @@
-//! The output gate every valve command passes (issue #4, after openpilot's panda): soft
+//! The output gate every valve command passes (after openpilot's panda): soft
 //! position limits before the end stops (no command driving further out beyond them), the
 //! force limit (no command raising |F| beyond it), valve saturation and the slew limit
 //! ([`OutputLimits`]), and the tracking check (|reference - measured| beyond its limit is

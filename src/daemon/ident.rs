@@ -1,4 +1,4 @@
-//! A link's identification experiment (`ident` mode, issue 13): the valve command is a
+//! A link's identification experiment (`ident` mode): the valve command is a
 //! position hold (the link's position loop on the rod position the experiment started at)
 //! plus a bounded excitation ([`crate::control::excitation`]); at the end the link returns to
 //! the mode in `then`, bumplessly.

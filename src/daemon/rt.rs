@@ -70,7 +70,7 @@ pub fn hold_cpu_wakeup_latency(us: u32) -> Result<std::fs::File, std::io::Error>
     Ok(f)
 }
 
-/// Locked memory the daemon needs: its threads' stacks, heap, the socket and (issue #5) the
+/// Locked memory the daemon needs: its threads' stacks, heap, the socket and the
 /// shared-memory services, with room to spare.
 pub const LOCKED_MIB: u64 = 64;
 

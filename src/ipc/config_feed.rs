@@ -1,4 +1,4 @@
-//! `finforce/config`: the configuration of every generation, as TOML (issue 15 item 3). The
+//! `finforce/config`: the configuration of every generation, as TOML. The
 //! desk (finforced's main thread) publishes one whenever it hands a new generation to the loop,
 //! and generation 0 at start; the service keeps the last [`CONFIG_HISTORY`] for a subscriber
 //! that attaches later. finlog writes each into its MCAP files (`/finforce/config`), and

@@ -1,4 +1,4 @@
-//! The operator desk: finforced's main thread answering `finforce/command` (issue #5). Each
+//! The operator desk: finforced's main thread answering `finforce/command`. Each
 //! poll takes the queued requests without blocking and decides on each ([`Command::decide`]):
 //! a rejected one is answered at once with the reason and changes nothing; the e-stop and
 //! resets go to the loop through [`Control`]'s atomics and are answered at once (the e-stop

@@ -1,5 +1,5 @@
 //! When the next state sample will be published: the receive side's model of the daemon's
-//! schedule (issue 14 item 2). finforced publishes once per period on an absolute-deadline grid
+//! schedule. finforced publishes once per period on an absolute-deadline grid
 //! (`t0 + k P`), a wake-up latency and the cycle's compute after each deadline. From the stamps
 //! of the samples received ([`super::CycleState::published_mono_ns`], CLOCK_MONOTONIC, the
 //! clock every finforce process shares) this estimates the grid's phase as the earliest

@@ -1,6 +1,6 @@
 //! [`PoolRc`]: the single-threaded shared pointer behind finforce's iceoryx2 service variant
 //! ([`super::service::Service`]), with its storage from a per-thread pool of fixed blocks
-//! instead of the heap (issue 14 item 1).
+//! instead of the heap.
 //!
 //! iceoryx2 0.10 boxes a small shared state on every `Publisher::loan_uninit`
 //! (`ChunkMutSharedState::new`, through the service's `ArcThreadSafetyPolicy`; `ipc::Service`'s

@@ -1,6 +1,6 @@
 //! finforced's relay thread: every sample of `finforce/state` (the control thread's publish)
 //! forwarded unchanged, with its stamp, to `finforce/view`, where the viewers attach (finctl
-//! status, attach, echo, hz, ident, sweep; the zenoh bridge; issue 14 item 1).
+//! status, attach, echo, hz, ident, sweep; the zenoh bridge).
 //!
 //! A subscriber arriving at an iceoryx2 publisher costs the publishing thread the new
 //! connection in its next send (shared-memory segments opened and mapped, a socket connected,

@@ -1,7 +1,7 @@
 //! finforce's iceoryx2 service variant: `ipc::Service` in every part that iceoryx2 shares
 //! between processes (storage, shared memory, connections, events, names), with one
 //! process-local difference: its `ArcThreadSafetyPolicy` is [`PoolRc`], so that a loan on the
-//! control thread takes its shared state from a pre-filled pool instead of the heap (issue 14;
+//! control thread takes its shared state from a pre-filled pool instead of the heap (
 //! upstream's extension point for this is the service variant, see iceoryx2's example
 //! `service_variant_customization`). Every finforce process uses it through [`super::node`].
 

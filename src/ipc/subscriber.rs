@@ -1,6 +1,6 @@
 //! The attached processes' side of the state feeds (finlog on `finforce/state`; finctl's
 //! attach, echo, status and the zenoh bridge on the relay's `finforce/view`, [`Feed`]): one
-//! receive path for all of them (issue 14 item 2).
+//! receive path for all of them.
 //!
 //! Waiting for the next sample is the [`Receive`] mode's:
 //! - `Paced` (the default on `finforce/state`): the daemon publishes on a 400 Hz deadline grid. The subscriber

@@ -1,4 +1,4 @@
-//! Replay of a logged run through the daemon's own cycle code (issue 15 item 3), as openpilot's
+//! Replay of a logged run through the daemon's own cycle code, as openpilot's
 //! process replay does it: open loop, the plant is the log. Every state finlog logged carries
 //! what that cycle's control read (`CycleState::inputs`, schema 6) and the commands it sent
 //! (`links[n].u`, `valve_enable`); every file carries the configuration of each generation

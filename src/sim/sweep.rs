@@ -1,4 +1,4 @@
-//! `finsim sweep` (issue 15 item 2): a scenario's spring over a grid of stiffness and
+//! `finsim sweep`: a scenario's spring over a grid of stiffness and
 //! frequency, offline, in parallel, each point the same closed loop as `finsim run` (the
 //! daemon's tail controller against the plant), with its tracking and its power figures
 //! (`control::power`, averaged over the reference's periods after the settle time); a CSV and

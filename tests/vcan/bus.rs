@@ -1,4 +1,4 @@
-//! finforced and `finsim can` survive their bus (issue 12 item 2): vcan0 taken down for a
+//! finforced and `finsim can` survive their bus: vcan0 taken down for a
 //! second and brought back, then deleted and re-created, under a running lock-step pair. Both
 //! processes keep running, the daemon says once that the bus is failing and once that it is
 //! back, its links fault on the missing inputs, and a reset (SIGUSR2) brings them back. Every

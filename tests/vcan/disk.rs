@@ -1,4 +1,4 @@
-//! finlog when the disk fills (issue 12 item 7), on a 4 MB tmpfs filled up but for a few
+//! finlog when the disk fills, on a 4 MB tmpfs filled up but for a few
 //! hundred kB, under a running lock-step pair: finlog says once that writing stopped, every
 //! finished file reads back sound and the stopped one up to its last chunk, the samples
 //! received meanwhile are counted as lost, and once the filler is removed logging resumes in a

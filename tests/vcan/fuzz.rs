@@ -1,4 +1,4 @@
-//! Random frames on the bus under a running lock-step pair (issue 12 item 6): `cangen` sends
+//! Random frames on the bus under a running lock-step pair: `cangen` sends
 //! random identifiers, lengths and payloads, and random payloads of every length on each node
 //! identifier, while the test resets the links every few seconds. The daemon neither panics
 //! nor exits; every frame that reached it is counted; and no valve command goes out enabled

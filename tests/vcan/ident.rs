@@ -1,4 +1,4 @@
-//! Identification on vcan0, as processes (issue 13): `finsim can --lockstep` simulates a plant
+//! Identification on vcan0, as processes: `finsim can --lockstep` simulates a plant
 //! the fit has not seen (link 3's bulk modulus -40 %), `finforced --lockstep` runs the other
 //! links off, finlog records; `finctl ident` runs the experiment and names its log segment,
 //! `finsim fit` fits it, and `finctl set --estimates` hands the fit to the running link.

@@ -1,4 +1,4 @@
-//! Issue 15 item 3 across vcan0: a run of `finforced --lockstep` against `finsim can
+//! Across vcan0: a run of `finforced --lockstep` against `finsim can
 //! --lockstep`, logged by `finlog` (the state every cycle, each generation's configuration from
 //! `finforce/config`), with a live `finctl set` in it, replays through `finsim replay` with
 //! every valve command bit-identical; with another controller it reports the differences and

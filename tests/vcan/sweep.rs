@@ -1,4 +1,4 @@
-//! Issue 15 item 2 on the vehicle's side: `finctl sweep` against `finforced --lockstep` and
+//! On the vehicle's side: `finctl sweep` against `finforced --lockstep` and
 //! `finsim can --lockstep` over vcan0. Each point is an ordinary validated `finctl set`; the
 //! figures are averaged over whole periods of the spring's reference on the daemon's clock;
 //! the link's spring goes back afterwards, also when the daemon refuses a point.

@@ -1,4 +1,4 @@
-//! finctl: the supervisor CLI that attaches to a running finforced through iceoryx2 (issue #5).
+//! finctl: the supervisor CLI that attaches to a running finforced through iceoryx2.
 //! `status`, `echo`, `hz` and `attach` (the live view, `attach.rs`) read the daemon's
 //! state as its relay thread forwards it (`finforce/view`: a finctl coming and going never
 //! touches the control thread); `set`, `swim`, `estop`, `reset`, `ident` (an identification

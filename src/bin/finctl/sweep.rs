@@ -1,4 +1,4 @@
-//! `finctl sweep` (issue 15 item 2): the offline sweep's grid on the vehicle. Steps a spring
+//! `finctl sweep`: the offline sweep's grid on the vehicle. Steps a spring
 //! link's stiffness and rest-position frequency through the grid, each step an ordinary
 //! validated `finctl set` (a refused one stops the sweep, with the daemon's reason); at each
 //! point waits out the settle time on the daemon's clock, then averages the link's power

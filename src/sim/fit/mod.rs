@@ -1,4 +1,4 @@
-//! `finsim fit`: a link's hydraulics from an identification experiment's log (issue 13).
+//! `finsim fit`: a link's hydraulics from an identification experiment's log.
 //!
 //! The model is the design note's force equation (`../shared/design/force-control.md`) with
 //! what the plant description adds (`model/plant.rs`): the load cell reads the piston force
