@@ -21,7 +21,7 @@ pub enum ControllerKind {
     Slide2,
     /// Appendix B `slide3`.
     Slide3,
-    /// Adaptive robust control (`../shared/design/force-control.md`).
+    /// Adaptive robust control (docs/design/control.md).
     Arc,
 }
 

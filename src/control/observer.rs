@@ -1,4 +1,4 @@
-//! The load observer of one link (`../shared/design/force-control.md`, step 1): a steady-state
+//! The load observer of one link (docs/design/control.md, step 1): a steady-state
 //! Kalman filter on `z = [x, v, d]` with `x' = v`, `v' = (F + Fc - b v + d) / m`, `d' = w`
 //! (`d` the lumped unmodelled force on the load as a random walk, `Fc` the force the
 //! neighbours' accelerations put on it, [`super::coupling`]), input the mean measured force

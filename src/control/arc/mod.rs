@@ -1,4 +1,4 @@
-//! `arc`: adaptive robust force control of one link (`../shared/design/force-control.md`, in
+//! `arc`: adaptive robust force control of one link (docs/design/control.md, in
 //! the sense of Yao's adaptive robust control): a steady-state Kalman velocity observer, recursive
 //! least squares on the hydraulic gains with projection, a force disturbance observer, a
 //! one-sample reference preview with a smooth dead-zone inverse and friction feedforward, and

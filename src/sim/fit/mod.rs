@@ -1,6 +1,6 @@
 //! `finsim fit`: a link's hydraulics from an identification experiment's log.
 //!
-//! The model is the design note's force equation (`../shared/design/force-control.md`) with
+//! The model is the design note's force equation (docs/design/control.md) with
 //! what the plant description adds (`model/plant.rs`): the load cell reads the piston force
 //! less the seal friction, so over one sample
 //!
