@@ -392,7 +392,7 @@ fn a_second_spring_change_during_the_blend_starts_from_the_blended_reference() {
 fn experiment_config(duration_s: f64) -> Config {
     let mut cfg = still_config();
     for n in [0, 1, 3] {
-        cfg.link[n].mode = finforce::daemon::config::LinkMode::Off;
+        cfg.link[n].mode = finforce::contract::LinkMode::Off;
     }
     let exp = finforce::daemon::ident::IdentConfig {
         duration_s,

@@ -475,7 +475,7 @@ fn applied_whole(c: &Command, old: &Config, new: &Config) -> Result<(), TestCase
                 then: l.mode,
                 ..*exp
             });
-            l.mode = finforce::daemon::config::LinkMode::Ident;
+            l.mode = finforce::contract::LinkMode::Ident;
         }
         Command::Estimates { link, est } => {
             let e = est;

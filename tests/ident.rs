@@ -26,7 +26,7 @@ fn bench_config(link: usize) -> Config {
     let mut cfg = still_config();
     for (n, l) in cfg.link.iter_mut().enumerate() {
         if n != link {
-            l.mode = finforce::daemon::config::LinkMode::Off;
+            l.mode = finforce::contract::LinkMode::Off;
         }
     }
     cfg

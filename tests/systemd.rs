@@ -3,7 +3,8 @@
 //! the Debian package's contents (`[package.metadata.deb]` in Cargo.toml) agree with each
 //! other and with the DBC. tests/package/vm-test installs the package itself.
 
-use finforce::daemon::config::{Config, LinkMode};
+use finforce::contract::LinkMode;
+use finforce::daemon::config::Config;
 use std::path::PathBuf;
 use std::process::Command;
 

@@ -130,7 +130,7 @@ lines += ["", "The force limit scales with the area too (link 3's 450 N, the the
           "A spring and its load have a resonance, `sqrt(Ks / m)`: link 2's row at 1.0 Hz instead of 1.5 "
           f"(`--scenario spring-1.0hz` with its other flags) is {res2['rms_error_pct']:.0f} %, its rod swinging "
           "into the 15 mm end stops because 25.2 kN/m and its 566 kg resonate at 1.06 Hz. finforced names such "
-          "a spring (an advisory, README's configuration section) when its predicted swing passes the soft "
+          "a spring (an advisory, the guide's configuration section (docs/guide.md)) when its predicted swing passes the soft "
           "position limit.", "",
           "Where link 1's error is (a trace of its row, bins by the true piston speed): the 3.1 % of cycles "
           "within 1 mm/s of a velocity reversal carry 27 % of its error power (14 N RMS there), 1-5 mm/s "
@@ -445,7 +445,7 @@ lines += ["## Adaptation", "",
           "3), so the regressors are nearly collinear, and a force rate the model leaves out moves both "
           "factors along that line. The seal's viscous friction was one: the load cell sees the pressure's "
           "force less `b x'` (100 N s/m on link 3), whose rate `b x''` is 5 % of the spring's `Ks x'` at 1.5 Hz. "
-          "Before `arc` modelled it (`ArcModel::seal_viscous_n_s_per_m`, from the plant description, in the "
+          "Before `arc` modelled it (`LinkModel::seal_viscous_n_s_per_m`, from the plant description, in the "
           "regression, the disturbance observer and the feedforward), the factors settled at 0.839 / 0.870 "
           "and the Be -50 % case was 14 % / 11 % from 2 at 5 s (the goal missed); on a what-if plant without "
           "that friction the old model settled at 0.923 / 0.940, as the new one does on the real plant. Modelling it also "
@@ -571,8 +571,8 @@ def prow(label, n, l):
 
 lines += ["## Position mode and the example configuration (`finsim config`)", "",
           "`finsim config --config FILE --json` runs a finforced configuration's four links offline: the daemon's "
-          "own `Params`, per-link code and cycle feedforward, the swim wave, against the plant, no CAN and no "
-          "fault logic. Position links are judged by the piston position against the swim reference, the rest "
+          "own `Params` and tail controller (fault logic, coupling, feedforward, every link, the swim wave) "
+          "against the plant, every frame arriving, no CAN. Position links are judged by the piston position against the swim reference, the rest "
           "by the rod force. These rows are judged from 20 s to 40 s (`finsim config --duration 40 --settle 20`): "
           "the position loop's periodic feedforward (below) learns the swim in about 20 s, so the 5 s settle of "
           "the force rows would judge its learning. The last column gives that figure, from 5 s to 20 s "
@@ -761,7 +761,7 @@ lines += ["",
           "but link 4 alone in position mode went 0.76 -> 0.93 % with its peak/RMS 2.12 -> 2.34. "
           "**The friction switch's velocity scale.** The feedforward's `tanh(v / vs)` is the seal's own law "
           "(`Fc tanh(v / vs)` with the plant description's 1 mm/s, `model::plant::COULOMB_V_SCALE_M_S`, the law "
-          "`finsim fit` fits; `ArcModel::coulomb_v_scale_m_s`) taken in expectation over the observer's velocity "
+          "`finsim fit` fits; `LinkModel::coulomb_v_scale_m_s`) taken in expectation over the observer's velocity "
           "error: for a Gaussian error of the observer's steady-state standard deviation `sd` (the Riccati "
           "solution's), `E[tanh((v + e) / vs)]` is `tanh(v / sqrt(vs^2 + pi sd^2 / 2))` to within 0.031 (through "
           "`tanh(x) ~ erf(sqrt(pi) x / 2)`; `control::arc::friction_scale`, whose test checks it by quadrature). "

@@ -23,7 +23,7 @@ def at(k, f):
 lines = [
     "# Swimming efficiency: link 3's virtual spring over stiffness and frequency",
     "",
-    "Written by `tools/efficiency-report` from one command (README, `finsim sweep`):",
+    "Written by `tools/efficiency-report` from one command (docs/guide.md, `finsim sweep`):",
     "",
     "    finsim sweep --link 3 --ks 2000:100000:12 --freq 0.25:3:12 --controller arc --out DIR",
     "",

@@ -21,8 +21,9 @@
 
 use nalgebra::{Matrix4, SMatrix, SVector, Vector4};
 
-use super::arc::ArcModel;
-use super::observer::{expm, LoadEstimate, MAX_COAST};
+use super::linalg::expm;
+use super::model::LinkModel;
+use super::observer::{LoadEstimate, MAX_COAST};
 use crate::model::chain::TailChain;
 use crate::model::plant::LoadParams;
 use crate::model::{PlantParams, N_LINKS};
@@ -66,7 +67,12 @@ impl ChainObserverParams {
     /// chain whose mass matrix cannot be inverted), each link's `arc` model (its effective
     /// mass, drag and position noise), a random-walk intensity `qd` (N^2/s) on each link's
     /// load force and the period `t`.
-    pub fn new(plant: &PlantParams, models: &[ArcModel; N_LINKS], qd: f64, t: f64) -> Option<Self> {
+    pub fn new(
+        plant: &PlantParams,
+        models: &[LinkModel; N_LINKS],
+        qd: f64,
+        t: f64,
+    ) -> Option<Self> {
         let LoadParams::Chain { chain } = &plant.load else {
             return None;
         };
@@ -258,7 +264,7 @@ fn riccati_gain(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::design::arc_model;
+    use crate::control::design::link_model;
     use crate::control::observer::ObserverParams;
     use crate::model::presets;
     use crate::model::sensors::Rng;
@@ -268,7 +274,7 @@ mod tests {
     /// four per-link observers without the coupling.
     fn open_loop_errors() -> ([f64; N_LINKS], [f64; N_LINKS], [f64; N_LINKS]) {
         let p = presets::vcuuv();
-        let models: [ArcModel; N_LINKS] = std::array::from_fn(|n| arc_model(&p, n));
+        let models: [LinkModel; N_LINKS] = std::array::from_fn(|n| link_model(&p, n));
         let t = 0.0025;
         let chain = ChainObserverParams::new(&p, &models, 1e3, t).unwrap();
         let single: [ObserverParams; N_LINKS] =
@@ -328,14 +334,14 @@ mod tests {
     #[test]
     fn an_independent_load_has_no_chain_observer() {
         let p = presets::thesis_matlab();
-        let models = std::array::from_fn(|n| arc_model(&p, n));
+        let models = std::array::from_fn(|n| link_model(&p, n));
         assert!(ChainObserverParams::new(&p, &models, 1e3, 0.0025).is_none());
     }
 
     #[test]
     fn predicts_through_skipped_periods_and_stays_finite() {
         let p = presets::vcuuv();
-        let models = std::array::from_fn(|n| arc_model(&p, n));
+        let models = std::array::from_fn(|n| link_model(&p, n));
         let ob = ChainObserverParams::new(&p, &models, 1e3, 0.0025).unwrap();
         let mut st = ChainObserverState::default();
         let x = [1e-3, -2e-3, 0.5e-3, 3e-3];

@@ -19,9 +19,10 @@
 //!
 //! Fixed-size state, no allocation.
 
-use super::arc::{ArcModel, ArcTuning};
+use super::arc::ArcTuning;
 use super::chain_observer::{ChainObserverParams, ChainObserverState};
-use super::design::arc_model;
+use super::design::link_model;
+use super::model::LinkModel;
 use super::observer::{LoadEstimate, ObserverParams, ObserverState};
 use crate::model::plant::LoadParams;
 use crate::model::{PlantParams, N_LINKS};
@@ -67,7 +68,7 @@ impl CouplingParams {
     /// observer's `chain_qd` and the period `t`.
     pub fn new(
         plant: &PlantParams,
-        models: &[ArcModel; N_LINKS],
+        models: &[LinkModel; N_LINKS],
         qd: f64,
         chain_qd: f64,
         t: f64,
@@ -94,7 +95,7 @@ impl CouplingParams {
     /// The daemon's and the simulator's: each link's `arc` model read off the plant
     /// description, the observers' random walks of [`ArcTuning::DESIGN`].
     pub fn for_plant(plant: &PlantParams, t: f64) -> Self {
-        let models = std::array::from_fn(|n| arc_model(plant, n));
+        let models = std::array::from_fn(|n| link_model(plant, n));
         let tune = ArcTuning::DESIGN;
         Self::new(plant, &models, tune.kalman_qd, tune.chain_qd, t)
     }
@@ -133,7 +134,7 @@ mod tests {
     #[test]
     fn the_chain_couples_neighbours_and_an_independent_load_does_not() {
         let p = presets::vcuuv();
-        let models = std::array::from_fn(|n| arc_model(&p, n));
+        let models = std::array::from_fn(|n| link_model(&p, n));
         let c = CouplingParams::new(&p, &models, 1e4, 1e3, 0.0025);
         for n in 0..N_LINKS {
             assert_eq!(c.c[n][n], 0.0);
@@ -142,7 +143,7 @@ mod tests {
         assert!(c.c[2][3].abs() > 0.0 && c.c[2][1].abs() > 0.0);
         assert!(c.chain.is_some());
         let q = presets::thesis_matlab();
-        let models = std::array::from_fn(|n| arc_model(&q, n));
+        let models = std::array::from_fn(|n| link_model(&q, n));
         let c = CouplingParams::new(&q, &models, 1e4, 1e3, 0.0025);
         assert!(c.c.iter().flatten().all(|&v| v == 0.0));
         assert!(c.chain.is_none());

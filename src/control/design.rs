@@ -10,10 +10,10 @@
 use nalgebra::Complex;
 use serde::Serialize;
 
-use super::arc::ArcModel;
 use super::linear::LinearParams;
+use super::model::Estimates;
+use super::model::LinkModel;
 use super::pid::PidParams;
-use super::Estimates;
 use crate::model::valve::SpoolDynamics;
 use crate::model::PlantParams;
 
@@ -31,7 +31,7 @@ pub fn nominal_estimates(plant: &PlantParams, n: usize) -> Estimates {
 
 /// What `arc` knows of link `n` beyond the estimates, read off the plant description: the
 /// load's effective mass and drag, seal friction, spool overlap and dynamics, sensor noise.
-pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
+pub fn link_model(plant: &PlantParams, n: usize) -> LinkModel {
     let l = &plant.links[n];
     let (spool_hz, spool_damping) = match l.valve.dynamics {
         // an ideal spool is modelled as a fast one
@@ -42,7 +42,7 @@ pub fn arc_model(plant: &PlantParams, n: usize) -> ArcModel {
             damping,
         } => (bandwidth_hz, damping),
     };
-    ArcModel {
+    LinkModel {
         meff_kg: plant.meff(n),
         viscous_n_s_per_m: l.load_viscous_n_s_per_m,
         coulomb_n: l.seal_coulomb_n,

@@ -3,10 +3,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::arc::{ArcModel, ArcParams, ArcState, ArcTuning};
+use super::arc::{ArcParams, ArcState, ArcTuning};
 use super::linear::{Biquad, BiquadState, LinearParams};
+use super::model::Estimates;
+use super::model::LinkModel;
 use super::sliding::{SlidingParams, SlidingState};
-use super::{Estimates, ForceDiag, ForceInput};
+use super::{ForceDiag, ForceInput};
 use crate::validate::InvalidParam;
 
 /// The selectable force controllers (`--controller`).
@@ -103,7 +105,7 @@ impl ForceController {
     pub fn build(
         kind: ControllerKind,
         est: &Estimates,
-        model: &ArcModel,
+        model: &LinkModel,
         dt: f64,
         ks: f64,
         v0: f64,
@@ -115,7 +117,7 @@ impl ForceController {
     pub fn build_tuned(
         kind: ControllerKind,
         est: &Estimates,
-        model: &ArcModel,
+        model: &LinkModel,
         tune: ArcTuning,
         dt: f64,
         ks: f64,

@@ -13,7 +13,8 @@
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
-use super::arc::ArcModel;
+use super::linalg::expm;
+use super::model::LinkModel;
 
 /// Skipped periods the observer predicts through; a longer stall has faulted the link (the
 /// valve driver's watchdog trips at 8), and the correction takes it from there.
@@ -56,7 +57,7 @@ pub struct LoadEstimate {
 
 impl ObserverParams {
     /// For a load `model` with a random-walk intensity `qd` (N^2/s) at period `t`.
-    pub fn new(model: &ArcModel, qd: f64, t: f64) -> Self {
+    pub fn new(model: &LinkModel, qd: f64, t: f64) -> Self {
         let (mass, b) = (model.meff_kg, model.viscous_n_s_per_m);
         let ac = Matrix3::new(0.0, 1.0, 0.0, 0.0, -b / mass, 1.0 / mass, 0.0, 0.0, 0.0);
         let mut aug = SMatrix::<f64, 4, 4>::zeros();
@@ -148,35 +149,13 @@ impl ObserverParams {
     }
 }
 
-/// `exp(M)` of a small square matrix: scaling and squaring of a Taylor series (build time only).
-pub(crate) fn expm<const N: usize>(m: SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
-    let norm = m.abs().row_sum().max();
-    let mut squarings = 0;
-    let mut scale = 1.0;
-    while norm * scale > 0.25 && squarings < 60 {
-        scale *= 0.5;
-        squarings += 1;
-    }
-    let a = m * scale;
-    let mut term = SMatrix::<f64, N, N>::identity();
-    let mut sum = term;
-    for k in 1..=18 {
-        term = term * a / k as f64;
-        sum += term;
-    }
-    for _ in 0..squarings {
-        sum = sum * sum;
-    }
-    sum
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     /// A 342 kg load with 1000 N s/m of damping.
-    fn load() -> ArcModel {
-        ArcModel {
+    fn load() -> LinkModel {
+        LinkModel {
             meff_kg: 342.0,
             viscous_n_s_per_m: 1000.0,
             coulomb_n: 0.0,
@@ -189,15 +168,6 @@ mod tests {
             position_noise_m: 5e-6,
             position_lsb_m: 2e-6,
         }
-    }
-
-    #[test]
-    fn expm_matches_a_rotation() {
-        let w = 3.0;
-        let m = nalgebra::Matrix2::new(0.0, w, -w, 0.0);
-        let e = expm(m);
-        assert!((e[(0, 0)] - w.cos()).abs() < 1e-12);
-        assert!((e[(0, 1)] - w.sin()).abs() < 1e-12);
     }
 
     #[test]

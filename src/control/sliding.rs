@@ -16,7 +16,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Estimates, ForceDiag, ForceInput};
+use super::model::Estimates;
+use super::{ForceDiag, ForceInput};
 use crate::validate::{positive, InvalidParam};
 
 /// Appendix B's switching-gain bounds and boundary-layer constants.

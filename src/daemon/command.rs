@@ -8,11 +8,12 @@
 
 use thiserror::Error;
 
-use super::config::{Config, LinkMode};
+use super::config::Config;
 use super::cycle::{BuildError, Params};
 use super::ident::IdentConfig;
+use crate::contract::LinkMode;
 use crate::control::force::ControllerKind;
-use crate::control::LinkEstimates;
+use crate::control::model::LinkEstimates;
 use crate::model::N_LINKS;
 use crate::validate::InvalidParam;
 

@@ -20,7 +20,6 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant, SystemTime};
 
 use super::bus_health::BusHealth;
-use super::config::LinkMode;
 use super::fault::{Requests, Supervisor};
 pub use super::inputs::CycleInput;
 use super::inputs::Receiver;
@@ -30,6 +29,7 @@ pub use super::tail::{Commands, TailController};
 use super::timing::CycleTiming;
 use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
+use crate::contract::LinkMode;
 use crate::contract::{
     controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE,
     SCHEMA_VERSION,

@@ -12,8 +12,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config::LinkMode;
 use crate::contract::IdentStatus;
+use crate::contract::LinkMode;
 use crate::control::excitation::{Excitation, ExcitationConfig, Signal};
 use crate::validate::{positive, InvalidParam};
 

@@ -8,14 +8,17 @@
 //! fresh state and fades its command in from the last one over [`BLEND_S`]. Pure: validated
 //! parameters ([`LinkParams`]), separate state ([`LinkState`]), no allocation in `step`.
 
-use super::config::{LinkConfig, LinkMode, SafetyConfig};
+use super::config::{LinkConfig, SafetyConfig};
 use super::gate::{Gate, GateFlags, GateInput};
 use super::ident::{IdentConfig, IdentParams, IdentRun};
 use crate::contract::IdentStatus;
-use crate::control::arc::{ArcInput, ArcModel, ArcPieces, ArcTuning, RefPreview};
+use crate::contract::LinkMode;
+use crate::control::arc::{ArcInput, ArcPieces, ArcTuning, RefPreview};
 use crate::control::force::{ControllerKind, ForceController, ForceState};
 pub use crate::control::inverse::Feedforward;
 use crate::control::limits::{LimitState, OutputLimits};
+use crate::control::model::Estimates;
+use crate::control::model::LinkModel;
 use crate::control::observer::LoadEstimate;
 use crate::control::pid::{PidParams, PidState};
 use crate::control::position::{PositionInput, PositionParams, PositionState};
@@ -24,7 +27,7 @@ use crate::control::spring::{SpringParams, VirtualSpring};
 use crate::control::swim::SwimWave;
 use crate::control::velocity::{VelocityParams, VelocityState};
 use crate::control::waveform::ForceWave;
-use crate::control::{Estimates, ForceDiag, ForceInput};
+use crate::control::{ForceDiag, ForceInput};
 use crate::validate::InvalidParam;
 
 /// Fade-in time of a new mode's command, s.
@@ -109,7 +112,7 @@ impl LinkParams {
         c: &LinkConfig,
         safety: &SafetyConfig,
         est: &Estimates,
-        arc_model: &ArcModel,
+        link_model: &LinkModel,
         [pid, hold]: [PidParams; 2],
         ka_rad_per_m: f64,
         dt: f64,
@@ -122,7 +125,7 @@ impl LinkParams {
         let (force, force_init) = ForceController::build_tuned(
             c.controller,
             est,
-            arc_model,
+            link_model,
             tune,
             dt,
             c.ks_n_per_m,
@@ -138,11 +141,11 @@ impl LinkParams {
         };
         spring.validate()?;
         let position = if c.position_hz > 0.0 {
-            let ctl = PositionParams::new(arc_model.meff_kg, c.position_hz, c.force_limit_n)?;
+            let ctl = PositionParams::new(link_model.meff_kg, c.position_hz, c.force_limit_n)?;
             let (force, force_init) = ForceController::build_tuned(
                 ControllerKind::Arc,
                 est,
-                arc_model,
+                link_model,
                 ArcTuning::POSITION,
                 dt,
                 0.0,
@@ -200,7 +203,7 @@ impl LinkParams {
                 let power = PowerParams {
                     area_m2: est.area_m2,
                     kt: est.kt,
-                    dead_zone: arc_model.dead_zone,
+                    dead_zone: link_model.dead_zone,
                 };
                 power.validate().map_err(|e| e.within("estimates"))?;
                 power

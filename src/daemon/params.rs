@@ -8,11 +8,12 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-use super::config::{Config, LinkMode};
+use super::config::Config;
 use super::fault::FaultParams;
 use super::link::{LinkParams, LinkStudy};
+use crate::contract::LinkMode;
 use crate::control::coupling::CouplingParams;
-use crate::control::design::{arc_model, hold_gains, nominal_estimates, position_gains};
+use crate::control::design::{hold_gains, link_model, nominal_estimates, position_gains};
 use crate::control::inverse::InverseDynamics;
 use crate::control::swim::SwimParams;
 use crate::model::presets::{self, PlantError};
@@ -97,7 +98,8 @@ impl Params {
             let est = study[n].estimates.unwrap_or_else(|| {
                 given.map_or_else(|| nominal_estimates(plant, n), |e| e.hydraulics())
             });
-            let model = given.map_or_else(|| arc_model(plant, n), |e| e.model(arc_model(plant, n)));
+            let model =
+                given.map_or_else(|| link_model(plant, n), |e| e.model(link_model(plant, n)));
             area[n] = est.area_m2;
             let p = LinkParams::build(
                 l,

@@ -27,7 +27,7 @@ const SECTIONS: [(&str, &str, &str); 8] = [
     (
         "link.estimates",
         "LinkEstimates",
-        include_str!("../control/mod.rs"),
+        include_str!("../control/model.rs"),
     ),
     ("link.ident", "IdentConfig", include_str!("ident.rs")),
 ];
@@ -385,7 +385,7 @@ fn with_estimates(v: &Value) -> Value {
     let cfg = Config::example();
     let plant = crate::model::presets::load(&cfg.plant).expect("the example's plant loads");
     let e = crate::control::design::nominal_estimates(&plant, PROBE_LINK);
-    let le = crate::control::LinkEstimates::hydraulic(e);
+    let le = crate::control::model::LinkEstimates::hydraulic(e);
     let mut v = v.clone();
     if let (Some(t), Ok(x)) = (slot(&mut v, "link"), Value::try_from(le)) {
         t.insert("estimates".into(), x);

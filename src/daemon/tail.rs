@@ -13,11 +13,11 @@
 //! Pure: validated parameters ([`Params`]) and separate state, no I/O, no clock, no
 //! allocation in [`TailController::step`]: a logged input gives the same commands bit for bit.
 
-use super::config::LinkMode;
 use super::fault::Supervisor;
 use super::inputs::CycleInput;
 use super::link::{Feedforward, LinkInput, LinkOut, LinkState, BLEND_S};
 use super::params::Params;
+use crate::contract::LinkMode;
 use crate::control::coupling::{CouplingOut, CouplingState};
 use crate::control::inverse::LinkMotion;
 use crate::control::swim::SwimWave;

@@ -15,10 +15,10 @@ use iceoryx2::prelude::*;
 use super::audit::Sender;
 use super::{iox, node, IpcError, Service};
 use crate::contract::controller_of;
+use crate::contract::LinkMode;
 use crate::control::excitation::Signal;
-use crate::control::LinkEstimates;
+use crate::control::model::LinkEstimates;
 use crate::daemon::command::{Command, LinkChange, Rejected, SwimChange};
-use crate::daemon::config::LinkMode;
 use crate::daemon::ident::IdentConfig;
 use crate::model::N_LINKS;
 

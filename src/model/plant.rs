@@ -26,7 +26,7 @@ use crate::validate::{in_range, non_negative, positive, InvalidParam};
 
 /// The seal's Coulomb friction law `Fc tanh(v / vs)`: its velocity scale `vs`, m/s. One law for
 /// the plant, the identification's fit ([`crate::sim::fit`]) and `arc`'s friction model
-/// ([`crate::control::arc::ArcModel::coulomb_v_scale_m_s`]).
+/// ([`crate::control::model::LinkModel::coulomb_v_scale_m_s`]).
 pub const COULOMB_V_SCALE_M_S: f64 = 1.0e-3;
 const NX: usize = 5;
 /// Length of the continuous state vector.

@@ -7,8 +7,9 @@
 use std::time::{Duration, Instant};
 
 use super::SimError;
+use crate::contract::LinkMode;
 use crate::contract::{CycleState, IdentStatus};
-use crate::daemon::config::{Config, LinkMode};
+use crate::daemon::config::Config;
 use crate::daemon::cycle::{run_cycle, Daemon, LockstepClock, Params};
 use crate::daemon::fault::Requests;
 use crate::daemon::ident::IdentConfig;

@@ -4,14 +4,15 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::contract::LinkMode;
 use crate::control::arc::ArcPieces;
 use crate::control::force::ControllerKind;
 use crate::control::limits::OutputLimits;
+use crate::control::model::Estimates;
 use crate::control::swim::SwimParams;
 use crate::control::velocity::VelocityParams;
 use crate::control::waveform::ForceWave;
-use crate::control::Estimates;
-use crate::daemon::config::{Config, LinkMode};
+use crate::daemon::config::Config;
 use crate::daemon::link::LinkStudy;
 use crate::model::{presets, PlantParams, N_LINKS};
 use crate::validate::{in_range, positive, InvalidParam};
@@ -55,7 +56,7 @@ pub enum EstimateSource {
     AppendixB,
     /// Given, as `link.estimates` takes them (`finsim fit`'s file): the hydraulics, and the
     /// overlap, spool and friction in place of the plant description's in `arc`'s model.
-    Given(crate::control::LinkEstimates),
+    Given(crate::control::model::LinkEstimates),
 }
 
 /// Everything one offline run needs.

@@ -104,7 +104,7 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
     assert!(fit_dir.join(format!("{stem}-link3-fit.png")).is_file());
     #[derive(serde::Deserialize)]
     struct File {
-        estimates: finforce::control::LinkEstimates,
+        estimates: finforce::control::model::LinkEstimates,
     }
     let f: File = toml::from_str(&std::fs::read_to_string(&est_file).unwrap()).unwrap();
     let e = f.estimates;

@@ -18,9 +18,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Result};
 use clap::{Args, Parser, Subcommand};
+use finforce::contract::LinkMode;
 use finforce::control::force::ControllerKind;
 use finforce::daemon::command::{Command, LinkChange, SwimChange};
-use finforce::daemon::config::LinkMode;
 use finforce::ipc::command::CommandReply;
 use finforce::ipc::{view, CycleState};
 use finforce::model::N_LINKS;

@@ -15,11 +15,12 @@
 
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 
-use super::observer::{expm, LoadEstimate, ObserverParams, ObserverState, MAX_COAST};
+use super::linalg::expm;
+use super::observer::{LoadEstimate, ObserverParams, ObserverState, MAX_COAST};
 use serde::{Deserialize, Serialize};
 
-use super::Estimates;
-use crate::validate::{in_range, non_negative, positive, InvalidParam};
+use super::model::{Estimates, LinkModel};
+use crate::validate::{positive, InvalidParam};
 
 /// Points inside one sample at which the modelled spool is evaluated for the mean opening.
 const NSUB: usize = 4;
@@ -29,55 +30,6 @@ const NSUB: usize = 4;
 const DZ_RAMP_SIGMAS: f64 = 3.0;
 /// The widest ramp, as a share of the overlap (the design note's "about half of dz").
 const DZ_RAMP_MAX: f64 = 0.5;
-
-/// What `arc` knows of its link beyond [`Estimates`]: the load, friction, valve and sensors
-/// (data-sheet or identified values; [`crate::control::design::arc_model`] reads them off a
-/// plant description).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ArcModel {
-    /// Effective load mass seen by the piston, kg.
-    pub meff_kg: f64,
-    /// Viscous drag on the load, N s/m.
-    pub viscous_n_s_per_m: f64,
-    /// Coulomb seal friction, N (starting value of its adaptation).
-    pub coulomb_n: f64,
-    /// The Coulomb friction law's velocity scale `vs` in `coulomb_n tanh(v / vs)`, m/s (the
-    /// plant description's [`crate::model::plant::COULOMB_V_SCALE_M_S`], the fit's law).
-    pub coulomb_v_scale_m_s: f64,
-    /// Viscous seal friction between the pressure and the load cell, N s/m (the force rate
-    /// the load cell sees is the pressure's less this times the rod's acceleration).
-    pub seal_viscous_n_s_per_m: f64,
-    /// Spool overlap, fraction of full stroke.
-    pub dead_zone: f64,
-    /// Spool bandwidth, Hz (second order).
-    pub spool_hz: f64,
-    /// Spool damping ratio.
-    pub spool_damping: f64,
-    /// Load-cell noise, N rms.
-    pub force_noise_n: f64,
-    /// Position-sensor noise, m rms.
-    pub position_noise_m: f64,
-    /// Position-sensor resolution, m.
-    pub position_lsb_m: f64,
-}
-
-impl ArcModel {
-    /// Check every field.
-    pub fn validate(&self) -> Result<(), InvalidParam> {
-        positive("meff_kg", self.meff_kg, 1.0e5)?;
-        non_negative("viscous_n_s_per_m", self.viscous_n_s_per_m, 1.0e6)?;
-        non_negative("coulomb_n", self.coulomb_n, 1.0e4)?;
-        positive("coulomb_v_scale_m_s", self.coulomb_v_scale_m_s, 1.0)?;
-        non_negative("seal_viscous_n_s_per_m", self.seal_viscous_n_s_per_m, 1.0e5)?;
-        in_range("dead_zone", self.dead_zone, 0.0, 0.3)?;
-        positive("spool_hz", self.spool_hz, 2000.0)?;
-        in_range("spool_damping", self.spool_damping, 0.1, 2.0)?;
-        non_negative("force_noise_n", self.force_noise_n, 1.0e3)?;
-        non_negative("position_noise_m", self.position_noise_m, 1.0e-2)?;
-        non_negative("position_lsb_m", self.position_lsb_m, 1.0e-2)
-    }
-}
 
 /// The force disturbance observer's form (step 3 of the design note).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -407,7 +359,7 @@ impl ArcParams {
     /// Design for a link at period `dt`: every gain is computed here.
     pub fn new(
         est: &Estimates,
-        model: &ArcModel,
+        model: &LinkModel,
         tune: ArcTuning,
         dt: f64,
     ) -> Result<Self, InvalidParam> {

@@ -236,12 +236,12 @@ fn the_slow_spring_crosses_the_overlap_at_its_reversals() {
 #[test]
 fn the_dead_zone_ramp_follows_the_velocity_noise_within_half_the_overlap() {
     use super::{ArcParams, ArcTuning, DZ_RAMP_MAX};
-    use crate::control::design::{arc_model, nominal_estimates};
+    use crate::control::design::{link_model, nominal_estimates};
     let plant = presets::load("vcuuv").unwrap();
     let dt = 1.0 / 400.0;
     let ramp = |n: usize, scale_noise: f64| {
         let est = nominal_estimates(&plant, n);
-        let mut model = arc_model(&plant, n);
+        let mut model = link_model(&plant, n);
         model.position_noise_m *= scale_noise;
         model.position_lsb_m *= scale_noise;
         let p = ArcParams::new(&est, &model, ArcTuning::DESIGN, dt).unwrap();
@@ -268,9 +268,9 @@ fn the_dead_zone_ramp_follows_the_velocity_noise_within_half_the_overlap() {
     assert!(l1 < l3, "{l1} {l3}");
     // no overlap, no ramp
     let est = nominal_estimates(&plant, 2);
-    let model = super::ArcModel {
+    let model = super::LinkModel {
         dead_zone: 0.0,
-        ..arc_model(&plant, 2)
+        ..link_model(&plant, 2)
     };
     let p = ArcParams::new(&est, &model, ArcTuning::DESIGN, dt).unwrap();
     assert_eq!(p.eps_dz, 0.0);
@@ -279,12 +279,12 @@ fn the_dead_zone_ramp_follows_the_velocity_noise_within_half_the_overlap() {
 #[test]
 fn a_planned_hold_drops_the_dead_zone_inverse_and_a_planned_motion_keeps_it() {
     use super::{ArcParams, ArcTuning};
-    use crate::control::design::{arc_model, nominal_estimates};
+    use crate::control::design::{link_model, nominal_estimates};
     let plant = presets::load("vcuuv").unwrap();
     for n in 0..4 {
         let est = nominal_estimates(&plant, n);
         let p =
-            ArcParams::new(&est, &arc_model(&plant, n), ArcTuning::DESIGN, 1.0 / 400.0).unwrap();
+            ArcParams::new(&est, &link_model(&plant, n), ArcTuning::DESIGN, 1.0 / 400.0).unwrap();
         // a spring, or any reference not planned ahead: the whole inverse
         assert_eq!(p.inverse_weight(None), 1.0);
         // a planned hold: none of it
@@ -305,12 +305,12 @@ fn a_planned_hold_drops_the_dead_zone_inverse_and_a_planned_motion_keeps_it() {
 #[test]
 fn the_covariance_is_bounded_relative_to_the_factors() {
     use super::{ArcParams, ArcState, ArcTuning};
-    use crate::control::design::{arc_model, nominal_estimates};
+    use crate::control::design::{link_model, nominal_estimates};
     let plant = presets::load("vcuuv").unwrap();
     let tune = ArcTuning::DESIGN;
     let p = ArcParams::new(
         &nominal_estimates(&plant, 2),
-        &arc_model(&plant, 2),
+        &link_model(&plant, 2),
         tune,
         1.0 / 400.0,
     )
@@ -377,12 +377,12 @@ fn the_friction_scale_is_the_seal_law_in_expectation_over_the_velocity_error() {
 #[test]
 fn the_noisiest_velocity_gets_the_widest_friction_switch() {
     use super::{ArcParams, ArcTuning};
-    use crate::control::design::{arc_model, nominal_estimates};
+    use crate::control::design::{link_model, nominal_estimates};
     let plant = presets::load("vcuuv").unwrap();
     let vs: Vec<f64> = (0..4)
         .map(|n| {
             let est = nominal_estimates(&plant, n);
-            let p = ArcParams::new(&est, &arc_model(&plant, n), ArcTuning::DESIGN, 1.0 / 400.0)
+            let p = ArcParams::new(&est, &link_model(&plant, n), ArcTuning::DESIGN, 1.0 / 400.0)
                 .unwrap();
             p.vs
         })

@@ -10,13 +10,13 @@ use thiserror::Error;
 
 use super::ident::IdentConfig;
 use crate::control::force::ControllerKind;
+use crate::control::model::LinkEstimates;
 use crate::control::swim::SwimParams;
 use crate::control::waveform::{ForceWave, WaveShape};
-use crate::control::LinkEstimates;
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
 
-pub use crate::contract::LinkMode;
+use crate::contract::LinkMode;
 
 /// Control-thread scheduling.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -27,7 +27,7 @@ pub mod report;
 
 use nalgebra::{DMatrix, DVector, SMatrix};
 
-use crate::control::observer::expm;
+use crate::control::linalg::expm;
 use crate::model::plant::COULOMB_V_SCALE_M_S;
 pub use record::{JsonRecord, Range, Record, RecordError};
 

@@ -11,7 +11,7 @@ use plotters::prelude::*;
 
 use super::frf::{self, FrfPoint, Mode, SAFE_MODE_HZ};
 use super::{fit, predict, Fit, FitError, FitOptions, Record};
-use crate::control::LinkEstimates;
+use crate::control::model::LinkEstimates;
 use crate::sim::output::{ensure_font, range, OutputError};
 
 /// Samples ahead the model's force prediction runs (50 ms at 400 Hz).
