@@ -18,11 +18,12 @@ use clap::Parser;
 use finforce::can::SocketBus;
 use finforce::contract::BusCounts;
 use finforce::daemon::config::Config;
-use finforce::daemon::cycle::{run, Clock, Control, Daemon, LockstepClock, Params, RunSummary};
+use finforce::daemon::cycle::{Control, Params};
 use finforce::daemon::inputs::LISTEN_IDS;
-use finforce::daemon::rt::{self, WallClock};
+use finforce::daemon::rt;
 use finforce::ipc;
 use finforce::ipc::desk::{Decision, Desk};
+use finforce::ipc::launch;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1, SIGUSR2};
 use signal_hook::iterator::Signals;
 use tracing::{error, info, warn};
@@ -145,7 +146,7 @@ fn daemon(args: &Args) -> Result<()> {
         warn!("{}: {a}", args.config().display());
     }
     let allow_non_rt = args.allow_non_rt || args.lockstep;
-    let mut bus = SocketBus::open(&cfg.interface, &LISTEN_IDS)?;
+    let bus = SocketBus::open(&cfg.interface, &LISTEN_IDS)?;
     let mut refused: Vec<String> = vec![];
     if let Err(e) = rt::lock_memory() {
         if !allow_non_rt {
@@ -169,71 +170,19 @@ fn daemon(args: &Args) -> Result<()> {
         _ => None,
     };
     let ctl = Arc::new(Control::default());
-    // the control thread must not take signals: block them before spawning it (it inherits
-    // the mask), then let signal-hook handle them here
+    // the control thread and the relay's must not take signals: they are spawned with them
+    // blocked (they inherit the mask), then signal-hook handles them here
     let mut signals =
         Signals::new([SIGTERM, SIGINT, SIGHUP, SIGUSR1, SIGUSR2]).context("signals")?;
-    block_signals(true);
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Option<String>>(1);
-    // main's go once the relay runs: the control thread's publisher comes after its subscriber
-    let (go_tx, go_rx) = std::sync::mpsc::sync_channel::<bool>(1);
-    let thread_ctl = Arc::clone(&ctl);
-    let (rt_cfg, lockstep, max_cycles) = (cfg.rt, args.lockstep, args.cycles);
-    let handle = std::thread::Builder::new()
-        .name("finforced-rt".into())
-        .stack_size(2 << 20)
-        .spawn(move || -> Result<RunSummary> {
-            let refused = if lockstep {
-                None
-            } else {
-                rt::make_realtime(rt_cfg.priority, rt_cfg.cpu)
-                    .err()
-                    .map(|e| e.to_string())
-            };
-            let fatal = refused.is_some() && !allow_non_rt;
-            let _ = tx.send(refused);
-            if fatal || !go_rx.recv().unwrap_or(false) {
-                bail!("control thread not started");
-            }
-            rt::prefault_stack(256 * 1024);
-            // iceoryx2 ports are not Send: the publisher is made on the thread that uses it
-            let mut publ = ipc::StatePublisher::create()?;
-            if lockstep {
-                publ.pace_loggers(logger_wait)?;
-            }
-            let mut d = Daemon::new(params, Instant::now());
-            let mut go = |clock: &mut dyn Clock| {
-                run(&mut d, &mut bus, clock, &mut publ, &thread_ctl, max_cycles)
-            };
-            let s = if lockstep {
-                go(&mut LockstepClock {
-                    timeout: Duration::from_secs(5),
-                })
-            } else {
-                go(&mut WallClock::new())
-            };
-            thread_ctl.stop.store(true, Ordering::Relaxed);
-            if let Some(p) = publ.pace_stats().filter(|p| p.held > 0) {
-                info!(
-                    "lock-step: {} cycle(s) waited for a logger, {:.1} s in all; {} logger(s) \
-                     given up",
-                    p.held,
-                    p.held_ns as f64 / 1e9,
-                    p.given_up
-                );
-            }
-            Ok(s)
-        })
-        .context("spawn the control thread")?;
-    block_signals(false);
-    match rx.recv() {
-        Ok(Some(e)) if !allow_non_rt => {
-            let _ = handle.join();
-            bail!("{e} (or run with --allow-non-rt)");
-        }
-        Ok(Some(e)) => refused.push(e),
-        _ => {}
-    }
+    let opts = launch::Options {
+        rt: cfg.rt,
+        lockstep: args.lockstep,
+        allow_non_rt,
+        max_cycles: args.cycles,
+        logger_wait,
+    };
+    let pending = launch::spawn(params, bus, Arc::clone(&ctl), opts, block_signals)?;
+    refused.extend(pending.refused.clone());
     if !refused.is_empty() {
         warn!(
             "NOT REAL-TIME: {}; continuing because of --allow-non-rt",
@@ -247,41 +196,22 @@ fn daemon(args: &Args) -> Result<()> {
         if args.lockstep { " (lock-step)" } else { "" },
         cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
     );
-    // the viewers' feed: its subscriber exists before the control thread's publisher, so
-    // their connection is made before the first cycle and a finctl coming and going never
-    // touches the control thread (`ipc::relay`); spawned with the signals blocked, as that
-    // thread was. The operator's desk (commands, the config feed) exists before the first
-    // cycle too: the loop never drives a valve without an e-stop path.
-    block_signals(true);
-    let relay = ipc::relay::Relay::start().context("the relay of finforce/state to finforce/view");
-    block_signals(false);
-    let desk = relay.as_ref().ok().map(|_| -> Result<Desk> {
-        let server = ipc::command::CommandServer::create().context("finforce/command")?;
-        let feed = ipc::config_feed::ConfigPublisher::create().context("finforce/config")?;
-        let audit = ipc::audit::AuditPublisher::create().context("finforce/audit")?;
-        Ok(Desk::new(cfg.clone(), Some(server))
-            .with_feed(feed)
-            .with_audit(audit))
-    });
-    let (relay, mut desk) = match (relay, desk) {
-        (Ok(r), Some(Ok(d))) => (r, d),
-        (relay, desk) => {
-            let _ = go_tx.send(false);
-            let _ = handle.join();
-            let e = match (relay, desk) {
-                (Err(e), _) | (_, Some(Err(e))) => e,
-                _ => anyhow!("the operator's desk was not made"),
-            };
-            return Err(e.context("no valve was enabled: the control loop never started"));
-        }
-    };
-    let _ = go_tx.send(true);
+    // the viewers' feed and the operator's desk exist before the first cycle: the loop never
+    // drives a valve without an e-stop path (`ipc::launch`)
+    let (handle, launch::Services { relay, mut desk }) = pending.start(&cfg, block_signals)?;
     let supervised = supervise(args, &mut desk, &ctl, &mut signals, &handle);
     desk.close(&ctl);
-    let summary = handle
-        .join()
-        .map_err(|_| anyhow!("the control thread panicked"))??;
+    let done = handle.join()?;
     supervised?;
+    if let Some(p) = done.pace.filter(|p| p.held > 0) {
+        info!(
+            "lock-step: {} cycle(s) waited for a logger, {:.1} s in all; {} logger(s) given up",
+            p.held,
+            p.held_ns as f64 / 1e9,
+            p.given_up
+        );
+    }
+    let summary = done.summary;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     // after the last cycle: the viewers get it too
     let r = relay.stop();
@@ -345,7 +275,7 @@ fn supervise(
     desk: &mut Desk,
     ctl: &Control,
     signals: &mut Signals,
-    handle: &std::thread::JoinHandle<Result<RunSummary>>,
+    handle: &launch::Running,
 ) -> Result<()> {
     let watchdog = sd_notify::watchdog_enabled();
     let mut desk_failing = None::<Instant>;

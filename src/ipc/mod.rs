@@ -36,6 +36,7 @@ pub mod desk;
 pub mod dir;
 pub mod estop;
 pub mod latency;
+pub mod launch;
 pub mod live;
 pub mod live_gate;
 pub mod log;
