@@ -222,11 +222,9 @@ Other signals: `--signal multisine` (16 log-spaced lines, Schroeder phases) and 
 - An experiment is refused while another link holds position. Sweeping through 3 Hz excites
   the chain's hydraulic-load mode, and the position loops (12 rad/s, near that mode) then fall
   into a self-sustained 3 Hz limit cycle: with links 1, 2 and 4 holding, link 4 swung +-9 mm
-  with its valve at +-0.45 long after the experiment ended. Lower crossovers end it but are not
-  uniformly better elsewhere (a link-2 spring beside held links: 1.8 % RMS at 12 rad/s, 154 % at
-  10, 1.7 % at 8), so the loops stay as tuned until per-link gains from each link's hydraulic
-  mode replace them. Off (valves closed, cylinders locked), force and spring neighbours are
-  allowed; the tables below are with the other links off.
+  with its valve at +-0.45 long after the experiment ended. Off (valves closed, cylinders
+  locked), force and spring neighbours are allowed; the tables below are with the other links
+  off.
 
 ## The method
 
@@ -288,18 +286,9 @@ largest piece of the error that is left, docs/control.md); the load cell's 1 N o
 
 The "all at once" plant is where the friction compensation's switch width matters: `arc`'s
 `tanh(v / vs)` takes the seal law's 1 mm/s widened by the observer's velocity error (1.13 mm/s
-on link 3, docs/control.md, smoothness), and there it was 1.18 % fitted / 1.54 % nominal with
-the earlier fixed 1.25 mm/s (finforce e39dfb6). Measured in throw-away builds (fitted
-estimates, seeds 1-3): a switch of 1.0 / 1.13 / 1.25 / 1.5 / 2.0 mm/s gives 1.96-2.29 /
-1.37-1.78 / 1.11-1.28 / 0.83-0.88 / 0.82-0.87 %. It is the 35 Hz spool: the same plant with
-link 3's spool at 60 Hz (nominal estimates, seeds 1-2) is 0.56-0.58 % at 1.13, 1.25 and
-1.5 mm/s alike, while each other change undone leaves it sensitive (with the overlap back at 2 %:
-1.93-2.06 / 1.60-1.64 / 0.94-0.99 %). A slow spool cannot follow a sharp friction step, and
-one width does not serve both: widened to 1.5 mm/s on every link, the nominal plant's rows lose
-(link 3's 1.5 Hz spring 0.53 -> 0.59 %, link 1 at its own scale 0.75 -> 1.01 %). Feeding the
-friction step's rate into the spool's lead (the placement's `sdot`) was tried and lost on the
-nominal plant (the 1.5 Hz spring 1.05 %). A switch scheduled by the identified spool
-bandwidth is the open piece.
+on link 3, docs/control.md, smoothness), and that plant's 35 Hz spool cannot follow so sharp a
+friction step. One width does not serve both a slow spool and the nominal plant; a switch
+scheduled by the identified spool bandwidth is the open piece.
 
 ## The signals (nominal plant)
 
