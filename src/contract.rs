@@ -5,6 +5,8 @@
 //! daemon fills it, `ipc` publishes it, finlog and finctl read it; nothing here does I/O.
 
 use iceoryx2::prelude::ZeroCopySend;
+
+use crate::control::power::PowerSample;
 use serde::{Deserialize, Serialize};
 
 use crate::can::codec::{DaemonState, WireMode};
@@ -302,24 +304,39 @@ pub fn state_name(c: u8) -> &'static str {
         .map_or("?", |(n, _)| n)
 }
 
-/// The code of a controller kind (its index in [`ControllerKind::ALL`]).
+/// The published controller codes (`LinkSample::controller`, a command's controller field):
+/// fixed, whatever order the controllers are listed in elsewhere; a new controller takes a
+/// new code, and a code is never reused.
+pub const CONTROLLER_CODES: [(u8, ControllerKind); 5] = [
+    (0, ControllerKind::Linear),
+    (1, ControllerKind::LinearVcuuv),
+    (2, ControllerKind::Slide2),
+    (3, ControllerKind::Slide3),
+    (4, ControllerKind::Arc),
+];
+
+/// The code of a controller kind ([`CONTROLLER_CODES`]).
 pub fn controller_code(k: ControllerKind) -> u8 {
-    ControllerKind::ALL
-        .iter()
-        .position(|(_, c)| *c == k)
-        .unwrap_or(0) as u8
+    match k {
+        ControllerKind::Linear => 0,
+        ControllerKind::LinearVcuuv => 1,
+        ControllerKind::Slide2 => 2,
+        ControllerKind::Slide3 => 3,
+        ControllerKind::Arc => 4,
+    }
 }
 
 /// The controller kind of a code.
 pub fn controller_of(c: u8) -> Option<ControllerKind> {
-    ControllerKind::ALL.get(usize::from(c)).map(|(_, k)| *k)
+    CONTROLLER_CODES
+        .iter()
+        .find(|(code, _)| *code == c)
+        .map(|(_, k)| *k)
 }
 
 /// Name of a controller code.
 pub fn controller_name(c: u8) -> &'static str {
-    ControllerKind::ALL
-        .get(usize::from(c))
-        .map_or("?", |(n, _)| n)
+    controller_of(c).map_or("?", ControllerKind::name)
 }
 
 /// Failed checks of one source, cumulative (a stuck reading counts under `range`).
@@ -516,68 +533,6 @@ pub struct IdentSample {
     pub hold_m: f64,
 }
 
-/// A link's power and energy (`control::power`): this cycle's powers, and the figures of the
-/// last complete period of its reference (zero until one completed).
-#[derive(
-    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
-)]
-#[repr(C)]
-pub struct PowerSample {
-    /// Mechanical power into the fin, `F v` (measured force, estimated rod velocity), W.
-    pub mech_w: f64,
-    /// Hydraulic power drawn from the supply, `Ps |q|`, W.
-    pub hydraulic_w: f64,
-    /// The valve's throttling loss, `Ps |q| - pu q`, W.
-    pub throttle_w: f64,
-    /// Flow into the cylinder from the valve model, m^3/s.
-    pub flow_m3_s: f64,
-    /// The last complete period's length, s.
-    pub period_s: f64,
-    /// Its net mechanical work on the fin, `int F v dt`, J.
-    pub work_j: f64,
-    /// The energy given to the fin (`F v > 0`), J: what a spring returns while it unloads.
-    pub returned_j: f64,
-    /// The energy taken from the fin (`F v < 0`), J: what a spring stores while it loads (a
-    /// hydraulic actuator throttles it away).
-    pub absorbed_j: f64,
-    /// The hydraulic energy drawn, J.
-    pub hydraulic_j: f64,
-    /// The throttling loss, J.
-    pub throttle_j: f64,
-    /// Mean mechanical power, `work_j / period_s`, W.
-    pub mean_mech_w: f64,
-    /// Mean hydraulic power, W.
-    pub mean_hydraulic_w: f64,
-    /// Mechanical out over hydraulic in, `max(work_j, 0) / hydraulic_j`: at most 1 (over a
-    /// period the fluid's compression returns what it stored), 0 when nothing was drawn or the
-    /// fin did net work on the actuator. A spring that returns energy without drawing it (the
-    /// fluid's compressibility is a spring too) shows in `returned_j` against `hydraulic_j`.
-    pub efficiency: f64,
-    /// Periods completed since the daemon's start.
-    pub periods: u64,
-}
-
-impl From<crate::control::power::PowerSample> for PowerSample {
-    fn from(p: crate::control::power::PowerSample) -> Self {
-        Self {
-            mech_w: p.mech_w,
-            hydraulic_w: p.hydraulic_w,
-            throttle_w: p.throttle_w,
-            flow_m3_s: p.flow_m3_s,
-            period_s: p.period_s,
-            work_j: p.work_j,
-            returned_j: p.returned_j,
-            absorbed_j: p.absorbed_j,
-            hydraulic_j: p.hydraulic_j,
-            throttle_j: p.throttle_j,
-            mean_mech_w: p.mean_mech_w,
-            mean_hydraulic_w: p.mean_hydraulic_w,
-            efficiency: p.efficiency,
-            periods: p.periods,
-        }
-    }
-}
-
 /// One link in one cycle.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
@@ -586,7 +541,7 @@ impl From<crate::control::power::PowerSample> for PowerSample {
 pub struct LinkSample {
     /// Mode (0 off, 1 position, 2 force, 3 spring, 4 ident: the DBC's `Mode` table).
     pub mode: u8,
-    /// Controller (index in `ControllerKind::ALL`).
+    /// Controller code (`CONTROLLER_CODES`).
     pub controller: u8,
     /// Latched fault code (the DBC's `FaultCode` table), 0 when none.
     pub fault: u8,
@@ -698,6 +653,10 @@ mod tests {
             assert_eq!(controller_of(controller_code(k)), Some(k));
             assert_eq!(controller_name(controller_code(k)), name);
         }
+        for (code, k) in CONTROLLER_CODES {
+            assert_eq!(controller_code(k), code);
+        }
+        assert_eq!(controller_of(5), None);
         assert_eq!(state_name(DaemonState::EStop as u8), "e-stop");
         assert_eq!(fault_name(FaultCode::SensorLate as u8), Some("sensor-late"));
         assert_eq!(fault_name(0), None);

@@ -24,6 +24,7 @@
 //! Pure: validated parameters, separate state, `step` returns the cycle's figures; no
 //! allocation.
 
+use iceoryx2::prelude::ZeroCopySend;
 use std::f64::consts::{PI, TAU};
 
 use crate::model::orifice::{self, OrificeLaw};
@@ -81,37 +82,45 @@ pub struct PowerInput {
     pub dt: f64,
 }
 
-/// One cycle's figures (published as `contract::PowerSample`, field for field).
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+/// A link's power and energy: this cycle's powers, and the figures of the last complete
+/// period of its reference (zero until one completed). Published as it is in every state
+/// (`contract::LinkSample::power`): plain data laid out for shared memory.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[repr(C)]
 pub struct PowerSample {
-    /// Mechanical power into the fin, `F v`, W.
+    /// Mechanical power into the fin, `F v` (measured force, estimated rod velocity), W.
     pub mech_w: f64,
     /// Hydraulic power drawn from the supply, `Ps |q|`, W.
     pub hydraulic_w: f64,
-    /// Throttling loss, `Ps |q| - pu q`, W.
+    /// The valve's throttling loss, `Ps |q| - pu q`, W.
     pub throttle_w: f64,
-    /// Flow into the cylinder, m^3/s.
+    /// Flow into the cylinder from the valve model, m^3/s.
     pub flow_m3_s: f64,
-    /// The last complete period's length, s (0: none yet).
+    /// The last complete period's length, s.
     pub period_s: f64,
-    /// Its net mechanical work, J.
+    /// Its net mechanical work on the fin, `int F v dt`, J.
     pub work_j: f64,
-    /// Energy given to the fin, J.
+    /// The energy given to the fin (`F v > 0`), J: what a spring returns while it unloads.
     pub returned_j: f64,
-    /// Energy taken from the fin, J.
+    /// The energy taken from the fin (`F v < 0`), J: what a spring stores while it loads (a
+    /// hydraulic actuator throttles it away).
     pub absorbed_j: f64,
-    /// Hydraulic energy drawn, J.
+    /// The hydraulic energy drawn, J.
     pub hydraulic_j: f64,
-    /// Throttling loss, J.
+    /// The throttling loss, J.
     pub throttle_j: f64,
-    /// Mean mechanical power, W.
+    /// Mean mechanical power, `work_j / period_s`, W.
     pub mean_mech_w: f64,
     /// Mean hydraulic power, W.
     pub mean_hydraulic_w: f64,
-    /// Net mechanical work out over hydraulic energy in, `max(work_j, 0) / hydraulic_j` (0
-    /// when nothing was drawn or the fin did net work on the actuator).
+    /// Mechanical out over hydraulic in, `max(work_j, 0) / hydraulic_j`: at most 1 (over a
+    /// period the fluid's compression returns what it stored), 0 when nothing was drawn or the
+    /// fin did net work on the actuator. A spring that returns energy without drawing it (the
+    /// fluid's compressibility is a spring too) shows in `returned_j` against `hydraulic_j`.
     pub efficiency: f64,
-    /// Periods completed.
+    /// Periods completed since the daemon's start.
     pub periods: u64,
 }
 

@@ -405,7 +405,7 @@ fn fill_state(
                 u_fb: o.diag.arc.u_fb,
             },
             ident: ident_sample(d.tail.link(n), &p.links[n]),
-            power: o.power.into(),
+            power: o.power,
         }
     });
     CycleState {

@@ -240,7 +240,7 @@ fn adapted(l: &finforce::ipc::LinkSample) -> String {
 
 /// The last complete period's mean mechanical and hydraulic power and the efficiency, or
 /// this cycle's powers before one completed.
-fn power_text(p: &finforce::contract::PowerSample) -> String {
+fn power_text(p: &finforce::control::power::PowerSample) -> String {
     if p.periods > 0 {
         format!(
             "{:.0}/{:.0} {:.0}%",
