@@ -19,11 +19,14 @@ pub mod daemon;
 pub mod emu;
 pub mod files;
 pub mod ipc;
+pub mod logger;
 pub mod model;
+pub mod monitor;
 pub mod remote;
 pub mod sim;
 pub mod units;
 pub mod validate;
+pub mod view;
 
 /// `println!` for the binaries' standard output that returns the write's `io::Result` instead
 /// of panicking: a closed pipe (`finctl echo | head`) or a full disk (`> /dev/full`) becomes

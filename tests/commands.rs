@@ -14,7 +14,7 @@ use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::daemon::config::Config;
 use finforce::daemon::cycle::{run, Control, Daemon, LockstepClock, Params, Publisher};
 use finforce::emu::{EmuConfig, Emulator, LocalBus};
-use finforce::ipc::command::{
+use finforce::ipc::command_service::{
     stamp_ms, CommandClient, CommandReply, CommandRequest, CommandServer,
 };
 use finforce::ipc::desk::{Decision, Desk};

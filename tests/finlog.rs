@@ -9,8 +9,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use finforce::daemon::cycle::Publisher;
-use finforce::ipc::log::read;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
+use finforce::logger::mcap::read;
 
 #[allow(dead_code)]
 #[path = "support/procs.rs"]

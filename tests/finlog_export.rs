@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use finforce::contract::CycleState;
-use finforce::ipc::log::McapLog;
+use finforce::logger::mcap::McapLog;
 
 const FINLOG: &str = env!("CARGO_BIN_EXE_finlog");
 

@@ -1,4 +1,4 @@
-//! finlog's Foxglove live view (`finlog --foxglove`, `finforce::ipc::live`) as a process,
+//! finlog's Foxglove live view (`finlog --foxglove`, `finforce::logger::foxglove`) as a process,
 //! against an in-test publisher of `finforce/state` (iceoryx2, no CAN needed), watched by an
 //! independent client: `tests/foxglove_client.py`, the Python `websockets` package speaking
 //! the Foxglove protocol by hand (subscribe, receive, decode, validate against the advertised
@@ -10,8 +10,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use finforce::daemon::cycle::Publisher;
-use finforce::ipc::log::read;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
+use finforce::logger::mcap::read;
 use serde_json::Value;
 
 #[allow(dead_code)]

@@ -24,7 +24,7 @@ use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::daemon::config::{Config, ConfigError};
 use finforce::daemon::cycle::Params;
 use finforce::daemon::inputs::Receiver;
-use finforce::ipc::command::CommandRequest;
+use finforce::ipc::command_service::CommandRequest;
 use proptest::prelude::*;
 use proptest::test_runner::Config as PtConfig;
 
@@ -381,7 +381,10 @@ fn wild_f64() -> impl Strategy<Value = f64> {
 
 fn request() -> impl Strategy<Value = CommandRequest> {
     (
-        prop_oneof![Just(finforce::ipc::command::COMMAND_VERSION), any::<u32>()],
+        prop_oneof![
+            Just(finforce::ipc::command_service::COMMAND_VERSION),
+            any::<u32>()
+        ],
         prop_oneof![4 => 1u8..=6, 1 => any::<u8>()],
         prop_oneof![4 => 0u8..=5, 1 => any::<u8>()],
         prop_oneof![Just(0xFFu8), 0u8..=4, any::<u8>()],

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use finforce::daemon::command::{Command, SwimChange};
 use finforce::daemon::cycle::Publisher;
 use finforce::daemon::rt::monotonic_now_ns;
-use finforce::ipc::command::{CommandReply, CommandRequest, CommandServer};
+use finforce::ipc::command_service::{CommandReply, CommandRequest, CommandServer};
 use finforce::ipc::relay::Relay;
 use finforce::ipc::{CycleState, StatePublisher, SCHEMA_VERSION};
 use finforce::remote::client::{list, Link, Remote, RemoteOptions};

@@ -16,9 +16,9 @@ use finforce::daemon::cycle::{run_cycle, Daemon, LockstepClock, Params};
 use finforce::daemon::fault::Requests;
 use finforce::emu::{EmuConfig, Emulator, LocalBus};
 use finforce::ipc::config_feed::config_text;
-use finforce::ipc::log::McapLog;
+use finforce::logger::mcap::McapLog;
 use finforce::model::presets;
-use finforce::sim::replay::{self, Options, ReplayError};
+use finforce::sim::log_replay::{self, Options, ReplayError};
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 const CYCLES: u64 = 2400;
@@ -116,9 +116,9 @@ fn a_logged_run_replays_bit_identical_and_another_controller_shows_its_differenc
     let files = write_log("replay-same", &states, true);
     assert!(files.len() >= 3, "rotated into {} file(s)", files.len());
 
-    let log = replay::load(&files).unwrap();
+    let log = log_replay::load(&files).unwrap();
     assert_eq!(log.cycles.len(), states.len());
-    let same = replay::replay(&log, &Options::default()).unwrap();
+    let same = log_replay::replay(&log, &Options::default()).unwrap();
     assert!(same.notes.is_empty(), "{:?}", same.notes);
     assert_eq!(same.compared, CYCLES + 1);
     assert_eq!(same.generations, vec![(1, CHANGE)]);
@@ -133,7 +133,7 @@ fn a_logged_run_replays_bit_identical_and_another_controller_shows_its_differenc
         .all(|l| l.diff_rms == 0.0 && l.logged_rms > 0.0));
 
     // link 3 (the spring) on the linear controller instead of arc
-    let other = replay::replay(
+    let other = log_replay::replay(
         &log,
         &Options {
             controller: Some(ControllerKind::Linear),
@@ -152,7 +152,7 @@ fn a_logged_run_replays_bit_identical_and_another_controller_shows_its_differenc
     assert_eq!(other.links[0].differing, 0, "{:?}", other.links[0]);
 
     // a window: the cycles before it run, only those inside are compared
-    let part = replay::replay(
+    let part = log_replay::replay(
         &log,
         &Options {
             from_s: Some(1.0),
@@ -172,8 +172,8 @@ fn a_log_that_cannot_replay_exactly_says_why() {
     // finlog lost cycles 900..=909
     let mut holed = states.clone();
     holed.drain(900..910);
-    let log = replay::load(&write_log("replay-holed", &holed, true)).unwrap();
-    let r = replay::replay(&log, &Options::default()).unwrap();
+    let log = log_replay::load(&write_log("replay-holed", &holed, true)).unwrap();
+    let r = log_replay::replay(&log, &Options::default()).unwrap();
     assert_eq!(r.compared, 900);
     assert!(r.identical());
     assert!(
@@ -185,14 +185,14 @@ fn a_log_that_cannot_replay_exactly_says_why() {
     );
 
     // finlog attached at cycle 1600 (after the change, the configuration history held both)
-    let late = replay::load(&write_log("replay-late", &states[1600..], true)).unwrap();
-    let r = replay::replay(&late, &Options::default()).unwrap();
+    let late = log_replay::load(&write_log("replay-late", &states[1600..], true)).unwrap();
+    let r = log_replay::replay(&late, &Options::default()).unwrap();
     assert!(r.notes[0].contains("starts at cycle 1600"), "{:?}", r.notes);
     assert_eq!(r.compared, CYCLES + 1 - 1600);
 
     // no configuration logged: named, with the way out
-    let bare = replay::load(&write_log("replay-bare", &states[..100], false)).unwrap();
-    let e = replay::replay(&bare, &Options::default()).unwrap_err();
+    let bare = log_replay::load(&write_log("replay-bare", &states[..100], false)).unwrap();
+    let e = log_replay::replay(&bare, &Options::default()).unwrap_err();
     assert!(
         matches!(e, ReplayError::NoConfig { generation: 0, .. }),
         "{e}"
@@ -200,7 +200,7 @@ fn a_log_that_cannot_replay_exactly_says_why() {
     assert!(e.to_string().contains("--config"), "{e}");
     // ... and with --config it runs, identical up to the change it was not told about
     let [cfg0, _] = configs();
-    let r = replay::replay(
+    let r = log_replay::replay(
         &bare,
         &Options {
             config: Some(cfg0),

@@ -11,7 +11,7 @@ use std::process::Command as Cmd;
 use std::time::Duration;
 
 use finforce::daemon::command::{Command, LinkChange};
-use finforce::ipc::command::{stamp_ms, CommandClient, CommandRequest};
+use finforce::ipc::command_service::{stamp_ms, CommandClient, CommandRequest};
 
 use crate::procs::{free_port, Proc};
 use crate::record::{first_log, first_wire};
@@ -159,7 +159,7 @@ pub fn replayed_command() -> Row {
     let after = generation();
     rig.at(rig.seen + 100);
     let o = rig.finish();
-    let said = |r: &finforce::ipc::command::CommandReply| {
+    let said = |r: &finforce::ipc::command_service::CommandReply| {
         format!(
             "{}: `{}`",
             if r.is_accepted() {

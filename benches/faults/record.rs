@@ -176,7 +176,7 @@ pub fn log(dir: &Path) -> BTreeMap<u64, LogCycle> {
     let mut out = BTreeMap::new();
     for f in files {
         // a file cut short by a kill or a full disk: its sound samples count
-        let Ok(report) = finforce::ipc::log::read_checked(&f) else {
+        let Ok(report) = finforce::logger::mcap::read_checked(&f) else {
             continue;
         };
         for v in report.samples {

@@ -10,7 +10,7 @@ use finforce::can::bus::{CanBus, RxEvent};
 use finforce::can::codec::{self, Msg};
 use finforce::can::{decode, Rx, SocketBus};
 use finforce::daemon::command::Command;
-use finforce::ipc::command::{CommandClient, CommandReply};
+use finforce::ipc::command_service::{CommandClient, CommandReply};
 
 use crate::procs::{Proc, Tap, IFACE, WAIT};
 use crate::record::{self, LogCycle, WireRun};

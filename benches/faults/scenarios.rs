@@ -450,7 +450,7 @@ fn command_flood() -> Row {
         .map(|i| {
             let stop = stop.clone();
             std::thread::spawn(move || {
-                let c = finforce::ipc::command::CommandClient::open(&format!("flood{i}"))
+                let c = finforce::ipc::command_service::CommandClient::open(&format!("flood{i}"))
                     .expect("client");
                 let (mut ok, mut refused, mut failed) = (0u64, 0u64, 0u64);
                 let mut k = 0u64;

@@ -4,10 +4,10 @@
 //! the daemon and follows a restart; SIGTERM/SIGINT finish the file properly and report the
 //! samples, gaps, restarts and the publish-to-receive latency. A full disk stops the writing,
 //! not the logger: it says so once, counts the samples it loses, and resumes in a new file
-//! when there is room again (`finforce::ipc::log`). An identification experiment (`finctl
+//! when there is room again (`finforce::logger::mcap`). An identification experiment (`finctl
 //! ident`) gets a file of its own, `...-ident-l<link>-g<generation>.mcap`.
 //! `finlog export FILE.mcap --csv OUT.csv` converts a log. `--foxglove [IP:PORT]` also serves
-//! the state live to Foxglove (`finforce::ipc::live`), decimated to `--foxglove-hz`; with it
+//! the state live to Foxglove (`finforce::logger::foxglove`), decimated to `--foxglove-hz`; with it
 //! `--out` may be left out (a live view without files).
 
 use std::io::Write;
@@ -25,10 +25,11 @@ use finforce::daemon::rt::{monotonic_now_ns, process_cpu_ns};
 use finforce::ipc::audit::AuditSubscriber;
 use finforce::ipc::config_feed::ConfigSubscriber;
 use finforce::ipc::latency::LatencyHist;
-use finforce::ipc::live::{self, LiveView};
-use finforce::ipc::log::{flatten, McapLog};
 use finforce::ipc::progress::ProgressReporter;
-use finforce::ipc::{view, Feed, Receive, StateSubscriber};
+use finforce::ipc::{Feed, Receive, StateSubscriber};
+use finforce::logger::foxglove::{self, LiveView};
+use finforce::logger::mcap::{flatten, McapLog};
+use finforce::view;
 
 #[derive(Parser)]
 #[command(name = "finlog", version, about = "Log every finforced state sample")]
@@ -65,7 +66,7 @@ struct Cli {
     /// Also serve the state live to Foxglove (WebSocket, "Open connection" in Foxglove) on
     /// IP:PORT; alone, on 127.0.0.1:8765 (this machine only). Another address only when given,
     /// with --foxglove-unauthenticated (0.0.0.0:8765: every interface, no authentication).
-    #[arg(long, value_name = "IP:PORT", num_args = 0..=1, default_missing_value = live::DEFAULT_BIND)]
+    #[arg(long, value_name = "IP:PORT", num_args = 0..=1, default_missing_value = foxglove::DEFAULT_BIND)]
     foxglove: Option<String>,
     /// Let --foxglove listen beyond loopback: anyone who reaches the port reads the state.
     #[arg(long)]
@@ -121,8 +122,8 @@ impl Cli {
             }
             return Ok(None);
         };
-        let policy = live::policy(&self.foxglove_origin, self.foxglove_max_clients)?;
-        let addr = live::parse_addr(addr)?;
+        let policy = foxglove::policy(&self.foxglove_origin, self.foxglove_max_clients)?;
+        let addr = foxglove::parse_addr(addr)?;
         if !addr.ip().is_loopback() && !self.foxglove_unauthenticated {
             bail!(
                 "--foxglove {addr}: beyond loopback anyone who reaches the port reads the \
@@ -130,7 +131,7 @@ impl Cli {
                  mean it, or reach 127.0.0.1 through an SSH tunnel"
             );
         }
-        let hz = self.foxglove_hz.unwrap_or(live::DEFAULT_HZ);
+        let hz = self.foxglove_hz.unwrap_or(foxglove::DEFAULT_HZ);
         let view = LiveView::start(addr, hz, policy)?;
         let reach = if addr.ip().is_loopback() {
             "this machine only"
@@ -140,7 +141,7 @@ impl Cli {
         eprintln!(
             "finlog: Foxglove live view on ws://{} ({reach}): {} at {hz} Hz",
             view.addr(),
-            live::TOPIC
+            foxglove::TOPIC
         );
         Ok(Some(view))
     }
@@ -524,7 +525,7 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
     let mut header: Vec<String> = vec![];
     let (mut reshaped, mut first_new) = (0usize, None::<String>);
     // sample by sample: a long run's file never sits in memory as JSON
-    let report = finforce::ipc::log::scan(file, |m| {
+    let report = finforce::logger::mcap::scan(file, |m| {
         let mut cols = vec![];
         flatten(&m, "", &mut cols);
         let r = (|| {

@@ -58,7 +58,7 @@ pub struct Inputs {
 /// Everything one cycle's control reads from outside the daemon: the node frames as checked,
 /// the operator's requests and the periods skipped before it. [`super::cycle::run_cycle`] gathers it from
 /// the bus and the [`Control`] atomics; every state logs it (`CycleState::inputs`); replay
-/// (`sim::replay`) feeds a logged one back through [`super::cycle::Daemon::control`].
+/// (`sim::log_replay`) feeds a logged one back through [`super::cycle::Daemon::control`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CycleInput {
     /// Per link: the sensor frame's (force N, position m), when it passed its checks.

@@ -11,7 +11,7 @@
 //! lock-step) puts every spool to neutral, flagged in `VALVE_STATUS` until valid commands
 //! resume. Pure: no I/O, no clock; the emulator's time is an input.
 
-use super::fault::{FaultKind, FaultSpec, Target};
+use super::injection::{FaultKind, FaultSpec, Target};
 use crate::can::codec::{
     self, alive_of, check_alive, Hpu, Msg, Sensor, SensorStatus, Sync, ValveCmd, ValveStatus,
 };

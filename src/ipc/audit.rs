@@ -18,7 +18,7 @@ use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::command::{CommandRequest, MAX_LIFETIME_MS};
+use super::command_service::{CommandRequest, MAX_LIFETIME_MS};
 use super::{iox, node, IpcError, Service, MAX_SUBSCRIBERS};
 use crate::daemon::command::Rejected;
 
@@ -102,7 +102,7 @@ pub struct ReplayGuard {
 }
 
 impl ReplayGuard {
-    /// Take `r` at `now_ms` (the stamps' clock, [`super::command::stamp_ms`]), or say why not.
+    /// Take `r` at `now_ms` (the stamps' clock, [`super::command_service::stamp_ms`]), or say why not.
     /// The e-stop is never checked here.
     pub fn check(&mut self, r: &CommandRequest, now_ms: u64) -> Result<(), Rejected> {
         let stale = |what: String| Err(Rejected::Stale(what));

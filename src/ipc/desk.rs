@@ -10,7 +10,7 @@
 use std::sync::atomic::Ordering;
 
 use super::audit::{AuditPublisher, AuditRecord, ReplayGuard, Sender};
-use super::command::{stamp_ms, unix_ms, CommandReply, CommandServer, Incoming};
+use super::command_service::{stamp_ms, unix_ms, CommandReply, CommandServer, Incoming};
 use super::config_feed::{ConfigFeedError, ConfigPublisher};
 use super::IpcError;
 use crate::contract::{fault_name, CycleState, IdentStatus, LinkMode};

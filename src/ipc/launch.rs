@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use super::audit::AuditPublisher;
-use super::command::CommandServer;
+use super::command_service::CommandServer;
 use super::config_feed::ConfigPublisher;
 use super::desk::Desk;
 use super::progress::PaceStats;

@@ -8,7 +8,7 @@
 //! | `finforce/view` | publish-subscribe | [`CycleState`], as the control thread stamped it | finforced's relay thread forwards every sample of `finforce/state` ([`relay`]); finctl and the bridge attach here |
 //! | `finforce/view-ready` | event | - | the relay notifies after each sample it forwards |
 //! | `finforce/log-progress` | publish-subscribe | [`progress::LogProgress`] | each finlog reports the cycles it has taken; a lock-step finforced waits for a logger that trails ([`progress`]) |
-//! | `finforce/command` | request-response | [`command::CommandRequest`] -> [`command::CommandReply`] (version [`command::COMMAND_VERSION`]) | finctl asks, finforced's main thread answers |
+//! | `finforce/command` | request-response | [`command_service::CommandRequest`] -> [`command_service::CommandReply`] (version [`command_service::COMMAND_VERSION`]) | finctl asks, finforced's main thread answers |
 //!
 //! iceoryx2 creates its shared memory 0600: only processes of the daemon's own user can
 //! attach (on the vehicle `sudo -u finforce finctl ...`). Nodes are created with signal
@@ -30,24 +30,19 @@
 //! thread fills before its loop, so that its publish allocates nothing: `pool_rc`).
 
 pub mod audit;
-pub mod command;
+pub mod command_service;
 pub mod config_feed;
 pub mod desk;
 pub mod dir;
 pub mod estop;
 pub mod latency;
 pub mod launch;
-pub mod live;
-pub mod live_gate;
-pub mod log;
-pub mod monitor;
 pub mod pace;
 pub mod pool_rc;
 pub mod progress;
 pub mod relay;
 pub mod service;
 pub mod subscriber;
-pub mod view;
 
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;

@@ -200,11 +200,11 @@ pub fn command_key(vehicle: &str, user: &str) -> String {
 
 /// An operator's name must be one key chunk and fit a request's origin: letters, digits,
 /// `-`, `_`, `.`, `@` (not first: zenoh takes such a chunk verbatim, and `command/*` would not
-/// match it), at most [`ORIGIN_LEN`](crate::ipc::command::ORIGIN_LEN) bytes.
+/// match it), at most [`ORIGIN_LEN`](crate::ipc::command_service::ORIGIN_LEN) bytes.
 pub fn check_operator(user: &str) -> Result<&str, RemoteError> {
     let ok = !user.is_empty()
         && !user.starts_with('@')
-        && user.len() <= crate::ipc::command::ORIGIN_LEN
+        && user.len() <= crate::ipc::command_service::ORIGIN_LEN
         && user
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || "-_.@".contains(c));
@@ -215,7 +215,7 @@ pub fn check_operator(user: &str) -> Result<&str, RemoteError> {
             what: format!(
                 "--operators {user:?}: an operator's name is 1-{} letters, digits, '-', '_', \
                  '.' or '@', not starting with '@' (it names the operator's command key)",
-                crate::ipc::command::ORIGIN_LEN
+                crate::ipc::command_service::ORIGIN_LEN
             ),
         })
     }

@@ -1,5 +1,5 @@
 //! The vehicle's zenoh bridge (`finctl bridge`): a zenoh router that publishes the daemon's
-//! state (decimated, [`crate::ipc::live::Decimator`]), a heartbeat and a liveliness token under
+//! state (decimated, [`crate::logger::foxglove::Decimator`]), a heartbeat and a liveliness token under
 //! `finforce/<vehicle>/`, and answers remote commands by forwarding them unchanged to the
 //! daemon's `finforce/command` service. Remote commands are off unless enabled, and enabling
 //! them needs zenoh's user/password authentication; the e-stop is always forwarded.
@@ -19,9 +19,9 @@ use super::{
     bridge_config, encode_state, key, zerr, BridgeLinks, Heartbeat, RemoteError, RemoteReply,
     TlsFiles, TIMEOUT_PARAMETER,
 };
-use crate::ipc::command::{CommandRequest, KeptClient};
-use crate::ipc::live::Decimator;
+use crate::ipc::command_service::{CommandRequest, KeptClient};
 use crate::ipc::{Feed, StateSubscriber};
+use crate::logger::foxglove::Decimator;
 
 /// What the bridge does.
 #[derive(Debug, Clone)]

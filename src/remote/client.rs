@@ -20,7 +20,7 @@ use super::{
     RemoteError, RemoteReply, TlsFiles, ALIVE_ALL, BRIDGE_MARGIN, TIMEOUT_PARAMETER,
 };
 use crate::contract::CycleState;
-use crate::ipc::command::CommandRequest;
+use crate::ipc::command_service::CommandRequest;
 
 /// How to reach the vehicles.
 #[derive(Debug, Clone)]

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::contract::{CycleState, SCHEMA_VERSION};
-use crate::ipc::command::CommandReply;
+use crate::ipc::command_service::CommandReply;
 
 /// Every vehicle's liveliness token.
 pub const ALIVE_ALL: &str = "finforce/*/alive";

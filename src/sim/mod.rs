@@ -5,10 +5,10 @@ pub mod closed_loop;
 pub mod config_run;
 pub mod fit;
 pub mod ident_run;
+pub mod log_replay;
 pub mod metrics;
 pub mod output;
 pub mod over_can;
-pub mod replay;
 pub mod scenario;
 pub mod sweep;
 

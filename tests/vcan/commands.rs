@@ -157,7 +157,7 @@ fn finctl_commands_apply_over_vcan_and_rejections_change_nothing() {
     let mut msgs: Vec<(u64, f64)> = vec![];
     let mut audits = vec![];
     for f in &files {
-        let report = finforce::ipc::log::scan(f, |m| {
+        let report = finforce::logger::mcap::scan(f, |m| {
             msgs.push((
                 m["cycle"].as_u64().unwrap(),
                 m["links"][2]["setpoint"]["ks_n_per_m"].as_f64().unwrap(),
@@ -334,7 +334,7 @@ fn the_demo_runs_tunes_logs_and_stops_cleanly() {
     // sample by sample: the demo's seconds at 400 Hz are too many states to hold as JSON in
     // the VM's memory
     let (mut last_generation, mut first, mut last, mut gaps) = (None, None, 0, 0);
-    let r = finforce::ipc::log::scan(mcap[0], |m| {
+    let r = finforce::logger::mcap::scan(mcap[0], |m| {
         last_generation = m["generation"].as_u64();
         let k = m["cycle"].as_u64().unwrap();
         if first.is_some() {
@@ -391,7 +391,7 @@ fn iceoryx2_files_left_by_root_are_named_as_such_when_no_daemon_runs() {
 /// too), and the daemon latches it.
 #[test]
 fn an_e_stop_gets_through_with_every_command_and_view_slot_taken() {
-    use finforce::ipc::command::{CommandClient, MAX_CLIENTS};
+    use finforce::ipc::command_service::{CommandClient, MAX_CLIENTS};
     use finforce::ipc::{Feed, StateSubscriber, MAX_SUBSCRIBERS};
     let Some(_bus) = vcan() else { return };
     let (_emu, d, _cfg) = lockstep_pair("estop-full.toml");

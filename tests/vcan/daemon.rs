@@ -504,7 +504,7 @@ fn finlog_records_every_cycle_and_follows_a_daemon_restart() {
     );
     assert!(line.contains("1 daemon restart"), "{line}");
     let files = log_files(&dir);
-    let msgs = finforce::ipc::log::read(&files[0]).unwrap();
+    let msgs = finforce::logger::mcap::read(&files[0]).unwrap();
     assert_eq!(msgs.len(), 1202);
     // the logged state is what went over the wire: link 3's load cell, cycle by cycle
     let logged: Vec<f64> = msgs
@@ -696,7 +696,7 @@ fn a_daemon_without_its_command_service_never_enables_a_valve() {
     let cfg = config_file("no-desk.toml", &still());
     let emu = Proc::emu(&["--lockstep"]);
     let rec = Tap::start();
-    let holder = finforce::ipc::command::CommandServer::create().unwrap();
+    let holder = finforce::ipc::command_service::CommandServer::create().unwrap();
     let c = cfg.to_str().unwrap();
     let d = Proc::start(
         std::process::Command::new(FINFORCED).args(["--config", c, "--iface", IFACE, "--lockstep"]),

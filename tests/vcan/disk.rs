@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use finforce::ipc::log::read_checked;
+use finforce::logger::mcap::read_checked;
 
 use super::daemon::{finlog, lockstep_pair, log_files};
 use super::vcan;

@@ -3,7 +3,7 @@
 //! link, the event list (faults, e-stop, generations, gaps) and histograms of the published
 //! wake-up latency and compute time; keys for the e-stop and the reset. Without a terminal
 //! (a pipe, a journal), a status block every `--interval` seconds. The state comes from
-//! [`finforce::ipc::monitor::Monitor`]; this file only draws and reads keys.
+//! [`finforce::monitor::Monitor`]; this file only draws and reads keys.
 
 use finforce::outln;
 use std::io::IsTerminal;
@@ -14,10 +14,10 @@ use std::time::{Duration, Instant};
 use crate::source::Source;
 use anyhow::Result;
 use finforce::daemon::command::Command;
-use finforce::ipc::monitor::{Monitor, BIN_EDGES_US};
-use finforce::ipc::view;
-use finforce::ipc::view::{controller_name, fault_name, mode_name, setpoint_text, state_name};
 use finforce::model::N_LINKS;
+use finforce::monitor::{Monitor, BIN_EDGES_US};
+use finforce::view;
+use finforce::view::{controller_name, fault_name, mode_name, setpoint_text, state_name};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};

@@ -21,9 +21,10 @@ use clap::{Args, Parser, Subcommand};
 use finforce::contract::LinkMode;
 use finforce::control::force::ControllerKind;
 use finforce::daemon::command::{Command, LinkChange, SwimChange};
-use finforce::ipc::command::CommandReply;
-use finforce::ipc::{view, CycleState};
+use finforce::ipc::command_service::CommandReply;
+use finforce::ipc::CycleState;
 use finforce::model::N_LINKS;
+use finforce::view;
 use source::Source;
 
 #[derive(Parser)]

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use finforce::daemon::command::Command;
-use finforce::ipc::command::{CommandClient, CommandReply, CommandRequest, KeptClient};
+use finforce::ipc::command_service::{CommandClient, CommandReply, CommandRequest, KeptClient};
 use finforce::ipc::IpcError;
 use finforce::ipc::{CycleState, Feed, StateSubscriber};
 use finforce::remote::client::{Link, Remote, RemoteOptions};

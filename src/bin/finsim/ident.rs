@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use finforce::contract::IdentStatus;
 use finforce::daemon::config::Config;
 use finforce::ipc::config_feed::config_text;
-use finforce::ipc::log::{scan, McapLog};
+use finforce::logger::mcap::{scan, McapLog};
 use finforce::model::presets;
 use finforce::outln;
 use finforce::sim::fit::report::{analyse, write_plot};

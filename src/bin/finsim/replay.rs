@@ -1,5 +1,5 @@
 //! `finsim replay`: a finlog log through the daemon's own cycle code, open loop
-//! (`finforce::sim::replay`), the commands compared with the logged ones; a table per link, a
+//! (`finforce::sim::log_replay`), the commands compared with the logged ones; a table per link, a
 //! plot and a CSV on request. Exit status 0 when every command is bit-identical, 1 when they
 //! differ (as `diff`), 2 on an error.
 
@@ -11,7 +11,7 @@ use finforce::control::force::ControllerKind;
 use finforce::daemon::config::Config;
 use finforce::model::N_LINKS;
 use finforce::outln;
-use finforce::sim::replay::{self, Options, Report};
+use finforce::sim::log_replay::{self, Options, Report};
 use plotters::prelude::*;
 
 #[derive(clap::Args)]
@@ -88,8 +88,8 @@ fn options(a: &ReplayArgs) -> Result<Options> {
 /// `finsim replay`: `Ok(true)` when every command is bit-identical.
 pub fn replay(a: &ReplayArgs) -> Result<bool> {
     let opts = options(a)?;
-    let log = replay::load(&a.logs)?;
-    let rep = replay::replay(&log, &opts)?;
+    let log = log_replay::load(&a.logs)?;
+    let rep = log_replay::replay(&log, &opts)?;
     print(a, &rep, log.cycles.first().map_or(0.0025, |c| c.period_s))?;
     if let Some(p) = &a.csv {
         write_csv(&rep, p).with_context(|| format!("--csv {}", p.display()))?;

@@ -233,7 +233,7 @@ fn check_link(link: usize) -> Result<(), RecordError> {
 }
 
 /// A [`Record`] built one logged sample at a time, so a long MCAP log is never held as JSON
-/// (`finforce::ipc::log::scan`).
+/// (`finforce::logger::mcap::scan`).
 pub struct JsonRecord {
     link: usize,
     rows: Vec<Row>,
@@ -358,12 +358,12 @@ mod tests {
     fn a_csv_export_reads_the_same() {
         let s = states(50, 10..40);
         let mut cols = vec![];
-        crate::ipc::log::flatten(&s[0], "", &mut cols);
+        crate::logger::mcap::flatten(&s[0], "", &mut cols);
         let header: Vec<String> = cols.iter().map(|(k, _)| k.clone()).collect();
         let mut text = header.join(",") + "\n";
         for v in &s {
             let mut c = vec![];
-            crate::ipc::log::flatten(v, "", &mut c);
+            crate::logger::mcap::flatten(v, "", &mut c);
             text += &(c
                 .iter()
                 .map(|(_, v)| v.as_str())

@@ -7,10 +7,10 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use super::view::{fault_name, state_name};
-use super::CycleState;
 use crate::contract::NO_SCHEDULE;
+use crate::contract::{fault_name, state_name};
 use crate::daemon::timing::Histogram;
+use crate::ipc::CycleState;
 use crate::model::N_LINKS;
 
 /// Edges of the coarse timing bins shown as bars, us (the last bin is everything above).

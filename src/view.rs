@@ -4,7 +4,7 @@
 
 use serde_json::{json, Value};
 
-use super::CycleState;
+use crate::ipc::CycleState;
 
 pub use crate::contract::{controller_name, fault_name, mode_name, state_name};
 
@@ -26,7 +26,7 @@ pub fn to_json(s: &CycleState) -> Value {
 }
 
 /// What a link was told, in the operator's units (mm, deg), by its mode.
-pub fn setpoint_text(l: &super::LinkSample, swim_freq_hz: f64) -> String {
+pub fn setpoint_text(l: &crate::ipc::LinkSample, swim_freq_hz: f64) -> String {
     let sp = &l.setpoint;
     match l.mode {
         1 => format!(

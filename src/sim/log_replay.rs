@@ -26,7 +26,7 @@ use crate::contract::{InputSample, SCHEMA_VERSION};
 use crate::control::force::ControllerKind;
 use crate::daemon::config::{Config, ConfigError};
 use crate::daemon::cycle::{BuildError, CycleInput, Daemon, Params};
-use crate::ipc::log::{self, LogError};
+use crate::logger::mcap::{self, LogError};
 use crate::model::N_LINKS;
 
 /// Why a replay could not run.
@@ -203,7 +203,7 @@ pub fn load(paths: &[PathBuf]) -> Result<Log, ReplayError> {
         let first = out.cycles.len();
         // sample by sample: a long run's files never sit in memory as JSON
         let mut bad = None;
-        let r = log::scan(path, |v| {
+        let r = mcap::scan(path, |v| {
             match parse_sample(&v, path, out.cycles.len() - first) {
                 Ok(c) => {
                     out.cycles.push(c);

@@ -21,9 +21,9 @@ use std::time::{Duration, Instant};
 use serde_json::{json, Map, Value};
 use thiserror::Error;
 
-use super::view;
-use super::CycleState;
 use crate::contract::IdentStatus;
+use crate::ipc::CycleState;
+use crate::view;
 
 /// The MCAP topic of the state samples.
 pub const TOPIC: &str = "/finforce/state";
@@ -281,7 +281,10 @@ impl McapLog {
             .add_schema("finforce.CycleState", "jsonschema", &schema)
             .map_err(mcap_err)?;
         let mut meta = BTreeMap::new();
-        meta.insert("schema_version".into(), super::SCHEMA_VERSION.to_string());
+        meta.insert(
+            "schema_version".into(),
+            crate::ipc::SCHEMA_VERSION.to_string(),
+        );
         let cid = w.add_channel(sid, TOPIC, "json", &meta).map_err(mcap_err)?;
         let config_schema = json!({
             "type": "object",

@@ -1,7 +1,7 @@
 //! finlog's live view: the running daemon's state on a Foxglove WebSocket server (the Foxglove
 //! SDK crate `foxglove`, its `WebSocketServer`, subprotocol `foxglove.sdk.v1`), so that
 //! Foxglove shows the vehicle live as it shows finlog's files: topic `/finforce/state`, the
-//! same JSON messages and `jsonschema` schema as the MCAP files ([`super::log::state_schema`]),
+//! same JSON messages and `jsonschema` schema as the MCAP files ([`super::mcap::state_schema`]),
 //! decimated to a rate the operator sets ([`Decimator`]: the first sample of every 1/rate slot
 //! of the daemon's own time, so the rate is exact whatever the receive jitter).
 //!
@@ -9,7 +9,7 @@
 //! loop offers each sample; only a decimated sample is serialised, and only while a client is
 //! subscribed; the SDK's own threads send it, and a slow client's backlog drops messages
 //! instead of blocking the logger. The SDK's server listens on a random loopback address and
-//! a port the system picks; the operator's address is the gate's ([`super::live_gate`]: the `Origin`
+//! a port the system picks; the operator's address is the gate's ([`super::foxglove_gate`]: the `Origin`
 //! check, the client limit, the protocol's older name). Bound to loopback unless an address
 //! is given.
 
@@ -22,8 +22,10 @@ use foxglove::{
 };
 use thiserror::Error;
 
-use super::live_gate::{Gate, GatePolicy, MAX_CLIENTS_LIMIT};
-use super::{log::state_schema, view, CycleState};
+use super::foxglove_gate::{Gate, GatePolicy, MAX_CLIENTS_LIMIT};
+use super::mcap::state_schema;
+use crate::ipc::CycleState;
+use crate::view;
 
 /// Where the live view listens unless told otherwise: loopback only (Foxglove's usual port).
 pub const DEFAULT_BIND: &str = "127.0.0.1:8765";
@@ -89,7 +91,7 @@ pub fn policy(origins: &[String], max_clients: Option<usize>) -> Result<GatePoli
             return Err(LiveError::Origin { text: o.clone() });
         }
     }
-    let max_clients = max_clients.unwrap_or(super::live_gate::DEFAULT_MAX_CLIENTS);
+    let max_clients = max_clients.unwrap_or(super::foxglove_gate::DEFAULT_MAX_CLIENTS);
     if !(1..=MAX_CLIENTS_LIMIT).contains(&max_clients) {
         return Err(LiveError::MaxClients { n: max_clients });
     }
@@ -177,7 +179,7 @@ impl LiveView {
         let channel = ChannelBuilder::new(TOPIC)
             .message_encoding("json")
             .schema(Schema::new("finforce.CycleState", "jsonschema", schema))
-            .add_metadata("schema_version", &super::SCHEMA_VERSION.to_string())
+            .add_metadata("schema_version", &crate::ipc::SCHEMA_VERSION.to_string())
             .context(&ctx)
             .build_raw()
             .map_err(|e| start(e.to_string()))?;
