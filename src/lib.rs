@@ -1,12 +1,22 @@
 //! finforce: force control of the VCUUV robotic tuna's electro-hydraulic tail.
 //!
 //! Built on J. T. Peskin, *Force Control of Electro-Hydraulic Actuators in an Underwater
-//! Fish-Like Vehicle*, MIT M.Eng thesis, 1999. Layers, from the inside out:
+//! Fish-Like Vehicle*, MIT M.Eng thesis, 1999. Layers, from the inside out (each uses only the
+//! ones before it):
 //! - [`model`]: the plant's physics (pure, SI, allocation-free stepping);
-//! - [`control`]: references and force/position controllers (pure, `step` per period);
-//! - [`sim`]: the offline closed loop, its scenarios and metrics.
+//! - [`control`]: references, observers and force/position controllers (pure, `step` per
+//!   period);
+//! - [`can`]: the DBC's frames in SI, the bus trait and SocketCAN;
+//! - [`daemon`]: finforced's library: configuration, fault logic, the tail controller
+//!   ([`daemon::tail::TailController`]) and the cycle's I/O around it;
+//! - [`emu`]: the vehicle's CAN nodes around the plant (`finsim can`);
+//! - [`ipc`]: the iceoryx2 services (state, commands, configuration, audit) and the start-up;
+//! - [`logger`], [`monitor`], [`view`], [`remote`]: finlog's files and live view, finctl's
+//!   attach and views, the zenoh bridge;
+//! - [`sim`]: the offline studies (scenarios, sweeps, identification, fits, replay), all
+//!   through the daemon's tail controller.
 //!
-//! The binaries (`finsim`, later `finforced`, `finlog`, `finctl`) are thin wiring over these.
+//! The binaries (`finforced`, `finlog`, `finctl`, `finsim`) are thin wiring over these.
 
 // Physics and control index arrays by link number on purpose: `u[n]`, `links[n]`.
 #![allow(clippy::needless_range_loop)]
