@@ -470,7 +470,8 @@ impl LinkState {
         pl.force.step(&mut self.force, &force, dt)
     }
 
-    /// One cycle of link `n` (0-based).
+    /// One cycle of link `n` (0-based): the velocity estimate, the mode's command, the fade
+    /// from the last command, the output gate.
     pub fn step(
         &mut self,
         p: &LinkParams,
@@ -479,126 +480,21 @@ impl LinkState {
         inp: LinkInput,
         dt: f64,
     ) -> LinkOut {
-        let LinkInput {
-            t,
-            meas,
-            allowed,
-            supply_pa,
-            f_couple,
-            load,
-            gap,
-            ff,
-        } = inp;
         // the real time since the last cycle, s
-        let elapsed = dt * f64::from(gap.min(crate::control::observer::MAX_COAST) + 1);
-        let (f, x) = meas.unwrap_or(self.last_meas);
+        let elapsed = dt * f64::from(inp.gap.min(crate::control::observer::MAX_COAST) + 1);
+        let (f, x) = inp.meas.unwrap_or(self.last_meas);
         self.last_meas = (f, x);
-        // a started experiment ends when the link may not drive; one not yet started (a
-        // configuration's, before the inputs are healthy) waits
-        let started = self.ident.hold_m.is_some();
-        if !allowed
-            && self.mode == LinkMode::Ident
-            && self.ident.status == IdentStatus::Running
-            && started
-        {
-            self.end_experiment(p, IdentStatus::AbortedFault);
-        }
-        let drive = allowed && self.mode != LinkMode::Off;
-        if drive && !self.active {
-            self.vel = VelocityState::default();
-            self.restart(p);
-            self.u_from = 0.0;
-        }
-        self.active = drive;
+        let drive = self.admit(p, inp.allowed);
         let v = p.velocity.step(&mut self.vel, x, elapsed);
         let mut out = LinkOut {
             v_est: v,
             meas: (f, x),
-            f_couple,
+            f_couple: inp.f_couple,
             ..LinkOut::default()
         };
-        // what arc reads this cycle, its reference set by the mode
-        let arc_in = ArcInput {
-            reference: RefPreview::default(),
-            f_meas: f,
-            x_meas: x,
-            ps_pa: supply_pa,
-            u_applied: self.gate.last_u,
-            f_couple_n: f_couple,
-            load: None,
-            gap,
-            planned_speed_m_s: None,
-        };
-        let (u_raw, f_ref) = match self.mode {
-            LinkMode::Off => (0.0, None),
-            LinkMode::Position => {
-                let (th, thd) = swim.angle(n);
-                let x_ref = p.position_offset_m + th / p.ka_rad_per_m;
-                out.reference = x_ref;
-                match &p.position {
-                    None => {
-                        let u = p
-                            .pid
-                            .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed);
-                        (u, None)
-                    }
-                    Some(pl) => {
-                        let (u, diag) =
-                            self.position_over_force(pl, p, swim, n, arc_in, v, ff, (dt, elapsed));
-                        out.diag = diag;
-                        (u, None)
-                    }
-                }
-            }
-            LinkMode::Ident => match &p.ident {
-                Some(ip) => {
-                    let st = self.ident.step(ip, x, dt);
-                    out.reference = st.hold_m;
-                    let u = p.hold.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
-                    if let Some(why) = st.ended {
-                        self.end_experiment(p, why);
-                    }
-                    (u, None)
-                }
-                // validated: ident mode has its experiment
-                None => (0.0, None),
-            },
-            LinkMode::Force | LinkMode::Spring => {
-                let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
-                    (self.spring.preview(dt), self.spring.step(x, v, dt))
-                } else {
-                    (p.force_wave.preview(t, dt), p.force_wave.value(t))
-                };
-                let inp = ForceInput {
-                    f_ref: r,
-                    f_ref_dot: rd,
-                    f_meas: f,
-                    v,
-                    arc: ArcInput {
-                        reference: preview,
-                        load,
-                        ..arc_in
-                    },
-                };
-                let (u, diag) = p.force.step(&mut self.force, &inp, dt);
-                out.reference = r;
-                out.diag = diag;
-                (u, Some(r))
-            }
-        };
-        let u_cmd = if self.blend < 1.0 && drive {
-            self.blend = if p.fade_in_s > 0.0 {
-                (self.blend + dt / p.fade_in_s).min(1.0)
-            } else {
-                1.0
-            };
-            let a = self.blend;
-            (1.0 - a) * self.u_from + a * u_raw
-        } else {
-            u_raw
-        };
+        let (u_raw, f_ref) = self.command(p, swim, n, &inp, v, (dt, elapsed), &mut out);
         let g = GateInput {
-            u: u_cmd,
+            u: self.fade(p, u_raw, drive, dt),
             f_meas: f,
             x,
             f_ref,
@@ -617,8 +513,138 @@ impl LinkState {
             self.u_from = 0.0;
             self.active = false;
         }
-        out.power = self.power(p, swim, n, &out, (t, supply_pa, elapsed));
+        out.power = self.power(p, swim, n, &out, (inp.t, inp.supply_pa, elapsed));
         out
+    }
+
+    /// Whether the link drives this cycle: a started experiment ends when the link may not
+    /// drive (one not yet started, a configuration's before the inputs are healthy, waits); a
+    /// link that starts driving starts its estimators and controller afresh.
+    fn admit(&mut self, p: &LinkParams, allowed: bool) -> bool {
+        let started = self.ident.hold_m.is_some();
+        if !allowed
+            && self.mode == LinkMode::Ident
+            && self.ident.status == IdentStatus::Running
+            && started
+        {
+            self.end_experiment(p, IdentStatus::AbortedFault);
+        }
+        let drive = allowed && self.mode != LinkMode::Off;
+        if drive && !self.active {
+            self.vel = VelocityState::default();
+            self.restart(p);
+            self.u_from = 0.0;
+        }
+        self.active = drive;
+        drive
+    }
+
+    /// The mode's command before the gate, and the force reference the gate checks tracking
+    /// against (force modes); the reference and the force controller's diagnostics go to
+    /// `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn command(
+        &mut self,
+        p: &LinkParams,
+        swim: &SwimWave,
+        n: usize,
+        inp: &LinkInput,
+        v: f64,
+        (dt, elapsed): (f64, f64),
+        out: &mut LinkOut,
+    ) -> (f64, Option<f64>) {
+        let (f, x) = out.meas;
+        // what arc reads this cycle, its reference set by the mode
+        let arc_in = ArcInput {
+            reference: RefPreview::default(),
+            f_meas: f,
+            x_meas: x,
+            ps_pa: inp.supply_pa,
+            u_applied: self.gate.last_u,
+            f_couple_n: inp.f_couple,
+            load: None,
+            gap: inp.gap,
+            planned_speed_m_s: None,
+        };
+        match self.mode {
+            LinkMode::Off => (0.0, None),
+            LinkMode::Position => {
+                let (th, thd) = swim.angle(n);
+                let x_ref = p.position_offset_m + th / p.ka_rad_per_m;
+                out.reference = x_ref;
+                let u = match &p.position {
+                    None => p
+                        .pid
+                        .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed),
+                    Some(pl) => {
+                        let (u, diag) = self.position_over_force(
+                            pl,
+                            p,
+                            swim,
+                            n,
+                            arc_in,
+                            v,
+                            inp.ff,
+                            (dt, elapsed),
+                        );
+                        out.diag = diag;
+                        u
+                    }
+                };
+                (u, None)
+            }
+            LinkMode::Ident => match &p.ident {
+                Some(ip) => {
+                    let st = self.ident.step(ip, x, dt);
+                    out.reference = st.hold_m;
+                    let u = p.hold.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
+                    if let Some(why) = st.ended {
+                        self.end_experiment(p, why);
+                    }
+                    (u, None)
+                }
+                // validated: ident mode has its experiment
+                None => (0.0, None),
+            },
+            LinkMode::Force | LinkMode::Spring => {
+                let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
+                    (self.spring.preview(dt), self.spring.step(x, v, dt))
+                } else {
+                    (p.force_wave.preview(inp.t, dt), p.force_wave.value(inp.t))
+                };
+                let force = ForceInput {
+                    f_ref: r,
+                    f_ref_dot: rd,
+                    f_meas: f,
+                    v,
+                    arc: ArcInput {
+                        reference: preview,
+                        load: inp.load,
+                        ..arc_in
+                    },
+                };
+                let (u, diag) = p.force.step(&mut self.force, &force, dt);
+                out.reference = r;
+                out.diag = diag;
+                (u, Some(r))
+            }
+        }
+    }
+
+    /// The command faded in from the last one over the fade-in time after a change of mode
+    /// (or a start), while the link drives.
+    fn fade(&mut self, p: &LinkParams, u_raw: f64, drive: bool, dt: f64) -> f64 {
+        if self.blend < 1.0 && drive {
+            self.blend = if p.fade_in_s > 0.0 {
+                (self.blend + dt / p.fade_in_s).min(1.0)
+            } else {
+                1.0
+            };
+            let a = self.blend;
+            (1.0 - a) * self.u_from + a * u_raw
+        } else {
+            u_raw
+        }
     }
 
     /// This cycle's power figures: the force measured, the velocity of `arc`'s observer where
