@@ -278,68 +278,15 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
 ) -> CycleReport {
     let t_wake = clock.now();
     let gap = std::mem::take(&mut d.gap);
-    let p = d.tail.params();
-    let dt = p.dt;
-    let cycle16 = d.tail.cycles() as u16;
-    let alive = alive_of(cycle16);
-    let sync = Msg::Sync(Sync {
-        cycle: cycle16,
-        period_s: dt,
-    });
-    let sync_frame = codec::encode(&sync, 0).expect("a validated rate encodes");
-    let sync_sys = SystemTime::now();
-    let synced = send_or_count(d, bus, &sync_frame);
-    let p = d.tail.params();
-    let t_sync = clock.now();
-    // without a SYNC out nothing answers: take only what is queued
-    let deadline = if synced {
-        clock.receive_deadline(t_sync, p.receive_deadline)
-    } else {
-        t_sync
-    };
-    let max_age = (!clock.lockstep()).then_some(p.receive_deadline);
-    let inp =
-        d.rx.collect(bus, deadline, alive, sync_sys, max_age, p.hpu_min_pa);
-    if let Some(k) = inp.bus_error {
-        d.bus.record(k, d.tail.cycles());
-    }
+    let alive = alive_of(d.tail.cycles() as u16);
+    let (input, t_sync) = receive(d, bus, clock, (req, gap, neutral));
     let t_in = clock.now();
-    let input = CycleInput {
-        sensor: inp.sensor.map(|s| s.map(|s| (s.force_n, s.position_m))),
-        supply_pa: inp.hpu.map(|h| h.supply_pa),
-        valve_active: inp.valve.map(|v| v.active),
-        checks: inp.health,
-        req,
-        gap,
-        neutral,
-    };
     let cmds = d.control(&input);
     let t_computed = clock.now();
-    let u = cmds.outs.map(|o| o.u);
-    for v in ValveCmd::pairs(&u, &cmds.enable) {
-        let f = codec::encode(&Msg::ValveCmd(v), alive).unwrap_or_else(|_| {
-            let safe = ValveCmd {
-                spool: [0.0; 2],
-                enable: [false; 2],
-                ..v
-            };
-            codec::encode(&Msg::ValveCmd(safe), alive).expect("neutral encodes")
-        });
-        send_or_count(d, bus, &f);
-    }
+    send_commands(d, bus, &cmds, alive);
     let state_code = d.state_code(neutral);
     if neutral || cmds.cycle.is_multiple_of(d.heartbeat_every) {
-        let hb = Heartbeat {
-            state: state_code,
-            fault_code: (0..N_LINKS)
-                .find_map(|n| d.tail.supervisor().code(n))
-                .map_or(0, |c| c as u8),
-            modes: std::array::from_fn(|n| LinkMode::wire(d.tail.link(n).mode())),
-            link_fault: std::array::from_fn(|n| d.tail.supervisor().code(n).is_some()),
-        };
-        let f = codec::encode(&Msg::Heartbeat(hb), d.heartbeat_alive).expect("heartbeat encodes");
-        d.heartbeat_alive = (d.heartbeat_alive + 1) & 0x0F;
-        send_or_count(d, bus, &f);
+        send_heartbeat(d, bus, state_code);
     }
     let t_sent = clock.now();
     let wake = t_wake.saturating_duration_since(scheduled);
@@ -357,6 +304,81 @@ pub fn run_cycle<B: CanBus, C: Clock + ?Sized, P: Publisher>(
         healthy: cmds.healthy,
         state,
     }
+}
+
+/// Send SYNC, then collect and check the node frames until all came or the receive deadline
+/// passed: the cycle's input, and when SYNC went out.
+fn receive<B: CanBus, C: Clock + ?Sized>(
+    d: &mut Daemon,
+    bus: &mut B,
+    clock: &mut C,
+    (req, gap, neutral): (Requests, u32, bool),
+) -> (CycleInput, Instant) {
+    let cycle16 = d.tail.cycles() as u16;
+    let sync = Msg::Sync(Sync {
+        cycle: cycle16,
+        period_s: d.tail.params().dt,
+    });
+    let sync_frame = codec::encode(&sync, 0).expect("a validated rate encodes");
+    let sync_sys = SystemTime::now();
+    let synced = send_or_count(d, bus, &sync_frame);
+    let p = d.tail.params();
+    let t_sync = clock.now();
+    // without a SYNC out nothing answers: take only what is queued
+    let deadline = if synced {
+        clock.receive_deadline(t_sync, p.receive_deadline)
+    } else {
+        t_sync
+    };
+    let max_age = (!clock.lockstep()).then_some(p.receive_deadline);
+    let alive = alive_of(cycle16);
+    let inp =
+        d.rx.collect(bus, deadline, alive, sync_sys, max_age, p.hpu_min_pa);
+    if let Some(k) = inp.bus_error {
+        d.bus.record(k, d.tail.cycles());
+    }
+    let input = CycleInput {
+        sensor: inp.sensor.map(|s| s.map(|s| (s.force_n, s.position_m))),
+        supply_pa: inp.hpu.map(|h| h.supply_pa),
+        valve_active: inp.valve.map(|v| v.active),
+        checks: inp.health,
+        req,
+        gap,
+        neutral,
+    };
+    (input, t_sync)
+}
+
+/// Both `VALVE_CMD_*` frames (a command that cannot be encoded goes out neutral).
+fn send_commands<B: CanBus>(d: &mut Daemon, bus: &mut B, cmds: &Commands, alive: u8) {
+    let u = cmds.outs.map(|o| o.u);
+    for v in ValveCmd::pairs(&u, &cmds.enable) {
+        let f = codec::encode(&Msg::ValveCmd(v), alive).unwrap_or_else(|_| {
+            let safe = ValveCmd {
+                spool: [0.0; 2],
+                enable: [false; 2],
+                ..v
+            };
+            codec::encode(&Msg::ValveCmd(safe), alive).expect("neutral encodes")
+        });
+        send_or_count(d, bus, &f);
+    }
+}
+
+/// `FINFORCED_STATUS`: the daemon's state, the first latched fault, the links' modes.
+fn send_heartbeat<B: CanBus>(d: &mut Daemon, bus: &mut B, state: DaemonState) {
+    let sup = d.tail.supervisor();
+    let hb = Heartbeat {
+        state,
+        fault_code: (0..N_LINKS)
+            .find_map(|n| sup.code(n))
+            .map_or(0, |c| c as u8),
+        modes: std::array::from_fn(|n| LinkMode::wire(d.tail.link(n).mode())),
+        link_fault: std::array::from_fn(|n| sup.code(n).is_some()),
+    };
+    let f = codec::encode(&Msg::Heartbeat(hb), d.heartbeat_alive).expect("heartbeat encodes");
+    d.heartbeat_alive = (d.heartbeat_alive + 1) & 0x0F;
+    send_or_count(d, bus, &f);
 }
 
 fn fill_state(
