@@ -121,6 +121,40 @@ fn main() -> ExitCode {
     }
 }
 
+/// `--check-config`: the configuration's summary and its notes.
+fn check_config(args: &Args, cfg: &Config) -> Result<()> {
+    println!(
+        "{}: valid: {} at {} Hz, links {:?}",
+        args.config().display(),
+        cfg.interface,
+        cfg.rate_hz,
+        cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
+    );
+    for a in cfg.advisories() {
+        println!("{}: note: {a}", args.config().display());
+    }
+    Ok(())
+}
+
+/// The CPU wake-up latency request, held open for the run (closing the file lifts it); a
+/// refusal is a warning that names the fix.
+fn wakeup_latency(args: &Args, cfg: &Config) -> Option<std::fs::File> {
+    match cfg.rt.cpu_wakeup_latency_us {
+        Some(us) if !args.lockstep => match rt::hold_cpu_wakeup_latency(us) {
+            Ok(f) => Some(f),
+            Err(e) => {
+                warn!(
+                    "CPU wake-up latency of {us} us not requested (/dev/cpu_dma_latency: {e}): \
+                     wake-ups pay deep idle exits; install systemd/60-finforce.rules or set \
+                     rt.cpu_wakeup_latency_us = \"off\""
+                );
+                None
+            }
+        },
+        _ => None,
+    }
+}
+
 fn daemon(args: &Args) -> Result<()> {
     if args.reference {
         print!("{}", finforce::daemon::reference::markdown());
@@ -130,17 +164,7 @@ fn daemon(args: &Args) -> Result<()> {
     let cfg = load(args)?;
     let params = Box::new(Params::build(&cfg)?);
     if args.check_config {
-        println!(
-            "{}: valid: {} at {} Hz, links {:?}",
-            args.config().display(),
-            cfg.interface,
-            cfg.rate_hz,
-            cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
-        );
-        for a in cfg.advisories() {
-            println!("{}: note: {a}", args.config().display());
-        }
-        return Ok(());
+        return check_config(args, &cfg);
     }
     for a in cfg.advisories() {
         warn!("{}: {a}", args.config().display());
@@ -155,20 +179,7 @@ fn daemon(args: &Args) -> Result<()> {
         refused.push(e.to_string());
     }
     // held open for the whole run: closing it lifts the request
-    let _wakeup = match cfg.rt.cpu_wakeup_latency_us {
-        Some(us) if !args.lockstep => match rt::hold_cpu_wakeup_latency(us) {
-            Ok(f) => Some(f),
-            Err(e) => {
-                warn!(
-                    "CPU wake-up latency of {us} us not requested (/dev/cpu_dma_latency: {e}): \
-                     wake-ups pay deep idle exits; install systemd/60-finforce.rules or set \
-                     rt.cpu_wakeup_latency_us = \"off\""
-                );
-                None
-            }
-        },
-        _ => None,
-    };
+    let _wakeup = wakeup_latency(args, &cfg);
     let ctl = Arc::new(Control::default());
     // the control thread and the relay's must not take signals: they are spawned with them
     // blocked (they inherit the mask), then signal-hook handles them here
@@ -203,6 +214,16 @@ fn daemon(args: &Args) -> Result<()> {
     desk.close(&ctl);
     let done = handle.join()?;
     supervised?;
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    // after the last cycle: the viewers get it too
+    let r = relay.stop();
+    log_end(&done, &r);
+    Ok(())
+}
+
+/// The run's end in the log: the loggers' pace, cycles and overruns, the relay, the bus and
+/// every link's input checks.
+fn log_end(done: &launch::Finished, r: &ipc::relay::RelayStats) {
     if let Some(p) = done.pace.filter(|p| p.held > 0) {
         info!(
             "lock-step: {} cycle(s) waited for a logger, {:.1} s in all; {} logger(s) given up",
@@ -212,9 +233,6 @@ fn daemon(args: &Args) -> Result<()> {
         );
     }
     let summary = done.summary;
-    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
-    // after the last cycle: the viewers get it too
-    let r = relay.stop();
     info!(
         "stopped after {} cycles, {} overruns; last valve commands neutral",
         summary.cycles, summary.overruns
@@ -247,7 +265,6 @@ fn daemon(args: &Args) -> Result<()> {
             c.range
         );
     }
-    Ok(())
 }
 
 /// Block (or unblock) the signals the main thread handles, for the calling thread.

@@ -390,46 +390,7 @@ fn fill_state(
     wake: Option<Duration>,
 ) -> CycleState {
     let p = d.tail.params();
-    let links = std::array::from_fn(|n| {
-        let o = &cmds.outs[n];
-        let mode = d.tail.link(n).mode();
-        let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
-        LinkSample {
-            mode: mode.code(),
-            controller: controller_code(p.links[n].kind),
-            fault: d.tail.supervisor().code(n).map_or(0, |c| c as u8),
-            gate: o.flags.bits(),
-            input_ok: u8::from(input.sensor[n].is_some()),
-            _pad: [0; 3],
-            force_n: o.meas.0,
-            position_m: o.meas.1,
-            velocity_m_s: o.v_est,
-            load_pressure_pa: o.meas.0 / p.area_m2[n],
-            reference: o.reference,
-            error_n: if force_mode {
-                o.reference - o.meas.0
-            } else {
-                0.0
-            },
-            u: o.u,
-            s_pa: o.diag.s,
-            phi_pa: o.diag.phi,
-            checks: d.rx.counters.link[n],
-            setpoint: setpoint(p, n),
-            arc: ArcSample {
-                v_obs_m_s: o.diag.arc.v,
-                disturbance_n_s: o.diag.arc.dist_n_s,
-                rho1: o.diag.arc.rho[0],
-                rho2: o.diag.arc.rho[1],
-                coulomb_n: o.diag.arc.coulomb_n,
-                coupling_n: o.f_couple,
-                u_ff: o.diag.arc.u_ff,
-                u_fb: o.diag.arc.u_fb,
-            },
-            ident: ident_sample(d.tail.link(n), &p.links[n]),
-            power: o.power,
-        }
-    });
+    let links = std::array::from_fn(|n| link_sample(d, input, cmds, n));
     CycleState {
         schema: SCHEMA_VERSION,
         state: code as u8,
@@ -457,6 +418,49 @@ fn fill_state(
         period_s: p.dt,
         inputs: input.sample(),
         published_mono_ns: 0,
+    }
+}
+
+/// Link `n`'s part of the published state.
+fn link_sample(d: &Daemon, input: &CycleInput, cmds: &Commands, n: usize) -> LinkSample {
+    let p = d.tail.params();
+    let o = &cmds.outs[n];
+    let mode = d.tail.link(n).mode();
+    let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
+    LinkSample {
+        mode: mode.code(),
+        controller: controller_code(p.links[n].kind),
+        fault: d.tail.supervisor().code(n).map_or(0, |c| c as u8),
+        gate: o.flags.bits(),
+        input_ok: u8::from(input.sensor[n].is_some()),
+        _pad: [0; 3],
+        force_n: o.meas.0,
+        position_m: o.meas.1,
+        velocity_m_s: o.v_est,
+        load_pressure_pa: o.meas.0 / p.area_m2[n],
+        reference: o.reference,
+        error_n: if force_mode {
+            o.reference - o.meas.0
+        } else {
+            0.0
+        },
+        u: o.u,
+        s_pa: o.diag.s,
+        phi_pa: o.diag.phi,
+        checks: d.rx.counters.link[n],
+        setpoint: setpoint(p, n),
+        arc: ArcSample {
+            v_obs_m_s: o.diag.arc.v,
+            disturbance_n_s: o.diag.arc.dist_n_s,
+            rho1: o.diag.arc.rho[0],
+            rho2: o.diag.arc.rho[1],
+            coulomb_n: o.diag.arc.coulomb_n,
+            coupling_n: o.f_couple,
+            u_ff: o.diag.arc.u_ff,
+            u_fb: o.diag.arc.u_fb,
+        },
+        ident: ident_sample(d.tail.link(n), &p.links[n]),
+        power: o.power,
     }
 }
 
