@@ -165,7 +165,7 @@ impl ForceController {
                 let (u, arc) = p.step(&mut st.arc, &inp.arc);
                 let diag = ForceDiag {
                     u_hat: arc.u_ff,
-                    arc,
+                    arc: Some(arc),
                     ..ForceDiag::default()
                 };
                 (u, diag)

@@ -54,6 +54,6 @@ pub struct ForceDiag {
     pub u_hat: f64,
     /// Switching gain `K`.
     pub k: f64,
-    /// `arc`'s diagnostics (zero for the others).
-    pub arc: arc::ArcDiag,
+    /// `arc`'s diagnostics, when `arc` ran.
+    pub arc: Option<arc::ArcDiag>,
 }

@@ -425,6 +425,8 @@ fn fill_state(
 fn link_sample(d: &Daemon, input: &CycleInput, cmds: &Commands, n: usize) -> LinkSample {
     let p = d.tail.params();
     let o = &cmds.outs[n];
+    // the published layout is fixed: zero where arc did not run
+    let arc = o.diag.arc.unwrap_or_default();
     let mode = d.tail.link(n).mode();
     let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
     LinkSample {
@@ -450,14 +452,14 @@ fn link_sample(d: &Daemon, input: &CycleInput, cmds: &Commands, n: usize) -> Lin
         checks: d.rx.counters.link[n],
         setpoint: setpoint(p, n),
         arc: ArcSample {
-            v_obs_m_s: o.diag.arc.v,
-            disturbance_n_s: o.diag.arc.dist_n_s,
-            rho1: o.diag.arc.rho[0],
-            rho2: o.diag.arc.rho[1],
-            coulomb_n: o.diag.arc.coulomb_n,
+            v_obs_m_s: arc.v,
+            disturbance_n_s: arc.dist_n_s,
+            rho1: arc.rho[0],
+            rho2: arc.rho[1],
+            coulomb_n: arc.coulomb_n,
             coupling_n: o.f_couple,
-            u_ff: o.diag.arc.u_ff,
-            u_fb: o.diag.arc.u_fb,
+            u_ff: arc.u_ff,
+            u_fb: arc.u_fb,
         },
         ident: ident_sample(d.tail.link(n), &p.links[n]),
         power: o.power,

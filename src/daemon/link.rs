@@ -310,7 +310,7 @@ pub struct LinkOut {
 
 impl LinkOut {
     fn finite(&self) -> bool {
-        let a = &self.diag.arc;
+        let a = self.diag.arc.unwrap_or_default();
         [
             self.u,
             self.reference,
@@ -664,7 +664,7 @@ impl LinkState {
             LinkMode::Off | LinkMode::Ident => (false, None),
         };
         let v = if arc_runs && !out.non_finite {
-            out.diag.arc.v
+            out.diag.arc.map_or(out.v_est, |a| a.v)
         } else {
             out.v_est
         };

@@ -162,7 +162,7 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
             phi_pa: out.phi_pa,
             supply_pa: plant.hpu.supply(&st.hpu),
             neighbor_x_m: scn.neighbor.map_or(0.0, |nb| st.x(nb.link - 1)),
-            rho: out.diag.arc.rho,
+            rho: out.diag.arc.map_or([0.0; 2], |a| a.rho),
             power: out.power,
         });
         let rep = plant.step(&mut st, &out.u, dt);

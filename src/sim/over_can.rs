@@ -138,7 +138,7 @@ pub fn drive<B: CanBus>(
             phi_pa: out.phi_pa,
             supply_pa: meas.supply_pa,
             neighbor_x_m: scn.neighbor.map_or(0.0, |nb| meas.position_m[nb.link - 1]),
-            rho: out.diag.arc.rho,
+            rho: out.diag.arc.map_or([0.0; 2], |a| a.rho),
             power: out.power,
         });
     }

@@ -32,7 +32,7 @@ fn rho_trace(s: &Scenario) -> Vec<[f64; 2]> {
             let meas = plant.measure(&st, &mut rng);
             let out = ctl.step(&meas);
             plant.step(&mut st, &out.u, ctl.dt());
-            out.diag.arc.rho
+            out.diag.arc.expect("arc ran").rho
         })
         .collect()
 }
