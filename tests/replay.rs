@@ -212,10 +212,11 @@ fn a_log_that_cannot_replay_exactly_says_why() {
 }
 
 /// The tail controller is composed once: the daemon's cycle across the bus (codec, receiver,
-/// fault logic around it), `finsim config`'s offline loop (a [`TailController`] on the
-/// configuration's [`Params`]) and `finsim run`'s scenario loop ([`ScenarioController`] on
-/// the scenario's study of that configuration) compute the same commands, bit for bit, from
-/// the same inputs.
+/// fault logic around it), the controller `finsim config` steps (a [`TailController`] on the
+/// configuration's [`Params`]) and the one `finsim run` steps ([`ScenarioController`] on the
+/// scenario's study of that configuration) compute the same commands, bit for bit, from the
+/// same inputs. (The offline loops hand it their plant's readings as an input whose every
+/// frame passed, `CycleInput::measured`: its own unit test.)
 #[test]
 fn the_daemon_finsim_config_and_finsim_run_command_alike() {
     use finforce::daemon::cycle::{CycleInput, TailController};

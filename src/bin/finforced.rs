@@ -213,6 +213,7 @@ fn daemon(args: &Args) -> Result<()> {
     let supervised = supervise(args, &mut desk, &ctl, &mut signals, &handle);
     desk.close(&ctl);
     let done = handle.join()?;
+    log_pace(&done);
     supervised?;
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     // after the last cycle: the viewers get it too
@@ -221,9 +222,8 @@ fn daemon(args: &Args) -> Result<()> {
     Ok(())
 }
 
-/// The run's end in the log: the loggers' pace, cycles and overruns, the relay, the bus and
-/// every link's input checks.
-fn log_end(done: &launch::Finished, r: &ipc::relay::RelayStats) {
+/// How long a lock-step loop waited for its loggers (logged however the run ended).
+fn log_pace(done: &launch::Finished) {
     if let Some(p) = done.pace.filter(|p| p.held > 0) {
         info!(
             "lock-step: {} cycle(s) waited for a logger, {:.1} s in all; {} logger(s) given up",
@@ -232,6 +232,11 @@ fn log_end(done: &launch::Finished, r: &ipc::relay::RelayStats) {
             p.given_up
         );
     }
+}
+
+/// The run's end in the log: cycles and overruns, the relay, the bus and
+/// every link's input checks.
+fn log_end(done: &launch::Finished, r: &ipc::relay::RelayStats) {
     let summary = done.summary;
     info!(
         "stopped after {} cycles, {} overruns; last valve commands neutral",

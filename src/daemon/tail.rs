@@ -244,3 +244,23 @@ fn position_feedforward(
     });
     p.inverse.feedforward(&motion, dt)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_measured_input_is_a_healthy_cycle_of_the_readings() {
+        let meas = Measurement {
+            force_n: [1.0, 2.0, 3.0, 4.0],
+            position_m: [0.1, 0.2, 0.3, 0.4],
+            supply_pa: 8.0e6,
+        };
+        let i = CycleInput::measured(&meas);
+        assert_eq!(i.sensor[2], Some((3.0, 0.3)));
+        assert_eq!(i.supply_pa, Some(8.0e6));
+        assert_eq!(i.checks, Default::default());
+        assert_eq!(i.req, Default::default());
+        assert!(!i.neutral && i.gap == 0 && i.valve_active.is_none());
+    }
+}

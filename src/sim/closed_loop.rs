@@ -110,6 +110,12 @@ impl ScenarioController {
         self.fl
     }
 
+    /// A link whose fault the daemon's fault logic latched (a non-finite computation: the
+    /// study's gates have no soft or tracking limit), and the fault.
+    pub fn fault(&self) -> Option<(usize, crate::contract::FaultCode)> {
+        (0..N_LINKS).find_map(|n| self.tail.supervisor().code(n).map(|c| (n, c)))
+    }
+
     /// The next period: measurements in, valve commands out.
     pub fn step(&mut self, meas: &Measurement) -> ControlOut {
         self.step_input(&CycleInput::measured(meas))
@@ -167,7 +173,7 @@ pub fn run_on(scn: &Scenario, plant: &PlantParams) -> Result<Run, SimError> {
         });
         let rep = plant.step(&mut st, &out.u, dt);
         let runaway = (0..N_LINKS).any(|n| st.pu(n).abs() > 1.5 * plant.hpu.nominal_pa());
-        if rep.diverged || runaway || rep.end_stop.iter().any(|&h| h) {
+        if rep.diverged || runaway || rep.end_stop.iter().any(|&h| h) || ctl.fault().is_some() {
             stable = false;
         }
         if rep.diverged {

@@ -39,6 +39,11 @@ pub struct LinkFigures {
     pub u_rms_step: f64,
     /// Largest valve step per cycle.
     pub u_max_step: f64,
+    /// The fault the daemon's fault logic latched on this link, if any (the valve is neutral
+    /// from then on, and the figures after it are of a neutral valve).
+    pub fault: Option<&'static str>,
+    /// When it latched, s.
+    pub fault_at_s: Option<f64>,
 }
 
 /// A configuration's run.
@@ -82,10 +87,16 @@ pub fn run_config(
     let mut last_u = [0.0; N_LINKS];
     let steps = (duration_s / dt).round() as usize;
     let mut stable = true;
+    let mut faults: [Option<(&'static str, f64)>; N_LINKS] = [None; N_LINKS];
     for k in 0..steps {
         let t = k as f64 * dt;
         let meas = plant.measure(&st, &mut rng);
         let outs = tail.step(&CycleInput::measured(&meas)).outs;
+        for (n, f) in faults.iter_mut().enumerate() {
+            if f.is_none() {
+                *f = tail.supervisor().code(n).map(|c| (c.name(), t));
+            }
+        }
         if t >= settle_s {
             for n in 0..N_LINKS {
                 let o = &outs[n];
@@ -129,6 +140,8 @@ pub fn run_config(
             saturation_fraction: a.sat as f64 / m,
             u_rms_step: (a.du2 / m).sqrt(),
             u_max_step: a.du_max,
+            fault: faults[n].map(|f| f.0),
+            fault_at_s: faults[n].map(|f| f.1),
         }
     });
     let stable = stable && figures.iter().all(|f| f.rms_error.is_finite());
@@ -136,4 +149,26 @@ pub fn run_config(
         links: figures,
         stable,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fault_the_daemon_latches_is_reported_with_its_time() {
+        let mut cfg = Config::example();
+        // a spring that cannot track within 0.01 N for one cycle faults at once
+        cfg.safety.tracking_limit_n = 0.01;
+        cfg.safety.tracking_cycles = 1;
+        let r = run_config(&cfg, 1.0, 0.5, 1).unwrap();
+        assert_eq!(r.links[2].fault, Some("tracking-limit"));
+        assert!(
+            r.links[2].fault_at_s.is_some_and(|t| t < 0.5),
+            "{:?}",
+            r.links[2]
+        );
+        let clean = run_config(&Config::example(), 1.0, 0.5, 1).unwrap();
+        assert!(clean.links.iter().all(|l| l.fault.is_none()));
+    }
 }

@@ -377,6 +377,13 @@ fn config_run(
                 100.0 * l.saturation_fraction,
                 l.u_rms_step
             )?;
+            if let (Some(f), Some(at)) = (l.fault, l.fault_at_s) {
+                outln!(
+                    "link {} FAULT {f} latched at {at:.2} s: from then on its valve is neutral and \
+                     its figures are of a neutral valve",
+                    n + 1
+                )?;
+            }
         }
     }
     Ok(())
