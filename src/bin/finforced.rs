@@ -218,6 +218,10 @@ fn daemon(args: &Args) -> Result<()> {
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     // after the last cycle: the viewers get it too
     let r = relay.stop();
+    // every iceoryx2 service of this process is gone before the last line says so: a
+    // supervisor that kills the process once it read "stopped after" cannot leave a service
+    // half removed for the next daemon
+    drop(desk);
     log_end(&done, &r);
     Ok(())
 }
