@@ -43,10 +43,10 @@ struct Field {
     doc: String,
 }
 
-/// The fields of `pub struct NAME` in `src`, in order, with their doc comments.
-fn fields(src: &str, name: &str) -> Vec<Field> {
-    let head = format!("pub struct {name} {{");
-    let Some(start) = src.find(&head) else {
+/// The items of the block that opens with `head` in `src` (a struct's fields, an enum's
+/// variants), in order, each line after its doc comment handed to `item` with that comment.
+fn documented<T>(src: &str, head: &str, mut item: impl FnMut(&str, String) -> Option<T>) -> Vec<T> {
+    let Some(start) = src.find(head) else {
         return vec![];
     };
     let mut out = vec![];
@@ -61,17 +61,23 @@ fn fields(src: &str, name: &str) -> Vec<Field> {
                 doc.push(' ');
             }
             doc.push_str(d.trim());
-        } else if let Some(decl) = l.strip_prefix("pub ") {
-            if let Some((n, ty)) = decl.split_once(':') {
-                out.push(Field {
-                    name: n.trim().to_string(),
-                    ty: ty.trim().trim_end_matches(',').to_string(),
-                    doc: std::mem::take(&mut doc),
-                });
-            }
+        } else if !l.starts_with("#[") && !l.is_empty() {
+            out.extend(item(l, std::mem::take(&mut doc)));
         }
     }
     out
+}
+
+/// The fields of `pub struct NAME` in `src`, in order, with their doc comments.
+fn fields(src: &str, name: &str) -> Vec<Field> {
+    documented(src, &format!("pub struct {name} {{"), |l, doc| {
+        let (n, ty) = l.strip_prefix("pub ")?.split_once(':')?;
+        Some(Field {
+            name: n.trim().to_string(),
+            ty: ty.trim().trim_end_matches(',').to_string(),
+            doc,
+        })
+    })
 }
 
 /// The example as a TOML tree, with empty `ident` and (the nominal) `estimates` tables on the
@@ -424,27 +430,10 @@ fn faults(s: &mut String) {
 
 /// (variant, doc) of `pub enum NAME` in `src`.
 fn variant_docs(src: &str, name: &str) -> Vec<(String, String)> {
-    let head = format!("pub enum {name} {{");
-    let Some(start) = src.find(&head) else {
-        return vec![];
-    };
-    let mut out = vec![];
-    let mut doc = String::new();
-    for line in src[start + head.len()..].lines() {
-        let l = line.trim();
-        if l == "}" {
-            break;
-        }
-        if let Some(d) = l.strip_prefix("///") {
-            if !doc.is_empty() {
-                doc.push(' ');
-            }
-            doc.push_str(d.trim());
-        } else if let Some((n, _)) = l.split_once('=') {
-            out.push((n.trim().to_string(), std::mem::take(&mut doc)));
-        }
-    }
-    out
+    documented(src, &format!("pub enum {name} {{"), |l, doc| {
+        let (n, _) = l.split_once('=')?;
+        Some((n.trim().to_string(), doc))
+    })
 }
 
 #[cfg(test)]
