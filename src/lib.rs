@@ -28,6 +28,7 @@ pub mod csv;
 pub mod daemon;
 pub mod emu;
 pub mod files;
+pub mod flat;
 pub mod ipc;
 pub mod logger;
 pub mod model;

@@ -394,10 +394,12 @@ fn experiment_config(duration_s: f64) -> Config {
     for n in [0, 1, 3] {
         cfg.link[n].mode = finforce::contract::LinkMode::Off;
     }
-    let exp = finforce::daemon::ident::IdentConfig {
-        duration_s,
-        ..Default::default()
-    };
+    let exp = finforce::daemon::ident::IdentConfig::from_excitation(
+        finforce::control::excitation::ExcitationConfig {
+            duration_s,
+            ..Default::default()
+        },
+    );
     finforce::sim::ident_run::with_experiment(&cfg, 2, exp)
 }
 

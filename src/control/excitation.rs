@@ -69,10 +69,10 @@ impl Signal {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExcitationConfig {
-    /// Shape.
+    /// Shape: chirp, multisine or steps.
     #[serde(default)]
     pub signal: Signal,
-    /// Amplitude, fraction of full spool stroke.
+    /// Amplitude, fraction of full spool stroke (at most `safety.u_max`).
     #[serde(default = "d_amp")]
     pub amp: f64,
     /// Lowest frequency (chirp, multisine), Hz.
@@ -83,8 +83,8 @@ pub struct ExcitationConfig {
     pub f1_hz: f64,
     /// Amplitude at `f1_hz` (chirp, multisine), fraction of full stroke: the amplitude
     /// follows the frequency geometrically from `amp` at `f0_hz` (the force a valve opening
-    /// makes falls with frequency, and the overlap swallows small openings). None: `amp`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// makes falls with frequency, and the overlap swallows small openings).
+    #[serde(default = "d_amp_f1")]
     pub amp_f1: Option<f64>,
     /// Each step's hold (steps), s.
     #[serde(default = "d_step")]
@@ -103,6 +103,9 @@ fn d_f0() -> f64 {
 fn d_f1() -> f64 {
     40.0
 }
+fn d_amp_f1() -> Option<f64> {
+    Some(0.3)
+}
 fn d_step() -> f64 {
     0.25
 }
@@ -117,7 +120,7 @@ impl Default for ExcitationConfig {
             amp: d_amp(),
             f0_hz: d_f0(),
             f1_hz: d_f1(),
-            amp_f1: Some(0.3),
+            amp_f1: d_amp_f1(),
             step_s: d_step(),
             duration_s: d_duration(),
         }

@@ -43,21 +43,32 @@ impl Estimates {
 
 /// A link's `estimates = { ... }` in the configuration: the hydraulics every force controller
 /// uses ([`Estimates`]) and, optionally, what an identification measured beyond them
-/// (`finsim fit` writes all of it), which replaces the plant description's value in `arc`'s
-/// model. Unknown keys are errors.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// ([`Identified`]; `finsim fit` writes all of it), which replaces the plant description's
+/// value in `arc`'s model. One flat table; unknown keys are errors ([`crate::flat`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LinkEstimates {
-    /// Piston area `A_E`, m^2.
-    pub area_m2: f64,
-    /// Valve flow constant `KtE`, m^3/s/sqrt(Pa).
-    pub kt: f64,
-    /// Supply pressure `PsE`, Pa.
-    pub ps_pa: f64,
-    /// Fluid volume `Vt`, m^3.
-    pub volume_m3: f64,
-    /// Effective bulk modulus `Be`, Pa.
-    pub bulk_modulus_pa: f64,
+    /// The hydraulic estimates.
+    #[serde(flatten)]
+    pub hydraulics: Estimates,
+    /// What an identification measured beyond them.
+    #[serde(flatten)]
+    pub identified: Identified,
+}
+
+impl<'de> Deserialize<'de> for LinkEstimates {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        crate::flat::split(d).map(|(identified, hydraulics)| Self {
+            hydraulics,
+            identified,
+        })
+    }
+}
+
+/// What an identification measured beyond the hydraulic [`Estimates`]; each replaces the
+/// plant description's value in `arc`'s model, and a key left out keeps it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Identified {
     /// Spool overlap, fraction of full stroke.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dead_zone: Option<f64>,
@@ -76,43 +87,33 @@ impl LinkEstimates {
     /// The hydraulics only, everything else from the plant description.
     pub fn hydraulic(e: Estimates) -> Self {
         Self {
-            area_m2: e.area_m2,
-            kt: e.kt,
-            ps_pa: e.ps_pa,
-            volume_m3: e.volume_m3,
-            bulk_modulus_pa: e.bulk_modulus_pa,
-            dead_zone: None,
-            spool_hz: None,
-            spool_damping: None,
-            coulomb_n: None,
-        }
-    }
-
-    /// The hydraulic estimates.
-    pub fn hydraulics(&self) -> Estimates {
-        Estimates {
-            area_m2: self.area_m2,
-            kt: self.kt,
-            ps_pa: self.ps_pa,
-            volume_m3: self.volume_m3,
-            bulk_modulus_pa: self.bulk_modulus_pa,
+            hydraulics: e,
+            identified: Identified::default(),
         }
     }
 
     /// `base` (read off the plant description) with what these estimates give in its place.
     pub fn model(&self, base: LinkModel) -> LinkModel {
+        let i = &self.identified;
         LinkModel {
-            dead_zone: self.dead_zone.unwrap_or(base.dead_zone),
-            spool_hz: self.spool_hz.unwrap_or(base.spool_hz),
-            spool_damping: self.spool_damping.unwrap_or(base.spool_damping),
-            coulomb_n: self.coulomb_n.unwrap_or(base.coulomb_n),
+            dead_zone: i.dead_zone.unwrap_or(base.dead_zone),
+            spool_hz: i.spool_hz.unwrap_or(base.spool_hz),
+            spool_damping: i.spool_damping.unwrap_or(base.spool_damping),
+            coulomb_n: i.coulomb_n.unwrap_or(base.coulomb_n),
             ..base
         }
     }
 
     /// Check every field (the ranges `arc`'s model accepts).
     pub fn validate(&self) -> Result<(), InvalidParam> {
-        self.hydraulics().validate()?;
+        self.hydraulics.validate()?;
+        self.identified.validate()
+    }
+}
+
+impl Identified {
+    /// Check every field given (the ranges `arc`'s model accepts).
+    pub fn validate(&self) -> Result<(), InvalidParam> {
         let opt =
             |name: &str, v: Option<f64>, check: &dyn Fn(&str, f64) -> Result<(), InvalidParam>| {
                 v.map_or(Ok(()), |v| check(name, v))

@@ -193,13 +193,13 @@ impl std::fmt::Display for Command {
                 "ident link {}: {} amp={} f0_hz={} f1_hz={} amp_f1={:?} step_s={} duration_s={} \
                  max_excursion_mm={}",
                 link + 1,
-                e.signal.name(),
-                e.amp,
-                e.f0_hz,
-                e.f1_hz,
-                e.amp_f1,
-                e.step_s,
-                e.duration_s,
+                e.excitation.signal.name(),
+                e.excitation.amp,
+                e.excitation.f0_hz,
+                e.excitation.f1_hz,
+                e.excitation.amp_f1,
+                e.excitation.step_s,
+                e.excitation.duration_s,
                 e.max_excursion_mm
             ),
             Command::Estimates { link, est: e } => write!(
@@ -207,15 +207,15 @@ impl std::fmt::Display for Command {
                 "estimates link {}: area_m2={} kt={} ps_pa={} volume_m3={} bulk_modulus_pa={} \
                  dead_zone={:?} spool_hz={:?} spool_damping={:?} coulomb_n={:?}",
                 link + 1,
-                e.area_m2,
-                e.kt,
-                e.ps_pa,
-                e.volume_m3,
-                e.bulk_modulus_pa,
-                e.dead_zone,
-                e.spool_hz,
-                e.spool_damping,
-                e.coulomb_n
+                e.hydraulics.area_m2,
+                e.hydraulics.kt,
+                e.hydraulics.ps_pa,
+                e.hydraulics.volume_m3,
+                e.hydraulics.bulk_modulus_pa,
+                e.identified.dead_zone,
+                e.identified.spool_hz,
+                e.identified.spool_damping,
+                e.identified.coulomb_n
             ),
         }
     }
@@ -315,6 +315,8 @@ impl Command {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::excitation::ExcitationConfig;
+    use crate::control::model::Identified;
 
     fn example() -> Config {
         Config::from_toml(include_str!("../../systemd/finforced.toml"), "t").unwrap()
@@ -508,10 +510,10 @@ mod tests {
         assert!(p.links[2].ident.is_some());
         let bad = Command::Ident {
             link: 2,
-            exp: IdentConfig {
+            exp: IdentConfig::from_excitation(ExcitationConfig {
                 amp: 1.5,
-                ..IdentConfig::default()
-            },
+                ..ExcitationConfig::default()
+            }),
         };
         let e = bad.decide(&run).unwrap_err();
         assert!(e.to_string().starts_with("link 3: ident.amp = 1.5"), "{e}");
@@ -527,8 +529,11 @@ mod tests {
             2,
         ));
         let good = LinkEstimates {
-            dead_zone: Some(0.03),
-            spool_hz: Some(45.0),
+            identified: Identified {
+                dead_zone: Some(0.03),
+                spool_hz: Some(45.0),
+                ..est.identified
+            },
             ..est
         };
         let p = Command::Estimates { link: 2, est: good }
@@ -537,7 +542,10 @@ mod tests {
             .unwrap();
         assert_eq!(p.config.link[2].estimates, Some(good));
         let bad = LinkEstimates {
-            spool_damping: Some(0.0),
+            identified: Identified {
+                spool_damping: Some(0.0),
+                ..est.identified
+            },
             ..est
         };
         let e = Command::Estimates { link: 2, est: bad }

@@ -470,11 +470,11 @@ fn ident_sample(l: &LinkState, p: &super::link::LinkParams) -> IdentSample {
     let r = l.ident();
     IdentSample {
         status: r.status as u8,
-        signal: p.ident.map_or(0, |i| i.cfg.signal.code()),
+        signal: p.ident.map_or(0, |i| i.cfg.excitation.signal.code()),
         _pad: [0; 6],
         generation: r.generation,
         elapsed_s: r.elapsed_s,
-        duration_s: p.ident.map_or(0.0, |i| i.cfg.duration_s),
+        duration_s: p.ident.map_or(0.0, |i| i.cfg.excitation.duration_s),
         excitation: r.excitation,
         hold_m: r.hold_m.unwrap_or(0.0),
     }

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::contract::IdentStatus;
 use crate::contract::LinkMode;
-use crate::control::excitation::{Excitation, ExcitationConfig, Signal};
+use crate::control::excitation::{Excitation, ExcitationConfig};
 use crate::validate::{positive, InvalidParam};
 
 /// The excitation fades out over this when the rod goes too far, s.
@@ -22,58 +22,40 @@ pub const FADE_OUT_S: f64 = 0.1;
 /// The experiment stops when the rod comes this close to the soft position limit, m.
 pub const LIMIT_MARGIN_M: f64 = 1.0e-3;
 
-/// `[link.ident]`: what `ident` mode runs.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// `[link.ident]`: what `ident` mode runs. One flat table: the excitation's keys beside the
+/// experiment's own; unknown keys are errors ([`crate::flat`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct IdentConfig {
-    /// Shape: chirp, multisine or steps.
-    #[serde(default)]
-    pub signal: Signal,
-    /// Amplitude, fraction of full spool stroke (at most `safety.u_max`).
-    #[serde(default = "d_amp")]
-    pub amp: f64,
-    /// Lowest frequency (chirp, multisine), Hz.
-    #[serde(default = "d_f0")]
-    pub f0_hz: f64,
-    /// Highest frequency (chirp, multisine), Hz.
-    #[serde(default = "d_f1")]
-    pub f1_hz: f64,
-    /// Amplitude at `f1_hz` (chirp, multisine), geometric in frequency from `amp`.
-    #[serde(default = "d_amp_f1")]
-    pub amp_f1: Option<f64>,
-    /// Each step's hold (steps), s.
-    #[serde(default = "d_step")]
-    pub step_s: f64,
-    /// Length, s.
-    #[serde(default = "d_duration")]
-    pub duration_s: f64,
+    /// The excitation.
+    #[serde(flatten)]
+    pub excitation: ExcitationConfig,
     /// Largest rod excursion from the hold point before the experiment stops, mm.
-    #[serde(default = "d_excursion")]
     pub max_excursion_mm: f64,
     /// The mode the link runs once the experiment is over (`finctl ident`: the mode it ran
     /// before).
-    #[serde(default = "d_then")]
     pub then: LinkMode,
 }
 
-fn d_amp() -> f64 {
-    ExcitationConfig::default().amp
+/// The experiment's own keys of `[link.ident]`, as read before they join the excitation's.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OwnKeys {
+    #[serde(default = "d_excursion")]
+    max_excursion_mm: f64,
+    #[serde(default = "d_then")]
+    then: LinkMode,
 }
-fn d_f0() -> f64 {
-    ExcitationConfig::default().f0_hz
+
+impl<'de> Deserialize<'de> for IdentConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        crate::flat::split(d).map(|(own, excitation): (OwnKeys, _)| Self {
+            excitation,
+            max_excursion_mm: own.max_excursion_mm,
+            then: own.then,
+        })
+    }
 }
-fn d_f1() -> f64 {
-    ExcitationConfig::default().f1_hz
-}
-fn d_amp_f1() -> Option<f64> {
-    ExcitationConfig::default().amp_f1
-}
-fn d_step() -> f64 {
-    ExcitationConfig::default().step_s
-}
-fn d_duration() -> f64 {
-    ExcitationConfig::default().duration_s
-}
+
 fn d_excursion() -> f64 {
     10.0
 }
@@ -89,36 +71,17 @@ impl Default for IdentConfig {
 
 impl IdentConfig {
     /// An experiment with this excitation and the default excursion and `then`.
-    pub fn from_excitation(e: ExcitationConfig) -> Self {
+    pub fn from_excitation(excitation: ExcitationConfig) -> Self {
         Self {
-            signal: e.signal,
-            amp: e.amp,
-            f0_hz: e.f0_hz,
-            f1_hz: e.f1_hz,
-            amp_f1: e.amp_f1,
-            step_s: e.step_s,
-            duration_s: e.duration_s,
+            excitation,
             max_excursion_mm: d_excursion(),
             then: d_then(),
         }
     }
 
-    /// The excitation part.
-    pub fn excitation(&self) -> ExcitationConfig {
-        ExcitationConfig {
-            signal: self.signal,
-            amp: self.amp,
-            f0_hz: self.f0_hz,
-            f1_hz: self.f1_hz,
-            amp_f1: self.amp_f1,
-            step_s: self.step_s,
-            duration_s: self.duration_s,
-        }
-    }
-
     /// Check every field against the valve saturation and the soft position limit.
     pub fn validate(&self, u_max: f64, soft_limit_mm: f64) -> Result<(), InvalidParam> {
-        self.excitation().validate(u_max)?;
+        self.excitation.validate(u_max)?;
         positive("max_excursion_mm", self.max_excursion_mm, soft_limit_mm)?;
         if self.then == LinkMode::Ident {
             return Err(InvalidParam::new(
@@ -148,7 +111,7 @@ impl IdentParams {
         cfg.validate(u_max, soft_limit_mm)?;
         Ok(Self {
             cfg,
-            exc: Excitation::new(cfg.excitation(), u_max)?,
+            exc: Excitation::new(cfg.excitation, u_max)?,
             soft_limit_m: soft_limit_mm * 1e-3,
         })
     }
@@ -218,7 +181,7 @@ impl IdentRun {
         self.elapsed_s += dt;
         let ended = match self.stopping {
             Some(why) if self.fade <= 1e-9 => Some(why),
-            None if self.elapsed_s >= p.cfg.duration_s => Some(IdentStatus::Done),
+            None if self.elapsed_s >= p.cfg.excitation.duration_s => Some(IdentStatus::Done),
             _ => None,
         };
         if let Some(s) = ended {
@@ -238,7 +201,10 @@ mod tests {
 
     fn params() -> IdentParams {
         let cfg = IdentConfig {
-            duration_s: 4.0,
+            excitation: ExcitationConfig {
+                duration_s: 4.0,
+                ..ExcitationConfig::default()
+            },
             then: LinkMode::Spring,
             ..IdentConfig::default()
         };
@@ -253,7 +219,7 @@ mod tests {
         let end = loop {
             n += 1;
             let s = r.step(&p, 1e-3, 0.0025);
-            assert!(s.excitation.abs() <= p.cfg.excitation().peak() && s.hold_m == 1e-3);
+            assert!(s.excitation.abs() <= p.cfg.excitation.peak() && s.hold_m == 1e-3);
             if let Some(e) = s.ended {
                 break e;
             }
@@ -307,10 +273,10 @@ mod tests {
             ..IdentConfig::default()
         };
         assert_eq!(c.validate(1.0, 13.0).unwrap_err().field, "max_excursion_mm");
-        let c = IdentConfig {
+        let c = IdentConfig::from_excitation(ExcitationConfig {
             amp: 0.5,
-            ..IdentConfig::default()
-        };
+            ..ExcitationConfig::default()
+        });
         assert_eq!(c.validate(0.4, 13.0).unwrap_err().field, "amp");
     }
 }

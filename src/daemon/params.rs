@@ -96,7 +96,7 @@ impl Params {
         for (n, l) in cfg.link.iter().enumerate() {
             let given = l.estimates;
             let est = study[n].estimates.unwrap_or_else(|| {
-                given.map_or_else(|| nominal_estimates(plant, n), |e| e.hydraulics())
+                given.map_or_else(|| nominal_estimates(plant, n), |e| e.hydraulics)
             });
             let model =
                 given.map_or_else(|| link_model(plant, n), |e| e.model(link_model(plant, n)));

@@ -32,6 +32,14 @@ const SECTIONS: [(&str, &str, &str); 8] = [
     ("link.ident", "IdentConfig", include_str!("ident.rs")),
 ];
 
+/// Structs whose keys sit flat in the table of the field that holds them (`#[serde(flatten)]`,
+/// [`crate::flat`]): (struct, file text).
+const FLATTENED: [(&str, &str); 3] = [
+    ("ExcitationConfig", include_str!("../control/excitation.rs")),
+    ("Estimates", include_str!("../control/model.rs")),
+    ("Identified", include_str!("../control/model.rs")),
+];
+
 /// The link the per-link keys are probed on: the example's spring link (link 3).
 const PROBE_LINK: usize = 2;
 
@@ -78,6 +86,17 @@ fn fields(src: &str, name: &str) -> Vec<Field> {
             doc,
         })
     })
+}
+
+/// The keys of `pub struct NAME` in `src`: its fields, a flattened one's in its place.
+fn keys(src: &str, name: &str) -> Vec<Field> {
+    fields(src, name)
+        .into_iter()
+        .flat_map(|f| match FLATTENED.iter().find(|(ty, _)| *ty == f.ty) {
+            Some((ty, inner)) => keys(inner, ty),
+            None => vec![f],
+        })
+        .collect()
 }
 
 /// The example as a TOML tree, with empty `ident` and (the nominal) `estimates` tables on the
@@ -194,6 +213,8 @@ fn variants(v: &Value, table: &str, key: &str) -> Option<String> {
     let e = verdict(&probe).err()?;
     let i = e.find("expected ")? + "expected ".len();
     let list = e[i..].split(['\n', '|']).next()?.trim();
+    // a key read through a flattened table is named after the list
+    let list = list.split(" in `").next().unwrap_or(list);
     let list = list
         .strip_prefix("one of ")
         .unwrap_or(list)
@@ -346,7 +367,7 @@ pub fn markdown() -> String {
         let _ = writeln!(s, "### {heading}\n");
         let _ = writeln!(s, "| key | description | default | accepted |");
         let _ = writeln!(s, "|---|---|---|---|");
-        for f in fields(src, name) {
+        for f in keys(src, name) {
             if table.is_empty()
                 && matches!(
                     f.name.as_str(),

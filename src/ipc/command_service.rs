@@ -16,8 +16,8 @@ use super::audit::Sender;
 use super::{iox, node, IpcError, Service};
 use crate::contract::controller_of;
 use crate::contract::LinkMode;
-use crate::control::excitation::Signal;
-use crate::control::model::LinkEstimates;
+use crate::control::excitation::{ExcitationConfig, Signal};
+use crate::control::model::{Estimates, Identified, LinkEstimates};
 use crate::daemon::command::{Command, LinkChange, Rejected, SwimChange};
 use crate::daemon::ident::IdentConfig;
 use crate::model::N_LINKS;
@@ -256,12 +256,12 @@ impl CommandRequest {
             }
             Command::Ident { link, exp: e } => {
                 for (i, v) in [
-                    Some(e.amp),
-                    Some(e.f0_hz),
-                    Some(e.f1_hz),
-                    e.amp_f1,
-                    Some(e.step_s),
-                    Some(e.duration_s),
+                    Some(e.excitation.amp),
+                    Some(e.excitation.f0_hz),
+                    Some(e.excitation.f1_hz),
+                    e.excitation.amp_f1,
+                    Some(e.excitation.step_s),
+                    Some(e.excitation.duration_s),
                     Some(e.max_excursion_mm),
                 ]
                 .into_iter()
@@ -271,19 +271,19 @@ impl CommandRequest {
                 }
                 r.kind = KIND_IDENT;
                 r.link = wire_link(*link);
-                r.mode = e.signal.code();
+                r.mode = e.excitation.signal.code();
             }
             Command::Estimates { link, est: e } => {
                 for (i, v) in [
-                    Some(e.area_m2),
-                    Some(e.kt),
-                    Some(e.ps_pa),
-                    Some(e.volume_m3),
-                    Some(e.bulk_modulus_pa),
-                    e.dead_zone,
-                    e.spool_hz,
-                    e.spool_damping,
-                    e.coulomb_n,
+                    Some(e.hydraulics.area_m2),
+                    Some(e.hydraulics.kt),
+                    Some(e.hydraulics.ps_pa),
+                    Some(e.hydraulics.volume_m3),
+                    Some(e.hydraulics.bulk_modulus_pa),
+                    e.identified.dead_zone,
+                    e.identified.spool_hz,
+                    e.identified.spool_damping,
+                    e.identified.coulomb_n,
                 ]
                 .into_iter()
                 .enumerate()
@@ -396,13 +396,15 @@ impl CommandRequest {
             return Ok(Command::Ident {
                 link,
                 exp: IdentConfig {
-                    signal,
-                    amp: need(0, "ident amp")?,
-                    f0_hz: need(1, "ident f0_hz")?,
-                    f1_hz: need(2, "ident f1_hz")?,
-                    amp_f1: opt(p, 3, v),
-                    step_s: need(4, "ident step_s")?,
-                    duration_s: need(5, "ident duration_s")?,
+                    excitation: ExcitationConfig {
+                        signal,
+                        amp: need(0, "ident amp")?,
+                        f0_hz: need(1, "ident f0_hz")?,
+                        f1_hz: need(2, "ident f1_hz")?,
+                        amp_f1: opt(p, 3, v),
+                        step_s: need(4, "ident step_s")?,
+                        duration_s: need(5, "ident duration_s")?,
+                    },
                     max_excursion_mm: need(6, "ident max_excursion_mm")?,
                     // the daemon sets it from the running mode
                     then: LinkMode::Off,
@@ -415,15 +417,19 @@ impl CommandRequest {
         Ok(Command::Estimates {
             link,
             est: LinkEstimates {
-                area_m2: need(0, "estimates area_m2")?,
-                kt: need(1, "estimates kt")?,
-                ps_pa: need(2, "estimates ps_pa")?,
-                volume_m3: need(3, "estimates volume_m3")?,
-                bulk_modulus_pa: need(4, "estimates bulk_modulus_pa")?,
-                dead_zone: opt(p, 5, v),
-                spool_hz: opt(p, 6, v),
-                spool_damping: opt(p, 7, v),
-                coulomb_n: opt(p, 8, v),
+                hydraulics: Estimates {
+                    area_m2: need(0, "estimates area_m2")?,
+                    kt: need(1, "estimates kt")?,
+                    ps_pa: need(2, "estimates ps_pa")?,
+                    volume_m3: need(3, "estimates volume_m3")?,
+                    bulk_modulus_pa: need(4, "estimates bulk_modulus_pa")?,
+                },
+                identified: Identified {
+                    dead_zone: opt(p, 5, v),
+                    spool_hz: opt(p, 6, v),
+                    spool_damping: opt(p, 7, v),
+                    coulomb_n: opt(p, 8, v),
+                },
             },
         })
     }

@@ -53,7 +53,9 @@ pub fn record(
         .iter()
         .position(|l| l.mode == LinkMode::Ident)
         .ok_or_else(|| SimError::Setup("no link in ident mode".into()))?;
-    let duration = cfg.link[link].ident.map_or(0.0, |i| i.duration_s);
+    let duration = cfg.link[link]
+        .ident
+        .map_or(0.0, |i| i.excitation.duration_s);
     let params = Params::build(cfg).map_err(|e| SimError::Setup(e.to_string()))?;
     let dt = params.dt;
     let emu = Emulator::new(

@@ -235,7 +235,7 @@ impl Scenario {
     pub fn estimates(&self, plant: &PlantParams, n: usize) -> Estimates {
         let base = match self.estimates {
             EstimateSource::Nominal => crate::control::design::nominal_estimates(plant, n),
-            EstimateSource::Given(e) => e.hydraulics(),
+            EstimateSource::Given(e) => e.hydraulics,
             EstimateSource::AppendixB => {
                 // defcons: "KtE = Kt*0.9; A_E = A; PsE = Ps; BpE = Bp;" (slide3 only; slide2
                 // uses Kt)

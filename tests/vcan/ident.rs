@@ -118,7 +118,7 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
         e.kt,
         truth.valve.kt
     );
-    assert!((e.dead_zone.unwrap() - truth.valve.dead_zone).abs() < 0.005);
+    assert!((e.identified.dead_zone.unwrap() - truth.valve.dead_zone).abs() < 0.005);
 
     // handed to the running link; a second fit of the same log is refused, nothing overwritten
     let o = finctl(&[

@@ -2,7 +2,7 @@
 //! path into both binaries).
 
 use anyhow::{Context, Result};
-use finforce::control::excitation::Signal;
+use finforce::control::excitation::{ExcitationConfig, Signal};
 use finforce::daemon::ident::IdentConfig;
 
 /// The excitation, as `finctl ident` takes it too.
@@ -46,14 +46,17 @@ impl ExcitationArgs {
             )
         })?;
         let d = IdentConfig::default();
+        let e = d.excitation;
         Ok(IdentConfig {
-            signal,
-            amp: self.amp.unwrap_or(d.amp),
-            f0_hz: self.f0.unwrap_or(d.f0_hz),
-            f1_hz: self.f1.unwrap_or(d.f1_hz),
-            amp_f1: self.amp_f1.or(d.amp_f1),
-            step_s: self.step.unwrap_or(d.step_s),
-            duration_s: self.duration.unwrap_or(d.duration_s),
+            excitation: ExcitationConfig {
+                signal,
+                amp: self.amp.unwrap_or(e.amp),
+                f0_hz: self.f0.unwrap_or(e.f0_hz),
+                f1_hz: self.f1.unwrap_or(e.f1_hz),
+                amp_f1: self.amp_f1.or(e.amp_f1),
+                step_s: self.step.unwrap_or(e.step_s),
+                duration_s: self.duration.unwrap_or(e.duration_s),
+            },
             max_excursion_mm: self.max_excursion.unwrap_or(d.max_excursion_mm),
             then: d.then,
         })

@@ -21,7 +21,7 @@ fn the_examples_commented_estimates_and_experiment_parse_when_uncommented() {
         .collect();
     let cfg = Config::from_toml(&text, "t.toml").unwrap();
     let l = &cfg.link[2];
-    assert_eq!(l.estimates.unwrap().spool_hz, Some(60.0));
+    assert_eq!(l.estimates.unwrap().identified.spool_hz, Some(60.0));
     assert_eq!(l.ident.unwrap().then, LinkMode::Spring);
     crate::daemon::cycle::Params::build(&cfg).unwrap();
 }

@@ -11,7 +11,7 @@ use plotters::prelude::*;
 
 use super::frf::{self, FrfPoint, Mode, SAFE_MODE_HZ};
 use super::{fit, predict, Fit, FitError, FitOptions, Record};
-use crate::control::model::LinkEstimates;
+use crate::control::model::{Estimates, Identified, LinkEstimates};
 use crate::sim::output::{ensure_font, range, OutputError};
 
 /// Samples ahead the model's force prediction runs (50 ms at 400 Hz).
@@ -110,15 +110,19 @@ impl Analysis {
     pub fn estimates(&self) -> LinkEstimates {
         let f = &self.fit;
         LinkEstimates {
-            area_m2: f.opts.area_m2,
-            kt: f.kt.value,
-            ps_pa: f.ps_mean_pa,
-            volume_m3: f.opts.volume_m3,
-            bulk_modulus_pa: f.bulk_modulus_pa.value,
-            dead_zone: Some(f.dead_zone.value.clamp(0.0, 0.3)),
-            spool_hz: Some(f.spool_hz.value),
-            spool_damping: Some(f.spool_damping.value.clamp(0.1, 2.0)),
-            coulomb_n: Some(f.coulomb_n.value.max(0.0)),
+            hydraulics: Estimates {
+                area_m2: f.opts.area_m2,
+                kt: f.kt.value,
+                ps_pa: f.ps_mean_pa,
+                volume_m3: f.opts.volume_m3,
+                bulk_modulus_pa: f.bulk_modulus_pa.value,
+            },
+            identified: Identified {
+                dead_zone: Some(f.dead_zone.value.clamp(0.0, 0.3)),
+                spool_hz: Some(f.spool_hz.value),
+                spool_damping: Some(f.spool_damping.value.clamp(0.1, 2.0)),
+                coulomb_n: Some(f.coulomb_n.value.max(0.0)),
+            },
         }
     }
 
@@ -147,15 +151,15 @@ impl Analysis {
             "estimates = {{ area_m2 = {:e}, kt = {:e}, ps_pa = {:.0}, volume_m3 = {:e}, \
              bulk_modulus_pa = {:.4e}, dead_zone = {:.4}, spool_hz = {:.2}, spool_damping = {:.3}, \
              coulomb_n = {:.2} }}",
-            e.area_m2,
-            e.kt,
-            e.ps_pa,
-            e.volume_m3,
-            e.bulk_modulus_pa,
-            e.dead_zone.unwrap_or(0.0),
-            e.spool_hz.unwrap_or(0.0),
-            e.spool_damping.unwrap_or(0.0),
-            e.coulomb_n.unwrap_or(0.0),
+            e.hydraulics.area_m2,
+            e.hydraulics.kt,
+            e.hydraulics.ps_pa,
+            e.hydraulics.volume_m3,
+            e.hydraulics.bulk_modulus_pa,
+            e.identified.dead_zone.unwrap_or(0.0),
+            e.identified.spool_hz.unwrap_or(0.0),
+            e.identified.spool_damping.unwrap_or(0.0),
+            e.identified.coulomb_n.unwrap_or(0.0),
         );
         s
     }
