@@ -371,34 +371,15 @@ impl ArcParams {
         let spool = spool_zoh(wn, model.spool_damping, dt);
         let obs = ObserverParams::new(model, tune.kalman_qd, dt);
         let k = place(&spool, tune.poles_hz, dt);
-        let m2 = Matrix2::new(
-            spool.phi[(0, 1)],
-            spool.gam[0],
-            spool.phi[(1, 1)] - 1.0,
-            spool.gam[1],
-        );
-        let r = m2
-            .try_inverse()
-            .map(|i| i * Vector2::new(dt, 0.0))
-            .ok_or_else(|| InvalidParam::new("spool_hz", model.spool_hz, "a spool model"))?;
+        let r = ramp_feedforward(&spool, model.spool_hz, dt)?;
         let (l1, l2) = tune.observer.gains(dt);
         let lp = (-std::f64::consts::TAU * tune.adapt_lp_hz * dt).exp();
+        let th2n = est.area_m2 * est.area_m2 / bp;
         // the adaptation's excitation threshold, N: the rms position noise a raw position
         // difference would put in the low-passed regressor r2 (the observer's velocity that r2
         // uses carries less, so a still link stays below it and the factors hold)
-        let sx = (model.position_noise_m.powi(2) + model.position_lsb_m.powi(2) / 12.0).sqrt();
-        let th2n = est.area_m2 * est.area_m2 / bp;
-        let noise = (2.0 * (1.0 - lp) / (1.0 + lp)).sqrt() * th2n * sx;
-        // the dead-zone inverse's ramp: where the feedforward's sign is uncertain, the piston
-        // flow `A v` of the observer's velocity error through the valve's gain `Kt sqrt(Ps)`
-        // (0.7-4.3e-3 of the stroke on the vehicle's links). The design note's fixed half of
-        // the overlap held the spool inside it through every slow velocity reversal (the
-        // 0.25 Hz spring's error came in 8 N bursts there); narrower than the noise, the
-        // inverse's slope would pass that noise to the spool as chatter. A link whose reference
-        // plans a hold drops the inverse instead ([`ArcParams::inverse_weight`]).
-        let u_per_m_s = est.area_m2 / (est.kt * est.ps_pa.sqrt());
-        let u_noise = u_per_m_s * obs.velocity_sd();
-        let eps_dz = (DZ_RAMP_SIGMAS * u_noise).min(DZ_RAMP_MAX * model.dead_zone);
+        let noise = excitation_noise(model, lp, th2n);
+        let (u_per_m_s, eps_dz) = dead_zone_ramp(est, model, &obs);
         let out = Self {
             t: dt,
             area: est.area_m2,
@@ -427,14 +408,23 @@ impl ArcParams {
             lp,
             excitation_n: 4.0 * noise,
         };
-        let finite = k.iter().all(|v| v.is_finite())
-            && obs.is_finite()
-            && out.rv.is_finite()
-            && out.rdl.is_finite();
+        out.placed()
+    }
+
+    /// These gains, when every one the design placed is finite; an error on `dt` otherwise.
+    fn placed(self) -> Result<Self, InvalidParam> {
+        let finite = self.k.iter().all(|v| v.is_finite())
+            && self.obs.is_finite()
+            && self.rv.is_finite()
+            && self.rdl.is_finite();
         if !finite {
-            return Err(InvalidParam::new("dt", dt, "a period the design can place"));
+            return Err(InvalidParam::new(
+                "dt",
+                self.t,
+                "a period the design can place",
+            ));
         }
-        Ok(out)
+        Ok(self)
     }
 
     /// Fresh state (the first [`ArcParams::step`] initialises it from the readings).
@@ -517,8 +507,6 @@ impl ArcParams {
 
     /// One sample: the command (saturated at +-1 and rate limited) and its diagnostics.
     pub fn step(&self, st: &mut ArcState, inp: &ArcInput) -> (f64, ArcDiag) {
-        let t = self.t;
-        let on = self.tune.pieces;
         let ps = if inp.ps_pa > 0.0 { inp.ps_pa } else { self.ps };
         let (fm, xm) = (inp.f_meas, inp.x_meas);
         let est = if !st.started {
@@ -526,72 +514,101 @@ impl ArcParams {
             let own = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, 0);
             inp.load.unwrap_or(own)
         } else {
-            let gap = inp.gap.min(MAX_COAST);
-            let on_time = gap == 0;
-            // the real elapsed time, s
-            let te = t * f64::from(gap + 1);
-            // 6 (for the time just past): the spool model under the command applied
-            let phibar = (0..=gap)
-                .map(|_| self.propagate_spool(st, inp.u_applied, ps))
-                .sum::<f64>()
-                / f64::from(gap + 1);
-            // 1: the load observer, input the mean measured force over the sample
-            let mut est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, gap);
-            if let Some(load) = inp.load {
-                est = load;
-            }
-            if !on.kalman_velocity {
-                let v = (xm - st.xm_prev) / te;
-                est = LoadEstimate {
-                    x: xm,
-                    v,
-                    d: 0.0,
-                    acc: (v - st.v_prev) / te,
-                };
-            }
-            let v = est.v;
-            let vs = self.vs;
-            let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
-            // the seals' friction change over the sample, Coulomb and viscous: the load cell
-            // sees the pressure's force less both
-            let dff = st.fc * dtq + self.bs * (v - st.v_prev);
-            // the observer's mean velocity over the sample: the piston's flow in the adaptation
-            // and the disturbance observer alike
-            let vbar = 0.5 * (st.v_prev + v);
-            // 2: adaptation on the model integrated over the sample. The piston term is the
-            // observer's, not the raw position difference: on a stiff link (th2 = 4 MN/m on
-            // link 1) the DVRT's 5 um makes that difference tens of newtons of noise, which the
-            // loop feeds back into the flow regressor, and the factors settled at 0.4 of the truth
-            if on.adaptation && on_time {
-                let y = fm - st.fm_prev + dff;
-                let r1 = t * phibar * self.th1n;
-                let r2 = -t * vbar * self.th2n;
-                self.rls(st, y, r1, r2);
-            }
-            // 3: force disturbance observer, and the friction level
-            let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
-            let fpred = st.fh + te * (th1 * phibar - th2 * vbar + st.dfh) - dff;
-            let eps = fm - fpred;
-            if on.disturbance_observer {
-                st.fh = fpred + self.l1 * eps;
-                if on_time {
-                    st.dfh += self.l2 * eps;
-                }
-            } else {
-                st.fh = fm;
-            }
-            if on.friction && on_time {
-                let mu = self.tune.friction_mu;
-                st.fc = (st.fc - mu * eps * dtq / (0.05 + dtq * dtq)).clamp(0.0, 3.0 * self.fc0);
-            }
-            st.fm_prev = fm;
-            st.xm_prev = xm;
-            st.v_prev = v;
-            est
+            self.update(st, inp, ps)
         };
         let (u, diag) = self.command(st, inp, ps, est);
         st.fr_prev = diag.f_ref;
         (u, diag)
+    }
+
+    /// Steps 6, 1, 2 and 3 of a sample after the first: the spool model, the load observer,
+    /// the adaptation, the force disturbance observer and the friction level, over the time
+    /// since the last sample; returns the load estimate the command uses.
+    #[inline]
+    fn update(&self, st: &mut ArcState, inp: &ArcInput, ps: f64) -> LoadEstimate {
+        let t = self.t;
+        let on = self.tune.pieces;
+        let (fm, xm) = (inp.f_meas, inp.x_meas);
+        let gap = inp.gap.min(MAX_COAST);
+        let on_time = gap == 0;
+        // the real elapsed time, s
+        let te = t * f64::from(gap + 1);
+        // 6 (for the time just past): the spool model under the command applied
+        let phibar = (0..=gap)
+            .map(|_| self.propagate_spool(st, inp.u_applied, ps))
+            .sum::<f64>()
+            / f64::from(gap + 1);
+        let est = self.load_estimate(st, inp, gap, te);
+        let v = est.v;
+        let vs = self.vs;
+        let dtq = (v / vs).tanh() - (st.v_prev / vs).tanh();
+        // the seals' friction change over the sample, Coulomb and viscous: the load cell
+        // sees the pressure's force less both
+        let dff = st.fc * dtq + self.bs * (v - st.v_prev);
+        // the observer's mean velocity over the sample: the piston's flow in the adaptation
+        // and the disturbance observer alike
+        let vbar = 0.5 * (st.v_prev + v);
+        // 2: adaptation on the model integrated over the sample. The piston term is the
+        // observer's, not the raw position difference: on a stiff link (th2 = 4 MN/m on
+        // link 1) the DVRT's 5 um makes that difference tens of newtons of noise, which the
+        // loop feeds back into the flow regressor, and the factors settled at 0.4 of the truth
+        if on.adaptation && on_time {
+            let y = fm - st.fm_prev + dff;
+            let r1 = t * phibar * self.th1n;
+            let r2 = -t * vbar * self.th2n;
+            self.rls(st, y, r1, r2);
+        }
+        // 3: force disturbance observer, and the friction level
+        let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
+        let fpred = st.fh + te * (th1 * phibar - th2 * vbar + st.dfh) - dff;
+        self.correct(st, fm, fpred, dtq, on_time);
+        st.fm_prev = fm;
+        st.xm_prev = xm;
+        st.v_prev = v;
+        est
+    }
+
+    /// Step 1: the load observer, input the mean measured force over the sample; the
+    /// whole-chain observer's estimate in its place when given, the differentiated position
+    /// over the elapsed time `te` without the Kalman velocity.
+    #[inline]
+    fn load_estimate(&self, st: &mut ArcState, inp: &ArcInput, gap: u32, te: f64) -> LoadEstimate {
+        let (fm, xm) = (inp.f_meas, inp.x_meas);
+        let mut est = self.obs.step(&mut st.obs, fm, xm, inp.f_couple_n, gap);
+        if let Some(load) = inp.load {
+            est = load;
+        }
+        if !self.tune.pieces.kalman_velocity {
+            let v = (xm - st.xm_prev) / te;
+            est = LoadEstimate {
+                x: xm,
+                v,
+                d: 0.0,
+                acc: (v - st.v_prev) / te,
+            };
+        }
+        est
+    }
+
+    /// Step 3's correction on the load cell's residual against the predicted force `fpred`:
+    /// the disturbance observer's force and rate (the rate on time only), then the Coulomb
+    /// friction level along the friction change `dtq` (on time only).
+    #[inline]
+    fn correct(&self, st: &mut ArcState, fm: f64, fpred: f64, dtq: f64, on_time: bool) {
+        let on = self.tune.pieces;
+        let eps = fm - fpred;
+        if on.disturbance_observer {
+            st.fh = fpred + self.l1 * eps;
+            if on_time {
+                st.dfh += self.l2 * eps;
+            }
+        } else {
+            st.fh = fm;
+        }
+        if on.friction && on_time {
+            let mu = self.tune.friction_mu;
+            st.fc = (st.fc - mu * eps * dtq / (0.05 + dtq * dtq)).clamp(0.0, 3.0 * self.fc0);
+        }
     }
 
     /// How much of the dead-zone inverse a reference that plans `planned` piston speed
@@ -611,12 +628,12 @@ impl ArcParams {
         }
     }
 
-    /// Steps 4 and 5: preview feedforward, dead-zone inverse, placement through the spool.
-    fn command(&self, st: &ArcState, inp: &ArcInput, ps: f64, est: LoadEstimate) -> (f64, ArcDiag) {
+    /// The reference force now and one sample ahead at the estimated motion: the preview's,
+    /// or without the preview the last sample's rate continued.
+    #[inline]
+    fn reference_now_next(&self, st: &ArcState, r: &RefPreview, est: LoadEstimate) -> (f64, f64) {
         let t = self.t;
         let LoadEstimate { x, v, acc, .. } = est;
-        let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
-        let r = &inp.reference;
         let fr = -r.k * x + r.c;
         let frn = if self.tune.pieces.preview || !st.fr_prev.is_finite() {
             -r.k_next * (x + v * t + 0.5 * acc * t * t) + r.c_next
@@ -624,20 +641,20 @@ impl ArcParams {
             // without the preview: the reference keeps its last sample's rate
             2.0 * fr - st.fr_prev
         };
-        let vs = self.vs;
-        let vc = v + acc * t;
-        let vn = vc + acc * t;
-        let wff = (frn - fr) / t + th2 * (v + 0.5 * acc * t) - st.dfh
-            + st.fc * ((vn / vs).tanh() - (vc / vs).tanh()) / t
-            + self.bs * acc;
-        let sq = self.sq(ps, st.fh, wff);
-        let ueff = wff / (th1 * sq);
+        (fr, frn)
+    }
+
+    /// The smooth dead-zone inverse of the effective opening `ueff`: the overlap it inverts
+    /// (0 without the piece), the spool position it asks and its slope, the ramp weighed by
+    /// the planned speed ([`Self::inverse_weight`]).
+    #[inline]
+    fn dead_zone_inverse(&self, ueff: f64, planned: Option<f64>) -> (f64, f64, f64) {
         let (dz, e_dz) = if self.tune.pieces.dead_zone_inverse {
             (self.dz, self.eps_dz)
         } else {
             (0.0, 0.0)
         };
-        let w = self.inverse_weight(inp.planned_speed_m_s);
+        let w = self.inverse_weight(planned);
         let inner = e_dz > 0.0 && (ueff / e_dz).abs() < 1.0;
         let spff = (1.0 - dz) * ueff
             + if e_dz > 0.0 {
@@ -646,6 +663,25 @@ impl ArcParams {
                 0.0
             };
         let slope = (1.0 - dz) + if inner { w * dz / e_dz } else { 0.0 };
+        (dz, spff, slope)
+    }
+
+    /// Steps 4 and 5: preview feedforward, dead-zone inverse, placement through the spool.
+    fn command(&self, st: &ArcState, inp: &ArcInput, ps: f64, est: LoadEstimate) -> (f64, ArcDiag) {
+        let t = self.t;
+        let LoadEstimate { v, acc, .. } = est;
+        let (th1, th2) = (st.rho[0] * self.th1n, st.rho[1] * self.th2n);
+        let r = &inp.reference;
+        let (fr, frn) = self.reference_now_next(st, r, est);
+        let vs = self.vs;
+        let vc = v + acc * t;
+        let vn = vc + acc * t;
+        let wff = (frn - fr) / t + th2 * (v + 0.5 * acc * t) - st.dfh
+            + st.fc * ((vn / vs).tanh() - (vc / vs).tanh()) / t
+            + self.bs * acc;
+        let sq = self.sq(ps, st.fh, wff);
+        let ueff = wff / (th1 * sq);
+        let (dz, spff, slope) = self.dead_zone_inverse(ueff, inp.planned_speed_m_s);
         let fr_ddot = -r.k * acc + r.c_ddot;
         let sdot = slope * (fr_ddot + th2 * acc) / (th1 * sq);
         let vs_star = self.rv * sdot;
@@ -674,6 +710,49 @@ impl ArcParams {
         };
         (u, diag)
     }
+}
+
+/// The ramp feedforward's gains `[rv, rdl]` per unit of `sdot` (spool velocity and input
+/// lead) through the spool's one-sample model; an error on `spool_hz` when that model has
+/// no inverse.
+fn ramp_feedforward(
+    spool: &SpoolZoh,
+    spool_hz: f64,
+    dt: f64,
+) -> Result<Vector2<f64>, InvalidParam> {
+    let m2 = Matrix2::new(
+        spool.phi[(0, 1)],
+        spool.gam[0],
+        spool.phi[(1, 1)] - 1.0,
+        spool.gam[1],
+    );
+    m2.try_inverse()
+        .map(|i| i * Vector2::new(dt, 0.0))
+        .ok_or_else(|| InvalidParam::new("spool_hz", spool_hz, "a spool model"))
+}
+
+/// The rms position noise, N, a raw position difference would put in the adaptation's
+/// low-passed regressor `r2` (low-pass coefficient `lp`, piston gain `th2n`).
+fn excitation_noise(model: &LinkModel, lp: f64, th2n: f64) -> f64 {
+    let sx = (model.position_noise_m.powi(2) + model.position_lsb_m.powi(2) / 12.0).sqrt();
+    (2.0 * (1.0 - lp) / (1.0 + lp)).sqrt() * th2n * sx
+}
+
+/// The valve opening per m/s of piston speed, and the dead-zone inverse's ramp half-width:
+/// the observer's velocity error as valve opening, widened to a few deviations, at most a
+/// share of the overlap.
+fn dead_zone_ramp(est: &Estimates, model: &LinkModel, obs: &ObserverParams) -> (f64, f64) {
+    // the ramp: where the feedforward's sign is uncertain, the piston flow `A v` of the
+    // observer's velocity error through the valve's gain `Kt sqrt(Ps)` (0.7-4.3e-3 of the
+    // stroke on the vehicle's links). The design note's fixed half of the overlap held the
+    // spool inside it through every slow velocity reversal (the 0.25 Hz spring's error came in
+    // 8 N bursts there); narrower than the noise, the inverse's slope would pass that noise to
+    // the spool as chatter. A link whose reference plans a hold drops the inverse instead
+    // ([`ArcParams::inverse_weight`]).
+    let u_per_m_s = est.area_m2 / (est.kt * est.ps_pa.sqrt());
+    let u_noise = u_per_m_s * obs.velocity_sd();
+    let eps_dz = (DZ_RAMP_SIGMAS * u_noise).min(DZ_RAMP_MAX * model.dead_zone);
+    (u_per_m_s, eps_dz)
 }
 
 /// The velocity scale of the seal's friction `Fc tanh(v / vs)` as the feedforward sees it,
