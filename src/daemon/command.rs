@@ -14,6 +14,7 @@ use super::ident::IdentConfig;
 use crate::contract::LinkMode;
 use crate::control::force::ControllerKind;
 use crate::control::model::LinkEstimates;
+use crate::control::swim::SwimParams;
 use crate::model::N_LINKS;
 use crate::validate::InvalidParam;
 
@@ -153,39 +154,68 @@ impl SwimChange {
     fn is_empty(&self) -> bool {
         *self == Self::default()
     }
+
+    /// Set the values it gives in the swim wave's configuration.
+    fn apply(&self, swim: &mut SwimParams) {
+        if let Some(f) = self.freq_hz {
+            swim.freq_hz = f;
+        }
+        for n in 0..N_LINKS {
+            if let Some(a) = self.amp_deg[n] {
+                swim.amp_deg[n] = a;
+            }
+            if let Some(p) = self.phase_deg[n] {
+                swim.phase_deg[n] = p;
+            }
+        }
+    }
+}
+
+/// ` k=v` when the value is given, nothing otherwise.
+fn num(f: &mut std::fmt::Formatter<'_>, k: &str, v: Option<f64>) -> std::fmt::Result {
+    match v {
+        Some(v) => write!(f, " {k}={v}"),
+        None => Ok(()),
+    }
+}
+
+/// A link change as the log shows it: the link (1-based) and each value it gives.
+fn write_link_change(
+    f: &mut std::fmt::Formatter<'_>,
+    link: usize,
+    c: &LinkChange,
+) -> std::fmt::Result {
+    write!(f, "set link {}:", link + 1)?;
+    if let Some(m) = c.mode {
+        write!(f, " mode={m:?}")?;
+    }
+    if let Some(k) = c.controller {
+        write!(f, " controller={}", k.name())?;
+    }
+    num(f, "ks_n_per_m", c.ks_n_per_m)?;
+    num(f, "x0_mm", c.x0_mm)?;
+    num(f, "x0_amp_mm", c.x0_amp_mm)?;
+    num(f, "x0_freq_hz", c.x0_freq_hz)?;
+    num(f, "force_n", c.force_n)?;
+    num(f, "position_mm", c.position_mm)
+}
+
+/// A swim change as the log shows it: each value it gives, per link by 0-based index.
+fn write_swim(f: &mut std::fmt::Formatter<'_>, s: &SwimChange) -> std::fmt::Result {
+    write!(f, "swim:")?;
+    num(f, "freq_hz", s.freq_hz)?;
+    for n in 0..N_LINKS {
+        num(f, &format!("amp_deg[{n}]"), s.amp_deg[n])?;
+        num(f, &format!("phase_deg[{n}]"), s.phase_deg[n])?;
+    }
+    Ok(())
 }
 
 impl std::fmt::Display for Command {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let num = |f: &mut std::fmt::Formatter<'_>, k: &str, v: Option<f64>| match v {
-            Some(v) => write!(f, " {k}={v}"),
-            None => Ok(()),
-        };
         match self {
-            Command::SetLink { link, change: c } => {
-                write!(f, "set link {}:", link + 1)?;
-                if let Some(m) = c.mode {
-                    write!(f, " mode={m:?}")?;
-                }
-                if let Some(k) = c.controller {
-                    write!(f, " controller={}", k.name())?;
-                }
-                num(f, "ks_n_per_m", c.ks_n_per_m)?;
-                num(f, "x0_mm", c.x0_mm)?;
-                num(f, "x0_amp_mm", c.x0_amp_mm)?;
-                num(f, "x0_freq_hz", c.x0_freq_hz)?;
-                num(f, "force_n", c.force_n)?;
-                num(f, "position_mm", c.position_mm)
-            }
-            Command::Swim(s) => {
-                write!(f, "swim:")?;
-                num(f, "freq_hz", s.freq_hz)?;
-                for n in 0..N_LINKS {
-                    num(f, &format!("amp_deg[{n}]"), s.amp_deg[n])?;
-                    num(f, &format!("phase_deg[{n}]"), s.phase_deg[n])?;
-                }
-                Ok(())
-            }
+            Command::SetLink { link, change: c } => write_link_change(f, *link, c),
+            Command::Swim(s) => write_swim(f, s),
             Command::EStop => write!(f, "e-stop"),
             Command::Reset { mask } => write!(f, "reset mask {mask:#06b}"),
             Command::Ident { link, exp: e } => write!(
@@ -244,32 +274,7 @@ impl Command {
                 }
                 change.apply(&mut cfg.link[link]);
             }
-            Command::Ident { link, exp } => {
-                if link >= N_LINKS {
-                    return Err(Rejected::UnknownLink { link: link + 1 });
-                }
-                // a position loop rings at the chain's hydraulic mode when an experiment
-                // sweeps through it (`control::design::POSITION_CROSSOVER_RAD_S`)
-                let holding =
-                    (0..N_LINKS).find(|&k| k != link && cfg.link[k].mode == LinkMode::Position);
-                if let Some(k) = holding {
-                    return Err(Rejected::NotNow(format!(
-                        "link {} is in position mode: its loop can ring at the chain's 3 Hz mode \
-                         when the experiment sweeps through it; set it off (or force, spring) \
-                         before an experiment on link {}",
-                        k + 1,
-                        link + 1
-                    )));
-                }
-                let l = &mut cfg.link[link];
-                // back to what it runs now (a running experiment's own `then`)
-                let then = match (l.mode, l.ident) {
-                    (LinkMode::Ident, Some(i)) => i.then,
-                    (m, _) => m,
-                };
-                l.ident = Some(IdentConfig { then, ..exp });
-                l.mode = LinkMode::Ident;
-            }
+            Command::Ident { link, exp } => start_ident(&mut cfg, link, exp)?,
             Command::Estimates { link, est } => {
                 let l = cfg
                     .link
@@ -281,17 +286,7 @@ impl Command {
                 if s.is_empty() {
                     return Err(Rejected::Empty);
                 }
-                if let Some(f) = s.freq_hz {
-                    cfg.swim.freq_hz = f;
-                }
-                for n in 0..N_LINKS {
-                    if let Some(a) = s.amp_deg[n] {
-                        cfg.swim.amp_deg[n] = a;
-                    }
-                    if let Some(p) = s.phase_deg[n] {
-                        cfg.swim.phase_deg[n] = p;
-                    }
-                }
+                s.apply(&mut cfg.swim);
             }
         }
         cfg.validate().map_err(Rejected::OutOfBounds)?;
@@ -310,6 +305,35 @@ impl Command {
             e => Rejected::Build(e.to_string()),
         })
     }
+}
+
+/// Put link `link` of `cfg` into the experiment `exp`, returning afterwards to what it runs
+/// now; refused for an unknown link, or while another link is in position mode.
+fn start_ident(cfg: &mut Config, link: usize, exp: IdentConfig) -> Result<(), Rejected> {
+    if link >= N_LINKS {
+        return Err(Rejected::UnknownLink { link: link + 1 });
+    }
+    // a position loop rings at the chain's hydraulic mode when an experiment
+    // sweeps through it (`control::design::POSITION_CROSSOVER_RAD_S`)
+    let holding = (0..N_LINKS).find(|&k| k != link && cfg.link[k].mode == LinkMode::Position);
+    if let Some(k) = holding {
+        return Err(Rejected::NotNow(format!(
+            "link {} is in position mode: its loop can ring at the chain's 3 Hz mode \
+             when the experiment sweeps through it; set it off (or force, spring) \
+             before an experiment on link {}",
+            k + 1,
+            link + 1
+        )));
+    }
+    let l = &mut cfg.link[link];
+    // back to what it runs now (a running experiment's own `then`)
+    let then = match (l.mode, l.ident) {
+        (LinkMode::Ident, Some(i)) => i.then,
+        (m, _) => m,
+    };
+    l.ident = Some(IdentConfig { then, ..exp });
+    l.mode = LinkMode::Ident;
+    Ok(())
 }
 
 #[cfg(test)]

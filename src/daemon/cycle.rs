@@ -524,6 +524,57 @@ fn take_reload(d: &mut Daemon, ctl: &Control) {
     }
 }
 
+/// Wait for the cycle due at `next`: sleep to it on a schedule; in lock-step keep the period
+/// on a failing bus, or else let the publisher pace the cycles.
+fn wait_for_cycle<C: Clock + ?Sized, P: Publisher>(
+    d: &Daemon,
+    clock: &mut C,
+    publ: &mut P,
+    ctl: &Control,
+    next: Instant,
+    period: Duration,
+) {
+    if !clock.lockstep() {
+        clock.sleep_until(next);
+    } else if d.bus.broken() || d.bus.erred_last_cycle() {
+        // in lock-step nothing paces a failing bus: keep the period
+        let now = clock.now();
+        clock.sleep_until(now + period);
+    } else {
+        publ.keep_pace(d.tail.cycles(), &|| ctl.wants_a_cycle());
+    }
+}
+
+/// Hand the cycle's state and the timing to the snapshot, unless a reader holds it.
+fn store_snapshot(d: &Daemon, ctl: &Control, rep: &CycleReport) {
+    if let Ok(mut s) = ctl.snapshot.try_lock() {
+        s.state = rep.state;
+        s.timing = d.timing;
+    }
+}
+
+/// The deadline after `next` (the following period's): past it already (off lock-step), the
+/// overrun is counted and the missed periods skipped.
+fn next_deadline<C: Clock + ?Sized>(
+    d: &mut Daemon,
+    clock: &mut C,
+    mut next: Instant,
+    period: Duration,
+) -> Instant {
+    let now = clock.now();
+    if !clock.lockstep() && now > next {
+        let behind = (now - next).as_nanos() / period.as_nanos().max(1) + 1;
+        let behind = u32::try_from(behind).unwrap_or(u32::MAX);
+        d.timing.overruns = d.timing.overruns.saturating_add(u64::from(behind));
+        d.skipped(behind);
+        // the skipped periods, or (after an absurd stall) the next period from now
+        next = period
+            .checked_mul(behind)
+            .map_or(now + period, |skip| next + skip);
+    }
+    next
+}
+
 /// The loop: run cycles on absolute deadlines until `ctl.stop` (or `max_cycles`), then one
 /// neutral cycle. Overruns are counted and the missed deadlines skipped.
 pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
@@ -539,15 +590,7 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
     let mut last = CycleState::default();
     while !ctl.stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| d.tail.cycles() < m) {
         take_reload(d, ctl);
-        if !clock.lockstep() {
-            clock.sleep_until(next);
-        } else if d.bus.broken() || d.bus.erred_last_cycle() {
-            // in lock-step nothing paces a failing bus: keep the period
-            let now = clock.now();
-            clock.sleep_until(now + period);
-        } else {
-            publ.keep_pace(d.tail.cycles(), &|| ctl.wants_a_cycle());
-        }
+        wait_for_cycle(d, clock, publ, ctl, next, period);
         // after the wait: what was asked meanwhile goes into this cycle
         let req = Requests {
             estop: ctl.estop.swap(false, Ordering::Relaxed),
@@ -560,31 +603,14 @@ pub fn run<B: CanBus, C: Clock + ?Sized, P: Publisher>(
             ctl.healthy_cycles.fetch_add(1, Ordering::Relaxed);
         }
         if d.tail.cycles().is_multiple_of(d.heartbeat_every) {
-            if let Ok(mut s) = ctl.snapshot.try_lock() {
-                s.state = rep.state;
-                s.timing = d.timing;
-            }
+            store_snapshot(d, ctl, &rep);
         }
-        next += period;
-        let now = clock.now();
-        if !clock.lockstep() && now > next {
-            let behind = (now - next).as_nanos() / period.as_nanos().max(1) + 1;
-            let behind = u32::try_from(behind).unwrap_or(u32::MAX);
-            d.timing.overruns = d.timing.overruns.saturating_add(u64::from(behind));
-            d.skipped(behind);
-            // the skipped periods, or (after an absurd stall) the next period from now
-            next = period
-                .checked_mul(behind)
-                .map_or(now + period, |skip| next + skip);
-        }
+        next = next_deadline(d, clock, next + period, period);
     }
     let now = clock.now();
     let rep = run_cycle(d, bus, clock, publ, Requests::default(), now, true);
     ctl.cycles.store(d.tail.cycles(), Ordering::Relaxed);
-    if let Ok(mut s) = ctl.snapshot.try_lock() {
-        s.state = rep.state;
-        s.timing = d.timing;
-    }
+    store_snapshot(d, ctl, &rep);
     RunSummary {
         cycles: d.tail.cycles(),
         overruns: d.timing.overruns,

@@ -137,61 +137,19 @@ impl Supervisor {
     /// One cycle.
     pub fn step(&mut self, h: &CycleHealth, req: Requests) -> Transitions {
         let mut tr = Transitions::default();
-        self.hpu_bad = if h.hpu.is_some() {
-            self.hpu_bad.saturating_add(1)
-        } else {
-            0
-        };
+        self.hpu_bad = debounce(self.hpu_bad, h.hpu.is_some());
         let hpu_fault = (self.hpu_bad >= self.params.input_fail_cycles)
             .then_some(h.hpu)
             .flatten();
-        self.valve_bad = if h.valve.is_some() {
-            self.valve_bad.saturating_add(1)
-        } else {
-            0
-        };
+        self.valve_bad = debounce(self.valve_bad, h.valve.is_some());
         let valve_fault = self.valve_bad >= self.params.input_fail_cycles;
         for n in 0..N_LINKS {
-            self.spool_bad[n] = if h.spool_inactive[n] {
-                self.spool_bad[n].saturating_add(1)
-            } else {
-                0
-            };
-            let healthy_now = h.link[n].is_none()
-                && !h.non_finite[n]
-                && h.hpu.is_none()
-                && !h.valve_watchdog[n]
-                && h.valve.is_none();
+            self.spool_bad[n] = debounce(self.spool_bad[n], h.spool_inactive[n]);
             self.links[n] = match self.links[n] {
                 LinkFault::Healthy { bad, tracking } => {
-                    let bad = if h.link[n].is_some() {
-                        bad.saturating_add(1)
-                    } else {
-                        0
-                    };
-                    let tracking = if h.tracking[n] {
-                        tracking.saturating_add(1)
-                    } else {
-                        0
-                    };
-                    let code = if h.non_finite[n] {
-                        Some(FaultCode::NonFinite)
-                    } else if h.valve_watchdog[n] {
-                        Some(FaultCode::ValveWatchdog)
-                    } else if bad >= self.params.input_fail_cycles {
-                        h.link[n]
-                    } else if let Some(c) = hpu_fault {
-                        Some(c)
-                    } else if valve_fault {
-                        Some(FaultCode::ValveDriverSilent)
-                    } else if self.spool_bad[n] >= self.params.input_fail_cycles {
-                        Some(FaultCode::SpoolInactive)
-                    } else if tracking >= self.params.tracking_cycles {
-                        Some(FaultCode::TrackingLimit)
-                    } else {
-                        None
-                    };
-                    match code {
+                    let bad = debounce(bad, h.link[n].is_some());
+                    let tracking = debounce(tracking, h.tracking[n]);
+                    match self.first_fault(n, h, (bad, tracking), hpu_fault, valve_fault) {
                         Some(c) => {
                             tr.latched[n] = Some(c);
                             LinkFault::Latched(c)
@@ -200,7 +158,7 @@ impl Supervisor {
                     }
                 }
                 LinkFault::Latched(c) if req.reset & (1 << n) != 0 => {
-                    if healthy_now {
+                    if healthy_now(h, n) {
                         tr.cleared[n] = true;
                         HEALTHY
                     } else {
@@ -211,6 +169,41 @@ impl Supervisor {
                 latched => latched,
             };
         }
+        self.step_estop(req, &mut tr);
+        tr
+    }
+
+    /// The fault a healthy link `n` latches this cycle, if any, in order of precedence, from
+    /// its debounced (input, tracking) counts and the HPU's and the valve driver's faults.
+    fn first_fault(
+        &self,
+        n: usize,
+        h: &CycleHealth,
+        (bad, tracking): (u32, u32),
+        hpu_fault: Option<FaultCode>,
+        valve_fault: bool,
+    ) -> Option<FaultCode> {
+        if h.non_finite[n] {
+            Some(FaultCode::NonFinite)
+        } else if h.valve_watchdog[n] {
+            Some(FaultCode::ValveWatchdog)
+        } else if bad >= self.params.input_fail_cycles {
+            h.link[n]
+        } else if let Some(c) = hpu_fault {
+            Some(c)
+        } else if valve_fault {
+            Some(FaultCode::ValveDriverSilent)
+        } else if self.spool_bad[n] >= self.params.input_fail_cycles {
+            Some(FaultCode::SpoolInactive)
+        } else if tracking >= self.params.tracking_cycles {
+            Some(FaultCode::TrackingLimit)
+        } else {
+            None
+        }
+    }
+
+    /// Latch the e-stop on request, or clear it on a reset of all four links without one.
+    fn step_estop(&mut self, req: Requests, tr: &mut Transitions) {
         if req.estop && !self.estop {
             self.estop = true;
             tr.estop_latched = true;
@@ -218,8 +211,27 @@ impl Supervisor {
             self.estop = false;
             tr.estop_cleared = true;
         }
-        tr
     }
+}
+
+/// A consecutive-cycle count: one more (saturating) while `failing`, back to 0 otherwise.
+#[inline]
+fn debounce(count: u32, failing: bool) -> u32 {
+    if failing {
+        count.saturating_add(1)
+    } else {
+        0
+    }
+}
+
+/// Whether link `n`'s inputs are healthy this cycle (what a reset needs to clear it).
+#[inline]
+fn healthy_now(h: &CycleHealth, n: usize) -> bool {
+    h.link[n].is_none()
+        && !h.non_finite[n]
+        && h.hpu.is_none()
+        && !h.valve_watchdog[n]
+        && h.valve.is_none()
 }
 
 #[cfg(test)]

@@ -144,6 +144,16 @@ pub struct Receiver {
     pub counters: InputCounters,
 }
 
+/// What one receive gives the gathering of a cycle's frames.
+enum Next {
+    /// A data frame to check.
+    Frame(RxFrame),
+    /// Nothing to check yet: wait on.
+    Again,
+    /// The receive failed or the deadline passed: stop gathering.
+    Done,
+}
+
 const HPU: usize = N_LINKS;
 const VALVE: usize = N_LINKS + 1;
 
@@ -206,26 +216,10 @@ impl Receiver {
         let mut fail: [Option<FaultCode>; N_LINKS + 2] = [None; N_LINKS + 2];
         self.late_seen = [false; N_LINKS + 2];
         while got.iter().any(|g| !g) {
-            let ev = match bus.recv(deadline) {
-                Ok(ev) => ev,
-                Err(e) => {
-                    inp.bus_error = Some(e.kind());
-                    break;
-                }
-            };
-            let Some(ev) = ev else {
-                if Instant::now() >= deadline {
-                    break;
-                }
-                continue;
-            };
-            let rx = match ev {
-                RxEvent::Frame(f) => f,
-                RxEvent::Error(e) => {
-                    bump(&mut self.counters.error_frames);
-                    inp.error_class = e.class;
-                    continue;
-                }
+            let rx = match self.next_frame(bus, deadline, &mut inp) {
+                Next::Frame(rx) => rx,
+                Next::Again => continue,
+                Next::Done => break,
             };
             let Some(src) = source(rx.frame.id()) else {
                 bump(&mut self.counters.foreign);
@@ -247,6 +241,43 @@ impl Receiver {
                 Err(None) => {} // late frame of an earlier cycle; this cycle's may still come
             }
         }
+        self.absent(&got, &mut fail);
+        inp.health.link.copy_from_slice(&fail[..N_LINKS]);
+        inp.health.hpu = fail[HPU].map(|_| FaultCode::HpuLowPressure);
+        inp.health.valve = fail[VALVE];
+        inp
+    }
+
+    /// The next data frame from the bus, or what the gathering does without one: an error
+    /// frame is counted (its class kept in `inp`) and the wait goes on; a receive error (kept
+    /// in `inp`) or the deadline passing ends it.
+    fn next_frame<B: CanBus>(&mut self, bus: &mut B, deadline: Instant, inp: &mut Inputs) -> Next {
+        let ev = match bus.recv(deadline) {
+            Ok(ev) => ev,
+            Err(e) => {
+                inp.bus_error = Some(e.kind());
+                return Next::Done;
+            }
+        };
+        let Some(ev) = ev else {
+            if Instant::now() >= deadline {
+                return Next::Done;
+            }
+            return Next::Again;
+        };
+        match ev {
+            RxEvent::Frame(f) => Next::Frame(f),
+            RxEvent::Error(e) => {
+                bump(&mut self.counters.error_frames);
+                inp.error_class = e.class;
+                Next::Again
+            }
+        }
+    }
+
+    /// Every source whose frame has not come this cycle fails: late when only another
+    /// cycle's came, missing (and counted) otherwise.
+    fn absent(&mut self, got: &[bool; N_LINKS + 2], fail: &mut [Option<FaultCode>; N_LINKS + 2]) {
         for src in 0..N_LINKS + 2 {
             if !got[src] {
                 let late = self.late_seen[src];
@@ -259,10 +290,6 @@ impl Receiver {
                 }
             }
         }
-        inp.health.link.copy_from_slice(&fail[..N_LINKS]);
-        inp.health.hpu = fail[HPU].map(|_| FaultCode::HpuLowPressure);
-        inp.health.valve = fail[VALVE];
-        inp
     }
 
     fn accept(

@@ -133,52 +133,15 @@ impl LinkParams {
         )?;
         pid.validate().map_err(|e| e.within("position_gains"))?;
         hold.validate().map_err(|e| e.within("hold_gains"))?;
-        let spring = SpringParams {
-            ks_n_per_m: c.ks_n_per_m,
-            x0_m: c.x0_mm * 1e-3,
-            amp_m: c.x0_amp_mm * 1e-3,
-            freq_hz: c.x0_freq_hz,
-        };
-        spring.validate()?;
-        let position = if c.position_hz > 0.0 {
-            let ctl = PositionParams::new(link_model.meff_kg, c.position_hz, c.force_limit_n)?;
-            let (force, force_init) = ForceController::build_tuned(
-                ControllerKind::Arc,
-                est,
-                link_model,
-                ArcTuning::POSITION,
-                dt,
-                0.0,
-                0.0,
-            )?;
-            Some(PositionLoop {
-                ctl,
-                force,
-                force_init,
-            })
-        } else {
-            None
-        };
+        let spring = spring_params(c)?;
+        let position = position_loop(c, est, link_model, dt)?;
         let velocity = study.velocity.unwrap_or(VelocityParams {
             cutoff_hz: Some(c.velocity_cutoff_hz),
         });
         velocity.validate()?;
-        let gate = match study.open_gate {
-            Some(limits) => Gate {
-                limits,
-                soft_limit_m: f64::INFINITY,
-                tracking_limit_n: f64::INFINITY,
-            },
-            None => Gate {
-                limits: OutputLimits {
-                    u_max: safety.u_max,
-                    slew_per_s: Some(safety.slew_per_s),
-                    force_limit_n: Some(c.force_limit_n),
-                },
-                soft_limit_m: safety.soft_position_limit_mm * 1e-3,
-                tracking_limit_n: safety.tracking_limit_n,
-            },
-        };
+        let gate = gate_for(c, safety, study.open_gate);
+        let ident = ident_params(c, safety)?;
+        let power = power_params(est, link_model)?;
         Ok(Self {
             mode: c.mode,
             kind: c.controller,
@@ -194,20 +157,8 @@ impl LinkParams {
             ka_rad_per_m,
             gate,
             fade_in_s: study.fade_in_s,
-            ident: c
-                .ident
-                .map(|i| IdentParams::new(i, safety.u_max, safety.soft_position_limit_mm))
-                .transpose()
-                .map_err(|e| e.within("ident"))?,
-            power: {
-                let power = PowerParams {
-                    area_m2: est.area_m2,
-                    kt: est.kt,
-                    dead_zone: link_model.dead_zone,
-                };
-                power.validate().map_err(|e| e.within("estimates"))?;
-                power
-            },
+            ident,
+            power,
         })
     }
 
@@ -219,6 +170,90 @@ impl LinkParams {
             _ => self.force_init,
         }
     }
+}
+
+/// The virtual spring's target from the link's configuration (mm to m), validated.
+fn spring_params(c: &LinkConfig) -> Result<SpringParams, InvalidParam> {
+    let spring = SpringParams {
+        ks_n_per_m: c.ks_n_per_m,
+        x0_m: c.x0_mm * 1e-3,
+        amp_m: c.x0_amp_mm * 1e-3,
+        freq_hz: c.x0_freq_hz,
+    };
+    spring.validate()?;
+    Ok(spring)
+}
+
+/// Position mode's loop over an `arc` force loop when the configuration asks for one
+/// (`position_hz` > 0); `None`: position mode runs the PID.
+fn position_loop(
+    c: &LinkConfig,
+    est: &Estimates,
+    link_model: &LinkModel,
+    dt: f64,
+) -> Result<Option<PositionLoop>, InvalidParam> {
+    if c.position_hz > 0.0 {
+        let ctl = PositionParams::new(link_model.meff_kg, c.position_hz, c.force_limit_n)?;
+        let (force, force_init) = ForceController::build_tuned(
+            ControllerKind::Arc,
+            est,
+            link_model,
+            ArcTuning::POSITION,
+            dt,
+            0.0,
+            0.0,
+        )?;
+        Ok(Some(PositionLoop {
+            ctl,
+            force,
+            force_init,
+        }))
+    } else {
+        Ok(None)
+    }
+}
+
+/// The output gate: the configured limits, or a study's saturation-only `open` limits with
+/// neither the soft position limit nor the tracking limit.
+fn gate_for(c: &LinkConfig, safety: &SafetyConfig, open: Option<OutputLimits>) -> Gate {
+    match open {
+        Some(limits) => Gate {
+            limits,
+            soft_limit_m: f64::INFINITY,
+            tracking_limit_n: f64::INFINITY,
+        },
+        None => Gate {
+            limits: OutputLimits {
+                u_max: safety.u_max,
+                slew_per_s: Some(safety.slew_per_s),
+                force_limit_n: Some(c.force_limit_n),
+            },
+            soft_limit_m: safety.soft_position_limit_mm * 1e-3,
+            tracking_limit_n: safety.tracking_limit_n,
+        },
+    }
+}
+
+/// The configured identification experiment within the safety limits, if there is one.
+fn ident_params(
+    c: &LinkConfig,
+    safety: &SafetyConfig,
+) -> Result<Option<IdentParams>, InvalidParam> {
+    c.ident
+        .map(|i| IdentParams::new(i, safety.u_max, safety.soft_position_limit_mm))
+        .transpose()
+        .map_err(|e| e.within("ident"))
+}
+
+/// The valve model of the power figures from the link's estimates, validated.
+fn power_params(est: &Estimates, link_model: &LinkModel) -> Result<PowerParams, InvalidParam> {
+    let power = PowerParams {
+        area_m2: est.area_m2,
+        kt: est.kt,
+        dead_zone: link_model.dead_zone,
+    };
+    power.validate().map_err(|e| e.within("estimates"))?;
+    Ok(power)
 }
 
 /// Position mode as a loop over `arc` ([`crate::control::position`]).
@@ -569,66 +604,104 @@ impl LinkState {
         match self.mode {
             LinkMode::Off => (0.0, None),
             LinkMode::Position => {
-                let (th, thd) = swim.angle(n);
-                let x_ref = p.position_offset_m + th / p.ka_rad_per_m;
-                out.reference = x_ref;
-                let u = match &p.position {
-                    None => p
-                        .pid
-                        .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed),
-                    Some(pl) => {
-                        let (u, diag) = self.position_over_force(
-                            pl,
-                            p,
-                            swim,
-                            n,
-                            arc_in,
-                            v,
-                            inp.ff,
-                            (dt, elapsed),
-                        );
-                        out.diag = diag;
-                        u
-                    }
-                };
+                let u = self.position_command(p, swim, n, inp, arc_in, v, (dt, elapsed), out);
                 (u, None)
             }
-            LinkMode::Ident => match &p.ident {
-                Some(ip) => {
-                    let st = self.ident.step(ip, x, dt);
-                    out.reference = st.hold_m;
-                    let u = p.hold.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
-                    if let Some(why) = st.ended {
-                        self.end_experiment(p, why);
-                    }
-                    (u, None)
-                }
-                // validated: ident mode has its experiment
-                None => (0.0, None),
-            },
+            LinkMode::Ident => (self.ident_command(p, x, (dt, elapsed), out), None),
             LinkMode::Force | LinkMode::Spring => {
-                let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
-                    (self.spring.preview(dt), self.spring.step(x, v, dt))
-                } else {
-                    (p.force_wave.preview(inp.t, dt), p.force_wave.value(inp.t))
-                };
-                let force = ForceInput {
-                    f_ref: r,
-                    f_ref_dot: rd,
-                    f_meas: f,
-                    v,
-                    arc: ArcInput {
-                        reference: preview,
-                        load: inp.load,
-                        ..arc_in
-                    },
-                };
-                let (u, diag) = p.force.step(&mut self.force, &force, dt);
-                out.reference = r;
-                out.diag = diag;
+                let (u, r) = self.force_command(p, inp, arc_in, v, dt, out);
                 (u, Some(r))
             }
         }
+    }
+
+    /// Position mode's command on the swim wave's position reference: the PID, or the
+    /// position loop over `arc`; the reference and `arc`'s diagnostics go to `out`.
+    #[allow(clippy::too_many_arguments)]
+    fn position_command(
+        &mut self,
+        p: &LinkParams,
+        swim: &SwimWave,
+        n: usize,
+        inp: &LinkInput,
+        arc_in: ArcInput,
+        v: f64,
+        (dt, elapsed): (f64, f64),
+        out: &mut LinkOut,
+    ) -> f64 {
+        let x = out.meas.1;
+        let (th, thd) = swim.angle(n);
+        let x_ref = p.position_offset_m + th / p.ka_rad_per_m;
+        out.reference = x_ref;
+        match &p.position {
+            None => p
+                .pid
+                .step(&mut self.pid, x_ref, thd / p.ka_rad_per_m, x, elapsed),
+            Some(pl) => {
+                let (u, diag) =
+                    self.position_over_force(pl, p, swim, n, arc_in, v, inp.ff, (dt, elapsed));
+                out.diag = diag;
+                u
+            }
+        }
+    }
+
+    /// Ident mode's command: the experiment's excitation on the position hold, ending the
+    /// experiment when it says so; the hold position goes to `out`.
+    fn ident_command(
+        &mut self,
+        p: &LinkParams,
+        x: f64,
+        (dt, elapsed): (f64, f64),
+        out: &mut LinkOut,
+    ) -> f64 {
+        match &p.ident {
+            Some(ip) => {
+                let st = self.ident.step(ip, x, dt);
+                out.reference = st.hold_m;
+                let u = p.hold.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
+                if let Some(why) = st.ended {
+                    self.end_experiment(p, why);
+                }
+                u
+            }
+            // validated: ident mode has its experiment
+            None => 0.0,
+        }
+    }
+
+    /// The force and spring modes' command and force reference: the spring's or the force
+    /// wave's reference, tracked by the force controller; its diagnostics go to `out`.
+    fn force_command(
+        &mut self,
+        p: &LinkParams,
+        inp: &LinkInput,
+        arc_in: ArcInput,
+        v: f64,
+        dt: f64,
+        out: &mut LinkOut,
+    ) -> (f64, f64) {
+        let (f, x) = out.meas;
+        let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
+            (self.spring.preview(dt), self.spring.step(x, v, dt))
+        } else {
+            (p.force_wave.preview(inp.t, dt), p.force_wave.value(inp.t))
+        };
+        let force = ForceInput {
+            f_ref: r,
+            f_ref_dot: rd,
+            f_meas: f,
+            v,
+            arc: ArcInput {
+                reference: preview,
+                load: inp.load,
+                ..arc_in
+            },
+        };
+        let (u, diag) = p.force.step(&mut self.force, &force, dt);
+        out.reference = r;
+        out.diag = diag;
+        (u, r)
     }
 
     /// The command faded in from the last one over the fade-in time after a change of mode
