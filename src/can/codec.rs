@@ -338,76 +338,88 @@ pub fn encode_unchecked(msg: &Msg, alive: u8) -> Frame {
     encode_with(msg, alive, false).expect("unchecked encoding only fails on a bad index")
 }
 
+/// Encode any message, with range checks when `check`; the alive counter cut to 4 bits.
 fn encode_with(msg: &Msg, alive: u8, check: bool) -> Result<Frame, EncodeError> {
     let alive = alive & 0x0F;
     let r = Ranger { check };
     match msg {
-        Msg::Sync(s) => {
-            let mut f = m::Sync::try_from(&[0u8; m::Sync::MESSAGE_SIZE][..]).expect("size");
-            let us = r.check(
-                "SYNC",
-                "PeriodUs",
-                (s.period_s * 1e6).round(),
-                f64::from(m::Sync::PERIOD_US_MIN),
-                f64::from(m::Sync::PERIOD_US_MAX),
-            )?;
-            f.set_cycle_raw_val(s.cycle);
-            f.set_period_us_raw_val(us as u16);
-            Ok(seal!(id::SYNC, f))
-        }
+        Msg::Sync(s) => encode_sync(s, r),
         Msg::Sensor(s) => encode_sensor(s, alive, r),
-        Msg::Hpu(h) => {
-            let mut f =
-                m::HpuStatus::try_from(&[0u8; m::HpuStatus::MESSAGE_SIZE][..]).expect("size");
-            let kpa = r.check(
-                "HPU_STATUS",
-                "SupplyPressure",
-                (h.supply_pa / SUPPLY_LSB_PA).round(),
-                f64::from(m::HpuStatus::SUPPLY_PRESSURE_MIN),
-                f64::from(m::HpuStatus::SUPPLY_PRESSURE_MAX),
-            )?;
-            f.set_supply_pressure_raw_val(kpa.clamp(0.0, 65535.0) as u16);
-            f.set_pump_on_raw_val(u8::from(h.pump_on));
-            f.set_pressure_valid_raw_val(u8::from(h.pressure_valid));
-            f.set_alive_raw_val(alive);
-            Ok(seal!(id::HPU_STATUS, f))
-        }
+        Msg::Hpu(h) => encode_hpu(h, alive, r),
         Msg::ValveCmd(v) => encode_valve_cmd(v, alive, r),
-        Msg::ValveStatus(s) => {
-            let mut f =
-                m::ValveStatus::try_from(&[0u8; m::ValveStatus::MESSAGE_SIZE][..]).expect("size");
-            let w = s.wd_tripped.map(u8::from);
-            let a = s.active.map(u8::from);
-            f.set_wd_tripped1_raw_val(w[0]);
-            f.set_wd_tripped2_raw_val(w[1]);
-            f.set_wd_tripped3_raw_val(w[2]);
-            f.set_wd_tripped4_raw_val(w[3]);
-            f.set_active1_raw_val(a[0]);
-            f.set_active2_raw_val(a[1]);
-            f.set_active3_raw_val(a[2]);
-            f.set_active4_raw_val(a[3]);
-            f.set_alive_raw_val(alive);
-            Ok(seal!(id::VALVE_STATUS, f))
-        }
-        Msg::Heartbeat(h) => {
-            let mut f = m::FinforcedStatus::try_from(&[0u8; m::FinforcedStatus::MESSAGE_SIZE][..])
-                .expect("size");
-            let md = h.modes.map(|x| x as u8);
-            let lf = h.link_fault.map(u8::from);
-            f.set_state_raw_val(h.state as u8);
-            f.set_fault_code_raw_val(h.fault_code);
-            f.set_mode1_raw_val(md[0]);
-            f.set_mode2_raw_val(md[1]);
-            f.set_mode3_raw_val(md[2]);
-            f.set_mode4_raw_val(md[3]);
-            f.set_link_fault1_raw_val(lf[0]);
-            f.set_link_fault2_raw_val(lf[1]);
-            f.set_link_fault3_raw_val(lf[2]);
-            f.set_link_fault4_raw_val(lf[3]);
-            f.set_alive_raw_val(alive);
-            Ok(seal!(id::FINFORCED_STATUS, f))
-        }
+        Msg::ValveStatus(s) => Ok(encode_valve_status(s, alive)),
+        Msg::Heartbeat(h) => Ok(encode_heartbeat(h, alive)),
     }
+}
+
+/// `SYNC`: the cycle and the period in microseconds.
+fn encode_sync(s: &Sync, r: Ranger) -> Result<Frame, EncodeError> {
+    let mut f = m::Sync::try_from(&[0u8; m::Sync::MESSAGE_SIZE][..]).expect("size");
+    let us = r.check(
+        "SYNC",
+        "PeriodUs",
+        (s.period_s * 1e6).round(),
+        f64::from(m::Sync::PERIOD_US_MIN),
+        f64::from(m::Sync::PERIOD_US_MAX),
+    )?;
+    f.set_cycle_raw_val(s.cycle);
+    f.set_period_us_raw_val(us as u16);
+    Ok(seal!(id::SYNC, f))
+}
+
+/// `HPU_STATUS`: the supply pressure, the pump and the pressure's validity.
+fn encode_hpu(h: &Hpu, alive: u8, r: Ranger) -> Result<Frame, EncodeError> {
+    let mut f = m::HpuStatus::try_from(&[0u8; m::HpuStatus::MESSAGE_SIZE][..]).expect("size");
+    let kpa = r.check(
+        "HPU_STATUS",
+        "SupplyPressure",
+        (h.supply_pa / SUPPLY_LSB_PA).round(),
+        f64::from(m::HpuStatus::SUPPLY_PRESSURE_MIN),
+        f64::from(m::HpuStatus::SUPPLY_PRESSURE_MAX),
+    )?;
+    f.set_supply_pressure_raw_val(kpa.clamp(0.0, 65535.0) as u16);
+    f.set_pump_on_raw_val(u8::from(h.pump_on));
+    f.set_pressure_valid_raw_val(u8::from(h.pressure_valid));
+    f.set_alive_raw_val(alive);
+    Ok(seal!(id::HPU_STATUS, f))
+}
+
+/// `VALVE_STATUS`: each spool's watchdog and activity flags (nothing to range-check).
+fn encode_valve_status(s: &ValveStatus, alive: u8) -> Frame {
+    let mut f = m::ValveStatus::try_from(&[0u8; m::ValveStatus::MESSAGE_SIZE][..]).expect("size");
+    let w = s.wd_tripped.map(u8::from);
+    let a = s.active.map(u8::from);
+    f.set_wd_tripped1_raw_val(w[0]);
+    f.set_wd_tripped2_raw_val(w[1]);
+    f.set_wd_tripped3_raw_val(w[2]);
+    f.set_wd_tripped4_raw_val(w[3]);
+    f.set_active1_raw_val(a[0]);
+    f.set_active2_raw_val(a[1]);
+    f.set_active3_raw_val(a[2]);
+    f.set_active4_raw_val(a[3]);
+    f.set_alive_raw_val(alive);
+    seal!(id::VALVE_STATUS, f)
+}
+
+/// `FINFORCED_STATUS`: the daemon's state, fault code, and each link's mode and fault flag
+/// (nothing to range-check).
+fn encode_heartbeat(h: &Heartbeat, alive: u8) -> Frame {
+    let mut f =
+        m::FinforcedStatus::try_from(&[0u8; m::FinforcedStatus::MESSAGE_SIZE][..]).expect("size");
+    let md = h.modes.map(|x| x as u8);
+    let lf = h.link_fault.map(u8::from);
+    f.set_state_raw_val(h.state as u8);
+    f.set_fault_code_raw_val(h.fault_code);
+    f.set_mode1_raw_val(md[0]);
+    f.set_mode2_raw_val(md[1]);
+    f.set_mode3_raw_val(md[2]);
+    f.set_mode4_raw_val(md[3]);
+    f.set_link_fault1_raw_val(lf[0]);
+    f.set_link_fault2_raw_val(lf[1]);
+    f.set_link_fault3_raw_val(lf[2]);
+    f.set_link_fault4_raw_val(lf[3]);
+    f.set_alive_raw_val(alive);
+    seal!(id::FINFORCED_STATUS, f)
 }
 
 /// Range checks on encode (or none, for fault injection).

@@ -7,7 +7,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use super::emulator::{EmuStats, Emulator};
+use super::emulator::{EmuStats, Emulator, Reply};
 use crate::can::bus::{BusError, BusErrorKind, CanBus, RxEvent};
 use crate::can::Frame;
 
@@ -114,46 +114,20 @@ pub fn serve<B: CanBus>(
         if let Some(&(t, _)) = late.iter().min_by_key(|(t, _)| *t) {
             deadline = deadline.min(t);
         }
-        let ev = match bus.recv(deadline) {
-            Ok(ev) => ev,
-            Err(e) => {
-                if e.kind().breaks_the_socket() {
-                    broken.failed(&mut stats, e.kind());
-                }
-                // nothing to pace an erroring socket: wait as an idle loop would
-                std::thread::sleep(idle.min(deadline.saturating_duration_since(Instant::now())));
-                None
-            }
-        };
+        let ev = receive(bus, deadline, idle, &mut stats, &mut broken);
         let alive = matches!(ev, Some(RxEvent::Frame(_)));
         match ev {
             Some(RxEvent::Frame(rx)) => {
                 let at = Instant::now();
                 if let Some(reply) = emu.on_frame(&rx.frame, secs(origin, at)) {
-                    // a delay is counted from when the answer would have gone out
-                    let ready = Instant::now();
-                    for out in reply.into_iter().flatten() {
-                        if out.delay_s > 0.0 {
-                            late.push((ready + Duration::from_secs_f64(out.delay_s), out.frame));
-                        } else {
-                            send(bus, &out.frame, &mut stats, &mut broken);
-                        }
-                    }
+                    answer(bus, reply, &mut late, &mut stats, &mut broken);
                 }
             }
             Some(RxEvent::Error(_)) => stats.error_frames += 1,
             None => {}
         }
         let now = Instant::now();
-        let mut i = 0;
-        while i < late.len() {
-            if late[i].0 <= now {
-                let (_, f) = late.swap_remove(i);
-                send(bus, &f, &mut stats, &mut broken);
-            } else {
-                i += 1;
-            }
-        }
+        send_due(bus, &mut late, now, &mut stats, &mut broken);
         broken.heal(bus, &mut stats, alive);
         emu.advance(secs(origin, now));
         if !warned && emu.stats().lost_s > 0.0 {
@@ -166,6 +140,66 @@ pub fn serve<B: CanBus>(
     }
     stats.emu = emu.stats();
     stats
+}
+
+/// What the bus holds by `deadline`; an error is counted (and, when it breaks the socket,
+/// starts the reopening) and waited out as an idle loop would.
+fn receive<B: CanBus>(
+    bus: &mut B,
+    deadline: Instant,
+    idle: Duration,
+    stats: &mut ServeStats,
+    broken: &mut Broken,
+) -> Option<RxEvent> {
+    match bus.recv(deadline) {
+        Ok(ev) => ev,
+        Err(e) => {
+            if e.kind().breaks_the_socket() {
+                broken.failed(stats, e.kind());
+            }
+            // nothing to pace an erroring socket: wait as an idle loop would
+            std::thread::sleep(idle.min(deadline.saturating_duration_since(Instant::now())));
+            None
+        }
+    }
+}
+
+/// Send the emulator's answer now, or keep in `late` each frame a delay fault holds back.
+fn answer<B: CanBus>(
+    bus: &mut B,
+    reply: Reply,
+    late: &mut Vec<(Instant, Frame)>,
+    stats: &mut ServeStats,
+    broken: &mut Broken,
+) {
+    // a delay is counted from when the answer would have gone out
+    let ready = Instant::now();
+    for out in reply.into_iter().flatten() {
+        if out.delay_s > 0.0 {
+            late.push((ready + Duration::from_secs_f64(out.delay_s), out.frame));
+        } else {
+            send(bus, &out.frame, stats, broken);
+        }
+    }
+}
+
+/// Send every held-back frame whose time has come by `now`.
+fn send_due<B: CanBus>(
+    bus: &mut B,
+    late: &mut Vec<(Instant, Frame)>,
+    now: Instant,
+    stats: &mut ServeStats,
+    broken: &mut Broken,
+) {
+    let mut i = 0;
+    while i < late.len() {
+        if late[i].0 <= now {
+            let (_, f) = late.swap_remove(i);
+            send(bus, &f, stats, broken);
+        } else {
+            i += 1;
+        }
+    }
 }
 
 fn secs(origin: Instant, t: Instant) -> f64 {

@@ -220,79 +220,11 @@ impl CommandRequest {
             controller: KEEP,
             ..Self::default()
         };
-        let mut put = |i: usize, v: Option<f64>| {
-            if let Some(v) = v {
-                r.values[i] = v;
-                r.present |= 1 << i;
-            }
-        };
         match c {
-            Command::SetLink { link, change: ch } => {
-                for (i, v) in [
-                    ch.ks_n_per_m,
-                    ch.x0_mm,
-                    ch.x0_amp_mm,
-                    ch.x0_freq_hz,
-                    ch.force_n,
-                    ch.position_mm,
-                ]
-                .into_iter()
-                .enumerate()
-                {
-                    put(i, v);
-                }
-                r.kind = KIND_SET;
-                r.link = wire_link(*link);
-                r.mode = ch.mode.map_or(KEEP, LinkMode::code);
-                r.controller = ch.controller.map_or(KEEP, crate::contract::controller_code);
-            }
-            Command::Swim(s) => {
-                put(0, s.freq_hz);
-                for n in 0..N_LINKS {
-                    put(1 + n, s.amp_deg[n]);
-                    put(1 + N_LINKS + n, s.phase_deg[n]);
-                }
-                r.kind = KIND_SWIM;
-            }
-            Command::Ident { link, exp: e } => {
-                for (i, v) in [
-                    Some(e.excitation.amp),
-                    Some(e.excitation.f0_hz),
-                    Some(e.excitation.f1_hz),
-                    e.excitation.amp_f1,
-                    Some(e.excitation.step_s),
-                    Some(e.excitation.duration_s),
-                    Some(e.max_excursion_mm),
-                ]
-                .into_iter()
-                .enumerate()
-                {
-                    put(i, v);
-                }
-                r.kind = KIND_IDENT;
-                r.link = wire_link(*link);
-                r.mode = e.excitation.signal.code();
-            }
-            Command::Estimates { link, est: e } => {
-                for (i, v) in [
-                    Some(e.hydraulics.area_m2),
-                    Some(e.hydraulics.kt),
-                    Some(e.hydraulics.ps_pa),
-                    Some(e.hydraulics.volume_m3),
-                    Some(e.hydraulics.bulk_modulus_pa),
-                    e.identified.dead_zone,
-                    e.identified.spool_hz,
-                    e.identified.spool_damping,
-                    e.identified.coulomb_n,
-                ]
-                .into_iter()
-                .enumerate()
-                {
-                    put(i, v);
-                }
-                r.kind = KIND_ESTIMATES;
-                r.link = wire_link(*link);
-            }
+            Command::SetLink { link, change: ch } => r.encode_set(*link, ch),
+            Command::Swim(s) => r.encode_swim(s),
+            Command::Ident { link, exp: e } => r.encode_ident(*link, e),
+            Command::Estimates { link, est: e } => r.encode_estimates(*link, e),
             Command::EStop => r.kind = KIND_ESTOP,
             Command::Reset { mask } => {
                 r.kind = KIND_RESET;
@@ -320,43 +252,7 @@ impl CommandRequest {
         let v = &self.values;
         let p = self.present;
         match self.kind {
-            KIND_SET => {
-                if self.link == 0 || usize::from(self.link) > N_LINKS {
-                    return Err(Rejected::UnknownLink {
-                        link: usize::from(self.link),
-                    });
-                }
-                if p >> SET_FIELDS != 0 {
-                    return bad(format!("set: unknown value bits {p:#x}"));
-                }
-                let mode = match self.mode {
-                    KEEP => None,
-                    m => match LinkMode::from_code(m) {
-                        Some(m) => Some(m),
-                        None => return bad(format!("unknown mode code {m}")),
-                    },
-                };
-                let controller = match self.controller {
-                    KEEP => None,
-                    c => match controller_of(c) {
-                        Some(k) => Some(k),
-                        None => return bad(format!("unknown controller code {c}")),
-                    },
-                };
-                Ok(Command::SetLink {
-                    link: usize::from(self.link) - 1,
-                    change: LinkChange {
-                        mode,
-                        controller,
-                        ks_n_per_m: opt(p, 0, v),
-                        x0_mm: opt(p, 1, v),
-                        x0_amp_mm: opt(p, 2, v),
-                        x0_freq_hz: opt(p, 3, v),
-                        force_n: opt(p, 4, v),
-                        position_mm: opt(p, 5, v),
-                    },
-                })
-            }
+            KIND_SET => self.decode_set(),
             KIND_SWIM if p >> (1 + 2 * N_LINKS) != 0 => {
                 bad(format!("swim: unknown value bits {p:#x}"))
             }
@@ -374,6 +270,122 @@ impl CommandRequest {
 }
 
 impl CommandRequest {
+    /// Value `i`, marked present, when `v` is given.
+    fn put(&mut self, i: usize, v: Option<f64>) {
+        if let Some(v) = v {
+            self.values[i] = v;
+            self.present |= 1 << i;
+        }
+    }
+
+    /// Values `0..N` from `vs`, each one that is given.
+    fn put_all<const N: usize>(&mut self, vs: [Option<f64>; N]) {
+        for (i, v) in vs.into_iter().enumerate() {
+            self.put(i, v);
+        }
+    }
+
+    /// A set-link request's fields.
+    fn encode_set(&mut self, link: usize, ch: &LinkChange) {
+        self.put_all([
+            ch.ks_n_per_m,
+            ch.x0_mm,
+            ch.x0_amp_mm,
+            ch.x0_freq_hz,
+            ch.force_n,
+            ch.position_mm,
+        ]);
+        self.kind = KIND_SET;
+        self.link = wire_link(link);
+        self.mode = ch.mode.map_or(KEEP, LinkMode::code);
+        self.controller = ch.controller.map_or(KEEP, crate::contract::controller_code);
+    }
+
+    /// A swim request's fields: the frequency, then every link's amplitude, then every
+    /// link's phase.
+    fn encode_swim(&mut self, s: &SwimChange) {
+        self.put(0, s.freq_hz);
+        for n in 0..N_LINKS {
+            self.put(1 + n, s.amp_deg[n]);
+            self.put(1 + N_LINKS + n, s.phase_deg[n]);
+        }
+        self.kind = KIND_SWIM;
+    }
+
+    /// An ident request's fields, the signal in `mode`.
+    fn encode_ident(&mut self, link: usize, e: &IdentConfig) {
+        self.put_all([
+            Some(e.excitation.amp),
+            Some(e.excitation.f0_hz),
+            Some(e.excitation.f1_hz),
+            e.excitation.amp_f1,
+            Some(e.excitation.step_s),
+            Some(e.excitation.duration_s),
+            Some(e.max_excursion_mm),
+        ]);
+        self.kind = KIND_IDENT;
+        self.link = wire_link(link);
+        self.mode = e.excitation.signal.code();
+    }
+
+    /// An estimates request's fields.
+    fn encode_estimates(&mut self, link: usize, e: &LinkEstimates) {
+        self.put_all([
+            Some(e.hydraulics.area_m2),
+            Some(e.hydraulics.kt),
+            Some(e.hydraulics.ps_pa),
+            Some(e.hydraulics.volume_m3),
+            Some(e.hydraulics.bulk_modulus_pa),
+            e.identified.dead_zone,
+            e.identified.spool_hz,
+            e.identified.spool_damping,
+            e.identified.coulomb_n,
+        ]);
+        self.kind = KIND_ESTIMATES;
+        self.link = wire_link(link);
+    }
+
+    /// A set-link request: its link, its value bits, its mode and controller codes.
+    fn decode_set(&self) -> Result<Command, Rejected> {
+        let bad = |what: String| Err(Rejected::Malformed(what));
+        let (v, p) = (&self.values, self.present);
+        if self.link == 0 || usize::from(self.link) > N_LINKS {
+            return Err(Rejected::UnknownLink {
+                link: usize::from(self.link),
+            });
+        }
+        if p >> SET_FIELDS != 0 {
+            return bad(format!("set: unknown value bits {p:#x}"));
+        }
+        let mode = match self.mode {
+            KEEP => None,
+            m => match LinkMode::from_code(m) {
+                Some(m) => Some(m),
+                None => return bad(format!("unknown mode code {m}")),
+            },
+        };
+        let controller = match self.controller {
+            KEEP => None,
+            c => match controller_of(c) {
+                Some(k) => Some(k),
+                None => return bad(format!("unknown controller code {c}")),
+            },
+        };
+        Ok(Command::SetLink {
+            link: usize::from(self.link) - 1,
+            change: LinkChange {
+                mode,
+                controller,
+                ks_n_per_m: opt(p, 0, v),
+                x0_mm: opt(p, 1, v),
+                x0_amp_mm: opt(p, 2, v),
+                x0_freq_hz: opt(p, 3, v),
+                force_n: opt(p, 4, v),
+                position_mm: opt(p, 5, v),
+            },
+        })
+    }
+
     fn decode_link_data(&self) -> Result<Command, Rejected> {
         let bad = |what: String| Err(Rejected::Malformed(what));
         if self.link == 0 || usize::from(self.link) > N_LINKS {

@@ -313,33 +313,53 @@ fn serve(
         Verdict::Refuse { status, reason } => {
             drop(slot);
             refused.fetch_add(1, Ordering::Relaxed);
-            let body = format!("{reason}\n");
-            // one write: a client reading once sees the whole answer
-            let answer = format!(
-                "HTTP/1.1 {status}\r\nContent-Type: text/plain; charset=utf-8\r\nContent-Length: \
-                 {}\r\nConnection: close\r\n\r\n{body}",
-                body.len()
-            );
-            let _ = client.write_all(answer.as_bytes());
+            refuse(&mut client, status, &reason);
             return;
         }
     };
     let _ = client.set_read_timeout(None);
-    let Ok(mut server) = TcpStream::connect(upstream) else {
+    let Some(mut server) = connect(&mut client, upstream, &head, &rest, legacy) else {
         return;
     };
+    if pipe(&mut client, &mut server).is_none() {
+        return;
+    }
+    drop(slot);
+}
+
+/// Answer a refused client with `status` and `reason`, in one write: a client reading once
+/// sees the whole answer.
+fn refuse(client: &mut TcpStream, status: &str, reason: &str) {
+    let body = format!("{reason}\n");
+    let answer = format!(
+        "HTTP/1.1 {status}\r\nContent-Type: text/plain; charset=utf-8\r\nContent-Length: \
+         {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    let _ = client.write_all(answer.as_bytes());
+}
+
+/// Connect to `upstream` and hand it the client's `head` and the bytes after it; for a
+/// `legacy` client, relay the server's answer head with the client's protocol name. `None`
+/// when either side fails.
+fn connect(
+    client: &mut TcpStream,
+    upstream: SocketAddr,
+    head: &str,
+    rest: &[u8],
+    legacy: bool,
+) -> Option<TcpStream> {
+    let mut server = TcpStream::connect(upstream).ok()?;
     if server
         .write_all(format!("{head}\r\n\r\n").as_bytes())
-        .and_then(|()| server.write_all(&rest))
+        .and_then(|()| server.write_all(rest))
         .is_err()
     {
-        return;
+        return None;
     }
     if legacy {
         // the server's answer, with the client's protocol name
-        let Some((answer, after)) = read_head(&mut server) else {
-            return;
-        };
+        let (answer, after) = read_head(&mut server)?;
         let _ = server.set_read_timeout(None);
         let answer = legacy_response(&answer);
         if client
@@ -347,11 +367,17 @@ fn serve(
             .and_then(|()| client.write_all(&after))
             .is_err()
         {
-            return;
+            return None;
         }
     }
+    Some(server)
+}
+
+/// Copy bytes both ways, the client's on a thread of its own, until either side closes;
+/// then shut both down. `None` when the streams could not be cloned (nothing copied).
+fn pipe(client: &mut TcpStream, server: &mut TcpStream) -> Option<()> {
     let (Ok(mut c2), Ok(mut s2)) = (client.try_clone(), server.try_clone()) else {
-        return;
+        return None;
     };
     let up = std::thread::Builder::new()
         .name("finlog-live-up".into())
@@ -359,13 +385,13 @@ fn serve(
             let _ = std::io::copy(&mut c2, &mut s2);
             let _ = s2.shutdown(Shutdown::Write);
         });
-    let _ = std::io::copy(&mut server, &mut client);
+    let _ = std::io::copy(server, client);
     let _ = client.shutdown(Shutdown::Both);
     let _ = server.shutdown(Shutdown::Both);
     if let Ok(t) = up {
         let _ = t.join();
     }
-    drop(slot);
+    Some(())
 }
 
 #[cfg(test)]

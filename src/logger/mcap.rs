@@ -247,13 +247,10 @@ impl McapLog {
         })
     }
 
+    /// Open the next file (never over an existing one) with its channels, and write into it
+    /// the configurations kept and the audit records waiting.
     fn open(&mut self, log_time_ns: u64) -> Result<(), LogError> {
-        let label = self
-            .experiment
-            .map_or(String::new(), |(n, g)| format!("-ident-l{}-g{g}", n + 1));
-        let path = self
-            .dir
-            .join(format!("{}-{:03}{label}.mcap", self.stem, self.paths.len()));
+        let path = self.next_path();
         let mk = |err| LogError::Io {
             path: path.clone(),
             err,
@@ -276,42 +273,27 @@ impl McapLog {
             .profile("")
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
-        let schema = serde_json::to_vec(&state_schema()).expect("a JSON value serialises");
-        let sid = w
-            .add_schema("finforce.CycleState", "jsonschema", &schema)
-            .map_err(mcap_err)?;
-        let mut meta = BTreeMap::new();
-        meta.insert(
-            "schema_version".into(),
-            crate::ipc::SCHEMA_VERSION.to_string(),
-        );
-        let cid = w.add_channel(sid, TOPIC, "json", &meta).map_err(mcap_err)?;
-        let config_schema = json!({
-            "type": "object",
-            "properties": { "generation": { "type": "integer" }, "toml": { "type": "string" } }
-        });
-        let csid = w
-            .add_schema(
-                "finforce.Config",
-                "jsonschema",
-                &serde_json::to_vec(&config_schema).expect("a JSON value serialises"),
-            )
-            .map_err(mcap_err)?;
-        let ccid = w
-            .add_channel(csid, CONFIG_TOPIC, "json", &BTreeMap::new())
-            .map_err(mcap_err)?;
-        let asid = w
-            .add_schema(
-                "finforce.AuditRecord",
-                "jsonschema",
-                b"{\"type\": \"object\"}",
-            )
-            .map_err(mcap_err)?;
-        let acid = w
-            .add_channel(asid, AUDIT_TOPIC, "json", &BTreeMap::new())
-            .map_err(mcap_err)?;
+        let cids = add_channels(&mut w).map_err(mcap_err)?;
         self.paths.push(path.clone());
-        self.current = Some((path, w, [cid, ccid, acid]));
+        self.current = Some((path, w, cids));
+        self.write_kept(log_time_ns)?;
+        self.bytes = 0;
+        self.file_written = 0;
+        Ok(())
+    }
+
+    /// The next file's path: the run's stem, its number, and the experiment it holds alone.
+    fn next_path(&self) -> PathBuf {
+        let label = self
+            .experiment
+            .map_or(String::new(), |(n, g)| format!("-ident-l{}-g{g}", n + 1));
+        self.dir
+            .join(format!("{}-{:03}{label}.mcap", self.stem, self.paths.len()))
+    }
+
+    /// Into the file just opened: every configuration kept, then the audit records that
+    /// waited for a file.
+    fn write_kept(&mut self, log_time_ns: u64) -> Result<(), LogError> {
         let known: Vec<(u64, String)> = self.configs.iter().map(|(g, t)| (*g, t.clone())).collect();
         for (g, t) in known {
             self.write_config_message(g, &t, log_time_ns)?;
@@ -319,8 +301,6 @@ impl McapLog {
         for a in std::mem::take(&mut self.audits) {
             self.put(2, 0, [log_time_ns; 2], a.as_bytes())?;
         }
-        self.bytes = 0;
-        self.file_written = 0;
         Ok(())
     }
 
@@ -564,6 +544,36 @@ impl McapLog {
     }
 }
 
+/// The schemas and channels of a new file, in the order of [`McapLog`]'s channel ids: state,
+/// configuration, audit.
+fn add_channels(w: &mut Writer) -> Result<[u16; 3], mcap::McapError> {
+    let schema = serde_json::to_vec(&state_schema()).expect("a JSON value serialises");
+    let sid = w.add_schema("finforce.CycleState", "jsonschema", &schema)?;
+    let mut meta = BTreeMap::new();
+    meta.insert(
+        "schema_version".into(),
+        crate::ipc::SCHEMA_VERSION.to_string(),
+    );
+    let cid = w.add_channel(sid, TOPIC, "json", &meta)?;
+    let config_schema = json!({
+        "type": "object",
+        "properties": { "generation": { "type": "integer" }, "toml": { "type": "string" } }
+    });
+    let csid = w.add_schema(
+        "finforce.Config",
+        "jsonschema",
+        &serde_json::to_vec(&config_schema).expect("a JSON value serialises"),
+    )?;
+    let ccid = w.add_channel(csid, CONFIG_TOPIC, "json", &BTreeMap::new())?;
+    let asid = w.add_schema(
+        "finforce.AuditRecord",
+        "jsonschema",
+        b"{\"type\": \"object\"}",
+    )?;
+    let acid = w.add_channel(asid, AUDIT_TOPIC, "json", &BTreeMap::new())?;
+    Ok([cid, ccid, acid])
+}
+
 fn no_space(e: &std::io::Error) -> bool {
     matches!(
         e.kind(),
@@ -617,21 +627,7 @@ pub fn scan(
     path: &Path,
     mut each: impl FnMut(Value) -> ControlFlow<()>,
 ) -> Result<ScanReport, LogError> {
-    let io = |err| LogError::Io {
-        path: path.into(),
-        err,
-    };
-    // stat first: opening a FIFO would block until a writer comes
-    if !std::fs::metadata(path).map_err(io)?.is_file() {
-        return Err(io(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            "not a regular file",
-        )));
-    }
-    let bytes = std::fs::read(path).map_err(io)?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(LogError::NotMcap { path: path.into() });
-    }
+    let bytes = read_mcap_bytes(path)?;
     // every chunk's CRC checked before any of its messages is read: a damaged chunk gives
     // nothing, never a flipped number that still parses; no record may claim more than
     // MAX_RECORD_BYTES, so a crafted length reserves nothing
@@ -662,34 +658,66 @@ pub fn scan(
             }
             Err(e) => Err(e),
         };
-        match record {
-            Ok(mcap::records::Record::Channel(c)) => {
-                topics.insert(c.id, c.topic);
-            }
-            Ok(mcap::records::Record::Message { header, data }) => {
-                let topic = topics.get(&header.channel_id).map(String::as_str);
-                match take_message(topic, &data, &mut out) {
-                    Ok(Some(v)) => {
-                        out.samples += 1;
-                        if each(v).is_break() {
-                            break;
-                        }
-                    }
-                    Ok(None) => {}
-                    Err(d) => {
-                        out.damage = Some(d);
-                        break;
-                    }
-                }
-            }
-            Ok(_) => {}
-            Err(e) => {
-                out.damage = Some(format!("damaged after sample {}: {e}", out.samples));
-                break;
-            }
+        if take_record(record, &mut topics, &mut out, &mut each).is_break() {
+            break;
         }
     }
     Ok(out)
+}
+
+/// The whole of file `path`, once it is a regular file that starts with the MCAP magic.
+fn read_mcap_bytes(path: &Path) -> Result<Vec<u8>, LogError> {
+    let io = |err| LogError::Io {
+        path: path.into(),
+        err,
+    };
+    // stat first: opening a FIFO would block until a writer comes
+    if !std::fs::metadata(path).map_err(io)?.is_file() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file",
+        )));
+    }
+    let bytes = std::fs::read(path).map_err(io)?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(LogError::NotMcap { path: path.into() });
+    }
+    Ok(bytes)
+}
+
+/// One record read: a channel's topic noted, a message handed to `each` or kept in `out`;
+/// `Break` when `each` stops the reading or the record (or its message) is damaged.
+fn take_record(
+    record: Result<mcap::records::Record<'_>, mcap::McapError>,
+    topics: &mut BTreeMap<u16, String>,
+    out: &mut ScanReport,
+    each: &mut impl FnMut(Value) -> ControlFlow<()>,
+) -> ControlFlow<()> {
+    match record {
+        Ok(mcap::records::Record::Channel(c)) => {
+            topics.insert(c.id, c.topic);
+        }
+        Ok(mcap::records::Record::Message { header, data }) => {
+            let topic = topics.get(&header.channel_id).map(String::as_str);
+            match take_message(topic, &data, out) {
+                Ok(Some(v)) => {
+                    out.samples += 1;
+                    return each(v);
+                }
+                Ok(None) => {}
+                Err(d) => {
+                    out.damage = Some(d);
+                    return ControlFlow::Break(());
+                }
+            }
+        }
+        Ok(_) => {}
+        Err(e) => {
+            out.damage = Some(format!("damaged after sample {}: {e}", out.samples));
+            return ControlFlow::Break(());
+        }
+    }
+    ControlFlow::Continue(())
 }
 
 /// A state message (returned) or a configuration message (into `out`); what is wrong with

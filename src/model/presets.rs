@@ -191,32 +191,7 @@ pub fn vcuuv_hose_volume_m3() -> f64 {
 /// spool dynamics, dead zone and sensor noise (see the module docs for the derivations).
 pub fn vcuuv() -> PlantParams {
     let hose = vcuuv_hose_volume_m3();
-    let load_b = [6000.0, 1700.0, 1000.0, 150.0];
-    let coulomb = [30.0, 20.0, 10.0, 6.0];
-    let links = std::array::from_fn(|n| {
-        let area = A3_M2 * KT_TABLE_2_1[n] / KT_TABLE_2_1[2];
-        ActuatorParams {
-            area_m2: area,
-            volume_m3: 2.0 * area * STROKE_M + hose,
-            bulk_modulus_pa: BE_PA,
-            valve: ValveParams {
-                kt: kt_from_sqrt_psi(KT_TABLE_2_1[n]),
-                dead_zone: 0.02,
-                dynamics: SpoolDynamics::SecondOrder {
-                    bandwidth_hz: 60.0,
-                    damping: 0.7,
-                },
-            },
-            ka_rad_per_m: ka_rad(n),
-            crank_m: CRANK_M[n],
-            seal_viscous_n_s_per_m: 100.0 * area / A3_M2,
-            seal_coulomb_n: coulomb[n],
-            load_viscous_n_s_per_m: load_b[n],
-            stroke_m: Some(STROKE_M),
-            leakage_m3_s_per_pa: 1.0e-14,
-        }
-    });
-    let ps = psi(1200.0);
+    let links = std::array::from_fn(|n| vcuuv_link(n, hose));
     PlantParams {
         name: "vcuuv".into(),
         orifice_law: OrificeLaw::Full,
@@ -228,28 +203,67 @@ pub fn vcuuv() -> PlantParams {
         load: LoadParams::Chain {
             chain: TailChain::table_2_3(),
         },
-        hpu: HpuParams::BangBang {
-            setpoint_pa: ps,
-            band_pa: psi(50.0),
-            pump_rate_pa_s: psi(200.0),
-            decay_pa_s: psi(25.0),
-            drop_pa_per_m3: ps / 1.0e-3,
-            transient_pa: psi(30.0),
-            transient_tau_s: 0.08,
+        hpu: vcuuv_hpu(),
+        sensors: vcuuv_sensors(),
+    }
+}
+
+/// `vcuuv`'s link `n` (0-based) on hoses of `hose` m^3: area scaled with Kt, Table 2.1 valve,
+/// friction and drag scaled from link 3's.
+fn vcuuv_link(n: usize, hose: f64) -> ActuatorParams {
+    let load_b = [6000.0, 1700.0, 1000.0, 150.0];
+    let coulomb = [30.0, 20.0, 10.0, 6.0];
+    let area = A3_M2 * KT_TABLE_2_1[n] / KT_TABLE_2_1[2];
+    ActuatorParams {
+        area_m2: area,
+        volume_m3: 2.0 * area * STROKE_M + hose,
+        bulk_modulus_pa: BE_PA,
+        valve: ValveParams {
+            kt: kt_from_sqrt_psi(KT_TABLE_2_1[n]),
+            dead_zone: 0.02,
+            dynamics: SpoolDynamics::SecondOrder {
+                bandwidth_hz: 60.0,
+                damping: 0.7,
+            },
         },
-        sensors: SensorParams {
-            force: Channel {
-                noise_std: 1.0,
-                lsb: 0.5,
-            },
-            position: Channel {
-                noise_std: 5.0e-6,
-                lsb: 2.0e-6,
-            },
-            supply: Channel {
-                noise_std: 2.0e4,
-                lsb: 1.0e4,
-            },
+        ka_rad_per_m: ka_rad(n),
+        crank_m: CRANK_M[n],
+        seal_viscous_n_s_per_m: 100.0 * area / A3_M2,
+        seal_coulomb_n: coulomb[n],
+        load_viscous_n_s_per_m: load_b[n],
+        stroke_m: Some(STROKE_M),
+        leakage_m3_s_per_pa: 1.0e-14,
+    }
+}
+
+/// `vcuuv`'s HPU: 1200 psi +-50 psi bang-bang on a 1 L accumulator.
+fn vcuuv_hpu() -> HpuParams {
+    let ps = psi(1200.0);
+    HpuParams::BangBang {
+        setpoint_pa: ps,
+        band_pa: psi(50.0),
+        pump_rate_pa_s: psi(200.0),
+        decay_pa_s: psi(25.0),
+        drop_pa_per_m3: ps / 1.0e-3,
+        transient_pa: psi(30.0),
+        transient_tau_s: 0.08,
+    }
+}
+
+/// `vcuuv`'s sensor noise and resolution: load cell, DVRT, supply transducer.
+fn vcuuv_sensors() -> SensorParams {
+    SensorParams {
+        force: Channel {
+            noise_std: 1.0,
+            lsb: 0.5,
+        },
+        position: Channel {
+            noise_std: 5.0e-6,
+            lsb: 2.0e-6,
+        },
+        supply: Channel {
+            noise_std: 2.0e4,
+            lsb: 1.0e4,
         },
     }
 }

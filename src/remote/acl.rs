@@ -41,9 +41,33 @@ type Rule = (
 
 /// The rule sets of a vehicle's router.
 fn rules(vehicle: &str) -> Vec<Rule> {
-    let any = |what: &str| format!("finforce/*/{what}");
-    let feeds = vec![any("state"), any("heartbeat")];
-    let own = vec![format!("finforce/{vehicle}/**")];
+    let mut rules = viewer_rules();
+    rules.extend(fleet_rules());
+    rules.extend(own_rules(vehicle));
+    // what every operator receives: the command queryable and its replies (an operator
+    // queries only its own key: `operator_rule`)
+    rules.push((
+        "command-replies",
+        "allow",
+        "egress",
+        vec!["reply", "declare_queryable"],
+        vec![key(vehicle, "command/*")],
+    ));
+    rules
+}
+
+/// Key `what` of any vehicle: `finforce/*/WHAT`.
+fn any(what: &str) -> String {
+    format!("finforce/*/{what}")
+}
+
+/// Every vehicle's state and heartbeat keys.
+fn feeds() -> Vec<String> {
+    vec![any("state"), any("heartbeat")]
+}
+
+/// What a viewer asks of this router and what it receives.
+fn viewer_rules() -> Vec<Rule> {
     vec![
         // what a viewer asks of this router
         (
@@ -51,7 +75,7 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             "allow",
             "ingress",
             vec!["declare_subscriber"],
-            feeds.clone(),
+            feeds(),
         ),
         (
             "follow",
@@ -68,7 +92,7 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             vec![any("estop")],
         ),
         // what it receives
-        ("feeds", "allow", "egress", vec!["put"], feeds.clone()),
+        ("feeds", "allow", "egress", vec!["put"], feeds()),
         (
             "alive",
             "allow",
@@ -83,14 +107,13 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             vec!["reply", "declare_queryable"],
             vec![any("estop")],
         ),
-        // a fleet router relays another vehicle's keys both ways (`FLEET_RULES`)
-        (
-            "fleet-feeds",
-            "allow",
-            "ingress",
-            vec!["put"],
-            feeds.clone(),
-        ),
+    ]
+}
+
+/// A fleet router relays another vehicle's keys both ways (`FLEET_RULES`).
+fn fleet_rules() -> Vec<Rule> {
+    vec![
+        ("fleet-feeds", "allow", "ingress", vec!["put"], feeds()),
         (
             "fleet-alive",
             "allow",
@@ -110,7 +133,7 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             "allow",
             "egress",
             vec!["declare_subscriber"],
-            feeds,
+            feeds(),
         ),
         (
             "fleet-follow",
@@ -126,7 +149,13 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             vec!["query"],
             vec![any("estop")],
         ),
-        // nobody remote speaks for this vehicle, nor hears its queries
+    ]
+}
+
+/// Nobody remote speaks for this vehicle, nor hears its queries (`OWN_DENIES`).
+fn own_rules(vehicle: &str) -> Vec<Rule> {
+    let own = vec![format!("finforce/{vehicle}/**")];
+    vec![
         (
             "own-keys",
             "deny",
@@ -146,15 +175,6 @@ fn rules(vehicle: &str) -> Vec<Rule> {
             "egress",
             vec!["query", "liveliness_query"],
             own,
-        ),
-        // what every operator receives: the command queryable and its replies (an operator
-        // queries only its own key: `operator_rule`)
-        (
-            "command-replies",
-            "allow",
-            "egress",
-            vec!["reply", "declare_queryable"],
-            vec![key(vehicle, "command/*")],
         ),
     ]
 }

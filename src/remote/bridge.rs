@@ -115,6 +115,37 @@ pub fn run(
     say: &mut dyn FnMut(&str),
 ) -> Result<BridgeStats, RemoteError> {
     o.validate()?;
+    let session = open_router(o)?;
+    let keys = declare_keys(&session, &o.vehicle)?;
+    let me = format!("finctl-bridge-{}", std::process::id());
+    let sub = StateSubscriber::open_or_create(&me, Feed::View).map_err(|e| RemoteError::Zenoh {
+        what: "subscribe to finforce/view".into(),
+        why: e.to_string(),
+    })?;
+    say(&announcement(o));
+    std::thread::scope(|scope| {
+        let spawn = |queryable, kind: Kind| {
+            let name = format!("{me}-{}", kind.name());
+            scope.spawn(move || serve(queryable, kind, o, stop, &name))
+        };
+        let estop_thread = spawn(&keys.estops, Kind::EStop);
+        let command_thread = spawn(&keys.commands, Kind::Command);
+        let forwarded = forward(o, &session, &sub, &keys.state, &keys.beat, stop);
+        // the answering threads end with `stop`, or with this one's failure
+        stop.store(true, Ordering::Relaxed);
+        let mut st = BridgeStats::default();
+        for t in [estop_thread, command_thread] {
+            let (answered, refused) = t.join().expect("an answering thread never panics");
+            st.answered += answered;
+            st.refused += refused;
+        }
+        st.forwarded = forwarded?;
+        Ok(st)
+    })
+}
+
+/// Open the vehicle's zenoh router as `o` configures it (listen, links, users, TLS, fleet).
+fn open_router(o: &BridgeOptions) -> Result<zenoh::Session, RemoteError> {
     let links = BridgeLinks {
         listen: &o.listen,
         connect: &o.connect,
@@ -127,10 +158,28 @@ pub fn run(
         fleet: &o.fleet,
     };
     let config = bridge_config(&o.vehicle, &links)?;
-    let session = zenoh::open(config)
+    zenoh::open(config)
         .wait()
-        .map_err(zerr(format!("zenoh router on {}", o.listen.join(", "))))?;
-    let v = o.vehicle.as_str();
+        .map_err(zerr(format!("zenoh router on {}", o.listen.join(", "))))
+}
+
+/// What the bridge declares under `finforce/<vehicle>/`. The fields are in the order they are
+/// dropped (undeclared): the reverse of the order [`declare_keys`] declares them in.
+struct Keys {
+    /// The bridge's liveliness token.
+    _alive: zenoh::liveliness::LivelinessToken,
+    /// The e-stop queryable.
+    estops: Queryable<FifoChannelHandler<Query>>,
+    /// The command queryable (`command/*`).
+    commands: Queryable<FifoChannelHandler<Query>>,
+    /// The heartbeat publisher.
+    beat: zenoh::pubsub::Publisher<'static>,
+    /// The state publisher.
+    state: zenoh::pubsub::Publisher<'static>,
+}
+
+/// Declare vehicle `v`'s publishers, queryables and liveliness token on `session`.
+fn declare_keys(session: &zenoh::Session, v: &str) -> Result<Keys, RemoteError> {
     let state = session
         .declare_publisher(key(v, "state"))
         .wait()
@@ -156,13 +205,20 @@ pub fn run(
         .declare_token(key(v, "alive"))
         .wait()
         .map_err(zerr("declare the liveliness token"))?;
-    let me = format!("finctl-bridge-{}", std::process::id());
-    let sub = StateSubscriber::open_or_create(&me, Feed::View).map_err(|e| RemoteError::Zenoh {
-        what: "subscribe to finforce/view".into(),
-        why: e.to_string(),
-    })?;
-    say(&format!(
-        "bridge for vehicle {v} on {}: state at {} Hz, remote commands {}",
+    Ok(Keys {
+        _alive,
+        estops,
+        commands,
+        beat,
+        state,
+    })
+}
+
+/// The bridge's first log line: the vehicle, where it listens, the rate, who may command.
+fn announcement(o: &BridgeOptions) -> String {
+    format!(
+        "bridge for vehicle {} on {}: state at {} Hz, remote commands {}",
+        o.vehicle,
         o.listen.join(", "),
         o.hz,
         if o.commands {
@@ -170,26 +226,7 @@ pub fn run(
         } else {
             "off (the e-stop always)".into()
         }
-    ));
-    std::thread::scope(|scope| {
-        let spawn = |queryable, kind: Kind| {
-            let name = format!("{me}-{}", kind.name());
-            scope.spawn(move || serve(queryable, kind, o, stop, &name))
-        };
-        let estop_thread = spawn(&estops, Kind::EStop);
-        let command_thread = spawn(&commands, Kind::Command);
-        let forwarded = forward(o, &session, &sub, &state, &beat, stop);
-        // the answering threads end with `stop`, or with this one's failure
-        stop.store(true, Ordering::Relaxed);
-        let mut st = BridgeStats::default();
-        for t in [estop_thread, command_thread] {
-            let (answered, refused) = t.join().expect("an answering thread never panics");
-            st.answered += answered;
-            st.refused += refused;
-        }
-        st.forwarded = forwarded?;
-        Ok(st)
-    })
+    )
 }
 
 /// Forward decimated states and publish the heartbeat until `stop`: the count forwarded.

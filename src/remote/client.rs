@@ -255,24 +255,51 @@ impl Remote {
             (false, Some(u)) => super::acl::command_key(&self.vehicle, u),
             (false, None) => return self.anonymous(timeout),
         };
+        let total = timeout + BRIDGE_MARGIN;
+        let replies = self.send(&k, req, timeout, total)?;
+        // the bridge's answer is the one from the zenoh id its heartbeat names (a vehicle's
+        // own keys take no remote put, so the heartbeat is the bridge's); the request is out
+        // already, and only the answer waits for a first heartbeat
+        let end = Instant::now() + total;
+        let mut others = vec![];
+        if let Some(reply) = self.bridge_answer(&replies, end, total, &mut others) {
+            return reply;
+        }
+        self.unanswered(req, &k, end, total, &others)
+    }
+
+    /// Put the query for `req` on key `k`, asking the bridge to wait `timeout` for the daemon
+    /// and zenoh to wait `total` for the replies.
+    fn send(
+        &self,
+        k: &str,
+        req: &CommandRequest,
+        timeout: Duration,
+        total: Duration,
+    ) -> Result<FifoChannelHandler<Reply>, RemoteError> {
         let selector = format!("{k}?{TIMEOUT_PARAMETER}={}", timeout.as_secs_f64());
         let body = serde_json::to_vec(req).expect("a request serialises");
-        let total = timeout + BRIDGE_MARGIN;
         // every queryable that matches hears it: one that answers first in the bridge's
         // place cannot hide the bridge's own answer, which alone is taken
-        let replies = self
-            .session
+        self.session
             .get(&selector)
             .payload(body)
             .target(QueryTarget::All)
             .timeout(total)
             .wait()
-            .map_err(zerr(format!("send to {k}")))?;
-        // the bridge's answer is the one from the zenoh id its heartbeat names (a vehicle's
-        // own keys take no remote put, so the heartbeat is the bridge's); the request is out
-        // already, and only the answer waits for a first heartbeat
-        let end = Instant::now() + total;
-        let (mut held, mut others, mut done) = (vec![], vec![], false);
+            .map_err(zerr(format!("send to {k}")))
+    }
+
+    /// Wait until `end` for the reply from the bridge that the heartbeat names (or zenoh's
+    /// own word on the query): `None` when none came, with the other repliers in `others`.
+    fn bridge_answer(
+        &self,
+        replies: &FifoChannelHandler<Reply>,
+        end: Instant,
+        total: Duration,
+        others: &mut Vec<String>,
+    ) -> Option<Result<RemoteReply, RemoteError>> {
+        let (mut held, mut done) = (vec![], false);
         while Instant::now() < end {
             if !done {
                 let left = end.saturating_duration_since(Instant::now());
@@ -289,8 +316,8 @@ impl Remote {
                 let from = r.replier_id().map(|id| id.zid().to_string());
                 match (&from, &bridge) {
                     // zenoh's own word (its timeout) comes from no replier, never an answer
-                    (None, _) if r.result().is_err() => return self.reply_of(r, total),
-                    (Some(f), Some(b)) if f == b => return self.reply_of(r, total),
+                    (None, _) if r.result().is_err() => return Some(self.reply_of(r, total)),
+                    (Some(f), Some(b)) if f == b => return Some(self.reply_of(r, total)),
                     (_, None) => {
                         held.push(r);
                         break;
@@ -302,6 +329,19 @@ impl Remote {
                 break;
             }
         }
+        None
+    }
+
+    /// No answer from the bridge on key `k` by `end`: say why, as well as the heartbeat and
+    /// the link tell (`others`: the repliers that were not the bridge).
+    fn unanswered(
+        &self,
+        req: &CommandRequest,
+        k: &str,
+        end: Instant,
+        total: Duration,
+        others: &[String],
+    ) -> Result<RemoteReply, RemoteError> {
         // the router may end an unanswered query at once: a first heartbeat (within a
         // second of the session opening) tells why
         while self.heartbeat().is_none() && Instant::now() < end {
