@@ -18,7 +18,7 @@ use clap::Parser;
 use finforce::can::SocketBus;
 use finforce::contract::BusCounts;
 use finforce::daemon::config::Config;
-use finforce::daemon::cycle::{Control, Params};
+use finforce::daemon::cycle::{Control, Params, Snapshot};
 use finforce::daemon::inputs::LISTEN_IDS;
 use finforce::daemon::rt;
 use finforce::ipc;
@@ -171,13 +171,7 @@ fn daemon(args: &Args) -> Result<()> {
     }
     let allow_non_rt = args.allow_non_rt || args.lockstep;
     let bus = SocketBus::open(&cfg.interface, &LISTEN_IDS)?;
-    let mut refused: Vec<String> = vec![];
-    if let Err(e) = rt::lock_memory() {
-        if !allow_non_rt {
-            bail!("{e} (or run with --allow-non-rt)");
-        }
-        refused.push(e.to_string());
-    }
+    let mut refused = lock_memory(allow_non_rt)?;
     // held open for the whole run: closing it lifts the request
     let _wakeup = wakeup_latency(args, &cfg);
     let ctl = Arc::new(Control::default());
@@ -194,19 +188,7 @@ fn daemon(args: &Args) -> Result<()> {
     };
     let pending = launch::spawn(params, bus, Arc::clone(&ctl), opts, block_signals)?;
     refused.extend(pending.refused.clone());
-    if !refused.is_empty() {
-        warn!(
-            "NOT REAL-TIME: {}; continuing because of --allow-non-rt",
-            refused.join("; ")
-        );
-    }
-    info!(
-        "running on {} at {} Hz{}: links {:?}",
-        cfg.interface,
-        cfg.rate_hz,
-        if args.lockstep { " (lock-step)" } else { "" },
-        cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
-    );
+    log_start(args, &cfg, &refused);
     // the viewers' feed and the operator's desk exist before the first cycle: the loop never
     // drives a valve without an e-stop path (`ipc::launch`)
     let (handle, launch::Services { relay, mut desk }) = pending.start(&cfg, block_signals)?;
@@ -224,6 +206,36 @@ fn daemon(args: &Args) -> Result<()> {
     drop(desk);
     log_end(&done, &r);
     Ok(())
+}
+
+/// Lock the process's memory; a refusal is an error unless `allow_non_rt`, when it is
+/// returned to be named in the NOT REAL-TIME warning.
+fn lock_memory(allow_non_rt: bool) -> Result<Vec<String>> {
+    let mut refused: Vec<String> = vec![];
+    if let Err(e) = rt::lock_memory() {
+        if !allow_non_rt {
+            bail!("{e} (or run with --allow-non-rt)");
+        }
+        refused.push(e.to_string());
+    }
+    Ok(refused)
+}
+
+/// The start in the log: what real-time guarantees were `refused`, then what runs.
+fn log_start(args: &Args, cfg: &Config, refused: &[String]) {
+    if !refused.is_empty() {
+        warn!(
+            "NOT REAL-TIME: {}; continuing because of --allow-non-rt",
+            refused.join("; ")
+        );
+    }
+    info!(
+        "running on {} at {} Hz{}: links {:?}",
+        cfg.interface,
+        cfg.rate_hz,
+        if args.lockstep { " (lock-step)" } else { "" },
+        cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
+    );
 }
 
 /// How long a lock-step loop waited for its loggers (logged however the run ended).
@@ -303,51 +315,78 @@ fn supervise(
     signals: &mut Signals,
     handle: &launch::Running,
 ) -> Result<()> {
-    let watchdog = sd_notify::watchdog_enabled();
-    let mut desk_failing = None::<Instant>;
-    let mut result = Ok(());
-    let mut ready = false;
-    let mut fed_at = 0u64;
-    let mut last_feed = Instant::now();
-    let mut last_log = Instant::now();
-    let mut faults = [0u8; 4];
-    let mut estop = 0u8;
-    let mut bus = BusLog::default();
+    let mut notify = Notify::new();
+    let mut watch = DeskWatch::new();
+    let mut said = StateLog::new();
     while !handle.is_finished() {
         for sig in signals.pending() {
-            match sig {
-                SIGTERM | SIGINT => {
-                    info!("signal {sig}: valves to neutral, stopping");
-                    ctl.stop.store(true, Ordering::Relaxed);
-                }
-                SIGUSR1 => {
-                    warn!("SIGUSR1: E-STOP");
-                    ctl.estop.store(true, Ordering::Relaxed);
-                }
-                SIGUSR2 => {
-                    info!("SIGUSR2: reset of every link (and the e-stop)");
-                    ctl.reset.store(0x0F, Ordering::Relaxed);
-                }
-                SIGHUP => reload(args, desk, ctl),
-                _ => {}
-            }
+            on_signal(sig, args, desk, ctl);
         }
+        watch.poll(desk, ctl);
+        notify.update(ctl);
+        if let Ok(snap) = ctl.snapshot.try_lock().map(|s| *s) {
+            said.update(&snap);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    watch.result
+}
+
+/// Act on one signal the main thread handles.
+fn on_signal(sig: i32, args: &Args, desk: &mut Desk, ctl: &Control) {
+    match sig {
+        SIGTERM | SIGINT => {
+            info!("signal {sig}: valves to neutral, stopping");
+            ctl.stop.store(true, Ordering::Relaxed);
+        }
+        SIGUSR1 => {
+            warn!("SIGUSR1: E-STOP");
+            ctl.estop.store(true, Ordering::Relaxed);
+        }
+        SIGUSR2 => {
+            info!("SIGUSR2: reset of every link (and the e-stop)");
+            ctl.reset.store(0x0F, Ordering::Relaxed);
+        }
+        SIGHUP => reload(args, desk, ctl),
+        _ => {}
+    }
+}
+
+/// The operator's desk as the main thread polls it: since when it fails, and the run's
+/// result (an error once it failed past [`DESK_GRACE`]).
+struct DeskWatch {
+    failing: Option<Instant>,
+    result: Result<()>,
+}
+
+impl DeskWatch {
+    /// A desk not failing, the run so far fine.
+    fn new() -> Self {
+        DeskWatch {
+            failing: None,
+            result: Ok(()),
+        }
+    }
+
+    /// Poll the desk once and log its decisions, feed errors and advisories; a desk that
+    /// stays broken stops the loop.
+    fn poll(&mut self, desk: &mut Desk, ctl: &Control) {
         match desk.poll(ctl) {
             Ok(decisions) => {
                 decisions.iter().for_each(log_decision);
-                desk_failing = None;
+                self.failing = None;
             }
             Err(e) => {
                 warn!("finforce/command: {e}");
                 // a desk that stays broken is no e-stop path: stop on a neutral cycle
-                let since = *desk_failing.get_or_insert_with(Instant::now);
-                if since.elapsed() >= DESK_GRACE && result.is_ok() {
+                let since = *self.failing.get_or_insert_with(Instant::now);
+                if since.elapsed() >= DESK_GRACE && self.result.is_ok() {
                     error!(
                         "finforce/command failing for {} s: valves to neutral, stopping",
                         DESK_GRACE.as_secs()
                     );
                     ctl.stop.store(true, Ordering::Relaxed);
-                    result = Err(anyhow!("finforce/command failed: {e}"));
+                    self.result = Err(anyhow!("finforce/command failed: {e}"));
                 }
             }
         }
@@ -357,58 +396,116 @@ fn supervise(
         for a in desk.take_advisories() {
             warn!("configuration change: {a}");
         }
+    }
+}
+
+/// What systemd has been told: READY once, after the first healthy cycle; WATCHDOG only
+/// while the cycle counter advances.
+struct Notify {
+    watchdog: Option<Duration>,
+    ready: bool,
+    fed_at: u64,
+    last_feed: Instant,
+}
+
+impl Notify {
+    /// Nothing said yet; the watchdog interval systemd asks for, if any.
+    fn new() -> Self {
+        Notify {
+            watchdog: sd_notify::watchdog_enabled(),
+            ready: false,
+            fed_at: 0,
+            last_feed: Instant::now(),
+        }
+    }
+
+    /// Say READY or feed the watchdog when the loop's counters call for it.
+    fn update(&mut self, ctl: &Control) {
         let cycles = ctl.cycles.load(Ordering::Relaxed);
-        if !ready && ctl.healthy_cycles.load(Ordering::Relaxed) > 0 {
-            ready = true;
+        if !self.ready && ctl.healthy_cycles.load(Ordering::Relaxed) > 0 {
+            self.ready = true;
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
             info!("first healthy cycle: READY");
         }
-        if let Some(w) = watchdog {
-            if cycles > fed_at && last_feed.elapsed() >= w / 4 {
+        if let Some(w) = self.watchdog {
+            if cycles > self.fed_at && self.last_feed.elapsed() >= w / 4 {
                 let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
-                fed_at = cycles;
-                last_feed = Instant::now();
+                self.fed_at = cycles;
+                self.last_feed = Instant::now();
             }
         }
-        if let Ok(snap) = ctl.snapshot.try_lock().map(|s| *s) {
-            for (n, l) in snap.state.links.iter().enumerate() {
-                if l.fault != faults[n] {
-                    match finforce::contract::fault_name(l.fault) {
-                        Some(c) => warn!("link {}: FAULT {c} (valve neutral)", n + 1),
-                        None => info!("link {}: fault cleared", n + 1),
-                    }
-                    faults[n] = l.fault;
-                }
-            }
-            log_bus(&mut bus, &snap.state.bus, snap.state.cycle);
-            if snap.state.estop != estop {
-                estop = snap.state.estop;
-                warn!("e-stop {}", if estop == 1 { "LATCHED" } else { "cleared" });
-            }
-            if last_log.elapsed() >= Duration::from_secs(10) && snap.state.cycle > 0 {
-                last_log = Instant::now();
-                let t = &snap.timing;
-                let b = &snap.state.bus;
-                info!(
-                    "cycle {}: overruns {}, wake p99 {} us, compute p99 {} us, receive p99 {} us; \
-                     bus errors: {} tx-queue-full, {} interface-down, {} no-interface, {} other; \
-                     reopened {}",
-                    snap.state.cycle,
-                    t.overruns,
-                    t.wake.quantile_ns(0.99) / 1000,
-                    t.compute.quantile_ns(0.99) / 1000,
-                    t.receive.quantile_ns(0.99) / 1000,
-                    b.tx_queue_full,
-                    b.interface_down,
-                    b.no_interface,
-                    b.other,
-                    b.reopened
-                );
-            }
-        }
-        std::thread::sleep(Duration::from_millis(10));
     }
-    result
+}
+
+/// What the log said last of the loop's state: each link's fault, the e-stop, the bus, and
+/// when the last periodic line went out.
+struct StateLog {
+    last_log: Instant,
+    faults: [u8; 4],
+    estop: u8,
+    bus: BusLog,
+}
+
+impl StateLog {
+    /// Nothing said yet: every link healthy, the e-stop clear.
+    fn new() -> Self {
+        StateLog {
+            last_log: Instant::now(),
+            faults: [0u8; 4],
+            estop: 0u8,
+            bus: BusLog::default(),
+        }
+    }
+
+    /// Log what changed in `snap` since the last call, and every 10 s the timing line.
+    fn update(&mut self, snap: &Snapshot) {
+        for (n, l) in snap.state.links.iter().enumerate() {
+            if l.fault != self.faults[n] {
+                match finforce::contract::fault_name(l.fault) {
+                    Some(c) => warn!("link {}: FAULT {c} (valve neutral)", n + 1),
+                    None => info!("link {}: fault cleared", n + 1),
+                }
+                self.faults[n] = l.fault;
+            }
+        }
+        log_bus(&mut self.bus, &snap.state.bus, snap.state.cycle);
+        if snap.state.estop != self.estop {
+            self.estop = snap.state.estop;
+            warn!(
+                "e-stop {}",
+                if self.estop == 1 {
+                    "LATCHED"
+                } else {
+                    "cleared"
+                }
+            );
+        }
+        if self.last_log.elapsed() >= Duration::from_secs(10) && snap.state.cycle > 0 {
+            self.last_log = Instant::now();
+            log_timing(snap);
+        }
+    }
+}
+
+/// The periodic line: overruns, the phases' p99 and the bus's error counts.
+fn log_timing(snap: &Snapshot) {
+    let t = &snap.timing;
+    let b = &snap.state.bus;
+    info!(
+        "cycle {}: overruns {}, wake p99 {} us, compute p99 {} us, receive p99 {} us; \
+         bus errors: {} tx-queue-full, {} interface-down, {} no-interface, {} other; \
+         reopened {}",
+        snap.state.cycle,
+        t.overruns,
+        t.wake.quantile_ns(0.99) / 1000,
+        t.compute.quantile_ns(0.99) / 1000,
+        t.receive.quantile_ns(0.99) / 1000,
+        b.tx_queue_full,
+        b.interface_down,
+        b.no_interface,
+        b.other,
+        b.reopened
+    );
 }
 
 /// How long the operator's desk may fail before the loop stops: a passing fault of iceoryx2

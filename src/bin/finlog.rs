@@ -312,16 +312,9 @@ fn log(
         Some(out) => Some(open_sink(out, format, rotate_mb)?),
         None => None,
     };
-    // the subscriber holds the service open: it exists before the daemon's first cycle and
-    // across a daemon restart, so every cycle of every run is received
-    let mut sub =
-        StateSubscriber::open_or_create(&format!("finlog-{}", std::process::id()), Feed::Direct)?;
-    sub.set_receive(receive);
-    let configs =
-        ConfigSubscriber::open_or_create(&format!("finlog-config-{}", std::process::id()))?;
-    let audits = AuditSubscriber::open_or_create(&format!("finlog-audit-{}", std::process::id()))?;
+    let feeds = Feeds::open(receive)?;
     // what it has taken, so that a lock-step daemon never outruns it (`ipc::progress`)
-    let mut progress = Progress(
+    let progress = Progress(
         ProgressReporter::create(&format!("finlog-progress-{}", std::process::id()))
             .map_err(|e| Progress::off(&e))
             .ok(),
@@ -330,63 +323,141 @@ fn log(
         "finlog: subscribed to finforce/state, receiving {}; waiting for finforced",
         receive.describe()
     );
-    let (cpu0, wall0) = (process_cpu_ns(), monotonic_now_ns());
-    let mut gaps = Gaps::default();
-    let mut attached = false;
-    let mut last = Instant::now();
-    let mut latency = LatencyHist::default();
-    while !stop.load(Ordering::Relaxed) {
-        match sub.wait(Duration::from_millis(100))? {
-            Some(s) => {
-                progress.took(s.cycle);
-                gaps.saw(s.cycle);
-                latency.record_since(s.published_mono_ns);
-                if !attached {
-                    eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
-                    attached = true;
-                }
-                if let Some(sink) = &mut sink {
-                    sink.write_configs(&configs)?;
-                    sink.write_audits(&audits)?;
-                    sink.write(&s)?;
-                }
-                if let Some(v) = &mut live {
-                    v.offer(&s, now_ns());
-                }
-                last = Instant::now();
-            }
-            None => {
-                if attached && last.elapsed() > Duration::from_secs(1) {
-                    eprintln!("finlog: no sample for 1 s: waiting for finforced");
-                    attached = false;
-                }
-            }
-        }
-    }
-    // what was queued when the signal came is written too: a daemon that stopped just before
-    // (its final, neutral cycle last) leaves its last samples in the queue. Bounded by the
-    // queue's size, so a daemon still running cannot keep finlog from stopping.
-    let mut drained = 0;
-    while drained < finforce::ipc::STATE_BUFFER {
-        let Some(s) = sub.next()? else { break };
-        progress.took(s.cycle);
-        gaps.saw(s.cycle);
-        latency.record_since(s.published_mono_ns);
-        if let Some(sink) = &mut sink {
-            sink.write(&s)?;
-        }
-        drained += 1;
-    }
-    progress.leave();
+    let start = (process_cpu_ns(), monotonic_now_ns());
+    let mut tally = Tally {
+        progress,
+        gaps: Gaps::default(),
+        latency: LatencyHist::default(),
+    };
+    feeds.follow(&stop, &mut tally, &mut sink, &mut live)?;
+    feeds.drain(&mut tally, &mut sink)?;
+    tally.progress.leave();
     let written = match &mut sink {
         Some(sink) => {
-            sink.write_configs(&configs)?;
-            sink.write_audits(&audits)?;
+            sink.write_configs(&feeds.configs)?;
+            sink.write_audits(&feeds.audits)?;
             sink.finish()?
         }
         None => "no files (live view only)".to_string(),
     };
-    let shown = live.as_ref().map_or(String::new(), |v| {
+    report_stop(&written, &tally, live.as_ref(), &feeds.sub, start);
+    Ok(())
+}
+
+/// finforced's services the logger reads: the state, the configurations, the audit records.
+struct Feeds {
+    // in this order they close (fields drop first to last): the audits, the configurations,
+    // the state
+    audits: AuditSubscriber,
+    configs: ConfigSubscriber,
+    sub: StateSubscriber,
+}
+
+impl Feeds {
+    /// Subscribe to the three, the state received as `receive` says.
+    fn open(receive: Receive) -> Result<Feeds> {
+        // the subscriber holds the service open: it exists before the daemon's first cycle and
+        // across a daemon restart, so every cycle of every run is received
+        let mut sub = StateSubscriber::open_or_create(
+            &format!("finlog-{}", std::process::id()),
+            Feed::Direct,
+        )?;
+        sub.set_receive(receive);
+        let configs =
+            ConfigSubscriber::open_or_create(&format!("finlog-config-{}", std::process::id()))?;
+        let audits =
+            AuditSubscriber::open_or_create(&format!("finlog-audit-{}", std::process::id()))?;
+        Ok(Feeds {
+            audits,
+            configs,
+            sub,
+        })
+    }
+
+    /// Every sample until `stop`: counted, written with the configurations and audit
+    /// records before it, offered to the live view; saying when the daemon comes and goes.
+    fn follow(
+        &self,
+        stop: &AtomicBool,
+        tally: &mut Tally,
+        sink: &mut Option<Sink>,
+        live: &mut Option<LiveView>,
+    ) -> Result<()> {
+        let mut attached = false;
+        let mut last = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            match self.sub.wait(Duration::from_millis(100))? {
+                Some(s) => {
+                    tally.took(&s);
+                    if !attached {
+                        eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
+                        attached = true;
+                    }
+                    if let Some(sink) = sink {
+                        sink.write_configs(&self.configs)?;
+                        sink.write_audits(&self.audits)?;
+                        sink.write(&s)?;
+                    }
+                    if let Some(v) = live {
+                        v.offer(&s, now_ns());
+                    }
+                    last = Instant::now();
+                }
+                None => {
+                    if attached && last.elapsed() > Duration::from_secs(1) {
+                        eprintln!("finlog: no sample for 1 s: waiting for finforced");
+                        attached = false;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// What was queued when the signal came, counted and written too.
+    fn drain(&self, tally: &mut Tally, sink: &mut Option<Sink>) -> Result<()> {
+        // a daemon that stopped just before (its final, neutral cycle last) leaves its last
+        // samples in the queue. Bounded by the queue's size, so a daemon still running cannot
+        // keep finlog from stopping.
+        let mut drained = 0;
+        while drained < finforce::ipc::STATE_BUFFER {
+            let Some(s) = self.sub.next()? else { break };
+            tally.took(&s);
+            if let Some(sink) = sink {
+                sink.write(&s)?;
+            }
+            drained += 1;
+        }
+        Ok(())
+    }
+}
+
+/// What the logger counts of every sample it takes.
+struct Tally {
+    progress: Progress,
+    gaps: Gaps,
+    latency: LatencyHist,
+}
+
+impl Tally {
+    /// Count sample `s`: its progress reported, its gap said, its receive latency recorded.
+    fn took(&mut self, s: &finforce::ipc::CycleState) {
+        self.progress.took(s.cycle);
+        self.gaps.saw(s.cycle);
+        self.latency.record_since(s.published_mono_ns);
+    }
+}
+
+/// The stop line: what was `written`, the receive latency, the CPU used since `start`
+/// (process CPU and monotonic wall clock, ns), how samples were waited for, the live view.
+fn report_stop(
+    written: &str,
+    tally: &Tally,
+    live: Option<&LiveView>,
+    sub: &StateSubscriber,
+    (cpu0, wall0): (u64, u64),
+) {
+    let shown = live.map_or(String::new(), |v| {
         format!(
             "; live view: {} samples sent, {} client(s) at the end, {} refused",
             v.sent,
@@ -400,13 +471,12 @@ fn log(
         "finlog: stopped: {}; receive latency {}; cpu {:.1} % of one core; {} in a paced window, \
          {} windows missed, {} event waits{shown}",
         written,
-        latency.summary(),
+        tally.latency.summary(),
         100.0 * cpu,
         st.in_window,
         st.windows_missed,
         st.event_waits
     );
-    Ok(())
 }
 
 /// The file sink in `out`.
@@ -498,70 +568,30 @@ fn open_sink(out: &Path, format: &str, rotate_mb: u64) -> Result<Sink> {
 /// Export the sound samples of `file` to a new CSV `csv`; `Ok(false)` when part of the file
 /// was damaged (the sound part is exported, the damage reported).
 fn export(file: &Path, csv: &Path) -> Result<bool> {
-    let same = match (std::fs::canonicalize(file), std::fs::canonicalize(csv)) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
+    let mut out = CsvExport {
+        w: std::io::BufWriter::new(create_csv(file, csv)?),
+        header: vec![],
+        reshaped: 0,
+        first_new: None,
     };
-    if same {
-        bail!(
-            "--csv {} is the input file: refusing to write over it",
-            csv.display()
-        );
-    }
-    let out = std::fs::File::create_new(csv).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::AlreadyExists {
-            anyhow!(
-                "--csv {}: exists; remove it or name another file (nothing is overwritten)",
-                csv.display()
-            )
-        } else {
-            anyhow!("--csv {}: {e}", csv.display())
-        }
-    })?;
-    let mut w = std::io::BufWriter::new(out);
     let mut failed = None;
-    // one header, the first sample's columns; every later sample in that order (a column it
-    // lacks empty), and a column the header lacks counted and reported, never silently lost
-    let mut header: Vec<String> = vec![];
-    let (mut reshaped, mut first_new) = (0usize, None::<String>);
     // sample by sample: a long run's file never sits in memory as JSON
-    let report = finforce::logger::mcap::scan(file, |m| {
-        let mut cols = vec![];
-        flatten(&m, "", &mut cols);
-        let r = (|| {
-            if header.is_empty() {
-                header = cols.iter().map(|(k, _)| k.clone()).collect();
-                writeln!(w, "{}", csv::line(header.iter().map(String::as_str)))?;
-            }
-            if cols.len() == header.len() && cols.iter().zip(&header).all(|((k, _), h)| k == h) {
-                return writeln!(w, "{}", csv::line(cols.iter().map(|(_, v)| v.as_str())));
-            }
-            reshaped += 1;
-            if let Some((k, _)) = cols.iter().find(|(k, _)| !header.contains(k)) {
-                first_new.get_or_insert_with(|| k.clone());
-            }
-            let value = |h: &String| {
-                cols.iter()
-                    .find(|(k, _)| k == h)
-                    .map_or("", |(_, v)| v.as_str())
-            };
-            writeln!(w, "{}", csv::line(header.iter().map(value)))
-        })();
-        match r {
-            Ok(()) => ControlFlow::Continue(()),
-            Err(e) => {
-                failed = Some(e);
-                ControlFlow::Break(())
-            }
+    let report = finforce::logger::mcap::scan(file, |m| match out.sample(&m) {
+        Ok(()) => ControlFlow::Continue(()),
+        Err(e) => {
+            failed = Some(e);
+            ControlFlow::Break(())
         }
     });
     let report = report.inspect_err(|_| drop(std::fs::remove_file(csv)))?;
     if let Some(e) = failed {
         bail!("--csv {}: {e}", csv.display());
     }
-    w.flush()
+    out.w
+        .flush()
         .map_err(|e| anyhow!("--csv {}: {e}", csv.display()))?;
     eprintln!("finlog: {} samples to {}", report.samples, csv.display());
+    let (reshaped, first_new) = (out.reshaped, out.first_new);
     if reshaped > 0 {
         eprintln!(
             "finlog: {reshaped} sample(s) had other columns than the header's (the first \
@@ -578,4 +608,66 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
         );
     }
     Ok(report.damage.is_none() && reshaped == 0)
+}
+
+/// The new file an export writes `csv` to: never the input `file`, never over a file.
+fn create_csv(file: &Path, csv: &Path) -> Result<std::fs::File> {
+    let same = match (std::fs::canonicalize(file), std::fs::canonicalize(csv)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same {
+        bail!(
+            "--csv {} is the input file: refusing to write over it",
+            csv.display()
+        );
+    }
+    std::fs::File::create_new(csv).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            anyhow!(
+                "--csv {}: exists; remove it or name another file (nothing is overwritten)",
+                csv.display()
+            )
+        } else {
+            anyhow!("--csv {}: {e}", csv.display())
+        }
+    })
+}
+
+/// An export's CSV as it is written: one header, the first sample's columns; every later
+/// sample in that order (a column it lacks empty), and a column the header lacks counted and
+/// reported, never silently lost.
+struct CsvExport {
+    w: std::io::BufWriter<std::fs::File>,
+    header: Vec<String>,
+    /// Samples whose columns were not the header's.
+    reshaped: usize,
+    /// The first column seen that the header lacks.
+    first_new: Option<String>,
+}
+
+impl CsvExport {
+    /// Write sample `m`'s line (the header first, from the first sample).
+    fn sample(&mut self, m: &serde_json::Value) -> std::io::Result<()> {
+        let mut cols = vec![];
+        flatten(m, "", &mut cols);
+        let (w, header) = (&mut self.w, &mut self.header);
+        if header.is_empty() {
+            *header = cols.iter().map(|(k, _)| k.clone()).collect();
+            writeln!(w, "{}", csv::line(header.iter().map(String::as_str)))?;
+        }
+        if cols.len() == header.len() && cols.iter().zip(header.iter()).all(|((k, _), h)| k == h) {
+            return writeln!(w, "{}", csv::line(cols.iter().map(|(_, v)| v.as_str())));
+        }
+        self.reshaped += 1;
+        if let Some((k, _)) = cols.iter().find(|(k, _)| !header.contains(k)) {
+            self.first_new.get_or_insert_with(|| k.clone());
+        }
+        let value = |h: &String| {
+            cols.iter()
+                .find(|(k, _)| k == h)
+                .map_or("", |(_, v)| v.as_str())
+        };
+        writeln!(w, "{}", csv::line(header.iter().map(value)))
+    }
 }

@@ -270,34 +270,10 @@ fn link_table(m: &Monitor) -> Table<'static> {
     ])
     .style(Style::new().add_modifier(Modifier::BOLD));
     let rows = m.latest.iter().flat_map(|s| {
-        s.links.iter().enumerate().map(move |(n, l)| {
-            let fault = fault_name(l.fault);
-            let style = if fault.is_some() {
-                Style::new().fg(Color::Red)
-            } else {
-                Style::new()
-            };
-            let reference = if l.mode == 1 {
-                format!("{:.2} mm", l.reference * 1e3)
-            } else {
-                format!("{:.1} N", l.reference)
-            };
-            Row::new([
-                (n + 1).to_string(),
-                mode_name(l.mode).into(),
-                controller_name(l.controller).into(),
-                format!("{:.1}", l.force_n),
-                reference,
-                format!("{:.1}", l.error_n),
-                format!("{:.2}", l.position_m * 1e3),
-                format!("{:.3}", l.u),
-                adapted(l),
-                power_text(&l.power),
-                fault.unwrap_or("-").into(),
-                setpoint_text(l, s.swim_freq_hz),
-            ])
-            .style(style)
-        })
+        s.links
+            .iter()
+            .enumerate()
+            .map(move |(n, l)| link_row(n, l, s.swim_freq_hz))
     });
     let widths = [
         Constraint::Length(4),
@@ -316,6 +292,36 @@ fn link_table(m: &Monitor) -> Table<'static> {
     Table::new(rows.collect::<Vec<_>>(), widths)
         .header(head)
         .block(Block::default().borders(Borders::ALL).title("links"))
+}
+
+/// Link `n`'s row of the table, red when it is in fault.
+fn link_row(n: usize, l: &finforce::ipc::LinkSample, swim_freq_hz: f64) -> Row<'static> {
+    let fault = fault_name(l.fault);
+    let style = if fault.is_some() {
+        Style::new().fg(Color::Red)
+    } else {
+        Style::new()
+    };
+    let reference = if l.mode == 1 {
+        format!("{:.2} mm", l.reference * 1e3)
+    } else {
+        format!("{:.1} N", l.reference)
+    };
+    Row::new([
+        (n + 1).to_string(),
+        mode_name(l.mode).into(),
+        controller_name(l.controller).into(),
+        format!("{:.1}", l.force_n),
+        reference,
+        format!("{:.1}", l.error_n),
+        format!("{:.2}", l.position_m * 1e3),
+        format!("{:.3}", l.u),
+        adapted(l),
+        power_text(&l.power),
+        fault.unwrap_or("-").into(),
+        setpoint_text(l, swim_freq_hz),
+    ])
+    .style(style)
 }
 
 fn draw_trace(f: &mut Frame, m: &Monitor, link: usize, area: Rect) {

@@ -53,11 +53,37 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
         exp.signal.name(),
         exp.duration_s
     )?;
+    let (status, elapsed, cycle) = follow(a, &sub, link, g)?;
+    if status != IdentStatus::Done {
+        return Err(Refused(format!(
+            "link {}: the experiment ended at {elapsed:.2} s, cycle {cycle}: {}; the link is \
+             back in its previous mode (or neutral, when faulted)",
+            a.link,
+            status.name()
+        ))
+        .into());
+    }
+    outln!("link {}: done at cycle {cycle} ({elapsed:.1} s)", a.link)?;
+    match &a.log_dir {
+        Some(d) => {
+            let p = segment(d, link, g, Duration::from_secs_f64(a.timeout))?;
+            outln!("{}", p.display())?;
+        }
+        None => {
+            outln!("(give --log-dir, finlog's --out directory, for the log segment that holds it)")?
+        }
+    }
+    Ok(())
+}
+
+/// Follow experiment `g` on link `link` to its end, with a progress bar on stderr: how it
+/// ended, after how many seconds, at which cycle.
+fn follow(a: &IdentArgs, sub: &Source, link: usize, g: u64) -> Result<(IdentStatus, f64, u64)> {
     let wait = Duration::from_secs_f64(a.timeout);
     let tty = std::io::stderr().is_terminal();
     let mut last_print = Instant::now() - Duration::from_secs(10);
     let started = Instant::now();
-    let (status, elapsed, cycle) = loop {
+    let ended = loop {
         let Some(s) = sub.wait(wait)? else {
             bail!(
                 "finforced published nothing for {} s: is it still running?",
@@ -86,26 +112,7 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
     if tty {
         eprintln!();
     }
-    if status != IdentStatus::Done {
-        return Err(Refused(format!(
-            "link {}: the experiment ended at {elapsed:.2} s, cycle {cycle}: {}; the link is \
-             back in its previous mode (or neutral, when faulted)",
-            a.link,
-            status.name()
-        ))
-        .into());
-    }
-    outln!("link {}: done at cycle {cycle} ({elapsed:.1} s)", a.link)?;
-    match &a.log_dir {
-        Some(d) => {
-            let p = segment(d, link, g, wait)?;
-            outln!("{}", p.display())?;
-        }
-        None => {
-            outln!("(give --log-dir, finlog's --out directory, for the log segment that holds it)")?
-        }
-    }
-    Ok(())
+    Ok(ended)
 }
 
 fn progress(elapsed: f64, duration: f64, tty: bool) -> Result<()> {

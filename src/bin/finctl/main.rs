@@ -328,48 +328,8 @@ fn run(cmd: Cmd, vehicle: Option<&str>, link: Option<(String, String)>) -> Resul
             Some(t) => bridge::list(&t.opts),
             None => bail!("finctl list is for --remote ENDPOINT"),
         },
-        Cmd::Set(a) => {
-            // unknown links go to the daemon too, which names them (1-based)
-            let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
-            if let Some(f) = &a.estimates {
-                let others = [a.ks, a.x0, a.x0_amp_mm, a.x0_freq, a.force, a.position];
-                if a.mode.is_some() || a.controller.is_some() || others.iter().any(Option::is_some)
-                {
-                    bail!("--estimates goes alone: send the other changes with another finctl set");
-                }
-                let est = finforce::daemon::config::load_estimates(f)?;
-                let r = command(&Command::Estimates { link, est }, a.timeout)?;
-                return show_applied(&r, Some(a.link));
-            }
-            let change = LinkChange {
-                mode: a.mode,
-                controller: a.controller,
-                ks_n_per_m: a.ks,
-                x0_mm: a.x0,
-                x0_amp_mm: a.x0_amp_mm,
-                x0_freq_hz: a.x0_freq,
-                force_n: a.force,
-                position_mm: a.position,
-            };
-            let r = command(&Command::SetLink { link, change }, a.timeout)?;
-            show_applied(&r, Some(a.link))
-        }
-        Cmd::Swim(a) => {
-            let four = |what: &str, v: Option<Vec<f64>>| -> Result<[Option<f64>; N_LINKS]> {
-                match v {
-                    None => Ok([None; N_LINKS]),
-                    Some(v) if v.len() == N_LINKS => Ok(std::array::from_fn(|n| Some(v[n]))),
-                    Some(v) => bail!("--{what} takes 4 values (tail root first), not {}", v.len()),
-                }
-            };
-            let s = SwimChange {
-                freq_hz: a.freq,
-                amp_deg: four("amp-deg", a.amp_deg)?,
-                phase_deg: four("phase-deg", a.phase_deg)?,
-            };
-            let r = command(&Command::Swim(s), a.timeout)?;
-            show_applied(&r, None)
-        }
+        Cmd::Set(a) => set(&a),
+        Cmd::Swim(a) => swim(a),
         Cmd::Estop {
             timeout,
             confirm_ms,
@@ -381,6 +341,53 @@ fn run(cmd: Cmd, vehicle: Option<&str>, link: Option<(String, String)>) -> Resul
         Cmd::Attach(a) => attach::attach(&a, &me()),
         Cmd::Ident(a) => ident::ident(&a),
         Cmd::Sweep(a) => sweep::sweep(&a),
+    }
+}
+
+/// `finctl set`: the estimates alone, or the link's other changes.
+fn set(a: &SetArgs) -> Result<()> {
+    // unknown links go to the daemon too, which names them (1-based)
+    let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
+    if let Some(f) = &a.estimates {
+        let others = [a.ks, a.x0, a.x0_amp_mm, a.x0_freq, a.force, a.position];
+        if a.mode.is_some() || a.controller.is_some() || others.iter().any(Option::is_some) {
+            bail!("--estimates goes alone: send the other changes with another finctl set");
+        }
+        let est = finforce::daemon::config::load_estimates(f)?;
+        let r = command(&Command::Estimates { link, est }, a.timeout)?;
+        return show_applied(&r, Some(a.link));
+    }
+    let change = LinkChange {
+        mode: a.mode,
+        controller: a.controller,
+        ks_n_per_m: a.ks,
+        x0_mm: a.x0,
+        x0_amp_mm: a.x0_amp_mm,
+        x0_freq_hz: a.x0_freq,
+        force_n: a.force,
+        position_mm: a.position,
+    };
+    let r = command(&Command::SetLink { link, change }, a.timeout)?;
+    show_applied(&r, Some(a.link))
+}
+
+/// `finctl swim`.
+fn swim(a: SwimArgs) -> Result<()> {
+    let s = SwimChange {
+        freq_hz: a.freq,
+        amp_deg: per_link("amp-deg", a.amp_deg)?,
+        phase_deg: per_link("phase-deg", a.phase_deg)?,
+    };
+    let r = command(&Command::Swim(s), a.timeout)?;
+    show_applied(&r, None)
+}
+
+/// A flag of one value per link (tail root first), or none given.
+fn per_link(what: &str, v: Option<Vec<f64>>) -> Result<[Option<f64>; N_LINKS]> {
+    match v {
+        None => Ok([None; N_LINKS]),
+        Some(v) if v.len() == N_LINKS => Ok(std::array::from_fn(|n| Some(v[n]))),
+        Some(v) => bail!("--{what} takes 4 values (tail root first), not {}", v.len()),
     }
 }
 

@@ -15,9 +15,10 @@ use std::time::{Duration, Instant};
 
 use crate::source::Source;
 use anyhow::{bail, Context, Result};
-use finforce::contract::{CycleState, LinkMode};
+use finforce::contract::{CycleState, LinkMode, LinkSample, LinkSetpoint};
 use finforce::control::power::PeriodMean;
 use finforce::daemon::command::{Command, LinkChange};
+use finforce::ipc::command_service::CommandReply;
 use finforce::outln;
 use finforce::sim::sweep::{parse_axis, write_csv, Point};
 
@@ -53,6 +54,54 @@ pub struct SweepArgs {
 enum Stop {
     Interrupted,
     Faulted(String),
+}
+
+/// What the grid gave: the points measured, and why it ended before its last one if it did.
+struct Grid {
+    points: Vec<Point>,
+    /// Stopped by Ctrl-C, a fault or the e-stop.
+    ended: Option<Stop>,
+    /// A point the daemon refused or never ran.
+    failed: Option<anyhow::Error>,
+}
+
+/// One point's sums over its whole periods: power through `mean`, tracking and saturation
+/// per cycle.
+#[derive(Default)]
+struct Tally {
+    mean: PeriodMean,
+    se: f64,
+    sr: f64,
+    sat: u64,
+    cycles: u64,
+}
+
+impl Tally {
+    /// Add one cycle's tracking error, reference and saturation of link sample `l`.
+    fn add_cycle(&mut self, l: &LinkSample) {
+        self.se += l.error_n * l.error_n;
+        self.sr += l.reference * l.reference;
+        self.sat += u64::from(l.gate & 1 != 0);
+        self.cycles += 1;
+    }
+
+    /// The point at stiffness `ks` and frequency `freq` these sums make.
+    fn point(&self, ks: f64, freq: f64) -> Point {
+        let mean = &self.mean;
+        Point {
+            ks_n_per_m: ks,
+            freq_hz: freq,
+            rms_error_pct: 100.0 * (self.se / self.sr.max(1e-12)).sqrt(),
+            mean_mech_w: mean.mech_w(),
+            work_per_cycle_j: mean.work_per_cycle_j(),
+            returned_per_cycle_j: mean.returned_per_cycle_j(),
+            mean_hydraulic_w: mean.hydraulic_w(),
+            efficiency: mean.efficiency(),
+            periods: mean.periods,
+            saturation_fraction: self.sat as f64 / self.cycles.max(1) as f64,
+            stable: true,
+        }
+    }
 }
 
 struct Sweep<'a> {
@@ -96,24 +145,43 @@ impl Sweep<'_> {
         freq: f64,
         amp: Option<f64>,
     ) -> Result<std::result::Result<Point, Stop>> {
+        let r = self.set(ks, freq, amp)?;
+        let expect_s = self.a.settle + f64::from(self.a.periods + 2) / freq;
+        let deadline = Instant::now() + Duration::from_secs_f64(30.0 + 5.0 * expect_s);
+        let settled = match self.settled(&r, deadline)? {
+            Ok(s) => s,
+            Err(e) => return Ok(Err(e)),
+        };
+        Ok(self.tally(&settled, deadline)?.map(|t| t.point(ks, freq)))
+    }
+
+    /// Send the point's stiffness, frequency and (for the first point) amplitude as an
+    /// ordinary `finctl set`.
+    fn set(&self, ks: f64, freq: f64, amp: Option<f64>) -> Result<CommandReply> {
         let change = LinkChange {
             ks_n_per_m: Some(ks),
             x0_freq_hz: Some(freq),
             x0_amp_mm: amp,
             ..LinkChange::default()
         };
-        let r = super::command(
+        super::command(
             &Command::SetLink {
                 link: self.n,
                 change,
             },
             self.a.timeout,
         )
-        .with_context(|| format!("the point Ks {ks:.0} N/m at {freq} Hz"))?;
-        let expect_s = self.a.settle + f64::from(self.a.periods + 2) / freq;
-        let deadline = Instant::now() + Duration::from_secs_f64(30.0 + 5.0 * expect_s);
-        // the settle time, counted in the daemon's cycles from the first that runs the point
-        let settled = loop {
+        .with_context(|| format!("the point Ks {ks:.0} N/m at {freq} Hz"))
+    }
+
+    /// The first state past the settle time, counted in the daemon's cycles from the first
+    /// that runs the point `r` set.
+    fn settled(
+        &self,
+        r: &CommandReply,
+        deadline: Instant,
+    ) -> Result<std::result::Result<CycleState, Stop>> {
+        loop {
             let s = match self.next(deadline)? {
                 Ok(s) => s,
                 Err(e) => return Ok(Err(e)),
@@ -121,15 +189,22 @@ impl Sweep<'_> {
             if s.generation >= r.generation
                 && (s.cycle.saturating_sub(r.cycle)) as f64 * s.period_s >= self.a.settle
             {
-                break s;
+                return Ok(Ok(s));
             }
-        };
+        }
+    }
+
+    /// The sums over `--periods` whole periods of the link's reference after `settled`.
+    fn tally(
+        &self,
+        settled: &CycleState,
+        deadline: Instant,
+    ) -> Result<std::result::Result<Tally, Stop>> {
         // the period in progress at the settle mark may hold the previous point: not counted
         let mut last = settled.links[self.n].power.periods;
         let mut skip = true;
-        let (mut mean, mut se, mut sr, mut sat, mut cycles) =
-            (PeriodMean::default(), 0.0, 0.0, 0u64, 0u64);
-        while mean.periods < u64::from(self.a.periods) {
+        let mut t = Tally::default();
+        while t.mean.periods < u64::from(self.a.periods) {
             let s = match self.next(deadline)? {
                 Ok(s) => s,
                 Err(e) => return Ok(Err(e)),
@@ -141,7 +216,7 @@ impl Sweep<'_> {
                     skip = false;
                     continue;
                 }
-                mean.add(&finforce::control::power::PowerSample {
+                t.mean.add(&finforce::control::power::PowerSample {
                     period_s: l.power.period_s,
                     work_j: l.power.work_j,
                     returned_j: l.power.returned_j,
@@ -150,30 +225,160 @@ impl Sweep<'_> {
                 });
             }
             if !skip {
-                se += l.error_n * l.error_n;
-                sr += l.reference * l.reference;
-                sat += u64::from(l.gate & 1 != 0);
-                cycles += 1;
+                t.add_cycle(l);
             }
         }
-        Ok(Ok(Point {
-            ks_n_per_m: ks,
-            freq_hz: freq,
-            rms_error_pct: 100.0 * (se / sr.max(1e-12)).sqrt(),
-            mean_mech_w: mean.mech_w(),
-            work_per_cycle_j: mean.work_per_cycle_j(),
-            returned_per_cycle_j: mean.returned_per_cycle_j(),
-            mean_hydraulic_w: mean.hydraulic_w(),
-            efficiency: mean.efficiency(),
-            periods: mean.periods,
-            saturation_fraction: sat as f64 / cycles.max(1) as f64,
-            stable: true,
-        }))
+        Ok(Ok(t))
+    }
+
+    /// The link's spring before the sweep, once its first state shows it healthy and in
+    /// spring mode with a moving rest position; `None` when interrupted first.
+    fn spring_before(&self) -> Result<Option<LinkSetpoint>> {
+        let a = self.a;
+        let first = match self.next(Instant::now() + Duration::from_secs_f64(a.timeout.max(2.0)))? {
+            Ok(s) => s,
+            Err(Stop::Interrupted) => return Ok(None),
+            Err(Stop::Faulted(why)) => bail!("{why}: reset it before a sweep"),
+        };
+        let l = &first.links[self.n];
+        if l.mode != LinkMode::Spring.code() {
+            bail!(
+                "link {} is in {} mode: finctl sweep drives a spring (`finctl set --link {} --mode \
+                 spring` first)",
+                a.link,
+                finforce::contract::mode_name(l.mode),
+                a.link
+            );
+        }
+        let sp = l.setpoint;
+        if a.x0_amp_mm.is_none() && sp.x0_amp_m <= 0.0 {
+            bail!(
+                "link {}'s rest position does not move (amplitude 0): give --x0-amp-mm",
+                a.link
+            );
+        }
+        Ok(Some(sp))
+    }
+
+    /// Every point of the grid in turn, each printed as it is measured, until the last or
+    /// the first that stops the sweep.
+    fn grid(&self, ks: &[f64], freq: &[f64]) -> Result<Grid> {
+        let mut points = vec![];
+        let mut ended = None;
+        let mut failed = None;
+        'grid: for &k in ks {
+            for &f in freq {
+                let amp = if points.is_empty() {
+                    self.a.x0_amp_mm
+                } else {
+                    None
+                };
+                match self.point(k, f, amp) {
+                    Ok(Ok(p)) => {
+                        print_point(&p)?;
+                        points.push(p);
+                    }
+                    Ok(Err(e)) => {
+                        ended = Some(e);
+                        break 'grid;
+                    }
+                    Err(e) => {
+                        failed = Some(e);
+                        break 'grid;
+                    }
+                }
+            }
+        }
+        Ok(Grid {
+            points,
+            ended,
+            failed,
+        })
+    }
+
+    /// Put the link's spring back to `sp`, and wait until a published state runs it.
+    fn put_back(&self, sp: &LinkSetpoint) -> Result<Result<CommandReply>> {
+        let original = LinkChange {
+            ks_n_per_m: Some(sp.ks_n_per_m),
+            x0_amp_mm: Some(sp.x0_amp_m * 1e3),
+            x0_freq_hz: Some(sp.x0_freq_hz),
+            ..LinkChange::default()
+        };
+        let back = super::command(
+            &Command::SetLink {
+                link: self.n,
+                change: original,
+            },
+            self.a.timeout,
+        );
+        // said only once a published state runs it (so a status after this shows it too)
+        if let Ok(r) = &back {
+            self.await_generation(r.generation)?;
+        }
+        Ok(back)
+    }
+
+    /// Wait (bounded by the timeout) for a published state of generation `g` or later, and
+    /// say so when none comes.
+    fn await_generation(&self, g: u64) -> Result<()> {
+        let end = Instant::now() + Duration::from_secs_f64(self.a.timeout.max(2.0));
+        let mut seen = false;
+        while !seen && Instant::now() < end {
+            seen = self
+                .sub
+                .wait(Duration::from_millis(100))?
+                .is_some_and(|s| s.generation >= g);
+        }
+        if !seen {
+            eprintln!("finctl: accepted, but no published state shows generation {g} yet");
+        }
+        Ok(())
     }
 }
 
 /// `finctl sweep`.
 pub fn sweep(a: &SweepArgs) -> Result<()> {
+    let (n, ks, freq) = check(a)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
+    }
+    let sub = Source::open(&super::me())?;
+    let sw = Sweep { a, n, sub, stop };
+    let Some(sp) = sw.spring_before()? else {
+        return Ok(());
+    };
+    outln!(
+        "finctl sweep: link {}, {} points; each point {} s then {} period(s)",
+        a.link,
+        ks.len() * freq.len(),
+        a.settle,
+        a.periods
+    )?;
+    outln!("Ks N/m     freq Hz  error %  mech W    hyd W     work J/cyc  efficiency")?;
+    let grid = sw.grid(&ks, &freq)?;
+    if let Some(p) = &a.out {
+        write_csv(&grid.points, None, p)?;
+        outln!("{}", p.display())?;
+    }
+    // back to the spring it had, whatever happened (the e-stop keeps the valves neutral)
+    let back = sw.put_back(&sp)?;
+    match &back {
+        Ok(r) => outln!(
+            "link {} back to Ks {:.0} N/m, x0 {:.2} mm at {:.2} Hz (generation {})",
+            a.link,
+            sp.ks_n_per_m,
+            sp.x0_amp_m * 1e3,
+            sp.x0_freq_hz,
+            r.generation
+        )?,
+        Err(e) => eprintln!("finctl: could not put link {} back: {e:#}", a.link),
+    }
+    outcome(grid, back)
+}
+
+/// The options, checked before anything is sent: the link's index and the two axes.
+fn check(a: &SweepArgs) -> Result<(usize, Vec<f64>, Vec<f64>)> {
     let n = match a.link {
         1..=4 => a.link - 1,
         l => bail!("--link {l}: 1 (tail root) to 4"),
@@ -194,125 +399,35 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
             );
         }
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
-    }
-    let sub = Source::open(&super::me())?;
-    let sw = Sweep { a, n, sub, stop };
-    let first = match sw.next(Instant::now() + Duration::from_secs_f64(a.timeout.max(2.0)))? {
-        Ok(s) => s,
-        Err(Stop::Interrupted) => return Ok(()),
-        Err(Stop::Faulted(why)) => bail!("{why}: reset it before a sweep"),
-    };
-    let l = &first.links[n];
-    if l.mode != LinkMode::Spring.code() {
-        bail!(
-            "link {} is in {} mode: finctl sweep drives a spring (`finctl set --link {} --mode \
-             spring` first)",
-            a.link,
-            finforce::contract::mode_name(l.mode),
-            a.link
-        );
-    }
-    let sp = l.setpoint;
-    if a.x0_amp_mm.is_none() && sp.x0_amp_m <= 0.0 {
-        bail!(
-            "link {}'s rest position does not move (amplitude 0): give --x0-amp-mm",
-            a.link
-        );
-    }
-    let original = LinkChange {
-        ks_n_per_m: Some(sp.ks_n_per_m),
-        x0_amp_mm: Some(sp.x0_amp_m * 1e3),
-        x0_freq_hz: Some(sp.x0_freq_hz),
-        ..LinkChange::default()
-    };
+    Ok((n, ks, freq))
+}
+
+/// One measured point's line of the table.
+fn print_point(p: &Point) -> Result<()> {
     outln!(
-        "finctl sweep: link {}, {} points; each point {} s then {} period(s)",
-        a.link,
-        ks.len() * freq.len(),
-        a.settle,
-        a.periods
+        "{:<10.0} {:<8.3} {:<8.2} {:<9.3} {:<9.2} {:<11.3} {:.4}",
+        p.ks_n_per_m,
+        p.freq_hz,
+        p.rms_error_pct,
+        p.mean_mech_w,
+        p.mean_hydraulic_w,
+        p.work_per_cycle_j,
+        p.efficiency
     )?;
-    outln!("Ks N/m     freq Hz  error %  mech W    hyd W     work J/cyc  efficiency")?;
-    let mut points = vec![];
-    let mut ended = None;
-    let mut failed = None;
-    'grid: for &k in &ks {
-        for &f in &freq {
-            let amp = if points.is_empty() { a.x0_amp_mm } else { None };
-            match sw.point(k, f, amp) {
-                Ok(Ok(p)) => {
-                    outln!(
-                        "{:<10.0} {:<8.3} {:<8.2} {:<9.3} {:<9.2} {:<11.3} {:.4}",
-                        p.ks_n_per_m,
-                        p.freq_hz,
-                        p.rms_error_pct,
-                        p.mean_mech_w,
-                        p.mean_hydraulic_w,
-                        p.work_per_cycle_j,
-                        p.efficiency
-                    )?;
-                    points.push(p);
-                }
-                Ok(Err(e)) => {
-                    ended = Some(e);
-                    break 'grid;
-                }
-                Err(e) => {
-                    failed = Some(e);
-                    break 'grid;
-                }
-            }
-        }
-    }
-    if let Some(p) = &a.out {
-        write_csv(&points, None, p)?;
-        outln!("{}", p.display())?;
-    }
-    // back to the spring it had, whatever happened (the e-stop keeps the valves neutral)
-    let back = super::command(
-        &Command::SetLink {
-            link: n,
-            change: original,
-        },
-        a.timeout,
-    );
-    // said only once a published state runs it (so a status after this shows it too)
-    if let Ok(r) = &back {
-        let end = Instant::now() + Duration::from_secs_f64(a.timeout.max(2.0));
-        let mut seen = false;
-        while !seen && Instant::now() < end {
-            seen = sw
-                .sub
-                .wait(Duration::from_millis(100))?
-                .is_some_and(|s| s.generation >= r.generation);
-        }
-        if !seen {
-            eprintln!(
-                "finctl: accepted, but no published state shows generation {} yet",
-                r.generation
-            );
-        }
-    }
-    match &back {
-        Ok(r) => outln!(
-            "link {} back to Ks {:.0} N/m, x0 {:.2} mm at {:.2} Hz (generation {})",
-            a.link,
-            sp.ks_n_per_m,
-            sp.x0_amp_m * 1e3,
-            sp.x0_freq_hz,
-            r.generation
-        )?,
-        Err(e) => eprintln!("finctl: could not put link {} back: {e:#}", a.link),
-    }
-    if let Some(e) = failed {
+    Ok(())
+}
+
+/// The sweep's result once the spring is back: a failed point's error first, then why the
+/// grid stopped, else whether the spring went back.
+fn outcome(grid: Grid, back: Result<CommandReply>) -> Result<()> {
+    if let Some(e) = grid.failed {
         return Err(e);
     }
-    match ended {
-        Some(Stop::Interrupted) => bail!("interrupted after {} point(s)", points.len()),
-        Some(Stop::Faulted(why)) => bail!("stopped after {} point(s): {why}", points.len()),
+    match grid.ended {
+        Some(Stop::Interrupted) => bail!("interrupted after {} point(s)", grid.points.len()),
+        Some(Stop::Faulted(why)) => {
+            bail!("stopped after {} point(s): {why}", grid.points.len())
+        }
         None => back.map(|_| ()),
     }
 }

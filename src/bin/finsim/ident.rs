@@ -114,18 +114,7 @@ pub struct FitArgs {
 
 /// `finsim fit`.
 pub fn fit(a: &FitArgs) -> Result<()> {
-    let n = link_index(a.link)?;
-    for (name, v) in [("--from", a.from), ("--to", a.to)] {
-        if v.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
-            bail!(
-                "{name} {}: a time in seconds from the log's start, 0 or more",
-                v.unwrap_or(0.0)
-            );
-        }
-    }
-    if !(a.lowpass.is_finite() && a.lowpass >= 5.0 && a.lowpass <= 500.0) {
-        bail!("--lowpass {}: must be in [5, 500] Hz", a.lowpass);
-    }
+    let n = check_fit(a)?;
     let plant = presets::load(&a.plant).with_context(|| format!("--plant {}", a.plant))?;
     let range = Range {
         from_s: a.from,
@@ -147,28 +136,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
         velocity_hz: 30.0,
     };
     let an = analyse(&rec, opts).with_context(|| format!("link {}", a.link))?;
-    let dir = match &a.out {
-        Some(d) => d.clone(),
-        None => a
-            .log
-            .parent()
-            .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
-    };
-    std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
-    let stem = a
-        .log
-        .file_stem()
-        .map_or("log".into(), |s| s.to_string_lossy().to_string());
-    let toml_path = dir.join(format!("{stem}-link{}-estimates.toml", a.link));
-    let png_path = dir.join(format!("{stem}-link{}-fit.png", a.link));
-    for p in [&toml_path, &png_path] {
-        if p.exists() {
-            bail!(
-                "{} exists: choose another --out, nothing is written over",
-                p.display()
-            );
-        }
-    }
+    let (toml_path, png_path) = fit_paths(a)?;
     let toml_text = an.estimates_toml(&a.log.display().to_string(), n);
     write_new(&toml_path, &toml_text)?;
     let title = format!("finsim fit {} --link {}", a.log.display(), a.link);
@@ -194,6 +162,51 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     outln!("{toml_text}")?;
     outln!("wrote {} and {}", toml_path.display(), png_path.display())?;
     Ok(())
+}
+
+/// `finsim fit`'s options, checked: the link's index.
+fn check_fit(a: &FitArgs) -> Result<usize> {
+    let n = link_index(a.link)?;
+    for (name, v) in [("--from", a.from), ("--to", a.to)] {
+        if v.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
+            bail!(
+                "{name} {}: a time in seconds from the log's start, 0 or more",
+                v.unwrap_or(0.0)
+            );
+        }
+    }
+    if !(a.lowpass.is_finite() && a.lowpass >= 5.0 && a.lowpass <= 500.0) {
+        bail!("--lowpass {}: must be in [5, 500] Hz", a.lowpass);
+    }
+    Ok(n)
+}
+
+/// The estimates' TOML and the plot's PNG the fit writes, in `--out` (created) or the log's
+/// directory; neither may exist yet.
+fn fit_paths(a: &FitArgs) -> Result<(PathBuf, PathBuf)> {
+    let dir = match &a.out {
+        Some(d) => d.clone(),
+        None => a
+            .log
+            .parent()
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+    let stem = a
+        .log
+        .file_stem()
+        .map_or("log".into(), |s| s.to_string_lossy().to_string());
+    let toml_path = dir.join(format!("{stem}-link{}-estimates.toml", a.link));
+    let png_path = dir.join(format!("{stem}-link{}-fit.png", a.link));
+    for p in [&toml_path, &png_path] {
+        if p.exists() {
+            bail!(
+                "{} exists: choose another --out, nothing is written over",
+                p.display()
+            );
+        }
+    }
+    Ok((toml_path, png_path))
 }
 
 fn write_new(path: &Path, text: &str) -> Result<()> {

@@ -256,6 +256,27 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     if let Some(p) = &a.plant {
         s.plant = p.clone();
     }
+    set_controller(&mut s, a)?;
+    set_spring(&mut s, a);
+    set_force_limit(&mut s, a.force_limit_n)?;
+    if let Some(n) = &a.neighbor {
+        s.neighbor = Some(parse_neighbor(n)?);
+    }
+    if let Some(f) = &a.force {
+        s.force = Some(parse_force(f)?);
+    }
+    if let Some(e) = &a.estimates {
+        s.estimates = parse_estimates(e)?;
+    }
+    if let Some(p) = &a.param_error {
+        s.param_error = parse_param_error(p)?;
+    }
+    set_timing(&mut s, a);
+    Ok(s)
+}
+
+/// `--controller`, `--arc-without` and `--coupling` onto the scenario.
+fn set_controller(s: &mut Scenario, a: &RunArgs) -> Result<()> {
     if let Some(c) = &a.controller {
         s.controller = ControllerKind::parse(c).ok_or_else(|| {
             let names: Vec<&str> = ControllerKind::ALL.iter().map(|(n, _)| *n).collect();
@@ -279,6 +300,11 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
             _ => bail!("unknown --coupling '{c}': on or off"),
         };
     }
+    Ok(())
+}
+
+/// The link and its spring (`--link`, `--ks`, `--x0-amp-mm`, `--x0-freq`) onto the scenario.
+fn set_spring(s: &mut Scenario, a: &RunArgs) {
     if let Some(v) = a.link {
         s.link = v;
     }
@@ -291,7 +317,12 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     if let Some(v) = a.x0_freq {
         s.x0_freq_hz = v;
     }
-    if let Some(v) = a.force_limit_n {
+}
+
+/// `--force-limit` onto the scenario, checked; without it, the scenario's limit scaled to
+/// the force-controlled link's piston area.
+fn set_force_limit(s: &mut Scenario, given: Option<f64>) -> Result<()> {
+    if let Some(v) = given {
         if !(v.is_finite() && v > 0.0 && v <= 1.0e5) {
             bail!("--force-limit {v}: a force in N, above 0 and at most 100000");
         }
@@ -303,25 +334,23 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
             s.limits.force_limit_n = Some(f * l.area_m2 / l3.area_m2);
         }
     }
-    if let Some(n) = &a.neighbor {
-        s.neighbor = Some(parse_neighbor(n)?);
-    }
-    if let Some(f) = &a.force {
-        s.force = Some(parse_force(f)?);
-    }
-    if let Some(e) = &a.estimates {
-        s.estimates = match e.as_str() {
-            "nominal" => EstimateSource::Nominal,
-            "appendix-b" => EstimateSource::AppendixB,
-            f if std::path::Path::new(f).is_file() => EstimateSource::Given(
-                finforce::daemon::config::load_estimates(std::path::Path::new(f))?,
-            ),
-            _ => bail!("unknown --estimates '{e}': nominal, appendix-b or a file finsim fit wrote"),
-        };
-    }
-    if let Some(p) = &a.param_error {
-        s.param_error = parse_param_error(p)?;
-    }
+    Ok(())
+}
+
+/// `--estimates`: nominal, appendix-b, or a file `finsim fit` wrote.
+fn parse_estimates(e: &str) -> Result<EstimateSource> {
+    Ok(match e {
+        "nominal" => EstimateSource::Nominal,
+        "appendix-b" => EstimateSource::AppendixB,
+        f if std::path::Path::new(f).is_file() => EstimateSource::Given(
+            finforce::daemon::config::load_estimates(std::path::Path::new(f))?,
+        ),
+        _ => bail!("unknown --estimates '{e}': nominal, appendix-b or a file finsim fit wrote"),
+    })
+}
+
+/// `--duration`, `--settle`, `--rate` and `--seed` onto the scenario.
+fn set_timing(s: &mut Scenario, a: &RunArgs) {
     if let Some(v) = a.duration {
         s.duration_s = v;
     }
@@ -334,7 +363,6 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     if let Some(v) = a.seed {
         s.seed = v;
     }
-    Ok(s)
 }
 
 fn config_run(
@@ -432,45 +460,50 @@ fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
         v["settings"] = serde_json::to_value(&r.scenario)?;
         outln!("{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        let m = &r.metrics;
-        outln!(
-            "{}: {} on {}, Ks {} N/m, {} s (figures after {} s)",
-            scn.name,
-            scn.controller.name(),
-            scn.plant,
-            scn.ks_n_per_m,
-            scn.duration_s,
-            scn.settle_s
-        )?;
-        outln!(
-            "  RMS error      {:8.3} % ({:.3} N of {:.3} N rms)",
-            m.rms_error_pct,
-            m.rms_error_n,
-            m.rms_ref_n
-        )?;
-        outln!(
-            "  max error      {:8.3} % ({:.0} Pa)",
-            m.max_error_pct,
-            m.max_abs_error_pa
-        )?;
-        outln!(
-            "  peak pressure  {:8.0} Pa, peak force {:.1} N",
-            m.peak_pressure_signed_pa,
-            m.peak_force_n
-        )?;
-        outln!(
-            "  u              [{:.3}, {:.3}], largest step {:.3}, saturated {:.1} %",
-            m.u_lo,
-            m.u_hi,
-            m.u_max_step,
-            100.0 * m.saturation_fraction
-        )?;
-        outln!(
-            "  stable         {}   real-time factor {:.0}x",
-            m.stable,
-            m.realtime_factor
-        )?;
+        print_metrics(&scn, &r.metrics)?;
     }
+    Ok(())
+}
+
+/// A run's figures as text: the scenario, then tracking, pressure, valve command, stability.
+fn print_metrics(scn: &Scenario, m: &fsim::Metrics) -> Result<()> {
+    outln!(
+        "{}: {} on {}, Ks {} N/m, {} s (figures after {} s)",
+        scn.name,
+        scn.controller.name(),
+        scn.plant,
+        scn.ks_n_per_m,
+        scn.duration_s,
+        scn.settle_s
+    )?;
+    outln!(
+        "  RMS error      {:8.3} % ({:.3} N of {:.3} N rms)",
+        m.rms_error_pct,
+        m.rms_error_n,
+        m.rms_ref_n
+    )?;
+    outln!(
+        "  max error      {:8.3} % ({:.0} Pa)",
+        m.max_error_pct,
+        m.max_abs_error_pa
+    )?;
+    outln!(
+        "  peak pressure  {:8.0} Pa, peak force {:.1} N",
+        m.peak_pressure_signed_pa,
+        m.peak_force_n
+    )?;
+    outln!(
+        "  u              [{:.3}, {:.3}], largest step {:.3}, saturated {:.1} %",
+        m.u_lo,
+        m.u_hi,
+        m.u_max_step,
+        100.0 * m.saturation_fraction
+    )?;
+    outln!(
+        "  stable         {}   real-time factor {:.0}x",
+        m.stable,
+        m.realtime_factor
+    )?;
     Ok(())
 }
 

@@ -100,33 +100,9 @@ pub fn replay(a: &ReplayArgs) -> Result<bool> {
     Ok(rep.identical())
 }
 
+/// The replay's report: what ran and was compared, a table per link, the notes, the verdict.
 fn print(a: &ReplayArgs, rep: &Report, dt: f64) -> Result<()> {
-    let gens: Vec<String> = rep
-        .generations
-        .iter()
-        .map(|(g, c)| format!("generation {g} from cycle {c}"))
-        .collect();
-    let span = rep.span.map_or("none".to_string(), |(f, l)| {
-        format!(
-            "cycles {f}..={l} ({:.3}..={:.3} s)",
-            f as f64 * dt,
-            l as f64 * dt
-        )
-    });
-    outln!(
-        "finsim replay: {} cycle(s) of {} file(s) through the daemon's cycle code{}{}; compared \
-         {span}",
-        rep.run,
-        a.logs.len(),
-        a.controller
-            .as_ref()
-            .map_or(String::new(), |c| format!(", every link on {c}")),
-        if gens.is_empty() {
-            String::new()
-        } else {
-            format!(", {}", gens.join(", "))
-        }
-    )?;
+    print_headline(a, rep, dt)?;
     outln!(
         "link  logged u rms  differing cycles  enable differs  diff rms    largest diff (at s)"
     )?;
@@ -161,6 +137,38 @@ fn print(a: &ReplayArgs, rep: &Report, dt: f64) -> Result<()> {
         )?,
         None => outln!("no cycle compared")?,
     }
+    Ok(())
+}
+
+/// The first line: cycles run, files, the controller override, the generations, the span
+/// compared (cycles and seconds at `dt`).
+fn print_headline(a: &ReplayArgs, rep: &Report, dt: f64) -> Result<()> {
+    let gens: Vec<String> = rep
+        .generations
+        .iter()
+        .map(|(g, c)| format!("generation {g} from cycle {c}"))
+        .collect();
+    let span = rep.span.map_or("none".to_string(), |(f, l)| {
+        format!(
+            "cycles {f}..={l} ({:.3}..={:.3} s)",
+            f as f64 * dt,
+            l as f64 * dt
+        )
+    });
+    outln!(
+        "finsim replay: {} cycle(s) of {} file(s) through the daemon's cycle code{}{}; compared \
+         {span}",
+        rep.run,
+        a.logs.len(),
+        a.controller
+            .as_ref()
+            .map_or(String::new(), |c| format!(", every link on {c}")),
+        if gens.is_empty() {
+            String::new()
+        } else {
+            format!(", {}", gens.join(", "))
+        }
+    )?;
     Ok(())
 }
 

@@ -123,29 +123,10 @@ fn progress(started: Instant, done: usize, total: usize, tty: bool) {
 
 /// `finsim sweep`.
 pub fn sweep(a: &SweepArgs) -> Result<()> {
-    let ks = parse_axis("ks", &a.ks, 100.0, 1.0e6)?;
-    let freq = parse_axis("freq", &a.freq, 0.01, 20.0)?;
-    if !(1..=100).contains(&a.periods) {
-        bail!("--periods {}: 1..=100 whole periods per point", a.periods);
-    }
-    let jobs = match a.jobs {
-        Some(0) => bail!("--jobs 0: at least one"),
-        Some(j) if j > 256 => bail!("--jobs {j}: at most 256"),
-        Some(j) => j,
-        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
-    };
+    let (ks, freq, jobs) = check(a)?;
     let base = base(a)?;
     let plant = presets::load(&base.plant).with_context(|| format!("plant {}", base.plant))?;
-    std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
-    let (csv, png) = (a.out.join("sweep.csv"), a.out.join("sweep.png"));
-    for p in [&csv, &png] {
-        if p.exists() {
-            bail!(
-                "{}: exists; name another --out (nothing is overwritten)",
-                p.display()
-            );
-        }
-    }
+    let (csv, png) = out_files(a)?;
     let total = ks.len() * freq.len();
     eprintln!(
         "finsim sweep: {total} points ({} Ks x {} frequencies) of {} on link {}, {} on {} thread(s)",
@@ -173,13 +154,49 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
         base.plant
     );
     sweep::write_maps(&points, &ks, &freq, (&plant, base.link), &title, &png)?;
+    outln!("{}", csv.display())?;
+    outln!("{}", png.display())?;
+    print_summary(&points)
+}
+
+/// The options, checked before anything runs: the two axes and the threads to run them on.
+fn check(a: &SweepArgs) -> Result<(Vec<f64>, Vec<f64>, usize)> {
+    let ks = parse_axis("ks", &a.ks, 100.0, 1.0e6)?;
+    let freq = parse_axis("freq", &a.freq, 0.01, 20.0)?;
+    if !(1..=100).contains(&a.periods) {
+        bail!("--periods {}: 1..=100 whole periods per point", a.periods);
+    }
+    let jobs = match a.jobs {
+        Some(0) => bail!("--jobs 0: at least one"),
+        Some(j) if j > 256 => bail!("--jobs {j}: at most 256"),
+        Some(j) => j,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    Ok((ks, freq, jobs))
+}
+
+/// `sweep.csv` and `sweep.png` in `--out` (created); neither may exist yet.
+fn out_files(a: &SweepArgs) -> Result<(PathBuf, PathBuf)> {
+    std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
+    let (csv, png) = (a.out.join("sweep.csv"), a.out.join("sweep.png"));
+    for p in [&csv, &png] {
+        if p.exists() {
+            bail!(
+                "{}: exists; name another --out (nothing is overwritten)",
+                p.display()
+            );
+        }
+    }
+    Ok((csv, png))
+}
+
+/// The most efficient stable point, and how many were unstable.
+fn print_summary(points: &[Point]) -> Result<()> {
     let unstable = points.iter().filter(|p| !p.stable).count();
     let best = points
         .iter()
         .filter(|p| p.stable)
         .max_by(|x, y| x.efficiency.total_cmp(&y.efficiency));
-    outln!("{}", csv.display())?;
-    outln!("{}", png.display())?;
     if let Some(b) = best {
         outln!(
             "most efficient: Ks {:.0} N/m at {:.3} Hz, {:.1} % ({:.2} W into the fin of {:.1} W \
