@@ -11,6 +11,7 @@ use super::SimError;
 use crate::contract::LinkMode;
 use crate::daemon::config::Config;
 use crate::daemon::cycle::{BuildError, CycleInput, Params, TailController};
+use crate::daemon::link::LinkOut;
 use crate::model::presets;
 use crate::model::sensors::Rng;
 use crate::model::N_LINKS;
@@ -67,6 +68,45 @@ struct Acc {
     n: usize,
 }
 
+impl Acc {
+    /// Add one cycle of a link: its output, the value it tracks, its rod force, its last command.
+    fn add(&mut self, o: &LinkOut, truth: f64, f: f64, last_u: f64) {
+        self.se += (o.reference - truth).powi(2);
+        self.sr += o.reference.powi(2);
+        self.sf += f * f;
+        self.peak_f = self.peak_f.max(f.abs());
+        self.sat += usize::from(o.flags.saturated);
+        let du = (o.u - last_u).abs();
+        self.du2 += du * du;
+        self.du_max = self.du_max.max(du);
+        self.n += 1;
+    }
+
+    /// The link's figures from its sums, in `mode`, with the fault it latched and when.
+    fn figures(&self, mode: &'static str, fault: Option<(&'static str, f64)>) -> LinkFigures {
+        let m = self.n.max(1) as f64;
+        let (rms_e, rms_r, rms_f) = (
+            (self.se / m).sqrt(),
+            (self.sr / m).sqrt(),
+            (self.sf / m).sqrt(),
+        );
+        LinkFigures {
+            mode,
+            rms_error: rms_e,
+            rms_reference: rms_r,
+            rms_error_pct: (rms_r > 1e-9).then(|| 100.0 * rms_e / rms_r),
+            peak_force_n: self.peak_f,
+            rms_force_n: rms_f,
+            force_peak_over_rms: self.peak_f / rms_f.max(1e-12),
+            saturation_fraction: self.sat as f64 / m,
+            u_rms_step: (self.du2 / m).sqrt(),
+            u_max_step: self.du_max,
+            fault: fault.map(|f| f.0),
+            fault_at_s: fault.map(|f| f.1),
+        }
+    }
+}
+
 /// Run `cfg` for `duration_s` (figures after `settle_s`), sensor noise from `seed`.
 pub fn run_config(
     cfg: &Config,
@@ -99,23 +139,13 @@ pub fn run_config(
         }
         if t >= settle_s {
             for n in 0..N_LINKS {
-                let o = &outs[n];
-                let a = &mut acc[n];
                 let f = plant.rod_force(&st, n);
                 let truth = if tail.link(n).mode() == LinkMode::Position {
                     st.x(n)
                 } else {
                     f
                 };
-                a.se += (o.reference - truth).powi(2);
-                a.sr += o.reference.powi(2);
-                a.sf += f * f;
-                a.peak_f = a.peak_f.max(f.abs());
-                a.sat += usize::from(o.flags.saturated);
-                let du = (o.u - last_u[n]).abs();
-                a.du2 += du * du;
-                a.du_max = a.du_max.max(du);
-                a.n += 1;
+                acc[n].add(&outs[n], truth, f, last_u[n]);
             }
         }
         last_u = outs.map(|o| o.u);
@@ -125,25 +155,8 @@ pub fn run_config(
             break;
         }
     }
-    let figures = std::array::from_fn(|n| {
-        let a = acc[n];
-        let m = a.n.max(1) as f64;
-        let (rms_e, rms_r, rms_f) = ((a.se / m).sqrt(), (a.sr / m).sqrt(), (a.sf / m).sqrt());
-        LinkFigures {
-            mode: tail.link(n).mode().name(),
-            rms_error: rms_e,
-            rms_reference: rms_r,
-            rms_error_pct: (rms_r > 1e-9).then(|| 100.0 * rms_e / rms_r),
-            peak_force_n: a.peak_f,
-            rms_force_n: rms_f,
-            force_peak_over_rms: a.peak_f / rms_f.max(1e-12),
-            saturation_fraction: a.sat as f64 / m,
-            u_rms_step: (a.du2 / m).sqrt(),
-            u_max_step: a.du_max,
-            fault: faults[n].map(|f| f.0),
-            fault_at_s: faults[n].map(|f| f.1),
-        }
-    });
+    let figures: [LinkFigures; N_LINKS] =
+        std::array::from_fn(|n| acc[n].figures(tail.link(n).mode().name(), faults[n]));
     let stable = stable && figures.iter().all(|f| f.rms_error.is_finite());
     Ok(ConfigRun {
         links: figures,

@@ -48,26 +48,13 @@ pub fn record(
     seed: u64,
     tail_s: f64,
 ) -> Result<IdentRecord, SimError> {
-    let link = cfg
-        .link
-        .iter()
-        .position(|l| l.mode == LinkMode::Ident)
-        .ok_or_else(|| SimError::Setup("no link in ident mode".into()))?;
+    let link = ident_link(cfg)?;
     let duration = cfg.link[link]
         .ident
         .map_or(0.0, |i| i.excitation.duration_s);
     let params = Params::build(cfg).map_err(|e| SimError::Setup(e.to_string()))?;
     let dt = params.dt;
-    let emu = Emulator::new(
-        plant,
-        EmuConfig {
-            lockstep: true,
-            seed,
-            faults: vec![],
-            watchdog: Watchdog::DEFAULT,
-        },
-    );
-    let mut bus = LocalBus::new(emu);
+    let mut bus = lockstep_bus(plant, seed);
     let mut d = Daemon::new(Box::new(params), Instant::now());
     let mut clock = LockstepClock {
         timeout: Duration::from_millis(1),
@@ -106,4 +93,26 @@ pub fn record(
         ))
     })?;
     Ok(IdentRecord { states, status })
+}
+
+/// The first link in `ident` mode (0-based).
+fn ident_link(cfg: &Config) -> Result<usize, SimError> {
+    cfg.link
+        .iter()
+        .position(|l| l.mode == LinkMode::Ident)
+        .ok_or_else(|| SimError::Setup("no link in ident mode".into()))
+}
+
+/// The emulator's nodes on `plant` in lock-step, no faults injected, on an in-process bus.
+fn lockstep_bus(plant: PlantParams, seed: u64) -> LocalBus {
+    let emu = Emulator::new(
+        plant,
+        EmuConfig {
+            lockstep: true,
+            seed,
+            faults: vec![],
+            watchdog: Watchdog::DEFAULT,
+        },
+    );
+    LocalBus::new(emu)
 }

@@ -25,7 +25,7 @@ use thiserror::Error;
 use crate::contract::{InputSample, SCHEMA_VERSION};
 use crate::control::force::ControllerKind;
 use crate::daemon::config::{Config, ConfigError};
-use crate::daemon::cycle::{BuildError, CycleInput, Daemon, Params};
+use crate::daemon::cycle::{BuildError, Commands, CycleInput, Daemon, Params};
 use crate::logger::mcap::{self, LogError};
 use crate::model::N_LINKS;
 
@@ -334,6 +334,47 @@ pub fn replay(log: &Log, opts: &Options) -> Result<Report, ReplayError> {
         ..Report::default()
     };
     let dt = first.period_s;
+    let (from, to) = window(log, first, opts)?;
+    push_start_notes(&mut rep.notes, log, first, opts);
+    let mut d = Daemon::new(
+        Box::new(params_for(log, first.generation, first.cycle, opts)?),
+        Instant::now(),
+    );
+    d.skip_to(first.cycle);
+    let mut generation = first.generation;
+    let mut sums = [(0.0f64, 0.0f64); N_LINKS];
+    for (k, c) in log.cycles.iter().enumerate() {
+        if c.cycle > to {
+            break;
+        }
+        if k > 0 && c.cycle != d.cycles() {
+            rep.notes.push(discontinuity(k, c.cycle, d.cycles()));
+            break;
+        }
+        if c.generation != generation && opts.config.is_none() {
+            let old = d.apply(Box::new(params_for(log, c.generation, c.cycle, opts)?));
+            drop(old);
+            rep.generations.push((c.generation, c.cycle));
+            generation = c.generation;
+        }
+        let cmds = d.control(&CycleInput::from_sample(&c.inputs));
+        rep.run += 1;
+        if c.cycle < from {
+            continue;
+        }
+        compare(&mut rep, &mut sums, c, &cmds, c.cycle as f64 * dt);
+    }
+    let m = rep.compared.max(1) as f64;
+    for n in 0..N_LINKS {
+        rep.links[n].logged_rms = (sums[n].0 / m).sqrt();
+        rep.links[n].diff_rms = (sums[n].1 / m).sqrt();
+    }
+    Ok(rep)
+}
+
+/// The (first, last) cycles `--from`/`--to` select; an error when they select none logged.
+fn window(log: &Log, first: &Logged, opts: &Options) -> Result<(u64, u64), ReplayError> {
+    let dt = first.period_s;
     let from = opts.from_s.map_or(0, |s| (s / dt).round().max(0.0) as u64);
     let to = opts
         .to_s
@@ -347,8 +388,14 @@ pub fn replay(log: &Log, opts: &Options) -> Result<Report, ReplayError> {
             last as f64 * dt
         )));
     }
+    Ok((from, to))
+}
+
+/// Notes known before replay starts: a log that starts late, logged changes `--config` replaces.
+fn push_start_notes(notes: &mut Vec<String>, log: &Log, first: &Logged, opts: &Options) {
+    let dt = first.period_s;
     if first.cycle != 0 {
-        rep.notes.push(format!(
+        notes.push(format!(
             "the log starts at cycle {} ({:.3} s), not at the daemon's start: its state before \
              that (observers, adaptation, faults) is not logged and the replay starts fresh \
              there, so the commands differ at least until its estimators settle",
@@ -363,81 +410,60 @@ pub fn replay(log: &Log, opts: &Options) -> Result<Report, ReplayError> {
             .filter(|w| w[1].generation != w[0].generation)
             .count();
         if changes > 0 {
-            rep.notes.push(format!(
+            notes.push(format!(
                 "{changes} logged configuration change(s) not applied: --config replaces them"
             ));
         }
     }
-    let mut d = Daemon::new(
-        Box::new(params_for(log, first.generation, first.cycle, opts)?),
-        Instant::now(),
-    );
-    d.skip_to(first.cycle);
-    let mut generation = first.generation;
-    let mut sums = [(0.0f64, 0.0f64); N_LINKS];
-    for (k, c) in log.cycles.iter().enumerate() {
-        if c.cycle > to {
-            break;
-        }
-        if k > 0 && c.cycle != d.cycles() {
-            rep.notes.push(if c.cycle < d.cycles() {
-                format!(
-                    "the daemon restarted at sample {k} (cycle {} after {}): replay stops there",
-                    c.cycle,
-                    d.cycles() - 1
-                )
-            } else {
-                format!(
-                    "cycles {}..={} are missing from the log (finlog lost them): replay stops \
-                     there",
-                    d.cycles(),
-                    c.cycle - 1
-                )
-            });
-            break;
-        }
-        if c.generation != generation && opts.config.is_none() {
-            let old = d.apply(Box::new(params_for(log, c.generation, c.cycle, opts)?));
-            drop(old);
-            rep.generations.push((c.generation, c.cycle));
-            generation = c.generation;
-        }
-        let cmds = d.control(&CycleInput::from_sample(&c.inputs));
-        rep.run += 1;
-        if c.cycle < from {
-            continue;
-        }
-        let t = c.cycle as f64 * dt;
-        let mut pair = [(0.0, 0.0); N_LINKS];
-        for n in 0..N_LINKS {
-            let (logged, got) = (c.u[n], cmds.outs[n].u);
-            let l = &mut rep.links[n];
-            if logged.to_bits() != got.to_bits() {
-                l.differing += 1;
-                rep.first_difference.get_or_insert((c.cycle, n));
-            }
-            if (c.enable >> n & 1 == 1) != cmds.enable[n] {
-                l.enable_differing += 1;
-                rep.first_difference.get_or_insert((c.cycle, n));
-            }
-            let e = got - logged;
-            sums[n].0 += logged * logged;
-            sums[n].1 += e * e;
-            if e.abs() > l.diff_max.0 {
-                l.diff_max = (e.abs(), t);
-            }
-            pair[n] = (logged, got);
-        }
-        rep.series.push((t, pair));
-        rep.compared += 1;
-        rep.span = Some((rep.span.map_or(c.cycle, |s| s.0), c.cycle));
+}
+
+/// Why replay stops at sample `k` (cycle `cycle`, `expected` due): a restart or lost cycles.
+fn discontinuity(k: usize, cycle: u64, expected: u64) -> String {
+    if cycle < expected {
+        format!(
+            "the daemon restarted at sample {k} (cycle {cycle} after {}): replay stops there",
+            expected - 1
+        )
+    } else {
+        format!(
+            "cycles {expected}..={} are missing from the log (finlog lost them): replay stops \
+             there",
+            cycle - 1
+        )
     }
-    let m = rep.compared.max(1) as f64;
+}
+
+/// Compare one cycle's replayed commands with the logged ones, into the report and the sums.
+fn compare(
+    rep: &mut Report,
+    sums: &mut [(f64, f64); N_LINKS],
+    c: &Logged,
+    cmds: &Commands,
+    t: f64,
+) {
+    let mut pair = [(0.0, 0.0); N_LINKS];
     for n in 0..N_LINKS {
-        rep.links[n].logged_rms = (sums[n].0 / m).sqrt();
-        rep.links[n].diff_rms = (sums[n].1 / m).sqrt();
+        let (logged, got) = (c.u[n], cmds.outs[n].u);
+        let l = &mut rep.links[n];
+        if logged.to_bits() != got.to_bits() {
+            l.differing += 1;
+            rep.first_difference.get_or_insert((c.cycle, n));
+        }
+        if (c.enable >> n & 1 == 1) != cmds.enable[n] {
+            l.enable_differing += 1;
+            rep.first_difference.get_or_insert((c.cycle, n));
+        }
+        let e = got - logged;
+        sums[n].0 += logged * logged;
+        sums[n].1 += e * e;
+        if e.abs() > l.diff_max.0 {
+            l.diff_max = (e.abs(), t);
+        }
+        pair[n] = (logged, got);
     }
-    Ok(rep)
+    rep.series.push((t, pair));
+    rep.compared += 1;
+    rep.span = Some((rep.span.map_or(c.cycle, |s| s.0), c.cycle));
 }
 
 #[cfg(test)]

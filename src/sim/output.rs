@@ -6,6 +6,7 @@ use std::io::Write;
 use std::path::Path;
 use std::sync::OnceLock;
 
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
 use thiserror::Error;
@@ -108,31 +109,35 @@ pub(crate) fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// Draw the run's force, error and `u` traces to a PNG.
-pub fn write_plot(run: &Run, path: &Path) -> Result<(), OutputError> {
-    ensure_font()?;
-    let err = |e: &dyn std::fmt::Display| OutputError::Plot {
+/// The error of a plotting-library failure while drawing `path`.
+pub(crate) fn plot_error(path: &Path, e: &dyn std::fmt::Display) -> OutputError {
+    OutputError::Plot {
         path: path.display().to_string(),
         message: e.to_string(),
-    };
-    let s = &run.samples;
-    let t_end = s.last().map_or(1.0, |x| x.t);
-    let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let title = format!(
-        "{} - {} on {} - RMS error {:.2} % after {} s",
-        run.scenario.name,
-        run.scenario.controller.name(),
-        run.scenario.plant,
-        run.metrics.rms_error_pct,
-        run.scenario.settle_s
-    );
-    let root = root
-        .titled(&title, ("sans-serif", 22))
-        .map_err(|e| err(&e))?;
-    let panels = root.split_evenly((3, 1));
-    type Series<'a> = (&'a str, RGBColor, Box<dyn Fn(&super::Sample) -> f64>);
-    let specs: [(&str, Vec<Series>); 3] = [
+    }
+}
+
+/// Draw `chart`'s legend: the series' labels in a bordered white box, text `font` pixels high.
+pub(crate) fn draw_legend<'a, 'b: 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'b>, CT>,
+    font: i32,
+    path: &Path,
+) -> Result<(), OutputError> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", font))
+        .draw()
+        .map_err(|e| plot_error(path, &e))
+}
+
+/// One trace of a run's plot: its legend, its colour and what it reads of a sample.
+type Series<'a> = (&'a str, RGBColor, Box<dyn Fn(&super::Sample) -> f64>);
+
+/// The run plot's panels, top to bottom: each one's axis label and its traces.
+fn trace_panels() -> [(&'static str, Vec<Series<'static>>); 3] {
+    [
         (
             "force (N)",
             vec![
@@ -152,40 +157,87 @@ pub fn write_plot(run: &Run, path: &Path) -> Result<(), OutputError> {
             "valve input u",
             vec![("u", RGBColor(90, 40, 140), Box::new(|x| x.u))],
         ),
-    ];
+    ]
+}
+
+/// The run plot's title: scenario, controller, plant and the RMS error after the settle time.
+fn run_title(run: &Run) -> String {
+    format!(
+        "{} - {} on {} - RMS error {:.2} % after {} s",
+        run.scenario.name,
+        run.scenario.controller.name(),
+        run.scenario.plant,
+        run.metrics.rms_error_pct,
+        run.scenario.settle_s
+    )
+}
+
+/// Draw the run's force, error and `u` traces to a PNG.
+pub fn write_plot(run: &Run, path: &Path) -> Result<(), OutputError> {
+    ensure_font()?;
+    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
+    let s = &run.samples;
+    let t_end = s.last().map_or(1.0, |x| x.t);
+    let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let title = run_title(run);
+    let root = root
+        .titled(&title, ("sans-serif", 22))
+        .map_err(|e| err(&e))?;
+    let panels = root.split_evenly((3, 1));
+    let specs = trace_panels();
     for (area, (label, series)) in panels.iter().zip(specs.iter()) {
-        let y = range(series.iter().flat_map(|(_, _, f)| s.iter().map(f)));
-        let mut chart = ChartBuilder::on(area)
-            .margin(8)
-            .x_label_area_size(35)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0.0..t_end, y.0..y.1)
-            .map_err(|e| err(&e))?;
-        chart
-            .configure_mesh()
-            .x_desc("time (s)")
-            .y_desc(*label)
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| err(&e))?;
-        for (name, color, f) in series {
-            let c = *color;
-            chart
-                .draw_series(LineSeries::new(s.iter().map(|x| (x.t, f(x))), c))
-                .map_err(|e| err(&e))?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(|e| err(&e))?;
+        draw_trace_panel(area, label, series, s, t_end, path)?;
     }
     root.present().map_err(|e| err(&e))
 }
+
+/// One panel of the run plot: `series` of the samples against time, with a legend.
+fn draw_trace_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    label: &str,
+    series: &[Series],
+    s: &[super::Sample],
+    t_end: f64,
+    path: &Path,
+) -> Result<(), OutputError> {
+    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
+    let y = range(series.iter().flat_map(|(_, _, f)| s.iter().map(f)));
+    let mut chart = ChartBuilder::on(area)
+        .margin(8)
+        .x_label_area_size(35)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..t_end, y.0..y.1)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc(label)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (name, color, f) in series {
+        let c = *color;
+        chart
+            .draw_series(LineSeries::new(s.iter().map(|x| (x.t, f(x))), c))
+            .map_err(|e| err(&e))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+    }
+    draw_legend(&mut chart, 14, path)
+}
+
+/// The exceedance curve of `v`: each value (at least 1) against the share of values from it up.
+fn exceedance(v: &[f64]) -> Vec<(f64, f64)> {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len() as f64;
+    v.iter()
+        .enumerate()
+        .map(|(i, &x)| (x.max(1.0), (n - i as f64) / n))
+        .collect()
+}
+
 /// Latency distributions as exceedance curves (the fraction of samples above each latency, log
 /// scales), one line per named series of microsecond values: `tools/bench`'s wake-up plot.
 pub fn write_latency_plot(
@@ -194,10 +246,7 @@ pub fn write_latency_plot(
     path: &Path,
 ) -> Result<(), OutputError> {
     ensure_font()?;
-    let draw = |e: &dyn std::fmt::Display| OutputError::Plot {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
+    let draw = |e: &dyn std::fmt::Display| plot_error(path, e);
     let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| draw(&e))?;
     let hi = series
@@ -227,14 +276,7 @@ pub fn write_latency_plot(
         .map_err(|e| draw(&e))?;
     let colors = [BLUE, RED, GREEN, BLACK];
     for (k, (name, v)) in series.iter().enumerate() {
-        let mut v = v.clone();
-        v.sort_by(f64::total_cmp);
-        let n = v.len() as f64;
-        let pts: Vec<(f64, f64)> = v
-            .iter()
-            .enumerate()
-            .map(|(i, &x)| (x.max(1.0), (n - i as f64) / n))
-            .collect();
+        let pts = exceedance(v);
         let c = colors[k % colors.len()];
         chart
             .draw_series(LineSeries::new(pts, c.stroke_width(2)))
@@ -242,13 +284,7 @@ pub fn write_latency_plot(
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(|e| draw(&e))?;
+    draw_legend(&mut chart, 16, path)?;
     root.present().map_err(|e| draw(&e))?;
     Ok(())
 }

@@ -13,10 +13,12 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+use plotters::coord::types::RangedCoordf64;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use thiserror::Error;
 
-use super::output::{ensure_font, OutputError};
+use super::output::{ensure_font, plot_error, OutputError};
 use super::{run_on, Scenario, SimError};
 use crate::model::PlantParams;
 
@@ -300,6 +302,10 @@ fn colour(a: f64) -> RGBColor {
     RGBColor(c.0, c.1, c.2)
 }
 
+/// A heat map's chart: cells on index axes, `x` the stiffness's and `y` the frequency's.
+type MapChart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
 /// PNG heat maps of the points over (Ks, f), log axes, each cell labelled with its value; the
 /// spring's resonance drawn as a curve, the link's hydraulic one as a line or in the caption.
 pub fn write_maps(
@@ -311,10 +317,7 @@ pub fn write_maps(
     path: &Path,
 ) -> Result<(), OutputError> {
     ensure_font()?;
-    let err = |e: &dyn std::fmt::Display| OutputError::Plot {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
+    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
     let root = BitMapBackend::new(path, (1600, 1250)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let (_, f_h) = resonances(plant, link, ks[0]);
@@ -325,111 +328,165 @@ pub fn write_maps(
     let root = root
         .titled(&caption, ("sans-serif", 20))
         .map_err(|e| err(&e))?;
-    // cells on index axes (cell i spans i - 0.5 .. i + 0.5, labelled with its value); a
-    // frequency or stiffness between grid values maps by its logarithm
-    let (nk, nf) = (ks.len(), freq.len());
-    let at = |v: &[f64], x: f64| -> f64 {
-        if v.len() < 2 {
-            return 0.0;
-        }
-        let step = (v[1] / v[0]).ln();
-        (x / v[0]).ln() / step
-    };
-    let label = |v: &[f64], x: f64| -> String {
-        let i = x.round();
-        if (x - i).abs() > 0.01 || i < 0.0 {
-            return String::new();
-        }
-        v.get(i as usize).map_or(String::new(), |&y| {
-            if y >= 1000.0 {
-                format!("{:.0}", y / 1e3)
-            } else {
-                format!("{y:.2}")
-            }
-        })
-    };
     for (area, map) in root.split_evenly((2, 2)).iter().zip(&MAPS) {
-        let vals: Vec<f64> = points
-            .iter()
-            .map(map.value)
-            .filter(|v| v.is_finite())
-            .collect();
-        let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let span = if hi > lo { hi - lo } else { 1.0 };
-        let mut chart = ChartBuilder::on(area)
-            .caption(map.title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(55)
-            .build_cartesian_2d(-0.5..nk as f64 - 0.5, -0.5..nf as f64 - 0.5)
-            .map_err(|e| err(&e))?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("Ks, kN/m")
-            .y_desc("frequency, Hz")
-            .x_labels(nk)
-            .y_labels(nf)
-            .x_label_formatter(&|x| label(ks, *x))
-            .y_label_formatter(&|y| label(freq, *y))
-            .label_style(("sans-serif", 12))
-            .draw()
-            .map_err(|e| err(&e))?;
-        for (i, p) in points.iter().enumerate() {
-            let (a, b) = ((i / nf) as f64, (i % nf) as f64);
-            let v = (map.value)(p);
-            let fill = if v.is_finite() && p.stable {
-                colour((v - lo) / span).filled()
-            } else {
-                BLACK.filled()
-            };
-            chart
-                .draw_series(std::iter::once(Rectangle::new(
-                    [(a - 0.5, b - 0.5), (a + 0.5, b + 0.5)],
-                    fill,
-                )))
-                .map_err(|e| err(&e))?;
-            let text = if !p.stable {
-                "unstable".to_string()
-            } else if v.abs() >= 100.0 {
-                format!("{v:.0}")
-            } else if v.abs() >= 1.0 {
-                format!("{v:.1}")
-            } else {
-                format!("{v:.3}")
-            };
-            chart
-                .draw_series(std::iter::once(Text::new(
-                    text,
-                    (a - 0.35, b + 0.1),
-                    ("sans-serif", 11).into_font().color(&BLACK),
-                )))
-                .map_err(|e| err(&e))?;
-        }
-        let (f_lo, f_hi) = (-0.5, nf as f64 - 0.5);
-        let curve: Vec<(f64, f64)> = (0..400)
-            .map(|k| {
-                let x = -0.5 + nk as f64 * k as f64 / 399.0;
-                let ks_x = ks[0] * (ks[nk.min(2) - 1] / ks[0]).powf(x);
-                (x, at(freq, resonances(plant, link, ks_x).0))
-            })
-            .filter(|(_, y)| *y >= f_lo && *y <= f_hi)
-            .collect();
-        chart
-            .draw_series(LineSeries::new(curve, WHITE.stroke_width(3)))
-            .map_err(|e| err(&e))?;
-        let y_h = at(freq, f_h);
-        if (f_lo..=f_hi).contains(&y_h) {
-            chart
-                .draw_series(LineSeries::new(
-                    [(-0.5, y_h), (nk as f64 - 0.5, y_h)],
-                    BLACK.stroke_width(2),
-                ))
-                .map_err(|e| err(&e))?;
-        }
+        let (lo, span) = value_span(points, map);
+        let mut chart = map_axes(area, map.title, ks, freq, path)?;
+        draw_cells(&mut chart, points, map, freq.len(), (lo, span), path)?;
+        draw_resonances(&mut chart, ks, freq, (plant, link), f_h, path)?;
     }
     root.present().map_err(|e| err(&e))
+}
+
+/// Where `x` falls on the index axis of the geometric grid `v`, by its logarithm (0: one value).
+fn grid_index(v: &[f64], x: f64) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let step = (v[1] / v[0]).ln();
+    (x / v[0]).ln() / step
+}
+
+/// The tick label at index `x` of grid `v`: its value (in thousands from 1000), or none between.
+fn grid_label(v: &[f64], x: f64) -> String {
+    let i = x.round();
+    if (x - i).abs() > 0.01 || i < 0.0 {
+        return String::new();
+    }
+    v.get(i as usize).map_or(String::new(), |&y| {
+        if y >= 1000.0 {
+            format!("{:.0}", y / 1e3)
+        } else {
+            format!("{y:.2}")
+        }
+    })
+}
+
+/// The colour scale of `map` over the points: its lowest finite value and the span above it.
+fn value_span(points: &[Point], map: &Map) -> (f64, f64) {
+    let vals: Vec<f64> = points
+        .iter()
+        .map(map.value)
+        .filter(|v| v.is_finite())
+        .collect();
+    let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    (lo, span)
+}
+
+/// One heat map's chart and axes: cell `i` spans `i - 0.5 .. i + 0.5`, labelled with its value.
+fn map_axes<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    title: &str,
+    ks: &[f64],
+    freq: &[f64],
+    path: &Path,
+) -> Result<MapChart<'a, 'b>, OutputError> {
+    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
+    let (nk, nf) = (ks.len(), freq.len());
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(55)
+        .build_cartesian_2d(-0.5..nk as f64 - 0.5, -0.5..nf as f64 - 0.5)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("Ks, kN/m")
+        .y_desc("frequency, Hz")
+        .x_labels(nk)
+        .y_labels(nf)
+        .x_label_formatter(&|x| grid_label(ks, *x))
+        .y_label_formatter(&|y| grid_label(freq, *y))
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(|e| err(&e))?;
+    Ok(chart)
+}
+
+/// What a cell says: its value to a precision that suits its size, or that it was unstable.
+fn cell_text(v: f64, stable: bool) -> String {
+    if !stable {
+        "unstable".to_string()
+    } else if v.abs() >= 100.0 {
+        format!("{v:.0}")
+    } else if v.abs() >= 1.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+/// Every point's cell, coloured by `map`'s value (black when unstable), its value written in.
+fn draw_cells(
+    chart: &mut MapChart,
+    points: &[Point],
+    map: &Map,
+    nf: usize,
+    (lo, span): (f64, f64),
+    path: &Path,
+) -> Result<(), OutputError> {
+    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
+    for (i, p) in points.iter().enumerate() {
+        let (a, b) = ((i / nf) as f64, (i % nf) as f64);
+        let v = (map.value)(p);
+        let fill = if v.is_finite() && p.stable {
+            colour((v - lo) / span).filled()
+        } else {
+            BLACK.filled()
+        };
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(a - 0.5, b - 0.5), (a + 0.5, b + 0.5)],
+                fill,
+            )))
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                cell_text(v, p.stable),
+                (a - 0.35, b + 0.1),
+                ("sans-serif", 11).into_font().color(&BLACK),
+            )))
+            .map_err(|e| err(&e))?;
+    }
+    Ok(())
+}
+
+/// The spring's resonance as a white curve, the link's hydraulic `f_h` as a line if on the map.
+fn draw_resonances(
+    chart: &mut MapChart,
+    ks: &[f64],
+    freq: &[f64],
+    (plant, link): (&PlantParams, usize),
+    f_h: f64,
+    path: &Path,
+) -> Result<(), OutputError> {
+    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
+    let (nk, nf) = (ks.len(), freq.len());
+    let (f_lo, f_hi) = (-0.5, nf as f64 - 0.5);
+    let curve: Vec<(f64, f64)> = (0..400)
+        .map(|k| {
+            let x = -0.5 + nk as f64 * k as f64 / 399.0;
+            let ks_x = ks[0] * (ks[nk.min(2) - 1] / ks[0]).powf(x);
+            (x, grid_index(freq, resonances(plant, link, ks_x).0))
+        })
+        .filter(|(_, y)| *y >= f_lo && *y <= f_hi)
+        .collect();
+    chart
+        .draw_series(LineSeries::new(curve, WHITE.stroke_width(3)))
+        .map_err(|e| err(&e))?;
+    let y_h = grid_index(freq, f_h);
+    if (f_lo..=f_hi).contains(&y_h) {
+        chart
+            .draw_series(LineSeries::new(
+                [(-0.5, y_h), (nk as f64 - 0.5, y_h)],
+                BLACK.stroke_width(2),
+            ))
+            .map_err(|e| err(&e))?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -152,98 +152,15 @@ struct Solved {
 
 /// Fit `rec` (one experiment of one link).
 pub fn fit(rec: &Record, opts: FitOptions) -> Result<Fit, FitError> {
-    let n = rec.len();
-    if (n as f64) * rec.dt < 2.0 {
-        return Err(FitError::TooShort(n));
-    }
-    let urms = (rec.u.iter().map(|u| u * u).sum::<f64>() / n as f64).sqrt();
-    if urms < 1e-3 {
-        return Err(FitError::NotExcited(urms));
-    }
+    check_fittable(rec)?;
     let prep = Prepared::new(rec, opts);
     // 1. spool bandwidth on a grid at typical overlaps and damping
     let delay = rec.delay_samples.clamp(0.0, 4.0);
-    let mut best = (
-        f64::INFINITY,
-        Nl {
-            delay,
-            spool_hz: 60.0,
-            zeta: 0.7,
-            dz: 0.02,
-        },
-    );
-    {
-        for i in 0..16 {
-            let spool_hz = 8.0 * (300.0f64 / 8.0).powf(i as f64 / 15.0);
-            for dz in [0.0, 0.02, 0.05] {
-                let nl = Nl {
-                    delay,
-                    spool_hz,
-                    zeta: 0.7,
-                    dz,
-                };
-                let rss = prep.solve(nl).map_or(f64::INFINITY, |s| s.rss);
-                if rss < best.0 {
-                    best = (rss, nl);
-                }
-            }
-        }
-    }
+    let best = prep.grid_search(delay);
     // 2. coordinate descent on (dead zone, log spool, damping) at the best delay
-    let mut nl = best.1;
-    let rss_of = |nl: Nl| prep.solve(nl).map_or(f64::INFINITY, |s| s.rss);
-    for _ in 0..4 {
-        nl.dz = golden(|dz| rss_of(Nl { dz, ..nl }), 0.0, 0.15, 24);
-        let ls = golden(
-            |l| {
-                rss_of(Nl {
-                    spool_hz: l.exp(),
-                    ..nl
-                })
-            },
-            (5.0f64).ln(),
-            (400.0f64).ln(),
-            24,
-        );
-        nl.spool_hz = ls.exp();
-        nl.zeta = golden(|z| rss_of(Nl { zeta: z, ..nl }), 0.2, 1.6, 20);
-    }
-    let sol = prep.solve(nl).ok_or(FitError::Singular)?;
-    let mut with_leak = true;
-    let mut sol = sol;
-    let mut cov = covariance(&sol, prep.inflation(&sol.resid));
-    // leakage only when the data show it
-    if sol.theta[2] <= 0.0 || sol.theta[2].abs() < 2.0 * cov[(2, 2)].sqrt() {
-        with_leak = false;
-        sol = prep.solve_with(nl, false).ok_or(FitError::Singular)?;
-        cov = covariance(&sol, prep.inflation(&sol.resid));
-    }
-    let sig2 = sol.rss / (sol.resid.len() as f64 - 9.0).max(1.0) * prep.inflation(&sol.resid);
-    let curv = |f: &dyn Fn(f64) -> f64, x: f64, h: f64| {
-        let c = (f(x + h) - 2.0 * f(x) + f(x - h)) / (h * h);
-        if c > 0.0 {
-            (sig2 / c).sqrt()
-        } else {
-            f64::INFINITY
-        }
-    };
-    let rss_leak = |nl: Nl| {
-        prep.solve_with(nl, with_leak)
-            .map_or(f64::INFINITY, |s| s.rss)
-    };
-    let dz_h = 0.002;
-    let se_dz = curv(&|dz| rss_leak(Nl { dz, ..nl }), nl.dz.max(dz_h), dz_h);
-    let se_lsp = curv(
-        &|l| {
-            rss_leak(Nl {
-                spool_hz: l.exp(),
-                ..nl
-            })
-        },
-        nl.spool_hz.ln(),
-        0.03,
-    );
-    let se_z = curv(&|z| rss_leak(Nl { zeta: z, ..nl }), nl.zeta, 0.03);
+    let nl = prep.descend(best);
+    let (sol, cov, with_leak) = prep.solve_final(nl)?;
+    let [se_dz, se_lsp, se_z] = prep.nonlinear_se(&sol, nl, with_leak);
     Ok(prep.report(
         &sol,
         &cov,
@@ -252,6 +169,19 @@ pub fn fit(rec: &Record, opts: FitOptions) -> Result<Fit, FitError> {
         with_leak,
         opts,
     ))
+}
+
+/// Refuse a record too short (under 2 s) or whose valve command hardly moved.
+fn check_fittable(rec: &Record) -> Result<(), FitError> {
+    let n = rec.len();
+    if (n as f64) * rec.dt < 2.0 {
+        return Err(FitError::TooShort(n));
+    }
+    let urms = (rec.u.iter().map(|u| u * u).sum::<f64>() / n as f64).sqrt();
+    if urms < 1e-3 {
+        return Err(FitError::NotExcited(urms));
+    }
+    Ok(())
 }
 
 impl<'a> Prepared<'a> {
@@ -289,6 +219,102 @@ impl<'a> Prepared<'a> {
             raw: [r2, r3, r4, r5],
             lp,
         }
+    }
+
+    /// The best point of a coarse grid over spool bandwidth and overlap, at the delay `delay`.
+    fn grid_search(&self, delay: f64) -> Nl {
+        let mut best = (
+            f64::INFINITY,
+            Nl {
+                delay,
+                spool_hz: 60.0,
+                zeta: 0.7,
+                dz: 0.02,
+            },
+        );
+        for i in 0..16 {
+            let spool_hz = 8.0 * (300.0f64 / 8.0).powf(i as f64 / 15.0);
+            for dz in [0.0, 0.02, 0.05] {
+                let nl = Nl {
+                    delay,
+                    spool_hz,
+                    zeta: 0.7,
+                    dz,
+                };
+                let rss = self.solve(nl).map_or(f64::INFINITY, |s| s.rss);
+                if rss < best.0 {
+                    best = (rss, nl);
+                }
+            }
+        }
+        best.1
+    }
+
+    /// Coordinate descent from `nl` on dead zone, log spool bandwidth and damping, delay held.
+    fn descend(&self, mut nl: Nl) -> Nl {
+        let rss_of = |nl: Nl| self.solve(nl).map_or(f64::INFINITY, |s| s.rss);
+        for _ in 0..4 {
+            nl.dz = golden(|dz| rss_of(Nl { dz, ..nl }), 0.0, 0.15, 24);
+            let ls = golden(
+                |l| {
+                    rss_of(Nl {
+                        spool_hz: l.exp(),
+                        ..nl
+                    })
+                },
+                (5.0f64).ln(),
+                (400.0f64).ln(),
+                24,
+            );
+            nl.spool_hz = ls.exp();
+            nl.zeta = golden(|z| rss_of(Nl { zeta: z, ..nl }), 0.2, 1.6, 20);
+        }
+        nl
+    }
+
+    /// The final solve at `nl` and its covariance, leakage (the flag) only if the data show it.
+    fn solve_final(&self, nl: Nl) -> Result<(Solved, DMatrix<f64>, bool), FitError> {
+        let mut sol = self.solve(nl).ok_or(FitError::Singular)?;
+        let mut with_leak = true;
+        let mut cov = covariance(&sol, self.inflation(&sol.resid));
+        // leakage only when the data show it
+        if sol.theta[2] <= 0.0 || sol.theta[2].abs() < 2.0 * cov[(2, 2)].sqrt() {
+            with_leak = false;
+            sol = self.solve_with(nl, false).ok_or(FitError::Singular)?;
+            cov = covariance(&sol, self.inflation(&sol.resid));
+        }
+        Ok((sol, cov, with_leak))
+    }
+
+    /// Standard errors of dead zone, log spool bandwidth and damping from the residual's curvature.
+    fn nonlinear_se(&self, sol: &Solved, nl: Nl, with_leak: bool) -> [f64; 3] {
+        let sig2 = sol.rss / (sol.resid.len() as f64 - 9.0).max(1.0) * self.inflation(&sol.resid);
+        let curv = |f: &dyn Fn(f64) -> f64, x: f64, h: f64| {
+            let c = (f(x + h) - 2.0 * f(x) + f(x - h)) / (h * h);
+            if c > 0.0 {
+                (sig2 / c).sqrt()
+            } else {
+                f64::INFINITY
+            }
+        };
+        let rss_leak = |nl: Nl| {
+            self.solve_with(nl, with_leak)
+                .map_or(f64::INFINITY, |s| s.rss)
+        };
+        let dz_h = 0.002;
+        let se_dz = curv(&|dz| rss_leak(Nl { dz, ..nl }), nl.dz.max(dz_h), dz_h);
+        let se_lsp = curv(
+            &|l| {
+                rss_leak(Nl {
+                    spool_hz: l.exp(),
+                    ..nl
+                })
+            },
+            nl.spool_hz.ln(),
+            0.03,
+        );
+        let se_z = curv(&|z| rss_leak(Nl { zeta: z, ..nl }), nl.zeta, 0.03);
+        [se_dz, se_lsp, se_z]
     }
 
     /// `T phibar[k]` for every sample.
@@ -363,9 +389,34 @@ impl<'a> Prepared<'a> {
                 }
             })
             .collect();
+        let (g, b) = self.normal_equations(&cols, &scale, rows.clone());
+        let gi = g.clone().try_inverse()?;
+        let ts = &gi * &b;
+        let resid: Vec<f64> = rows
+            .clone()
+            .map(|k| self.y[k] - (0..p).map(|i| ts[i] * scale[i] * cols[i][k]).sum::<f64>())
+            .collect();
+        let rss = resid.iter().map(|r| r * r).sum();
+        let (theta, gram) = physical(&ts, &gi, &scale, leak);
+        Some(Solved {
+            theta,
+            rss,
+            gram,
+            resid,
+        })
+    }
+
+    /// The normal equations `G theta = b` of the scaled columns `cols` over `rows`.
+    fn normal_equations(
+        &self,
+        cols: &[&[f64]],
+        scale: &[f64],
+        rows: std::ops::Range<usize>,
+    ) -> (DMatrix<f64>, DVector<f64>) {
+        let p = cols.len();
         let mut g = DMatrix::<f64>::zeros(p, p);
         let mut b = DVector::<f64>::zeros(p);
-        for k in rows.clone() {
+        for k in rows {
             for i in 0..p {
                 let ci = cols[i][k] * scale[i];
                 b[i] += ci * self.y[k];
@@ -379,29 +430,7 @@ impl<'a> Prepared<'a> {
                 g[(i, j)] = g[(j, i)];
             }
         }
-        let gi = g.clone().try_inverse()?;
-        let ts = &gi * &b;
-        let resid: Vec<f64> = rows
-            .clone()
-            .map(|k| self.y[k] - (0..p).map(|i| ts[i] * scale[i] * cols[i][k]).sum::<f64>())
-            .collect();
-        let rss = resid.iter().map(|r| r * r).sum();
-        // back to physical units, with th3 = 0 put back in place
-        let mut theta = DVector::<f64>::zeros(5);
-        let mut gram = DMatrix::<f64>::zeros(5, 5);
-        let idx: Vec<usize> = (0..5).filter(|i| leak || *i != 2).collect();
-        for (a, &i) in idx.iter().enumerate() {
-            theta[i] = ts[a] * scale[a];
-            for (bb, &j) in idx.iter().enumerate() {
-                gram[(i, j)] = gi[(a, bb)] * scale[a] * scale[bb];
-            }
-        }
-        Some(Solved {
-            theta,
-            rss,
-            gram,
-            resid,
-        })
+        (g, b)
     }
 
     /// Variance inflation of correlated residuals: `1 + 2 sum (1 - k/L) rho_k`.
@@ -420,6 +449,7 @@ impl<'a> Prepared<'a> {
         s.max(1.0)
     }
 
+    /// The fit's figures: the final solve's factors, what derives from them, the goodness of fit.
     fn report(
         &self,
         sol: &Solved,
@@ -436,58 +466,77 @@ impl<'a> Prepared<'a> {
         };
         let (th1, th2) = (e(0), e(1));
         let a = self.area;
-        // Kt = th1 A / th2, by the delta method
-        let kt = t[0] * a / t[1];
-        let rel = (th1.rel().powi(2) + th2.rel().powi(2) - 2.0 * cov[(0, 1)] / (t[0] * t[1]))
-            .max(0.0)
-            .sqrt();
         let stiff = t[1] / (a * a);
         let bp = a * a / t[1];
-        let ssy: f64 = self.y.iter().map(|v| v * v).sum::<f64>() * sol.resid.len() as f64
-            / self.y.len() as f64;
         Fit {
             th1,
             th2,
             th3: leak.then(|| e(2)),
             viscous_n_s_per_m: e(3),
             coulomb_n: e(4),
-            kt: Est {
-                value: kt,
-                se: rel * kt.abs(),
-            },
-            stiffness_pa_per_m3: Est {
-                value: stiff,
-                se: th2.rel() * stiff,
-            },
-            bulk_modulus_pa: Est {
-                value: stiff * opts.volume_m3 / 4.0,
-                se: th2.rel() * stiff * opts.volume_m3 / 4.0,
-            },
-            leakage_m3_s_per_pa: leak.then(|| Est {
-                value: t[2] * bp,
-                se: e(2).se * bp,
-            }),
-            dead_zone: Est {
-                value: nl.dz,
-                se: se_dz,
-            },
-            spool_hz: Est {
-                value: nl.spool_hz,
-                se: se_hz,
-            },
-            spool_damping: Est {
-                value: nl.zeta,
-                se: se_z,
-            },
+            kt: flow_gain(t, cov, a, th1, th2),
+            stiffness_pa_per_m3: est(stiff, th2.rel() * stiff),
+            bulk_modulus_pa: est(
+                stiff * opts.volume_m3 / 4.0,
+                th2.rel() * stiff * opts.volume_m3 / 4.0,
+            ),
+            leakage_m3_s_per_pa: leak.then(|| est(t[2] * bp, e(2).se * bp)),
+            dead_zone: est(nl.dz, se_dz),
+            spool_hz: est(nl.spool_hz, se_hz),
+            spool_damping: est(nl.zeta, se_z),
             delay_samples: nl.delay,
             ps_mean_pa: self.rec.ps.iter().sum::<f64>() / self.rec.len() as f64,
             residual_rms_n: (sol.rss / sol.resid.len() as f64).sqrt(),
-            r2: if ssy > 0.0 { 1.0 - sol.rss / ssy } else { 0.0 },
+            r2: self.r2(sol),
             samples: self.rec.len(),
             dt: self.rec.dt,
             opts,
         }
     }
+
+    /// Share of the (low-passed) force change `sol` explains over the rows it fitted.
+    fn r2(&self, sol: &Solved) -> f64 {
+        let ssy: f64 = self.y.iter().map(|v| v * v).sum::<f64>() * sol.resid.len() as f64
+            / self.y.len() as f64;
+        if ssy > 0.0 {
+            1.0 - sol.rss / ssy
+        } else {
+            0.0
+        }
+    }
+}
+
+/// An estimate of `value` with standard error `se`.
+fn est(value: f64, se: f64) -> Est {
+    Est { value, se }
+}
+
+/// The flow gain `Kt = th1 A / th2` and its standard error by the delta method.
+fn flow_gain(t: &DVector<f64>, cov: &DMatrix<f64>, a: f64, th1: Est, th2: Est) -> Est {
+    let kt = t[0] * a / t[1];
+    let rel = (th1.rel().powi(2) + th2.rel().powi(2) - 2.0 * cov[(0, 1)] / (t[0] * t[1]))
+        .max(0.0)
+        .sqrt();
+    est(kt, rel * kt.abs())
+}
+
+/// Undo the columns' `scale` on the factors and `gi`, with `th3 = 0` put back without leakage.
+fn physical(
+    ts: &DVector<f64>,
+    gi: &DMatrix<f64>,
+    scale: &[f64],
+    leak: bool,
+) -> (DVector<f64>, DMatrix<f64>) {
+    let mut theta = DVector::<f64>::zeros(5);
+    let mut gram = DMatrix::<f64>::zeros(5, 5);
+    let idx: Vec<usize> = (0..5).filter(|i| leak || *i != 2).collect();
+    for (a, &i) in idx.iter().enumerate() {
+        theta[i] = ts[a] * scale[a];
+        for (bb, &j) in idx.iter().enumerate() {
+            gram[(i, j)] = gi[(a, bb)] * scale[a] * scale[bb];
+        }
+    }
+    (theta, gram)
 }
 
 fn covariance(sol: &Solved, inflation: f64) -> DMatrix<f64> {

@@ -143,16 +143,9 @@ impl Record {
         Self::from_rows(&rows, link, range)
     }
 
+    /// The record of `rows` in `range`: the experiment's cycles there if any, else all of them.
     fn from_rows(rows: &[Row], link: usize, range: Range) -> Result<Self, RecordError> {
-        let first = rows
-            .first()
-            .ok_or_else(|| RecordError::Empty("the log has no samples".into()))?;
-        let (c0, dt) = (first.cycle, first.dt);
-        if !(dt > 0.0 && dt < 0.1) {
-            return Err(RecordError::Empty(format!(
-                "period_s = {dt} in the first sample"
-            )));
-        }
+        let (c0, dt) = first_period(rows)?;
         let t = |r: &Row| (r.cycle.saturating_sub(c0)) as f64 * dt;
         let in_time = |r: &Row| {
             range.from_s.is_none_or(|a| t(r) >= a) && range.to_s.is_none_or(|b| t(r) <= b)
@@ -178,29 +171,7 @@ impl Record {
             status: None,
             ..Record::default()
         };
-        let mut prev: Option<u64> = None;
-        for r in &chosen {
-            if let Some(p) = prev {
-                if r.cycle != p + 1 {
-                    return Err(RecordError::Gap {
-                        after: p,
-                        next: r.cycle,
-                    });
-                }
-            }
-            if !r.ok {
-                return Err(RecordError::BadInput(r.cycle));
-            }
-            prev = Some(r.cycle);
-            out.u.push(r.u);
-            out.f.push(r.f);
-            out.x.push(r.x);
-            out.ps.push(r.ps);
-            if !r.lockstep {
-                out.delay_samples += r.sent_s / dt;
-            }
-        }
-        out.delay_samples /= chosen.len() as f64;
+        let prev = out.take_contiguous(&chosen)?;
         // how the experiment ended: the first sample after the chosen ones
         if has_experiment {
             let end = prev.unwrap_or(0) + 1;
@@ -213,6 +184,35 @@ impl Record {
         Ok(out)
     }
 
+    /// Append the chosen rows (no holes, good frames) and their mean delay; returns the last cycle.
+    fn take_contiguous(&mut self, chosen: &[&Row]) -> Result<Option<u64>, RecordError> {
+        let dt = self.dt;
+        let mut prev: Option<u64> = None;
+        for r in chosen {
+            if let Some(p) = prev {
+                if r.cycle != p + 1 {
+                    return Err(RecordError::Gap {
+                        after: p,
+                        next: r.cycle,
+                    });
+                }
+            }
+            if !r.ok {
+                return Err(RecordError::BadInput(r.cycle));
+            }
+            prev = Some(r.cycle);
+            self.u.push(r.u);
+            self.f.push(r.f);
+            self.x.push(r.x);
+            self.ps.push(r.ps);
+            if !r.lockstep {
+                self.delay_samples += r.sent_s / dt;
+            }
+        }
+        self.delay_samples /= chosen.len() as f64;
+        Ok(prev)
+    }
+
     /// Samples.
     pub fn len(&self) -> usize {
         self.u.len()
@@ -222,6 +222,20 @@ impl Record {
     pub fn is_empty(&self) -> bool {
         self.u.is_empty()
     }
+}
+
+/// The first row's cycle and control period, refusing no rows or a period outside (0, 0.1) s.
+fn first_period(rows: &[Row]) -> Result<(u64, f64), RecordError> {
+    let first = rows
+        .first()
+        .ok_or_else(|| RecordError::Empty("the log has no samples".into()))?;
+    let (c0, dt) = (first.cycle, first.dt);
+    if !(dt > 0.0 && dt < 0.1) {
+        return Err(RecordError::Empty(format!(
+            "period_s = {dt} in the first sample"
+        )));
+    }
+    Ok((c0, dt))
 }
 
 fn check_link(link: usize) -> Result<(), RecordError> {
