@@ -461,16 +461,17 @@ fn applied_whole(c: &Command, old: &Config, new: &Config) -> Result<(), TestCase
         }
         Command::Ident { link, exp } => {
             let l = &mut expect.link[*link];
+            let x = &exp.excitation;
             for v in [
-                exp.amp,
-                exp.f0_hz,
-                exp.f1_hz,
-                exp.step_s,
-                exp.duration_s,
+                x.amp,
+                x.f0_hz,
+                x.f1_hz,
+                x.step_s,
+                x.duration_s,
                 exp.max_excursion_mm,
             ]
             .into_iter()
-            .chain(exp.amp_f1)
+            .chain(x.amp_f1)
             {
                 prop_assert!(v.is_finite(), "a non-finite value was accepted");
             }
@@ -481,13 +482,13 @@ fn applied_whole(c: &Command, old: &Config, new: &Config) -> Result<(), TestCase
             l.mode = finforce::contract::LinkMode::Ident;
         }
         Command::Estimates { link, est } => {
-            let e = est;
+            let (e, i) = (&est.hydraulics, &est.identified);
             for v in [e.area_m2, e.kt, e.ps_pa, e.volume_m3, e.bulk_modulus_pa]
                 .into_iter()
-                .chain(e.dead_zone)
-                .chain(e.spool_hz)
-                .chain(e.spool_damping)
-                .chain(e.coulomb_n)
+                .chain(i.dead_zone)
+                .chain(i.spool_hz)
+                .chain(i.spool_damping)
+                .chain(i.coulomb_n)
             {
                 prop_assert!(v.is_finite(), "a non-finite value was accepted");
             }

@@ -107,7 +107,7 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
         estimates: finforce::control::model::LinkEstimates,
     }
     let f: File = toml::from_str(&std::fs::read_to_string(&est_file).unwrap()).unwrap();
-    let e = f.estimates;
+    let (e, i) = (f.estimates.hydraulics, f.estimates.identified);
     let stiffness = |be: f64, v: f64| 4.0 * be / v;
     let fitted = stiffness(e.bulk_modulus_pa, e.volume_m3);
     let true_k = stiffness(truth.bulk_modulus_pa, truth.volume_m3);
@@ -118,7 +118,7 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
         e.kt,
         truth.valve.kt
     );
-    assert!((e.identified.dead_zone.unwrap() - truth.valve.dead_zone).abs() < 0.005);
+    assert!((i.dead_zone.unwrap() - truth.valve.dead_zone).abs() < 0.005);
 
     // handed to the running link; a second fit of the same log is refused, nothing overwritten
     let o = finctl(&[

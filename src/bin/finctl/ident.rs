@@ -50,8 +50,8 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
     outln!(
         "accepted: link {} {} for {} s from configuration generation {g}",
         a.link,
-        exp.signal.name(),
-        exp.duration_s
+        exp.excitation.signal.name(),
+        exp.excitation.duration_s
     )?;
     let (status, elapsed, cycle) = follow(a, &sub, link, g)?;
     if status != IdentStatus::Done {

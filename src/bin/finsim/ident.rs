@@ -74,7 +74,7 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
         a.link,
         rec.status.name(),
         rec.states.len(),
-        exp.signal.name()
+        exp.excitation.signal.name()
     )?;
     outln!("{}", path.display())?;
     if rec.status != IdentStatus::Done {
