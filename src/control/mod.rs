@@ -22,6 +22,7 @@ pub mod power;
 pub mod sliding;
 pub mod spring;
 pub mod swim;
+pub mod swing;
 pub mod velocity;
 pub mod waveform;
 

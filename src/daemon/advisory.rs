@@ -7,14 +7,10 @@
 
 use std::fmt;
 
-use nalgebra::{Complex, Vector4};
-
 use super::config::Config;
 use crate::contract::LinkMode;
-use crate::control::swim::SwimParams;
-use crate::model::{presets, LoadParams, PlantParams, N_LINKS};
-
-type Complex64 = Complex<f64>;
+use crate::control::swing::{spring_swing, spring_swing_beside, RestWave};
+use crate::model::{presets, PlantParams, N_LINKS};
 
 /// The fastest swim position mode was measured to follow (docs/control.md, the position
 /// section): at 1 and 2 Hz every link meets 3 % but link 4 at 2 Hz (4.8 %); all four swimming at
@@ -73,48 +69,7 @@ pub enum Advisory {
 impl fmt::Display for Advisory {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
-            Self::SpringSwingsPastSoftLimit {
-                link,
-                ks_n_per_m,
-                x0_freq_hz,
-                natural_hz,
-                still_mm,
-                swing_mm,
-                swimming,
-                ks_within_n_per_m,
-                limit_mm,
-            } => {
-                // what to do first: a finctl reply carries the first 240 bytes
-                write!(
-                    f,
-                    "link {link}: the spring (ks_n_per_m = {ks_n_per_m} N/m) is predicted to \
-                     swing to {swing_mm:.1} mm"
-                )?;
-                if swimming != 0 {
-                    write!(f, " beside the swim of {}", links_named(swimming))?;
-                } else {
-                    write!(f, " with the other links still")?;
-                }
-                write!(f, ", past the {limit_mm} mm soft limit; ")?;
-                match ks_within_n_per_m {
-                    Some(ks) => write!(f, "ks_n_per_m >= {ks:.0} N/m keeps it within")?,
-                    None => write!(f, "no spring up to safety.ks_max_n_per_m keeps it within")?,
-                }
-                write!(f, " (")?;
-                if swimming != 0 {
-                    write!(
-                        f,
-                        "{still_mm:.1} mm with them still, their accelerations pushing it \
-                         through the chain; "
-                    )?;
-                }
-                write!(
-                    f,
-                    "the spring and its load resonate at {natural_hz:.2} Hz, x0 driven at \
-                     x0_freq_hz = {x0_freq_hz} Hz; past the limit the valve stops driving out and \
-                     the spring is not held)"
-                )
-            }
+            Self::SpringSwingsPastSoftLimit { .. } => self.write_swing(f),
             Self::CouplingBesidePositionLoop {
                 force_links,
                 position_links,
@@ -138,6 +93,56 @@ impl fmt::Display for Advisory {
     }
 }
 
+impl Advisory {
+    /// A spring predicted past the soft limit: what to do first, then why.
+    fn write_swing(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let Self::SpringSwingsPastSoftLimit {
+            link,
+            ks_n_per_m,
+            x0_freq_hz,
+            natural_hz,
+            still_mm,
+            swing_mm,
+            swimming,
+            ks_within_n_per_m,
+            limit_mm,
+        } = *self
+        else {
+            return Ok(());
+        };
+        // what to do first: a finctl reply carries the first 240 bytes
+        write!(
+            f,
+            "link {link}: the spring (ks_n_per_m = {ks_n_per_m} N/m) is predicted to \
+             swing to {swing_mm:.1} mm"
+        )?;
+        if swimming != 0 {
+            write!(f, " beside the swim of {}", links_named(swimming))?;
+        } else {
+            write!(f, " with the other links still")?;
+        }
+        write!(f, ", past the {limit_mm} mm soft limit; ")?;
+        match ks_within_n_per_m {
+            Some(ks) => write!(f, "ks_n_per_m >= {ks:.0} N/m keeps it within")?,
+            None => write!(f, "no spring up to safety.ks_max_n_per_m keeps it within")?,
+        }
+        write!(f, " (")?;
+        if swimming != 0 {
+            write!(
+                f,
+                "{still_mm:.1} mm with them still, their accelerations pushing it \
+                 through the chain; "
+            )?;
+        }
+        write!(
+            f,
+            "the spring and its load resonate at {natural_hz:.2} Hz, x0 driven at \
+             x0_freq_hz = {x0_freq_hz} Hz; past the limit the valve stops driving out and \
+             the spring is not held)"
+        )
+    }
+}
+
 /// `link 3` or `links 1, 2, 4` from a mask, bit `n` for link `n + 1`.
 fn links_named(mask: u8) -> String {
     let named: Vec<String> = (0..N_LINKS)
@@ -146,95 +151,6 @@ fn links_named(mask: u8) -> String {
         .collect();
     let s = if named.len() > 1 { "s" } else { "" };
     format!("link{s} {}", named.join(", "))
-}
-
-/// How far a spring link's rod swings, mm, in steady state with the other links still: the
-/// load `m x'' = -Ks (x - x0(t)) - b x'` (the spring held exactly, `b` the load's drag) driven
-/// by `x0 = x0_mm + x0_amp_mm sin(2 pi f t)`, so `|x0_mm| + x0_amp_mm Ks / |Ks - m w^2 + j b w|`;
-/// and the natural frequency `sqrt(Ks / m) / 2 pi`, Hz. Within about 15 % of the offline
-/// simulator on `vcuuv`'s links (the chain's other joints are not rigid).
-pub fn spring_swing(
-    plant: &PlantParams,
-    n: usize,
-    ks: f64,
-    x0_mm: f64,
-    amp_mm: f64,
-    f_hz: f64,
-) -> (f64, f64) {
-    let m = plant.meff(n);
-    let wave = Complex64::new(ks * amp_mm * 1e-3, 0.0);
-    (
-        x0_mm.abs() + 1e3 * driven(wave, load_response(plant, n, ks, f_hz)).norm(),
-        (ks / m).sqrt() / std::f64::consts::TAU,
-    )
-}
-
-/// The displacement force `f` drives through response `r`: none without a force (an
-/// unbounded response to nothing is no motion).
-fn driven(f: Complex64, r: Complex64) -> Complex64 {
-    if f.norm() == 0.0 {
-        Complex64::new(0.0, 0.0)
-    } else {
-        f * r
-    }
-}
-
-/// The load's displacement per newton at `f_hz` on a spring `ks`, `1 / (Ks - m w^2 + j b w)`,
-/// m/N: without a spring, the free load's (its mass and drag); unbounded (infinite) where
-/// nothing holds it at all (no spring, no motion).
-fn load_response(plant: &PlantParams, n: usize, ks: f64, f_hz: f64) -> Complex64 {
-    let (m, b) = (plant.meff(n), plant.links[n].load_viscous_n_s_per_m);
-    let w = std::f64::consts::TAU * f_hz;
-    let d = Complex64::new(ks.max(0.0) - m * w * w, b * w);
-    if d.norm() == 0.0 {
-        return Complex64::new(f64::INFINITY, 0.0);
-    }
-    d.inv()
-}
-
-/// The force the swimming position links' planned accelerations put on link `n`'s piston, as
-/// a phasor against `sin(2 pi f t)` at the swim's frequency, N: row `n` of the chain with the
-/// tail straight (thesis 2.4, Table 2.3; [`crate::control::coupling`]'s piston form),
-/// `-sum_j M_nj theta_j'' / d_n` for `theta_j = A_j sin(2 pi f t - phi_j)`, `d_n` the crank.
-/// Zero on a plant without the chain.
-pub fn swim_coupling(plant: &PlantParams, swim: &SwimParams, swimming: u8, n: usize) -> Complex64 {
-    let LoadParams::Chain { chain } = &plant.load else {
-        return Complex64::new(0.0, 0.0);
-    };
-    let (m, _) = chain.dynamics(&Vector4::zeros(), &Vector4::zeros());
-    let w = std::f64::consts::TAU * swim.freq_hz;
-    let d = plant.links[n].crank_m;
-    (0..N_LINKS)
-        .filter(|&j| j != n && swimming & (1 << j) != 0)
-        .map(|j| {
-            let a = swim.amp_deg[j].to_radians();
-            Complex64::from_polar(m[(n, j)] * w * w * a / d, -swim.phase_deg[j].to_radians())
-        })
-        .sum()
-}
-
-/// [`spring_swing`] beside the swim: the rest-position wave's and the swim's forces on the
-/// load added as phasors when both run at one frequency (the spring's wave and the swim start
-/// together, at the daemon's start), as amplitudes when they do not, mm. Against the offline
-/// simulator (`finsim config`, the example with link 3 at 35-100 kN/m) the rod force it
-/// implies is within 4 %.
-pub fn spring_swing_beside(
-    plant: &PlantParams,
-    n: usize,
-    l: &super::config::LinkConfig,
-    swim: &SwimParams,
-    swimming: u8,
-) -> f64 {
-    let ks = l.ks_n_per_m;
-    let wave = Complex64::new(ks * l.x0_amp_mm * 1e-3, 0.0);
-    let push = swim_coupling(plant, swim, swimming, n);
-    let at = |f: f64| load_response(plant, n, ks, f);
-    let x_m = if (l.x0_freq_hz - swim.freq_hz).abs() < 1e-9 {
-        driven(wave + push, at(l.x0_freq_hz)).norm()
-    } else {
-        driven(wave, at(l.x0_freq_hz)).norm() + driven(push, at(swim.freq_hz)).norm()
-    };
-    l.x0_mm.abs() + 1e3 * x_m
 }
 
 /// A spring finforced does not run: predicted past the soft limit, and not allowed there.
@@ -327,9 +243,9 @@ impl Config {
                     |ks: f64| spring_swing(plant, n, ks, l.x0_mm, l.x0_amp_mm, l.x0_freq_hz);
                 // the larger of the two: the swim may also stop, or cancel part of the wave
                 let swing = |ks: f64| {
-                    let at = super::config::LinkConfig {
+                    let at = RestWave {
                         ks_n_per_m: ks,
-                        ..*l
+                        ..l.rest_wave()
                     };
                     spring_swing_beside(plant, n, &at, &self.swim, swimming).max(still(ks).0)
                 };
@@ -399,6 +315,11 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::swing::{load_response, swim_coupling};
+    use crate::model::LoadParams;
+    use nalgebra::Complex;
+
+    type Complex64 = Complex<f64>;
 
     fn example() -> Config {
         Config::from_toml(include_str!("../../systemd/finforced.toml"), "t.toml").unwrap()
@@ -426,10 +347,10 @@ mod tests {
         assert_eq!(c.refuse_swing(), Ok(()));
         // no stiffness beside the swim: the free load's swing, not none
         let plant = presets::load(&c.plant).unwrap();
-        let free = super::super::config::LinkConfig {
+        let free = RestWave {
             ks_n_per_m: 0.0,
             x0_amp_mm: 0.0,
-            ..c.link[2]
+            ..c.link[2].rest_wave()
         };
         let swing = spring_swing_beside(&plant, 2, &free, &c.swim, c.swimming());
         assert!(swing.is_finite() && swing > 1.0, "{swing}");
@@ -507,9 +428,9 @@ mod tests {
             let x = (wave + swim_coupling(&p, &c.swim, 0b1011, 2)) * load_response(&p, 2, ks, 1.0);
             let f = ks * (x - Complex64::new(l.x0_amp_mm * 1e-3, 0.0)).norm() / 2f64.sqrt();
             assert!((f / sim - 1.0).abs() < 0.05, "{ks}: {f} vs {sim}");
-            let l = super::super::config::LinkConfig {
+            let l = RestWave {
                 ks_n_per_m: ks,
-                ..*l
+                ..l.rest_wave()
             };
             assert!(
                 (spring_swing_beside(&p, 2, &l, &c.swim, 0b1011) - 1e3 * x.norm()).abs() < 1e-9
@@ -587,33 +508,6 @@ mod tests {
         held.swim.freq_hz = 4.0;
         held.swim.amp_deg = [0.0; N_LINKS];
         assert_eq!(held.advisories(), vec![]);
-    }
-
-    #[test]
-    fn the_swing_prediction_follows_the_offline_simulator() {
-        // finsim run --controller arc, the rod's half peak-to-peak from 10 s: link 3 at 1.0 /
-        // 1.5 Hz 9.80 / 5.12 mm, link 2 (Ks 25239 N/m, 5 mm at 1.0 Hz) 12.82 mm, link 1 (Ks
-        // 46966 N/m, 7.93 mm at 1.0 Hz) 6.58 mm, link 4 (Ks 11421 N/m, 3.26 mm at 1.5 Hz) 5.56 mm
-        let p = presets::vcuuv();
-        for (n, ks, amp, f, sim) in [
-            (2, 20000.0, 4.14, 1.0, 9.80),
-            (2, 20000.0, 4.14, 1.5, 5.12),
-            (1, 25239.0, 5.0, 1.0, 12.82),
-            (0, 46966.0, 7.93, 1.0, 6.58),
-            (3, 11421.0, 3.26, 1.5, 5.56),
-        ] {
-            let (swing, _) = spring_swing(&p, n, ks, 0.0, amp, f);
-            assert!(
-                (swing / sim - 1.0).abs() < 0.2,
-                "link {}: {swing} vs {sim}",
-                n + 1
-            );
-        }
-        // no spring, no swing; an offset adds
-        assert_eq!(spring_swing(&p, 2, 0.0, 1.0, 4.0, 1.0).0, 1.0);
-        let (at_rest, fn_hz) = spring_swing(&p, 2, 20000.0, 0.0, 4.0, 0.0);
-        assert!((at_rest - 4.0).abs() < 1e-12, "{at_rest}");
-        assert!((fn_hz - 1.22).abs() < 0.01, "{fn_hz}");
     }
 
     #[test]

@@ -359,51 +359,56 @@ pub fn markdown() -> String {
     );
     let _ = writeln!(s, "## Configuration keys\n");
     for (table, name, src) in SECTIONS {
-        let heading = match table {
-            "" => "Top level".to_string(),
-            "link" => "`[[link]]` (four, tail root first)".to_string(),
-            t => format!("`[{t}]`"),
-        };
-        let _ = writeln!(s, "### {heading}\n");
-        let _ = writeln!(s, "| key | description | default | accepted |");
-        let _ = writeln!(s, "|---|---|---|---|");
-        for f in keys(src, name) {
-            if table.is_empty()
-                && matches!(
-                    f.name.as_str(),
-                    "rt" | "safety" | "faults" | "swim" | "link"
-                )
-            {
-                continue;
-            }
-            if table == "link" && matches!(f.name.as_str(), "estimates" | "ident") {
-                let _ = writeln!(
-                    s,
-                    "| `{}` | {} | none | a table: see `[link.{}]` |",
-                    f.name,
-                    f.doc.replace('|', "\\|"),
-                    f.name
-                );
-                continue;
-            }
-            let probe_base = if table == "link.estimates" {
-                with_estimates(&v)
-            } else {
-                v.clone()
-            };
-            let _ = writeln!(
-                s,
-                "| `{}` | {} | {} | {} |",
-                f.name,
-                f.doc.replace('|', "\\|"),
-                default_of(&probe_base, table, &f.name),
-                accepted(&probe_base, table, &f).replace('|', "\\|"),
-            );
-        }
-        let _ = writeln!(s);
+        section(&mut s, &v, table, name, src);
     }
     faults(&mut s);
     s
+}
+
+/// One table's rows: each key with its description, default and accepted values.
+fn section(s: &mut String, v: &Value, table: &str, name: &str, src: &str) {
+    let heading = match table {
+        "" => "Top level".to_string(),
+        "link" => "`[[link]]` (four, tail root first)".to_string(),
+        t => format!("`[{t}]`"),
+    };
+    let _ = writeln!(s, "### {heading}\n");
+    let _ = writeln!(s, "| key | description | default | accepted |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    for f in keys(src, name) {
+        if table.is_empty()
+            && matches!(
+                f.name.as_str(),
+                "rt" | "safety" | "faults" | "swim" | "link"
+            )
+        {
+            continue;
+        }
+        if table == "link" && matches!(f.name.as_str(), "estimates" | "ident") {
+            let _ = writeln!(
+                s,
+                "| `{}` | {} | none | a table: see `[link.{}]` |",
+                f.name,
+                f.doc.replace('|', "\\|"),
+                f.name
+            );
+            continue;
+        }
+        let probe_base = if table == "link.estimates" {
+            with_estimates(v)
+        } else {
+            v.clone()
+        };
+        let _ = writeln!(
+            s,
+            "| `{}` | {} | {} | {} |",
+            f.name,
+            f.doc.replace('|', "\\|"),
+            default_of(&probe_base, table, &f.name),
+            accepted(&probe_base, table, &f).replace('|', "\\|"),
+        );
+    }
+    let _ = writeln!(s);
 }
 
 /// The example with the probed link's nominal estimates written out (so that each of its

@@ -422,6 +422,25 @@ impl Config {
             0.9 * period_us,
         )?;
         self.check_bus()?;
+        self.check_rt()?;
+        self.check_safety()?;
+        self.check_faults()?;
+        self.swim.validate().map_err(|e| e.within("swim"))?;
+        if self.link.len() != N_LINKS {
+            return Err(InvalidParam::new(
+                "link",
+                self.link.len(),
+                "exactly 4 [[link]] tables, tail-root first",
+            ));
+        }
+        for (n, l) in self.link.iter().enumerate() {
+            l.validate(&self.safety).map_err(|e| e.within_link(n))?;
+        }
+        Ok(())
+    }
+
+    /// The `rt` keys.
+    fn check_rt(&self) -> Result<(), InvalidParam> {
         in_range("rt.priority", f64::from(self.rt.priority), 1.0, 99.0)?;
         if let Some(c) = self.rt.cpu {
             in_range("rt.cpu", c as f64, 0.0, 1023.0)?;
@@ -429,6 +448,11 @@ impl Config {
         if let Some(us) = self.rt.cpu_wakeup_latency_us {
             in_range("rt.cpu_wakeup_latency_us", f64::from(us), 0.0, 1000.0)?;
         }
+        Ok(())
+    }
+
+    /// The `safety` keys.
+    fn check_safety(&self) -> Result<(), InvalidParam> {
         let s = &self.safety;
         positive("safety.u_max", s.u_max, 1.0)?;
         positive("safety.slew_per_s", s.slew_per_s, 1.0e5)?;
@@ -445,6 +469,11 @@ impl Config {
             1.0,
             10_000.0,
         )?;
+        Ok(())
+    }
+
+    /// The `faults` keys.
+    fn check_faults(&self) -> Result<(), InvalidParam> {
         let f = &self.faults;
         in_range(
             "faults.input_fail_cycles",
@@ -459,17 +488,6 @@ impl Config {
             0.0,
             100_000.0,
         )?;
-        self.swim.validate().map_err(|e| e.within("swim"))?;
-        if self.link.len() != N_LINKS {
-            return Err(InvalidParam::new(
-                "link",
-                self.link.len(),
-                "exactly 4 [[link]] tables, tail-root first",
-            ));
-        }
-        for (n, l) in self.link.iter().enumerate() {
-            l.validate(s).map_err(|e| e.within_link(n))?;
-        }
         Ok(())
     }
 }
@@ -547,6 +565,16 @@ impl Config {
 }
 
 impl LinkConfig {
+    /// Its stiffness and rest-position wave, as the swing predictions take them.
+    pub fn rest_wave(&self) -> crate::control::swing::RestWave {
+        crate::control::swing::RestWave {
+            ks_n_per_m: self.ks_n_per_m,
+            x0_mm: self.x0_mm,
+            x0_amp_mm: self.x0_amp_mm,
+            x0_freq_hz: self.x0_freq_hz,
+        }
+    }
+
     /// Force mode's reference.
     pub fn force_wave(&self) -> ForceWave {
         ForceWave {
