@@ -494,3 +494,70 @@ fn a_neighbour_whose_sensor_fails_leaves_the_spring_tracking() {
     // spring holds within a fifth of the clean run
     assert!(b < 1.2 * a, "{a} {b}");
 }
+
+/// The largest cycle-to-cycle step of link `n`'s valve command and of its measured rod force
+/// over cycles `r` of `states`.
+fn largest_steps(states: &[CycleState], n: usize, r: std::ops::Range<usize>) -> (f64, f64) {
+    r.map(|k| {
+        let (a, b) = (&states[k].links[n], &states[k + 1].links[n]);
+        ((b.u - a.u).abs(), (b.force_n - a.force_n).abs())
+    })
+    .fold((0.0, 0.0), |(u, f), (du, df)| (u.max(du), f.max(df)))
+}
+
+#[test]
+fn a_link_changes_between_position_mode_and_a_spring_on_the_swim_wave_without_a_step() {
+    use finforce::contract::LinkMode;
+    use finforce::control::spring::RestPoint;
+    // the example's wave with link 3 on it too, in position mode
+    let mut cfg = Config::from_toml(EXAMPLE, "test").unwrap();
+    cfg.swim.amp_deg[2] = 8.0;
+    cfg.link[2].mode = LinkMode::Position;
+    let mut spring = cfg.clone();
+    let l = &mut spring.link[2];
+    l.mode = LinkMode::Spring;
+    l.x0 = RestPoint::Swim;
+    l.ks_n_per_m = 40_000.0;
+    (l.x0_mm, l.x0_amp_mm, l.x0_freq_hz) = (0.0, 0.0, 0.0);
+    let mut stiffer = spring.clone();
+    stiffer.link[2].ks_n_per_m = 80_000.0;
+    let mut rig = Rig::new(&cfg, &[]);
+    rig.run(1200);
+    for next in [&spring, &stiffer, &cfg] {
+        rig.d.apply(Box::new(Params::build(next).unwrap()));
+        rig.run(800);
+    }
+    let s = &rig.states;
+    // each mode's own largest steps once settled (arc's friction switch steps the command at
+    // every reversal of the rod), against the steps in the 40 cycles after each change
+    let settled = |end: usize| largest_steps(s, 2, end - 400..end - 1);
+    let (position, spring_40k, spring_80k) = (settled(1199), settled(1999), settled(2799));
+    let after_position_again = largest_steps(s, 2, 3200..3599);
+    for (what, at, (old, new)) in [
+        (
+            "position -> spring on the wave",
+            1199,
+            (position, spring_40k),
+        ),
+        ("a stiffer spring", 1999, (spring_40k, spring_80k)),
+        (
+            "spring -> position",
+            2799,
+            (spring_80k, after_position_again),
+        ),
+    ] {
+        let (du, df) = largest_steps(s, 2, at..at + 40);
+        let (u_lim, f_lim) = (1.5 * old.0.max(new.0), 1.5 * old.1.max(new.1));
+        eprintln!(
+            "{what}: largest steps {du:.4} of u and {df:.1} N across it (each mode's own: \
+             {:.4} / {:.4}, {:.1} / {:.1} N)",
+            old.0, new.0, old.1, new.1
+        );
+        assert!(du <= u_lim, "{what}: u steps by {du}, at most {u_lim}");
+        assert!(
+            df <= f_lim,
+            "{what}: force steps by {df} N, at most {f_lim}"
+        );
+    }
+    assert!(s.iter().all(|st| st.links.iter().all(|l| l.fault == 0)));
+}

@@ -28,6 +28,7 @@ fn bad_durations_and_names_are_refused_before_anything_is_sent() {
             "--controller",
         ),
         (vec!["set", "--link", "1", "--mode", "fly"], "--mode"),
+        (vec!["set", "--link", "1", "--x0", "wave"], "own, swim"),
     ] {
         let o = Command::new(env!("CARGO_BIN_EXE_finctl"))
             .args(&args)

@@ -153,6 +153,29 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "/nonexistent.toml",
         ),
         (
+            vec!["tail", "--mode", "force", "--out", "/tmp/x.toml"],
+            "--mode force",
+        ),
+        (
+            vec!["tail", "--freq", "0", "--out", "/tmp/x.toml"],
+            "--freq 0",
+        ),
+        (
+            vec!["tail", "--factor", "nan", "--out", "/tmp/x.toml"],
+            "--factor NaN",
+        ),
+        // springs resonant at 1 Hz swing past the soft limit: refused, naming the override
+        (
+            vec!["tail", "--factor", "1", "--out", "/tmp/x.toml"],
+            "allow_past_soft_limit",
+        ),
+        // the heavy root link's resonant stiffness at 3 Hz is past safety.ks_max_n_per_m:
+        // held there, and the springs swing past the limit
+        (
+            vec!["tail", "--freq", "3", "--out", "/tmp/x.toml"],
+            "--freq 3 --factor 1",
+        ),
+        (
             vec!["config", "--config", EXAMPLE, "--duration=-1"],
             "--duration -1",
         ),
@@ -708,4 +731,68 @@ fn replay_names_bad_input() {
         assert!(e.contains(want) && !e.contains("panicked"), "{a:?}: {e}");
     }
     assert_eq!(std::fs::read_to_string(&taken).unwrap(), "keep");
+}
+
+#[test]
+fn tail_writes_a_whole_tail_configuration_that_runs_and_never_overwrites() {
+    let dir = std::env::temp_dir().join(format!("finsim-tail-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("tail.toml");
+    let path = out.to_str().unwrap();
+    // on the example's wave every whole-tail spring is predicted past the soft limit (each
+    // pushed by the others through the chain): refused, then written when the user says so
+    let o = finsim(&["tail", "--factor", "0.3", "--out", path]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--allow-past-soft-limit"));
+    assert!(!out.exists());
+    let write = [
+        "tail",
+        "--factor",
+        "0.3",
+        "--allow-past-soft-limit",
+        "--out",
+        path,
+    ];
+    let o = finsim(&write);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(said.contains("link 4: spring on the wave"), "{said}");
+    // finforced takes it as it is
+    let cfg = finforce::daemon::config::Config::load(&out).unwrap();
+    assert!(cfg
+        .link
+        .iter()
+        .all(|l| l.mode == finforce::contract::LinkMode::Spring
+            && l.x0 == finforce::control::spring::RestPoint::Swim
+            && l.allow_past_soft_limit));
+    let v = json(&[
+        "config",
+        "--config",
+        out.to_str().unwrap(),
+        "--duration",
+        "6",
+        "--settle",
+        "3",
+        "--json",
+    ]);
+    assert_eq!(v["stable"], true);
+    for n in 0..4 {
+        let l = &v["links"][n];
+        // every rest point rides the wave: each spring has a moving reference force, and no
+        // fault latched
+        assert!(
+            l["rms_reference"].as_f64().unwrap() > 1.0,
+            "link {}: {l}",
+            n + 1
+        );
+        assert!(l["fault"].is_null(), "link {}: {l}", n + 1);
+    }
+    // a second write of the same file is refused, and the first is kept
+    let before = std::fs::read(&out).unwrap();
+    let o = finsim(&write);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--out"));
+    assert_eq!(std::fs::read(&out).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
 }

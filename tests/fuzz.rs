@@ -420,6 +420,7 @@ fn applied_whole(c: &Command, old: &Config, new: &Config) -> Result<(), TestCase
                 x0_freq_hz,
                 force_n,
                 position_mm,
+                x0,
             } = *change;
             let l = &mut expect.link[*link];
             if let Some(m) = mode {
@@ -439,6 +440,13 @@ fn applied_whole(c: &Command, old: &Config, new: &Config) -> Result<(), TestCase
                 if let Some(v) = v {
                     prop_assert!(v.is_finite(), "a non-finite value was accepted");
                     *dst = v;
+                }
+            }
+            if let Some(r) = x0 {
+                l.x0 = r;
+                if r == finforce::control::spring::RestPoint::Swim {
+                    l.x0_amp_mm = x0_amp_mm.unwrap_or(0.0);
+                    l.x0_freq_hz = x0_freq_hz.unwrap_or(0.0);
                 }
             }
         }

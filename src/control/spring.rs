@@ -1,5 +1,8 @@
 //! The virtual spring reference, `F_ref = -Ks (x - x0(t))` (eq. 3.2 with the sign of Appendix
-//! B's `x3d = -(Ks/A) x1`), `x0(t) = x0 + amp sin(phase)`, `phase' = 2 pi f`.
+//! B's `x3d = -(Ks/A) x1`), `x0(t) = x0 + amp sin(phase)`, `phase' = 2 pi f`; or, for a spring
+//! on the swim wave ([`RestPoint::Swim`]), `x0(t) = x0 + xs(t)` with `xs` the link's swim
+//! reference as rod position ([`RestDrive`], handed in each period), so that springs on every
+//! link form the travelling wave.
 //!
 //! Bumpless retuning: when `Ks` or `x0` change, the reference blends linearly from the spring
 //! in force (itself blended, when a change comes during a blend) to the new one over
@@ -11,6 +14,55 @@ use serde::{Deserialize, Serialize};
 
 use super::arc::RefPreview;
 use crate::validate::{in_range, non_negative, InvalidParam};
+
+/// What a spring's rest point follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RestPoint {
+    /// Its own: `x0 + amp sin(2 pi f t)` (a constant with no amplitude).
+    #[default]
+    Own,
+    /// Its link's swim reference through the linkage, plus `x0`.
+    Swim,
+}
+
+impl RestPoint {
+    /// Every rest point, in code order.
+    pub const ALL: [Self; 2] = [Self::Own, Self::Swim];
+
+    /// Its configuration name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Own => "own",
+            Self::Swim => "swim",
+        }
+    }
+
+    /// Its code on the command wire.
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    /// The rest point of a code.
+    pub fn from_code(c: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(c)).copied()
+    }
+}
+
+/// The rod motion a spring's rest point rides on: its link's swim reference through the
+/// linkage now (position m, velocity m/s, acceleration m/s^2) and one period ahead (m). Zero
+/// for a spring with a rest point of its own.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RestDrive {
+    /// Position now, m.
+    pub x: f64,
+    /// Velocity now, m/s.
+    pub v: f64,
+    /// Acceleration now, m/s^2.
+    pub a: f64,
+    /// Position one period ahead, m.
+    pub x_next: f64,
+}
 
 /// Spring settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -24,6 +76,9 @@ pub struct SpringParams {
     pub amp_m: f64,
     /// Sinusoid frequency, Hz.
     pub freq_hz: f64,
+    /// What the rest point follows (with [`RestPoint::Swim`], `amp_m` and `freq_hz` are 0).
+    #[serde(default)]
+    pub rest: RestPoint,
 }
 
 impl SpringParams {
@@ -32,7 +87,15 @@ impl SpringParams {
         non_negative("ks_n_per_m", self.ks_n_per_m, 1.0e7)?;
         in_range("x0_m", self.x0_m, -0.1, 0.1)?;
         non_negative("amp_m", self.amp_m, 0.1)?;
-        non_negative("freq_hz", self.freq_hz, 20.0)
+        non_negative("freq_hz", self.freq_hz, 20.0)?;
+        if self.rest == RestPoint::Swim && (self.amp_m != 0.0 || self.freq_hz != 0.0) {
+            return Err(InvalidParam::new(
+                "amp_m",
+                self.amp_m,
+                "0 (and freq_hz 0) with a rest point on the swim wave",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -46,6 +109,8 @@ struct Affine {
     /// `kamp w`, and `kamp w^2`, for the derivatives.
     kamp_w: f64,
     kamp_w2: f64,
+    /// The swim drive's coefficient: `k` on the swim wave, else 0.
+    kswim: f64,
 }
 
 impl Affine {
@@ -58,6 +123,10 @@ impl Affine {
             kamp,
             kamp_w: kamp * w,
             kamp_w2: kamp * w * w,
+            kswim: match p.rest {
+                RestPoint::Swim => p.ks_n_per_m,
+                RestPoint::Own => 0.0,
+            },
         }
     }
 
@@ -70,22 +139,31 @@ impl Affine {
             kamp: m(self.kamp, other.kamp),
             kamp_w: m(self.kamp_w, other.kamp_w),
             kamp_w2: m(self.kamp_w2, other.kamp_w2),
+            kswim: m(self.kswim, other.kswim),
         }
     }
 
-    /// `(k, c, c'')` of `F = -k x + c` at `phase`.
-    fn affine(&self, phase: f64) -> (f64, f64, f64) {
+    /// `(k, c, c'')` of `F = -k x + c` at `phase`, the swim drive at `(xs, as)`.
+    fn affine(&self, phase: f64, xs: f64, a_s: f64) -> (f64, f64, f64) {
         let s = phase.sin();
-        (self.k, self.kx0 + self.kamp * s, -self.kamp_w2 * s)
+        let (c, c_ddot) = (self.kx0 + self.kamp * s, -self.kamp_w2 * s);
+        if self.kswim == 0.0 {
+            return (self.k, c, c_ddot);
+        }
+        (self.k, c + self.kswim * xs, c_ddot + self.kswim * a_s)
     }
 
-    /// Force and its rate at position `x`, velocity `v`.
-    fn eval(&self, phase: f64, x: f64, v: f64) -> (f64, f64) {
+    /// Force and its rate at position `x`, velocity `v`, the swim drive `d`.
+    fn eval(&self, phase: f64, x: f64, v: f64, d: &RestDrive) -> (f64, f64) {
         let (s, c) = phase.sin_cos();
-        (
+        let (f, f_dot) = (
             -self.k * x + self.kx0 + self.kamp * s,
             -self.k * v + self.kamp_w * c,
-        )
+        );
+        if self.kswim == 0.0 {
+            return (f, f_dot);
+        }
+        (f + self.kswim * d.x, f_dot + self.kswim * d.v)
     }
 }
 
@@ -138,17 +216,17 @@ impl VirtualSpring {
     }
 
     /// The reference this period and the next as affine functions of the position (for
-    /// `arc`'s one-sample preview); call before [`VirtualSpring::step`].
-    pub fn preview(&self, dt: f64) -> RefPreview {
-        let at = |phase: f64, blend: f64| self.law(blend).affine(phase);
-        let (k, c, c_ddot) = at(self.phase, self.blend);
+    /// `arc`'s one-sample preview), the swim drive `d`; call before [`VirtualSpring::step`].
+    pub fn preview(&self, dt: f64, d: &RestDrive) -> RefPreview {
+        let at = |phase: f64, blend: f64, xs: f64| self.law(blend).affine(phase, xs, d.a);
+        let (k, c, c_ddot) = at(self.phase, self.blend, d.x);
         let next_phase = self.phase + std::f64::consts::TAU * self.params.freq_hz * dt;
         let next_blend = if self.blend < 1.0 && self.ramp_s > 0.0 {
             (self.blend + dt / self.ramp_s).min(1.0)
         } else {
             1.0
         };
-        let (k_next, c_next, _) = at(next_phase, next_blend);
+        let (k_next, c_next, _) = at(next_phase, next_blend, d.x_next);
         RefPreview {
             k,
             c,
@@ -158,10 +236,10 @@ impl VirtualSpring {
         }
     }
 
-    /// Reference force and its derivative at piston position `x`, velocity `v`; then
-    /// advance the sinusoid's phase and the blend by `dt`.
-    pub fn step(&mut self, x: f64, v: f64, dt: f64) -> (f64, f64) {
-        let out = self.law(self.blend).eval(self.phase, x, v);
+    /// Reference force and its derivative at piston position `x`, velocity `v`, the swim
+    /// drive `d`; then advance the sinusoid's phase and the blend by `dt`.
+    pub fn step(&mut self, x: f64, v: f64, dt: f64, d: &RestDrive) -> (f64, f64) {
+        let out = self.law(self.blend).eval(self.phase, x, v, d);
         self.phase =
             (self.phase + std::f64::consts::TAU * self.params.freq_hz * dt) % std::f64::consts::TAU;
         if self.blend < 1.0 {
@@ -185,6 +263,7 @@ mod tests {
             x0_m: x0,
             amp_m: 0.0,
             freq_hz: 0.0,
+            rest: RestPoint::Own,
         }
     }
 
@@ -192,18 +271,21 @@ mod tests {
     fn sign_follows_appendix_b() {
         // Appendix B: "x3_d = -(Ks/A)*x(1)": extension gives a negative force
         let mut s = VirtualSpring::new(spring(3000.0, 0.0), 0.0);
-        assert_eq!(s.step(0.01, 0.2, 0.0025), (-30.0, -600.0));
+        assert_eq!(
+            s.step(0.01, 0.2, 0.0025, &RestDrive::default()),
+            (-30.0, -600.0)
+        );
     }
 
     #[test]
     fn retuning_is_bumpless() {
         let mut s = VirtualSpring::new(spring(20_000.0, 0.0), 0.25);
         let dt = 0.0025;
-        let mut last = s.step(0.004, 0.0, dt).0;
+        let mut last = s.step(0.004, 0.0, dt, &RestDrive::default()).0;
         s.retarget(spring(5_000.0, 0.002));
         let mut max_jump = 0.0f64;
         for _ in 0..200 {
-            let f = s.step(0.004, 0.0, dt).0;
+            let f = s.step(0.004, 0.0, dt, &RestDrive::default()).0;
             max_jump = max_jump.max((f - last).abs());
             last = f;
         }
@@ -218,7 +300,7 @@ mod tests {
         let x = 0.004;
         for at in [1usize, 25, 50, 99] {
             let mut s = VirtualSpring::new(spring(20_000.0, 0.0), 0.25);
-            let mut last = s.step(x, 0.0, dt).0;
+            let mut last = s.step(x, 0.0, dt, &RestDrive::default()).0;
             s.retarget(spring(5_000.0, 0.002));
             let mut max_jump = 0.0f64;
             for k in 0..300 {
@@ -226,7 +308,7 @@ mod tests {
                     // -80 N blending to -10 N; now to +60 N
                     s.retarget(spring(30_000.0, 0.006));
                 }
-                let f = s.step(x, 0.0, dt).0;
+                let f = s.step(x, 0.0, dt, &RestDrive::default()).0;
                 max_jump = max_jump.max((f - last).abs());
                 last = f;
             }
@@ -239,6 +321,75 @@ mod tests {
         }
     }
 
+    /// The rod position, velocity and acceleration of `xs = a sin(w t)`, and one period on.
+    fn drive(a: f64, w: f64, t: f64, dt: f64) -> RestDrive {
+        let (s, c) = (w * t).sin_cos();
+        RestDrive {
+            x: a * s,
+            v: a * w * c,
+            a: -a * w * w * s,
+            x_next: a * (w * (t + dt)).sin(),
+        }
+    }
+
+    #[test]
+    fn a_spring_on_the_swim_wave_pulls_towards_the_wave() {
+        let p = SpringParams {
+            ks_n_per_m: 20_000.0,
+            x0_m: 0.001,
+            amp_m: 0.0,
+            freq_hz: 0.0,
+            rest: RestPoint::Swim,
+        };
+        p.validate().unwrap();
+        let mut s = VirtualSpring::new(p, 0.25);
+        let (dt, w) = (0.0025, std::f64::consts::TAU);
+        let d = drive(0.004, w, 0.1, dt);
+        let pre = s.preview(dt, &d);
+        let (f, f_dot) = s.step(0.002, 0.01, dt, &d);
+        assert!((f - -20_000.0 * (0.002 - 0.001 - d.x)).abs() < 1e-9, "{f}");
+        assert!((f_dot - -20_000.0 * (0.01 - d.v)).abs() < 1e-9, "{f_dot}");
+        assert!((pre.c - 20_000.0 * (0.001 + d.x)).abs() < 1e-9);
+        assert!((pre.c_next - 20_000.0 * (0.001 + d.x_next)).abs() < 1e-9);
+        assert!((pre.c_ddot - 20_000.0 * d.a).abs() < 1e-9);
+        // and its own wave's keys must be zero
+        let own_wave = SpringParams { amp_m: 0.002, ..p };
+        assert_eq!(own_wave.validate().unwrap_err().field, "amp_m");
+    }
+
+    #[test]
+    fn a_change_between_its_own_rest_point_and_the_swim_wave_is_bumpless() {
+        let own = SpringParams {
+            ks_n_per_m: 20_000.0,
+            x0_m: 0.0,
+            amp_m: 0.0,
+            freq_hz: 0.0,
+            rest: RestPoint::Own,
+        };
+        let swim = SpringParams {
+            ks_n_per_m: 40_000.0,
+            rest: RestPoint::Swim,
+            ..own
+        };
+        let (dt, w) = (0.0025, std::f64::consts::TAU);
+        for (from, to) in [(own, swim), (swim, own)] {
+            let mut s = VirtualSpring::new(from, 0.25);
+            let x = |k: usize| 0.003 * (0.7 * k as f64 * dt).sin();
+            let mut last = s.step(x(0), 0.0, dt, &drive(0.005, w, 0.0, dt)).0;
+            let mut worst = 0.0f64;
+            for k in 1..800 {
+                if k == 211 {
+                    s.retarget(to);
+                }
+                let f = s.step(x(k), 0.0, dt, &drive(0.005, w, k as f64 * dt, dt)).0;
+                worst = worst.max((f - last).abs());
+                last = f;
+            }
+            // the wave moves the force by at most 2 pi f Ks A dt = 3.1 N a period
+            assert!(worst < 3.5, "{from:?} -> {to:?}: {worst} N step");
+        }
+    }
+
     #[test]
     fn sinusoid_phase_is_continuous_across_frequency_change() {
         let p = SpringParams {
@@ -246,14 +397,15 @@ mod tests {
             x0_m: 0.0,
             amp_m: 0.004,
             freq_hz: 1.0,
+            rest: RestPoint::Own,
         };
         let mut s = VirtualSpring::new(p, 0.0);
-        let mut last = s.step(0.0, 0.0, 0.0025).0;
+        let mut last = s.step(0.0, 0.0, 0.0025, &RestDrive::default()).0;
         for k in 0..800 {
             if k == 100 {
                 s.retarget(SpringParams { freq_hz: 0.5, ..p });
             }
-            let f = s.step(0.0, 0.0, 0.0025).0;
+            let f = s.step(0.0, 0.0, 0.0025, &RestDrive::default()).0;
             assert!((f - last).abs() < 0.1, "step {k}");
             last = f;
         }

@@ -10,8 +10,8 @@ use crate::model::{LoadParams, PlantParams, N_LINKS};
 
 type Complex64 = Complex<f64>;
 
-/// A spring link's stiffness and rest-position wave `x0 = x0_mm + x0_amp_mm sin(2 pi f t)`, in
-/// the configuration's units.
+/// A spring link's stiffness and rest-position wave `x0 = x0_mm + x0_amp_mm sin(2 pi f t -
+/// lag)`, in the configuration's units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RestWave {
     /// Stiffness, N/m.
@@ -22,6 +22,9 @@ pub struct RestWave {
     pub x0_amp_mm: f64,
     /// Rest position's wave frequency, Hz.
     pub x0_freq_hz: f64,
+    /// Rest position's wave lag against `sin(2 pi f t)`, rad (a spring on the swim wave: its
+    /// link's swim phase).
+    pub lag_rad: f64,
 }
 
 /// How far a spring link's rod swings, mm, in steady state with the other links still: the
@@ -102,7 +105,7 @@ pub fn spring_swing_beside(
     swimming: u8,
 ) -> f64 {
     let ks = l.ks_n_per_m;
-    let wave = Complex64::new(ks * l.x0_amp_mm * 1e-3, 0.0);
+    let wave = Complex64::from_polar(ks * l.x0_amp_mm * 1e-3, -l.lag_rad);
     let push = swim_coupling(plant, swim, swimming, n);
     let at = |f: f64| load_response(plant, n, ks, f);
     let x_m = if (l.x0_freq_hz - swim.freq_hz).abs() < 1e-9 {

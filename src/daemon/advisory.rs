@@ -30,8 +30,10 @@ pub enum Advisory {
         link: usize,
         /// `ks_n_per_m`, N/m.
         ks_n_per_m: f64,
-        /// `x0_freq_hz`, Hz.
+        /// The rest point's frequency: `x0_freq_hz`, or `swim.freq_hz` on the swim wave, Hz.
         x0_freq_hz: f64,
+        /// The rest point follows the swim wave (`x0 = "swim"`).
+        rest_on_swim: bool,
         /// The spring and load's natural frequency, `sqrt(Ks / m) / 2 pi`, Hz.
         natural_hz: f64,
         /// The predicted rod swing about its rest position plus the offset with the other
@@ -100,6 +102,7 @@ impl Advisory {
             link,
             ks_n_per_m,
             x0_freq_hz,
+            rest_on_swim,
             natural_hz,
             still_mm,
             swing_mm,
@@ -134,11 +137,16 @@ impl Advisory {
                  through the chain; "
             )?;
         }
+        let driven = if rest_on_swim {
+            "on the swim wave at swim.freq_hz"
+        } else {
+            "driven at x0_freq_hz"
+        };
         write!(
             f,
-            "the spring and its load resonate at {natural_hz:.2} Hz, x0 driven at \
-             x0_freq_hz = {x0_freq_hz} Hz; past the limit the valve stops driving out and \
-             the spring is not held)"
+            "the spring and its load resonate at {natural_hz:.2} Hz, x0 {driven} = \
+             {x0_freq_hz} Hz; past the limit the valve stops driving out and the spring is \
+             not held)"
         )
     }
 }
@@ -224,28 +232,37 @@ impl Config {
             .fold(0u8, |m, n| m | (1 << n))
     }
 
+    /// The links that move on the swim wave: the swimming position links, and the springs
+    /// whose rest point follows it (nearly the wave, pushing their neighbours alike).
+    fn on_wave(&self) -> u8 {
+        (0..N_LINKS)
+            .filter(|&n| {
+                let l = &self.link[n];
+                l.x0 == crate::control::spring::RestPoint::Swim
+                    && l.spring_runs()
+                    && self.swim.amp_deg[n] > 0.0
+            })
+            .fold(self.swimming(), |m, n| m | (1 << n))
+    }
+
     /// The spring links predicted to swing past the soft limit on `plant`, with the other
     /// links still or beside the swim.
     fn spring_advisories(&self, plant: &PlantParams) -> Vec<Advisory> {
         let limit_mm = self.safety.soft_position_limit_mm;
-        let swimming = self.swimming();
+        let swimming = self.on_wave();
         (0..N_LINKS.min(plant.links.len()))
             // a spring now, or the spring an experiment hands over to when it ends
-            .filter(|&n| {
-                let l = &self.link[n];
-                l.mode == LinkMode::Spring
-                    || (l.mode == LinkMode::Ident
-                        && l.ident.is_some_and(|i| i.then == LinkMode::Spring))
-            })
+            .filter(|&n| self.link[n].spring_runs())
             .filter_map(|n| {
                 let l = &self.link[n];
+                let rw = l.rest_wave(n, &self.swim, plant.links[n].ka_rad_per_m);
                 let still =
-                    |ks: f64| spring_swing(plant, n, ks, l.x0_mm, l.x0_amp_mm, l.x0_freq_hz);
+                    |ks: f64| spring_swing(plant, n, ks, rw.x0_mm, rw.x0_amp_mm, rw.x0_freq_hz);
                 // the larger of the two: the swim may also stop, or cancel part of the wave
                 let swing = |ks: f64| {
                     let at = RestWave {
                         ks_n_per_m: ks,
-                        ..l.rest_wave()
+                        ..rw
                     };
                     spring_swing_beside(plant, n, &at, &self.swim, swimming).max(still(ks).0)
                 };
@@ -256,7 +273,8 @@ impl Config {
                     Advisory::SpringSwingsPastSoftLimit {
                         link: n + 1,
                         ks_n_per_m: l.ks_n_per_m,
-                        x0_freq_hz: l.x0_freq_hz,
+                        x0_freq_hz: rw.x0_freq_hz,
+                        rest_on_swim: l.x0 == crate::control::spring::RestPoint::Swim,
                         natural_hz,
                         still_mm,
                         swing_mm,
@@ -350,7 +368,7 @@ mod tests {
         let free = RestWave {
             ks_n_per_m: 0.0,
             x0_amp_mm: 0.0,
-            ..c.link[2].rest_wave()
+            ..c.link[2].rest_wave(2, &c.swim, plant.links[2].ka_rad_per_m)
         };
         let swing = spring_swing_beside(&plant, 2, &free, &c.swim, c.swimming());
         assert!(swing.is_finite() && swing > 1.0, "{swing}");
@@ -430,7 +448,7 @@ mod tests {
             assert!((f / sim - 1.0).abs() < 0.05, "{ks}: {f} vs {sim}");
             let l = RestWave {
                 ks_n_per_m: ks,
-                ..l.rest_wave()
+                ..l.rest_wave(2, &c.swim, p.links[2].ka_rad_per_m)
             };
             assert!(
                 (spring_swing_beside(&p, 2, &l, &c.swim, 0b1011) - 1e3 * x.norm()).abs() < 1e-9

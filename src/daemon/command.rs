@@ -14,6 +14,7 @@ use super::ident::IdentConfig;
 use crate::contract::LinkMode;
 use crate::control::force::ControllerKind;
 use crate::control::model::LinkEstimates;
+use crate::control::spring::RestPoint;
 use crate::control::swim::SwimParams;
 use crate::model::N_LINKS;
 use crate::validate::InvalidParam;
@@ -37,6 +38,9 @@ pub struct LinkChange {
     pub force_n: Option<f64>,
     /// Position offset (position mode), mm.
     pub position_mm: Option<f64>,
+    /// What the spring's rest point follows; the swim wave sets its own sinusoid's amplitude
+    /// and frequency to 0 unless the same change gives them.
+    pub x0: Option<RestPoint>,
 }
 
 /// What may change in the swim wave; `None` keeps the running value.
@@ -147,6 +151,13 @@ impl LinkChange {
         set(&mut l.x0_freq_hz, self.x0_freq_hz);
         set(&mut l.force_n, self.force_n);
         set(&mut l.position_mm, self.position_mm);
+        if let Some(r) = self.x0 {
+            l.x0 = r;
+            if r == RestPoint::Swim {
+                l.x0_amp_mm = self.x0_amp_mm.unwrap_or(0.0);
+                l.x0_freq_hz = self.x0_freq_hz.unwrap_or(0.0);
+            }
+        }
     }
 }
 
@@ -197,7 +208,11 @@ fn write_link_change(
     num(f, "x0_amp_mm", c.x0_amp_mm)?;
     num(f, "x0_freq_hz", c.x0_freq_hz)?;
     num(f, "force_n", c.force_n)?;
-    num(f, "position_mm", c.position_mm)
+    num(f, "position_mm", c.position_mm)?;
+    if let Some(r) = c.x0 {
+        write!(f, " x0={}", r.name())?;
+    }
+    Ok(())
 }
 
 /// A swim change as the log shows it: each value it gives, per link by 0-based index.
@@ -348,6 +363,46 @@ mod tests {
 
     fn set(link: usize, change: LinkChange) -> Command {
         Command::SetLink { link, change }
+    }
+
+    #[test]
+    fn a_spring_put_on_the_swim_wave_drops_its_own_sinusoid() {
+        let run = example();
+        let on_wave = set(
+            2,
+            LinkChange {
+                x0: Some(RestPoint::Swim),
+                ..LinkChange::default()
+            },
+        );
+        let new = on_wave.apply_to(&run).unwrap().unwrap();
+        let l = &new.link[2];
+        assert_eq!(
+            (l.x0, l.x0_amp_mm, l.x0_freq_hz),
+            (RestPoint::Swim, 0.0, 0.0)
+        );
+        // given in the same change, the sinusoid is validated as given
+        let both = set(
+            2,
+            LinkChange {
+                x0: Some(RestPoint::Swim),
+                x0_amp_mm: Some(2.0),
+                ..LinkChange::default()
+            },
+        );
+        let e = both.decide(&run).unwrap_err().to_string();
+        assert!(e.contains("x0_amp_mm") && e.contains("swim"), "{e}");
+        // and back: its own rest point, the sinusoid as it was left
+        let own = set(
+            2,
+            LinkChange {
+                x0: Some(RestPoint::Own),
+                ..LinkChange::default()
+            },
+        );
+        let back = own.apply_to(&new).unwrap().unwrap();
+        assert_eq!(back.link[2].x0, RestPoint::Own);
+        assert_eq!(on_wave.to_string(), "set link 3: x0=swim");
     }
 
     #[test]

@@ -23,7 +23,7 @@ use crate::control::observer::LoadEstimate;
 use crate::control::pid::{PidParams, PidState};
 use crate::control::position::{PositionInput, PositionParams, PositionState};
 use crate::control::power::{PowerInput, PowerParams, PowerSample, PowerState};
-use crate::control::spring::{SpringParams, VirtualSpring};
+use crate::control::spring::{RestDrive, RestPoint, SpringParams, VirtualSpring};
 use crate::control::swim::SwimWave;
 use crate::control::velocity::{VelocityParams, VelocityState};
 use crate::control::waveform::ForceWave;
@@ -172,6 +172,24 @@ impl LinkParams {
     }
 }
 
+/// What a spring on the swim wave rides on: link `n`'s swim reference as rod motion (the
+/// angle through the linkage, as position mode's reference without its offset); zero for a
+/// spring with its own rest point.
+fn rest_drive(p: &LinkParams, swim: &SwimWave, n: usize, dt: f64) -> RestDrive {
+    if p.spring.rest != RestPoint::Swim {
+        return RestDrive::default();
+    }
+    let ka = p.ka_rad_per_m;
+    let (th0, thd0, thdd0) = swim.angle_ahead(n, 0.0);
+    let (th1, _, _) = swim.angle_ahead(n, dt);
+    RestDrive {
+        x: th0 / ka,
+        v: thd0 / ka,
+        a: thdd0 / ka,
+        x_next: th1 / ka,
+    }
+}
+
 /// The virtual spring's target from the link's configuration (mm to m), validated.
 fn spring_params(c: &LinkConfig) -> Result<SpringParams, InvalidParam> {
     let spring = SpringParams {
@@ -179,6 +197,7 @@ fn spring_params(c: &LinkConfig) -> Result<SpringParams, InvalidParam> {
         x0_m: c.x0_mm * 1e-3,
         amp_m: c.x0_amp_mm * 1e-3,
         freq_hz: c.x0_freq_hz,
+        rest: c.x0,
     };
     spring.validate()?;
     Ok(spring)
@@ -609,7 +628,8 @@ impl LinkState {
             }
             LinkMode::Ident => (self.ident_command(p, x, (dt, elapsed), out), None),
             LinkMode::Force | LinkMode::Spring => {
-                let (u, r) = self.force_command(p, inp, arc_in, v, dt, out);
+                let drive = rest_drive(p, swim, n, dt);
+                let (u, r) = self.force_command(p, inp, arc_in, (v, drive), dt, out);
                 (u, Some(r))
             }
         }
@@ -677,13 +697,16 @@ impl LinkState {
         p: &LinkParams,
         inp: &LinkInput,
         arc_in: ArcInput,
-        v: f64,
+        (v, drive): (f64, RestDrive),
         dt: f64,
         out: &mut LinkOut,
     ) -> (f64, f64) {
         let (f, x) = out.meas;
         let (preview, (r, rd)) = if self.mode == LinkMode::Spring {
-            (self.spring.preview(dt), self.spring.step(x, v, dt))
+            (
+                self.spring.preview(dt, &drive),
+                self.spring.step(x, v, dt, &drive),
+            )
         } else {
             (p.force_wave.preview(inp.t, dt), p.force_wave.value(inp.t))
         };
@@ -731,7 +754,13 @@ impl LinkState {
         (t, supply_pa, elapsed): (f64, f64, f64),
     ) -> PowerSample {
         let (arc_runs, phase) = match self.mode {
-            LinkMode::Spring => (p.kind == ControllerKind::Arc, self.spring.phase()),
+            LinkMode::Spring => (
+                p.kind == ControllerKind::Arc,
+                match p.spring.rest {
+                    RestPoint::Swim => swim.phase(n),
+                    RestPoint::Own => self.spring.phase(),
+                },
+            ),
             LinkMode::Force => (p.kind == ControllerKind::Arc, p.force_wave.phase(t)),
             LinkMode::Position => (self.over_force, swim.phase(n)),
             LinkMode::Off | LinkMode::Ident => (false, None),

@@ -15,6 +15,7 @@ use crate::contract::LinkMode;
 use crate::control::coupling::CouplingParams;
 use crate::control::design::{hold_gains, link_model, nominal_estimates, position_gains};
 use crate::control::inverse::InverseDynamics;
+use crate::control::spring::RestPoint;
 use crate::control::swim::SwimParams;
 use crate::model::presets::{self, PlantError};
 use crate::model::{PlantParams, N_LINKS};
@@ -66,8 +67,14 @@ impl Params {
         let plant = presets::load(&cfg.plant)?;
         check_plant(cfg, &plant)?;
         for (n, l) in cfg.link.iter().enumerate() {
-            if l.mode == LinkMode::Position {
-                check_excursion(cfg, n, plant.links[n].ka_rad_per_m)?;
+            let ka = plant.links[n].ka_rad_per_m;
+            match l.mode {
+                LinkMode::Position => check_excursion(cfg, n, ka, ("position_mm", l.position_mm))?,
+                // a spring on the swim wave, now or once an experiment hands over to it
+                _ if l.x0 == RestPoint::Swim && l.spring_runs() => {
+                    check_excursion(cfg, n, ka, ("x0_mm", l.x0_mm))?
+                }
+                _ => {}
             }
         }
         Self::assemble(cfg, &plant, &[LinkStudy::DAEMON; N_LINKS])
@@ -172,10 +179,17 @@ fn check_plant(cfg: &Config, plant: &crate::model::PlantParams) -> Result<(), In
     Ok(())
 }
 
-fn check_excursion(cfg: &Config, n: usize, ka_rad_per_m: f64) -> Result<(), InvalidParam> {
+/// Link `n`'s swim wave as rod travel, around its `offset` (the key and its value, mm), stays
+/// inside the soft position limit.
+fn check_excursion(
+    cfg: &Config,
+    n: usize,
+    ka_rad_per_m: f64,
+    (offset_key, offset_mm): (&str, f64),
+) -> Result<(), InvalidParam> {
     let soft = cfg.safety.soft_position_limit_mm;
     let swing_mm = cfg.swim.amp_deg[n].to_radians() / ka_rad_per_m * 1e3;
-    let room = soft - cfg.link[n].position_mm.abs();
+    let room = soft - offset_mm.abs();
     if swing_mm <= room {
         Ok(())
     } else {
@@ -183,7 +197,7 @@ fn check_excursion(cfg: &Config, n: usize, ka_rad_per_m: f64) -> Result<(), Inva
             format!("swim.amp_deg[{n}]"),
             cfg.swim.amp_deg[n],
             format!(
-                "at most {:.2} deg on link {}: its swing {swing_mm:.2} mm plus |position_mm| \
+                "at most {:.2} deg on link {}: its swing {swing_mm:.2} mm plus |{offset_key}| \
                  must stay inside the soft position limit {soft} mm",
                 (room.max(0.0) * 1e-3 * ka_rad_per_m).to_degrees(),
                 n + 1

@@ -18,6 +18,7 @@ use crate::contract::controller_of;
 use crate::contract::LinkMode;
 use crate::control::excitation::{ExcitationConfig, Signal};
 use crate::control::model::{Estimates, Identified, LinkEstimates};
+use crate::control::spring::RestPoint;
 use crate::daemon::command::{Command, LinkChange, Rejected, SwimChange};
 use crate::daemon::ident::IdentConfig;
 use crate::model::N_LINKS;
@@ -47,7 +48,7 @@ const IDENT_FIELDS: usize = 7;
 const ESTIMATE_FIELDS: usize = 9;
 
 /// Indices into [`CommandRequest::values`] of a set-link request.
-const SET_FIELDS: usize = 6;
+const SET_FIELDS: usize = 7;
 
 /// A request on the wire (and, as JSON, over zenoh: `finforce::remote`).
 #[derive(
@@ -70,7 +71,8 @@ pub struct CommandRequest {
     pub present: u32,
     /// Padding.
     pub _pad: u32,
-    /// Set: ks N/m, x0 mm, x0 amplitude mm, x0 frequency Hz, force N, position mm.
+    /// Set: ks N/m, x0 mm, x0 amplitude mm, x0 frequency Hz, force N, position mm, the rest
+    /// point's code (`RestPoint::code`).
     /// Swim: frequency Hz, amplitude deg x4, phase deg x4.
     /// Ident: amplitude, f0 Hz, f1 Hz, amplitude at f1, step s, duration s, excursion mm.
     /// Estimates: area m^2, Kt, Ps Pa, volume m^3, bulk modulus Pa, overlap, spool Hz, spool
@@ -294,6 +296,7 @@ impl CommandRequest {
             ch.x0_freq_hz,
             ch.force_n,
             ch.position_mm,
+            ch.x0.map(|r| f64::from(r.code())),
         ]);
         self.kind = KIND_SET;
         self.link = wire_link(link);
@@ -371,6 +374,16 @@ impl CommandRequest {
                 None => return bad(format!("unknown controller code {c}")),
             },
         };
+        let x0 = match opt(p, 6, v) {
+            None => None,
+            Some(c) => match (c.fract() == 0.0 && (0.0..256.0).contains(&c))
+                .then(|| RestPoint::from_code(c as u8))
+                .flatten()
+            {
+                Some(r) => Some(r),
+                None => return bad(format!("unknown rest-point code {c}")),
+            },
+        };
         Ok(Command::SetLink {
             link: usize::from(self.link) - 1,
             change: LinkChange {
@@ -382,6 +395,7 @@ impl CommandRequest {
                 x0_freq_hz: opt(p, 3, v),
                 force_n: opt(p, 4, v),
                 position_mm: opt(p, 5, v),
+                x0,
             },
         })
     }
@@ -758,6 +772,24 @@ mod tests {
     }
 
     #[test]
+    fn an_unknown_rest_point_code_is_malformed() {
+        let mut r = CommandRequest::encode(&Command::SetLink {
+            link: 1,
+            change: LinkChange {
+                x0: Some(RestPoint::Swim),
+                ..LinkChange::default()
+            },
+        });
+        for bad in [2.0, 0.5, -1.0, f64::NAN, 1e300] {
+            r.values[6] = bad;
+            assert!(
+                matches!(r.decode(), Err(Rejected::Malformed(m)) if m.contains("rest-point")),
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
     fn every_command_survives_the_wire() {
         roundtrip(Command::EStop);
         roundtrip(Command::Reset { mask: 0b0100 });
@@ -772,6 +804,15 @@ mod tests {
                 ..LinkChange::default()
             },
         });
+        for x0 in RestPoint::ALL {
+            roundtrip(Command::SetLink {
+                link: 1,
+                change: LinkChange {
+                    x0: Some(x0),
+                    ..LinkChange::default()
+                },
+            });
+        }
         roundtrip(Command::SetLink {
             link: 0,
             change: LinkChange {

@@ -36,6 +36,13 @@ pub struct LinkFigures {
     pub force_peak_over_rms: f64,
     /// Share of cycles the gate saturated the valve.
     pub saturation_fraction: f64,
+    /// Share of cycles the gate's soft position limit stopped the valve driving outwards.
+    pub soft_limit_fraction: f64,
+    /// Mean mechanical power into the load, `F v`, W (the daemon's own figure: the load cell
+    /// and its velocity estimate).
+    pub mean_mech_w: f64,
+    /// Mean hydraulic power drawn, `Ps |q|`, W (the daemon's figure).
+    pub mean_hydraulic_w: f64,
     /// RMS valve step per cycle.
     pub u_rms_step: f64,
     /// Largest valve step per cycle.
@@ -63,6 +70,9 @@ struct Acc {
     sf: f64,
     peak_f: f64,
     sat: usize,
+    soft: usize,
+    mech: f64,
+    hydraulic: f64,
     du2: f64,
     du_max: f64,
     n: usize,
@@ -76,6 +86,9 @@ impl Acc {
         self.sf += f * f;
         self.peak_f = self.peak_f.max(f.abs());
         self.sat += usize::from(o.flags.saturated);
+        self.soft += usize::from(o.flags.position_limited);
+        self.mech += o.power.mech_w;
+        self.hydraulic += o.power.hydraulic_w;
         let du = (o.u - last_u).abs();
         self.du2 += du * du;
         self.du_max = self.du_max.max(du);
@@ -99,6 +112,9 @@ impl Acc {
             rms_force_n: rms_f,
             force_peak_over_rms: self.peak_f / rms_f.max(1e-12),
             saturation_fraction: self.sat as f64 / m,
+            soft_limit_fraction: self.soft as f64 / m,
+            mean_mech_w: self.mech / m,
+            mean_hydraulic_w: self.hydraulic / m,
             u_rms_step: (self.du2 / m).sqrt(),
             u_max_step: self.du_max,
             fault: fault.map(|f| f.0),

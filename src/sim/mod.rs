@@ -11,6 +11,7 @@ pub mod output;
 pub mod over_can;
 pub mod scenario;
 pub mod sweep;
+pub mod tail;
 
 pub use closed_loop::{run, run_on, Run, SimError};
 pub use metrics::{Metrics, Sample};

@@ -20,6 +20,7 @@ use anyhow::{bail, Result};
 use clap::{Args, Parser, Subcommand};
 use finforce::contract::LinkMode;
 use finforce::control::force::ControllerKind;
+use finforce::control::spring::RestPoint;
 use finforce::daemon::command::{Command, LinkChange, SwimChange};
 use finforce::ipc::command_service::CommandReply;
 use finforce::ipc::CycleState;
@@ -136,9 +137,10 @@ struct SetArgs {
     /// Virtual spring constant, N/m.
     #[arg(long)]
     ks: Option<f64>,
-    /// Spring rest position, mm.
-    #[arg(long, allow_hyphen_values = true)]
-    x0: Option<f64>,
+    /// Spring rest position, mm; or what the rest point follows: `swim` (the link's swim
+    /// wave, plus the rest position; the rest point's own sinusoid goes to 0) or `own`.
+    #[arg(long, allow_hyphen_values = true, value_parser = parse_x0)]
+    x0: Option<X0Arg>,
     /// Rest-position sinusoid amplitude, mm.
     #[arg(long)]
     x0_amp_mm: Option<f64>,
@@ -192,6 +194,25 @@ pub(crate) fn bounded_seconds(s: &str, max: f64) -> Result<f64, String> {
     } else {
         Err(format!("{s} s: must be more than 0 and at most {max} s"))
     }
+}
+
+/// `--x0`: a rest position, or what the rest point follows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum X0Arg {
+    /// The rest position, mm.
+    Mm(f64),
+    /// What it follows.
+    Rest(RestPoint),
+}
+
+fn parse_x0(s: &str) -> Result<X0Arg, String> {
+    if let Some(r) = RestPoint::ALL.into_iter().find(|r| r.name() == s) {
+        return Ok(X0Arg::Rest(r));
+    }
+    s.parse::<f64>().map(X0Arg::Mm).map_err(|_| {
+        let names: Vec<&str> = RestPoint::ALL.iter().map(|r| r.name()).collect();
+        format!("a rest position in mm, or one of {}", names.join(", "))
+    })
 }
 
 fn parse_mode(s: &str) -> Result<LinkMode, String> {
@@ -349,8 +370,9 @@ fn set(a: &SetArgs) -> Result<()> {
     // unknown links go to the daemon too, which names them (1-based)
     let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
     if let Some(f) = &a.estimates {
-        let others = [a.ks, a.x0, a.x0_amp_mm, a.x0_freq, a.force, a.position];
-        if a.mode.is_some() || a.controller.is_some() || others.iter().any(Option::is_some) {
+        let others = [a.ks, a.x0_amp_mm, a.x0_freq, a.force, a.position];
+        let other_given = a.mode.is_some() || a.controller.is_some() || a.x0.is_some();
+        if other_given || others.iter().any(Option::is_some) {
             bail!("--estimates goes alone: send the other changes with another finctl set");
         }
         let est = finforce::daemon::config::load_estimates(f)?;
@@ -361,11 +383,18 @@ fn set(a: &SetArgs) -> Result<()> {
         mode: a.mode,
         controller: a.controller,
         ks_n_per_m: a.ks,
-        x0_mm: a.x0,
+        x0_mm: match a.x0 {
+            Some(X0Arg::Mm(v)) => Some(v),
+            _ => None,
+        },
         x0_amp_mm: a.x0_amp_mm,
         x0_freq_hz: a.x0_freq,
         force_n: a.force,
         position_mm: a.position,
+        x0: match a.x0 {
+            Some(X0Arg::Rest(r)) => Some(r),
+            _ => None,
+        },
     };
     let r = command(&Command::SetLink { link, change }, a.timeout)?;
     show_applied(&r, Some(a.link))

@@ -103,11 +103,40 @@ enum Cmd {
     /// Run a scenario's spring over a grid of stiffness and frequency (in parallel) and map
     /// its tracking, power, work per cycle and efficiency: sweep.csv and sweep.png.
     Sweep(Box<sweep::SweepArgs>),
+    /// Write a finforced configuration of the whole tail on the swim wave: every link an
+    /// `arc` spring whose rest point follows the wave (`x0 = "swim"`), each stiffness a factor
+    /// of the link's resonant stiffness at the swim frequency; or every link in position mode on
+    /// the same wave. Run it with `finsim config`, or on the vehicle.
+    Tail(Box<TailArgs>),
     /// Print a plant preset as TOML (a starting point for --plant FILE.toml).
     Plant {
         /// Preset name.
         name: String,
     },
+}
+
+#[derive(clap::Args)]
+struct TailArgs {
+    /// The configuration it starts from (default: the annotated example).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// spring (every link a spring on the wave) or position (every link swims it).
+    #[arg(long, default_value = "spring")]
+    mode: String,
+    /// Swim frequency, Hz.
+    #[arg(long, default_value_t = 1.0)]
+    freq: f64,
+    /// Each link's stiffness as a factor of its resonant stiffness at the swim frequency
+    /// (`m_eff (2 pi f)^2`).
+    #[arg(long, default_value_t = 1.0)]
+    factor: f64,
+    /// Write the springs although they are predicted to swing past the soft position limit
+    /// (each link's `allow_past_soft_limit = true`); refused otherwise.
+    #[arg(long)]
+    allow_past_soft_limit: bool,
+    /// The configuration file to write (never over an existing file).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -365,6 +394,63 @@ fn set_timing(s: &mut Scenario, a: &RunArgs) {
     }
 }
 
+/// `finsim tail`: the whole-tail configuration, validated and built as finforced would, then
+/// written.
+fn tail(a: &TailArgs) -> Result<()> {
+    use finforce::contract::LinkMode;
+    let mode = match a.mode.as_str() {
+        "spring" => LinkMode::Spring,
+        "position" => LinkMode::Position,
+        m => bail!("--mode {m}: spring or position"),
+    };
+    if !(a.freq.is_finite() && a.freq > 0.0) {
+        bail!("--freq {}: a swim frequency above 0 Hz", a.freq);
+    }
+    if !(a.factor.is_finite() && a.factor > 0.0) {
+        bail!("--factor {}: a factor above 0", a.factor);
+    }
+    let base = match &a.config {
+        Some(p) => finforce::daemon::config::Config::load(p)?,
+        None => finforce::daemon::config::Config::example(),
+    };
+    let plant = presets::load(&base.plant)?;
+    let mut cfg = finforce::sim::tail::tail_config(&base, &plant, mode, a.freq, a.factor);
+    for l in &mut cfg.link {
+        l.allow_past_soft_limit |= a.allow_past_soft_limit && mode == LinkMode::Spring;
+    }
+    let at = format!("--freq {} --factor {}", a.freq, a.factor);
+    finforce::daemon::cycle::Params::build(&cfg).map_err(|e| anyhow!("{at}: {e}"))?;
+    cfg.refuse_swing()
+        .map_err(|e| anyhow!("{at}: {e} (finsim tail: --allow-past-soft-limit)"))?;
+    for adv in cfg.advisories() {
+        eprintln!("finsim: note: {adv}");
+    }
+    let text = toml::to_string(&cfg)?;
+    let mut f =
+        std::fs::File::create_new(&a.out).with_context(|| format!("--out {}", a.out.display()))?;
+    std::io::Write::write_all(&mut f, text.as_bytes())
+        .with_context(|| format!("--out {}", a.out.display()))?;
+    for (n, l) in cfg.link.iter().enumerate() {
+        match mode {
+            LinkMode::Spring => {
+                let resonant = finforce::sim::tail::resonant_ks(&plant, n, a.freq);
+                outln!(
+                    "link {}: spring on the wave, ks_n_per_m = {:.0} ({:.2} x its resonant {:.0} at {} Hz{})",
+                    n + 1,
+                    l.ks_n_per_m,
+                    l.ks_n_per_m / resonant,
+                    resonant,
+                    a.freq,
+                    if l.ks_n_per_m < a.factor * resonant { ", held to safety.ks_max_n_per_m" } else { "" }
+                )?
+            }
+            _ => outln!("link {}: position on the wave", n + 1)?,
+        }
+    }
+    outln!("wrote {}", a.out.display())?;
+    Ok(())
+}
+
 fn config_run(
     path: &std::path::Path,
     duration: f64,
@@ -396,14 +482,17 @@ fn config_run(
                 .rms_error_pct
                 .map_or("no reference".to_string(), |p| format!("{p:.2} %"));
             outln!(
-                "link {} {:8} RMS error {:.3} {unit} of {:.3} ({pct}), rod force peak/RMS {:.2}, saturated {:.1} %, RMS du {:.4}",
+                "link {} {:8} RMS error {:.3} {unit} of {:.3} ({pct}), rod force peak/RMS {:.2}, saturated {:.1} %, at the soft limit {:.1} %, RMS du {:.4}, power {:.2} W of {:.1} W drawn",
                 n + 1,
                 l.mode,
                 l.rms_error * k,
                 l.rms_reference * k,
                 l.force_peak_over_rms,
                 100.0 * l.saturation_fraction,
-                l.u_rms_step
+                100.0 * l.soft_limit_fraction,
+                l.u_rms_step,
+                l.mean_mech_w,
+                l.mean_hydraulic_w
             )?;
             if let (Some(f), Some(at)) = (l.fault, l.fault_at_s) {
                 outln!(
@@ -596,6 +685,7 @@ fn main() -> ExitCode {
             Err(e) => Err(e),
         },
         Cmd::Sweep(a) => sweep::sweep(&a),
+        Cmd::Tail(a) => tail(&a),
         Cmd::Loop { plant, link, rate } => loop_report(&plant, link, rate),
         Cmd::Plant { name } => presets::preset(&name)
             .ok_or_else(|| anyhow!("unknown preset '{name}': one of {:?}", presets::PRESETS))

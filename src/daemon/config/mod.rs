@@ -11,6 +11,7 @@ use thiserror::Error;
 use super::ident::IdentConfig;
 use crate::control::force::ControllerKind;
 use crate::control::model::LinkEstimates;
+use crate::control::spring::RestPoint;
 use crate::control::swim::SwimParams;
 use crate::control::waveform::{ForceWave, WaveShape};
 use crate::model::N_LINKS;
@@ -118,6 +119,12 @@ pub struct LinkConfig {
     /// Spring rest-position sinusoid frequency, Hz.
     #[serde(default)]
     pub x0_freq_hz: f64,
+    /// What the spring's rest point follows: `"own"`, `x0_mm` plus its own sinusoid, or
+    /// `"swim"`, `x0_mm` plus the link's swim wave (`[swim]`'s amplitude and phase through the
+    /// linkage, as position mode's reference), so that springs on every link swim the
+    /// travelling wave; with `"swim"`, `x0_amp_mm` and `x0_freq_hz` are 0.
+    #[serde(default)]
+    pub x0: RestPoint,
     /// Force reference in force mode (the constant part when a wave is set), N.
     #[serde(default)]
     pub force_n: f64,
@@ -565,14 +572,36 @@ impl Config {
 }
 
 impl LinkConfig {
-    /// Its stiffness and rest-position wave, as the swing predictions take them.
-    pub fn rest_wave(&self) -> crate::control::swing::RestWave {
+    /// Its stiffness and rest-position wave, as the swing predictions take them: its own, or
+    /// (`x0 = "swim"`) link `n`'s swim wave through the linkage `ka_rad_per_m`.
+    pub fn rest_wave(
+        &self,
+        n: usize,
+        swim: &SwimParams,
+        ka_rad_per_m: f64,
+    ) -> crate::control::swing::RestWave {
+        let (x0_amp_mm, x0_freq_hz, lag_rad) = match self.x0 {
+            RestPoint::Own => (self.x0_amp_mm, self.x0_freq_hz, 0.0),
+            RestPoint::Swim => (
+                swim.amp_deg[n].to_radians() / ka_rad_per_m * 1e3,
+                swim.freq_hz,
+                swim.phase_deg[n].to_radians(),
+            ),
+        };
         crate::control::swing::RestWave {
             ks_n_per_m: self.ks_n_per_m,
             x0_mm: self.x0_mm,
-            x0_amp_mm: self.x0_amp_mm,
-            x0_freq_hz: self.x0_freq_hz,
+            x0_amp_mm,
+            x0_freq_hz,
+            lag_rad,
         }
+    }
+
+    /// Whether it runs a spring: in spring mode, or in an experiment that hands over to one.
+    pub fn spring_runs(&self) -> bool {
+        self.mode == LinkMode::Spring
+            || (self.mode == LinkMode::Ident
+                && self.ident.is_some_and(|i| i.then == LinkMode::Spring))
     }
 
     /// Force mode's reference.
@@ -609,6 +638,20 @@ impl LinkConfig {
             ));
         }
         in_range("x0_freq_hz", self.x0_freq_hz, 0.0, 5.0)?;
+        if self.x0 == RestPoint::Swim {
+            for (key, v) in [
+                ("x0_amp_mm", self.x0_amp_mm),
+                ("x0_freq_hz", self.x0_freq_hz),
+            ] {
+                if v != 0.0 {
+                    return Err(InvalidParam::new(
+                        key,
+                        v,
+                        "0 with x0 = \"swim\" (the rest point follows the swim wave)",
+                    ));
+                }
+            }
+        }
         positive("force_limit_n", self.force_limit_n, 4000.0)?;
         self.force_wave().validate(self.force_limit_n)?;
         in_range(

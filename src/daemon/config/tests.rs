@@ -265,3 +265,53 @@ fn wrong_types_and_modes_are_named() {
     let e = err(&with("rate_hz = 400.0", "rate_hz = \"fast\""));
     assert!(e.contains("rate_hz"), "{e}");
 }
+
+#[test]
+fn a_rest_point_on_the_swim_wave_takes_no_sinusoid_of_its_own() {
+    let on_wave = "x0_mm = 0.0\nx0 = \"swim\"\nx0_amp_mm = 0.0\nx0_freq_hz = 0.0";
+    let text = with("x0_mm = 0.0\nx0_amp_mm = 4.14\nx0_freq_hz = 1.0", on_wave);
+    let c = Config::from_toml(&text, "t.toml").unwrap();
+    assert_eq!(c.link[2].x0, RestPoint::Swim);
+    let p = crate::daemon::cycle::Params::build(&c).unwrap();
+    assert_eq!(p.links[2].spring.rest, RestPoint::Swim);
+    for (key, line) in [
+        (
+            "x0_amp_mm",
+            "x0_mm = 0.0\nx0 = \"swim\"\nx0_amp_mm = 4.14\nx0_freq_hz = 0.0",
+        ),
+        (
+            "x0_freq_hz",
+            "x0_mm = 0.0\nx0 = \"swim\"\nx0_amp_mm = 0.0\nx0_freq_hz = 1.0",
+        ),
+    ] {
+        let e = err(&with(
+            "x0_mm = 0.0\nx0_amp_mm = 4.14\nx0_freq_hz = 1.0",
+            line,
+        ));
+        assert!(e.contains(key) && e.contains("x0 = \"swim\""), "{e}");
+    }
+    let e = err(&with("x0_mm = 0.0\n", "x0_mm = 0.0\nx0 = \"wave\"\n"));
+    assert!(e.contains("own") && e.contains("swim"), "{e}");
+}
+
+#[test]
+fn a_spring_on_the_swim_wave_must_swing_inside_the_soft_limit() {
+    // link 3 on a 30 deg wave: about 15.5 mm of rod travel against the 13 mm soft limit
+    let text = with(
+        "x0_mm = 0.0\nx0_amp_mm = 4.14\nx0_freq_hz = 1.0",
+        "x0 = \"swim\"",
+    )
+    .replacen(
+        "amp_deg = [4.0, 6.0, 0.0, 12.0]",
+        "amp_deg = [4.0, 6.0, 30.0, 12.0]",
+        1,
+    );
+    let c = Config::from_toml(&text, "t.toml").unwrap();
+    let e = crate::daemon::cycle::Params::build(&c)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("swim.amp_deg[2]") && e.contains("|x0_mm|"),
+        "{e}"
+    );
+}
