@@ -161,6 +161,30 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "--freq 0",
         ),
         (
+            vec![
+                "sweep", "--tail", "--ks", "1000", "--freq", "1", "--out", "/tmp/x",
+            ],
+            "--ks",
+        ),
+        (
+            vec![
+                "sweep", "--tail", "--link", "2", "--freq", "1", "--out", "/tmp/x",
+            ],
+            "--link",
+        ),
+        (
+            vec![
+                "sweep", "--factor", "1", "--ks", "1000", "--freq", "1", "--out", "/tmp/x",
+            ],
+            "--tail",
+        ),
+        (
+            vec![
+                "sweep", "--tail", "--factor", "0", "--freq", "1", "--out", "/tmp/x",
+            ],
+            "--factor 0",
+        ),
+        (
             vec!["tail", "--factor", "nan", "--out", "/tmp/x.toml"],
             "--factor NaN",
         ),
@@ -794,5 +818,46 @@ fn tail_writes_a_whole_tail_configuration_that_runs_and_never_overwrites() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--out"));
     assert_eq!(std::fs::read(&out).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sweep_tail_maps_the_whole_tail_beside_position_mode() {
+    let dir = std::env::temp_dir().join(format!("finsim-tail-sweep-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_str().unwrap();
+    let args = [
+        "sweep",
+        "--tail",
+        "--factor",
+        "0.5:2:2",
+        "--freq",
+        "1",
+        "--periods",
+        "2",
+        "--out",
+        out,
+    ];
+    let o = finsim(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        said.contains("most efficient spring tail") && said.contains("position mode"),
+        "{said}"
+    );
+    let csv = std::fs::read_to_string(dir.join("tail.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    // a header, two spring points, position mode at the one frequency
+    assert_eq!(rows.len(), 4, "{csv}");
+    assert!(
+        rows[0].starts_with("mode,factor,freq_hz,mech_w,hydraulic_w,efficiency,stable,ks1_n_per_m")
+    );
+    assert_eq!(rows.iter().filter(|r| r.starts_with("spring,")).count(), 2);
+    assert!(rows[3].starts_with("position,,1,"), "{}", rows[3]);
+    assert!(dir.join("tail.png").is_file());
+    // never over a finished sweep
+    let o = finsim(&args);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("exists"));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,7 +3,7 @@ import csv
 import math
 import sys
 
-CSV, OUT = sys.argv[1:3]
+CSV, OUT, TAIL = sys.argv[1:4]
 rows = list(csv.DictReader(open(CSV)))
 for r in rows:
     for k, v in r.items():
@@ -94,6 +94,78 @@ lines += [
     + (f" At {freqs[-1]:.2f} Hz no spring of the grid is resonant (the stiffest resonates at "
        f"{max(r['spring_resonance_hz'] for r in rows):.2f} Hz) and every point is inefficient."
        if max(r["spring_resonance_hz"] for r in rows) < freqs[-1] else ""),
+]
+# the whole tail: every link a spring on the swim wave, against position mode on the same wave
+tail = list(csv.DictReader(open(TAIL)))
+for r in tail:
+    for k, v in r.items():
+        if k == "stable":
+            r[k] = v == "true"
+        elif k not in ("mode",):
+            r[k] = float(v) if v != "" else None
+N = 4
+tail_freqs = sorted({r["freq_hz"] for r in tail})
+tail_factors = sorted({r["factor"] for r in tail if r["mode"] == "spring"})
+
+
+def worst(r, key):
+    return max(r[f"{key}{n}_pct"] for n in range(1, N + 1))
+
+
+def mean(r, key):
+    return sum(r[f"{key}{n}_pct"] for n in range(1, N + 1)) / N
+
+
+lines += [
+    "",
+    "## The whole tail as springs",
+    "",
+    "Written from a second command:",
+    "",
+    f"    finsim sweep --tail --factor {tail_factors[0]:g}:{tail_factors[-1]:g}:{len(tail_factors)} "
+    f"--freq {tail_freqs[0]:g}:{tail_freqs[-1]:g}:{len(tail_freqs)} --out DIR",
+    "",
+    "Each point is a finforced configuration (`finsim tail` writes the same one) run by `finsim config`: the "
+    "example's swim wave (amplitudes 4, 6, 8 and 12 degrees, 45 degrees of lag a link) at the frequency, and every "
+    "link an `arc` spring whose rest point rides the wave (`x0 = \"swim\"`), link `n` at the factor times its "
+    "resonant stiffness `meff_n (2 pi f)^2` (held to `safety.ks_max_n_per_m`, 100 kN/m: the root link's "
+    "resonant stiffness passes it above about 1.1 Hz). Beside each frequency, the same wave swum by all four links "
+    "in position mode (their loop over `arc`, 3 Hz). Figures over 4 periods after 5 s; power is the daemon's "
+    "own, summed over the four links. The wave error is how far a link's rod strays from its wave (RMS, % of the "
+    "wave's RMS): 100 % is a link that does not move.",
+    "",
+    "![whole-tail maps](img/efficiency-tail.png)",
+    "",
+    "The spring tail nearest the wave at each frequency is the one whose four links stray least on average "
+    "(the mean of their wave errors).",
+    "",
+    "| frequency Hz | position: hydraulic W | mech W | mean / worst wave error % | nearest spring tail: factor | "
+    "mean / worst wave error % | hydraulic W | mech W | worst force error % |",
+    "|---|---|---|---|---|---|---|---|---|",
+]
+for f in tail_freqs:
+    pos = next(r for r in tail if r["mode"] == "position" and r["freq_hz"] == f)
+    springs = [r for r in tail if r["mode"] == "spring" and r["freq_hz"] == f and r["stable"]]
+    near = min(springs, key=lambda r: mean(r, "wave"))
+    lines.append(
+        f"| {f:.2f} | {pos['hydraulic_w']:.1f} | {pos['mech_w']:.2f} | {mean(pos, 'wave'):.1f} / "
+        f"{worst(pos, 'wave'):.1f} | {near['factor']:.2f} | {mean(near, 'wave'):.0f} / {worst(near, 'wave'):.0f} | "
+        f"{near['hydraulic_w']:.1f} | {near['mech_w']:.2f} | {worst(near, 'err'):.1f} |"
+    )
+best_wave = min((r for r in tail if r["mode"] == "spring" and r["stable"]), key=lambda r: mean(r, "wave"))
+pos_ok = [r for r in tail if r["mode"] == "position" and worst(r, "wave") < 20]
+lines += [
+    "",
+    "**The answer so far: no spring tail of this rule swims the wave.** Position mode follows it within "
+    f"{max(worst(r, 'wave') for r in pos_ok):.0f} % up to {max(r['freq_hz'] for r in pos_ok):.2f} Hz. The spring "
+    f"tail nearest the wave anywhere on the grid strays {mean(best_wave, 'wave'):.0f} % on average and "
+    f"{worst(best_wave, 'wave'):.0f} % on its worst link (factor {best_wave['factor']:.2f} at "
+    f"{best_wave['freq_hz']:.2f} Hz). Soft springs draw little power "
+    "because they barely move the tail (a wave error near 100 %), and stiff ones swing their light aft links "
+    "past the wave and into the soft position limit (link 4 most). So where a spring tail draws less hydraulic "
+    "power than position mode, it does so by not swimming the wave; the comparison of cost at equal motion "
+    "needs per-link stiffnesses chosen for the motion (not one factor of each link's resonance), and force "
+    "tracking that meets its goal on every link (the worst link's error above is far from 1 %).",
 ]
 lines += [
     "",

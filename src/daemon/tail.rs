@@ -97,6 +97,11 @@ impl TailController {
         &self.links[n]
     }
 
+    /// The swim wave as it runs (bumpless across changes).
+    pub fn swim(&self) -> &SwimWave {
+        &self.swim
+    }
+
     /// The last supply pressure that passed its checks, Pa (NaN before the first).
     pub fn supply_pa(&self) -> f64 {
         self.supply_pa

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::SimError;
 use crate::contract::LinkMode;
+use crate::control::spring::RestPoint;
 use crate::daemon::config::Config;
 use crate::daemon::cycle::{BuildError, CycleInput, Params, TailController};
 use crate::daemon::link::LinkOut;
@@ -34,6 +35,10 @@ pub struct LinkFigures {
     pub rms_force_n: f64,
     /// Peak over RMS rod force (a sine: 1.41).
     pub force_peak_over_rms: f64,
+    /// How far the rod strays from its swim wave (the link's angle through the linkage plus
+    /// its offset: `position_mm`, or a spring's `x0_mm`), RMS % of the wave's RMS; `None` for a
+    /// link not on the wave (no amplitude, a force link, a spring with its own rest point).
+    pub wave_error_pct: Option<f64>,
     /// Share of cycles the gate saturated the valve.
     pub saturation_fraction: f64,
     /// Share of cycles the gate's soft position limit stopped the valve driving outwards.
@@ -71,6 +76,8 @@ struct Acc {
     peak_f: f64,
     sat: usize,
     soft: usize,
+    /// Sums of (rod - wave)^2 and wave^2, m^2, when the link is on the wave.
+    wave: Option<(f64, f64)>,
     mech: f64,
     hydraulic: f64,
     du2: f64,
@@ -111,6 +118,9 @@ impl Acc {
             peak_force_n: self.peak_f,
             rms_force_n: rms_f,
             force_peak_over_rms: self.peak_f / rms_f.max(1e-12),
+            wave_error_pct: self
+                .wave
+                .and_then(|(e, r)| (r > 0.0).then(|| 100.0 * (e / r).sqrt())),
             saturation_fraction: self.sat as f64 / m,
             soft_limit_fraction: self.soft as f64 / m,
             mean_mech_w: self.mech / m,
@@ -147,6 +157,7 @@ pub fn run_config(
     for k in 0..steps {
         let t = k as f64 * dt;
         let meas = plant.measure(&st, &mut rng);
+        let wave = wave_positions(&tail);
         let outs = tail.step(&CycleInput::measured(&meas)).outs;
         for (n, f) in faults.iter_mut().enumerate() {
             if f.is_none() {
@@ -162,6 +173,11 @@ pub fn run_config(
                     f
                 };
                 acc[n].add(&outs[n], truth, f, last_u[n]);
+                if let Some(w) = wave[n] {
+                    let (e, r) = acc[n].wave.get_or_insert((0.0, 0.0));
+                    *e += (st.x(n) - w).powi(2);
+                    *r += (w - wave_offset(&tail, n)).powi(2);
+                }
             }
         }
         last_u = outs.map(|o| o.u);
@@ -178,6 +194,31 @@ pub fn run_config(
         links: figures,
         stable,
     })
+}
+
+/// Each link's rod position on its swim wave this cycle, m (before the cycle's step advances
+/// the wave): position links, and springs whose rest point follows the wave; `None` for the
+/// others and for links the wave does not move.
+fn wave_positions(tail: &TailController) -> [Option<f64>; N_LINKS] {
+    std::array::from_fn(|n| {
+        let l = &tail.params().links[n];
+        let on_wave = match tail.link(n).mode() {
+            LinkMode::Position => true,
+            LinkMode::Spring => l.spring.rest == RestPoint::Swim,
+            _ => false,
+        };
+        let swims = tail.params().swim.amp_deg[n] > 0.0;
+        (on_wave && swims).then(|| wave_offset(tail, n) + tail.swim().angle(n).0 / l.ka_rad_per_m)
+    })
+}
+
+/// The offset link `n`'s wave runs about, m: a spring's rest position, else position mode's.
+fn wave_offset(tail: &TailController, n: usize) -> f64 {
+    let l = &tail.params().links[n];
+    match tail.link(n).mode() {
+        LinkMode::Spring => l.spring.x0_m,
+        _ => l.position_offset_m,
+    }
 }
 
 #[cfg(test)]

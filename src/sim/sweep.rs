@@ -151,22 +151,35 @@ pub fn run_grid(
         .iter()
         .flat_map(|&k| freq.iter().map(move |&f| (k, f)))
         .collect();
+    par_map(&grid, jobs, progress, |&(k, f)| {
+        run_point(base, plant, k, f, periods)
+    })
+}
+
+/// `f` over every item on `jobs` threads, the results in the items' order, `progress(done,
+/// total)` after each; the first error stops the other threads taking items, and is returned.
+pub(crate) fn par_map<T: Sync, R: Send, E: Send>(
+    items: &[T],
+    jobs: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    f: impl Fn(&T) -> Result<R, E> + Sync,
+) -> Result<Vec<R>, E> {
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<Point, SweepError>>>> =
-        Mutex::new((0..grid.len()).map(|_| None).collect());
+    let results: Mutex<Vec<Option<Result<R, E>>>> =
+        Mutex::new((0..items.len()).map(|_| None).collect());
     std::thread::scope(|sc| {
-        for _ in 0..jobs.clamp(1, grid.len().max(1)) {
+        for _ in 0..jobs.clamp(1, items.len().max(1)) {
             sc.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(k, f)) = grid.get(i) else { break };
-                let r = run_point(base, plant, k, f, periods);
+                let Some(item) = items.get(i) else { break };
+                let r = f(item);
                 let failed = r.is_err();
                 results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, grid.len());
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, items.len());
                 if failed {
-                    // the others stop taking points
-                    next.store(grid.len(), Ordering::Relaxed);
+                    // the others stop taking items
+                    next.store(items.len(), Ordering::Relaxed);
                     break;
                 }
             });
@@ -316,23 +329,52 @@ pub fn write_maps(
     title: &str,
     path: &Path,
 ) -> Result<(), OutputError> {
-    ensure_font()?;
-    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
-    let root = BitMapBackend::new(path, (1600, 1250)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
     let (_, f_h) = resonances(plant, link, ks[0]);
     let caption = format!(
         "{title}; link {link} hydraulic resonance {f_h:.1} Hz; white curve: spring resonance \
          sqrt(Ks/meff)/2pi"
     );
+    let axes = Axes {
+        x: ks,
+        x_desc: "Ks, kN/m",
+        freq,
+    };
+    write_grid_maps(points, &axes, Some((plant, link, f_h)), &caption, path)
+}
+
+/// A map grid's axes: the stiffness-like axis `x` (its label) and the frequency.
+pub(crate) struct Axes<'a> {
+    /// The x axis's values.
+    pub x: &'a [f64],
+    /// Its label.
+    pub x_desc: &'static str,
+    /// The frequency axis's values, Hz.
+    pub freq: &'a [f64],
+}
+
+/// The four heat maps of `points` on `axes` (a point's `ks_n_per_m` is its x value), with the
+/// spring and hydraulic resonances of `link` of the plant marked when given, under `caption`.
+pub(crate) fn write_grid_maps(
+    points: &[Point],
+    axes: &Axes,
+    resonance: Option<(&PlantParams, usize, f64)>,
+    caption: &str,
+    path: &Path,
+) -> Result<(), OutputError> {
+    ensure_font()?;
+    let err = |e: &dyn std::fmt::Display| plot_error(path, e);
+    let root = BitMapBackend::new(path, (1600, 1250)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
-        .titled(&caption, ("sans-serif", 20))
+        .titled(caption, ("sans-serif", 20))
         .map_err(|e| err(&e))?;
     for (area, map) in root.split_evenly((2, 2)).iter().zip(&MAPS) {
         let (lo, span) = value_span(points, map);
-        let mut chart = map_axes(area, map.title, ks, freq, path)?;
-        draw_cells(&mut chart, points, map, freq.len(), (lo, span), path)?;
-        draw_resonances(&mut chart, ks, freq, (plant, link), f_h, path)?;
+        let mut chart = map_axes(area, map.title, axes, path)?;
+        draw_cells(&mut chart, points, map, axes.freq.len(), (lo, span), path)?;
+        if let Some((plant, link, f_h)) = resonance {
+            draw_resonances(&mut chart, axes.x, axes.freq, (plant, link), f_h, path)?;
+        }
     }
     root.present().map_err(|e| err(&e))
 }
@@ -378,11 +420,11 @@ fn value_span(points: &[Point], map: &Map) -> (f64, f64) {
 fn map_axes<'a, 'b>(
     area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
     title: &str,
-    ks: &[f64],
-    freq: &[f64],
+    axes: &Axes,
     path: &Path,
 ) -> Result<MapChart<'a, 'b>, OutputError> {
     let err = |e: &dyn std::fmt::Display| plot_error(path, e);
+    let (ks, freq) = (axes.x, axes.freq);
     let (nk, nf) = (ks.len(), freq.len());
     let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 18))
@@ -394,7 +436,7 @@ fn map_axes<'a, 'b>(
     chart
         .configure_mesh()
         .disable_mesh()
-        .x_desc("Ks, kN/m")
+        .x_desc(axes.x_desc)
         .y_desc("frequency, Hz")
         .x_labels(nk)
         .y_labels(nf)

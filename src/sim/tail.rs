@@ -5,6 +5,14 @@
 //! example configuration and run by [`super::config_run`] (the daemon's tail controller).
 //! Off the control path.
 
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::config_run::{run_config, LinkFigures};
+use super::output::OutputError;
+use super::sweep::{par_map, SweepError};
+use super::SimError;
 use crate::contract::LinkMode;
 use crate::control::spring::RestPoint;
 use crate::daemon::config::Config;
@@ -53,6 +61,181 @@ pub fn tail_config(
     cfg
 }
 
+/// One whole-tail run: every link a spring at `factor` times its resonant stiffness, or every
+/// link in position mode (`factor` `None`), on the wave at `freq_hz`.
+#[derive(Debug, Clone, Serialize)]
+pub struct TailPoint {
+    /// `spring` or `position`.
+    pub mode: &'static str,
+    /// The stiffness factor (springs).
+    pub factor: Option<f64>,
+    /// Swim frequency, Hz.
+    pub freq_hz: f64,
+    /// Each link's stiffness, N/m (springs; 0 in position mode).
+    pub ks_n_per_m: [f64; N_LINKS],
+    /// Each link's figures (`finsim config`'s).
+    pub links: [LinkFigures; N_LINKS],
+    /// The four links' mean mechanical power, W.
+    pub mech_w: f64,
+    /// The four links' mean hydraulic power drawn, W.
+    pub hydraulic_w: f64,
+    /// `mech_w / hydraulic_w`.
+    pub efficiency: f64,
+    /// The run stayed bounded.
+    pub stable: bool,
+}
+
+/// Each point's figures start after this, s.
+pub const SETTLE_S: f64 = 5.0;
+
+/// One point of the whole-tail grid, as `finsim config` runs it.
+fn run_point(
+    base: &Config,
+    plant: &PlantParams,
+    (mode, factor, freq_hz): (LinkMode, f64, f64),
+    (periods, seed): (u32, u64),
+) -> Result<TailPoint, SimError> {
+    let cfg = tail_config(base, plant, mode, freq_hz, factor);
+    let r = run_config(
+        &cfg,
+        SETTLE_S + f64::from(periods) / freq_hz,
+        SETTLE_S,
+        seed,
+    )?;
+    let mech_w: f64 = r.links.iter().map(|l| l.mean_mech_w).sum();
+    let hydraulic_w: f64 = r.links.iter().map(|l| l.mean_hydraulic_w).sum();
+    let spring = mode == LinkMode::Spring;
+    Ok(TailPoint {
+        mode: mode.name(),
+        factor: spring.then_some(factor),
+        freq_hz,
+        ks_n_per_m: std::array::from_fn(|n| if spring { cfg.link[n].ks_n_per_m } else { 0.0 }),
+        links: r.links,
+        mech_w,
+        hydraulic_w,
+        efficiency: mech_w / hydraulic_w.max(1e-12),
+        stable: r.stable,
+    })
+}
+
+/// The whole tail over `factors` x `freqs` as springs, and at each frequency in position
+/// mode, each judged over `periods` whole swim periods after [`SETTLE_S`], on `jobs` threads;
+/// `progress(done, total)` after each point.
+pub fn run_tail_grid(
+    base: &Config,
+    plant: &PlantParams,
+    factors: &[f64],
+    freqs: &[f64],
+    periods: u32,
+    jobs: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<TailPoint>, SweepError> {
+    let mut grid: Vec<(LinkMode, f64, f64)> = factors
+        .iter()
+        .flat_map(|&k| freqs.iter().map(move |&f| (LinkMode::Spring, k, f)))
+        .collect();
+    grid.extend(freqs.iter().map(|&f| (LinkMode::Position, 1.0, f)));
+    par_map(&grid, jobs, progress, |&p| {
+        run_point(base, plant, p, (periods, 1)).map_err(|err| SweepError::Point {
+            ks_n_per_m: p.1,
+            freq_hz: p.2,
+            err,
+        })
+    })
+}
+
+/// The spring points' four heat maps (the worst link's tracking error, the tail's mechanical
+/// power, its net work per swim cycle, its efficiency) over factor x frequency, as
+/// `finsim sweep` draws a link's; the factors are in `factors`, the frequencies `freqs`.
+pub fn write_tail_maps(
+    points: &[TailPoint],
+    factors: &[f64],
+    freqs: &[f64],
+    path: &Path,
+) -> Result<(), OutputError> {
+    let cells: Vec<super::sweep::Point> = points
+        .iter()
+        .filter(|p| p.factor.is_some())
+        .map(|p| super::sweep::Point {
+            ks_n_per_m: p.factor.unwrap_or(f64::NAN),
+            freq_hz: p.freq_hz,
+            rms_error_pct: worst_error_pct(p),
+            mean_mech_w: p.mech_w,
+            work_per_cycle_j: p.mech_w / p.freq_hz,
+            returned_per_cycle_j: 0.0,
+            mean_hydraulic_w: p.hydraulic_w,
+            efficiency: p.efficiency,
+            periods: 0,
+            saturation_fraction: 0.0,
+            stable: p.stable,
+        })
+        .collect();
+    let axes = super::sweep::Axes {
+        x: factors,
+        x_desc: "stiffness, x each link's resonant m_eff (2 pi f)^2",
+        freq: freqs,
+    };
+    super::sweep::write_grid_maps(
+        &cells,
+        &axes,
+        None,
+        "finsim sweep --tail: every link an arc spring on the swim wave (tracking: the worst link's)",
+        path,
+    )
+}
+
+/// The largest of the four links' RMS force error, % of its RMS reference.
+pub fn worst_error_pct(p: &TailPoint) -> f64 {
+    p.links
+        .iter()
+        .map(|l| l.rms_error_pct.unwrap_or(f64::NAN))
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// The grid as CSV: one row a point, each link's figures side by side.
+pub fn write_tail_csv(points: &[TailPoint], path: &Path) -> Result<(), OutputError> {
+    use std::io::Write;
+    let io = |source| OutputError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut w = std::io::BufWriter::new(std::fs::File::create_new(path).map_err(io)?);
+    let mut head = "mode,factor,freq_hz,mech_w,hydraulic_w,efficiency,stable".to_string();
+    for n in 1..=N_LINKS {
+        head += &format!(
+            ",ks{n}_n_per_m,err{n}_pct,wave{n}_pct,soft{n}_fraction,sat{n}_fraction,mech{n}_w,\
+             hydraulic{n}_w"
+        );
+    }
+    writeln!(w, "{head}").map_err(io)?;
+    for p in points {
+        let mut row = format!(
+            "{},{},{},{:.6},{:.6},{:.6},{}",
+            p.mode,
+            p.factor.map_or(String::new(), |f| f.to_string()),
+            p.freq_hz,
+            p.mech_w,
+            p.hydraulic_w,
+            p.efficiency,
+            p.stable
+        );
+        for (n, l) in p.links.iter().enumerate() {
+            row += &format!(
+                ",{:.1},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
+                p.ks_n_per_m[n],
+                l.rms_error_pct.unwrap_or(f64::NAN),
+                l.wave_error_pct.unwrap_or(f64::NAN),
+                l.soft_limit_fraction,
+                l.saturation_fraction,
+                l.mean_mech_w,
+                l.mean_hydraulic_w
+            );
+        }
+        writeln!(w, "{row}").map_err(io)?;
+    }
+    w.flush().map_err(io)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -65,6 +248,28 @@ mod tests {
             let ks = resonant_ks(&p, n, 1.5);
             let f = (ks / p.meff(n)).sqrt() / std::f64::consts::TAU;
             assert!((f - 1.5).abs() < 1e-12, "link {}: {f}", n + 1);
+        }
+    }
+
+    #[test]
+    fn the_grid_runs_every_point_and_position_mode_at_each_frequency() {
+        let base = Config::example();
+        let p = presets::load(&base.plant).unwrap();
+        let pts = run_tail_grid(&base, &p, &[0.5, 2.0], &[1.0, 2.0], 2, 2, &|_, _| {}).unwrap();
+        assert_eq!(pts.len(), 6);
+        assert_eq!(pts.iter().filter(|p| p.mode == "position").count(), 2);
+        for pt in &pts {
+            assert!(pt.stable && pt.hydraulic_w > 0.0, "{pt:?}");
+            // every link moves on the wave: a reference that moves, and hydraulic power drawn
+            for l in &pt.links {
+                assert!(l.rms_reference > 0.0 && l.mean_hydraulic_w > 0.0, "{pt:?}");
+            }
+        }
+        // the springs are built as the rule says, held to the configuration's stiffest
+        let s = &pts[0];
+        for n in 0..N_LINKS {
+            let want = (0.5 * resonant_ks(&p, n, 1.0)).min(base.safety.ks_max_n_per_m);
+            assert_eq!(s.ks_n_per_m[n], want);
         }
     }
 

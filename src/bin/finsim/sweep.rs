@@ -15,8 +15,21 @@ use finforce::sim::sweep::{self, parse_axis, Point};
 #[derive(clap::Args)]
 pub struct SweepArgs {
     /// Spring stiffness axis, N/m: FROM:TO:N (N values, spaced geometrically) or one value.
+    #[arg(long, required_unless_present = "tail")]
+    ks: Option<String>,
+    /// The whole tail instead of one link: every link an `arc` spring on the swim wave
+    /// (`finsim tail`), the four stiffnesses scaled together over `--factor`, against `--freq`
+    /// as the swim frequency; and every link in position mode on the same wave at each
+    /// frequency. Writes tail.csv and tail.png.
+    #[arg(long, conflicts_with_all = ["ks", "scenario", "link", "controller", "plant", "x0_amp_mm", "neighbor", "estimates", "settle", "seed"])]
+    tail: bool,
+    /// With --tail: each link's stiffness as a factor of its resonant stiffness at the swim
+    /// frequency, FROM:TO:N or one value.
     #[arg(long)]
-    ks: String,
+    factor: Option<String>,
+    /// With --tail: the configuration the tail starts from (default: the annotated example).
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Rest-position frequency axis, Hz: FROM:TO:N or one value.
     #[arg(long)]
     freq: String,
@@ -123,10 +136,16 @@ fn progress(started: Instant, done: usize, total: usize, tty: bool) {
 
 /// `finsim sweep`.
 pub fn sweep(a: &SweepArgs) -> Result<()> {
+    if a.tail {
+        return tail_sweep(a);
+    }
+    if a.factor.is_some() || a.config.is_some() {
+        bail!("--factor and --config go with --tail (the whole tail); one link's sweep takes --ks");
+    }
     let (ks, freq, jobs) = check(a)?;
     let base = base(a)?;
     let plant = presets::load(&base.plant).with_context(|| format!("plant {}", base.plant))?;
-    let (csv, png) = out_files(a)?;
+    let (csv, png) = out_files(a, "sweep")?;
     let total = ks.len() * freq.len();
     eprintln!(
         "finsim sweep: {total} points ({} Ks x {} frequencies) of {} on link {}, {} on {} thread(s)",
@@ -159,26 +178,102 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
     print_summary(&points)
 }
 
+/// `finsim sweep --tail`: the whole tail as springs over (factor, frequency), and in position
+/// mode at each frequency.
+fn tail_sweep(a: &SweepArgs) -> Result<()> {
+    use finforce::sim::tail;
+    let factors = parse_axis("factor", a.factor.as_deref().unwrap_or("1"), 0.01, 100.0)?;
+    let freq = parse_axis("freq", &a.freq, 0.05, 5.0)?;
+    let jobs = jobs(a)?;
+    let base = match &a.config {
+        Some(p) => finforce::daemon::config::Config::load(p)?,
+        None => finforce::daemon::config::Config::example(),
+    };
+    let plant = presets::load(&base.plant).with_context(|| format!("plant {}", base.plant))?;
+    let (csv, png) = out_files(a, "tail")?;
+    eprintln!(
+        "finsim sweep --tail: {} points ({} factors x {} frequencies, and position mode at each) \
+         on {}, {} thread(s)",
+        (factors.len() + 1) * freq.len(),
+        factors.len(),
+        freq.len(),
+        base.plant,
+        jobs
+    );
+    let started = Instant::now();
+    let tty = std::io::stderr().is_terminal();
+    let lock = Mutex::new(());
+    let points = tail::run_tail_grid(&base, &plant, &factors, &freq, a.periods, jobs, &|d, t| {
+        let _g = lock.lock();
+        progress(started, d, t, tty);
+    })?;
+    tail::write_tail_csv(&points, &csv)?;
+    tail::write_tail_maps(&points, &factors, &freq, &png)?;
+    outln!("{}", csv.display())?;
+    outln!("{}", png.display())?;
+    print_tail_summary(&points)
+}
+
+/// The most efficient stable spring tail, beside position mode on its wave.
+fn print_tail_summary(points: &[finforce::sim::tail::TailPoint]) -> Result<()> {
+    let best = points
+        .iter()
+        .filter(|p| p.stable && p.factor.is_some())
+        .max_by(|x, y| x.efficiency.total_cmp(&y.efficiency));
+    let Some(b) = best else {
+        return Ok(outln!("no spring tail ran stable")?);
+    };
+    outln!(
+        "most efficient spring tail: {:.2} x resonant at {:.3} Hz, {:.1} % ({:.2} W of {:.1} W \
+         drawn; worst link's tracking {:.1} %)",
+        b.factor.unwrap_or(f64::NAN),
+        b.freq_hz,
+        100.0 * b.efficiency,
+        b.mech_w,
+        b.hydraulic_w,
+        finforce::sim::tail::worst_error_pct(b)
+    )?;
+    if let Some(p) = points
+        .iter()
+        .find(|p| p.factor.is_none() && p.freq_hz == b.freq_hz)
+    {
+        outln!(
+            "position mode on the same wave: {:.1} % ({:.2} W of {:.1} W drawn)",
+            100.0 * p.efficiency,
+            p.mech_w,
+            p.hydraulic_w
+        )?;
+    }
+    Ok(())
+}
+
 /// The options, checked before anything runs: the two axes and the threads to run them on.
 fn check(a: &SweepArgs) -> Result<(Vec<f64>, Vec<f64>, usize)> {
-    let ks = parse_axis("ks", &a.ks, 100.0, 1.0e6)?;
+    let ks = parse_axis("ks", a.ks.as_deref().unwrap_or_default(), 100.0, 1.0e6)?;
     let freq = parse_axis("freq", &a.freq, 0.01, 20.0)?;
+    Ok((ks, freq, jobs(a)?))
+}
+
+/// The whole periods per point and the threads to run the points on, checked.
+fn jobs(a: &SweepArgs) -> Result<usize> {
     if !(1..=100).contains(&a.periods) {
         bail!("--periods {}: 1..=100 whole periods per point", a.periods);
     }
-    let jobs = match a.jobs {
+    Ok(match a.jobs {
         Some(0) => bail!("--jobs 0: at least one"),
         Some(j) if j > 256 => bail!("--jobs {j}: at most 256"),
         Some(j) => j,
         None => std::thread::available_parallelism().map_or(1, |n| n.get()),
-    };
-    Ok((ks, freq, jobs))
+    })
 }
 
-/// `sweep.csv` and `sweep.png` in `--out` (created); neither may exist yet.
-fn out_files(a: &SweepArgs) -> Result<(PathBuf, PathBuf)> {
+/// `NAME.csv` and `NAME.png` in `--out` (created); neither may exist yet.
+fn out_files(a: &SweepArgs, name: &str) -> Result<(PathBuf, PathBuf)> {
     std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
-    let (csv, png) = (a.out.join("sweep.csv"), a.out.join("sweep.png"));
+    let (csv, png) = (
+        a.out.join(format!("{name}.csv")),
+        a.out.join(format!("{name}.png")),
+    );
     for p in [&csv, &png] {
         if p.exists() {
             bail!(
