@@ -12,7 +12,7 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 
-use super::audit::Sender;
+use super::sender::Sender;
 use super::{iox, node, IpcError, Service};
 use crate::contract::controller_of;
 use crate::contract::LinkMode;

@@ -9,9 +9,10 @@
 
 use std::sync::atomic::Ordering;
 
-use super::audit::{AuditPublisher, AuditRecord, ReplayGuard, Sender};
+use super::audit::{AuditPublisher, AuditRecord, ReplayGuard};
 use super::command_service::{stamp_ms, unix_ms, CommandReply, CommandServer, Incoming};
 use super::config_feed::{ConfigFeedError, ConfigPublisher};
+use super::sender::Sender;
 use super::IpcError;
 use crate::contract::{fault_name, CycleState, IdentStatus, LinkMode};
 use crate::daemon::advisory::Advisory;

@@ -41,6 +41,7 @@ pub mod pace;
 pub mod pool_rc;
 pub mod progress;
 pub mod relay;
+pub mod sender;
 pub mod service;
 pub mod subscriber;
 
