@@ -861,3 +861,64 @@ fn sweep_tail_maps_the_whole_tail_beside_position_mode() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("exists"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn fit_finds_the_experiment_in_finlogs_directory_and_refuses_a_file_without_one() {
+    let dir = std::env::temp_dir().join(format!("finsim-fit-dir-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let o = finsim(&[
+        "ident",
+        "--config",
+        EXAMPLE,
+        "--link",
+        "3",
+        "--duration",
+        "6",
+        "--out",
+        d,
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    // finlog's naming: the experiment in a file of its own, the spring after it in the next
+    let (exp, after) = (&files[0], &files[1]);
+    assert!(
+        exp.to_str().unwrap().ends_with("-ident-l3-g0.mcap"),
+        "{files:?}"
+    );
+    // the spring-mode file alone: refused, naming the experiment's file and the directory
+    let o = finsim(&["fit", after.to_str().unwrap(), "--link", "3"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("no experiment of link 3"), "{err}");
+    assert!(
+        err.contains(exp.file_name().unwrap().to_str().unwrap()),
+        "{err}"
+    );
+    // no other link ran one
+    let o = finsim(&["fit", d, "--link", "2"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no experiment of link 2"));
+    // the directory: the experiment's file is found and fitted
+    let out = dir.join("fit");
+    let v = json(&[
+        "fit",
+        d,
+        "--link",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(v["log"], exp.to_str().unwrap());
+    assert_eq!(v["status"], "done");
+    assert!(
+        v["estimates"]["bulk_modulus_pa"].as_f64().unwrap() > 0.0,
+        "{v}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

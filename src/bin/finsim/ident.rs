@@ -18,6 +18,7 @@ use finforce::sim::ident_run::{record, with_experiment};
 
 #[path = "../common/excitation.rs"]
 mod excitation;
+use super::fit_input;
 use excitation::ExcitationArgs;
 
 #[derive(clap::Args)]
@@ -85,7 +86,8 @@ pub fn ident(a: &IdentArgs) -> Result<()> {
 
 #[derive(clap::Args)]
 pub struct FitArgs {
-    /// finlog's MCAP file, or its CSV export.
+    /// finlog's MCAP file, its CSV export, or finlog's directory (the link's last experiment
+    /// there, in as many files as finlog rotated it into).
     log: PathBuf,
     /// Link, 1..=4.
     #[arg(long)]
@@ -120,7 +122,23 @@ pub fn fit(a: &FitArgs) -> Result<()> {
         from_s: a.from,
         to_s: a.to,
     };
-    let rec = read_record(&a.log, n, range)?;
+    let (files, note) = fit_input::choose(&a.log, a.link)?;
+    if let Some(note) = note {
+        eprintln!("finsim: {note}");
+    }
+    let log = files[0].as_path();
+    let rec = read_records(&files, n, range)?;
+    if rec.status.is_none() {
+        if a.from.is_none() || a.to.is_none() {
+            bail!("{}", fit_input::no_experiment(log, a.link));
+        }
+        eprintln!(
+            "finsim: {}: no experiment of link {} between --from and --to; fitting that window \
+             as asked",
+            log.display(),
+            a.link
+        );
+    }
     if let Some(s) = rec.status {
         if s != IdentStatus::Done {
             eprintln!(
@@ -136,15 +154,17 @@ pub fn fit(a: &FitArgs) -> Result<()> {
         velocity_hz: 30.0,
     };
     let an = analyse(&rec, opts).with_context(|| format!("link {}", a.link))?;
-    let (toml_path, png_path) = fit_paths(a)?;
-    let toml_text = an.estimates_toml(&a.log.display().to_string(), n);
+    let (toml_path, png_path) = fit_paths(a, log)?;
+    let source: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+    let toml_text = an.estimates_toml(&source.join(" "), n);
     write_new(&toml_path, &toml_text)?;
-    let title = format!("finsim fit {} --link {}", a.log.display(), a.link);
+    let title = format!("finsim fit {} --link {}", log.display(), a.link);
     write_plot(&an, &rec, &title, &png_path)?;
     if a.json {
         let v = serde_json::json!({
             "link": a.link,
-            "log": a.log,
+            "log": log,
+            "files_read": files,
             "fit": an.fit,
             "estimates": an.estimates(),
             "modes": an.modes,
@@ -157,7 +177,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
         outln!("{v}")?;
         return Ok(());
     }
-    outln!("link {} from {}:", a.link, a.log.display())?;
+    outln!("link {} from {}:", a.link, source.join(", "))?;
     outln!("{}", an.summary())?;
     outln!("{toml_text}")?;
     outln!("wrote {} and {}", toml_path.display(), png_path.display())?;
@@ -181,19 +201,17 @@ fn check_fit(a: &FitArgs) -> Result<usize> {
     Ok(n)
 }
 
-/// The estimates' TOML and the plot's PNG the fit writes, in `--out` (created) or the log's
-/// directory; neither may exist yet.
-fn fit_paths(a: &FitArgs) -> Result<(PathBuf, PathBuf)> {
+/// The estimates' TOML and the plot's PNG the fit writes for `log`, in `--out` (created) or
+/// the log's directory; neither may exist yet.
+fn fit_paths(a: &FitArgs, log: &Path) -> Result<(PathBuf, PathBuf)> {
     let dir = match &a.out {
         Some(d) => d.clone(),
-        None => a
-            .log
+        None => log
             .parent()
             .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
     };
     std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
-    let stem = a
-        .log
+    let stem = log
         .file_stem()
         .map_or("log".into(), |s| s.to_string_lossy().to_string());
     let toml_path = dir.join(format!("{stem}-link{}-estimates.toml", a.link));
@@ -216,6 +234,29 @@ fn write_new(path: &Path, text: &str) -> Result<()> {
         .with_context(|| path.display().to_string())
 }
 
+/// Every sample of finlog's MCAP file `path` into `rec`, sample by sample (a long log never
+/// sits in memory as JSON).
+fn push_mcap(rec: &mut JsonRecord, path: &Path) -> Result<()> {
+    let mut bad = None;
+    let r = scan(path, |v| match rec.push(&v) {
+        Ok(()) => ControlFlow::Continue(()),
+        Err(e) => {
+            bad = Some(e);
+            ControlFlow::Break(())
+        }
+    })?;
+    if let Some(e) = bad {
+        return Err(e).with_context(|| path.display().to_string());
+    }
+    if let Some(d) = &r.damage {
+        eprintln!(
+            "finsim: {}: {d}; fitting the sound samples before it",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
 fn link_index(link: usize) -> Result<usize> {
     if (1..=4).contains(&link) {
         Ok(link - 1)
@@ -224,32 +265,21 @@ fn link_index(link: usize) -> Result<usize> {
     }
 }
 
-/// A log's record of link `n`: MCAP (by its magic) or a CSV export.
-pub fn read_record(path: &Path, n: usize, range: Range) -> Result<Record> {
+/// Link `n`'s record from `paths`: one CSV export, or finlog's MCAP files read in order as one
+/// log (an experiment finlog rotated by size).
+pub fn read_records(paths: &[PathBuf], n: usize, range: Range) -> Result<Record> {
+    let path = paths.first().context("no log to read")?;
     let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
     if bytes.starts_with(mcap::MAGIC) {
         let mut rec = JsonRecord::new(n).with_context(|| path.display().to_string())?;
-        let mut bad = None;
-        // sample by sample: a long log never sits in memory as JSON
-        let r = scan(path, |v| match rec.push(&v) {
-            Ok(()) => ControlFlow::Continue(()),
-            Err(e) => {
-                bad = Some(e);
-                ControlFlow::Break(())
-            }
-        })?;
-        if let Some(e) = bad {
-            return Err(e).with_context(|| path.display().to_string());
-        }
-        if let Some(d) = &r.damage {
-            eprintln!(
-                "finsim: {}: {d}; fitting the sound samples before it",
-                path.display()
-            );
+        for path in paths {
+            push_mcap(&mut rec, path)?;
         }
         Ok(rec
             .finish(range)
             .with_context(|| path.display().to_string())?)
+    } else if paths.len() > 1 {
+        bail!("{}: a CSV export is fitted alone", path.display())
     } else {
         let text = String::from_utf8(bytes)
             .map_err(|_| anyhow::anyhow!("{}: neither MCAP nor a CSV text", path.display()))?;

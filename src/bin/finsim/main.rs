@@ -7,6 +7,7 @@
 //! an identification experiment offline and `finsim fit` fits a link's hydraulics from its log.
 
 mod can;
+mod fit_input;
 mod ident;
 mod replay;
 mod sweep;
