@@ -390,7 +390,8 @@ impl ArcParams {
             eps_dz,
             u_per_m_s,
             fc0: model.coulomb_n,
-            vs: friction_scale(model.coulomb_v_scale_m_s, obs.velocity_sd()),
+            vs: friction_scale(model.coulomb_v_scale_m_s, obs.velocity_sd())
+                * spool_widening(model.spool_hz),
             bs: if tune.pieces.friction {
                 model.seal_viscous_n_s_per_m
             } else {
@@ -764,6 +765,19 @@ fn dead_zone_ramp(est: &Estimates, model: &LinkModel, obs: &ObserverParams) -> (
 /// link 1 1.02 mm/s (docs/control.md, smoothness).
 pub(crate) fn friction_scale(vs: f64, sd: f64) -> f64 {
     (vs * vs + std::f64::consts::FRAC_PI_2 * sd * sd).sqrt()
+}
+
+/// The spool bandwidth the friction switch's width was designed at (the `vcuuv` valve's), Hz.
+pub const SWITCH_SPOOL_HZ: f64 = 60.0;
+
+/// How much wider the friction switch runs on a spool slower than [`SWITCH_SPOOL_HZ`]:
+/// `sqrt(SWITCH_SPOOL_HZ / spool_hz)`, 1 at or above it. The feedforward's friction step
+/// reaches the load through the spool, which rounds off a step faster than it can follow and
+/// delivers it late; a sharper switch than the spool passes only adds the lag's error at each
+/// reversal. Scheduled by the spool bandwidth the link's model holds (the identified one where
+/// `finsim fit`'s estimates give it).
+pub(crate) fn spool_widening(spool_hz: f64) -> f64 {
+    (SWITCH_SPOOL_HZ / spool_hz).max(1.0).sqrt()
 }
 
 /// Exact zero-order hold of `s'' = wn^2 (u - s) - 2 zeta wn s'` over `t`, its sample mean and

@@ -392,3 +392,12 @@ fn the_noisiest_velocity_gets_the_widest_friction_switch() {
     assert!(vs.iter().all(|&v| v >= 1.0e-3), "{vs:?}");
     assert!(vs[3] > 1.5e-3 && vs[0] < 1.05e-3, "{vs:?}");
 }
+
+#[test]
+fn the_friction_switch_widens_only_on_a_spool_slower_than_its_design() {
+    use super::{spool_widening, SWITCH_SPOOL_HZ};
+    assert_eq!(spool_widening(SWITCH_SPOOL_HZ), 1.0);
+    assert_eq!(spool_widening(200.0), 1.0);
+    assert!((spool_widening(15.0) - 2.0).abs() < 1e-12);
+    assert!(spool_widening(35.0) > spool_widening(45.0));
+}
