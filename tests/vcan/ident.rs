@@ -157,3 +157,95 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
     assert_eq!(logged + missed, ran, "{line}");
     emu.stop();
 }
+
+/// The bench set-up for the whole tail: every link off but `position` on link 4 when asked.
+fn all_off(link4_position: bool) -> String {
+    let mut out = String::new();
+    let mut link = 0;
+    for line in still().lines() {
+        if line.trim() == "[[link]]" {
+            link += 1;
+        }
+        if link > 0 && line.trim_start().starts_with("mode = ") {
+            let mode = if link == 4 && link4_position {
+                "position"
+            } else {
+                "off"
+            };
+            out.push_str(&format!("mode = \"{mode}\"\n"));
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
+}
+
+#[test]
+fn finctl_ident_all_runs_each_link_in_turn_and_names_each_segment() {
+    let Some(_bus) = vcan() else { return };
+    let cfg = config_file("ident-all.toml", &all_off(true));
+    let _emu = Proc::emu(&["--lockstep"]);
+    let (dir, log) = finlog("finlog-ident-all", &[]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    log.expect_line("attached");
+    let all = [
+        "ident",
+        "--all",
+        "--duration",
+        "4",
+        "--log-dir",
+        dir.to_str().unwrap(),
+        "--timeout",
+        "30",
+    ];
+    // beside link 4 holding position, the first experiment is refused: nothing ran
+    let o = finctl(&all);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(
+        out.contains("stopped at link 1 (links done: none)"),
+        "{out}"
+    );
+    let o = finctl(&["set", "--link", "4", "--mode", "off"]);
+    assert!(o.status.success(), "{}", text(&o));
+
+    let o = finctl(&all);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    for n in 1..=4 {
+        assert!(out.contains(&format!("link {n}: done at cycle")), "{out}");
+        assert!(out.contains(&format!("-ident-l{n}-g")), "{out}");
+        assert!(out.contains(&format!("--link {n} --estimates")), "{out}");
+    }
+    // every link is back off, and finsim fit finds link 2's experiment in finlog's directory
+    let s: serde_json::Value =
+        serde_json::from_slice(&finctl(&["status", "--json"]).stdout).unwrap();
+    for n in 0..4 {
+        assert_eq!(s["links"][n]["mode_name"], "off", "{s}");
+    }
+    let seg2 = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .find(|l| l.contains("-ident-l2-g") && l.ends_with(".mcap") && !l.contains(' '))
+        .unwrap()
+        .to_string();
+    log.expect_line("identification experiment logged in");
+    let fit_dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("ident-all-fit");
+    let _ = std::fs::remove_dir_all(&fit_dir);
+    let o = Command::new(FINSIM)
+        .args([
+            "fit",
+            dir.to_str().unwrap(),
+            "--link",
+            "2",
+            "--json",
+            "--out",
+        ])
+        .arg(&fit_dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["log"], seg2.as_str(), "{v}");
+}

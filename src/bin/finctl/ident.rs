@@ -1,4 +1,5 @@
-//! `finctl ident`: run an identification experiment on one link and follow it to its end (a
+//! `finctl ident`: run an identification experiment on one link (or, `--all`, on each in turn)
+//! and follow it to its end (a
 //! progress bar with the time left), then name the log segment finlog wrote for it; `finctl
 //! set --estimates FILE` (in main.rs) hands a link the estimates `finsim fit` wrote.
 
@@ -22,8 +23,13 @@ use super::{command, me, parse_seconds, Refused};
 #[derive(Args)]
 pub struct IdentArgs {
     /// Link, 1 (tail root) to 4.
+    #[arg(long, required_unless_present = "all", conflicts_with = "all")]
+    link: Option<usize>,
+    /// Every link in turn, 1 to 4, each with the same excitation, the others as they are (the
+    /// bench set-up: off, or force and spring links; the daemon refuses an experiment beside a
+    /// position link); stops at the first experiment that does not finish.
     #[arg(long)]
-    link: usize,
+    all: bool,
     #[command(flatten)]
     exc: ExcitationArgs,
     /// finlog's --out directory: wait for the experiment's log segment there and print it.
@@ -36,42 +42,94 @@ pub struct IdentArgs {
 
 /// `finctl ident`.
 pub fn ident(a: &IdentArgs) -> Result<()> {
-    let link = a.link.checked_sub(1).unwrap_or(usize::MAX);
     let exp = a.exc.config()?;
     if let Some(d) = &a.log_dir {
         if !d.is_dir() {
             bail!("--log-dir {}: not a directory", d.display());
         }
     }
-    // subscribed before the command: no sample of the experiment is missed
+    let links: Vec<usize> = match a.link {
+        Some(l) => vec![l],
+        None => (1..=finforce::model::N_LINKS).collect(),
+    };
+    // subscribed before the first command: no sample of an experiment is missed
     let sub = Source::open(&me())?;
+    let mut segments = vec![];
+    for (i, &l) in links.iter().enumerate() {
+        match one(a, &sub, l, exp) {
+            Ok(seg) => segments.push((l, seg)),
+            Err(e) if links.len() > 1 => {
+                let done: Vec<String> = links[..i].iter().map(|l| l.to_string()).collect();
+                let done = if done.is_empty() {
+                    "none".into()
+                } else {
+                    done.join(", ")
+                };
+                return Err(e.context(format!(
+                    "finctl ident --all stopped at link {l} (links done: {done})"
+                )));
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    if a.all {
+        next_steps(&segments)?;
+    }
+    Ok(())
+}
+
+/// One link's experiment, followed to its end: the log segment that holds it, when `--log-dir`
+/// names finlog's directory.
+fn one(
+    a: &IdentArgs,
+    sub: &Source,
+    user_link: usize,
+    exp: finforce::daemon::ident::IdentConfig,
+) -> Result<Option<PathBuf>> {
+    let link = user_link.checked_sub(1).unwrap_or(usize::MAX);
     let r = command(&Command::Ident { link, exp }, a.timeout)?;
     let g = r.generation;
     outln!(
-        "accepted: link {} {} for {} s from configuration generation {g}",
-        a.link,
+        "accepted: link {user_link} {} for {} s from configuration generation {g}",
         exp.excitation.signal.name(),
         exp.excitation.duration_s
     )?;
-    let (status, elapsed, cycle) = follow(a, &sub, link, g)?;
+    let (status, elapsed, cycle) = follow(a, sub, link, g)?;
     if status != IdentStatus::Done {
         return Err(Refused(format!(
-            "link {}: the experiment ended at {elapsed:.2} s, cycle {cycle}: {}; the link is \
-             back in its previous mode (or neutral, when faulted)",
-            a.link,
+            "link {user_link}: the experiment ended at {elapsed:.2} s, cycle {cycle}: {}; the \
+             link is back in its previous mode (or neutral, when faulted)",
             status.name()
         ))
         .into());
     }
-    outln!("link {}: done at cycle {cycle} ({elapsed:.1} s)", a.link)?;
+    outln!("link {user_link}: done at cycle {cycle} ({elapsed:.1} s)")?;
     match &a.log_dir {
         Some(d) => {
             let p = segment(d, link, g, Duration::from_secs_f64(a.timeout))?;
             outln!("{}", p.display())?;
+            Ok(Some(p))
         }
         None => {
-            outln!("(give --log-dir, finlog's --out directory, for the log segment that holds it)")?
+            outln!(
+                "(give --log-dir, finlog's --out directory, for the log segment that holds it)"
+            )?;
+            Ok(None)
         }
+    }
+}
+
+/// After `--all`: how to fit each link's experiment and hand the estimates to it.
+fn next_steps(segments: &[(usize, Option<PathBuf>)]) -> Result<()> {
+    outln!("every link done; fit each and apply its estimates:")?;
+    for (l, seg) in segments {
+        let log = seg
+            .as_ref()
+            .map_or("FINLOG_DIR".to_string(), |p| p.display().to_string());
+        outln!(
+            "  finsim fit {log} --link {l} --out DIR && finctl set --link {l} --estimates \
+             DIR/...-link{l}-estimates.toml"
+        )?;
     }
     Ok(())
 }
