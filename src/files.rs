@@ -53,9 +53,69 @@ pub fn read_text(path: &Path) -> Result<String, Error> {
     Ok(text)
 }
 
+/// Check a program's output files before it writes any: each is a new file (none exists, so
+/// nothing is overwritten) and no two flags name the same file. `outs` pairs each flag with
+/// its path, if given; the error names the flag.
+pub fn check_new_outputs(outs: &[(&str, Option<&Path>)]) -> Result<(), Error> {
+    let mut seen: Vec<(&str, std::path::PathBuf)> = vec![];
+    for (flag, path) in outs.iter().filter_map(|&(f, p)| Some((f, p?))) {
+        if path.exists() || path.is_symlink() {
+            return Err(Error::new(
+                ErrorKind::AlreadyExists,
+                format!(
+                    "{flag} {}: exists; remove it or name another file (nothing is overwritten)",
+                    path.display()
+                ),
+            ));
+        }
+        let key = where_it_goes(path);
+        if let Some((other, _)) = seen.iter().find(|(_, k)| *k == key) {
+            return Err(Error::new(
+                ErrorKind::InvalidInput,
+                format!(
+                    "{flag} {}: the same file as {other}; name two files",
+                    path.display()
+                ),
+            ));
+        }
+        seen.push((flag, key));
+    }
+    Ok(())
+}
+
+/// The file a new path would create: its directory resolved (links and `..`), then its name.
+fn where_it_goes(path: &Path) -> std::path::PathBuf {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let dir = std::fs::canonicalize(dir)
+        .or_else(|_| std::path::absolute(dir))
+        .unwrap_or_else(|_| dir.to_path_buf());
+    match path.file_name() {
+        Some(n) => dir.join(n),
+        None => dir,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn outputs_are_new_files_and_two_flags_never_name_one() {
+        let dir = std::env::temp_dir().join(format!("finforce-outs-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        let a = dir.join("a.csv");
+        let same = dir.join("sub/../a.csv");
+        let e = check_new_outputs(&[("--csv", Some(&a)), ("--plot", Some(&same))]).unwrap_err();
+        assert!(e.to_string().contains("the same file as --csv"), "{e}");
+        check_new_outputs(&[("--csv", Some(&a)), ("--plot", Some(&dir.join("a.png")))]).unwrap();
+        std::fs::write(&a, "x").unwrap();
+        let e = check_new_outputs(&[("--csv", Some(&a)), ("--plot", None)]).unwrap_err();
+        assert!(e.to_string().starts_with("--csv ") && e.to_string().contains("exists"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn devices_directories_and_huge_files_are_refused() {

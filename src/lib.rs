@@ -22,6 +22,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod can;
+pub mod console;
 pub mod contract;
 pub mod control;
 pub mod csv;
@@ -48,6 +49,18 @@ macro_rules! outln {
         use std::io::Write as _;
         writeln!(std::io::stdout().lock(), $($t)*)
     }};
+}
+
+/// `eprintln!` for the binaries' standard error that never panics: a line that cannot be
+/// written is noted, and [`console::exit`] exits 2 instead of 0.
+#[macro_export]
+macro_rules! errln {
+    () => {
+        $crate::console::err_line(format_args!(""))
+    };
+    ($($t:tt)*) => {
+        $crate::console::err_line(format_args!($($t)*))
+    };
 }
 
 /// Whether an error (or anything in its source chain) is a write to a closed pipe: the reader

@@ -3,6 +3,20 @@
 
 use std::process::Command;
 
+fn sweep(timeout: &str) -> Vec<&str> {
+    vec![
+        "sweep",
+        "--link",
+        "3",
+        "--ks",
+        "1000",
+        "--freq",
+        "1",
+        "--timeout",
+        timeout,
+    ]
+}
+
 #[test]
 fn bad_durations_and_names_are_refused_before_anything_is_sent() {
     for (args, flag) in [
@@ -20,6 +34,15 @@ fn bad_durations_and_names_are_refused_before_anything_is_sent() {
             "--timeout",
         ),
         (vec!["hz", "--seconds=-2"], "--seconds"),
+        (sweep("inf"), "--timeout"),
+        (sweep("1e19"), "--timeout"),
+        (sweep("1e300"), "--timeout"),
+        (sweep("-1"), "--timeout"),
+        (sweep("nan"), "--timeout"),
+        (
+            vec!["ident", "--link", "3", "--timeout", "inf"],
+            "--timeout",
+        ),
         (vec!["attach", "--window", "1e9"], "--window"),
         (vec!["attach", "--interval", "inf"], "--interval"),
         (vec!["attach", "--duration=-3"], "--duration"),

@@ -129,7 +129,25 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         (vec!["run", "--neighbor", "2:8"], "LINK:AMP_DEG:FREQ_HZ"),
         (vec!["run", "--param-error", "zz=1"], "unknown key 'zz'"),
         (vec!["run", "--param-error", "be=x"], "not a number"),
-        (vec!["run", "--duration=-1"], "duration_s"),
+        (
+            vec!["run", "--duration=-1"],
+            "--duration -1: must be in (0, 3600]",
+        ),
+        (vec!["run", "--duration", "-1"], "--duration -1"),
+        (vec!["run", "--settle", "nan"], "--settle NaN"),
+        (
+            vec!["run", "--duration", "1"],
+            "settle_s = 5: must be in [0, 0.99]",
+        ),
+        (
+            vec!["run", "--x0-amp-mm", "100"],
+            "--x0-amp-mm 100: must be in [0, 50] mm",
+        ),
+        // every period is kept: a run too big for memory is refused with the longest one
+        (
+            vec!["run", "--duration", "3600", "--rate", "20000"],
+            "--duration 3600: must be at most 215 s",
+        ),
         (vec!["run", "--neighbor", "3:8:1"], "neighbor.link"),
         (
             vec!["run", "--plant", "/nonexistent.toml"],
@@ -140,7 +158,26 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             vec!["run", "--coupling", "maybe"],
             "unknown --coupling 'maybe'",
         ),
-        (vec!["run", "--link", "5"], "link = 5"),
+        (vec!["run", "--link", "5"], "--link 5: must be in [1, 4]"),
+        // two outputs naming one file: refused before either is written
+        (
+            vec![
+                "run",
+                "--duration",
+                "1",
+                "--settle",
+                "0.5",
+                "--csv",
+                "/nonexistent-dir/x.csv",
+                "--plot",
+                "/nonexistent-dir/./x.csv",
+            ],
+            "--plot /nonexistent-dir/./x.csv: the same file as --csv",
+        ),
+        (
+            vec!["replay", "--csv", "x.csv", "--plot", "./x.csv", "/dev/null"],
+            "the same file as --plot",
+        ),
         (vec!["run", "--force-limit", "0"], "--force-limit 0"),
         (vec!["run", "--force-limit=-450"], "--force-limit -450"),
         (vec!["run", "--force", "sine:100"], "SHAPE:AMP_N:FREQ_HZ"),
@@ -219,7 +256,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         let out = finsim(&args);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(needle), "{args:?}: {err}");
+        // named once: a cause is not repeated by what wraps it
+        assert_eq!(err.matches(needle).count(), 1, "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }

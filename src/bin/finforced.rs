@@ -24,6 +24,7 @@ use finforce::daemon::rt;
 use finforce::ipc;
 use finforce::ipc::desk::{Decision, Desk};
 use finforce::ipc::launch;
+use finforce::outln;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1, SIGUSR2};
 use signal_hook::iterator::Signals;
 use tracing::{error, info, warn};
@@ -101,21 +102,15 @@ fn load(args: &Args) -> Result<Config> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(false)
-        .with_target(false)
-        .without_time()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
-    let args = Args::parse();
+    finforce::console::init_tracing(false);
+    let args = match finforce::console::parse::<Args>() {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
     match daemon(&args) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => finforce::console::exit(0),
         Err(e) => {
-            error!("{e:#}");
+            error!("{}", finforce::console::message(e.as_ref()));
             ExitCode::from(2)
         }
     }
@@ -123,15 +118,15 @@ fn main() -> ExitCode {
 
 /// `--check-config`: the configuration's summary and its notes.
 fn check_config(args: &Args, cfg: &Config) -> Result<()> {
-    println!(
+    outln!(
         "{}: valid: {} at {} Hz, links {:?}",
         args.config().display(),
         cfg.interface,
         cfg.rate_hz,
         cfg.link.iter().map(|l| l.mode).collect::<Vec<_>>()
-    );
+    )?;
     for a in cfg.advisories() {
-        println!("{}: note: {a}", args.config().display());
+        outln!("{}: note: {a}", args.config().display())?;
     }
     Ok(())
 }
@@ -157,7 +152,12 @@ fn wakeup_latency(args: &Args, cfg: &Config) -> Option<std::fs::File> {
 
 fn daemon(args: &Args) -> Result<()> {
     if args.reference {
-        print!("{}", finforce::daemon::reference::markdown());
+        use std::io::Write as _;
+        write!(
+            std::io::stdout().lock(),
+            "{}",
+            finforce::daemon::reference::markdown()
+        )?;
         return Ok(());
     }
     let logger_wait = args.logger_wait()?;
@@ -600,6 +600,9 @@ fn reload(args: &Args, desk: &mut Desk, ctl: &Control) {
         Ok(g) => {
             info!("SIGHUP: configuration reloaded as generation {g}, applied at the next cycle");
         }
-        Err(e) => warn!("SIGHUP: configuration REJECTED, nothing changed: {e:#}"),
+        Err(e) => warn!(
+            "SIGHUP: configuration REJECTED, nothing changed: {}",
+            finforce::console::message(e.as_ref())
+        ),
     }
 }

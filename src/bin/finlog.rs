@@ -138,7 +138,7 @@ impl Cli {
         } else {
             "the network, without authentication"
         };
-        eprintln!(
+        finforce::errln!(
             "finlog: Foxglove live view on ws://{} ({reach}): {} at {hz} Hz",
             view.addr(),
             foxglove::TOPIC
@@ -161,7 +161,10 @@ enum Cmd {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match finforce::console::parse::<Cli>() {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
     let r = match (&cli.cmd, &cli.out) {
         (Some(Cmd::Export { file, csv }), _) => export(file, csv),
         (None, None) if cli.foxglove.is_none() => Err(anyhow!(
@@ -174,11 +177,11 @@ fn main() -> ExitCode {
             .map(|()| true),
     };
     match r {
-        Ok(true) => ExitCode::SUCCESS,
+        Ok(true) => finforce::console::exit(0),
         // an export that lost samples to damage
-        Ok(false) => ExitCode::from(1),
+        Ok(false) => finforce::console::exit(1),
         Err(e) => {
-            eprintln!("finlog: {e:#}");
+            finforce::errln!("finlog: {}", finforce::console::message(e.as_ref()));
             ExitCode::from(2)
         }
     }
@@ -207,7 +210,7 @@ impl Sink {
     fn write_configs(&mut self, configs: &ConfigSubscriber) -> Result<()> {
         let (got, bad) = configs.drain()?;
         if bad > 0 {
-            eprintln!("finlog: {bad} configuration sample(s) not UTF-8: not logged");
+            finforce::errln!("finlog: {bad} configuration sample(s) not UTF-8: not logged");
         }
         if let Sink::Mcap(l) = self {
             for (g, toml) in got {
@@ -221,7 +224,7 @@ impl Sink {
     fn write_audits(&mut self, audits: &AuditSubscriber) -> Result<()> {
         let (got, bad) = audits.drain()?;
         if bad > 0 {
-            eprintln!("finlog: {bad} audit sample(s) not UTF-8: not logged");
+            finforce::errln!("finlog: {bad} audit sample(s) not UTF-8: not logged");
         }
         if let Sink::Mcap(l) = self {
             for a in got {
@@ -236,10 +239,10 @@ impl Sink {
             Sink::Mcap(l) => {
                 l.write(s, now_ns())?;
                 if let Some(n) = l.take_notice() {
-                    eprintln!("finlog: {n}");
+                    finforce::errln!("finlog: {n}");
                 }
                 for p in l.take_segments() {
-                    eprintln!(
+                    finforce::errln!(
                         "finlog: identification experiment logged in {}",
                         p.display()
                     );
@@ -319,7 +322,7 @@ fn log(
             .map_err(|e| Progress::off(&e))
             .ok(),
     );
-    eprintln!(
+    finforce::errln!(
         "finlog: subscribed to finforce/state, receiving {}; waiting for finforced",
         receive.describe()
     );
@@ -390,7 +393,7 @@ impl Feeds {
                 Some(s) => {
                     tally.took(&s);
                     if !attached {
-                        eprintln!("finlog: attached: receiving from cycle {}", s.cycle);
+                        finforce::errln!("finlog: attached: receiving from cycle {}", s.cycle);
                         attached = true;
                     }
                     if let Some(sink) = sink {
@@ -405,7 +408,7 @@ impl Feeds {
                 }
                 None => {
                     if attached && last.elapsed() > Duration::from_secs(1) {
-                        eprintln!("finlog: no sample for 1 s: waiting for finforced");
+                        finforce::errln!("finlog: no sample for 1 s: waiting for finforced");
                         attached = false;
                     }
                 }
@@ -467,7 +470,7 @@ fn report_stop(
     });
     let cpu = (process_cpu_ns() - cpu0) as f64 / (monotonic_now_ns() - wall0).max(1) as f64;
     let st = sub.stats();
-    eprintln!(
+    finforce::errln!(
         "finlog: stopped: {}; receive latency {}; cpu {:.1} % of one core; {} in a paced window, \
          {} windows missed, {} event waits{shown}",
         written,
@@ -502,7 +505,7 @@ impl Gaps {
         }
         self.last = Some(cycle);
         if self.unsaid > 0 && self.said.is_none_or(|t| t.elapsed() >= Self::EVERY) {
-            eprintln!(
+            finforce::errln!(
                 "finlog: {} cycle(s) missed before cycle {cycle} ({} in all): this logger fell \
                  more than its {} samples behind finforced (a starved CPU or a slow disk)",
                 self.unsaid,
@@ -520,7 +523,7 @@ struct Progress(Option<ProgressReporter>);
 
 impl Progress {
     fn off(e: &finforce::ipc::IpcError) {
-        eprintln!(
+        finforce::errln!(
             "finlog: not reporting progress on finforce/log-progress ({e}): a lock-step daemon \
              may outrun this logger (it counts the missed cycles)"
         );
@@ -561,7 +564,7 @@ fn open_sink(out: &Path, format: &str, rotate_mb: u64) -> Result<Sink> {
         }
         f => bail!("--format {f}: mcap or csv"),
     };
-    eprintln!("finlog: logging to {}", out.display());
+    finforce::errln!("finlog: logging to {}", out.display());
     Ok(sink)
 }
 
@@ -590,10 +593,10 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
     out.w
         .flush()
         .map_err(|e| anyhow!("--csv {}: {e}", csv.display()))?;
-    eprintln!("finlog: {} samples to {}", report.samples, csv.display());
+    finforce::errln!("finlog: {} samples to {}", report.samples, csv.display());
     let (reshaped, first_new) = (out.reshaped, out.first_new);
     if reshaped > 0 {
-        eprintln!(
+        finforce::errln!(
             "finlog: {reshaped} sample(s) had other columns than the header's (the first \
              sample's){}: written in the header's columns",
             first_new.map_or(String::new(), |k| format!(
@@ -602,7 +605,7 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
         );
     }
     if let Some(d) = &report.damage {
-        eprintln!(
+        finforce::errln!(
             "finlog: {}: {d}; the samples before it were exported",
             file.display()
         );

@@ -151,12 +151,37 @@ impl Scenario {
         positive("duration_s", self.duration_s, 3600.0)?;
         in_range("settle_s", self.settle_s, 0.0, self.duration_s * 0.99)?;
         in_range("rate_hz", self.rate_hz, 50.0, 20_000.0)?;
+        self.check_size()?;
         self.limits.validate().map_err(|e| e.within("limits"))?;
         self.velocity.validate().map_err(|e| e.within("velocity"))
     }
 }
 
+/// The most a run's kept periods may take in memory, bytes.
+pub const MAX_RUN_BYTES: f64 = 1.0e9;
+
 impl Scenario {
+    /// A run keeps every period's sample: refuse one whose samples would not fit in
+    /// [`MAX_RUN_BYTES`], naming the longest duration at this rate.
+    fn check_size(&self) -> Result<(), InvalidParam> {
+        let per = std::mem::size_of::<crate::sim::metrics::Sample>() as f64;
+        let bytes = self.duration_s * self.rate_hz * per;
+        if bytes <= MAX_RUN_BYTES {
+            return Ok(());
+        }
+        Err(InvalidParam::new(
+            "duration_s",
+            self.duration_s,
+            format!(
+                "at most {:.0} s at rate_hz = {} (every period is kept: {:.1} GB, at most {:.0} GB)",
+                (MAX_RUN_BYTES / (per * self.rate_hz)).floor(),
+                self.rate_hz,
+                bytes * 1e-9,
+                MAX_RUN_BYTES * 1e-9
+            ),
+        ))
+    }
+
     /// The loop this scenario runs, in the daemon's vocabulary: the example configuration on
     /// the scenario's plant and rate, the force-controlled link in spring mode (force mode with
     /// [`Self::force`]) with the scenario's controller and spring, the other links in position

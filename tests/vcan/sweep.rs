@@ -28,6 +28,45 @@ fn spring() -> (f64, f64, f64) {
     )
 }
 
+/// A sweep whose reader goes away after its first point: it stops quietly (exit 0, as a
+/// pipe's writer does) and puts the spring back, also when its last lines were already out.
+fn closed_stdout_mid_sweep() {
+    use std::io::BufRead;
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_finctl"))
+        .args([
+            "sweep",
+            "--link",
+            "3",
+            "--ks",
+            "15000:30000:2",
+            "--freq",
+            "1:2:2",
+            "--settle",
+            "0.5",
+            "--periods",
+            "1",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    // the two header lines, then the first point's
+    let mut seen = String::new();
+    for _ in 0..3 {
+        out.read_line(&mut seen).unwrap();
+    }
+    assert!(
+        seen.lines().count() == 3 && seen.contains("15000"),
+        "{seen}"
+    );
+    drop(out);
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(!err.contains("could not put"), "{err}");
+}
+
 #[test]
 fn finctl_sweep_steps_the_spring_through_validated_sets_and_puts_it_back() {
     let Some(_bus) = vcan() else { return };
@@ -101,6 +140,23 @@ fn finctl_sweep_steps_the_spring_through_validated_sets_and_puts_it_back() {
         "{err}"
     );
     assert!(out.contains("link 3 back to Ks 20000"), "{out}");
+    assert_eq!(spring(), before);
+
+    // stdout closed mid-sweep (`| head -3`): the sweep stops at its next line and the spring
+    // goes back; stdout that cannot be written at all (a full disk): the same, exit 2
+    closed_stdout_mid_sweep();
+    assert_eq!(spring(), before);
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_finctl"))
+        .args(["sweep", "--link", "3", "--ks", "15000", "--freq", "2"])
+        .stdout(std::fs::File::create("/dev/full").unwrap())
+        .output()
+        .unwrap();
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("No space left") && err.contains("sweep stopped early; link 3 put back"),
+        "{err}"
+    );
     assert_eq!(spring(), before);
 
     // a link that is not a spring, a bad axis: named, nothing sent

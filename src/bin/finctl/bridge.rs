@@ -76,8 +76,8 @@ pub fn run(a: &BridgeArgs, vehicle: Option<&str>, link: Option<(String, String)>
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&stop))?;
     }
-    let st = bridge::run(&o, &stop, &mut |l| eprintln!("finctl: {l}"))?;
-    eprintln!(
+    let st = bridge::run(&o, &stop, &mut |l| finforce::errln!("finctl: {l}"))?;
+    finforce::errln!(
         "finctl: bridge stopped: {} states forwarded, {} requests answered ({} refused by the bridge)",
         st.forwarded, st.answered, st.refused
     );

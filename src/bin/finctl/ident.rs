@@ -168,7 +168,7 @@ fn follow(a: &IdentArgs, sub: &Source, link: usize, g: u64) -> Result<(IdentStat
         }
     };
     if tty {
-        eprintln!();
+        finforce::errln!();
     }
     Ok(ended)
 }

@@ -249,19 +249,22 @@ impl std::fmt::Display for Refused {
 impl std::error::Error for Refused {}
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match finforce::console::parse::<Cli>() {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
     let vehicle = cli.vehicle.clone();
     let link = matches!(cli.cmd, Cmd::Bridge(_))
         .then(|| credentials(&cli))
         .transpose();
     let started = remote_target(&cli).and(link);
     match started.and_then(|link| run(cli.cmd, vehicle.as_deref(), link.flatten())) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => finforce::console::exit(0),
         // the reader went away (`finctl echo | head`): stop quietly
-        Err(e) if finforce::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+        Err(e) if finforce::is_broken_pipe(e.as_ref()) => finforce::console::exit(0),
         Err(e) => {
-            eprintln!("finctl: {e:#}");
-            if e.is::<Refused>() {
+            finforce::errln!("finctl: {}", finforce::console::message(e.as_ref()));
+            if e.is::<Refused>() && !finforce::console::stderr_lost() {
                 ExitCode::from(1)
             } else {
                 ExitCode::from(2)
@@ -492,7 +495,7 @@ fn estop(timeout: f64, confirm_ms: f64) -> Result<()> {
         source::EStopSent::Signal(why, pids) => {
             let pids: Vec<String> = pids.iter().map(ToString::to_string).collect();
             let how = format!("sent as SIGUSR1 to finforced (pid {})", pids.join(", "));
-            eprintln!("finctl: finforce/command unreachable ({why}): e-stop {how}");
+            finforce::errln!("finctl: finforce/command unreachable ({why}): e-stop {how}");
             (how, "by signal".to_string())
         }
     };

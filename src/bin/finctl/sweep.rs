@@ -46,7 +46,7 @@ pub struct SweepArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Longest wait for each answer, s.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = crate::parse_seconds)]
     timeout: f64,
 }
 
@@ -330,9 +330,42 @@ impl Sweep<'_> {
                 .is_some_and(|s| s.generation >= g);
         }
         if !seen {
-            eprintln!("finctl: accepted, but no published state shows generation {g} yet");
+            finforce::errln!("finctl: accepted, but no published state shows generation {g} yet");
         }
         Ok(())
+    }
+}
+
+/// The link's spring before the sweep, put back on every way out of it: by [`Self::finish`]
+/// on the way the sweep ends, or on drop when an error (a closed stdout, a full disk, an
+/// `--out` that cannot be written) or a panic leaves early.
+struct Restore<'a> {
+    sw: &'a Sweep<'a>,
+    sp: LinkSetpoint,
+    armed: bool,
+}
+
+impl Restore<'_> {
+    /// Put the spring back now, and say how it went.
+    fn finish(mut self) -> Result<Result<CommandReply>> {
+        self.armed = false;
+        self.sw.put_back(&self.sp)
+    }
+}
+
+impl Drop for Restore<'_> {
+    fn drop(&mut self) {
+        if !self.armed {
+            return;
+        }
+        let link = self.sw.a.link;
+        match self.sw.put_back(&self.sp) {
+            Ok(Ok(_)) => finforce::errln!("finctl: sweep stopped early; link {link} put back"),
+            Ok(Err(e)) | Err(e) => finforce::errln!(
+                "finctl: could not put link {link} back: {}",
+                finforce::console::message(e.as_ref())
+            ),
+        }
     }
 }
 
@@ -348,21 +381,15 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
     let Some(sp) = sw.spring_before()? else {
         return Ok(());
     };
-    outln!(
-        "finctl sweep: link {}, {} points; each point {} s then {} period(s)",
-        a.link,
-        ks.len() * freq.len(),
-        a.settle,
-        a.periods
-    )?;
-    outln!("Ks N/m     freq Hz  error %  mech W    hyd W     work J/cyc  efficiency")?;
-    let grid = sw.grid(&ks, &freq)?;
-    if let Some(p) = &a.out {
-        write_csv(&grid.points, None, p)?;
-        outln!("{}", p.display())?;
-    }
+    let restore = Restore {
+        sw: &sw,
+        sp,
+        armed: true,
+    };
+    // an early return from here on drops `restore`, which puts the spring back
+    let grid = measure(&sw, &ks, &freq)?;
     // back to the spring it had, whatever happened (the e-stop keeps the valves neutral)
-    let back = sw.put_back(&sp)?;
+    let back = restore.finish()?;
     match &back {
         Ok(r) => outln!(
             "link {} back to Ks {:.0} N/m, x0 {:.2} mm at {:.2} Hz (generation {})",
@@ -372,9 +399,32 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
             sp.x0_freq_hz,
             r.generation
         )?,
-        Err(e) => eprintln!("finctl: could not put link {} back: {e:#}", a.link),
+        Err(e) => finforce::errln!(
+            "finctl: could not put link {} back: {}",
+            a.link,
+            finforce::console::message(e.as_ref())
+        ),
     }
     outcome(grid, back)
+}
+
+/// The sweep's table: its header, every point's line as it is measured, then the CSV.
+fn measure(sw: &Sweep, ks: &[f64], freq: &[f64]) -> Result<Grid> {
+    let a = sw.a;
+    outln!(
+        "finctl sweep: link {}, {} points; each point {} s then {} period(s)",
+        a.link,
+        ks.len() * freq.len(),
+        a.settle,
+        a.periods
+    )?;
+    outln!("Ks N/m     freq Hz  error %  mech W    hyd W     work J/cyc  efficiency")?;
+    let grid = sw.grid(ks, freq)?;
+    if let Some(p) = &a.out {
+        write_csv(&grid.points, None, p)?;
+        outln!("{}", p.display())?;
+    }
+    Ok(grid)
 }
 
 /// The options, checked before anything is sent: the link's index and the two axes.

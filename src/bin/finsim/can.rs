@@ -52,7 +52,7 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
             watchdog: Watchdog::DEFAULT,
         },
     );
-    eprintln!(
+    finforce::errln!(
         "finsim can: ready on {}: plant {}, {}, seed {}, {} fault(s)",
         a.iface,
         a.plant,
@@ -62,7 +62,7 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
     );
     let st = serve::serve(&mut emu, &mut bus, a.lockstep, &stop);
     let e = st.emu;
-    eprintln!(
+    finforce::errln!(
         "finsim can: stopped at t = {:.3} s: {} SYNCs, {} valve commands applied, rejected {} crc / {} counter / {} range / {} other, {} frames sent, {} suppressed, {} altered by faults, {} watchdog trips, {} error frames, {} bus errors, {} socket reopens, {:.3} s behind real time{}",
         emu.time(),
         e.syncs,

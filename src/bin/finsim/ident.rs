@@ -124,7 +124,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     };
     let (files, note) = fit_input::choose(&a.log, a.link)?;
     if let Some(note) = note {
-        eprintln!("finsim: {note}");
+        finforce::errln!("finsim: {note}");
     }
     let log = files[0].as_path();
     let rec = read_records(&files, n, range)?;
@@ -132,7 +132,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
         if a.from.is_none() || a.to.is_none() {
             bail!("{}", fit_input::no_experiment(log, a.link));
         }
-        eprintln!(
+        finforce::errln!(
             "finsim: {}: no experiment of link {} between --from and --to; fitting that window \
              as asked",
             log.display(),
@@ -141,7 +141,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     }
     if let Some(s) = rec.status {
         if s != IdentStatus::Done {
-            eprintln!(
+            finforce::errln!(
                 "finsim: the experiment in this log ended early ({}); fitting what ran",
                 s.name()
             );
@@ -249,7 +249,7 @@ fn push_mcap(rec: &mut JsonRecord, path: &Path) -> Result<()> {
         return Err(e).with_context(|| path.display().to_string());
     }
     if let Some(d) = &r.damage {
-        eprintln!(
+        finforce::errln!(
             "finsim: {}: {d}; fitting the sound samples before it",
             path.display()
         );

@@ -25,6 +25,7 @@ use finforce::model::presets;
 use finforce::sim::output::{write_csv, write_plot};
 use finforce::sim::scenario::{self, EstimateSource, Neighbor, ParamError};
 use finforce::sim::{self as fsim, Scenario};
+use finforce::validate::InvalidParam;
 
 #[derive(Parser)]
 #[command(
@@ -287,7 +288,7 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
         s.plant = p.clone();
     }
     set_controller(&mut s, a)?;
-    set_spring(&mut s, a);
+    set_spring(&mut s, a)?;
     set_force_limit(&mut s, a.force_limit_n)?;
     if let Some(n) = &a.neighbor {
         s.neighbor = Some(parse_neighbor(n)?);
@@ -302,7 +303,41 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
         s.param_error = parse_param_error(p)?;
     }
     set_timing(&mut s, a);
+    s.validate().map_err(|e| flag_error(e, &s, a))?;
     Ok(s)
+}
+
+/// The flag that sets a scenario field in the field's own unit, and whether it was given.
+fn flag_of(field: &str, a: &RunArgs) -> Option<(&'static str, bool)> {
+    Some(match field {
+        "link" => ("--link", a.link.is_some()),
+        "ks_n_per_m" => ("--ks", a.ks_n_per_m.is_some()),
+        "x0_freq_hz" => ("--x0-freq", a.x0_freq.is_some()),
+        "duration_s" => ("--duration", a.duration.is_some()),
+        "settle_s" => ("--settle", a.settle.is_some()),
+        "rate_hz" => ("--rate", a.rate.is_some()),
+        _ => return None,
+    })
+}
+
+/// A scenario's refusal in the terms of the flags: the flag given, or the scenario's own
+/// value that a flag can change.
+fn flag_error(e: InvalidParam, s: &Scenario, a: &RunArgs) -> anyhow::Error {
+    let field = e.field.clone();
+    let within = match field.as_str() {
+        "settle_s" => format!(" (0.99 of the {} s run)", s.duration_s),
+        _ => String::new(),
+    };
+    match flag_of(&field, a) {
+        Some((flag, true)) => anyhow!("{flag} {}: must be {}{within}", e.value, e.allowed),
+        Some((flag, false)) => anyhow!(
+            "scenario {}'s {field} = {}: must be {}{within}; give {flag}",
+            s.name,
+            e.value,
+            e.allowed
+        ),
+        None => anyhow!("scenario {}: {e}", s.name),
+    }
 }
 
 /// `--controller`, `--arc-without` and `--coupling` onto the scenario.
@@ -334,7 +369,7 @@ fn set_controller(s: &mut Scenario, a: &RunArgs) -> Result<()> {
 }
 
 /// The link and its spring (`--link`, `--ks`, `--x0-amp-mm`, `--x0-freq`) onto the scenario.
-fn set_spring(s: &mut Scenario, a: &RunArgs) {
+fn set_spring(s: &mut Scenario, a: &RunArgs) -> Result<()> {
     if let Some(v) = a.link {
         s.link = v;
     }
@@ -342,11 +377,15 @@ fn set_spring(s: &mut Scenario, a: &RunArgs) {
         s.ks_n_per_m = v;
     }
     if let Some(v) = a.x0_amp_mm {
+        if !(v.is_finite() && (0.0..=50.0).contains(&v)) {
+            bail!("--x0-amp-mm {v}: must be in [0, 50] mm");
+        }
         s.x0_amp_m = v * 1e-3;
     }
     if let Some(v) = a.x0_freq {
         s.x0_freq_hz = v;
     }
+    Ok(())
 }
 
 /// `--force-limit` onto the scenario, checked; without it, the scenario's limit scaled to
@@ -424,7 +463,7 @@ fn tail(a: &TailArgs) -> Result<()> {
     cfg.refuse_swing()
         .map_err(|e| anyhow!("{at}: {e} (finsim tail: --allow-past-soft-limit)"))?;
     for adv in cfg.advisories() {
-        eprintln!("finsim: note: {adv}");
+        finforce::errln!("finsim: note: {adv}");
     }
     let text = toml::to_string(&cfg)?;
     let mut f =
@@ -467,7 +506,7 @@ fn config_run(
     }
     let cfg = finforce::daemon::config::Config::load(path)?;
     for a in cfg.advisories() {
-        eprintln!("finsim: {}: note: {a}", path.display());
+        finforce::errln!("finsim: {}: note: {a}", path.display());
     }
     let r = finforce::sim::config_run::run_config(&cfg, duration, settle, seed)?;
     if !r.stable {
@@ -528,6 +567,10 @@ fn scenarios(json: bool) -> Result<()> {
 
 fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
     let scn = scenario_from(a)?;
+    finforce::files::check_new_outputs(&[
+        ("--csv", a.csv.as_deref()),
+        ("--plot", a.plot.as_deref()),
+    ])?;
     let r = match over {
         None => fsim::run(&scn)?,
         Some((iface, timeout)) => can::drive(&scn, iface, timeout)?,
@@ -652,16 +695,11 @@ fn loop_report(plant: &str, link: usize, rate: f64) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_target(false)
-        .without_time()
-        .init();
-    let cli = Cli::parse();
+    finforce::console::init_tracing(true);
+    let cli = match finforce::console::parse::<Cli>() {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
     let res = match cli.cmd {
         Cmd::Run(a) => run(&a, None),
         Cmd::Can(a) => can::emulate(&a),
@@ -697,11 +735,11 @@ fn main() -> ExitCode {
             }),
     };
     match res {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => finforce::console::exit(0),
         // the reader went away (`finsim scenarios --json | head`): stop quietly
-        Err(e) if finforce::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+        Err(e) if finforce::is_broken_pipe(e.as_ref()) => finforce::console::exit(0),
         Err(e) => {
-            eprintln!("finsim: {e:#}");
+            finforce::errln!("finsim: {}", finforce::console::message(e.as_ref()));
             ExitCode::from(2)
         }
     }

@@ -67,16 +67,10 @@ fn options(a: &ReplayArgs) -> Result<Options> {
         None => None,
         Some(p) => Some(Config::load(p).with_context(|| format!("--config {}", p.display()))?),
     };
-    for (flag, p) in [("plot", &a.plot), ("csv", &a.csv)] {
-        if let Some(p) = p {
-            if p.exists() {
-                bail!(
-                    "--{flag} {}: exists; remove it or name another file (nothing is overwritten)",
-                    p.display()
-                );
-            }
-        }
-    }
+    finforce::files::check_new_outputs(&[
+        ("--plot", a.plot.as_deref()),
+        ("--csv", a.csv.as_deref()),
+    ])?;
     Ok(Options {
         config,
         controller,

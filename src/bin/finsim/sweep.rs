@@ -147,7 +147,7 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
     let plant = presets::load(&base.plant).with_context(|| format!("plant {}", base.plant))?;
     let (csv, png) = out_files(a, "sweep")?;
     let total = ks.len() * freq.len();
-    eprintln!(
+    finforce::errln!(
         "finsim sweep: {total} points ({} Ks x {} frequencies) of {} on link {}, {} on {} thread(s)",
         ks.len(),
         freq.len(),
@@ -191,7 +191,7 @@ fn tail_sweep(a: &SweepArgs) -> Result<()> {
     };
     let plant = presets::load(&base.plant).with_context(|| format!("plant {}", base.plant))?;
     let (csv, png) = out_files(a, "tail")?;
-    eprintln!(
+    finforce::errln!(
         "finsim sweep --tail: {} points ({} factors x {} frequencies, and position mode at each) \
          on {}, {} thread(s)",
         (factors.len() + 1) * freq.len(),
