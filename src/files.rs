@@ -27,19 +27,46 @@ pub fn free_bytes(path: &Path) -> Result<u64, Error> {
 /// The largest configuration or plant file read, bytes.
 pub const MAX_TEXT_BYTES: u64 = 1 << 20;
 
-/// The text of the regular file `path`, at most [`MAX_TEXT_BYTES`].
-pub fn read_text(path: &Path) -> Result<String, Error> {
-    // stat first: opening a FIFO for reading would block until a writer comes
+/// The largest log (one MCAP file, one CSV export) read whole, bytes: finlog rotates its
+/// files far below this.
+pub const MAX_LOG_BYTES: u64 = 4 << 30;
+
+/// The bytes of the regular file `path`, at most `max`: a FIFO, a device (`/dev/zero`) or a
+/// directory is an error, never a blocked or unbounded read.
+pub fn read_regular(path: &Path, max: u64) -> Result<Vec<u8>, Error> {
+    check_regular(path, max)?;
+    let mut bytes = vec![];
+    std::fs::File::open(path)?
+        .take(max + 1)
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max {
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!("larger than {max} bytes"),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// `path` is a regular file of at most `max` bytes (stat first: opening a FIFO for reading
+/// would block until a writer comes).
+fn check_regular(path: &Path, max: u64) -> Result<(), Error> {
     let meta = std::fs::metadata(path)?;
     if !meta.is_file() {
         return Err(Error::new(ErrorKind::InvalidInput, "not a regular file"));
     }
-    if meta.len() > MAX_TEXT_BYTES {
+    if meta.len() > max {
         return Err(Error::new(
             ErrorKind::InvalidInput,
-            format!("{} bytes: larger than {MAX_TEXT_BYTES}", meta.len()),
+            format!("{} bytes: larger than {max}", meta.len()),
         ));
     }
+    Ok(())
+}
+
+/// The text of the regular file `path`, at most [`MAX_TEXT_BYTES`].
+pub fn read_text(path: &Path) -> Result<String, Error> {
+    check_regular(path, MAX_TEXT_BYTES)?;
     let mut text = String::new();
     std::fs::File::open(path)?
         .take(MAX_TEXT_BYTES + 1)

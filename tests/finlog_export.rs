@@ -123,6 +123,64 @@ fn a_flipped_bit_or_a_cut_file_is_reported_and_the_sound_part_exported() {
     assert!(n > 0 && n < 4000, "{n}");
 }
 
+#[test]
+fn a_chunk_cut_out_cleanly_is_counted_against_the_summary_and_reported() {
+    let d = dir("chunk-out");
+    let f = &log(&d, 4000)[0];
+    let good = std::fs::read(f).unwrap();
+    let summary = mcap::Summary::read(&good)
+        .unwrap()
+        .expect("a finished file");
+    let c = &summary.chunk_indexes[summary.chunk_indexes.len() / 2];
+    // the whole chunk record and the message index records after it, up to the next chunk
+    let start = c.chunk_start_offset as usize;
+    let end = start + (c.chunk_length + c.message_index_length) as usize;
+    let mut cut = good[..start].to_vec();
+    cut.extend_from_slice(&good[end..]);
+    let file = d.join("chunk-out.mcap");
+    std::fs::write(&file, &cut).unwrap();
+    let csv = d.join("chunk-out.csv");
+    let (o, err) = export(&file, &csv);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("its summary counts 4000 samples"), "{err}");
+    assert!(err.contains("the cycle counter skips"), "{err}");
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count() - 1;
+    assert!(rows > 0 && rows < 4000, "{rows}");
+}
+
+#[test]
+fn a_file_of_other_topics_exports_nothing_and_says_what_it_holds() {
+    let d = dir("other-topics");
+    let file = d.join("other.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&file).unwrap(),
+    ))
+    .unwrap();
+    let ch = w
+        .add_channel(0, "/camera/notes", "json", &Default::default())
+        .unwrap();
+    w.write_to_known_channel(
+        &mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: 0,
+            log_time: 0,
+            publish_time: 0,
+        },
+        b"{}",
+    )
+    .unwrap();
+    w.finish().unwrap();
+    drop(w);
+    let csv = d.join("other.csv");
+    let (o, err) = export(&file, &csv);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("no state sample (/finforce/state)") && err.contains("/camera/notes"),
+        "{err}"
+    );
+    assert!(!csv.exists());
+}
+
 /// finlog's receive flags: each bad one is an error naming it, before anything is created.
 #[test]
 fn bad_receive_flags_name_the_flag_and_create_nothing() {

@@ -159,6 +159,12 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "unknown --coupling 'maybe'",
         ),
         (vec!["run", "--link", "5"], "--link 5: must be in [1, 4]"),
+        // a device or a FIFO is never read (an unbounded or a blocked read)
+        (
+            vec!["fit", "/dev/zero", "--link", "3"],
+            "/dev/zero: not a regular file",
+        ),
+        (vec!["replay", "/dev/zero"], "/dev/zero: not a regular file"),
         // two outputs naming one file: refused before either is written
         (
             vec![

@@ -576,6 +576,7 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
         header: vec![],
         reshaped: 0,
         first_new: None,
+        cycles: CycleGaps::default(),
     };
     let mut failed = None;
     // sample by sample: a long run's file never sits in memory as JSON
@@ -590,10 +591,31 @@ fn export(file: &Path, csv: &Path) -> Result<bool> {
     if let Some(e) = failed {
         bail!("--csv {}: {e}", csv.display());
     }
+    if report.samples == 0 && report.damage.is_none() {
+        drop(std::fs::remove_file(csv));
+        bail!(
+            "{}: no state sample ({}) in it; its topics: {}",
+            file.display(),
+            finforce::logger::mcap::TOPIC,
+            if report.topics.is_empty() {
+                "none".to_string()
+            } else {
+                report.topics.join(", ")
+            }
+        );
+    }
     out.w
         .flush()
         .map_err(|e| anyhow!("--csv {}: {e}", csv.display()))?;
     finforce::errln!("finlog: {} samples to {}", report.samples, csv.display());
+    if let Some(first) = out.cycles.first_after {
+        finforce::errln!(
+            "finlog: the cycle counter skips {} cycle(s) in {} gap(s), the first after cycle \
+             {first} (samples the logger missed, or a part of the file lost)",
+            out.cycles.missing,
+            out.cycles.gaps
+        );
+    }
     let (reshaped, first_new) = (out.reshaped, out.first_new);
     if reshaped > 0 {
         finforce::errln!(
@@ -647,11 +669,38 @@ struct CsvExport {
     reshaped: usize,
     /// The first column seen that the header lacks.
     first_new: Option<String>,
+    cycles: CycleGaps,
+}
+
+/// Gaps in the exported samples' cycle counter.
+#[derive(Default)]
+struct CycleGaps {
+    last: Option<u64>,
+    missing: u64,
+    gaps: u64,
+    first_after: Option<u64>,
+}
+
+impl CycleGaps {
+    /// Note sample cycle `c` (a counter that goes back is a restart, not a gap).
+    fn saw(&mut self, c: u64) {
+        if let Some(l) = self.last {
+            if c > l.saturating_add(1) {
+                self.missing += c - l - 1;
+                self.gaps += 1;
+                self.first_after.get_or_insert(l);
+            }
+        }
+        self.last = Some(c);
+    }
 }
 
 impl CsvExport {
     /// Write sample `m`'s line (the header first, from the first sample).
     fn sample(&mut self, m: &serde_json::Value) -> std::io::Result<()> {
+        if let Some(c) = m["cycle"].as_u64() {
+            self.cycles.saw(c);
+        }
         let mut cols = vec![];
         flatten(m, "", &mut cols);
         let (w, header) = (&mut self.w, &mut self.header);

@@ -616,8 +616,11 @@ pub struct ScanReport {
     pub configs: Vec<(u64, String)>,
     /// Every audit record read, in order.
     pub audits: Vec<Value>,
-    /// As [`ReadReport::damage`].
+    /// As [`ReadReport::damage`]; also set when the file's summary counts more state
+    /// messages than were read (a chunk cut out cleanly leaves no other trace).
     pub damage: Option<String>,
+    /// Every topic of the file's channels.
+    pub topics: Vec<String>,
 }
 
 /// [`read_checked`] one sample at a time: `each` gets every sound state message in order and
@@ -643,7 +646,9 @@ pub fn scan(
         configs: vec![],
         audits: vec![],
         damage: None,
+        topics: vec![],
     };
+    let mut stated = None;
     while let Some(event) = reader.next_event() {
         let record = match event {
             Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
@@ -658,11 +663,38 @@ pub fn scan(
             }
             Err(e) => Err(e),
         };
+        if let Ok(mcap::records::Record::Statistics(st)) = &record {
+            stated = Some(st.channel_message_counts.clone());
+        }
         if take_record(record, &mut topics, &mut out, &mut each).is_break() {
             break;
         }
     }
+    out.topics = topics.values().cloned().collect();
+    if let (None, Some(counts)) = (&out.damage, stated) {
+        out.damage = missing_samples(&topics, &counts, out.samples);
+    }
     Ok(out)
+}
+
+/// The samples the file's summary counts on the state topic beyond the `read` ones, as damage.
+fn missing_samples(
+    topics: &BTreeMap<u16, String>,
+    counts: &BTreeMap<u16, u64>,
+    read: usize,
+) -> Option<String> {
+    let stated: u64 = topics
+        .iter()
+        .filter(|(_, t)| t.as_str() == TOPIC)
+        .filter_map(|(id, _)| counts.get(id))
+        .sum();
+    (stated > read as u64).then(|| {
+        format!(
+            "its summary counts {stated} samples but {read} were read: {} missing (a part of \
+             the file cut out)",
+            stated - read as u64
+        )
+    })
 }
 
 /// The whole of file `path`, once it is a regular file that starts with the MCAP magic.
@@ -671,14 +703,7 @@ fn read_mcap_bytes(path: &Path) -> Result<Vec<u8>, LogError> {
         path: path.into(),
         err,
     };
-    // stat first: opening a FIFO would block until a writer comes
-    if !std::fs::metadata(path).map_err(io)?.is_file() {
-        return Err(io(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            "not a regular file",
-        )));
-    }
-    let bytes = std::fs::read(path).map_err(io)?;
+    let bytes = crate::files::read_regular(path, crate::files::MAX_LOG_BYTES).map_err(io)?;
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(LogError::NotMcap { path: path.into() });
     }

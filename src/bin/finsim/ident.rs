@@ -269,7 +269,8 @@ fn link_index(link: usize) -> Result<usize> {
 /// log (an experiment finlog rotated by size).
 pub fn read_records(paths: &[PathBuf], n: usize, range: Range) -> Result<Record> {
     let path = paths.first().context("no log to read")?;
-    let bytes = std::fs::read(path).with_context(|| path.display().to_string())?;
+    let bytes = finforce::files::read_regular(path, finforce::files::MAX_LOG_BYTES)
+        .with_context(|| path.display().to_string())?;
     if bytes.starts_with(mcap::MAGIC) {
         let mut rec = JsonRecord::new(n).with_context(|| path.display().to_string())?;
         for path in paths {
