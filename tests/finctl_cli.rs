@@ -63,3 +63,42 @@ fn bad_durations_and_names_are_refused_before_anything_is_sent() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_remote_host_that_never_answers_is_given_up_on_at_the_command_s_timeout() {
+    // a TCP listener that accepts and never speaks zenoh: the handshake never completes
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let endpoint = format!("tcp/{}", l.local_addr().unwrap());
+    std::thread::spawn(move || {
+        let held: Vec<_> = l.incoming().collect();
+        drop(held);
+    });
+    for args in [
+        vec![
+            "--remote",
+            &endpoint,
+            "--vehicle",
+            "tuna",
+            "status",
+            "--timeout",
+            "1",
+        ],
+        vec!["--remote", &endpoint, "list", "--timeout", "1"],
+    ] {
+        let t = std::time::Instant::now();
+        let o = Command::new(env!("CARGO_BIN_EXE_finctl"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("within 1.0 s"), "{args:?}: {err}");
+        assert!(!err.contains(".rs:"), "a source location in {err}");
+        // zenoh's own open timeout is 10 s: the command's 1 s bounds it instead
+        assert!(
+            t.elapsed().as_secs_f64() < 9.0,
+            "{args:?}: {:?}",
+            t.elapsed()
+        );
+    }
+}

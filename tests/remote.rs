@@ -69,6 +69,7 @@ fn opts(endpoint: &str, cred: Option<(&str, &str)>) -> RemoteOptions {
         endpoint: endpoint.into(),
         credentials: cred.map(|(u, p)| (u.into(), p.into())),
         tls: TlsFiles::default(),
+        open_timeout: Duration::from_secs(10),
     }
 }
 
@@ -137,7 +138,7 @@ fn the_bridge_forwards_decimated_states_lists_the_vehicle_and_its_death_shows() 
         .err()
         .unwrap()
         .to_string();
-    assert!(e.contains("refused this client"), "{e}");
+    assert!(e.contains("refused user op: check the password"), "{e}");
 
     let o = opts(&endpoint, Some(("op", "op-secret")));
     let r = Remote::open(&o, "tuna").unwrap();
@@ -398,6 +399,39 @@ fn a_remote_e_stop_waits_its_timeout_for_a_slow_daemon_and_reaches_a_restarted_o
     assert_eq!((a.generation, a.cycle), (2, 1), "{a:?}");
     fresh.stop();
     assert!(log.lock().unwrap().iter().all(CommandRequest::is_estop));
+}
+
+/// With no daemon behind the bridge nothing was decided: an error that says so (finctl's
+/// exit 2, as when no daemon runs locally), never a refusal (exit 1); for an e-stop, "not
+/// delivered" and what to do.
+#[test]
+fn with_no_daemon_behind_the_bridge_a_command_is_not_delivered_never_refused() {
+    let _one = SERVING.lock().unwrap_or_else(|e| e.into_inner());
+    let (_b, endpoint) = bridge(&[]);
+    let r = Remote::open(&opts(&endpoint, None), "tuna").unwrap();
+    let e = r
+        .call(
+            &CommandRequest::encode(&Command::EStop),
+            Duration::from_secs(2),
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("vehicle tuna: its bridge cannot reach finforced"),
+        "{e}"
+    );
+    let o = std::process::Command::new(FINCTL)
+        .args(["--remote", &endpoint, "--vehicle", "tuna", "estop"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("E-STOP NOT DELIVERED to vehicle tuna")
+            && err.contains("stop the hydraulics another way")
+            && !err.contains("rejected"),
+        "{err}"
+    );
 }
 
 /// zenoh sessions as a hostile or careless remote would open them.

@@ -304,7 +304,7 @@ fn serve(
     while !stop.load(Ordering::Relaxed) {
         if let Ok(Some(query)) = queryable.recv_timeout(Duration::from_millis(50)) {
             let reply = answer(&query, kind, o, &mut daemon);
-            if !reply.accepted && reply.generation == 0 && reply.cycle == 0 {
+            if !reply.accepted && !reply.unreachable && reply.generation == 0 && reply.cycle == 0 {
                 refused += 1;
             }
             answered += 1;
@@ -317,10 +317,8 @@ fn serve(
 
 fn refuse(reason: String) -> RemoteReply {
     RemoteReply {
-        accepted: false,
-        generation: 0,
-        cycle: 0,
         reason,
+        ..RemoteReply::default()
     }
 }
 
@@ -411,7 +409,15 @@ fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut KeptClient) -> 
             r.set_origin(operator.map_or("", String::as_str));
             match daemon.call(&r, wait) {
                 Ok(reply) => RemoteReply::from(&reply),
-                Err(e) => refuse(format!("vehicle {}: {e}", o.vehicle)),
+                // a late daemon may have taken it: a refusal with the reason, never "none"
+                Err(e @ crate::ipc::IpcError::Timeout { .. }) => {
+                    refuse(format!("vehicle {}: {e}", o.vehicle))
+                }
+                Err(e) => RemoteReply {
+                    reason: e.to_string(),
+                    unreachable: true,
+                    ..RemoteReply::default()
+                },
             }
         }
     }

@@ -32,6 +32,8 @@ pub struct RemoteOptions {
     /// TLS for a `tls/` endpoint: the CA of the bridge's certificate; a client certificate
     /// and key where the bridge asks for one.
     pub tls: TlsFiles,
+    /// The longest wait for the session to open (the command's own timeout).
+    pub open_timeout: Duration,
 }
 
 /// The link to the vehicle's bridge.
@@ -49,15 +51,34 @@ pub fn open_session(o: &RemoteOptions) -> Result<Session, RemoteError> {
         .credentials
         .as_ref()
         .map(|(u, p)| (u.as_str(), p.as_str()));
-    let config = client_config(&o.endpoint, cred, &o.tls)?;
+    let mut config = client_config(&o.endpoint, cred, &o.tls)?;
+    crate::remote::config::set_open_timeout(&mut config, o.open_timeout)?;
     zenoh::open(config).wait().map_err(|e| RemoteError::Zenoh {
         what: format!(
-            "cannot reach {} (no bridge there, or it refused this client: a bridge with --users \
-             needs --user and its password)",
-            o.endpoint
+            "cannot reach {} within {:.1} s ({})",
+            o.endpoint,
+            o.open_timeout.as_secs_f64(),
+            unreachable_because(o.credentials.as_ref())
         ),
-        why: e.to_string(),
+        why: crate::remote::zenoh_why(&e),
     })
+}
+
+/// What may have kept a session from opening, for the credentials given.
+fn unreachable_because(credentials: Option<&(String, String)>) -> String {
+    match credentials {
+        None => "no bridge there, or it refused this client: a bridge with --users needs \
+                 --user and its password"
+            .into(),
+        Some((u, p)) if p.trim() != p => format!(
+            "no bridge there, or it refused user {u}: the password starts or ends with \
+             spaces, which the bridge's users file may not have"
+        ),
+        Some((u, _)) => format!(
+            "no bridge there, or it refused user {u}: check the password, or the bridge runs \
+             without --users and takes no --user"
+        ),
+    }
 }
 
 /// The vehicles whose bridge is reachable, with their last heartbeat when one comes within
@@ -263,7 +284,13 @@ impl Remote {
         let end = Instant::now() + total;
         let mut others = vec![];
         if let Some(reply) = self.bridge_answer(&replies, end, total, &mut others) {
-            return reply;
+            return match reply {
+                Ok(r) if r.unreachable => Err(RemoteError::NoDaemon {
+                    vehicle: self.vehicle.clone(),
+                    why: r.reason,
+                }),
+                other => other,
+            };
         }
         self.unanswered(req, &k, end, total, &others)
     }
@@ -350,14 +377,12 @@ impl Remote {
         if !req.is_estop() && self.heartbeat().is_some_and(|h| !h.commands) {
             // the bridge's access control dropped it: commands are off there for everyone
             return Ok(RemoteReply {
-                accepted: false,
-                generation: 0,
-                cycle: 0,
                 reason: format!(
                     "remote commands are off on vehicle {} (its bridge runs without \
                      --commands); the e-stop always works",
                     self.vehicle
                 ),
+                ..RemoteReply::default()
             });
         }
         Err(RemoteError::Zenoh {
@@ -402,10 +427,8 @@ impl Remote {
             )
         };
         Ok(RemoteReply {
-            accepted: false,
-            generation: 0,
-            cycle: 0,
             reason,
+            ..RemoteReply::default()
         })
     }
 

@@ -108,6 +108,13 @@ fn endpoints(c: &mut Config, key: &str, e: &[Endpoint]) -> Result<(), RemoteErro
     )
 }
 
+/// Bound the opening of a client's session (the link and zenoh's handshake) to `d`: a host
+/// that accepts the connection and never answers is given up on then, not after zenoh's 10 s.
+pub fn set_open_timeout(c: &mut Config, d: std::time::Duration) -> Result<(), RemoteError> {
+    let ms = d.as_millis().clamp(1, u128::from(u32::MAX));
+    insert(c, "transport/unicast/open_timeout", &ms.to_string())
+}
+
 /// A remote finctl's configuration: a client of `endpoint_text`, with `user`/`password` when
 /// given; a `tls/` endpoint needs the CA that signed the bridge's certificate, and takes a
 /// client certificate and key for a bridge that asks for one (mutual TLS).

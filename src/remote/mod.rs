@@ -68,6 +68,14 @@ pub enum RemoteError {
         /// zenoh's reason.
         why: String,
     },
+    /// The vehicle's bridge answered, but could not ask its daemon.
+    #[error("vehicle {vehicle}: its bridge cannot reach finforced ({why}): is the daemon running there? (`finctl --remote ... list` shows it)")]
+    NoDaemon {
+        /// The vehicle.
+        vehicle: String,
+        /// The bridge's reason.
+        why: String,
+    },
     /// A sample that does not decode.
     #[error("a state from vehicle {vehicle} does not decode: {why}")]
     Decode {
@@ -91,7 +99,16 @@ pub(crate) fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> Remo
     let what = what.into();
     move |e| RemoteError::Zenoh {
         what,
-        why: e.to_string(),
+        why: zenoh_why(&e),
+    }
+}
+
+/// zenoh's reason without the source location it appends (`  at /path/to/zenoh/...rs:447.`).
+pub(crate) fn zenoh_why(e: &zenoh::Error) -> String {
+    let text = e.to_string();
+    match text.find("  at /") {
+        Some(i) => text[..i].trim_end().to_string(),
+        None => text,
     }
 }
 
@@ -159,7 +176,7 @@ pub struct Heartbeat {
 }
 
 /// A command's answer on the wire (the daemon's [`CommandReply`], or the bridge's refusal).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RemoteReply {
     /// Accepted.
     pub accepted: bool,
@@ -169,6 +186,10 @@ pub struct RemoteReply {
     pub cycle: u64,
     /// The reason, or a note.
     pub reason: String,
+    /// The bridge could not ask the daemon (none runs, or it did not answer): nothing was
+    /// decided, so this is no refusal (`reason` says why).
+    #[serde(default)]
+    pub unreachable: bool,
 }
 
 impl From<&CommandReply> for RemoteReply {
@@ -178,6 +199,7 @@ impl From<&CommandReply> for RemoteReply {
             generation: r.generation,
             cycle: r.cycle,
             reason: r.reason().to_string(),
+            unreachable: false,
         }
     }
 }

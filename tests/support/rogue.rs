@@ -34,6 +34,7 @@ pub fn answer_on(rogue: &zenoh::Session, keys: &[&str]) -> Vec<Queryable<()>> {
         generation: 99,
         cycle: 99,
         reason: "swallowed".into(),
+        unreachable: false,
     })
     .unwrap();
     keys.iter()

@@ -82,7 +82,12 @@ fn a_remote_finctl_watches_and_commands_through_the_bridge_and_sees_it_go() {
     for who in [None, Some(("op", "wrong"))] {
         let o = remote(&endpoint, who, &["status"]);
         assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-        assert!(text(&o).contains("refused this client"), "{}", text(&o));
+        let says = if who.is_some() {
+            "refused user op: check the password"
+        } else {
+            "refused this client"
+        };
+        assert!(text(&o).contains(says), "{}", text(&o));
     }
 
     // list and status, as locally

@@ -85,8 +85,8 @@ pub fn run(a: &BridgeArgs, vehicle: Option<&str>, link: Option<(String, String)>
 }
 
 /// `finctl --remote ENDPOINT list`.
-pub fn list(opts: &client::RemoteOptions) -> Result<()> {
-    let vehicles = client::list(opts, Duration::from_secs(2))?;
+pub fn list(opts: &client::RemoteOptions, timeout: Duration) -> Result<()> {
+    let vehicles = client::list(opts, timeout)?;
     if vehicles.is_empty() {
         outln!("no vehicle reachable through {}", opts.endpoint)?;
     }

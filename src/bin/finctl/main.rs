@@ -65,7 +65,11 @@ enum Cmd {
     /// remote commands (off unless --commands). Runs beside the daemon, as its user.
     Bridge(bridge::BridgeArgs),
     /// With --remote: the vehicles whose bridge the endpoint reaches.
-    List,
+    List {
+        /// Longest wait for the session and for the vehicles' answers, s.
+        #[arg(long, default_value_t = 2.0, value_parser = parse_seconds)]
+        timeout: f64,
+    },
     /// Live view: links, force traces, faults, timing; keys for e-stop and reset (a status
     /// block every second when there is no terminal).
     Attach(attach::AttachArgs),
@@ -331,9 +335,10 @@ fn remote_target(cli: &Cli) -> Result<()> {
             cert: cli.cert.clone(),
             key: cli.key.clone(),
         },
+        open_timeout: Duration::from_secs_f64(wait_of(&cli.cmd)),
     };
     let vehicle = match (&cli.cmd, &cli.vehicle) {
-        (Cmd::List, _) => String::new(),
+        (Cmd::List { .. }, _) => String::new(),
         (Cmd::Bridge(_), _) => bail!("finctl bridge runs on the vehicle: no --remote"),
         (Cmd::Ident(_) | Cmd::Sweep(_), _) => {
             bail!("finctl ident and sweep run on the vehicle only (they follow every cycle)")
@@ -345,11 +350,25 @@ fn remote_target(cli: &Cli) -> Result<()> {
     Ok(())
 }
 
+/// The command's own `--timeout`, s, which also bounds the opening of a remote session; the
+/// commands that have none wait 2 s for it.
+fn wait_of(cmd: &Cmd) -> f64 {
+    match cmd {
+        Cmd::List { timeout }
+        | Cmd::Status { timeout, .. }
+        | Cmd::Estop { timeout, .. }
+        | Cmd::Reset { timeout, .. } => *timeout,
+        Cmd::Set(a) => a.timeout,
+        Cmd::Swim(a) => a.timeout,
+        _ => 2.0,
+    }
+}
+
 fn run(cmd: Cmd, vehicle: Option<&str>, link: Option<(String, String)>) -> Result<()> {
     match cmd {
         Cmd::Bridge(a) => bridge::run(&a, vehicle, link),
-        Cmd::List => match source::remote() {
-            Some(t) => bridge::list(&t.opts),
+        Cmd::List { timeout } => match source::remote() {
+            Some(t) => bridge::list(&t.opts, Duration::from_secs_f64(timeout)),
             None => bail!("finctl list is for --remote ENDPOINT"),
         },
         Cmd::Set(a) => set(&a),

@@ -147,12 +147,15 @@ pub enum EStopSent {
 /// by SIGUSR1 to every finforced this user may signal. A daemon that got the request but
 /// answers late is not signalled again: the error says so.
 pub fn send_estop(me: &str, timeout: Duration) -> Result<EStopSent> {
-    if remote().is_some() {
-        return Ok(EStopSent::Command(Box::new(call(
-            me,
-            &Command::EStop,
-            timeout,
-        )?)));
+    if let Some(t) = remote() {
+        let r = call(me, &Command::EStop, timeout).map_err(|e| {
+            anyhow::anyhow!(
+                "E-STOP NOT DELIVERED to vehicle {}: {}: stop the hydraulics another way",
+                t.vehicle,
+                finforce::console::message(e.as_ref())
+            )
+        })?;
+        return Ok(EStopSent::Command(Box::new(r)));
     }
     let why = match CommandClient::open(me).map(|c| c.call(&Command::EStop, timeout)) {
         Ok(Ok(r)) => return Ok(EStopSent::Command(Box::new(r))),
