@@ -102,3 +102,26 @@ fn a_remote_host_that_never_answers_is_given_up_on_at_the_command_s_timeout() {
         );
     }
 }
+
+#[test]
+fn a_password_with_spaces_around_it_is_named_before_any_connection() {
+    let o = Command::new(env!("CARGO_BIN_EXE_finctl"))
+        .args([
+            "--remote",
+            "tcp/127.0.0.1:9",
+            "--vehicle",
+            "tuna",
+            "--user",
+            "op",
+            "status",
+        ])
+        .env("FINCTL_PASSWORD", "op-secret  ")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("the password (FINCTL_PASSWORD) starts or ends with spaces"),
+        "{err}"
+    );
+}

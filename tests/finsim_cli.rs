@@ -129,6 +129,39 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         (vec!["run", "--neighbor", "2:8"], "LINK:AMP_DEG:FREQ_HZ"),
         (vec!["run", "--param-error", "zz=1"], "unknown key 'zz'"),
         (vec!["run", "--param-error", "be=x"], "not a number"),
+        // flags that would change nothing in this run are refused, naming why
+        (
+            vec!["run", "--arc-without", "preview"],
+            "--arc-without: arc's pieces; --controller linear has none",
+        ),
+        (
+            vec!["run", "--coupling", "on", "--controller", "slide3"],
+            "--coupling: the coupling feedforward feeds arc's observer",
+        ),
+        (
+            vec!["run", "--param-error", "be=0.1"],
+            "--param-error be: --controller linear uses no model of the oil",
+        ),
+        (
+            vec![
+                "run",
+                "--controller",
+                "arc",
+                "--param-error",
+                "be=0.1,kt=0,be=0.2",
+            ],
+            "key 'be' given twice",
+        ),
+        (
+            vec![
+                "run",
+                "--scenario",
+                "thesis-slide2",
+                "--neighbor",
+                "2:8:0.5",
+            ],
+            "--neighbor: plant thesis-matlab drives each piston alone",
+        ),
         (
             vec!["run", "--duration=-1"],
             "--duration -1: must be in (0, 3600]",
@@ -338,6 +371,55 @@ fn a_bad_logger_wait_is_named() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
+
+/// finforced's bad arguments and files, each named once with the file it came from: an
+/// interface the kernel would refuse, a mistyped plant preset (not shown as a path), a
+/// link's default stiffness above the safety bound (naming the bound's key).
+#[test]
+fn finforced_names_a_bad_interface_plant_or_bound_and_its_file() {
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("finforced-bad");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let example = std::fs::read_to_string(EXAMPLE).unwrap();
+    let file = |name: &str, from: &str, to: &str| {
+        assert!(example.contains(from), "{from}");
+        let p = dir.join(name);
+        std::fs::write(&p, example.replacen(from, to, 1)).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let typo = file("typo.toml", "plant = \"vcuuv\"", "plant = \"vcuuvv\"");
+    let low = file(
+        "low.toml",
+        "ks_max_n_per_m = 100000.0",
+        "ks_max_n_per_m = 5000.0",
+    );
+    for (args, want) in [
+        (
+            vec!["--config", EXAMPLE, "--iface", "can0:1", "--check-config"],
+            "--iface \"can0:1\": an interface name",
+        ),
+        (
+            vec!["--config", EXAMPLE, "--iface", "..", "--check-config"],
+            "--iface \"..\"",
+        ),
+        (
+            vec!["--config", &typo, "--check-config"],
+            "typo.toml: plant: unknown plant 'vcuuvv'",
+        ),
+        (
+            vec!["--config", &low, "--check-config"],
+            "at most safety.ks_max_n_per_m = 5000",
+        ),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.matches(want).count(), 1, "{args:?}: {err}");
     }
 }
 

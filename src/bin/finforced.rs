@@ -92,6 +92,9 @@ impl Args {
 fn load(args: &Args) -> Result<Config> {
     let mut cfg = Config::load(args.config())?;
     if let Some(i) = &args.iface {
+        if finforce::can::bus::IfName::new(i).is_none() {
+            bail!("--iface {i:?}: {}", finforce::can::bus::IfName::RULE);
+        }
         cfg.interface = i.clone();
         cfg.validate()
             .map_err(|e| anyhow!("{}: {e}", args.config().display()))?;
@@ -162,7 +165,8 @@ fn daemon(args: &Args) -> Result<()> {
     }
     let logger_wait = args.logger_wait()?;
     let cfg = load(args)?;
-    let params = Box::new(Params::build(&cfg)?);
+    let params =
+        Box::new(Params::build(&cfg).map_err(|e| anyhow!("{}: {e}", args.config().display()))?);
     if args.check_config {
         return check_config(args, &cfg);
     }

@@ -19,11 +19,17 @@ pub struct IfName {
 }
 
 impl IfName {
-    /// `None` when empty, longer than 15 bytes, or containing `/`, whitespace or NUL.
+    /// What a name must be, in words.
+    pub const RULE: &'static str =
+        "an interface name of 1-15 bytes, not '.' or '..', without '/', ':' or spaces";
+
+    /// `None` where the kernel's `dev_valid_name` refuses the name: empty, longer than 15
+    /// bytes, `.` or `..`, or containing `/`, `:` (an alias, not an interface), whitespace or
+    /// NUL.
     pub fn new(name: &str) -> Option<Self> {
         let b = name.as_bytes();
-        let bad = |c: &u8| *c == b'/' || *c == 0 || c.is_ascii_whitespace();
-        if b.is_empty() || b.len() > 15 || b.iter().any(bad) {
+        let bad = |c: &u8| matches!(*c, b'/' | b':' | 0) || c.is_ascii_whitespace();
+        if b.is_empty() || b.len() > 15 || b.iter().any(bad) || name == "." || name == ".." {
             return None;
         }
         let mut buf = [0u8; 15];
@@ -146,7 +152,7 @@ pub enum BusError {
         iface: IfName,
     },
     /// The interface name is not a valid name.
-    #[error("invalid interface name (1-15 bytes, no '/' or whitespace)")]
+    #[error("invalid interface name: {}", IfName::RULE)]
     BadName,
     /// The transmit queue is full (the bus is saturated or nobody acknowledges).
     #[error("CAN interface {iface}: transmit queue full")]
@@ -226,6 +232,9 @@ mod tests {
         assert!(IfName::new("a-very-long-name0").is_none());
         assert!(IfName::new("../x").is_none());
         assert!(IfName::new("can 0").is_none());
+        for bad in ["..", ".", "can0:1"] {
+            assert!(IfName::new(bad).is_none(), "{bad}");
+        }
     }
 
     #[test]

@@ -145,6 +145,8 @@ impl ExcitationConfig {
             positive("amp_f1", a, u_max)?;
         }
         in_range("duration_s", self.duration_s, 4.0 * TAPER_S, MAX_DURATION_S)?;
+        // checked whatever the signal: a value that cannot be is refused, never ignored
+        in_range("step_s", self.step_s, 0.01, self.duration_s / 4.0)?;
         if self.signal != Signal::Steps {
             in_range("f0_hz", self.f0_hz, 0.05, MAX_FREQ_HZ)?;
             in_range("f1_hz", self.f1_hz, 0.05, MAX_FREQ_HZ)?;
@@ -155,8 +157,6 @@ impl ExcitationConfig {
                     format!("above f0_hz ({})", crate::validate::num(self.f0_hz)),
                 ));
             }
-        } else {
-            in_range("step_s", self.step_s, 0.01, self.duration_s / 4.0)?;
         }
         Ok(())
     }
@@ -368,6 +368,14 @@ mod tests {
             },
             "step_s",
         );
+        // whatever the signal (the default is a chirp)
+        for v in [-1.0, 0.0, f64::NAN, f64::INFINITY] {
+            let c = ExcitationConfig {
+                step_s: v,
+                ..ExcitationConfig::default()
+            };
+            assert_eq!(c.validate(0.8).unwrap_err().field, "step_s", "{v}");
+        }
     }
 
     proptest! {

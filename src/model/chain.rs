@@ -71,8 +71,8 @@ impl TailChain {
             positive("mass_kg", l.mass_kg, 1.0e3).map_err(|e| e.within(&p))?;
             positive("inertia_kgm2", l.inertia_kgm2, 1.0e2).map_err(|e| e.within(&p))?;
             positive("length_m", l.length_m, 5.0).map_err(|e| e.within(&p))?;
-            in_range("centroid_m", l.centroid_m, 0.0, l.length_m.max(1.0))
-                .map_err(|e| e.within(&p))?;
+            // on the link, between its pivot and the next
+            in_range("centroid_m", l.centroid_m, 0.0, l.length_m).map_err(|e| e.within(&p))?;
         }
         in_range("added_mass_factor", self.added_mass_factor, 1.0, 5.0)
     }
@@ -163,6 +163,14 @@ mod tests {
                 n + 1
             );
         }
+    }
+
+    #[test]
+    fn a_centroid_off_its_link_is_refused() {
+        let mut c = TailChain::table_2_3();
+        assert!(c.validate().is_ok());
+        c.links[3].centroid_m = 1.0;
+        assert_eq!(c.validate().unwrap_err().field, "links[3].centroid_m");
     }
 
     #[test]

@@ -301,6 +301,18 @@ pub(crate) fn credentials(cli: &Cli) -> Result<Option<(String, String)>> {
             if password.is_empty() {
                 bail!("--user {u}: the password is empty");
             }
+            if password.trim() != password {
+                bail!(
+                    "--user {u}: the password ({}) starts or ends with spaces, which a bridge's \
+                     users file never has (zenoh trims each password there): remove them",
+                    cli.password_file
+                        .as_ref()
+                        .map_or("FINCTL_PASSWORD".to_string(), |f| format!(
+                            "--password-file {}",
+                            f.display()
+                        ))
+                );
+            }
             Ok(Some((u.clone(), password)))
         }
     }

@@ -42,7 +42,8 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("install signal handler")?;
     }
-    let mut bus = SocketBus::open(&a.iface, &serve::LISTEN_IDS)?;
+    let mut bus = SocketBus::open(&a.iface, &serve::LISTEN_IDS)
+        .with_context(|| format!("--iface {}", a.iface))?;
     let mut emu = Emulator::new(
         plant,
         EmuConfig {
@@ -91,7 +92,8 @@ pub fn drive(
     timeout_s: f64,
 ) -> Result<finforce::sim::Run> {
     let plant = presets::load(&scn.plant)?;
-    let mut bus = SocketBus::open(iface, &over_can::LISTEN_IDS)?;
+    let mut bus = SocketBus::open(iface, &over_can::LISTEN_IDS)
+        .with_context(|| format!("--iface {iface}"))?;
     Ok(over_can::drive(
         scn,
         &plant,

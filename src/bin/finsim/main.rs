@@ -256,10 +256,15 @@ fn parse_force(s: &str) -> Result<ForceWave> {
 
 fn parse_param_error(s: &str) -> Result<ParamError> {
     let mut pe = ParamError::default();
+    let mut seen: Vec<&str> = vec![];
     for kv in s.split(',').filter(|kv| !kv.is_empty()) {
         let (k, v) = kv
             .split_once('=')
             .ok_or_else(|| anyhow!("--param-error '{kv}': expected KEY=VALUE"))?;
+        if seen.contains(&k) {
+            bail!("--param-error: key '{k}' given twice (each of be, kt, vt, a, ps once)");
+        }
+        seen.push(k);
         let v: f64 = v
             .parse()
             .with_context(|| format!("--param-error {k}: '{v}' is not a number"))?;
@@ -304,7 +309,55 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
     }
     set_timing(&mut s, a);
     s.validate().map_err(|e| flag_error(e, &s, a))?;
+    refuse_unused(&s, a)?;
     Ok(s)
+}
+
+/// Refuse a flag that would change nothing in this run, naming why: `arc`'s pieces and the
+/// coupling feedforward with another controller, model errors a linear controller never
+/// reads, a neighbour on a plant whose pistons each drive their own mass.
+fn refuse_unused(s: &Scenario, a: &RunArgs) -> Result<()> {
+    let ctl = s.controller;
+    if ctl != ControllerKind::Arc {
+        if a.arc_without.is_some() {
+            bail!(
+                "--arc-without: arc's pieces; --controller {} has none",
+                ctl.name()
+            );
+        }
+        if a.coupling.is_some() {
+            bail!(
+                "--coupling: the coupling feedforward feeds arc's observer; --controller {} \
+                 takes none",
+                ctl.name()
+            );
+        }
+    }
+    if matches!(ctl, ControllerKind::Linear | ControllerKind::LinearVcuuv) {
+        let pe = &s.param_error;
+        for (key, v) in [("be", pe.be), ("vt", pe.vt), ("ps", pe.ps)] {
+            if v != 0.0 {
+                bail!(
+                    "--param-error {key}: --controller {} uses no model of the oil (only the \
+                     piston area a, and kt for the power figures)",
+                    ctl.name()
+                );
+            }
+        }
+    }
+    if a.neighbor.is_some() {
+        if let Ok(p) = presets::load(&s.plant) {
+            if matches!(p.load, finforce::model::LoadParams::Independent { .. }) {
+                bail!(
+                    "--neighbor: plant {} drives each piston alone (load independent): a \
+                     neighbour's motion does not reach link {}; use a chain plant (vcuuv)",
+                    s.plant,
+                    s.link
+                );
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The flag that sets a scenario field in the field's own unit, and whether it was given.

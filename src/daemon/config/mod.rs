@@ -400,7 +400,11 @@ impl Config {
         let plant = Path::new(&cfg.plant);
         if crate::model::presets::preset(&cfg.plant).is_none() && plant.is_relative() {
             if let Some(dir) = path.parent() {
-                cfg.plant = dir.join(plant).display().to_string();
+                // a file's name, not a mistyped preset (which stays as written in its error)
+                let file = dir.join(plant);
+                if cfg.plant.ends_with(".toml") || file.is_file() {
+                    cfg.plant = file.display().to_string();
+                }
             }
         }
         Ok(cfg)
@@ -413,11 +417,12 @@ impl Config {
 
     /// Check every field; the error names it and its allowed range.
     pub fn validate(&self) -> Result<(), InvalidParam> {
-        if crate::can::bus::IfName::new(&self.interface).is_none() {
+        use crate::can::bus::IfName;
+        if IfName::new(&self.interface).is_none() {
             return Err(InvalidParam::new(
                 "interface",
                 &self.interface,
-                "an interface name of 1-15 bytes",
+                IfName::RULE,
             ));
         }
         in_range("rate_hz", self.rate_hz, 100.0, 2000.0)?;
@@ -543,7 +548,8 @@ impl Config {
         use crate::can::busload::{load_at, receive_window_us, BITRATE};
         let load = load_at(self.rate_hz);
         if load > 0.5 {
-            let max = (0.5 / load) * self.rate_hz;
+            // the whole rate that holds (the load is proportional to the rate)
+            let max = ((0.5 / load) * self.rate_hz).floor();
             return Err(InvalidParam::new(
                 "rate_hz",
                 self.rate_hz,
@@ -615,7 +621,19 @@ impl LinkConfig {
     }
 
     fn validate(&self, s: &SafetyConfig) -> Result<(), InvalidParam> {
-        in_range("ks_n_per_m", self.ks_n_per_m, 0.0, s.ks_max_n_per_m)?;
+        in_range("ks_n_per_m", self.ks_n_per_m, 0.0, 1.0e7)?;
+        if self.ks_n_per_m > s.ks_max_n_per_m {
+            // a bound that comes from another key: name it, the link's value may be a default
+            return Err(InvalidParam::new(
+                "ks_n_per_m",
+                self.ks_n_per_m,
+                format!(
+                    "at most safety.ks_max_n_per_m = {}: lower the link's ks_n_per_m (set it \
+                     in its [[link]] if it is the default) or raise safety.ks_max_n_per_m",
+                    crate::validate::num(s.ks_max_n_per_m)
+                ),
+            ));
+        }
         in_range(
             "x0_mm",
             self.x0_mm,

@@ -207,6 +207,23 @@ fn the_rate_and_deadline_must_fit_the_bus() {
         e.contains("rate_hz") && e.contains("of the 1000 kbit/s bus"),
         "{e}"
     );
+    // the bound said is the one that holds: it passes, one more Hz is refused with it again
+    let bound: f64 = e
+        .split("at most ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("no bound in {e}"));
+    let at = |hz: f64| {
+        with(
+            "rate_hz = 400.0",
+            &format!("rate_hz = {hz:.1}\nreceive_deadline_us = 1000.0"),
+        )
+        .replacen("receive_deadline_us = 1500.0\n", "", 1)
+    };
+    Config::from_toml(&at(bound), "t.toml").unwrap();
+    let again = err(&at(bound + 1.0));
+    assert!(again.contains(&format!("at most {bound} Hz")), "{again}");
     let e = err(&with(
         "receive_deadline_us = 1500.0",
         "receive_deadline_us = 300.0",
