@@ -110,6 +110,19 @@ pub fn check_new_outputs(outs: &[(&str, Option<&Path>)]) -> Result<(), Error> {
     Ok(())
 }
 
+/// The output directory `path` of option `flag`, created when missing; a path that is there
+/// and no directory is an error that says so (not "File exists").
+pub fn out_dir(flag: &str, path: &Path) -> Result<(), Error> {
+    let named = |e: Error| Error::new(e.kind(), format!("{flag} {}: {e}", path.display()));
+    if path.exists() && !path.is_dir() {
+        return Err(named(Error::new(
+            ErrorKind::AlreadyExists,
+            "a file, not a directory: name a directory (created when missing)",
+        )));
+    }
+    std::fs::create_dir_all(path).map_err(named)
+}
+
 /// The file a new path would create: its directory resolved (links and `..`), then its name.
 fn where_it_goes(path: &Path) -> std::path::PathBuf {
     let dir = match path.parent() {
@@ -128,6 +141,21 @@ fn where_it_goes(path: &Path) -> std::path::PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_output_directory_that_is_a_file_is_said_so() {
+        let f = std::env::temp_dir().join(format!("finforce-outdir-{}", std::process::id()));
+        std::fs::write(&f, "x").unwrap();
+        let e = out_dir("--out", &f).unwrap_err().to_string();
+        assert!(
+            e.starts_with("--out ") && e.contains("a file, not a directory"),
+            "{e}"
+        );
+        std::fs::remove_file(&f).unwrap();
+        out_dir("--out", &f.join("a/b")).unwrap();
+        assert!(f.join("a/b").is_dir());
+        std::fs::remove_dir_all(&f).unwrap();
+    }
 
     #[test]
     fn outputs_are_new_files_and_two_flags_never_name_one() {

@@ -198,6 +198,36 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "/dev/zero: not a regular file",
         ),
         (vec!["replay", "/dev/zero"], "/dev/zero: not a regular file"),
+        // a file that cannot be read is named as such, not as an unknown source
+        (
+            vec!["run", "--estimates", "/nonexistent.toml"],
+            "--estimates: /nonexistent.toml: No such file",
+        ),
+        (
+            vec!["run", "--estimates", "/tmp"],
+            "--estimates: /tmp: not a regular file",
+        ),
+        (
+            vec!["run", "--estimates", "nomnal"],
+            "unknown --estimates 'nomnal'",
+        ),
+        // a plot into a missing directory: the path and the reason, no backend debug text
+        (
+            vec![
+                "run",
+                "--duration",
+                "1",
+                "--settle",
+                "0.5",
+                "--plot",
+                "/nonexistent-dir/x.png",
+            ],
+            "/nonexistent-dir/x.png: No such file or directory",
+        ),
+        (
+            vec!["sweep", "--ks", "1000", "--freq", "1", "--out", "/dev/null"],
+            "--out /dev/null: a file, not a directory",
+        ),
         // two outputs naming one file: refused before either is written
         (
             vec![

@@ -1,6 +1,7 @@
 """Writes docs/control.md from `finsim run --json` (called by tools/control-report)."""
 import csv
 import json
+import pathlib
 import platform
 import subprocess
 import sys
@@ -13,8 +14,11 @@ AREA_RATIO = [4.5, 2.25, 1.0, 0.45]              # A_n / A_3 (Table 2.1's Kt rat
 def run(*args, plot=None, csv_out=None):
     cmd = [FINSIM, "run", "--json", *args]
     if plot:
+        # the report's own image, regenerated (finsim never writes over a file)
+        pathlib.Path(IMG, plot).unlink(missing_ok=True)
         cmd += ["--plot", f"{IMG}/{plot}"]
     if csv_out:
+        pathlib.Path(csv_out).unlink(missing_ok=True)
         cmd += ["--csv", csv_out]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out)

@@ -1,5 +1,6 @@
 """Writes docs/thesis-reproduction.md from `finsim run --json` (called by tools/thesis-report)."""
 import json
+import pathlib
 import platform
 import subprocess
 import sys
@@ -11,6 +12,8 @@ CONTROLLERS = ["linear", "linear-vcuuv", "slide2", "slide3"]
 def run(*args, plot=None):
     cmd = [FINSIM, "run", "--json", *args]
     if plot:
+        # the report's own image, regenerated (finsim never writes over a file)
+        pathlib.Path(IMG, plot).unlink(missing_ok=True)
         cmd += ["--plot", f"{IMG}/{plot}"]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out)

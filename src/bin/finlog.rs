@@ -545,10 +545,10 @@ impl Progress {
 }
 
 fn open_sink(out: &Path, format: &str, rotate_mb: u64) -> Result<Sink> {
+    finforce::files::out_dir("--out", out)?;
     let sink = match format {
         "mcap" => Sink::Mcap(Box::new(McapLog::new(out, rotate_mb)?)),
         "csv" => {
-            std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
             let path = out.join(format!(
                 "finforce-{}-{}.csv",
                 now_ns() / 1_000_000_000,

@@ -172,9 +172,22 @@ fn run_title(run: &Run) -> String {
     )
 }
 
+/// Claim `path` for an image about to be drawn: a new file (never over one), so that a
+/// missing directory or a refused write is a plain error naming the path, not the plotting
+/// backend's debug text.
+pub fn new_image(path: &Path) -> Result<(), OutputError> {
+    std::fs::File::create_new(path)
+        .map(drop)
+        .map_err(|source| OutputError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+}
+
 /// Draw the run's force, error and `u` traces to a PNG.
 pub fn write_plot(run: &Run, path: &Path) -> Result<(), OutputError> {
     ensure_font()?;
+    new_image(path)?;
     let err = |e: &dyn std::fmt::Display| plot_error(path, e);
     let s = &run.samples;
     let t_end = s.last().map_or(1.0, |x| x.t);

@@ -13,7 +13,7 @@ mod replay;
 mod sweep;
 
 use finforce::outln;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -464,9 +464,12 @@ fn parse_estimates(e: &str) -> Result<EstimateSource> {
     Ok(match e {
         "nominal" => EstimateSource::Nominal,
         "appendix-b" => EstimateSource::AppendixB,
-        f if std::path::Path::new(f).is_file() => EstimateSource::Given(
-            finforce::daemon::config::load_estimates(std::path::Path::new(f))?,
-        ),
+        // a path (anything there, or written as a file): its own error if it cannot be read
+        f if Path::new(f).exists() || f.contains('/') || f.ends_with(".toml") => {
+            EstimateSource::Given(
+                finforce::daemon::config::load_estimates(Path::new(f)).context("--estimates")?,
+            )
+        }
         _ => bail!("unknown --estimates '{e}': nominal, appendix-b or a file finsim fit wrote"),
     })
 }

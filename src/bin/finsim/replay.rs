@@ -185,6 +185,7 @@ fn write_csv(rep: &Report, path: &Path) -> Result<()> {
 
 fn write_plot(rep: &Report, path: &Path) -> Result<()> {
     finforce::sim::output::ensure_font()?;
+    finforce::sim::output::new_image(path)?;
     let draw = |e: &dyn std::fmt::Display| anyhow!("{e}");
     let root = BitMapBackend::new(path, (1100, 1000)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| draw(&e))?;

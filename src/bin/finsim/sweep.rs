@@ -269,7 +269,7 @@ fn jobs(a: &SweepArgs) -> Result<usize> {
 
 /// `NAME.csv` and `NAME.png` in `--out` (created); neither may exist yet.
 fn out_files(a: &SweepArgs, name: &str) -> Result<(PathBuf, PathBuf)> {
-    std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
+    finforce::files::out_dir("--out", &a.out)?;
     let (csv, png) = (
         a.out.join(format!("{name}.csv")),
         a.out.join(format!("{name}.png")),
