@@ -18,12 +18,29 @@ pub struct InvalidParam {
     pub allowed: String,
 }
 
+/// The most of a rejected value an error repeats, characters.
+const SHOWN_CHARS: usize = 64;
+
+/// `value`, or its first [`SHOWN_CHARS`] characters and its length when it is longer.
+fn shown(value: String) -> String {
+    clip(value, SHOWN_CHARS)
+}
+
+/// `text`, or its first `max` characters and its length when it is longer: what a message
+/// repeats of a user's input (a parser's quoted line, a value) stays readable.
+pub fn clip(text: String, max: usize) -> String {
+    match text.char_indices().nth(max) {
+        None => text,
+        Some((cut, _)) => format!("{}... ({} bytes)", &text[..cut], text.len()),
+    }
+}
+
 impl InvalidParam {
-    /// A new error for `field`.
+    /// A new error for `field`; a long value is shown by its start and its length.
     pub fn new(field: impl Into<String>, value: impl ToString, allowed: impl Into<String>) -> Self {
         Self {
             field: field.into(),
-            value: value.to_string(),
+            value: shown(value.to_string()),
             allowed: allowed.into(),
         }
     }
@@ -100,6 +117,17 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_long_value_is_shown_by_its_start_and_length() {
+        let e = InvalidParam::new("interface", "x".repeat(1 << 20), "short");
+        assert!(e.to_string().len() < 200, "{e}");
+        assert!(e.value.ends_with("... (1048576 bytes)"), "{}", e.value);
+        assert_eq!(
+            InvalidParam::new("a", "é".repeat(64), "b").value,
+            "é".repeat(64)
+        );
+    }
 
     #[test]
     fn names_field_and_range() {

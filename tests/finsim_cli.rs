@@ -425,7 +425,14 @@ fn finforced_names_a_bad_interface_plant_or_bound_and_its_file() {
         "ks_max_n_per_m = 100000.0",
         "ks_max_n_per_m = 5000.0",
     );
+    let long = format!("interface = \"{}\"", "a".repeat(900_000));
+    let big = file("big.toml", "interface = \"vcan0\"", &long);
     for (args, want) in [
+        // a value of 0.9 MB (the file may hold 1 MB) is shown by its start and its length
+        (
+            vec!["--config", &big, "--check-config"],
+            "... (900000 bytes)",
+        ),
         (
             vec!["--config", EXAMPLE, "--iface", "can0:1", "--check-config"],
             "--iface \"can0:1\": an interface name",
@@ -450,6 +457,7 @@ fn finforced_names_a_bad_interface_plant_or_bound_and_its_file() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert_eq!(err.matches(want).count(), 1, "{args:?}: {err}");
+        assert!(err.len() < 1000, "{args:?}: {} bytes of error", err.len());
     }
 }
 

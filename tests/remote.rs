@@ -434,6 +434,38 @@ fn with_no_daemon_behind_the_bridge_a_command_is_not_delivered_never_refused() {
     );
 }
 
+/// A bridge asked to listen on port 0 says the port it got, and answers there.
+#[test]
+fn a_bridge_on_port_0_says_the_port_it_got_and_answers_there() {
+    use std::io::BufRead;
+    let mut c = std::process::Command::new(FINCTL)
+        .args(["bridge", "--vehicle", "pike", "--listen", "tcp/127.0.0.1:0"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(c.stderr.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let at = line
+        .split("(bound: ")
+        .nth(1)
+        .and_then(|t| t.split(')').next())
+        .map(str::to_string);
+    let listed = at
+        .as_deref()
+        .map(|e| list(&opts(e, None), Duration::from_secs(5)));
+    let _ = c.kill();
+    let _ = c.wait();
+    let at = at.unwrap_or_else(|| panic!("no bound port in {line:?}"));
+    assert!(
+        at.starts_with("tcp/127.0.0.1:") && !at.ends_with(":0"),
+        "{line}"
+    );
+    let vehicles = listed.unwrap().unwrap();
+    assert!(vehicles.iter().any(|(n, _)| n == "pike"), "{vehicles:?}");
+}
+
 /// zenoh sessions as a hostile or careless remote would open them.
 fn session(endpoint: &str, cred: Option<(&str, &str)>, tls: &TlsFiles) -> zenoh::Session {
     zenoh::open(client_config(endpoint, cred, tls).unwrap())

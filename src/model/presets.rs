@@ -110,7 +110,7 @@ pub fn load(name_or_path: &str) -> Result<PlantParams, PlantError> {
 pub fn from_toml(text: &str, origin: &str) -> Result<PlantParams, PlantError> {
     let p: PlantParams = toml::from_str(text).map_err(|e| PlantError::Parse {
         path: origin.to_string(),
-        message: e.to_string(),
+        message: crate::validate::clip(e.to_string(), 400),
     })?;
     p.validate().map_err(|source| PlantError::Invalid {
         path: origin.to_string(),

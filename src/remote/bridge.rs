@@ -122,7 +122,7 @@ pub fn run(
         what: "subscribe to finforce/view".into(),
         why: e.to_string(),
     })?;
-    say(&announcement(o));
+    say(&announcement(o, &bound(&session)));
     std::thread::scope(|scope| {
         let spawn = |queryable, kind: Kind| {
             let name = format!("{me}-{}", kind.name());
@@ -214,12 +214,30 @@ fn declare_keys(session: &zenoh::Session, v: &str) -> Result<Keys, RemoteError> 
     })
 }
 
-/// The bridge's first log line: the vehicle, where it listens, the rate, who may command.
-fn announcement(o: &BridgeOptions) -> String {
+/// Where the session listens, as bound (a `:0` port resolved to the one it got).
+fn bound(session: &zenoh::Session) -> Vec<String> {
+    session
+        .info()
+        .locators()
+        .wait()
+        .iter()
+        .map(ToString::to_string)
+        .collect()
+}
+
+/// The bridge's first log line: the vehicle, where it listens (as bound, when that differs
+/// from what was asked, such as a `:0` port), the rate, who may command.
+fn announcement(o: &BridgeOptions, bound: &[String]) -> String {
+    let asked = o.listen.join(", ");
+    let at = bound.join(", ");
+    let on = if bound.is_empty() || at == asked {
+        asked
+    } else {
+        format!("{asked} (bound: {at})")
+    };
     format!(
-        "bridge for vehicle {} on {}: state at {} Hz, remote commands {}",
+        "bridge for vehicle {} on {on}: state at {} Hz, remote commands {}",
         o.vehicle,
-        o.listen.join(", "),
         o.hz,
         if o.commands {
             format!("on for {}", o.operators.join(", "))

@@ -356,7 +356,7 @@ pub fn load_estimates(path: &Path) -> Result<LinkEstimates, ConfigError> {
     })?;
     let f: File = toml::from_str(&text).map_err(|e| ConfigError::Parse {
         path: p.clone(),
-        message: e.to_string().trim_end().replace('\n', " "),
+        message: crate::validate::clip(e.to_string().trim_end().replace('\n', " "), 400),
     })?;
     f.estimates.validate().map_err(|err| ConfigError::Invalid {
         path: p,
@@ -379,7 +379,7 @@ impl Config {
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: origin.into(),
-            message: e.to_string().trim_end().replace('\n', " "),
+            message: crate::validate::clip(e.to_string().trim_end().replace('\n', " "), 400),
         })?;
         cfg.validate().map_err(|err| ConfigError::Invalid {
             path: origin.into(),
