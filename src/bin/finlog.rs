@@ -681,6 +681,11 @@ struct CycleGaps {
     first_after: Option<u64>,
 }
 
+/// A flattened key that is layout padding (`_pad` at any depth).
+fn is_padding(key: &str) -> bool {
+    key.split('.').any(|part| part == "_pad")
+}
+
 impl CycleGaps {
     /// Note sample cycle `c` (a counter that goes back is a restart, not a gap).
     fn saw(&mut self, c: u64) {
@@ -703,6 +708,8 @@ impl CsvExport {
         }
         let mut cols = vec![];
         flatten(m, "", &mut cols);
+        // the shared-memory layout's padding is no column of the record
+        cols.retain(|(k, _)| !is_padding(k));
         let (w, header) = (&mut self.w, &mut self.header);
         if header.is_empty() {
             *header = cols.iter().map(|(k, _)| k.clone()).collect();

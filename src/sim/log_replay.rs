@@ -35,6 +35,25 @@ pub enum ReplayError {
     /// A log file could not be read.
     #[error(transparent)]
     Log(#[from] LogError),
+    /// A file's cycles all come before the previous file's: the files are not in the order
+    /// finlog wrote them.
+    #[error(
+        "{later} (cycles {later_first}..{later_last}) comes before {earlier} (from cycle \
+         {earlier_first}): give one run's files in the order finlog wrote them (their names sort \
+         so)"
+    )]
+    OutOfOrder {
+        /// The file given first.
+        earlier: PathBuf,
+        /// Its first cycle.
+        earlier_first: u64,
+        /// The file given after it.
+        later: PathBuf,
+        /// Its first cycle.
+        later_first: u64,
+        /// Its last cycle.
+        later_last: u64,
+    },
     /// A file holds no state sample.
     #[error("{path}: no /finforce/state sample in it")]
     Empty {
@@ -199,6 +218,8 @@ fn parse_sample(v: &Value, path: &Path, index: usize) -> Result<Logged, ReplayEr
 /// files sort by name).
 pub fn load(paths: &[PathBuf]) -> Result<Log, ReplayError> {
     let mut out = Log::default();
+    // the file before, and its first cycle
+    let mut before: Option<(&PathBuf, u64)> = None;
     for path in paths {
         let first = out.cycles.len();
         // sample by sample: a long run's files never sit in memory as JSON
@@ -221,6 +242,18 @@ pub fn load(paths: &[PathBuf]) -> Result<Log, ReplayError> {
         if r.samples == 0 {
             return Err(ReplayError::Empty { path: path.clone() });
         }
+        let (f, l) = (out.cycles[first].cycle, out.cycles[out.cycles.len() - 1].cycle);
+        // a restart starts low too, but never ends before the earlier file began
+        if let Some((earlier, e)) = before.filter(|&(_, e)| l < e) {
+            return Err(ReplayError::OutOfOrder {
+                earlier: earlier.clone(),
+                earlier_first: e,
+                later: path.clone(),
+                later_first: f,
+                later_last: l,
+            });
+        }
+        before = Some((path, f));
         out.configs.extend(r.configs);
         if let Some(d) = r.damage {
             out.damage.push(format!("{}: {d}", path.display()));
@@ -491,5 +524,39 @@ mod tests {
         assert!(e.contains("select no cycle") && e.contains("0..=0"), "{e}");
         let e = replay(&log, &Options::default()).unwrap_err().to_string();
         assert!(e.contains("no configuration for generation 0"), "{e}");
+    }
+
+    /// One finished file of the samples `cycles` in `dir`.
+    fn file(dir: &Path, cycles: std::ops::Range<u64>) -> PathBuf {
+        let mut log = crate::logger::mcap::McapLog::new(dir, 0).unwrap();
+        for k in cycles {
+            let s = crate::contract::CycleState {
+                cycle: k,
+                period_s: 0.0025,
+                schema: crate::contract::SCHEMA_VERSION,
+                ..crate::contract::CycleState::default()
+            };
+            log.write(&s, k).unwrap();
+        }
+        log.finish_file().unwrap();
+        log.paths[0].clone()
+    }
+
+    #[test]
+    fn files_given_in_reverse_order_are_named_not_taken_for_a_restart() {
+        let dir = std::env::temp_dir().join(format!("replay-order-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let a = file(&dir.join("a"), 0..10);
+        let b = file(&dir.join("b"), 10..20);
+        assert_eq!(load(&[a.clone(), b.clone()]).unwrap().cycles.len(), 20);
+        let e = load(&[b.clone(), a.clone()]).unwrap_err().to_string();
+        assert!(
+            e.contains("(cycles 0..9) comes before") && e.contains("from cycle 10"),
+            "{e}"
+        );
+        // a restart (the counter from 0 again, going on past the earlier file's start) loads
+        let c = file(&dir.join("c"), 0..30);
+        assert_eq!(load(&[b, c]).unwrap().cycles.len(), 40);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
