@@ -108,7 +108,10 @@ fn a_flipped_bit_or_a_cut_file_is_reported_and_the_sound_part_exported() {
     // the columns are the record's: no shared-memory padding
     let header = std::fs::read_to_string(d.join("sound.csv")).unwrap();
     let header = header.lines().next().unwrap();
-    assert!(header.starts_with("bus.") && !header.contains("_pad"), "{header}");
+    assert!(
+        header.starts_with("bus.") && !header.contains("_pad"),
+        "{header}"
+    );
 
     // one bit flipped in the middle of the middle chunk's compressed records (CRC mismatch)
     let summary = mcap::Summary::read(&good)

@@ -306,7 +306,11 @@ impl Receiver {
                 let bad = !st.force_valid || !st.position_valid;
                 let reading = (s.force_n, s.position_m);
                 let same = self.last_reading[src].replace(reading) == Some(reading);
-                self.same[src] = if same { self.same[src] + 1 } else { 0 };
+                self.same[src] = if same {
+                    self.same[src].saturating_add(1)
+                } else {
+                    0
+                };
                 if bad || st.force_overload || st.position_overload {
                     bump(&mut self.counts(src).range);
                     fail[src] = Some(FaultCode::OutOfRange);
@@ -409,11 +413,16 @@ mod tests {
     }
 
     fn cycle(alive: u8, t0: SystemTime, age: [Duration; N_LINKS + 2]) -> Timed {
+        frames(alive, f64::from(alive), t0, age)
+    }
+
+    /// [`cycle`] with each link's force `10 link + offset` N.
+    fn frames(alive: u8, offset: f64, t0: SystemTime, age: [Duration; N_LINKS + 2]) -> Timed {
         let mut msgs: Vec<Msg> = (0..N_LINKS)
             .map(|link| {
                 Msg::Sensor(Sensor {
                     link,
-                    force_n: 10.0 * link as f64 + f64::from(alive),
+                    force_n: 10.0 * link as f64 + offset,
                     position_m: 1e-3,
                     status: SensorStatus::OK,
                 })
@@ -437,6 +446,23 @@ mod tests {
                 })
                 .collect(),
         )
+    }
+
+    /// A reading that never changes, with the stuck check off (`stuck_cycles = 0`), counts
+    /// up without end: past `u32::MAX` cycles (124 days at 400 Hz) it stays there, never an
+    /// overflow that would stop the daemon.
+    #[test]
+    fn an_unchanging_reading_without_the_stuck_check_never_overflows_its_count() {
+        let mut r = Receiver::new(0);
+        let t0 = SystemTime::UNIX_EPOCH + Duration::from_secs(1_000_000);
+        let end = Instant::now() + Duration::from_secs(1);
+        let age = [Duration::from_micros(300); N_LINKS + 2];
+        r.collect(&mut frames(1, 0.0, t0, age), end, 1, t0, None, 5e6);
+        r.same = [u32::MAX; N_LINKS];
+        // the next alive code, the same readings again
+        let again = r.collect(&mut frames(2, 0.0, t0, age), end, 2, t0, None, 5e6);
+        assert_eq!(again.health.link, [None; N_LINKS], "{again:?}");
+        assert_eq!(r.same, [u32::MAX; N_LINKS]);
     }
 
     /// On the wall clock (the daemon outside lock-step) a frame received after the receive

@@ -296,10 +296,19 @@ impl McapLog {
     fn write_kept(&mut self, log_time_ns: u64) -> Result<(), LogError> {
         let known: Vec<(u64, String)> = self.configs.iter().map(|(g, t)| (*g, t.clone())).collect();
         for (g, t) in known {
+            // a refused write closes the file: the rest waits for the next one
+            if self.current.is_none() {
+                return Ok(());
+            }
             self.write_config_message(g, &t, log_time_ns)?;
         }
-        for a in std::mem::take(&mut self.audits) {
+        while self.current.is_some() && !self.audits.is_empty() {
+            let a = self.audits.remove(0);
             self.put(2, 0, [log_time_ns; 2], a.as_bytes())?;
+            if self.refused() {
+                // not on the disk: kept for the next file
+                self.audits.insert(0, a);
+            }
         }
         Ok(())
     }
@@ -396,9 +405,11 @@ impl McapLog {
             let e = &s.links[n].ident;
             let ended = IdentStatus::from_code(e.status).is_none_or(IdentStatus::ended);
             if e.generation != g || ended {
+                // the experiment's own file (a refused, empty one is gone from `paths`)
+                let own = self.current.as_ref().map(|(p, _, _)| p.clone());
                 self.finish_file()?;
-                if let Some(p) = self.paths.last() {
-                    self.segments.push(p.clone());
+                if let Some(p) = own.filter(|p| self.paths.contains(p)) {
+                    self.segments.push(p);
                 }
                 self.experiment = None;
             }

@@ -242,7 +242,10 @@ pub fn load(paths: &[PathBuf]) -> Result<Log, ReplayError> {
         if r.samples == 0 {
             return Err(ReplayError::Empty { path: path.clone() });
         }
-        let (f, l) = (out.cycles[first].cycle, out.cycles[out.cycles.len() - 1].cycle);
+        let (f, l) = (
+            out.cycles[first].cycle,
+            out.cycles[out.cycles.len() - 1].cycle,
+        );
         // a restart starts low too, but never ends before the earlier file began
         if let Some((earlier, e)) = before.filter(|&(_, e)| l < e) {
             return Err(ReplayError::OutOfOrder {

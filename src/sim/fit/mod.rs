@@ -440,7 +440,10 @@ impl<'a> Prepared<'a> {
         if c0 <= 0.0 {
             return 1.0;
         }
-        let lag = ((4.0 / (self.lp.cut_hz * self.rec.dt)) as usize).clamp(4, n / 4);
+        // at least 4 lags, at most a quarter of the residuals (none of a very short record)
+        let lag = ((4.0 / (self.lp.cut_hz * self.rec.dt)) as usize)
+            .max(4)
+            .min(n / 4);
         let mut s = 1.0;
         for k in 1..lag {
             let ck: f64 = (0..n - k).map(|i| r[i] * r[i + k]).sum::<f64>() / n as f64;
