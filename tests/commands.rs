@@ -167,7 +167,13 @@ fn commands_apply_at_the_cycle_they_name_and_rejections_change_nothing() {
         "{}",
         stiff.reason()
     );
-    assert!(stiff.reason().contains("[0, 100000]"), "{}", stiff.reason());
+    assert!(
+        stiff
+            .reason()
+            .contains("at most safety.ks_max_n_per_m = 100000"),
+        "{}",
+        stiff.reason()
+    );
     assert!(
         nolink.reason().contains("unknown link 5"),
         "{}",

@@ -445,15 +445,30 @@ fn finforced_names_a_bad_interface_plant_or_bound_and_its_file() {
             vec!["--config", &typo, "--check-config"],
             "typo.toml: plant: unknown plant 'vcuuvv'",
         ),
+        // finsim config names the file too
+        (
+            vec![
+                "@finsim",
+                "config",
+                "--config",
+                &typo,
+                "--duration",
+                "2",
+                "--settle",
+                "1",
+            ],
+            "typo.toml: ",
+        ),
         (
             vec!["--config", &low, "--check-config"],
             "at most safety.ks_max_n_per_m = 5000",
         ),
     ] {
-        let o = Command::new(env!("CARGO_BIN_EXE_finforced"))
-            .args(&args)
-            .output()
-            .unwrap();
+        let (exe, args) = match args.split_first() {
+            Some((&"@finsim", rest)) => (env!("CARGO_BIN_EXE_finsim"), rest),
+            _ => (env!("CARGO_BIN_EXE_finforced"), &args[..]),
+        };
+        let o = Command::new(exe).args(args).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert_eq!(err.matches(want).count(), 1, "{args:?}: {err}");

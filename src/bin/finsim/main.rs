@@ -564,7 +564,8 @@ fn config_run(
     for a in cfg.advisories() {
         finforce::errln!("finsim: {}: note: {a}", path.display());
     }
-    let r = finforce::sim::config_run::run_config(&cfg, duration, settle, seed)?;
+    let r = finforce::sim::config_run::run_config(&cfg, duration, settle, seed)
+        .with_context(|| path.display().to_string())?;
     if !r.stable {
         bail!("{}: the run diverged; no figure is valid", path.display());
     }
