@@ -302,12 +302,17 @@ impl McapLog {
             }
             self.write_config_message(g, &t, log_time_ns)?;
         }
+        let mut into_file = 0;
         while self.current.is_some() && !self.audits.is_empty() {
             let a = self.audits.remove(0);
             self.put(2, 0, [log_time_ns; 2], a.as_bytes())?;
             if self.refused() {
-                // not on the disk: kept for the next file
+                // this one is kept for the next file; the ones before it in the same chunk
+                // never reached the disk
                 self.audits.insert(0, a);
+                self.stats.lost_audits += into_file;
+            } else {
+                into_file += 1;
             }
         }
         Ok(())
@@ -467,6 +472,11 @@ impl McapLog {
                     return Ok(());
                 }
                 r => r?,
+            }
+            // a write refused while the kept configurations and audits went in closed it
+            if self.current.is_none() {
+                self.stats.lost += 1;
+                return Ok(());
             }
         }
         let data = serde_json::to_vec(&v).expect("a JSON value serialises");

@@ -427,15 +427,16 @@ fn answer(q: &Query, kind: Kind, o: &BridgeOptions, daemon: &mut KeptClient) -> 
             r.set_origin(operator.map_or("", String::as_str));
             match daemon.call(&r, wait) {
                 Ok(reply) => RemoteReply::from(&reply),
-                // a late daemon may have taken it: a refusal with the reason, never "none"
-                Err(e @ crate::ipc::IpcError::Timeout { .. }) => {
-                    refuse(format!("vehicle {}: {e}", o.vehicle))
+                // no daemon to ask: nothing was decided (any other failure, a late answer or
+                // a lost reply, may come after the daemon took it: a refusal with the reason)
+                Err(e @ (crate::ipc::IpcError::NoDaemon | crate::ipc::IpcError::OtherUser)) => {
+                    RemoteReply {
+                        reason: e.to_string(),
+                        unreachable: true,
+                        ..RemoteReply::default()
+                    }
                 }
-                Err(e) => RemoteReply {
-                    reason: e.to_string(),
-                    unreachable: true,
-                    ..RemoteReply::default()
-                },
+                Err(e) => refuse(format!("vehicle {}: {e}", o.vehicle)),
             }
         }
     }

@@ -75,8 +75,8 @@ fn unreachable_because(credentials: Option<&(String, String)>) -> String {
              spaces, which the bridge's users file may not have"
         ),
         Some((u, _)) => format!(
-            "no bridge there, or it refused user {u}: check the password, or the bridge runs \
-             without --users and takes no --user"
+            "no bridge there, or it refused user {u}: check the password (and for tls/ the \
+             certificates), or the bridge runs without --users and takes no --user"
         ),
     }
 }

@@ -35,8 +35,8 @@ pub enum ReplayError {
     /// A log file could not be read.
     #[error(transparent)]
     Log(#[from] LogError),
-    /// A file's cycles all come before the previous file's: the files are not in the order
-    /// finlog wrote them.
+    /// A file's samples all come before the previous file's (by the daemon's monotonic
+    /// clock): the files are not in the order finlog wrote them.
     #[error(
         "{later} (cycles {later_first}..{later_last}) comes before {earlier} (from cycle \
          {earlier_first}): give one run's files in the order finlog wrote them (their names sort \
@@ -218,13 +218,18 @@ fn parse_sample(v: &Value, path: &Path, index: usize) -> Result<Logged, ReplayEr
 /// files sort by name).
 pub fn load(paths: &[PathBuf]) -> Result<Log, ReplayError> {
     let mut out = Log::default();
-    // the file before, and its first cycle
-    let mut before: Option<(&PathBuf, u64)> = None;
+    // the file before, and its first wake-up (CLOCK_MONOTONIC, ns): the cycle counter starts
+    // again at a restart, the clock does not
+    let mut before: Option<(&PathBuf, u64, u64)> = None;
     for path in paths {
         let first = out.cycles.len();
+        let mut woke: Option<(u64, u64)> = None;
         // sample by sample: a long run's files never sit in memory as JSON
         let mut bad = None;
         let r = mcap::scan(path, |v| {
+            if let Some(t) = v["t_wake_ns"].as_u64() {
+                woke = Some((woke.map_or(t, |w| w.0), t));
+            }
             match parse_sample(&v, path, out.cycles.len() - first) {
                 Ok(c) => {
                     out.cycles.push(c);
@@ -246,17 +251,18 @@ pub fn load(paths: &[PathBuf]) -> Result<Log, ReplayError> {
             out.cycles[first].cycle,
             out.cycles[out.cycles.len() - 1].cycle,
         );
-        // a restart starts low too, but never ends before the earlier file began
-        if let Some((earlier, e)) = before.filter(|&(_, e)| l < e) {
-            return Err(ReplayError::OutOfOrder {
-                earlier: earlier.clone(),
-                earlier_first: e,
-                later: path.clone(),
-                later_first: f,
-                later_last: l,
-            });
+        if let (Some((earlier, e, e_woke)), Some((_, last_woke))) = (before, woke) {
+            if last_woke < e_woke {
+                return Err(ReplayError::OutOfOrder {
+                    earlier: earlier.clone(),
+                    earlier_first: e,
+                    later: path.clone(),
+                    later_first: f,
+                    later_last: l,
+                });
+            }
         }
-        before = Some((path, f));
+        before = woke.map(|(w, _)| (path, f, w));
         out.configs.extend(r.configs);
         if let Some(d) = r.damage {
             out.damage.push(format!("{}: {d}", path.display()));
@@ -529,12 +535,13 @@ mod tests {
         assert!(e.contains("no configuration for generation 0"), "{e}");
     }
 
-    /// One finished file of the samples `cycles` in `dir`.
-    fn file(dir: &Path, cycles: std::ops::Range<u64>) -> PathBuf {
+    /// One finished file of the samples `cycles` in `dir`, woken from `t0` ns on.
+    fn file(dir: &Path, cycles: std::ops::Range<u64>, t0: u64) -> PathBuf {
         let mut log = crate::logger::mcap::McapLog::new(dir, 0).unwrap();
         for k in cycles {
             let s = crate::contract::CycleState {
                 cycle: k,
+                t_wake_ns: t0 + k * 2_500_000,
                 period_s: 0.0025,
                 schema: crate::contract::SCHEMA_VERSION,
                 ..crate::contract::CycleState::default()
@@ -549,17 +556,18 @@ mod tests {
     fn files_given_in_reverse_order_are_named_not_taken_for_a_restart() {
         let dir = std::env::temp_dir().join(format!("replay-order-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let a = file(&dir.join("a"), 0..10);
-        let b = file(&dir.join("b"), 10..20);
+        let a = file(&dir.join("a"), 0..10, 0);
+        let b = file(&dir.join("b"), 10..20, 0);
         assert_eq!(load(&[a.clone(), b.clone()]).unwrap().cycles.len(), 20);
         let e = load(&[b.clone(), a.clone()]).unwrap_err().to_string();
         assert!(
             e.contains("(cycles 0..9) comes before") && e.contains("from cycle 10"),
             "{e}"
         );
-        // a restart (the counter from 0 again, going on past the earlier file's start) loads
-        let c = file(&dir.join("c"), 0..30);
-        assert_eq!(load(&[b, c]).unwrap().cycles.len(), 40);
+        // a restart: the counter from 0 again, even ending below the earlier file's first
+        // cycle, but later on the clock; it loads (and the replay stops at the restart)
+        let c = file(&dir.join("c"), 0..5, 1_000_000_000);
+        assert_eq!(load(&[b, c]).unwrap().cycles.len(), 15);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -75,6 +75,8 @@ fn finsim_drive_runs_a_scenario_across_the_bus() {
     let Some(_bus) = vcan() else { return };
     let emu = Proc::emu(&["--lockstep"]);
     let csv = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("drive.csv");
+    // finsim writes over no file: a new one for each run
+    let _ = std::fs::remove_file(&csv);
     let out = Command::new(FINSIM)
         .args(["drive", "--iface", IFACE, "--scenario", "spring-0.5hz"])
         .args(["--duration", "1", "--settle", "0.5", "--json", "--csv"])

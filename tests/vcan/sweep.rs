@@ -143,7 +143,8 @@ fn finctl_sweep_steps_the_spring_through_validated_sets_and_puts_it_back() {
     assert_eq!(spring(), before);
 
     // stdout closed mid-sweep (`| head -3`): the sweep stops at its next line and the spring
-    // goes back; stdout that cannot be written at all (a full disk): the same, exit 2
+    // goes back; stdout that cannot be written at all (a full disk): exit 2 before any point
+    // is sent, the spring untouched
     closed_stdout_mid_sweep();
     assert_eq!(spring(), before);
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_finctl"))
@@ -154,7 +155,7 @@ fn finctl_sweep_steps_the_spring_through_validated_sets_and_puts_it_back() {
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(
-        err.contains("No space left") && err.contains("sweep stopped early; link 3 put back"),
+        err.contains("No space left") && !err.contains("put back"),
         "{err}"
     );
     assert_eq!(spring(), before);

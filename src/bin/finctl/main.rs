@@ -363,7 +363,7 @@ fn remote_target(cli: &Cli) -> Result<()> {
 }
 
 /// The command's own `--timeout`, s, which also bounds the opening of a remote session; the
-/// commands that have none wait 2 s for it.
+/// commands that have none give it zenoh's own 10 s.
 fn wait_of(cmd: &Cmd) -> f64 {
     match cmd {
         Cmd::List { timeout }
@@ -372,7 +372,7 @@ fn wait_of(cmd: &Cmd) -> f64 {
         | Cmd::Reset { timeout, .. } => *timeout,
         Cmd::Set(a) => a.timeout,
         Cmd::Swim(a) => a.timeout,
-        _ => 2.0,
+        _ => 10.0,
     }
 }
 

@@ -109,6 +109,8 @@ struct Sweep<'a> {
     n: usize,
     sub: Source,
     stop: Arc<AtomicBool>,
+    /// A point's change was sent (it may have applied even when its answer did not come).
+    sent: std::cell::Cell<bool>,
 }
 
 impl Sweep<'_> {
@@ -164,6 +166,7 @@ impl Sweep<'_> {
             x0_amp_mm: amp,
             ..LinkChange::default()
         };
+        self.sent.set(true);
         super::command(
             &Command::SetLink {
                 link: self.n,
@@ -336,9 +339,9 @@ impl Sweep<'_> {
     }
 }
 
-/// The link's spring before the sweep, put back on every way out of it: by [`Self::finish`]
-/// on the way the sweep ends, or on drop when an error (a closed stdout, a full disk, an
-/// `--out` that cannot be written) or a panic leaves early.
+/// The link's spring before the sweep, put back on every way out of it once a point was sent:
+/// by [`Self::finish`] on the way the sweep ends, or on drop when an error (a closed stdout, a
+/// full disk, an `--out` that cannot be written) or a panic leaves early.
 struct Restore<'a> {
     sw: &'a Sweep<'a>,
     sp: LinkSetpoint,
@@ -355,7 +358,8 @@ impl Restore<'_> {
 
 impl Drop for Restore<'_> {
     fn drop(&mut self) {
-        if !self.armed {
+        // nothing to put back before the first point was sent
+        if !self.armed || !self.sw.sent.get() {
             return;
         }
         let link = self.sw.a.link;
@@ -377,7 +381,13 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("signal handler")?;
     }
     let sub = Source::open(&super::me())?;
-    let sw = Sweep { a, n, sub, stop };
+    let sw = Sweep {
+        a,
+        n,
+        sub,
+        stop,
+        sent: std::cell::Cell::new(false),
+    };
     let Some(sp) = sw.spring_before()? else {
         return Ok(());
     };

@@ -308,8 +308,15 @@ fn scenario_from(a: &RunArgs) -> Result<Scenario> {
         s.param_error = parse_param_error(p)?;
     }
     set_timing(&mut s, a);
-    s.validate().map_err(|e| flag_error(e, &s, a))?;
     refuse_unused(&s, a)?;
+    Ok(s)
+}
+
+/// [`scenario_from`], validated as one run (a sweep sets each point's duration itself), its
+/// errors in the flags' terms.
+fn run_scenario(a: &RunArgs) -> Result<Scenario> {
+    let s = scenario_from(a)?;
+    s.validate().map_err(|e| flag_error(e, &s, a))?;
     Ok(s)
 }
 
@@ -623,7 +630,7 @@ fn scenarios(json: bool) -> Result<()> {
 }
 
 fn run(a: &RunArgs, over: Option<(&str, f64)>) -> Result<()> {
-    let scn = scenario_from(a)?;
+    let scn = run_scenario(a)?;
     finforce::files::check_new_outputs(&[
         ("--csv", a.csv.as_deref()),
         ("--plot", a.plot.as_deref()),
