@@ -152,12 +152,15 @@ fn a_saturated_transmit_queue_faults_the_links_and_never_stops_the_daemon() {
         return;
     }
     let _restore = NoQdisc;
+    // a frame a millisecond, far past the bucket's rate: a gap of 0 spun a virtual CPU of a
+    // slow VM on refused writes and starved the pair past the wait below
     let mut flood = Command::new("cangen")
-        .args([IFACE, "-g", "0", "-I", "123", "-L", "8", "-i"])
+        .args([IFACE, "-g", "1", "-I", "123", "-L", "8", "-i"])
         .spawn()
         .expect("cangen (can-utils)");
-    // the queue's line and every link's fault, in whichever order they come
-    let end = Instant::now() + WAIT;
+    // the queue's line and every link's fault, in whichever order they come: on a loaded
+    // VM the pair reaches the full queue only after many slow cycles, so the wait is long
+    let end = Instant::now() + 4 * WAIT;
     let (mut full, mut faulted) = (None, [false; 4]);
     while full.is_none() || faulted != [true; 4] {
         let left = end.saturating_duration_since(Instant::now());
