@@ -310,6 +310,21 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "--duration -1",
         ),
         (
+            vec!["margins", "--config", "/nonexistent.toml"],
+            "/nonexistent.toml",
+        ),
+        // the chirps' flags without the chirps would change nothing
+        (
+            vec!["margins", "--config", EXAMPLE, "--seed", "2"],
+            "--plant and --seed are the chirps'",
+        ),
+        (
+            vec![
+                "margins", "--config", EXAMPLE, "--chirp", "--plant", "vcuuvx",
+            ],
+            "unknown plant",
+        ),
+        (
             vec![
                 "config",
                 "--config",
@@ -1100,4 +1115,52 @@ fn fit_finds_the_experiment_in_finlogs_directory_and_refuses_a_file_without_one(
         "{v}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn margins_of_the_example_and_of_the_pid_and_the_chirp_on_each_link() {
+    let m = json(&["margins", "--config", EXAMPLE, "--json", "--chirp"]);
+    assert_eq!(m["stable"], true, "{m}");
+    for l in m["links"].as_array().unwrap() {
+        // every link of the example runs a loop: position over arc, or link 3's spring
+        let g = l["gain_margin"].as_f64().unwrap();
+        assert!(g > 2.0, "{l}");
+    }
+    let chirps = m["chirps"].as_array().unwrap();
+    // a chirp, then valve steps, on each link in turn
+    assert_eq!(chirps.len(), 8);
+    assert_eq!(chirps[0]["signal"], "chirp");
+    assert_eq!(chirps[4]["signal"], "steps");
+    for c in chirps {
+        assert_eq!(c["status"], "done", "{c}");
+        assert_eq!(c["held"].as_array().unwrap().len(), 3, "{c}");
+        for h in c["held"].as_array().unwrap() {
+            // out of the band at most briefly (tests/ident.rs holds the goal's figures)
+            assert!(h["settle_s"].as_f64().unwrap() <= 2.5, "{c}");
+            assert!(
+                h["peak_last_s"].as_f64() <= h["peak_during"].as_f64(),
+                "{c}"
+            );
+        }
+    }
+    // the same tail with position mode on the PID: unstable past the overlap, and said so
+    let text = std::fs::read_to_string(EXAMPLE)
+        .unwrap()
+        .replace("position_hz = 3.0", "position_hz = 0.0");
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("margins-pid");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("pid.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = finsim(&["margins", "--config", file.to_str().unwrap()]);
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(said.starts_with("chain: UNSTABLE"), "{said}");
+    assert!(
+        said.contains("link 1: position, the PID: alone, gain margin 0."),
+        "{said}"
+    );
 }

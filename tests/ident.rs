@@ -3,12 +3,14 @@
 //! the nominal geometry (area, volume). Release only (`tools/test` runs it so: each
 //! experiment is 20 s of the coupled plant).
 
+use finforce::control::excitation::ExcitationConfig;
 use finforce::daemon::config::Config;
 use finforce::daemon::ident::IdentConfig;
 use finforce::model::valve::SpoolDynamics;
 use finforce::model::{presets, PlantParams};
 use finforce::sim::fit::{fit, Fit, FitOptions, Range, Record};
 use finforce::sim::ident_run::{record, with_experiment};
+use finforce::sim::ringing::{chirp_beside, completed, ChirpOutcome, Settling};
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
@@ -140,4 +142,76 @@ fn plants_the_fit_has_not_seen_are_recovered() {
         "spool 35 Hz",
     );
     check(edit(&|l| l.seal_coulomb_n = 15.0), "Coulomb 15 N");
+}
+
+/// `exc` on `link` (0-based) with every other link holding still in position mode:
+/// `position_hz` 3, the example's loop over `arc`, or 0, the PID; link 3's spring at rest
+/// when it is excited.
+fn excite_beside_holds(link: usize, position_hz: f64, exc: ExcitationConfig) -> ChirpOutcome {
+    let mut cfg = still_config();
+    for (n, l) in cfg.link.iter_mut().enumerate() {
+        if n != link {
+            l.mode = finforce::contract::LinkMode::Position;
+            l.position_hz = position_hz;
+        }
+    }
+    chirp_beside(&cfg, presets::vcuuv(), link, exc, 3.0, 1).unwrap()
+}
+
+/// The experiment's default chirp from 0.5 Hz.
+fn chirp() -> ExcitationConfig {
+    ExcitationConfig {
+        f0_hz: 0.5,
+        ..ExcitationConfig::default()
+    }
+}
+
+/// Every held link after `exc` on each link in turn; `check` judges each.
+fn each_link_beside_holds(exc: ExcitationConfig, check: impl Fn(&str, &Settling)) {
+    for link in 0..4 {
+        let o = excite_beside_holds(link, 3.0, exc);
+        let what = format!("{} on link {}", o.signal, link + 1);
+        assert!(completed(o.status), "{what}: {}", o.status);
+        assert_eq!(o.held.len(), 3);
+        for h in &o.held {
+            eprintln!("{what}: {h:?}");
+            check(&what, h);
+        }
+    }
+}
+
+#[test]
+fn links_holding_position_settle_within_2_s_after_a_chirp_on_each_link() {
+    each_link_beside_holds(chirp(), |what, h| {
+        assert!(h.settle_s <= 2.0, "{what}: {h:?}");
+        assert!(h.peak_last_s <= h.band, "{what}: {h:?}");
+    });
+}
+
+#[test]
+fn links_holding_position_decay_after_valve_steps_on_each_link() {
+    let steps = ExcitationConfig {
+        signal: finforce::control::excitation::Signal::Steps,
+        ..ExcitationConfig::default()
+    };
+    // link 4 beside steps on link 1 misses the 2 s goal by about 0.2 s (docs/control.md): the
+    // test holds what is met, a decay to within twice the band with no limit cycle
+    each_link_beside_holds(steps, |what, h| {
+        assert!(h.settle_s <= 2.5, "{what}: {h:?}");
+        assert!(h.peak_last_s <= 2.0 * h.band, "{what}: {h:?}");
+        assert!(
+            h.peak_last_s < 0.1 * h.peak_during.max(h.band * 10.0),
+            "{what}: {h:?}"
+        );
+    });
+}
+
+#[test]
+fn the_pid_position_loops_ring_after_a_chirp_on_link_1() {
+    // the PID's crossover (12 rad/s) is past its links' hydraulic damping: linearly unstable
+    // past the overlap (`daemon::margins`), held only by the overlap's lock until excited
+    let o = excite_beside_holds(0, 0.0, chirp());
+    let l4 = o.held.iter().find(|h| h.link == 4).unwrap();
+    eprintln!("PID: {l4:?}");
+    assert!(l4.peak_last_s > 1.0e-3, "link 4 stopped swinging: {l4:?}");
 }

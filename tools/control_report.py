@@ -1,6 +1,7 @@
 """Writes docs/control.md from `finsim run --json` (called by tools/control-report)."""
 import csv
 import json
+import math
 import pathlib
 import platform
 import subprocess
@@ -637,6 +638,64 @@ lines += ["",
           "velocity is known to a tenth of the seal's scale switches as the seal does, and link 4, which does "
           "not know the sign of a velocity under 1 mm/s, switches over the width it knows it at. The spool's "
           "two placed poles (`ArcTuning::poles_hz`) are 80 and 150 Hz, faster than the spool's own 60 Hz.", ""]
+
+
+
+def margins(path):
+    out = subprocess.run([FINSIM, "margins", "--config", path, "--chirp", "--json"], check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+def gm(g):
+    return "-" if g is None else f"{g:.2f} ({20 * math.log10(g):.1f} dB)"
+
+
+pid_tail = config_variant("pid-held", 1.0, [4.0, 6.0, 0.0, 12.0], False, position_hz=0.0)
+pid_all = config_variant("pid-all-held", 1.0, [4.0, 6.0, 0.0, 12.0], True, position_hz=0.0)
+lines += ["## Loops that settle: margins on the chain and the ringing check (`finsim margins`)", "",
+          "`finsim margins --config FILE --chirp --json` linearises the configuration's four loops together on the "
+          "chain (`daemon::margins`: the plant of eq. 2.16 past the valve's overlap, no flow-pressure damping, no "
+          "Coulomb friction, the chain's piston-space inverse mass matrix with the tail straight; position mode's "
+          "PID behind one period's lag and the spool, the loop over `arc` and the springs as force loops whose rod "
+          "force follows its reference one period late, the velocity through its estimator's low-pass). A link's "
+          "gain margin is the factor on its loop's gains, the others as they are, at which a mode first grows; "
+          "`alone` is the same with the other valves closed. Then it runs the ringing check: a 0.5-40 Hz chirp (the "
+          "experiment's default amplitudes), then the experiment's valve steps, on each link in turn with the others "
+          "holding the tail still, as `finctl ident` runs them, and how long each of them takes after it to stay within ten times its "
+          "sensor's noise (0.05 mm, or 10 N for a spring). Goal: every other link within that band 2 s after.", ""]
+lines += ["| configuration | chain | least damped mode | link | loop | gain margin | alone |",
+          "|---|---|---|---|---|---|---|"]
+ring = []
+for label, path in [("`systemd/finforced.toml` held still", EXAMPLE),
+                    ("the same, position mode on the PID (`position_hz = 0`)", pid_tail),
+                    ("links 1-4 all in position mode on the PID", pid_all)]:
+    m = margins(path)
+    d = m["least_damped"]
+    for l in m["links"]:
+        loop = l["mode"]
+        if loop == "position":
+            loop = f"loop over arc, {l['position_hz']:g} Hz" if l["position_hz"] > 0 else "PID, 12 rad/s"
+        lines.append(f"| {label} | {'stable' if m['stable'] else '**unstable**'} | {d['hz']:.2f} Hz, damping "
+                     f"{d['damping']:.3f} | {l['link']} | {loop} | {gm(l['gain_margin'])} | {gm(l['alone'])} |")
+    ring.append((label, m["chirps"]))
+lines += ["", "| configuration | excited link | held link | peak error during | settled after | error over the last "
+          "second | met |", "|---|---|---|---|---|---|---|"]
+for label, chirps in ring:
+    for c in chirps:
+        for h in c["held"]:
+            k, unit = (1e3, "mm") if h["mode"] == "position" else (1.0, "N")
+            met = c["status"] == "done" and h["settle_s"] <= 2.0 and h["peak_last_s"] <= h["band"]
+            lines.append(f"| {label} | {c['signal']} on {c['link']} ({c['status']}) | {h['link']} ({h['mode']}) | "
+                         f"{h['peak_during'] * k:.3f} {unit} | {h['settle_s']:.2f} s | {h['peak_last_s'] * k:.3f} {unit} "
+                         f"| {'yes' if met else '**no**'} |")
+lines += ["", "The PID's crossover (12 rad/s) is past its links' hydraulic damping: on the chain it has a growing mode "
+          "past the overlap, and links 1 and 4 are unstable by themselves; the overlap's lock holds them until an "
+          "excitation drives them past it, then they limit-cycle. finforced therefore refuses an experiment beside "
+          "a position link on the PID and allows it beside the loop over `arc`. The linearisation is the worst case "
+          "for the valve loops: it calls the experiment's own hold (4 rad/s) on link 3 unstable although every "
+          "experiment on it completes, so it informs and gates nothing; the excitations are the check. Not yet "
+          "covered by the check: a neighbour's full-amplitude swim as the excitation.", ""]
 
 lines += ["## The demo, and the compute cost", "",
           "The demo's figures from its own MCAP log (the whole system over vcan0: emulator, finforced, finlog) are in "

@@ -221,12 +221,15 @@ Other signals: `--signal multisine` (16 log-spaced lines, Schroeder phases) and 
 - A fault or the e-stop ends it at once, valve neutral ("link fault or e-stop"); an experiment
   is refused on a faulted link or under a latched e-stop. A `finctl set --mode` ends it too.
 - At the end the link returns to the mode it ran before, faded in over 0.25 s.
-- An experiment is refused while another link holds position. Sweeping through 3 Hz excites
-  the chain's hydraulic-load mode, and the position loops (12 rad/s, near that mode) then fall
-  into a self-sustained 3 Hz limit cycle: with links 1, 2 and 4 holding, link 4 swung +-9 mm
-  with its valve at +-0.45 long after the experiment ended. Off (valves closed, cylinders
-  locked), force and spring neighbours are allowed; the tables below are with the other links
-  off.
+- An experiment is refused while another link holds position on the PID (`position_hz = 0`).
+  That PID's crossover (12 rad/s) is past its link's hydraulic damping, so past the valve's
+  overlap its loop is unstable (`daemon::margins`, the tail's loops linearised together on the
+  chain); only the overlap's lock holds it, and an experiment that drives it past the overlap
+  starts a limit cycle (a chirp on link 1 leaves link 4 swinging 7 mm peak to peak). Beside
+  position links on the loop over `arc` (`position_hz` > 0, the example's) an experiment is
+  allowed: after a 0.5-40 Hz chirp on each link in turn the held links' position error stays
+  within 0.05 mm (`tests/ident.rs`). Off (valves closed, cylinders locked), force and spring
+  neighbours are allowed too; the tables below are with the other links off.
 
 ## The method
 

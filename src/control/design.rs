@@ -29,19 +29,24 @@ pub fn nominal_estimates(plant: &PlantParams, n: usize) -> Estimates {
     }
 }
 
-/// What `arc` knows of link `n` beyond the estimates, read off the plant description: the
-/// load's effective mass and drag, seal friction, spool overlap and dynamics, sensor noise.
-pub fn link_model(plant: &PlantParams, n: usize) -> LinkModel {
-    let l = &plant.links[n];
-    let (spool_hz, spool_damping) = match l.valve.dynamics {
-        // an ideal spool is modelled as a fast one
+/// A spool's dynamics as one second-order mode, Hz and damping ratio: an ideal spool as a
+/// fast one, a first-order spool as a mode of its bandwidth at damping 0.5.
+pub fn spool_mode(d: SpoolDynamics) -> (f64, f64) {
+    match d {
         SpoolDynamics::Ideal => (400.0, 0.7),
         SpoolDynamics::FirstOrder { bandwidth_hz } => (bandwidth_hz, 0.5),
         SpoolDynamics::SecondOrder {
             bandwidth_hz,
             damping,
         } => (bandwidth_hz, damping),
-    };
+    }
+}
+
+/// What `arc` knows of link `n` beyond the estimates, read off the plant description: the
+/// load's effective mass and drag, seal friction, spool overlap and dynamics, sensor noise.
+pub fn link_model(plant: &PlantParams, n: usize) -> LinkModel {
+    let l = &plant.links[n];
+    let (spool_hz, spool_damping) = spool_mode(l.valve.dynamics);
     LinkModel {
         meff_kg: plant.meff(n),
         viscous_n_s_per_m: l.load_viscous_n_s_per_m,
@@ -57,13 +62,13 @@ pub fn link_model(plant: &PlantParams, n: usize) -> LinkModel {
     }
 }
 
-/// Crossover of the position loops, rad/s. Near the chain's hydraulic-load mode (about
-/// 19-25 rad/s on `vcuuv`), so a position link excited at that mode past the overlap can fall
-/// into a self-sustained 3 Hz limit cycle (found with an identification chirp on link 3: link 4
-/// +-9 mm, valve +-0.45, outlasting the chirp). Lower crossovers end it but are not uniformly
-/// better (a link-2 spring beside held links: 1.8 % at 12, 154 % at 10, 1.7 % at 8 rad/s), so
-/// the loops stay as tuned and an experiment is refused while another link holds position
-/// (`daemon::command`); per-link gains from each link's hydraulic mode are the real fix.
+/// Crossover of position mode's PID (`position_hz = 0`), rad/s. It is past each link's
+/// hydraulic damping (`K_v < 2 zeta_h w_h` fails on every link of `vcuuv`), so past the valve's overlap the
+/// loop is unstable (`daemon::margins`) and only the overlap's lock holds it: an excitation
+/// that drives it past the overlap starts a limit cycle, and an experiment is refused beside
+/// it (`daemon::command`). Lower crossovers were not uniformly better (a link-2 spring beside
+/// held links: 1.8 % at 12, 154 % at 10, 1.7 % at 8 rad/s); the loop over `arc`
+/// (`control::position`) is the one without the limit cycle.
 pub const POSITION_CROSSOVER_RAD_S: f64 = 12.0;
 
 /// Position-loop gains for link `n` from the nominal no-load piston speed (crossover

@@ -5,6 +5,7 @@
 //! no clock, no allocation in `step`. Forces in N, pressures in Pa, positions in m.
 
 pub mod arc;
+pub mod chain_margin;
 pub mod chain_observer;
 pub mod coupling;
 pub mod design;

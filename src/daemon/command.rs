@@ -323,19 +323,22 @@ impl Command {
 }
 
 /// Put link `link` of `cfg` into the experiment `exp`, returning afterwards to what it runs
-/// now; refused for an unknown link, or while another link is in position mode.
+/// now; refused for an unknown link, or while another link holds position on the PID.
 fn start_ident(cfg: &mut Config, link: usize, exp: IdentConfig) -> Result<(), Rejected> {
     if link >= N_LINKS {
         return Err(Rejected::UnknownLink { link: link + 1 });
     }
-    // a position loop rings at the chain's hydraulic mode when an experiment
-    // sweeps through it (`control::design::POSITION_CROSSOVER_RAD_S`)
-    let holding = (0..N_LINKS).find(|&k| k != link && cfg.link[k].mode == LinkMode::Position);
-    if let Some(k) = holding {
+    // the PID's crossover is past its link's hydraulic damping: unstable past the valve's
+    // overlap (`daemon::margins`), it falls into a limit cycle once an experiment drives it
+    // there; the loop over `arc` (`position_hz` > 0) settles (`tests/ident.rs`)
+    let on_pid = (0..N_LINKS).find(|&k| {
+        k != link && cfg.link[k].mode == LinkMode::Position && cfg.link[k].position_hz == 0.0
+    });
+    if let Some(k) = on_pid {
         return Err(Rejected::NotNow(format!(
-            "link {} is in position mode: its loop can ring at the chain's 3 Hz mode \
-             when the experiment sweeps through it; set it off (or force, spring) \
-             before an experiment on link {}",
+            "link {} holds position on the PID (position_hz = 0), which can fall into a limit \
+             cycle once an experiment excites the chain; give it position_hz = 3 (the loop \
+             over arc), or set it off (or force, spring), before an experiment on link {}",
             k + 1,
             link + 1
         )));
@@ -547,26 +550,25 @@ mod tests {
     }
 
     #[test]
-    fn an_experiment_is_refused_while_another_link_holds_position() {
+    fn an_experiment_is_refused_only_beside_position_links_on_the_pid() {
         let c = Command::Ident {
             link: 2,
             exp: IdentConfig::default(),
         };
-        let e = c.decide(&example()).unwrap_err();
-        assert!(
-            e.to_string().starts_with("link 1 is in position mode"),
-            "{e}"
-        );
-        let mut run = bench();
-        run.link[3].mode = LinkMode::Position;
+        // the example's position links run the loop over arc: allowed
+        assert!(c.decide(&example()).unwrap().is_some());
+        let mut run = example();
+        run.link[3].position_hz = 0.0;
         let e = c.decide(&run).unwrap_err();
         assert!(
-            e.to_string().starts_with("link 4 is in position mode"),
+            e.to_string()
+                .starts_with("link 4 holds position on the PID (position_hz = 0)"),
             "{e}"
         );
-        // the link itself may hold position before
+        // the link itself may hold position on the PID before
         let mut run = bench();
         run.link[2].mode = LinkMode::Position;
+        run.link[2].position_hz = 0.0;
         assert!(c.decide(&run).is_ok());
     }
 

@@ -11,6 +11,7 @@ pub mod gate;
 pub mod ident;
 pub mod inputs;
 pub mod link;
+pub mod margins;
 pub mod params;
 pub mod reference;
 pub mod rt;

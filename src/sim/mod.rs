@@ -9,6 +9,7 @@ pub mod log_replay;
 pub mod metrics;
 pub mod output;
 pub mod over_can;
+pub mod ringing;
 pub mod scenario;
 pub mod sweep;
 pub mod tail;

@@ -9,6 +9,7 @@
 mod can;
 mod fit_input;
 mod ident;
+mod margins;
 mod replay;
 mod sweep;
 
@@ -92,6 +93,10 @@ enum Cmd {
         #[arg(long, default_value_t = 400.0)]
         rate: f64,
     },
+    /// A configuration's loops linearised together on the tail chain: the least damped mode
+    /// and each link's gain margin; with --chirp, a chirp on each link in turn and how long
+    /// the others take to settle after it.
+    Margins(Box<margins::MarginsArgs>),
     /// Run an identification experiment offline (the daemon's loop against the emulator
     /// in-process, lock-step) and log it as finlog does.
     Ident(Box<ident::IdentArgs>),
@@ -781,6 +786,7 @@ fn main() -> ExitCode {
         } => config_run(&config, duration, settle, seed, json),
         Cmd::Scenarios { json } => scenarios(json),
         Cmd::Ident(a) => ident::ident(&a),
+        Cmd::Margins(a) => margins::margins(&a),
         Cmd::Fit(a) => ident::fit(&a),
         Cmd::Replay(a) => match replay::replay(&a) {
             Ok(true) => Ok(()),

@@ -1,0 +1,135 @@
+//! The ringing check: an identification chirp on one link while the configuration's other
+//! loops hold the tail still (swim off, springs at their rest points, force references
+//! constant), run as on the vehicle ([`super::ident_run`]), and how long each other link's
+//! error takes after the chirp to settle into a band of ten times its sensor's noise. The
+//! test of `tests/ident.rs`, `finsim margins --chirp` and the control report run it. Off the
+//! real-time path.
+
+use serde::Serialize;
+
+use super::ident_run::{record, with_experiment, IdentRecord};
+use super::SimError;
+use crate::contract::{IdentStatus, LinkMode};
+use crate::control::excitation::ExcitationConfig;
+use crate::daemon::config::Config;
+use crate::daemon::ident::IdentConfig;
+use crate::model::PlantParams;
+
+/// Band of a position loop's error, m: ten times the DVRT's noise on `vcuuv` (5 um rms).
+pub const POSITION_BAND_M: f64 = 50e-6;
+/// Band of a force loop's error, N: ten times the load cell's noise on `vcuuv` (1 N rms).
+pub const FORCE_BAND_N: f64 = 10.0;
+
+/// How one held link came out of an excitation of another.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Settling {
+    /// The held link, 1..=4.
+    pub link: usize,
+    /// Its mode.
+    pub mode: &'static str,
+    /// Seconds from the excitation's end until its error stays in the band (0: never out of it).
+    pub settle_s: f64,
+    /// Largest error during the excitation, in the band's unit (m or N).
+    pub peak_during: f64,
+    /// Largest error over the record's last second.
+    pub peak_last_s: f64,
+    /// The band.
+    pub band: f64,
+}
+
+/// One excitation's outcome.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ChirpOutcome {
+    /// The excited link, 1..=4.
+    pub link: usize,
+    /// The excitation's signal (chirp, multisine, steps).
+    pub signal: &'static str,
+    /// How its experiment ended.
+    pub status: &'static str,
+    /// Every other link that runs a loop (off links are left out).
+    pub held: Vec<Settling>,
+}
+
+/// `cfg` held still: no swim, springs at their rest points, constant force references.
+pub fn still(cfg: &Config) -> Config {
+    let mut c = cfg.clone();
+    c.swim.freq_hz = 0.0;
+    c.swim.amp_deg = [0.0; 4];
+    for l in &mut c.link {
+        l.x0_amp_mm = 0.0;
+        l.force_amp_n = 0.0;
+    }
+    c
+}
+
+/// The excitation `exc` on link `link` (0-based) of `cfg` held still, on `plant`, recorded until
+/// `tail_s` after it ends.
+pub fn chirp_beside(
+    cfg: &Config,
+    plant: PlantParams,
+    link: usize,
+    exc: ExcitationConfig,
+    tail_s: f64,
+    seed: u64,
+) -> Result<ChirpOutcome, SimError> {
+    let exp = IdentConfig {
+        excitation: exc,
+        ..IdentConfig::default()
+    };
+    let run = with_experiment(&still(cfg), link, exp);
+    run.validate()
+        .map_err(|e| SimError::Setup(format!("the experiment on link {}: {e}", link + 1)))?;
+    let r = record(&run, plant, seed, tail_s)?;
+    let dt = run.period_s();
+    let end = r
+        .states
+        .len()
+        .saturating_sub((tail_s / dt).round() as usize);
+    let held = (0..4)
+        .filter(|&k| k != link)
+        .filter_map(|k| settling(&r, &run, k, end, dt))
+        .collect();
+    Ok(ChirpOutcome {
+        link: link + 1,
+        signal: exc.signal.name(),
+        status: r.status.name(),
+        held,
+    })
+}
+
+/// Held link `k`'s settling after the experiment ended at cycle `end`; `None` when it runs
+/// no loop.
+fn settling(r: &IdentRecord, cfg: &Config, k: usize, end: usize, dt: f64) -> Option<Settling> {
+    let mode = cfg.link[k].mode;
+    let (band, error): (f64, Box<dyn Fn(usize) -> f64>) = match mode {
+        LinkMode::Off | LinkMode::Ident => return None,
+        LinkMode::Position => (
+            POSITION_BAND_M,
+            Box::new(|i: usize| {
+                let l = &r.states[i].links[k];
+                (l.reference - l.position_m).abs()
+            }),
+        ),
+        LinkMode::Force | LinkMode::Spring => (
+            FORCE_BAND_N,
+            Box::new(|i: usize| r.states[i].links[k].error_n.abs()),
+        ),
+    };
+    let n = r.states.len();
+    let peak = |a: usize, b: usize| (a..b).map(&error).fold(0.0, f64::max);
+    let last = (end..n).rev().find(|&i| error(i) > band);
+    let last_s = (1.0 / dt).round() as usize;
+    Some(Settling {
+        link: k + 1,
+        mode: mode.name(),
+        settle_s: last.map_or(0.0, |i| (i + 1 - end) as f64 * dt),
+        peak_during: peak(0, end),
+        peak_last_s: peak(n.saturating_sub(last_s), n),
+        band,
+    })
+}
+
+/// Whether the status is a completed experiment.
+pub fn completed(status: &str) -> bool {
+    status == IdentStatus::Done.name()
+}
