@@ -1137,10 +1137,8 @@ fn margins_of_the_example_and_of_the_pid_and_the_chirp_on_each_link() {
         for h in c["held"].as_array().unwrap() {
             // out of the band at most briefly (tests/ident.rs holds the goal's figures)
             assert!(h["settle_s"].as_f64().unwrap() <= 2.5, "{c}");
-            assert!(
-                h["peak_last_s"].as_f64() <= h["peak_during"].as_f64(),
-                "{c}"
-            );
+            let (last, band) = (h["peak_last_s"].as_f64(), h["band"].as_f64());
+            assert!(last.unwrap() <= 2.0 * band.unwrap(), "{c}");
         }
     }
     // the same tail with position mode on the PID: unstable past the overlap, and said so

@@ -221,7 +221,8 @@ Other signals: `--signal multisine` (16 log-spaced lines, Schroeder phases) and 
 - A fault or the e-stop ends it at once, valve neutral ("link fault or e-stop"); an experiment
   is refused on a faulted link or under a latched e-stop. A `finctl set --mode` ends it too.
 - At the end the link returns to the mode it ran before, faded in over 0.25 s.
-- An experiment is refused while another link holds position on the PID (`position_hz = 0`).
+- An experiment is refused while another link holds (or returns to) position on the PID
+  (`position_hz = 0`), and no link is put on that PID while another is in ident mode.
   That PID's crossover (12 rad/s) is past its link's hydraulic damping, so past the valve's
   overlap its loop is unstable (`daemon::margins`, the tail's loops linearised together on the
   chain); only the overlap's lock holds it, and an experiment that drives it past the overlap

@@ -110,8 +110,9 @@ pub struct ChainMargins {
 }
 
 /// Real parts within this of zero are neutral (a piston free to drift: a closed valve's
-/// leakage, a force loop without stiffness), not growth, 1/s.
-pub const NEUTRAL: f64 = 1.0e-6;
+/// leakage, a force loop without stiffness), not growth, 1/s: a time constant of hours, well
+/// above the eigenvalues' rounding on a matrix whose entries span 1e-10 to 1e10.
+pub const NEUTRAL: f64 = 1.0e-4;
 
 /// Factors scanned for a gain margin.
 pub const GAIN_SCAN: (f64, f64) = (0.01, 100.0);
@@ -217,6 +218,14 @@ fn inverse_mass(plant: &PlantParams) -> Matrix4<f64> {
 /// The closed loop's modes.
 fn closed_loop_modes(plant: &PlantParams, loops: &[Loop; N_LINKS], dt: f64) -> Vec<Mode> {
     let a = system_matrix(plant, loops, dt);
+    if !a.iter().all(|v| v.is_finite()) {
+        // a model that is not finite is not shown stable
+        return vec![Mode {
+            hz: 0.0,
+            damping: -1.0,
+            sigma: f64::INFINITY,
+        }];
+    }
     a.complex_eigenvalues()
         .iter()
         .filter(|l| l.im >= 0.0)
@@ -271,7 +280,10 @@ fn system_matrix(plant: &PlantParams, loops: &[Loop; N_LINKS], dt: f64) -> DMatr
                 let wv = std::f64::consts::TAU * velocity_hz;
                 a[(vf, 2 * n + 1)] = wv;
                 a[(vf, vf)] = -wv;
-                a[(int, 2 * n)] = -1.0;
+                // without an integral gain the state stays apart (no spurious double zero)
+                if ki != 0.0 {
+                    a[(int, 2 * n)] = -1.0;
+                }
                 force[n].push((at, 1.0));
             }
         }
@@ -318,7 +330,9 @@ fn hydraulics(
     a[(lag, lag)] = -1.0 / dt;
     a[(lag, 2 * n)] = -pid.kp / dt;
     a[(lag, int)] = pid.ki / dt;
-    a[(int, 2 * n)] = -1.0;
+    if pid.ki != 0.0 {
+        a[(int, 2 * n)] = -1.0;
+    }
 }
 
 #[cfg(test)]

@@ -305,6 +305,10 @@ impl Command {
             }
         }
         cfg.validate().map_err(Rejected::OutOfBounds)?;
+        // a new experiment is checked always, any other change when it makes the pairing
+        if matches!(self, Command::Ident { .. }) || pid_beside_experiment(running).is_none() {
+            refuse_pid_beside_experiment(&cfg)?;
+        }
         Ok(Some(cfg))
     }
 
@@ -322,26 +326,45 @@ impl Command {
     }
 }
 
+/// What link `k` runs or will run: an experiment's link counts as the mode it returns to.
+fn runs(cfg: &Config, k: usize) -> LinkMode {
+    let l = &cfg.link[k];
+    match (l.mode, l.ident) {
+        (LinkMode::Ident, Some(i)) => i.then,
+        (m, _) => m,
+    }
+}
+
+/// A link in (or after) an experiment and another that holds, or returns to, position on the
+/// PID, 0-based: the PID's crossover is past its link's hydraulic damping, unstable past the
+/// valve's overlap (`daemon::margins`), and an experiment that drives it there starts a limit
+/// cycle; the loop over `arc` (`position_hz` > 0) settles (`tests/ident.rs`).
+fn pid_beside_experiment(cfg: &Config) -> Option<(usize, usize)> {
+    let on_pid = |k: usize| runs(cfg, k) == LinkMode::Position && cfg.link[k].position_hz == 0.0;
+    (0..N_LINKS)
+        .filter(|&e| cfg.link[e].mode == LinkMode::Ident)
+        .find_map(|e| (0..N_LINKS).find(|&k| k != e && on_pid(k)).map(|k| (e, k)))
+}
+
+/// Refuse `cfg` when an experiment's link has a neighbour on the position PID.
+fn refuse_pid_beside_experiment(cfg: &Config) -> Result<(), Rejected> {
+    match pid_beside_experiment(cfg) {
+        None => Ok(()),
+        Some((exp, pid)) => Err(Rejected::NotNow(format!(
+            "link {} holds position on the PID (position_hz = 0), which can fall into a limit \
+             cycle once an experiment excites the chain; give it position_hz = 3 (the loop \
+             over arc), or set it off (or force, spring), while link {} is in ident mode",
+            pid + 1,
+            exp + 1
+        ))),
+    }
+}
+
 /// Put link `link` of `cfg` into the experiment `exp`, returning afterwards to what it runs
-/// now; refused for an unknown link, or while another link holds position on the PID.
+/// now; refused for an unknown link.
 fn start_ident(cfg: &mut Config, link: usize, exp: IdentConfig) -> Result<(), Rejected> {
     if link >= N_LINKS {
         return Err(Rejected::UnknownLink { link: link + 1 });
-    }
-    // the PID's crossover is past its link's hydraulic damping: unstable past the valve's
-    // overlap (`daemon::margins`), it falls into a limit cycle once an experiment drives it
-    // there; the loop over `arc` (`position_hz` > 0) settles (`tests/ident.rs`)
-    let on_pid = (0..N_LINKS).find(|&k| {
-        k != link && cfg.link[k].mode == LinkMode::Position && cfg.link[k].position_hz == 0.0
-    });
-    if let Some(k) = on_pid {
-        return Err(Rejected::NotNow(format!(
-            "link {} holds position on the PID (position_hz = 0), which can fall into a limit \
-             cycle once an experiment excites the chain; give it position_hz = 3 (the loop \
-             over arc), or set it off (or force, spring), before an experiment on link {}",
-            k + 1,
-            link + 1
-        )));
     }
     let l = &mut cfg.link[link];
     // back to what it runs now (a running experiment's own `then`)
@@ -570,6 +593,39 @@ mod tests {
         run.link[2].mode = LinkMode::Position;
         run.link[2].position_hz = 0.0;
         assert!(c.decide(&run).is_ok());
+        // a neighbour that returns to the PID after its own experiment counts as on it
+        let mut run = bench();
+        run.link[0].mode = LinkMode::Ident;
+        run.link[0].position_hz = 0.0;
+        run.link[0].ident = Some(IdentConfig {
+            then: LinkMode::Position,
+            ..IdentConfig::default()
+        });
+        let e = c.decide(&run).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("link 1 holds position on the PID"),
+            "{e}"
+        );
+        // and a neighbour put on the PID while an experiment's link is in ident mode
+        let mut off_on_pid = bench();
+        off_on_pid.link[3].position_hz = 0.0;
+        let during = c.apply_to(&off_on_pid).unwrap().unwrap();
+        let to_position = Command::SetLink {
+            link: 3,
+            change: LinkChange {
+                mode: Some(LinkMode::Position),
+                ..LinkChange::default()
+            },
+        };
+        let e = to_position.decide(&during).unwrap_err();
+        assert!(
+            e.to_string().contains("while link 3 is in ident mode"),
+            "{e}"
+        );
+        // the loop over arc is allowed there
+        let during = c.apply_to(&bench()).unwrap().unwrap();
+        assert!(to_position.decide(&during).is_ok());
     }
 
     #[test]

@@ -1,8 +1,12 @@
 //! A configuration's loops as [`crate::control::chain_margin`] sees them, and their margins
 //! on the plant description the configuration names: position mode's PID or its loop over
 //! `arc`, a spring's stiffness, a force loop without one, an experiment's hold, a closed
-//! valve. Used by `finsim margins`, the control report and the daemon's check before an
-//! experiment beside other loops. Off the real-time path.
+//! valve (a link in an experiment as its hold, even after the experiment). Used by `finsim
+//! margins` and the control report. The loop over `arc` and the springs are modelled as
+//! force loops one period behind their reference; the damping and integral terms of the loop
+//! over `arc` also pass `arc`'s own error dynamics, which this leaves out, so their margins
+//! are the optimistic side and the ringing check (`sim::ringing`) is the evidence. Off the
+//! real-time path.
 
 use super::config::Config;
 use super::link::LinkParams;

@@ -23,6 +23,8 @@ pub struct IdentRecord {
     pub states: Vec<CycleState>,
     /// How the experiment ended.
     pub status: IdentStatus,
+    /// Index in `states` of the first cycle after the experiment ended.
+    pub after: usize,
 }
 
 /// `cfg` with link `link` (0-based) running `exp` from the start and then its configured mode.
@@ -85,14 +87,18 @@ pub fn record(
             }
         }
     }
-    let (status, _) = ended.ok_or_else(|| {
+    let (status, at) = ended.ok_or_else(|| {
         SimError::Setup(format!(
             "link {}: the experiment did not end within {:.0} s",
             link + 1,
             limit as f64 * dt
         ))
     })?;
-    Ok(IdentRecord { states, status })
+    Ok(IdentRecord {
+        states,
+        status,
+        after: at as usize + 1,
+    })
 }
 
 /// The first link in `ident` mode (0-based).

@@ -50,7 +50,8 @@ pub struct ChirpOutcome {
     pub held: Vec<Settling>,
 }
 
-/// `cfg` held still: no swim, springs at their rest points, constant force references.
+/// `cfg` held still: no swim, springs at their rest points, constant force references, and
+/// a link configured in an experiment in the mode it returns to (the check runs its own).
 pub fn still(cfg: &Config) -> Config {
     let mut c = cfg.clone();
     c.swim.freq_hz = 0.0;
@@ -58,6 +59,10 @@ pub fn still(cfg: &Config) -> Config {
     for l in &mut c.link {
         l.x0_amp_mm = 0.0;
         l.force_amp_n = 0.0;
+        if let (LinkMode::Ident, Some(i)) = (l.mode, l.ident) {
+            l.mode = i.then;
+            l.ident = None;
+        }
     }
     c
 }
@@ -81,10 +86,7 @@ pub fn chirp_beside(
         .map_err(|e| SimError::Setup(format!("the experiment on link {}: {e}", link + 1)))?;
     let r = record(&run, plant, seed, tail_s)?;
     let dt = run.period_s();
-    let end = r
-        .states
-        .len()
-        .saturating_sub((tail_s / dt).round() as usize);
+    let end = r.after.min(r.states.len());
     let held = (0..4)
         .filter(|&k| k != link)
         .filter_map(|k| settling(&r, &run, k, end, dt))
