@@ -3,6 +3,14 @@
 
 use std::process::Command;
 
+/// `finctl ARGS`, its output.
+fn finctl(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_finctl"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
 fn sweep(timeout: &str) -> Vec<&str> {
     vec![
         "sweep",
@@ -53,10 +61,7 @@ fn bad_durations_and_names_are_refused_before_anything_is_sent() {
         (vec!["set", "--link", "1", "--mode", "fly"], "--mode"),
         (vec!["set", "--link", "1", "--x0", "wave"], "own, swim"),
     ] {
-        let o = Command::new(env!("CARGO_BIN_EXE_finctl"))
-            .args(&args)
-            .output()
-            .unwrap();
+        let o = finctl(&args);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(flag), "{args:?} does not name {flag}: {err}");
@@ -86,10 +91,7 @@ fn a_remote_host_that_never_answers_is_given_up_on_at_the_command_s_timeout() {
         vec!["--remote", &endpoint, "list", "--timeout", "1"],
     ] {
         let t = std::time::Instant::now();
-        let o = Command::new(env!("CARGO_BIN_EXE_finctl"))
-            .args(&args)
-            .output()
-            .unwrap();
+        let o = finctl(&args);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains("within 1.0 s"), "{args:?}: {err}");
