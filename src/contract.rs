@@ -414,7 +414,8 @@ impl BusCounts {
 /// 6: everything the cycle's control read ([`InputSample`]) and the valve enables sent
 /// (`valve_enable`, where a padding byte was): what replay needs (`finsim replay`); power and
 /// energy per link ([`PowerSample`]).
-pub const SCHEMA_VERSION: u32 = 6;
+/// 7: the identification experiment's gain from the rod's room (`IdentSample::gain`).
+pub const SCHEMA_VERSION: u32 = 7;
 
 /// `CycleState::wake_latency_ns` of a lock-step cycle: no schedule, no latency.
 pub const NO_SCHEDULE: u64 = u64::MAX;
@@ -531,6 +532,8 @@ pub struct IdentSample {
     pub excitation: f64,
     /// The position held under it, m.
     pub hold_m: f64,
+    /// The excitation's gain from the room the rod has (1: the full excitation).
+    pub gain: f64,
 }
 
 /// One link in one cycle.

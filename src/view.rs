@@ -40,7 +40,7 @@ pub fn setpoint_text(l: &crate::ipc::LinkSample, swim_freq_hz: f64) -> String {
         4 => {
             let i = &l.ident;
             format!(
-                "{} {:.1} of {:.1} s, holding {:.2} mm, excitation {:+.3} ({})",
+                "{} {:.1} of {:.1} s, holding {:.2} mm, excitation {:+.3} at gain {:.2} ({})",
                 crate::control::excitation::Signal::ALL
                     .get(usize::from(i.signal))
                     .map_or("?", |k| k.name()),
@@ -48,6 +48,7 @@ pub fn setpoint_text(l: &crate::ipc::LinkSample, swim_freq_hz: f64) -> String {
                 i.duration_s,
                 i.hold_m * 1e3,
                 i.excitation,
+                i.gain,
                 crate::contract::IdentStatus::from_code(i.status).map_or("?", |s| s.name())
             )
         }

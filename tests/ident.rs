@@ -9,7 +9,7 @@ use finforce::daemon::ident::IdentConfig;
 use finforce::model::valve::SpoolDynamics;
 use finforce::model::{presets, PlantParams};
 use finforce::sim::fit::{fit, Fit, FitOptions, Range, Record};
-use finforce::sim::ident_run::{record, with_experiment};
+use finforce::sim::ident_run::{record, record_after, with_experiment};
 use finforce::sim::ringing::{chirp_beside, completed, ChirpOutcome, Settling};
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
@@ -214,4 +214,62 @@ fn the_pid_position_loops_ring_after_a_chirp_on_link_1() {
     let l4 = o.held.iter().find(|h| h.link == 4).unwrap();
     eprintln!("PID: {l4:?}");
     assert!(l4.peak_last_s > 1.0e-3, "link 4 stopped swinging: {l4:?}");
+}
+
+/// Link 3 with a larger hose volume, a softer oil column and the valve's flow gain scaled
+/// by `kt`, its spool at `spool_hz`: plants within what the fit recovers, the valve up to
+/// link 1's.
+fn soft_column(kt: f64, spool_hz: f64) -> PlantParams {
+    let mut p = presets::vcuuv();
+    let l = &mut p.links[2];
+    l.volume_m3 *= 1.3;
+    l.bulk_modulus_pa *= 0.7;
+    l.valve.kt *= kt;
+    l.valve.dynamics = SpoolDynamics::SecondOrder {
+        bandwidth_hz: spool_hz,
+        damping: 0.7,
+    };
+    p
+}
+
+#[test]
+fn the_default_experiment_completes_on_plants_it_was_not_chosen_on() {
+    // started on the running spring, as `finctl ident` starts it: the rod is held where it
+    // happens to be (the spring's rest point swings 4.14 mm) and the room is what is left
+    let mut cfg = bench_config(2);
+    cfg.link[2].mode = finforce::contract::LinkMode::Spring;
+    let cfg = with_experiment(&cfg, 2, IdentConfig::default());
+    let limit = 13.0e-3 - finforce::daemon::ident::LIMIT_MARGIN_M;
+    let mut least_gain = 1.0f64;
+    for (kt, spool) in [
+        (0.75, 60.0),
+        (1.0, 60.0),
+        (1.5, 35.0),
+        (2.25, 60.0),
+        (2.25, 35.0),
+    ] {
+        for lead in [2.0, 2.1, 2.25, 2.4, 2.5] {
+            let r = record_after(&cfg, soft_column(kt, spool), 1, lead, 0.5).unwrap();
+            let what = format!("Kt x{kt}, spool {spool} Hz, started at {lead} s");
+            let run = &r.states[..r.after];
+            let hold = run.last().unwrap().links[2].ident.hold_m;
+            let (mut far, mut out) = (0.0f64, 0.0f64);
+            for s in run.iter().filter(|s| s.links[2].ident.status != 0) {
+                far = far.max((s.inputs.position_m[2] - hold).abs());
+                out = out.max(s.inputs.position_m[2].abs());
+                least_gain = least_gain.min(s.links[2].ident.gain);
+            }
+            eprintln!(
+                "{what}: {:?}, hold {:.2} mm, excursion {:.2} mm, |x| {:.2} mm",
+                r.status,
+                hold * 1e3,
+                far * 1e3,
+                out * 1e3
+            );
+            assert_eq!(r.status, finforce::contract::IdentStatus::Done, "{what}");
+            assert!(far <= 10.0e-3 && out <= limit, "{what}: {far} {out}");
+        }
+    }
+    // the largest valve drives the rod past the room at the full excitation: the gain acted
+    assert!(least_gain < 0.9, "{least_gain}");
 }

@@ -215,6 +215,19 @@ Other signals: `--signal multisine` (16 log-spaced lines, Schroeder phases) and 
   hydraulic-load mode). Its amplitude is validated against `safety.u_max` before anything moves,
   it is tapered in and out over 0.5 s, and the output gate applies as in every mode: soft
   position limit, force limit, saturation, slew limit.
+- The excitation's amplitude adapts to the room the rod has: its swing about the hold point
+  (distance and speed, seen a quarter cycle before its peak), divided by the gain it ran at,
+  estimates the full excitation's swing, and the gain is cut within 20 ms so that estimate
+  stays within 60 % of the room (`max_excursion_mm`, or the distance to 1 mm inside the nearer
+  soft limit); it recovers over 3 s as the swing shrinks. A valve larger or an oil column
+  softer than the defaults were chosen on, or an experiment started off mid-stroke, gets a
+  smaller excitation where the plant answers most instead of an abort; the state publishes the
+  gain (`ident.gain`), and `finctl ident` says when it fell below half. The fit reads the valve
+  command sent, so a cut costs signal, not bias. On the nominal plant from mid-stroke the
+  gain stays 1. `tests/ident.rs` starts the default experiment on link 3's running spring (the
+  rod held wherever its swing has it, 2.5 to 9.8 mm off centre) on plants with the hose
+  volume +30 %, the bulk modulus -30 % and valves of 0.75 to 2.25 times the flow gain, spools
+  of 35 and 60 Hz: every one completes (without the cut, the one held 9.8 mm out aborts).
 - The rod leaving `max_excursion_mm` (default 10) around the hold point, or coming within 1 mm
   of the soft position limit, fades the excitation out over 0.1 s with the hold closed; the
   experiment ends aborted ("position limit").

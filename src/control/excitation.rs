@@ -257,6 +257,17 @@ impl Excitation {
         (c.amp * raw * self.taper(t)).clamp(-peak, peak)
     }
 
+    /// The lowest frequency the signal has at `t` s into the run, Hz: the chirp's own, the
+    /// multisine's lowest line, the staircase's cycle of four holds.
+    pub fn lowest_hz(&self, t: f64) -> f64 {
+        let c = &self.cfg;
+        match c.signal {
+            Signal::Chirp => self.chirp_hz(t),
+            Signal::Multisine => c.f0_hz,
+            Signal::Steps => 0.25 / c.step_s,
+        }
+    }
+
     /// Frequency the chirp is at `t` s into the run, Hz (the others: 0).
     pub fn chirp_hz(&self, t: f64) -> f64 {
         let c = &self.cfg;

@@ -477,6 +477,7 @@ fn ident_sample(l: &LinkState, p: &super::link::LinkParams) -> IdentSample {
         duration_s: p.ident.map_or(0.0, |i| i.cfg.excitation.duration_s),
         excitation: r.excitation,
         hold_m: r.hold_m.unwrap_or(0.0),
+        gain: r.gain,
     }
 }
 

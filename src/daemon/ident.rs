@@ -3,6 +3,17 @@
 //! plus a bounded excitation ([`crate::control::excitation`]); at the end the link returns to
 //! the mode in `then`, bumplessly.
 //!
+//! The excitation's gain adapts to the room the rod has. The rod's swing about the hold point
+//! (its distance from it and its speed over the excitation's lowest frequency now, so a swing
+//! is seen at its zero crossing, a quarter cycle before its peak), divided by the gain it ran
+//! at, estimates the swing of the full excitation (a peak that decays over [`RELEASE_S`]); the
+//! gain is cut, over [`ATTACK_S`], so that estimate stays within [`ROOM_FRACTION`] of the room
+//! (`max_excursion_mm`, or the distance from the hold point to 1 mm inside the nearer soft
+//! limit, whichever is smaller). A plant with a
+//! larger valve or a softer oil column than the defaults were chosen on gets a smaller
+//! excitation where its response is largest (the chirp's low frequencies) instead of an
+//! aborted experiment; the fit reads the valve command sent, so the cut costs only signal.
+//!
 //! Safety, besides the output gate every mode has (soft position limit, force limit,
 //! saturation, slew): the experiment never lets the rod wander. When the rod leaves
 //! `max_excursion_mm` around the hold point, or comes within [`LIMIT_MARGIN_M`] of the soft
@@ -21,6 +32,15 @@ use crate::validate::{positive, InvalidParam};
 pub const FADE_OUT_S: f64 = 0.1;
 /// The experiment stops when the rod comes this close to the soft position limit, m.
 pub const LIMIT_MARGIN_M: f64 = 1.0e-3;
+/// The excitation is scaled so the rod's excursion stays within this share of its room.
+pub const ROOM_FRACTION: f64 = 0.6;
+/// The gain is cut with this time constant, s.
+pub const ATTACK_S: f64 = 0.02;
+/// The estimated full-gain excursion decays (and the gain recovers) with this time constant, s.
+pub const RELEASE_S: f64 = 3.0;
+/// The gain the excursion is divided by is never taken below this (the rod's own noise and
+/// the hold's error are not the excitation's).
+const GAIN_FLOOR: f64 = 0.05;
 
 /// `[link.ident]`: what `ident` mode runs. One flat table: the excitation's keys beside the
 /// experiment's own; unknown keys are errors ([`crate::flat`]).
@@ -130,6 +150,10 @@ pub struct IdentRun {
     pub hold_m: Option<f64>,
     /// The excitation's gain, 1 until it fades out.
     fade: f64,
+    /// The excitation's gain from the room the rod has (1: the full excitation).
+    pub gain: f64,
+    /// The estimated swing of the full excitation, m.
+    full_excursion_m: f64,
     /// Why it is fading out.
     stopping: Option<IdentStatus>,
     /// The excitation in the last command.
@@ -154,6 +178,7 @@ impl IdentRun {
             status: IdentStatus::Running,
             generation,
             fade: 1.0,
+            gain: 1.0,
             ..Self::default()
         }
     }
@@ -166,8 +191,8 @@ impl IdentRun {
         }
     }
 
-    /// One cycle at rod position `x`, m.
-    pub fn step(&mut self, p: &IdentParams, x: f64, dt: f64) -> IdentStep {
+    /// One cycle at rod position `x`, m, and velocity `v`, m/s.
+    pub fn step(&mut self, p: &IdentParams, x: f64, v: f64, dt: f64) -> IdentStep {
         let hold = *self.hold_m.get_or_insert(x);
         let off_hold = (x - hold).abs() > p.cfg.max_excursion_mm * 1e-3;
         let near_limit = x.abs() > p.soft_limit_m - LIMIT_MARGIN_M;
@@ -177,7 +202,15 @@ impl IdentRun {
         if self.stopping.is_some() {
             self.fade = (self.fade - dt / FADE_OUT_S).max(0.0);
         }
-        self.excitation = self.fade * p.exc.value(self.elapsed_s);
+        // the swing the rod is on: its distance from the hold and its speed over the
+        // excitation's lowest frequency now
+        let w = std::f64::consts::TAU
+            * p.exc
+                .lowest_hz(self.elapsed_s)
+                .max(p.exc.cfg.f0_hz.min(1.0));
+        let swing = (x - hold).hypot(v / w);
+        self.adapt(swing, room(p, hold), dt);
+        self.excitation = self.fade * self.gain * p.exc.value(self.elapsed_s);
         self.elapsed_s += dt;
         let ended = match self.stopping {
             Some(why) if self.fade <= 1e-9 => Some(why),
@@ -193,6 +226,28 @@ impl IdentRun {
             ended,
         }
     }
+
+    /// Scale the excitation to the room: `swing` is the amplitude of the rod's swing about
+    /// the hold point now, `room` how far it may go (the nearer side), m.
+    fn adapt(&mut self, swing: f64, room: f64, dt: f64) {
+        let full = swing / self.gain.max(GAIN_FLOOR);
+        self.full_excursion_m = full.max(self.full_excursion_m * (1.0 - dt / RELEASE_S));
+        let want = if self.full_excursion_m > 0.0 {
+            (ROOM_FRACTION * room.max(0.0) / self.full_excursion_m).min(1.0)
+        } else {
+            1.0
+        };
+        self.gain += if want < self.gain {
+            (want - self.gain) * (dt / ATTACK_S).min(1.0)
+        } else {
+            want - self.gain
+        };
+    }
+}
+
+/// How far the rod may go from `hold` before the experiment stops, on the nearer side, m.
+fn room(p: &IdentParams, hold: f64) -> f64 {
+    (p.cfg.max_excursion_mm * 1e-3).min(p.soft_limit_m - LIMIT_MARGIN_M - hold.abs())
 }
 
 #[cfg(test)]
@@ -218,7 +273,7 @@ mod tests {
         let mut n = 0;
         let end = loop {
             n += 1;
-            let s = r.step(&p, 1e-3, 0.0025);
+            let s = r.step(&p, 1e-3, 0.0, 0.0025);
             assert!(s.excitation.abs() <= p.cfg.excitation.peak() && s.hold_m == 1e-3);
             if let Some(e) = s.ended {
                 break e;
@@ -234,13 +289,13 @@ mod tests {
         let p = params();
         let mut r = IdentRun::armed(1);
         for _ in 0..400 {
-            assert!(r.step(&p, 0.0, 0.0025).ended.is_none());
+            assert!(r.step(&p, 0.0, 0.0, 0.0025).ended.is_none());
         }
         let mut steps = 0;
         let mut last = f64::INFINITY;
         let end = loop {
             steps += 1;
-            let s = r.step(&p, 11e-3, 0.0025);
+            let s = r.step(&p, 11e-3, 0.0, 0.0025);
             assert!(s.excitation.abs() <= last.max(0.3));
             last = s.excitation.abs();
             if let Some(e) = s.ended {
@@ -256,9 +311,49 @@ mod tests {
     fn near_the_soft_limit_it_stops_too() {
         let p = params();
         let mut r = IdentRun::armed(1);
-        r.step(&p, 11.5e-3, 0.0025);
-        let end = (0..100).find_map(|_| r.step(&p, 12.5e-3, 0.0025).ended);
+        r.step(&p, 11.5e-3, 0.0, 0.0025);
+        let end = (0..100).find_map(|_| r.step(&p, 12.5e-3, 0.0, 0.0025).ended);
         assert_eq!(end, Some(IdentStatus::AbortedPosition));
+    }
+
+    /// The experiment on a rod whose speed is `kq` times the excitation, held at 4 rad/s from
+    /// `start`: how it ended, the farthest the rod went from the hold and the least gain.
+    fn on_a_rod(kq: f64, start: f64) -> (IdentStatus, f64, f64) {
+        let p = params();
+        let mut r = IdentRun::armed(1);
+        let (mut x, dt) = (start, 0.0025);
+        let (mut far, mut least) = (0.0f64, 1.0f64);
+        loop {
+            let v = kq * r.excitation - 4.0 * (x - start);
+            x += v * dt;
+            far = far.max((x - start).abs());
+            let s = r.step(&p, x, v, dt);
+            least = least.min(r.gain);
+            if let Some(e) = s.ended {
+                return (e, far, least);
+            }
+        }
+    }
+
+    #[test]
+    fn a_rod_with_room_gets_the_whole_excitation() {
+        let (end, far, least) = on_a_rod(0.6, 0.0);
+        assert_eq!(end, IdentStatus::Done);
+        assert!(far > 3.0e-3 && far < 6.0e-3, "{far}");
+        assert_eq!(least, 1.0);
+    }
+
+    #[test]
+    fn the_excitation_is_cut_to_the_room_the_rod_has() {
+        // three times the speed: the full excitation would swing it past max_excursion_mm
+        let (end, far, least) = on_a_rod(1.8, 0.0);
+        assert_eq!(end, IdentStatus::Done, "{far}");
+        assert!(far <= 0.8 * 10.0e-3, "{far}");
+        assert!(least < 0.6, "{least}");
+        // held 8 mm out, 4 mm from where the experiment stops: the room is the nearer side's
+        let (end, far, least) = on_a_rod(0.6, 8.0e-3);
+        assert_eq!(end, IdentStatus::Done, "{far}");
+        assert!(far < 0.8 * 4.0e-3 && least < 0.9, "{far} {least}");
     }
 
     #[test]

@@ -626,7 +626,7 @@ impl LinkState {
                 let u = self.position_command(p, swim, n, inp, arc_in, v, (dt, elapsed), out);
                 (u, None)
             }
-            LinkMode::Ident => (self.ident_command(p, x, (dt, elapsed), out), None),
+            LinkMode::Ident => (self.ident_command(p, (x, v), (dt, elapsed), out), None),
             LinkMode::Force | LinkMode::Spring => {
                 let drive = rest_drive(p, swim, n, dt);
                 let (u, r) = self.force_command(p, inp, arc_in, (v, drive), dt, out);
@@ -671,13 +671,13 @@ impl LinkState {
     fn ident_command(
         &mut self,
         p: &LinkParams,
-        x: f64,
+        (x, v): (f64, f64),
         (dt, elapsed): (f64, f64),
         out: &mut LinkOut,
     ) -> f64 {
         match &p.ident {
             Some(ip) => {
-                let st = self.ident.step(ip, x, dt);
+                let st = self.ident.step(ip, x, v, dt);
                 out.reference = st.hold_m;
                 let u = p.hold.step(&mut self.pid, st.hold_m, 0.0, x, elapsed) + st.excitation;
                 if let Some(why) = st.ended {

@@ -50,6 +50,18 @@ pub fn record(
     seed: u64,
     tail_s: f64,
 ) -> Result<IdentRecord, SimError> {
+    record_after(cfg, plant, seed, 0.0, tail_s)
+}
+
+/// [`record`], the experiment started `lead_s` into the run, as an operator starts one on a
+/// running link (`finctl ident`): until then the link runs its `then` mode.
+pub fn record_after(
+    cfg: &Config,
+    plant: PlantParams,
+    seed: u64,
+    lead_s: f64,
+    tail_s: f64,
+) -> Result<IdentRecord, SimError> {
     let link = ident_link(cfg)?;
     let duration = cfg.link[link]
         .ident
@@ -57,15 +69,19 @@ pub fn record(
     let params = Params::build(cfg).map_err(|e| SimError::Setup(e.to_string()))?;
     let dt = params.dt;
     let mut bus = lockstep_bus(plant, seed);
-    let mut d = Daemon::new(Box::new(params), Instant::now());
     let mut clock = LockstepClock {
         timeout: Duration::from_millis(1),
     };
-    let limit = ((duration + 5.0 + tail_s) / dt).ceil() as u64;
+    let limit = ((lead_s + duration + 5.0 + tail_s) / dt).ceil() as u64;
     let tail = (tail_s / dt).ceil() as u64;
     let mut states = Vec::with_capacity(limit as usize);
+    let (mut d, lead) = lead_in(cfg, link, lead_s, params)?;
     let mut ended: Option<(IdentStatus, u64)> = None;
     for k in 0..limit {
+        if k == lead && lead > 0 {
+            let p = Params::build(cfg).map_err(|e| SimError::Setup(e.to_string()))?;
+            d.apply(Box::new(p));
+        }
         let r = run_cycle(
             &mut d,
             &mut bus,
@@ -99,6 +115,25 @@ pub fn record(
         status,
         after: at as usize + 1,
     })
+}
+
+/// The daemon the run starts with and the cycle its experiment is asked for: with a lead,
+/// on `then`'s parameters (the experiment not yet asked); without, on `params`.
+fn lead_in(
+    cfg: &Config,
+    link: usize,
+    lead_s: f64,
+    params: Params,
+) -> Result<(Daemon, u64), SimError> {
+    let lead = (lead_s.max(0.0) / params.dt).round() as u64;
+    if lead == 0 {
+        return Ok((Daemon::new(Box::new(params), Instant::now()), 0));
+    }
+    let mut before = cfg.clone();
+    let l = &mut before.link[link];
+    l.mode = l.ident.map_or(LinkMode::Off, |i| i.then);
+    let first = Params::build(&before).map_err(|e| SimError::Setup(e.to_string()))?;
+    Ok((Daemon::new(Box::new(first), Instant::now()), lead))
 }
 
 /// The first link in `ident` mode (0-based).

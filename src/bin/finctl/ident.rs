@@ -94,7 +94,13 @@ fn one(
         exp.excitation.signal.name(),
         exp.excitation.duration_s
     )?;
-    let (status, elapsed, cycle) = follow(a, sub, link, g)?;
+    let Ended {
+        status,
+        elapsed,
+        cycle,
+        least_gain,
+        hold_m,
+    } = follow(a, sub, link, g)?;
     if status != IdentStatus::Done {
         return Err(Refused(format!(
             "link {user_link}: the experiment ended at {elapsed:.2} s, cycle {cycle}: {}; the \
@@ -104,6 +110,15 @@ fn one(
         .into());
     }
     outln!("link {user_link}: done at cycle {cycle} ({elapsed:.1} s)")?;
+    if least_gain < CUT_NOTE {
+        outln!(
+            "link {user_link}: the excitation was cut to {:.0} % of its amplitude where the rod \
+             ran short of room (held at {:.1} mm): started nearer mid-stroke, the fit gets \
+             more signal",
+            least_gain * 100.0,
+            hold_m * 1e3
+        )?;
+    }
     match &a.log_dir {
         Some(d) => {
             let p = segment(d, link, g, Duration::from_secs_f64(a.timeout))?;
@@ -134,13 +149,28 @@ fn next_steps(segments: &[(usize, Option<PathBuf>)]) -> Result<()> {
     Ok(())
 }
 
-/// Follow experiment `g` on link `link` to its end, with a progress bar on stderr: how it
-/// ended, after how many seconds, at which cycle.
-fn follow(a: &IdentArgs, sub: &Source, link: usize, g: u64) -> Result<(IdentStatus, f64, u64)> {
+/// Below this gain the experiment's summary says that the excitation was cut.
+const CUT_NOTE: f64 = 0.5;
+
+/// How an experiment ended.
+struct Ended {
+    status: IdentStatus,
+    /// Seconds into it.
+    elapsed: f64,
+    cycle: u64,
+    /// The least gain the room left the excitation, of the states seen.
+    least_gain: f64,
+    /// The position held, m.
+    hold_m: f64,
+}
+
+/// Follow experiment `g` on link `link` to its end, with a progress bar on stderr.
+fn follow(a: &IdentArgs, sub: &Source, link: usize, g: u64) -> Result<Ended> {
     let wait = Duration::from_secs_f64(a.timeout);
     let tty = std::io::stderr().is_terminal();
     let mut last_print = Instant::now() - Duration::from_secs(10);
     let started = Instant::now();
+    let mut least_gain = 1.0f64;
     let ended = loop {
         let Some(s) = sub.wait(wait)? else {
             bail!(
@@ -159,8 +189,17 @@ fn follow(a: &IdentArgs, sub: &Source, link: usize, g: u64) -> Result<(IdentStat
             continue;
         }
         let st = IdentStatus::from_code(l.ident.status).unwrap_or(IdentStatus::Idle);
+        if st == IdentStatus::Running {
+            least_gain = least_gain.min(l.ident.gain);
+        }
         if st.ended() {
-            break (st, l.ident.elapsed_s, s.cycle);
+            break Ended {
+                status: st,
+                elapsed: l.ident.elapsed_s,
+                cycle: s.cycle,
+                least_gain,
+                hold_m: l.ident.hold_m,
+            };
         }
         if last_print.elapsed() >= Duration::from_millis(if tty { 100 } else { 2000 }) {
             progress(l.ident.elapsed_s, l.ident.duration_s, tty)?;
