@@ -294,10 +294,29 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             vec!["tail", "--factor", "nan", "--out", "/tmp/x.toml"],
             "--factor NaN",
         ),
-        // springs resonant at 1 Hz swing past the soft limit: refused, naming the override
+        // springs resonant at 1 Hz swing the aft links past the soft limit: refused, naming
+        // the override
         (
-            vec!["tail", "--factor", "1", "--out", "/tmp/x.toml"],
+            vec![
+                "tail",
+                "--factor",
+                "1",
+                "--rule",
+                "resonant",
+                "--out",
+                "/tmp/x.toml",
+            ],
             "allow_past_soft_limit",
+        ),
+        (
+            vec!["tail", "--rule", "stiff", "--out", "/tmp/x.toml"],
+            "--rule stiff",
+        ),
+        (
+            vec![
+                "sweep", "--rule", "within", "--ks", "1000", "--freq", "1", "--out", "/tmp/x",
+            ],
+            "--tail",
         ),
         // the heavy root link's resonant stiffness at 3 Hz is past safety.ks_max_n_per_m:
         // held there, and the springs swing past the limit
@@ -958,32 +977,35 @@ fn tail_writes_a_whole_tail_configuration_that_runs_and_never_overwrites() {
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("tail.toml");
     let path = out.to_str().unwrap();
-    // on the example's wave every whole-tail spring is predicted past the soft limit (each
-    // pushed by the others through the chain): refused, then written when the user says so
-    let o = finsim(&["tail", "--factor", "0.3", "--out", path]);
+    // resonant springs are predicted past the soft limit on the example's
+    // wave (the aft links, pushed by the others through the chain): refused, naming the
+    // override; written when the user says so
+    let resonant = ["tail", "--factor", "1", "--rule", "resonant", "--out", path];
+    let o = finsim(&resonant);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--allow-past-soft-limit"));
     assert!(!out.exists());
-    let write = [
-        "tail",
-        "--factor",
-        "0.3",
-        "--allow-past-soft-limit",
-        "--out",
-        path,
-    ];
+    let o = finsim(&[&resonant[..], &["--allow-past-soft-limit"]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cfg = finforce::daemon::config::Config::load(&out).unwrap();
+    assert!(cfg.link.iter().all(|l| l.allow_past_soft_limit));
+    std::fs::remove_file(&out).unwrap();
+    // the default rule stiffens those links until they are predicted within: no override
+    let write = ["tail", "--factor", "1", "--out", path];
     let o = finsim(&write);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let said = String::from_utf8_lossy(&o.stdout);
     assert!(said.contains("link 4: spring on the wave"), "{said}");
     // finforced takes it as it is
     let cfg = finforce::daemon::config::Config::load(&out).unwrap();
+    assert!(cfg.coupling_feedforward);
     assert!(cfg
         .link
         .iter()
         .all(|l| l.mode == finforce::contract::LinkMode::Spring
             && l.x0 == finforce::control::spring::RestPoint::Swim
-            && l.allow_past_soft_limit));
+            && !l.allow_past_soft_limit));
+    cfg.refuse_swing().unwrap();
     let v = json(&[
         "config",
         "--config",
@@ -1043,11 +1065,11 @@ fn sweep_tail_maps_the_whole_tail_beside_position_mode() {
     let rows: Vec<&str> = csv.lines().collect();
     // a header, two spring points, position mode at the one frequency
     assert_eq!(rows.len(), 4, "{csv}");
-    assert!(
-        rows[0].starts_with("mode,factor,freq_hz,mech_w,hydraulic_w,efficiency,stable,ks1_n_per_m")
-    );
+    assert!(rows[0]
+        .starts_with("mode,factor,rule,freq_hz,mech_w,hydraulic_w,efficiency,stable,ks1_n_per_m"));
     assert_eq!(rows.iter().filter(|r| r.starts_with("spring,")).count(), 2);
-    assert!(rows[3].starts_with("position,,1,"), "{}", rows[3]);
+    assert!(rows[1].starts_with("spring,0.5,within,1,"), "{}", rows[1]);
+    assert!(rows[3].starts_with("position,,,1,"), "{}", rows[3]);
     assert!(dir.join("tail.png").is_file());
     // never over a finished sweep
     let o = finsim(&args);

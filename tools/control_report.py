@@ -651,6 +651,93 @@ def gm(g):
     return "-" if g is None else f"{g:.2f} ({20 * math.log10(g):.1f} dB)"
 
 
+# the whole tail as springs on the wave (`finsim tail` + `finsim config`), goal rows
+TAIL_FACTOR = 2.0
+TAIL_CORNERS = [(1.5, 1.3), (1.5, 0.7), (0.5, 1.3), (0.5, 0.7)]
+_plant = tomllib.loads(subprocess.run([FINSIM, "plant", "vcuuv"], check=True, capture_output=True,
+                                      text=True).stdout)
+
+
+def tail_cfg(name, freq, factor, scale=None):
+    path = pathlib.Path(TMP, f"tail-{name}.toml")
+    path.unlink(missing_ok=True)
+    subprocess.run([FINSIM, "tail", "--freq", str(freq), "--factor", str(factor), "--allow-past-soft-limit",
+                    "--out", str(path)], check=True, capture_output=True, text=True)
+    if scale:
+        be, kt = scale
+        ps = _plant["hpu"]["setpoint_pa"]
+        out, n = [], 0
+        for line in path.read_text().splitlines():
+            out.append(line)
+            if line.strip() == "[[link]]":
+                l = _plant["links"][n]
+                out.append(f"estimates = {{ area_m2 = {l['area_m2']!r}, kt = {l['valve']['kt'] * kt!r}, "
+                           f"ps_pa = {ps!r}, volume_m3 = {l['volume_m3']!r}, "
+                           f"bulk_modulus_pa = {l['bulk_modulus_pa'] * be!r} }}")
+                n += 1
+        path.write_text("\n".join(out) + "\n")
+    cfg = tomllib.loads(path.read_text())
+    ks = [l["ks_n_per_m"] for l in cfg["link"]]
+    out = subprocess.run([FINSIM, "config", "--config", str(path), "--json", "--duration", "25", "--settle", "5"],
+                         check=True, capture_output=True, text=True).stdout
+    return ks, json.loads(out)
+
+
+def tail_row(label, freq, ks, d, goal_pct):
+    cells, missed = [], []
+    for n, l in enumerate(d["links"]):
+        err, ref = l["rms_error"], l["rms_reference"]
+        ok = (err <= max(goal_pct / 100 * ref, 1.0) and l["soft_limit_fraction"] == 0.0
+              and l["saturation_fraction"] <= 0.01)
+        if not ok:
+            missed.append(str(n + 1))
+        cells.append(f"{l['rms_error_pct']:.2f} ({err:.2f} N)" + ("" if ok else " **no**"))
+    soft = max(100 * l["soft_limit_fraction"] for l in d["links"])
+    sat = max(100 * l["saturation_fraction"] for l in d["links"])
+    met = "yes" if not missed else "**no**: link" + ("s " if len(missed) > 1 else " ") + ", ".join(missed)
+    return (f"| {label} | {freq:g} | " + " / ".join(f"{k / 1e3:.1f}" for k in ks) + " | " + " | ".join(cells)
+            + f" | {soft:.1f} | {sat:.2f} | {met} |")
+
+
+tail_lines = ["| case | swim Hz | Ks kN/m, links 1-4 | link 1 error % (N) | link 2 | link 3 | link 4 | soft limit % "
+              "(worst) | saturated % (worst) | met |", "|---|---|---|---|---|---|---|---|---|---|"]
+TAIL_MISSES = []
+for freq, goal in [(1.0, 1.0), (2.0, 2.0)]:
+    for scale in [None] + TAIL_CORNERS:
+        label = ("nominal estimates" if scale is None else
+                 f"estimates Be {100 * (scale[0] - 1):+.0f} %, Kt {100 * (scale[1] - 1):+.0f} %")
+        tag = f"{freq:g}-" + ("nominal" if scale is None else f"be{scale[0]:g}-kt{scale[1]:g}")
+        ks, d = tail_cfg(tag, freq, TAIL_FACTOR, scale)
+        r = tail_row(f"factor {TAIL_FACTOR:g}, {label}", freq, ks, d, goal)
+        tail_lines.append(r)
+for factor in [1.0, 1.5, 3.0]:
+    ks, d = tail_cfg(f"1-f{factor:g}", 1.0, factor)
+    tail_lines.append(tail_row(f"factor {factor:g}, nominal estimates", 1.0, ks, d, 1.0))
+
+lines += ["## The whole tail as springs on the swim wave (`finsim tail`)", "",
+          "`finsim tail --freq F --factor K` writes a finforced configuration of the whole tail: every link an `arc` "
+          "spring whose rest point rides the example's wave (amplitudes 4, 6, 8 and 12 degrees, 45 degrees of lag a "
+          "link; `x0 = \"swim\"`), the whole-chain observer giving each its neighbours' forces. The rule "
+          "(`--rule within`, the default): link `n` at K times its resonant stiffness with its load, "
+          "`meff_n (2 pi F)^2`, raised to the softest spring predicted to keep its rod within the 13 mm soft limit "
+          "where that is stiffer (every spring free on the chain's piston-space mass matrix, tail straight), held "
+          "to `safety.ks_max_n_per_m` (100 kN/m). K = 2 (each spring resonating with its load at 1.41 times the "
+          "swim frequency, a little stiffer than resonant, where link 3's sweep in docs/efficiency.md is most "
+          "efficient) is the lowest of 1, 1.5, 2 and 3 that meets the 1 Hz goal with nominal estimates; it was "
+          "chosen there and then run unchanged at 2 Hz and with the estimates off. Each row is `finsim config "
+          "--duration 25 --settle 5` on the `vcuuv` plant; the estimates rows give every link `estimates` with Be "
+          "and Kt scaled, the plant unchanged. Goal: each link's RMS force error within 1 % of its RMS reference "
+          "at 1 Hz and 2 % at 2 Hz, or 1 N where that is larger; no soft-limit contact; saturation at most 1 % "
+          "of cycles.", ""]
+lines += tail_lines
+lines += ["", "At 2 Hz the rule asks more than the configuration allows: links 1-3 resonate with their loads at "
+          "349, 89 and 54 kN/m there, and the springs that keep link 4 inside its soft limit push link 3's "
+          "reference (650 N RMS) past its 450 N `force_limit_n`, so the gate holds it (40 % error) and the root, "
+          "held to 100 kN/m below its resonance, does not follow its rest point (8.6 %). Raising `ks_max_n_per_m` "
+          "and link 3's force limit lets the rule pick 0.5-0.8 MN/m springs, whose first cycles trip the tracking "
+          "limit on links 1 and 3 within 0.2 s: a 2 Hz spring tail needs a softer start than a step onto the wave.",
+          ""]
+
 pid_tail = config_variant("pid-held", 1.0, [4.0, 6.0, 0.0, 12.0], False, position_hz=0.0)
 pid_all = config_variant("pid-all-held", 1.0, [4.0, 6.0, 0.0, 12.0], True, position_hz=0.0)
 lines += ["## Loops that settle: margins on the chain and the ringing check (`finsim margins`)", "",

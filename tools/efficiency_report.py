@@ -101,7 +101,7 @@ for r in tail:
     for k, v in r.items():
         if k == "stable":
             r[k] = v == "true"
-        elif k not in ("mode",):
+        elif k not in ("mode", "rule"):
             r[k] = float(v) if v != "" else None
 N = 4
 tail_freqs = sorted({r["freq_hz"] for r in tail})
@@ -127,9 +127,13 @@ lines += [
     "",
     "Each point is a finforced configuration (`finsim tail` writes the same one) run by `finsim config`: the "
     "example's swim wave (amplitudes 4, 6, 8 and 12 degrees, 45 degrees of lag a link) at the frequency, and every "
-    "link an `arc` spring whose rest point rides the wave (`x0 = \"swim\"`), link `n` at the factor times its "
-    "resonant stiffness `meff_n (2 pi f)^2` (held to `safety.ks_max_n_per_m`, 100 kN/m: the root link's "
-    "resonant stiffness passes it above about 1.1 Hz). Beside each frequency, the same wave swum by all four links "
+    "link an `arc` spring whose rest point rides the wave (`x0 = \"swim\"`), the whole-chain observer giving each "
+    "its neighbours' forces. Link `n` is at the factor times its resonant stiffness `meff_n (2 pi f)^2`, or at the "
+    "softest spring predicted to keep its rod within the soft limit beside the others where that is stiffer "
+    "(`finsim tail --rule within`, the default: every spring free on the chain's piston-space mass matrix, so a "
+    "low factor still stiffens the light aft links, whose wave is the largest), held to "
+    "`safety.ks_max_n_per_m`, 100 kN/m (the root link's resonant stiffness passes it above about 1.1 Hz). "
+    "Beside each frequency, the same wave swum by all four links "
     "in position mode (their loop over `arc`, 3 Hz). Figures over 4 periods after 5 s; power is the daemon's "
     "own, summed over the four links. The wave error is how far a link's rod strays from its wave (RMS, % of the "
     "wave's RMS): 100 % is a link that does not move.",
@@ -154,18 +158,30 @@ for f in tail_freqs:
     )
 best_wave = min((r for r in tail if r["mode"] == "spring" and r["stable"]), key=lambda r: mean(r, "wave"))
 pos_ok = [r for r in tail if r["mode"] == "position" and worst(r, "wave") < 20]
+spring_rows = [r for r in tail if r["mode"] == "spring" and r["stable"]]
+cheaper = [r for r in spring_rows
+           if r["hydraulic_w"] < next(p for p in tail if p["mode"] == "position" and p["freq_hz"] == r["freq_hz"])[
+               "hydraulic_w"]]
+tracked = [r for r in spring_rows if worst(r, "err") <= 1.0]
+swims = [r for r in spring_rows if worst(r, "wave") < 20]
 lines += [
     "",
-    "**The answer so far: no spring tail of this rule swims the wave.** Position mode follows it within "
+    ("**The answer: no spring tail of this rule swims the wave.** " if not swims else
+     f"**{len(swims)} spring tails swim the wave within 20 % on every link.** ") +
+    "Position mode follows it within "
     f"{max(worst(r, 'wave') for r in pos_ok):.0f} % up to {max(r['freq_hz'] for r in pos_ok):.2f} Hz. The spring "
     f"tail nearest the wave anywhere on the grid strays {mean(best_wave, 'wave'):.0f} % on average and "
     f"{worst(best_wave, 'wave'):.0f} % on its worst link (factor {best_wave['factor']:.2f} at "
-    f"{best_wave['freq_hz']:.2f} Hz). Soft springs draw little power "
-    "because they barely move the tail (a wave error near 100 %), and stiff ones swing their light aft links "
-    "past the wave and into the soft position limit (link 4 most). So where a spring tail draws less hydraulic "
-    "power than position mode, it does so by not swimming the wave; the comparison of cost at equal motion "
-    "needs per-link stiffnesses chosen for the motion (not one factor of each link's resonance), and force "
-    "tracking that meets its goal on every link (the worst link's error above is far from 1 %).",
+    f"{best_wave['freq_hz']:.2f} Hz). {len(tracked)} of the {len(spring_rows)} spring tails keep every link's "
+    "force within 1 % of its reference (the whole-tail table of docs/control.md judges the goal, with its 1 N "
+    "floor, at the rule's factor); the others' force errors are mostly a few percent, so the motion below is "
+    "the springs', not a failure to hold them. It is not the wave: a spring near its resonance "
+    "with its load swings its rod past its rest point (the aft links two to four times the wave), a soft one "
+    "lags it, and each link's motion pushes its neighbours through the chain. "
+    f"{len(cheaper)} of the spring tails draw less hydraulic power than position mode at their frequency, each "
+    f"straying at least {min((mean(r, 'wave') for r in cheaper), default=float('nan')):.0f} % from the wave on "
+    "average: where a spring tail is cheaper it swims another motion, so the cost at equal motion needs the "
+    "springs' rest points planned for the motion they give (the inverse of this map), not the wave itself.",
 ]
 lines += [
     "",

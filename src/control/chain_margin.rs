@@ -21,8 +21,8 @@ use nalgebra::{DMatrix, Matrix4};
 
 use super::design::spool_mode;
 use super::pid::PidParams;
+use crate::model::PlantParams;
 use crate::model::N_LINKS;
-use crate::model::{LoadParams, PlantParams};
 
 /// One link's loop, as the analysis sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -192,27 +192,12 @@ fn gain_margin(plant: &PlantParams, loops: &[Loop; N_LINKS], n: usize, dt: f64) 
     Some((0.5 * (a + b)).exp())
 }
 
-/// Piston accelerations per net piston force: `K^-1 M^-1 D` on the chain, tail straight.
+/// Piston accelerations per net piston force: `Ka^-1 M^-1 D` on the chain, tail straight.
 fn inverse_mass(plant: &PlantParams) -> Matrix4<f64> {
-    match &plant.load {
-        LoadParams::Independent { meff_kg } => {
-            Matrix4::from_diagonal(&meff_kg.map(|m| 1.0 / m).into())
-        }
-        LoadParams::Chain { chain } => {
-            let z = nalgebra::Vector4::zeros();
-            let (m, _) = chain.dynamics(&z, &z);
-            let minv = m.try_inverse().unwrap_or_else(Matrix4::zeros);
-            let ka = Matrix4::from_fn(|i, j| {
-                if i == j {
-                    1.0 / plant.links[i].ka_rad_per_m
-                } else {
-                    0.0
-                }
-            });
-            let d = Matrix4::from_fn(|i, j| if i == j { plant.links[i].crank_m } else { 0.0 });
-            ka * minv * d
-        }
-    }
+    plant
+        .piston_mass()
+        .try_inverse()
+        .unwrap_or_else(Matrix4::zeros)
 }
 
 /// The closed loop's modes.
@@ -226,7 +211,8 @@ fn closed_loop_modes(plant: &PlantParams, loops: &[Loop; N_LINKS], dt: f64) -> V
             sigma: f64::INFINITY,
         }];
     }
-    a.complex_eigenvalues()
+    balanced(a)
+        .complex_eigenvalues()
         .iter()
         .filter(|l| l.im >= 0.0)
         .map(|l| {
@@ -238,6 +224,51 @@ fn closed_loop_modes(plant: &PlantParams, loops: &[Loop; N_LINKS], dt: f64) -> V
             }
         })
         .collect()
+}
+
+/// `a` balanced (Parlett and Reinsch): a diagonal similarity `D^-1 A D`, in powers of two so
+/// that it rounds nothing, that brings each row's and column's off-diagonal norms together.
+/// The states mix metres, pascals and newtons, so the raw matrix spans some twenty orders of
+/// magnitude and its eigenvalues move with the rounding of its entries; balanced, they are
+/// the same eigenvalues, computed to the matrix's precision.
+fn balanced(mut a: DMatrix<f64>) -> DMatrix<f64> {
+    let n = a.nrows();
+    for _ in 0..100 {
+        let mut converged = true;
+        for i in 0..n {
+            let (mut c, mut r) = (0.0, 0.0);
+            for j in (0..n).filter(|&j| j != i) {
+                c += a[(j, i)].abs();
+                r += a[(i, j)].abs();
+            }
+            if c == 0.0 || r == 0.0 {
+                continue;
+            }
+            let (mut f, s) = (1.0, c + r);
+            let (mut cc, mut rr) = (c, r);
+            while cc < rr / 2.0 {
+                cc *= 2.0;
+                rr /= 2.0;
+                f *= 2.0;
+            }
+            while cc >= rr * 2.0 {
+                cc /= 2.0;
+                rr *= 2.0;
+                f /= 2.0;
+            }
+            if (cc + rr) < 0.95 * s {
+                converged = false;
+                for j in 0..n {
+                    a[(i, j)] /= f;
+                    a[(j, i)] *= f;
+                }
+            }
+        }
+        if converged {
+            break;
+        }
+    }
+    a
 }
 
 /// The linearised closed loop `y' = A y`: positions and velocities first (`x_n` at `2n`,
@@ -340,6 +371,7 @@ mod tests {
     use super::*;
     use crate::control::design::position_gains;
     use crate::model::presets;
+    use crate::model::LoadParams;
 
     fn locked() -> [Loop; N_LINKS] {
         [Loop::Locked; N_LINKS]
@@ -397,5 +429,28 @@ mod tests {
             assert!(m.alone[n].is_some_and(|g| g < 1.0), "link {}: {m:?}", n + 1);
         }
         assert!(m.alone[1].is_some_and(|g| g > 1.0), "{m:?}");
+    }
+
+    #[test]
+    fn the_modes_do_not_move_with_the_rounding_of_the_model() {
+        // the states span metres to pascals: unbalanced, a last-bit change of the masses
+        // moved the PID's least damped mode by 0.04 Hz and a margin alone by a factor of two
+        let p = presets::vcuuv();
+        let loops = std::array::from_fn(|n| Loop::Valve(position_gains(&p, n)));
+        let mut q = p.clone();
+        if let LoadParams::Chain { chain } = &mut q.load {
+            for l in &mut chain.links {
+                l.mass_kg *= 1.0 + 1.0e-13;
+            }
+        }
+        let (a, b) = (margins(&p, &loops, 0.0025), margins(&q, &loops, 0.0025));
+        let close = |x: f64, y: f64| (x / y - 1.0).abs() < 1.0e-6;
+        assert!(close(a.least_damped.hz, b.least_damped.hz), "{a:?}\n{b:?}");
+        for n in 0..N_LINKS {
+            match (a.alone[n], b.alone[n]) {
+                (Some(x), Some(y)) => assert!(close(x, y), "link {}: {x} {y}", n + 1),
+                (x, y) => assert_eq!(x, y),
+            }
+        }
     }
 }

@@ -9,7 +9,7 @@ use std::fmt;
 
 use super::config::Config;
 use crate::contract::LinkMode;
-use crate::control::swing::{spring_swing, spring_swing_beside, RestWave};
+use crate::control::swing::{spring_swing, tail_swing, Motion, RestWave};
 use crate::model::{presets, PlantParams, N_LINKS};
 
 /// The fastest swim position mode was measured to follow (docs/control.md, the position
@@ -258,14 +258,7 @@ impl Config {
                 let rw = l.rest_wave(n, &self.swim, plant.links[n].ka_rad_per_m);
                 let still =
                     |ks: f64| spring_swing(plant, n, ks, rw.x0_mm, rw.x0_amp_mm, rw.x0_freq_hz);
-                // the larger of the two: the swim may also stop, or cancel part of the wave
-                let swing = |ks: f64| {
-                    let at = RestWave {
-                        ks_n_per_m: ks,
-                        ..rw
-                    };
-                    spring_swing_beside(plant, n, &at, &self.swim, swimming).max(still(ks).0)
-                };
+                let swing = |ks: f64| self.predicted_swing(plant, n, ks);
                 let (still_mm, natural_hz) = still(l.ks_n_per_m);
                 let swing_mm = swing(l.ks_n_per_m);
                 // a prediction that is not a number is not within the limit either
@@ -287,6 +280,45 @@ impl Config {
                 })
             })
             .collect()
+    }
+
+    /// Link `n`'s predicted rod swing, mm, were its spring `ks` N/m (its rest point as
+    /// configured, the other links moving as configured: every spring free on the chain, the
+    /// swimming position links on their wave, the rest still): the larger of that and the
+    /// swing with the others held still, for the swim may also stop, or cancel part of the
+    /// wave.
+    fn predicted_swing(&self, plant: &PlantParams, n: usize, ks: f64) -> f64 {
+        let rest = |j: usize| self.link[j].rest_wave(j, &self.swim, plant.links[j].ka_rad_per_m);
+        let rw = RestWave {
+            ks_n_per_m: ks,
+            ..rest(n)
+        };
+        let swimming = self.swimming();
+        let motions: [Motion; N_LINKS] = std::array::from_fn(|j| {
+            if j == n {
+                Motion::Spring(rw)
+            } else if self.link[j].spring_runs() {
+                Motion::Spring(rest(j))
+            } else if swimming & (1 << j) != 0 {
+                Motion::Prescribed {
+                    amp_m: self.swim.amp_deg[j].to_radians() / plant.links[j].ka_rad_per_m,
+                    freq_hz: self.swim.freq_hz,
+                    lag_rad: self.swim.phase_deg[j].to_radians(),
+                }
+            } else {
+                Motion::STILL
+            }
+        });
+        let still = spring_swing(plant, n, ks, rw.x0_mm, rw.x0_amp_mm, rw.x0_freq_hz).0;
+        tail_swing(plant, &motions)[n].max(still)
+    }
+
+    /// The softest spring on link `n`, N/m (a whole 1000 N/m, at most
+    /// `safety.ks_max_n_per_m`), predicted to keep its rod within the soft limit with its rest
+    /// point and the other links as configured; `None` when even the stiffest is not.
+    pub fn softest_spring_within(&self, plant: &PlantParams, n: usize) -> Option<f64> {
+        let limit_mm = self.safety.soft_position_limit_mm;
+        self.ks_within(1.0, &|ks| self.predicted_swing(plant, n, ks) <= limit_mm)
     }
 
     /// The softest stiffness from `ks` up to `safety.ks_max_n_per_m`, on a grid of 1 % steps,
@@ -333,7 +365,7 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::swing::{load_response, swim_coupling};
+    use crate::control::swing::{load_response, spring_swing_beside, swim_coupling};
     use crate::model::LoadParams;
     use nalgebra::Complex;
 

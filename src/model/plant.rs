@@ -247,6 +247,24 @@ impl PlantParams {
         }
     }
 
+    /// The load's mass matrix in piston coordinates, tail straight, kg: `D^-1 M Ka` on the
+    /// chain (`M` the joint-space mass matrix with the added water, `Ka` the joint angle per
+    /// piston displacement, `D` the cranks), so that the net piston forces are `Mp x''`; its
+    /// diagonal is [`Self::meff`]. Diagonal on independent loads.
+    pub fn piston_mass(&self) -> nalgebra::Matrix4<f64> {
+        match &self.load {
+            LoadParams::Independent { meff_kg } => {
+                nalgebra::Matrix4::from_diagonal(&Vector4::from(*meff_kg))
+            }
+            LoadParams::Chain { chain } => {
+                let (m, _) = chain.dynamics(&Vector4::zeros(), &Vector4::zeros());
+                nalgebra::Matrix4::from_fn(|i, j| {
+                    m[(i, j)] * self.links[j].ka_rad_per_m / self.links[i].crank_m
+                })
+            }
+        }
+    }
+
     /// State at rest: pistons centred, no pressure, HPU at its set point.
     pub fn initial_state(&self) -> PlantState {
         PlantState {

@@ -112,8 +112,8 @@ enum Cmd {
     Sweep(Box<sweep::SweepArgs>),
     /// Write a finforced configuration of the whole tail on the swim wave: every link an
     /// `arc` spring whose rest point follows the wave (`x0 = "swim"`), each stiffness a factor
-    /// of the link's resonant stiffness at the swim frequency; or every link in position mode on
-    /// the same wave. Run it with `finsim config`, or on the vehicle.
+    /// of the link's resonant stiffness at the swim frequency, stiffened where that would swing
+    /// it past the soft limit (--rule); or every link in position mode on the same wave. Run it with `finsim config`, or on the vehicle.
     Tail(Box<TailArgs>),
     /// Print a plant preset as TOML (a starting point for --plant FILE.toml).
     Plant {
@@ -133,10 +133,14 @@ struct TailArgs {
     /// Swim frequency, Hz.
     #[arg(long, default_value_t = 1.0)]
     freq: f64,
-    /// Each link's stiffness as a factor of its resonant stiffness at the swim frequency
-    /// (`m_eff (2 pi f)^2`).
+    /// Each link's stiffness as a factor of its --rule's stiffness.
     #[arg(long, default_value_t = 1.0)]
     factor: f64,
+    /// What --factor multiplies: `within`, the stiffer of the link's resonant stiffness at the
+    /// swim frequency (`m_eff (2 pi f)^2`) and the softest spring predicted to keep its rod
+    /// within the soft limit on the wave; or `resonant`, its resonant stiffness alone.
+    #[arg(long, default_value = "within")]
+    rule: String,
     /// Write the springs although they are predicted to swing past the soft position limit
     /// (each link's `allow_past_soft_limit = true`); refused otherwise.
     #[arg(long)]
@@ -502,6 +506,15 @@ fn set_timing(s: &mut Scenario, a: &RunArgs) {
     }
 }
 
+/// The whole-tail stiffness rule named `s` (`--rule`).
+fn stiffness_rule(s: &str) -> Result<finforce::sim::tail::StiffnessRule> {
+    use finforce::sim::tail::StiffnessRule;
+    StiffnessRule::from_name(s).ok_or_else(|| {
+        let names: Vec<&str> = StiffnessRule::ALL.iter().map(|r| r.name()).collect();
+        anyhow!("--rule {s}: one of {}", names.join(", "))
+    })
+}
+
 /// `finsim tail`: the whole-tail configuration, validated and built as finforced would, then
 /// written.
 fn tail(a: &TailArgs) -> Result<()> {
@@ -522,11 +535,12 @@ fn tail(a: &TailArgs) -> Result<()> {
         None => finforce::daemon::config::Config::example(),
     };
     let plant = presets::load(&base.plant)?;
-    let mut cfg = finforce::sim::tail::tail_config(&base, &plant, mode, a.freq, a.factor);
+    let rule = stiffness_rule(&a.rule)?;
+    let mut cfg = finforce::sim::tail::tail_config(&base, &plant, mode, a.freq, (a.factor, rule));
     for l in &mut cfg.link {
         l.allow_past_soft_limit |= a.allow_past_soft_limit && mode == LinkMode::Spring;
     }
-    let at = format!("--freq {} --factor {}", a.freq, a.factor);
+    let at = format!("--freq {} --factor {} --rule {}", a.freq, a.factor, a.rule);
     finforce::daemon::cycle::Params::build(&cfg).map_err(|e| anyhow!("{at}: {e}"))?;
     cfg.refuse_swing()
         .map_err(|e| anyhow!("{at}: {e} (finsim tail: --allow-past-soft-limit)"))?;
@@ -542,6 +556,7 @@ fn tail(a: &TailArgs) -> Result<()> {
         match mode {
             LinkMode::Spring => {
                 let resonant = finforce::sim::tail::resonant_ks(&plant, n, a.freq);
+                let held = l.ks_n_per_m >= cfg.safety.ks_max_n_per_m;
                 outln!(
                     "link {}: spring on the wave, ks_n_per_m = {:.0} ({:.2} x its resonant {:.0} at {} Hz{})",
                     n + 1,
@@ -549,7 +564,7 @@ fn tail(a: &TailArgs) -> Result<()> {
                     l.ks_n_per_m / resonant,
                     resonant,
                     a.freq,
-                    if l.ks_n_per_m < a.factor * resonant { ", held to safety.ks_max_n_per_m" } else { "" }
+                    if held { ", held to safety.ks_max_n_per_m" } else { "" }
                 )?
             }
             _ => outln!("link {}: position on the wave", n + 1)?,

@@ -23,10 +23,15 @@ pub struct SweepArgs {
     /// frequency. Writes tail.csv and tail.png.
     #[arg(long, conflicts_with_all = ["ks", "scenario", "link", "controller", "plant", "x0_amp_mm", "neighbor", "estimates", "settle", "seed"])]
     tail: bool,
-    /// With --tail: each link's stiffness as a factor of its resonant stiffness at the swim
-    /// frequency, FROM:TO:N or one value.
+    /// With --tail: each link's stiffness as a factor of its --rule's stiffness, FROM:TO:N or
+    /// one value.
     #[arg(long)]
     factor: Option<String>,
+    /// With --tail: what --factor multiplies: `within` (the stiffer of the link's resonant
+    /// stiffness at the swim frequency and the softest spring predicted to keep it within the
+    /// soft limit) or `resonant` (its resonant stiffness alone) [default: within].
+    #[arg(long)]
+    rule: Option<String>,
     /// With --tail: the configuration the tail starts from (default: the annotated example).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -139,8 +144,11 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
     if a.tail {
         return tail_sweep(a);
     }
-    if a.factor.is_some() || a.config.is_some() {
-        bail!("--factor and --config go with --tail (the whole tail); one link's sweep takes --ks");
+    if a.factor.is_some() || a.config.is_some() || a.rule.is_some() {
+        bail!(
+            "--factor, --rule and --config go with --tail (the whole tail); one link's sweep \
+             takes --ks"
+        );
     }
     let (ks, freq, jobs) = check(a)?;
     let base = base(a)?;
@@ -183,6 +191,7 @@ pub fn sweep(a: &SweepArgs) -> Result<()> {
 fn tail_sweep(a: &SweepArgs) -> Result<()> {
     use finforce::sim::tail;
     let factors = parse_axis("factor", a.factor.as_deref().unwrap_or("1"), 0.01, 100.0)?;
+    let rule = super::stiffness_rule(a.rule.as_deref().unwrap_or("within"))?;
     let freq = parse_axis("freq", &a.freq, 0.05, 5.0)?;
     let jobs = jobs(a)?;
     let base = match &a.config {
@@ -203,7 +212,8 @@ fn tail_sweep(a: &SweepArgs) -> Result<()> {
     let started = Instant::now();
     let tty = std::io::stderr().is_terminal();
     let lock = Mutex::new(());
-    let points = tail::run_tail_grid(&base, &plant, &factors, &freq, a.periods, jobs, &|d, t| {
+    let axis = (factors.as_slice(), rule);
+    let points = tail::run_tail_grid(&base, &plant, axis, &freq, a.periods, jobs, &|d, t| {
         let _g = lock.lock();
         progress(started, d, t, tty);
     })?;
