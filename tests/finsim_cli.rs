@@ -1149,11 +1149,16 @@ fn margins_of_the_example_and_of_the_pid_and_the_chirp_on_each_link() {
         assert!(g > 2.0, "{l}");
     }
     let chirps = m["chirps"].as_array().unwrap();
-    // a chirp, then valve steps, on each link in turn
-    assert_eq!(chirps.len(), 8);
+    // a chirp, then valve steps, on each link in turn; then the swims of links 1, 2 and 4
+    assert_eq!(chirps.len(), 11);
     assert_eq!(chirps[0]["signal"], "chirp");
     assert_eq!(chirps[4]["signal"], "steps");
-    for c in chirps {
+    let swims: Vec<_> = chirps[8..].iter().map(|c| c["link"].as_u64()).collect();
+    assert_eq!(swims, [Some(1), Some(2), Some(4)]);
+    assert!(chirps[8..].iter().all(|c| c["signal"] == "swim"));
+    // a swim leaves link 3's soft spring ringing into its neighbours longer than the 3 s
+    // recorded (tests/ident.rs holds its figures)
+    for c in &chirps[..8] {
         assert_eq!(c["status"], "done", "{c}");
         assert_eq!(c["held"].as_array().unwrap().len(), 3, "{c}");
         for h in c["held"].as_array().unwrap() {

@@ -10,7 +10,7 @@ use finforce::model::valve::SpoolDynamics;
 use finforce::model::{presets, PlantParams};
 use finforce::sim::fit::{fit, Fit, FitOptions, Range, Record};
 use finforce::sim::ident_run::{record, record_after, with_experiment};
-use finforce::sim::ringing::{chirp_beside, completed, ChirpOutcome, Settling};
+use finforce::sim::ringing::{chirp_beside, completed, swim_beside, ChirpOutcome, Settling};
 
 const EXAMPLE: &str = include_str!("../systemd/finforced.toml");
 
@@ -272,4 +272,39 @@ fn the_default_experiment_completes_on_plants_it_was_not_chosen_on() {
     }
     // the largest valve drives the rod past the room at the full excitation: the gain acted
     assert!(least_gain < 0.9, "{least_gain}");
+}
+
+/// Each of `cfg`'s swimming position links (1, 2, 4) swims its full wave for 6 s and stops,
+/// the others holding the tail still, recorded `tail_s` after; `check` judges each held link.
+fn each_swim_beside_holds(cfg: &Config, tail_s: f64, check: impl Fn(&str, &Settling)) {
+    for link in [0, 1, 3] {
+        let o = swim_beside(cfg, presets::vcuuv(), link, (6.0, tail_s), 1).unwrap();
+        assert_eq!(o.held.len(), 3);
+        for h in &o.held {
+            let what = format!("swim on link {}", link + 1);
+            eprintln!("{what}: {h:?}");
+            check(&what, h);
+        }
+    }
+}
+
+#[test]
+fn links_holding_position_settle_after_a_neighbour_swims_its_wave() {
+    // the example's soft spring on link 3 (its 1.06 Hz mode, damping 0.11) rings after a
+    // neighbour's swim and moves links 2 and 4 through the chain: they decay, without a limit
+    // cycle, but take up to about 4 s into the band (docs/control.md)
+    let cfg = Config::from_toml(EXAMPLE, "t.toml").unwrap();
+    each_swim_beside_holds(&cfg, 6.0, |what, h| {
+        assert!(h.settle_s <= 5.0, "{what}: {h:?}");
+        assert!(h.peak_last_s <= h.band, "{what}: {h:?}");
+    });
+    // with link 3 holding position instead, every held link is in its band within 2.5 s
+    let mut held = cfg.clone();
+    held.link[2].mode = finforce::contract::LinkMode::Position;
+    held.link[2].position_hz = 3.0;
+    held.link[2].force_limit_n = 2000.0;
+    each_swim_beside_holds(&held, 4.0, |what, h| {
+        assert!(h.settle_s <= 2.5, "{what}: {h:?}");
+        assert!(h.peak_last_s <= h.band, "{what}: {h:?}");
+    });
 }

@@ -750,7 +750,10 @@ lines += ["## Loops that settle: margins on the chain and the ringing check (`fi
           "`alone` is the same with the other valves closed. Then it runs the ringing check: a 0.5-40 Hz chirp (the "
           "experiment's default amplitudes), then the experiment's valve steps, on each link in turn with the others "
           "holding the tail still, as `finctl ident` runs them, and how long each of them takes after it to stay within ten times its "
-          "sensor's noise (0.05 mm, or 10 N for a spring). Goal: every other link within that band 2 s after.", ""]
+          "sensor's noise (0.05 mm, or 10 N for a spring); then each swimming position link's full wave alone for 6 s, "
+          "stopped as an operator stops it (its amplitude to 0 over the swim's 0.25 s ramp). Each record runs 3 s past "
+          "the excitation, so a link still out of the band then shows about 3 s. Goal: every other link within that "
+          "band 2 s after.", ""]
 lines += ["| configuration | chain | least damped mode | link | loop | gain margin | alone |",
           "|---|---|---|---|---|---|---|"]
 ring = []
@@ -781,8 +784,12 @@ lines += ["", "The PID's crossover (12 rad/s) is past its links' hydraulic dampi
           "excitation drives them past it, then they limit-cycle. finforced therefore refuses an experiment beside "
           "a position link on the PID and allows it beside the loop over `arc`. The linearisation is the worst case "
           "for the valve loops: it calls the experiment's own hold (4 rad/s) on link 3 unstable although every "
-          "experiment on it completes, so it informs and gates nothing; the excitations are the check. Not yet "
-          "covered by the check: a neighbour's full-amplitude swim as the excitation.", ""]
+          "experiment on it completes, so it informs and gates nothing; the excitations are the check. After a "
+          "neighbour's swim the example's soft spring on link 3 (the least damped mode above) rings and moves links 2 "
+          "and 4 through the chain: they decay without a limit cycle but need up to about 4 s (`tests/ident.rs`, "
+          "recorded 6 s past the swim); with link 3 holding position instead every held link is in its band within "
+          "2.1 s. The position loops' learned periodic force is kept per unit of the wave's size, so it ramps out "
+          "with the swim instead of pushing on at the swim frequency once the wave has stopped.", ""]
 
 lines += ["## The demo, and the compute cost", "",
           "The demo's figures from its own MCAP log (the whole system over vcan0: emulator, finforced, finlog) are in "

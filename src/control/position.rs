@@ -27,6 +27,8 @@ pub const INTEGRAL: f64 = 0.2;
 /// each one's error decays, 1/s (the third harmonic slower: it lies past the loop's
 /// bandwidth, where its model is least exact).
 pub const HARMONICS: [(f64, f64); 2] = [(1.0, 1.0), (3.0, 0.5)];
+/// Below this wave size, rad, the periodic feedforward neither learns nor pushes.
+pub const MIN_WAVE_SIZE: f64 = 1.0e-3;
 /// Bandwidths accepted, Hz (measured stable on `vcuuv` up to 3 Hz; 4 Hz went unstable with
 /// all four links swimming).
 pub const BANDWIDTH_HZ: (f64, f64) = (0.5, 4.0);
@@ -50,7 +52,8 @@ pub struct PositionParams {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PositionState {
     integral_n: f64,
-    /// Per harmonic, the complex amplitude `(re, im)` of its force: `Re{A e^{j k phase}}`, N.
+    /// Per harmonic, the complex amplitude `(re, im)` of its force per unit of wave size:
+    /// `Re{s A e^{j k phase}}`, N/rad.
     periodic: [(f64, f64); HARMONICS.len()],
 }
 
@@ -67,6 +70,9 @@ pub struct PositionInput {
     pub v: f64,
     /// The swim wave's argument for this link now, rad, and its angular frequency, rad/s.
     pub phase: (f64, f64),
+    /// The swim wave's size now (`SwimWave::size`), rad: the learned periodic force is kept
+    /// per unit of it, so that it ramps with the wave and is gone when the wave stops.
+    pub wave_size: f64,
     /// The inverse dynamics' force.
     pub ff: Feedforward,
     /// Time since the last sample, s (more than `dt` after an overrun).
@@ -115,7 +121,8 @@ impl PositionParams {
     /// ahead, and its second derivative.
     fn periodic(&self, st: &mut PositionState, e: f64, inp: &PositionInput) -> (f64, f64, f64) {
         let (phase, w) = inp.phase;
-        if w <= 0.0 {
+        let size = inp.wave_size;
+        if w <= 0.0 || size < MIN_WAVE_SIZE {
             return (0.0, 0.0, 0.0);
         }
         let (mut d0, mut d1, mut dd) = (0.0, 0.0, 0.0);
@@ -126,17 +133,18 @@ impl PositionParams {
             let (er, ei) = (2.0 * e * c, -2.0 * e * s);
             // times the inverse of the loop's force -> position response
             let (pr, pi) = (self.kp - self.meff_kg * wk * wk, self.kd * wk);
-            let g = rate * inp.elapsed;
+            // the force learns at `rate` whatever the size; it is kept per unit of size
+            let g = rate * inp.elapsed / size;
             a.0 += g * (er * pr - ei * pi);
             a.1 += g * (er * pi + ei * pr);
-            let mag = a.0.hypot(a.1);
+            let mag = a.0.hypot(a.1) * size;
             if mag > self.limit_n {
                 a.0 *= self.limit_n / mag;
                 a.1 *= self.limit_n / mag;
             }
             let at = |ph: f64| {
                 let (s, c) = ph.sin_cos();
-                a.0 * c - a.1 * s
+                size * (a.0 * c - a.1 * s)
             };
             d0 += at(ph);
             d1 += at(ph + wk * inp.dt);
@@ -171,6 +179,7 @@ mod tests {
                 x,
                 v,
                 phase: (ph, if learn { w } else { 0.0 }),
+                wave_size: SIZE,
                 ff: Feedforward {
                     now: force(r0),
                     next: force(r1),
@@ -194,9 +203,12 @@ mod tests {
         assert!(n > 0);
         (
             100.0 * (se / sr).sqrt(),
-            st.periodic[0].0.hypot(st.periodic[0].1),
+            SIZE * st.periodic[0].0.hypot(st.periodic[0].1),
         )
     }
+
+    /// The wave's size in these runs, rad.
+    const SIZE: f64 = 0.3;
 
     #[test]
     fn the_periodic_feedforward_removes_what_the_force_loop_leaves_at_the_swim_frequency() {
@@ -217,6 +229,7 @@ mod tests {
             now: (0.01, 0.0, 0.0),
             x: 0.0,
             phase: (0.3, 6.0),
+            wave_size: SIZE,
             elapsed: 0.0025,
             dt: 0.0025,
             ..PositionInput::default()
@@ -225,8 +238,34 @@ mod tests {
             p.step(&mut st, &inp);
         }
         for a in st.periodic {
-            assert!(a.0.hypot(a.1) <= 5.0 + 1e-9);
+            assert!(SIZE * a.0.hypot(a.1) <= 5.0 + 1e-9);
         }
+    }
+
+    #[test]
+    fn the_learned_force_ramps_with_the_wave_and_is_gone_when_it_stops() {
+        let p = PositionParams::new(100.0, 3.0, 2000.0).unwrap();
+        let mut st = PositionState::default();
+        let at = |size: f64, ph: f64| PositionInput {
+            now: (0.01 * ph.sin(), 0.0, 0.0),
+            phase: (ph, 6.0),
+            wave_size: size,
+            elapsed: 0.0025,
+            dt: 0.0025,
+            ..PositionInput::default()
+        };
+        for k in 0..4000 {
+            p.step(&mut st, &at(SIZE, 6.0 * 0.0025 * k as f64));
+        }
+        let learned = st;
+        // the same state, the wave at half its size and stopped: half the force, then none
+        let c = |size: f64| p.step(&mut learned.clone(), &at(size, 1.0)).c;
+        let stopped = c(0.0);
+        let force = |size: f64| c(size) - stopped;
+        let full = force(SIZE);
+        assert!(full.abs() > 1.0, "{full}");
+        assert!((force(SIZE / 2.0) / full - 0.5).abs() < 0.01, "{full}");
+        assert_eq!(force(MIN_WAVE_SIZE / 2.0), 0.0);
     }
 
     #[test]

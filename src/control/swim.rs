@@ -77,6 +77,12 @@ impl SwimWave {
         &self.params
     }
 
+    /// The wave's size now: the sum of every link's joint amplitude as it ramps, rad (0 when
+    /// nothing swims). What each link feels of the wave through the chain scales with it.
+    pub fn size(&self) -> f64 {
+        (0..N_LINKS).map(|n| self.current(n).0).sum()
+    }
+
     /// Link `n`'s (amplitude, lag) now: the blend of where it came from and where it goes.
     fn current(&self, n: usize) -> (f64, f64) {
         let (a1, p1) = self.from[n];

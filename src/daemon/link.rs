@@ -507,6 +507,7 @@ impl LinkState {
             x: arc.x_meas,
             v,
             phase: swim.argument(n),
+            wave_size: swim.size(),
             ff,
             elapsed,
             dt,

@@ -117,6 +117,43 @@ pub fn record_after(
     })
 }
 
+/// `first` against `plant` for `switch_s`, then `then` (swapped in between two cycles, as a
+/// reload or `finctl set` does), until `total_s`: every cycle's state.
+pub fn record_switching(
+    (first, then): (&Config, &Config),
+    plant: PlantParams,
+    seed: u64,
+    (switch_s, total_s): (f64, f64),
+) -> Result<Vec<CycleState>, SimError> {
+    let build = |c: &Config| Params::build(c).map_err(|e| SimError::Setup(e.to_string()));
+    let params = build(first)?;
+    let dt = params.dt;
+    let mut bus = lockstep_bus(plant, seed);
+    let mut clock = LockstepClock {
+        timeout: Duration::from_millis(1),
+    };
+    let mut d = Daemon::new(Box::new(params), Instant::now());
+    let switch = (switch_s / dt).round() as u64;
+    let total = (total_s / dt).round() as u64;
+    let mut states = Vec::with_capacity(total as usize);
+    for k in 0..total {
+        if k == switch {
+            d.apply(Box::new(build(then)?));
+        }
+        let now = Instant::now();
+        run_cycle(
+            &mut d,
+            &mut bus,
+            &mut clock,
+            &mut states,
+            Requests::default(),
+            now,
+            false,
+        );
+    }
+    Ok(states)
+}
+
 /// The daemon the run starts with and the cycle its experiment is asked for: with a lead,
 /// on `then`'s parameters (the experiment not yet asked); without, on `params`.
 fn lead_in(

@@ -1,13 +1,14 @@
 //! The ringing check: an identification chirp on one link while the configuration's other
 //! loops hold the tail still (swim off, springs at their rest points, force references
 //! constant), run as on the vehicle ([`super::ident_run`]), and how long each other link's
-//! error takes after the chirp to settle into a band of ten times its sensor's noise. The
-//! test of `tests/ident.rs`, `finsim margins --chirp` and the control report run it. Off the
-//! real-time path.
+//! error takes after the chirp to settle into a band of ten times its sensor's noise; the
+//! same after one position link swims its wave at full amplitude and stops ([`swim_beside`]).
+//! The test of `tests/ident.rs`, `finsim margins --chirp` and the control report run it. Off
+//! the real-time path.
 
 use serde::Serialize;
 
-use super::ident_run::{record, with_experiment, IdentRecord};
+use super::ident_run::{record, record_switching, with_experiment};
 use super::SimError;
 use crate::contract::{IdentStatus, LinkMode};
 use crate::control::excitation::ExcitationConfig;
@@ -89,7 +90,7 @@ pub fn chirp_beside(
     let end = r.after.min(r.states.len());
     let held = (0..4)
         .filter(|&k| k != link)
-        .filter_map(|k| settling(&r, &run, k, end, dt))
+        .filter_map(|k| settling(&r.states, &run, k, end, dt))
         .collect();
     Ok(ChirpOutcome {
         link: link + 1,
@@ -99,25 +100,74 @@ pub fn chirp_beside(
     })
 }
 
-/// Held link `k`'s settling after the experiment ended at cycle `end`; `None` when it runs
+/// Position link `link` (0-based) of `cfg` swims its configured wave (`swim.freq_hz`, its
+/// `swim.amp_deg`) for `swim_s` while the others hold the tail still, then stops (its
+/// amplitude to 0 over the swim's own ramp); each other link's settling after the ramp,
+/// `tail_s` recorded after it.
+pub fn swim_beside(
+    cfg: &Config,
+    plant: PlantParams,
+    link: usize,
+    (swim_s, tail_s): (f64, f64),
+    seed: u64,
+) -> Result<ChirpOutcome, SimError> {
+    let held = still(cfg);
+    if held.link[link].mode != LinkMode::Position || cfg.swim.amp_deg[link] <= 0.0 {
+        return Err(SimError::Setup(format!(
+            "link {} does not swim: the swim check needs a position link with an amplitude",
+            link + 1
+        )));
+    }
+    // stopped as an operator stops it (`finctl swim --amp-deg 0,0,0,0`): the frequency stays
+    let mut stop = held.clone();
+    stop.swim.freq_hz = cfg.swim.freq_hz;
+    let mut swim = stop.clone();
+    swim.swim.amp_deg[link] = cfg.swim.amp_deg[link];
+    let ramp = crate::daemon::link::BLEND_S;
+    let states = record_switching(
+        (&swim, &stop),
+        plant,
+        seed,
+        (swim_s, swim_s + ramp + tail_s),
+    )?;
+    let dt = held.period_s();
+    let end = (((swim_s + ramp) / dt).round() as usize).min(states.len());
+    Ok(ChirpOutcome {
+        link: link + 1,
+        signal: "swim",
+        status: IdentStatus::Done.name(),
+        held: (0..4)
+            .filter(|&k| k != link)
+            .filter_map(|k| settling(&states, &held, k, end, dt))
+            .collect(),
+    })
+}
+
+/// Held link `k`'s settling after the excitation ended at cycle `end`; `None` when it runs
 /// no loop.
-fn settling(r: &IdentRecord, cfg: &Config, k: usize, end: usize, dt: f64) -> Option<Settling> {
+fn settling(
+    states: &[crate::contract::CycleState],
+    cfg: &Config,
+    k: usize,
+    end: usize,
+    dt: f64,
+) -> Option<Settling> {
     let mode = cfg.link[k].mode;
     let (band, error): (f64, Box<dyn Fn(usize) -> f64>) = match mode {
         LinkMode::Off | LinkMode::Ident => return None,
         LinkMode::Position => (
             POSITION_BAND_M,
             Box::new(|i: usize| {
-                let l = &r.states[i].links[k];
+                let l = &states[i].links[k];
                 (l.reference - l.position_m).abs()
             }),
         ),
         LinkMode::Force | LinkMode::Spring => (
             FORCE_BAND_N,
-            Box::new(|i: usize| r.states[i].links[k].error_n.abs()),
+            Box::new(|i: usize| states[i].links[k].error_n.abs()),
         ),
     };
-    let n = r.states.len();
+    let n = states.len();
     let peak = |a: usize, b: usize| (a..b).map(&error).fold(0.0, f64::max);
     let last = (end..n).rev().find(|&i| error(i) > band);
     let last_s = (1.0 / dt).round() as usize;

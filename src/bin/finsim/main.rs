@@ -94,8 +94,8 @@ enum Cmd {
         rate: f64,
     },
     /// A configuration's loops linearised together on the tail chain: the least damped mode
-    /// and each link's gain margin; with --chirp, a chirp on each link in turn and how long
-    /// the others take to settle after it.
+    /// and each link's gain margin; with --chirp, a chirp on each link in turn (and each
+    /// swimming link's wave alone) and how long the others take to settle after it.
     Margins(Box<margins::MarginsArgs>),
     /// Run an identification experiment offline (the daemon's loop against the emulator
     /// in-process, lock-step) and log it as finlog does.

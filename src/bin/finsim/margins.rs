@@ -1,7 +1,8 @@
 //! `finsim margins`: a finforced configuration's loops linearised together on the tail chain
 //! (`daemon::margins`: the least damped mode, each link's gain margin) and, with `--chirp`,
 //! the ringing check (`sim::ringing`): a 0.5-40 Hz chirp, then valve steps, on each link in
-//! turn with the others holding the tail still, and how long each of them takes to settle.
+//! turn with the others holding the tail still, then each swimming position link's wave
+//! alone until it stops, and how long each of them takes to settle.
 
 use std::path::PathBuf;
 
@@ -13,7 +14,7 @@ use finforce::daemon::config::Config;
 use finforce::daemon::margins::config_margins;
 use finforce::model::presets;
 use finforce::outln;
-use finforce::sim::ringing::{chirp_beside, ChirpOutcome, Settling};
+use finforce::sim::ringing::{chirp_beside, swim_beside, ChirpOutcome, Settling};
 
 #[derive(clap::Args)]
 pub struct MarginsArgs {
@@ -159,17 +160,32 @@ fn excitations() -> [ExcitationConfig; 2] {
     ]
 }
 
-/// Each excitation on each link in turn.
+/// A swimming link's wave before it stops, s.
+const SWIM_S: f64 = 6.0;
+
+/// Each excitation on each link in turn; then each position link with a swim amplitude
+/// swimming its wave alone and stopping.
 fn chirps(a: &MarginsArgs, cfg: &Config) -> Result<Vec<ChirpOutcome>> {
     let name = a.plant.clone().unwrap_or_else(|| cfg.plant.clone());
     let plant = presets::load(&name).with_context(|| format!("--plant {name}"))?;
+    let seed = a.seed.unwrap_or(1);
     let mut out = Vec::new();
     for exc in excitations() {
         for n in 0..4 {
-            let o = chirp_beside(cfg, plant.clone(), n, exc, TAIL_S, a.seed.unwrap_or(1))
+            let o = chirp_beside(cfg, plant.clone(), n, exc, TAIL_S, seed)
                 .with_context(|| format!("the {} on link {}", exc.signal.name(), n + 1))?;
             out.push(o);
         }
+    }
+    let swims = (0..4).filter(|&n| {
+        cfg.link[n].mode == LinkMode::Position
+            && cfg.swim.amp_deg[n] > 0.0
+            && cfg.swim.freq_hz > 0.0
+    });
+    for n in swims {
+        let o = swim_beside(cfg, plant.clone(), n, (SWIM_S, TAIL_S), seed)
+            .with_context(|| format!("the swim on link {}", n + 1))?;
+        out.push(o);
     }
     Ok(out)
 }
