@@ -14,15 +14,16 @@ use super::{number_before, vcan, Proc, FINSIM};
 /// The still example with links 1, 2 and 4 off and link 3's spring at rest (x0 constant):
 /// the bench set-up for an experiment. The experiment holds the rod where it finds it, at a
 /// cycle that depends on when finctl's request arrives; a link at rest makes that start the
-/// same whenever it comes (a spring swinging 4 mm at 1 Hz let a start near its crest run into
-/// the position limit at the chain's mode).
+/// same whenever it comes, so the fit below sees the same experiment each run.
 fn bench() -> String {
+    links_off(&still().replace("x0_amp_mm = 4.14", "x0_amp_mm = 0.0"))
+}
+
+/// `text` with every link but link 3 off.
+fn links_off(text: &str) -> String {
     let mut out = String::new();
     let mut link = 0;
-    for line in still()
-        .replace("x0_amp_mm = 4.14", "x0_amp_mm = 0.0")
-        .lines()
-    {
+    for line in text.lines() {
         if line.trim() == "[[link]]" {
             link += 1;
         }
@@ -155,6 +156,46 @@ fn an_experiment_over_vcan_is_fitted_and_the_estimates_apply_live() {
     let logged = number_before(&line, "stopped: ", " samples");
     let missed = number_before(&line, "), ", " missed cycles");
     assert_eq!(logged + missed, ran, "{line}");
+    emu.stop();
+}
+
+#[test]
+fn the_default_experiment_completes_started_on_a_swinging_spring_on_another_plant() {
+    // link 3 with a larger hose, a softer oil column and a valve of 2.25 times the flow gain,
+    // its spring swinging 4.14 mm at 1 Hz when the experiment takes the rod wherever it is:
+    // the excitation's gain gives way to the room the rod has left
+    let Some(_bus) = vcan() else { return };
+    let mut plant = presets::vcuuv();
+    plant.name = "vcuuv-soft-column".into();
+    let l = &mut plant.links[2];
+    l.volume_m3 *= 1.3;
+    l.bulk_modulus_pa *= 0.7;
+    l.valve.kt *= 2.25;
+    let plant_file = config_file("ident-soft-plant.toml", &toml::to_string(&plant).unwrap());
+    let cfg = config_file("ident-swinging.toml", &links_off(&still()));
+    let emu = Proc::emu(&["--lockstep", "--plant", plant_file.to_str().unwrap()]);
+    let d = daemon(&cfg, &["--lockstep"]);
+    d.expect_line("READY");
+    let o = finctl(&[
+        "ident",
+        "--link",
+        "3",
+        "--signal",
+        "chirp",
+        "--duration",
+        "15",
+        "--timeout",
+        "60",
+    ]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("link 3: done at cycle"), "{out}");
+    let s: serde_json::Value =
+        serde_json::from_slice(&finctl(&["status", "--json"]).stdout).unwrap();
+    assert_eq!(s["links"][2]["mode_name"], "spring");
+    assert_eq!(s["links"][2]["ident"]["status_name"], "done");
+    d.signal(libc::SIGTERM);
+    d.wait_success();
     emu.stop();
 }
 
