@@ -146,7 +146,7 @@ def what_if_plant(force_noise, position_noise, coulomb=None):
     return path
 
 
-lines += ["## Noise budget (link 3 spring)", "",
+lines += ["## Noise budget (link 3's springs, and link 4 at its own scale)", "",
           "What the sensors' noise costs: the same runs on the plant with the load cell's noise (1 N rms) or the "
           "DVRT's (5 um rms, its 2 um resolution kept) made 100 and 50 times smaller (`finsim plant vcuuv`, "
           "edited, as `--plant FILE`; the controller is designed from the plant it runs on, so its observer is "
@@ -155,12 +155,23 @@ lines += ["## Noise budget (link 3 spring)", "",
           "| case | shipped | load cell quiet | DVRT quiet | both quiet | load cell's share | DVRT's share |",
           "|---|---|---|---|---|---|---|"]
 plants = [None, what_if_plant(0.01, None), what_if_plant(None, 1e-7), what_if_plant(0.01, 1e-7)]
-for f in ["1.0", "1.5"]:
-    ds = [arc("--scenario", f"spring-{f}hz", *(["--plant", p] if p else [])) for p in plants]
+LINK4_OWN = ["--scenario", "spring-1.5hz", "--link", "4", "--ks", "11421", "--x0-amp-mm", "3.26", "--force-limit", "202"]
+budget = {}
+for label, args in [("--scenario spring-1.0hz", ["--scenario", "spring-1.0hz"]),
+                    ("--scenario spring-1.5hz", ["--scenario", "spring-1.5hz"]),
+                    (" ".join(LINK4_OWN), LINK4_OWN)]:
+    ds = [arc(*args, *(["--plant", p] if p else [])) for p in plants]
+    budget[label] = ds
     e = [d["rms_error_n"] for d in ds]
     share = lambda q: max(0.0, e[0] ** 2 - q ** 2) ** 0.5
     cells = [f"{d['rms_error_pct']:.2f} % ({d['rms_error_n']:.2f} N)" for d in ds]
-    lines.append(f"| `--scenario spring-{f}hz` | {' | '.join(cells)} | {share(e[1]):.2f} N | {share(e[2]):.2f} N |")
+    lines.append(f"| `{label}` | {' | '.join(cells)} | {share(e[1]):.2f} N | {share(e[2]):.2f} N |")
+l4 = budget[" ".join(LINK4_OWN)]
+lines += ["", f"Link 4 at its own scale misses its 1 % ({0.01 * l4[0]['rms_ref_n']:.2f} N of a {l4[0]['rms_ref_n']:.1f} N "
+          f"RMS reference, a fifth of the load cell's 1 N of noise) by {l4[0]['rms_error_pct'] - 1.0:.2f} points: with "
+          f"both sensors quiet it is still {l4[3]['rms_error_pct']:.2f} %, the model's residual (its seal's friction "
+          "at the reversals is a large share of so small a force), so the goal needs both a quieter load cell and "
+          "a better friction model on that link, not a retune."]
 lines += ["", "With both sensors quiet what is left is the model's residual (friction at the reversals, the "
           "overlap, the chain). Position noise reaches the force through the observer's velocity, which the "
           "piston-flow feedforward multiplies by the hydraulic stiffness (`th2`, about 216 kN/m on link 3: "
