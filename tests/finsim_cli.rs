@@ -1155,7 +1155,18 @@ fn margins_of_the_example_and_of_the_pid_and_the_chirp_on_each_link() {
     assert_eq!(chirps[4]["signal"], "steps");
     let swims: Vec<_> = chirps[8..].iter().map(|c| c["link"].as_u64()).collect();
     assert_eq!(swims, [Some(1), Some(2), Some(4)]);
-    assert!(chirps[8..].iter().all(|c| c["signal"] == "swim"));
+    for c in &chirps[8..] {
+        assert_eq!(
+            (&c["signal"], &c["status"]),
+            (&"swim".into(), &"done".into()),
+            "{c}"
+        );
+        // every held link felt the swim through the chain
+        for h in c["held"].as_array().unwrap() {
+            let (peak, band) = (h["peak_during"].as_f64(), h["band"].as_f64());
+            assert!(peak.unwrap() > 0.1 * band.unwrap(), "{c}");
+        }
+    }
     // a swim leaves link 3's soft spring ringing into its neighbours longer than the 3 s
     // recorded (tests/ident.rs holds its figures)
     for c in &chirps[..8] {

@@ -73,6 +73,10 @@ pub struct PositionInput {
     /// The swim wave's size now (`SwimWave::size`), rad: the learned periodic force is kept
     /// per unit of it, so that it ramps with the wave and is gone when the wave stops.
     pub wave_size: f64,
+    /// The wave is steady (not ramping to new amplitudes): only then does the periodic
+    /// feedforward learn, so that the last cycles of a ramp to zero, whose errors are not
+    /// the wave's, are not stored per unit of a vanishing size.
+    pub wave_steady: bool,
     /// The inverse dynamics' force.
     pub ff: Feedforward,
     /// Time since the last sample, s (more than `dt` after an overrun).
@@ -122,9 +126,11 @@ impl PositionParams {
     fn periodic(&self, st: &mut PositionState, e: f64, inp: &PositionInput) -> (f64, f64, f64) {
         let (phase, w) = inp.phase;
         let size = inp.wave_size;
-        if w <= 0.0 || size < MIN_WAVE_SIZE {
+        // written so that a size that is not a number pushes nothing either
+        if !(w > 0.0 && size >= MIN_WAVE_SIZE) {
             return (0.0, 0.0, 0.0);
         }
+        let learn = if inp.wave_steady { 1.0 } else { 0.0 };
         let (mut d0, mut d1, mut dd) = (0.0, 0.0, 0.0);
         for (a, &(k, rate)) in st.periodic.iter_mut().zip(HARMONICS.iter()) {
             let (wk, ph) = (w * k, phase * k);
@@ -134,7 +140,7 @@ impl PositionParams {
             // times the inverse of the loop's force -> position response
             let (pr, pi) = (self.kp - self.meff_kg * wk * wk, self.kd * wk);
             // the force learns at `rate` whatever the size; it is kept per unit of size
-            let g = rate * inp.elapsed / size;
+            let g = learn * rate * inp.elapsed / size;
             a.0 += g * (er * pr - ei * pi);
             a.1 += g * (er * pi + ei * pr);
             let mag = a.0.hypot(a.1) * size;
@@ -180,6 +186,7 @@ mod tests {
                 v,
                 phase: (ph, if learn { w } else { 0.0 }),
                 wave_size: SIZE,
+                wave_steady: true,
                 ff: Feedforward {
                     now: force(r0),
                     next: force(r1),
@@ -230,6 +237,7 @@ mod tests {
             x: 0.0,
             phase: (0.3, 6.0),
             wave_size: SIZE,
+            wave_steady: true,
             elapsed: 0.0025,
             dt: 0.0025,
             ..PositionInput::default()
@@ -250,6 +258,7 @@ mod tests {
             now: (0.01 * ph.sin(), 0.0, 0.0),
             phase: (ph, 6.0),
             wave_size: size,
+            wave_steady: true,
             elapsed: 0.0025,
             dt: 0.0025,
             ..PositionInput::default()
@@ -266,6 +275,15 @@ mod tests {
         assert!(full.abs() > 1.0, "{full}");
         assert!((force(SIZE / 2.0) / full - 0.5).abs() < 0.01, "{full}");
         assert_eq!(force(MIN_WAVE_SIZE / 2.0), 0.0);
+        assert_eq!(force(f64::NAN), 0.0);
+        // while the wave ramps nothing is learned
+        let mut s = learned;
+        let ramping = PositionInput {
+            wave_steady: false,
+            ..at(SIZE / 100.0, 1.0)
+        };
+        p.step(&mut s, &ramping);
+        assert_eq!(s.periodic, learned.periodic);
     }
 
     #[test]

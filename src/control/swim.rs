@@ -77,6 +77,11 @@ impl SwimWave {
         &self.params
     }
 
+    /// Whether the wave has finished ramping to its parameters.
+    pub fn steady(&self) -> bool {
+        self.blend >= 1.0
+    }
+
     /// The wave's size now: the sum of every link's joint amplitude as it ramps, rad (0 when
     /// nothing swims). What each link feels of the wave through the chain scales with it.
     pub fn size(&self) -> f64 {

@@ -225,13 +225,11 @@ fn response_at(
     }
     match a.try_inverse() {
         Some(inv) => inv * rhs,
-        None => rhs.map(|r| {
-            if r.norm() == 0.0 {
-                r
-            } else {
-                Complex64::new(f64::INFINITY, 0.0)
-            }
-        }),
+        // nothing bounds some motion: every link is unbounded when anything drives the tail
+        None if rhs.iter().any(|r| r.norm() != 0.0) => {
+            Vector4::repeat(Complex64::new(f64::INFINITY, 0.0))
+        }
+        None => rhs,
     }
 }
 

@@ -310,7 +310,13 @@ impl Config {
             }
         });
         let still = spring_swing(plant, n, ks, rw.x0_mm, rw.x0_amp_mm, rw.x0_freq_hz).0;
-        tail_swing(plant, &motions)[n].max(still)
+        let joint = tail_swing(plant, &motions)[n];
+        // a prediction that is not a number stays one (f64::max would drop it)
+        if joint.is_nan() || still.is_nan() {
+            f64::NAN
+        } else {
+            joint.max(still)
+        }
     }
 
     /// The softest spring on link `n`, N/m (a whole 1000 N/m, at most

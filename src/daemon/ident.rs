@@ -41,6 +41,8 @@ pub const RELEASE_S: f64 = 3.0;
 /// The gain the excursion is divided by is never taken below this (the rod's own noise and
 /// the hold's error are not the excitation's).
 const GAIN_FLOOR: f64 = 0.05;
+/// The swing's speed is read over at least this frequency, Hz.
+const SWING_MIN_HZ: f64 = 0.1;
 
 /// `[link.ident]`: what `ident` mode runs. One flat table: the excitation's keys beside the
 /// experiment's own; unknown keys are errors ([`crate::flat`]).
@@ -204,10 +206,7 @@ impl IdentRun {
         }
         // the swing the rod is on: its distance from the hold and its speed over the
         // excitation's lowest frequency now
-        let w = std::f64::consts::TAU
-            * p.exc
-                .lowest_hz(self.elapsed_s)
-                .max(p.exc.cfg.f0_hz.min(1.0));
+        let w = std::f64::consts::TAU * p.exc.lowest_hz(self.elapsed_s).max(SWING_MIN_HZ);
         let swing = (x - hold).hypot(v / w);
         self.adapt(swing, room(p, hold), dt);
         self.excitation = self.fade * self.gain * p.exc.value(self.elapsed_s);
@@ -230,6 +229,14 @@ impl IdentRun {
     /// Scale the excitation to the room: `swing` is the amplitude of the rod's swing about
     /// the hold point now, `room` how far it may go (the nearer side), m.
     fn adapt(&mut self, swing: f64, room: f64, dt: f64) {
+        if !swing.is_finite() {
+            // a position or velocity that is not a number: nothing more is sent
+            self.gain = 0.0;
+            self.full_excursion_m = f64::INFINITY;
+            return;
+        }
+        // divided by the gain now, not the larger one the swing was driven at: the estimate
+        // errs large while the gain falls, so the cut overshoots (less signal, never less room)
         let full = swing / self.gain.max(GAIN_FLOOR);
         self.full_excursion_m = full.max(self.full_excursion_m * (1.0 - dt / RELEASE_S));
         let want = if self.full_excursion_m > 0.0 {
@@ -354,6 +361,20 @@ mod tests {
         let (end, far, least) = on_a_rod(0.6, 8.0e-3);
         assert_eq!(end, IdentStatus::Done, "{far}");
         assert!(far < 0.8 * 4.0e-3 && least < 0.9, "{far} {least}");
+    }
+
+    #[test]
+    fn a_velocity_that_is_not_a_number_stops_the_excitation() {
+        let p = params();
+        let mut r = IdentRun::armed(1);
+        for _ in 0..100 {
+            r.step(&p, 0.0, 0.0, 0.0025);
+        }
+        assert!(r.gain > 0.99);
+        let s = r.step(&p, 0.0, f64::NAN, 0.0025);
+        assert_eq!((r.gain, s.excitation), (0.0, 0.0));
+        r.step(&p, 0.0, 0.0, 0.0025);
+        assert_eq!(r.gain, 0.0);
     }
 
     #[test]

@@ -508,6 +508,7 @@ impl LinkState {
             v,
             phase: swim.argument(n),
             wave_size: swim.size(),
+            wave_steady: swim.steady(),
             ff,
             elapsed,
             dt,
