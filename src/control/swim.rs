@@ -85,6 +85,10 @@ impl SwimWave {
     /// The wave's size now: the sum of every link's joint amplitude as it ramps, rad (0 when
     /// nothing swims). What each link feels of the wave through the chain scales with it.
     pub fn size(&self) -> f64 {
+        if self.steady() {
+            // no blend to resolve: the amplitudes as configured, without the trigonometry
+            return (0..N_LINKS).map(|n| polar(&self.params, n).0).sum();
+        }
         (0..N_LINKS).map(|n| self.current(n).0).sum()
     }
 
@@ -175,6 +179,26 @@ mod tests {
         // link 4 peaks a quarter period after link 1
         assert!((s.angle(0, 0.25).0 - 5f64.to_radians()).abs() < 1e-12);
         assert!((s.angle(3, 0.5).0 - 30f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_size_is_the_amplitudes_steady_and_their_blend_while_ramping() {
+        let p = |amp: [f64; N_LINKS]| SwimParams {
+            freq_hz: 1.0,
+            amp_deg: amp,
+            phase_deg: [0.0, 45.0, 90.0, 135.0],
+        };
+        let mut w = SwimWave::new(p([4.0, 6.0, 8.0, 12.0]), 0.25);
+        assert!(w.steady());
+        assert!((w.size() - 30.0f64.to_radians()).abs() < 1e-12);
+        w.retarget(p([0.0; N_LINKS]));
+        assert!(!w.steady());
+        let blended: f64 = (0..N_LINKS).map(|n| w.current(n).0).sum();
+        assert_eq!(w.size(), blended);
+        for _ in 0..200 {
+            w.advance(0.0025);
+        }
+        assert!(w.steady() && w.size() == 0.0);
     }
 
     #[test]
