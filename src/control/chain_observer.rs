@@ -46,8 +46,9 @@ pub struct ChainObserverParams {
     g_inv: Matrix4<f64>,
     /// Each load's viscous drag, N s/m.
     b: Vector4<f64>,
-    /// Each link's effective mass's inverse, 1/kg (the load force's gain).
-    m_inv: Vector4<f64>,
+    /// The load forces' accelerations, 1/kg: each link's effective mass's inverse on the
+    /// diagonal (a force on link `n` alone), or `G` (external forces at the rods).
+    gd: Matrix4<f64>,
     chain: TailChain,
     ka: Vector4<f64>,
     crank: Vector4<f64>,
@@ -73,6 +74,28 @@ impl ChainObserverParams {
         qd: f64,
         t: f64,
     ) -> Option<Self> {
+        Self::build(plant, models, qd, t, Loads::OnEachLink)
+    }
+
+    /// The same observer with each `d_n` a force along rod `n` that reaches the chain as
+    /// the rods' forces do (through `G`): an estimate of the external forces at the rods
+    /// ([`super::contact`]).
+    pub fn external(
+        plant: &PlantParams,
+        models: &[LinkModel; N_LINKS],
+        qd: f64,
+        t: f64,
+    ) -> Option<Self> {
+        Self::build(plant, models, qd, t, Loads::AtTheRods)
+    }
+
+    fn build(
+        plant: &PlantParams,
+        models: &[LinkModel; N_LINKS],
+        qd: f64,
+        t: f64,
+        loads: Loads,
+    ) -> Option<Self> {
         let LoadParams::Chain { chain } = &plant.load else {
             return None;
         };
@@ -86,7 +109,11 @@ impl ChainObserverParams {
             * m0.try_inverse()?
             * Matrix4::from_diagonal(&crank);
         let g_inv = g.try_inverse()?;
-        let ac = continuous(&g, &b, &m_inv);
+        let gd = match loads {
+            Loads::OnEachLink => Matrix4::from_diagonal(&m_inv),
+            Loads::AtTheRods => g,
+        };
+        let ac = continuous(&g, &b, &gd);
         let mut aug = SMatrix::<f64, NA, NA>::zeros();
         aug.fixed_view_mut::<NZ, NZ>(0, 0).copy_from(&ac);
         aug.fixed_view_mut::<N_LINKS, N_LINKS>(N_LINKS, NZ)
@@ -107,7 +134,7 @@ impl ChainObserverParams {
             g,
             g_inv,
             b,
-            m_inv,
+            gd,
             chain: *chain,
             ka,
             crank,
@@ -169,7 +196,7 @@ impl ChainObserverParams {
         let v: Vector4<f64> = z.fixed_rows::<N_LINKS>(N_LINKS).into();
         let d: Vector4<f64> = z.fixed_rows::<N_LINKS>(2 * N_LINKS).into();
         let fa = if readable { f } else { st.fm_prev };
-        let acc = self.g * (fa - self.b.component_mul(&v) + st.df) + self.m_inv.component_mul(&d);
+        let acc = self.g * (fa - self.b.component_mul(&v) + st.df) + self.gd * d;
         let ok = acc.iter().chain(z.iter()).all(|a| a.is_finite());
         std::array::from_fn(|n| LoadEstimate {
             x: z[n],
@@ -207,15 +234,24 @@ impl ChainObserverParams {
     }
 }
 
-/// The continuous model: `x' = v`, `v' = G (F - B v) + d / m`, `d' = w`.
-fn continuous(g: &Matrix4<f64>, b: &Vector4<f64>, m_inv: &Vector4<f64>) -> SMatrix<f64, NZ, NZ> {
+/// How the load forces `d` reach the links.
+#[derive(Debug, Clone, Copy)]
+enum Loads {
+    /// Each on its own link, through its effective mass.
+    OnEachLink,
+    /// Along the rods, through the chain's `G`.
+    AtTheRods,
+}
+
+/// The continuous model: `x' = v`, `v' = G (F - B v) + Gd d`, `d' = w`.
+fn continuous(g: &Matrix4<f64>, b: &Vector4<f64>, gd: &Matrix4<f64>) -> SMatrix<f64, NZ, NZ> {
     let mut ac = SMatrix::<f64, NZ, NZ>::zeros();
     let gb = g * Matrix4::from_diagonal(b);
     for i in 0..N_LINKS {
         ac[(i, N_LINKS + i)] = 1.0;
-        ac[(N_LINKS + i, 2 * N_LINKS + i)] = m_inv[i];
         for j in 0..N_LINKS {
             ac[(N_LINKS + i, N_LINKS + j)] = -gb[(i, j)];
+            ac[(N_LINKS + i, 2 * N_LINKS + j)] = gd[(i, j)];
         }
     }
     ac

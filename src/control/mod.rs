@@ -7,6 +7,7 @@
 pub mod arc;
 pub mod chain_margin;
 pub mod chain_observer;
+pub mod contact;
 pub mod coupling;
 pub mod design;
 pub mod excitation;

@@ -4,6 +4,7 @@
 //! ([`PlantParams`]), mutable state ([`PlantState`]), and `step`. SI units throughout.
 
 pub mod chain;
+pub mod contact;
 pub mod hpu;
 pub mod orifice;
 pub mod plant;

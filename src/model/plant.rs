@@ -17,6 +17,7 @@ use nalgebra::{SVector, Vector4};
 use serde::{Deserialize, Serialize};
 
 use super::chain::TailChain;
+use super::contact::{ContactGeometry, Contacts};
 use super::hpu::{HpuParams, HpuState};
 use super::orifice::{self, OrificeLaw};
 use super::sensors::{Rng, SensorParams};
@@ -103,6 +104,9 @@ pub struct PlantParams {
     pub hpu: HpuParams,
     /// Sensors.
     pub sensors: SensorParams,
+    /// What the tail touches in this run (none on the presets).
+    #[serde(default, skip_serializing_if = "Contacts::is_empty")]
+    pub contacts: Contacts,
 }
 
 /// Plant state.
@@ -232,7 +236,38 @@ impl PlantParams {
             LoadParams::Chain { chain } => chain.validate().map_err(|e| e.within("load.chain"))?,
         }
         self.hpu.validate().map_err(|e| e.within("hpu"))?;
-        self.sensors.validate().map_err(|e| e.within("sensors"))
+        self.sensors.validate().map_err(|e| e.within("sensors"))?;
+        self.contacts.validate()
+    }
+
+    /// What the contacts need to know of the tail's geometry.
+    pub fn contact_geometry(&self) -> ContactGeometry {
+        let (length_m, chain) = match &self.load {
+            LoadParams::Chain { chain } => (chain.links.map(|l| l.length_m), true),
+            // an independent load has no lengths: the crank is the lever's scale
+            LoadParams::Independent { .. } => (self.links.map(|l| l.crank_m), false),
+        };
+        ContactGeometry {
+            length_m,
+            ka_rad_per_m: self.links.map(|l| l.ka_rad_per_m),
+            crank_m: self.links.map(|l| l.crank_m),
+            chain,
+        }
+    }
+
+    /// The normal force of each of [`Self::contacts`] now, N (the plant's truth).
+    pub fn contact_forces(&self, st: &PlantState) -> impl Iterator<Item = f64> + '_ {
+        let (theta, omega) = self.joints(&st.y);
+        self.contacts
+            .truth(&self.contact_geometry(), st.t, &theta, &omega)
+    }
+
+    #[inline]
+    fn joints(&self, y: &Y) -> (Vector4<f64>, Vector4<f64>) {
+        (
+            Vector4::from_fn(|n, _| self.links[n].ka_rad_per_m * y[NX * n]),
+            Vector4::from_fn(|n, _| self.links[n].ka_rad_per_m * y[NX * n + 1]),
+        )
     }
 
     /// Effective mass seen by piston `n` with every other joint held, tail straight
@@ -342,7 +377,7 @@ impl PlantParams {
     }
 
     /// Time derivative of the continuous state for commands `u` and supply `ps`.
-    fn deriv(&self, y: &Y, u: &[f64; N_LINKS], ps: f64) -> Y {
+    fn deriv(&self, y: &Y, u: &[f64; N_LINKS], ps: f64, t: f64) -> Y {
         let mut dy = Y::zeros();
         let mut force = Vector4::zeros();
         for n in 0..N_LINKS {
@@ -356,6 +391,12 @@ impl PlantParams {
             dy[NX * n + 3] = ds;
             dy[NX * n + 4] = dsv;
             force[n] = self.rod_force_y(y, n) - l.load_viscous_n_s_per_m * v;
+        }
+        if !self.contacts.is_empty() {
+            let (theta, omega) = self.joints(y);
+            force += self
+                .contacts
+                .forces(&self.contact_geometry(), t, &theta, &omega);
         }
         match &self.load {
             LoadParams::Independent { meff_kg } => {
@@ -397,13 +438,14 @@ impl PlantParams {
                 st.y[NX * n + 4] = 0.0;
             }
         }
-        for _ in 0..self.substeps {
+        for k in 0..self.substeps {
             let ps = self.hpu.supply(&st.hpu);
             let y = st.y;
-            let k1 = self.deriv(&y, u, ps);
-            let k2 = self.deriv(&(y + k1 * (h / 2.0)), u, ps);
-            let k3 = self.deriv(&(y + k2 * (h / 2.0)), u, ps);
-            let k4 = self.deriv(&(y + k3 * h), u, ps);
+            let t = st.t + h * f64::from(k);
+            let k1 = self.deriv(&y, u, ps, t);
+            let k2 = self.deriv(&(y + k1 * (h / 2.0)), u, ps, t + h / 2.0);
+            let k3 = self.deriv(&(y + k2 * (h / 2.0)), u, ps, t + h / 2.0);
+            let k4 = self.deriv(&(y + k3 * h), u, ps, t + h);
             st.y = y + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
             let drawn: f64 = (0..N_LINKS).map(|n| self.flow(&st.y, n, ps).abs()).sum();
             self.hpu.step(&mut st.hpu, drawn, h);

@@ -32,6 +32,7 @@ use std::path::Path;
 use thiserror::Error;
 
 use super::chain::TailChain;
+use super::contact::Contacts;
 use super::hpu::HpuParams;
 use super::orifice::OrificeLaw;
 use super::plant::{ActuatorParams, LoadParams, PlantParams};
@@ -176,6 +177,7 @@ pub fn thesis_matlab() -> PlantParams {
         },
         hpu: HpuParams::Constant { ps_pa: 8.27e6 },
         sensors: SensorParams::IDEAL,
+        contacts: Contacts::default(),
     }
 }
 
@@ -205,6 +207,7 @@ pub fn vcuuv() -> PlantParams {
         },
         hpu: vcuuv_hpu(),
         sensors: vcuuv_sensors(),
+        contacts: Contacts::default(),
     }
 }
 

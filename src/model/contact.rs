@@ -1,0 +1,361 @@
+//! What the tail can touch: obstacles in the way of a link and external force pulses, the
+//! plant's truth about contact (never sent to the daemon; the emulator logs it beside the
+//! frames).
+//!
+//! - An **obstacle** is a frictionless point fixed in the water: a diver's hand or chest, or a
+//!   wall. It sits where link `n`'s point at `lever_m` from its pivot is when that joint is at
+//!   `angle_deg` and every joint before it is straight, and it blocks that point's motion
+//!   beyond it, on the side the sign of `angle_deg` names. Penetrated by `delta` along its
+//!   normal at speed `delta'`, it pushes back with `k delta + c delta'` (never pulls). On the
+//!   chain its force reaches every joint up to `n` through the point's Jacobian
+//!   (`tau = J^T f`), so the links before it feel it too; on an independent load it acts on
+//!   link `n`'s joint alone.
+//! - A **pulse** is a force along link `n`'s rod, N (positive extends), on the load alone: what
+//!   a hand on the rod would do, and the detection goal's "force step at the rod".
+//!
+//! Each is present from `start_s` for `duration_s`. The plant adds their forces as
+//! piston-equivalent forces (`tau_j / d_j`) beside the rods'. Pure, no allocation in
+//! [`Contacts::forces`].
+
+use nalgebra::{Vector2, Vector4};
+use serde::{Deserialize, Serialize};
+
+use super::N_LINKS;
+use crate::validate::{in_range, non_negative, positive, InvalidParam};
+
+/// One thing in the tail's way.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Contact {
+    /// A point obstacle in the way of one link.
+    Obstacle {
+        /// Link 1-4.
+        link: usize,
+        /// The joint angle at which the link's point meets it, deg (its sign: the side).
+        angle_deg: f64,
+        /// Where on the link it touches, m from the link's pivot.
+        lever_m: f64,
+        /// Contact stiffness at that point, N/mm.
+        stiffness_n_per_mm: f64,
+        /// Contact damping at that point, N s/m.
+        damping_n_s_per_m: f64,
+        /// Present from, s.
+        start_s: f64,
+        /// For, s (`inf`: to the end).
+        duration_s: f64,
+    },
+    /// A force along one link's rod.
+    Pulse {
+        /// Link 1-4.
+        link: usize,
+        /// The force, N (positive extends the rod).
+        force_n: f64,
+        /// From, s.
+        start_s: f64,
+        /// For, s.
+        duration_s: f64,
+    },
+}
+
+/// The geometry the obstacles need: per link its length, `Ka` and crank.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactGeometry {
+    /// Pivot-to-pivot lengths, m (on an independent load only link `n`'s lever counts).
+    pub length_m: [f64; N_LINKS],
+    /// Joint angle per piston travel, rad/m.
+    pub ka_rad_per_m: [f64; N_LINKS],
+    /// Crank arms, m.
+    pub crank_m: [f64; N_LINKS],
+    /// Whether the links form a chain (the obstacle's force reaches the joints before it).
+    pub chain: bool,
+}
+
+/// The contacts of one run, validated.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Contacts(pub Vec<Contact>);
+
+impl Contact {
+    /// The link it acts on, 0-based.
+    pub fn link(&self) -> usize {
+        match *self {
+            Self::Obstacle { link, .. } | Self::Pulse { link, .. } => link.saturating_sub(1),
+        }
+    }
+
+    /// Whether it is present at time `t`.
+    pub fn present(&self, t: f64) -> bool {
+        let (start, dur) = match *self {
+            Self::Obstacle {
+                start_s,
+                duration_s,
+                ..
+            }
+            | Self::Pulse {
+                start_s,
+                duration_s,
+                ..
+            } => (start_s, duration_s),
+        };
+        t >= start && t < start + dur
+    }
+
+    /// Check every field; the error names it.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        let (link, start, dur) = match *self {
+            Self::Obstacle {
+                link,
+                angle_deg,
+                lever_m,
+                stiffness_n_per_mm,
+                damping_n_s_per_m,
+                start_s,
+                duration_s,
+            } => {
+                if !(angle_deg.is_finite() && angle_deg != 0.0 && angle_deg.abs() <= 60.0) {
+                    return Err(InvalidParam::new(
+                        "angle_deg",
+                        angle_deg,
+                        "within +-60 deg and not 0 (its sign says the side)",
+                    ));
+                }
+                positive("lever_m", lever_m, 2.0)?;
+                positive("stiffness_n_per_mm", stiffness_n_per_mm, 1.0e6)?;
+                non_negative("damping_n_s_per_m", damping_n_s_per_m, 1.0e6)?;
+                (link, start_s, duration_s)
+            }
+            Self::Pulse {
+                link,
+                force_n,
+                start_s,
+                duration_s,
+            } => {
+                in_range("force_n", force_n, -1.0e4, 1.0e4)?;
+                (link, start_s, duration_s)
+            }
+        };
+        if !(1..=N_LINKS).contains(&link) {
+            return Err(InvalidParam::new("link", link, "1 to 4"));
+        }
+        in_range("start_s", start, 0.0, 1.0e7)?;
+        if dur.is_nan() || dur <= 0.0 {
+            return Err(InvalidParam::new(
+                "duration_s",
+                dur,
+                "positive (inf: to the end)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Contacts {
+    /// Check each; the error names it (`contacts[1].lever_m`).
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        for (i, c) in self.0.iter().enumerate() {
+            c.validate()
+                .map_err(|e| e.within(&format!("contacts[{i}]")))?;
+        }
+        Ok(())
+    }
+
+    /// None.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// The piston-equivalent forces of every contact present at `t`, with the joints at
+    /// `theta` turning at `omega`, N (added to the rods' forces on the load).
+    #[inline]
+    pub fn forces(
+        &self,
+        g: &ContactGeometry,
+        t: f64,
+        theta: &Vector4<f64>,
+        omega: &Vector4<f64>,
+    ) -> Vector4<f64> {
+        let mut f = Vector4::zeros();
+        for c in self.0.iter().filter(|c| c.present(t)) {
+            let n = c.link();
+            match *c {
+                Contact::Pulse { force_n, .. } => f[n] += force_n,
+                Contact::Obstacle { .. } => {
+                    let (mag, jn) = obstacle(c, g, theta, omega);
+                    for (i, j) in jn.iter().enumerate() {
+                        // tau_i = f . J_i, with f = -mag * normal
+                        f[i] -= mag * j / g.crank_m[i];
+                    }
+                }
+            }
+        }
+        f
+    }
+
+    /// The normal force each contact puts on the tail now, N (a pulse: its force while it
+    /// lasts, else 0): the truth a log keeps.
+    pub fn truth(
+        &self,
+        g: &ContactGeometry,
+        t: f64,
+        theta: &Vector4<f64>,
+        omega: &Vector4<f64>,
+    ) -> impl Iterator<Item = f64> + '_ {
+        let (g, theta, omega) = (*g, *theta, *omega);
+        self.0.iter().map(move |c| match *c {
+            _ if !c.present(t) => 0.0,
+            Contact::Pulse { force_n, .. } => force_n,
+            Contact::Obstacle { .. } => obstacle(c, &g, &theta, &omega).0,
+        })
+    }
+}
+
+/// An obstacle's normal force (>= 0) and, per joint, its normal's projection on the contact
+/// point's Jacobian column (zero after its link, and before it on an independent load).
+#[inline]
+fn obstacle(
+    c: &Contact,
+    g: &ContactGeometry,
+    theta: &Vector4<f64>,
+    omega: &Vector4<f64>,
+) -> (f64, [f64; N_LINKS]) {
+    let Contact::Obstacle {
+        angle_deg,
+        lever_m,
+        stiffness_n_per_mm,
+        damping_n_s_per_m,
+        ..
+    } = *c
+    else {
+        return (0.0, [0.0; N_LINKS]);
+    };
+    let n = c.link();
+    let e = |p: f64| Vector2::new(p.cos(), p.sin());
+    let ep = |p: f64| Vector2::new(-p.sin(), p.cos());
+    let first = if g.chain { 0 } else { n };
+    let ac = angle_deg.to_radians();
+    let normal = ep(ac) * ac.signum();
+    // where the point meets the obstacle, relative to the first moving pivot
+    let upstream: f64 = (first..n).map(|j| g.length_m[j]).sum();
+    let meet = Vector2::new(upstream, 0.0) + e(ac) * lever_m;
+    let mut phi = 0.0;
+    let mut p = Vector2::zeros();
+    let mut cols = [Vector2::zeros(); N_LINKS];
+    let mut phis = [0.0; N_LINKS];
+    for j in first..=n {
+        phi += theta[j];
+        phis[j] = phi;
+        let l = if j == n { lever_m } else { g.length_m[j] };
+        p += e(phi) * l;
+    }
+    // column i: the sum over the links from i to n of their lever's perpendicular
+    for i in first..=n {
+        let mut col = ep(phis[n]) * lever_m;
+        for j in i..n {
+            col += ep(phis[j]) * g.length_m[j];
+        }
+        cols[i] = col;
+    }
+    let depth = (p - meet).dot(&normal);
+    let mut jn = [0.0; N_LINKS];
+    if depth <= 0.0 {
+        return (0.0, jn);
+    }
+    let mut rate = 0.0;
+    for i in first..=n {
+        jn[i] = cols[i].dot(&normal);
+        rate += jn[i] * omega[i];
+    }
+    let mag = (stiffness_n_per_mm * 1e3 * depth + damping_n_s_per_m * rate).max(0.0);
+    (mag, jn)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn geometry(chain: bool) -> ContactGeometry {
+        ContactGeometry {
+            length_m: [0.29, 0.28, 0.26, 0.39],
+            ka_rad_per_m: [17.6, 18.9, 33.8, 42.8],
+            crank_m: [0.058, 0.054, 0.030, 0.024],
+            chain,
+        }
+    }
+
+    fn wall(link: usize, angle_deg: f64) -> Contact {
+        Contact::Obstacle {
+            link,
+            angle_deg,
+            lever_m: 0.3,
+            stiffness_n_per_mm: 20.0,
+            damping_n_s_per_m: 0.0,
+            start_s: 0.0,
+            duration_s: f64::INFINITY,
+        }
+    }
+
+    #[test]
+    fn an_obstacle_pushes_back_only_once_the_link_passes_it() {
+        let c = Contacts(vec![wall(4, 10.0)]);
+        let g = geometry(true);
+        let z = Vector4::zeros();
+        let before = Vector4::new(0.0, 0.0, 0.0, 9.0_f64.to_radians());
+        assert_eq!(c.forces(&g, 1.0, &before, &z), Vector4::zeros());
+        let past = Vector4::new(0.0, 0.0, 0.0, 11.0_f64.to_radians());
+        let f = c.forces(&g, 1.0, &past, &z);
+        // 1 deg at 0.3 m is 5.2 mm: 105 N at the point, 0.3 m from joint 4
+        let mag: f64 = c.truth(&g, 1.0, &past, &z).sum();
+        assert!(
+            (mag - 20.0 * 300.0 * (1.0_f64.to_radians()).sin()).abs() < 1.0,
+            "{mag}"
+        );
+        let lever = 0.3 * 1.0_f64.to_radians().cos();
+        assert!((f[3] * g.crank_m[3] + mag * lever).abs() < 1e-9, "{f}");
+        // the joints before it carry it on longer levers
+        assert!(f[0] < 0.0 && f[1] < 0.0 && f[2] < 0.0);
+        assert!(f[2] * g.crank_m[2] < f[3] * g.crank_m[3]);
+    }
+
+    #[test]
+    fn the_other_side_and_an_independent_load() {
+        let g = geometry(false);
+        let c = Contacts(vec![wall(2, -5.0)]);
+        let z = Vector4::zeros();
+        let past = Vector4::new(0.3, -6.0_f64.to_radians(), 0.0, 0.0);
+        let f = c.forces(&g, 0.0, &past, &z);
+        assert!(f[1] > 0.0, "pushes back up: {f}");
+        assert_eq!((f[0], f[2], f[3]), (0.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn a_contact_is_there_only_for_its_time() {
+        let p = Contact::Pulse {
+            link: 3,
+            force_n: 50.0,
+            start_s: 2.0,
+            duration_s: 0.5,
+        };
+        let c = Contacts(vec![p]);
+        let g = geometry(true);
+        let z = Vector4::zeros();
+        assert_eq!(c.forces(&g, 1.9, &z, &z)[2], 0.0);
+        assert_eq!(c.forces(&g, 2.0, &z, &z)[2], 50.0);
+        assert_eq!(c.forces(&g, 2.5, &z, &z)[2], 0.0);
+    }
+
+    #[test]
+    fn bad_contacts_are_named() {
+        let mut bad = wall(5, 10.0);
+        let c = Contacts(vec![wall(1, 3.0), bad]);
+        assert_eq!(c.validate().unwrap_err().field, "contacts[1].link");
+        bad = wall(1, 0.0);
+        assert_eq!(bad.validate().unwrap_err().field, "angle_deg");
+        let p = Contact::Pulse {
+            link: 1,
+            force_n: 1.0,
+            start_s: 0.0,
+            duration_s: 0.0,
+        };
+        assert_eq!(p.validate().unwrap_err().field, "duration_s");
+    }
+}
