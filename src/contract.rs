@@ -415,7 +415,8 @@ impl BusCounts {
 /// (`valve_enable`, where a padding byte was): what replay needs (`finsim replay`); power and
 /// energy per link ([`PowerSample`]).
 /// 7: the identification experiment's gain from the rod's room (`IdentSample::gain`).
-pub const SCHEMA_VERSION: u32 = 7;
+/// 8: contact detection per link ([`ContactSample`]).
+pub const SCHEMA_VERSION: u32 = 8;
 
 /// `CycleState::wake_latency_ns` of a lock-step cycle: no schedule, no latency.
 pub const NO_SCHEDULE: u64 = u64::MAX;
@@ -536,6 +537,29 @@ pub struct IdentSample {
     pub gain: f64,
 }
 
+/// A link's contact detection in one cycle.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[repr(C)]
+pub struct ContactSample {
+    /// The external force estimated at the rod, N (0 while a reading is missing).
+    pub force_n: f64,
+    /// The threshold it is compared with, N (0 without detection).
+    pub threshold_n: f64,
+    /// 1 when the estimate is beyond the threshold this cycle.
+    pub beyond: u8,
+    /// 1 when a contact was found on this link this cycle.
+    pub found: u8,
+    /// 1 while the contact is latched (until a reset of the link).
+    pub latched: u8,
+    /// 1 when a contact could be declared (the readings whole long enough, every rod clear
+    /// of its end stops).
+    pub armed: u8,
+    /// Padding.
+    pub _pad: [u8; 4],
+}
+
 /// One link in one cycle.
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
@@ -582,6 +606,8 @@ pub struct LinkSample {
     pub ident: IdentSample,
     /// Power and energy.
     pub power: PowerSample,
+    /// Contact detection.
+    pub contact: ContactSample,
 }
 
 /// One control cycle: the payload of the `finforce/state` service (`src/ipc`).

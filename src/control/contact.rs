@@ -30,6 +30,11 @@ pub const CONTACT_QD: f64 = 1.0e4;
 /// Cycles of healthy readings before a contact can be declared: the observer's start from
 /// rest on the first readings has settled.
 pub const ARM_CYCLES: u32 = 400;
+/// A rod this close to its end stop is at it, m.
+pub const STOP_MARGIN_M: f64 = 0.3e-3;
+/// Cycles after every rod has left its end stops before a contact can be declared: a stop's
+/// impact is a force the load cell reads, too fast for one sample a period to follow.
+pub const STOP_HOLDOFF_CYCLES: u32 = 40;
 
 /// The detector's validated settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,6 +44,8 @@ pub struct ContactParams {
     pub threshold_n: [f64; N_LINKS],
     /// Consecutive cycles beyond it that declare the contact.
     pub cycles: u32,
+    /// Each rod's end stops, m from centre (`None`: no stops).
+    stroke_m: [Option<f64>; N_LINKS],
 }
 
 /// Its state.
@@ -49,6 +56,8 @@ pub struct ContactState {
     over: [u32; N_LINKS],
     /// Consecutive cycles with every reading.
     healthy: u32,
+    /// Cycles since a rod was last at an end stop.
+    off_stops: u32,
 }
 
 /// One cycle's estimate and finding.
@@ -58,6 +67,9 @@ pub struct ContactOut {
     pub force_n: [f64; N_LINKS],
     /// Links beyond their threshold this cycle.
     pub beyond: [bool; N_LINKS],
+    /// Whether a contact could be declared this cycle (the readings whole long enough, every
+    /// rod clear of its end stops).
+    pub armed: bool,
     /// The contact found this cycle, 0-based link: the last link beyond its threshold for
     /// the configured cycles and the furthest beyond it (as a share of it).
     pub found: Option<usize>,
@@ -79,12 +91,14 @@ impl ContactParams {
             observer,
             threshold_n,
             cycles: cycles.max(1),
+            stroke_m: plant.links.map(|l| l.stroke_m),
         })
     }
 
     /// One cycle: the four readings (`None` for a link whose frame failed), `gap` periods
     /// skipped since the last. A missing reading disarms the detector until the readings have
-    /// been whole for [`ARM_CYCLES`] again.
+    /// been whole for [`ARM_CYCLES`] again; a rod at its end stop holds it off until every rod
+    /// has been clear of them for [`STOP_HOLDOFF_CYCLES`].
     #[inline]
     pub fn step(
         &self,
@@ -100,9 +114,17 @@ impl ContactParams {
         let pos = reading.map(|r| r.map_or(0.0, |r| r.1));
         let est = self.observer.step(&mut st.obs, &force, &pos, gap);
         st.healthy = st.healthy.saturating_add(1);
-        let armed = st.healthy > ARM_CYCLES;
+        let at_stop = (0..N_LINKS)
+            .any(|n| self.stroke_m[n].is_some_and(|s| pos[n].abs() >= s - STOP_MARGIN_M));
+        st.off_stops = if at_stop {
+            0
+        } else {
+            st.off_stops.saturating_add(1)
+        };
+        let armed = st.healthy > ARM_CYCLES && st.off_stops > STOP_HOLDOFF_CYCLES;
         let mut out = ContactOut {
             force_n: est.map(|e| e.d),
+            armed,
             ..ContactOut::default()
         };
         for n in 0..N_LINKS {

@@ -31,8 +31,8 @@ use crate::can::bus::CanBus;
 use crate::can::codec::{self, alive_of, DaemonState, Heartbeat, Msg, Sync, ValveCmd};
 use crate::contract::LinkMode;
 use crate::contract::{
-    controller_code, ArcSample, CycleState, IdentSample, LinkSample, LinkSetpoint, NO_SCHEDULE,
-    SCHEMA_VERSION,
+    controller_code, ArcSample, ContactSample, CycleState, IdentSample, LinkSample, LinkSetpoint,
+    NO_SCHEDULE, SCHEMA_VERSION,
 };
 use crate::model::N_LINKS;
 
@@ -463,6 +463,15 @@ fn link_sample(d: &Daemon, input: &CycleInput, cmds: &Commands, n: usize) -> Lin
         },
         ident: ident_sample(d.tail.link(n), &p.links[n]),
         power: o.power,
+        contact: ContactSample {
+            force_n: cmds.contact.force_n[n],
+            threshold_n: p.contact.map_or(0.0, |c| c.threshold_n[n]),
+            beyond: u8::from(cmds.contact.beyond[n]),
+            found: u8::from(cmds.contact.found == Some(n)),
+            latched: u8::from(cmds.contact_latched[n]),
+            armed: u8::from(cmds.contact.armed),
+            _pad: [0; 4],
+        },
     }
 }
 

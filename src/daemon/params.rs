@@ -12,6 +12,7 @@ use super::config::Config;
 use super::fault::FaultParams;
 use super::link::{LinkParams, LinkStudy};
 use crate::contract::LinkMode;
+use crate::control::contact::ContactParams;
 use crate::control::coupling::CouplingParams;
 use crate::control::design::{hold_gains, link_model, nominal_estimates, position_gains};
 use crate::control::inverse::InverseDynamics;
@@ -44,6 +45,8 @@ pub struct Params {
     pub coupling: Option<CouplingParams>,
     /// The tail's inverse dynamics, for position mode's feedforward.
     pub inverse: InverseDynamics,
+    /// Contact detection (`None` on a load without a chain).
+    pub contact: Option<ContactParams>,
     /// Which configuration this is: 0 at start, then one more per applied reload or
     /// accepted command (published in every state, returned in command replies).
     pub generation: u64,
@@ -139,6 +142,7 @@ impl Params {
                 .coupling_feedforward
                 .then(|| CouplingParams::for_plant(plant, dt)),
             inverse: InverseDynamics::new(plant),
+            contact: ContactParams::new(plant, cfg.contact.threshold_n, cfg.contact.cycles, dt),
             generation: 0,
         })
     }

@@ -17,11 +17,16 @@ use super::params::Params;
 use crate::contract::FaultCode;
 
 /// The sources whose doc comments describe the keys: (table, struct, file text).
-const SECTIONS: [(&str, &str, &str); 8] = [
+const SECTIONS: [(&str, &str, &str); 9] = [
     ("", "Config", include_str!("config/mod.rs")),
     ("rt", "RtConfig", include_str!("config/mod.rs")),
     ("safety", "SafetyConfig", include_str!("config/mod.rs")),
     ("faults", "FaultConfig", include_str!("config/mod.rs")),
+    (
+        "contact",
+        "ContactConfig",
+        include_str!("config/contact.rs"),
+    ),
     ("swim", "SwimParams", include_str!("../control/swim.rs")),
     ("link", "LinkConfig", include_str!("config/mod.rs")),
     (
@@ -379,7 +384,7 @@ fn section(s: &mut String, v: &Value, table: &str, name: &str, src: &str) {
         if table.is_empty()
             && matches!(
                 f.name.as_str(),
-                "rt" | "safety" | "faults" | "swim" | "link"
+                "rt" | "safety" | "faults" | "contact" | "swim" | "link"
             )
         {
             continue;

@@ -18,6 +18,7 @@ use super::inputs::CycleInput;
 use super::link::{Feedforward, LinkInput, LinkOut, LinkState, BLEND_S};
 use super::params::Params;
 use crate::contract::LinkMode;
+use crate::control::contact::{ContactOut, ContactState};
 use crate::control::coupling::{CouplingOut, CouplingState};
 use crate::control::inverse::LinkMotion;
 use crate::control::swim::SwimWave;
@@ -43,6 +44,9 @@ pub struct TailController {
     non_finite: [bool; N_LINKS],
     /// The running swim wave (bumpless across changes).
     swim: SwimWave,
+    contact: ContactState,
+    /// Per link: a contact was found and no reset has cleared it since.
+    contact_latched: [bool; N_LINKS],
 }
 
 /// What one period's control decided.
@@ -56,6 +60,10 @@ pub struct Commands {
     pub enable: [bool; N_LINKS],
     /// Every link's inputs were healthy.
     pub healthy: bool,
+    /// Contact detection's estimate and finding this cycle.
+    pub contact: ContactOut,
+    /// Per link: in contact (latched until a reset of the link).
+    pub contact_latched: [bool; N_LINKS],
 }
 
 impl TailController {
@@ -74,6 +82,8 @@ impl TailController {
             ever_healthy: false,
             enabled: [false; N_LINKS],
             non_finite: [false; N_LINKS],
+            contact: ContactState::default(),
+            contact_latched: [false; N_LINKS],
         }
     }
 
@@ -149,6 +159,7 @@ impl TailController {
         if let Some(pa) = input.supply_pa {
             self.supply_pa = pa;
         }
+        let contact = self.detect_contact(input);
         let f_couple = self.coupling_forces(input);
         let p = &*self.params;
         let ff = position_feedforward(p, &self.links, &self.swim, self.coupling.acc());
@@ -183,7 +194,27 @@ impl TailController {
             outs,
             enable,
             healthy,
+            contact,
+            contact_latched: self.contact_latched,
         }
+    }
+
+    /// Each link's external force and whether it is in contact; a reset of a link clears its
+    /// latch (a contact still there is found again).
+    fn detect_contact(&mut self, input: &CycleInput) -> ContactOut {
+        for n in 0..N_LINKS {
+            if input.req.reset & (1 << n) != 0 {
+                self.contact_latched[n] = false;
+            }
+        }
+        let Some(c) = &self.params.contact else {
+            return ContactOut::default();
+        };
+        let out = c.step(&mut self.contact, &input.sensor, input.gap);
+        if let Some(n) = out.found {
+            self.contact_latched[n] = true;
+        }
+        out
     }
 
     /// The force the neighbours' accelerations put on each link (zero without the coupling

@@ -269,9 +269,141 @@ fn obstacle(
     (mag, jn)
 }
 
+/// The form `--contact` takes, for error messages.
+pub const SPEC_FORM: &str =
+    "obstacle:link=N,angle=DEG,lever=M,stiffness=N_PER_MM[,damping=N_S_PER_M][,at=S][,for=S] \
+     or pulse:link=N,force=N[,at=S][,for=S]";
+
+impl std::str::FromStr for Contact {
+    type Err = InvalidParam;
+
+    /// `obstacle:link=4,angle=10,lever=0.39,stiffness=20,damping=50,at=2,for=1` or
+    /// `pulse:link=4,force=50,at=3,for=0.5` (`at` 0 and `for` inf unless given); validated.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let (kind, rest) = s
+            .split_once(':')
+            .ok_or_else(|| InvalidParam::new("contact", s, SPEC_FORM))?;
+        let mut keys: Vec<(&str, f64)> = Vec::new();
+        for kv in rest.split(',').filter(|kv| !kv.trim().is_empty()) {
+            let (k, v) = kv
+                .split_once('=')
+                .ok_or_else(|| InvalidParam::new("contact", kv, "key=value"))?;
+            let (k, v) = (k.trim(), v.trim());
+            let x: f64 = v.parse().map_err(|_| InvalidParam::new(k, v, "a number"))?;
+            if keys.iter().any(|(seen, _)| *seen == k) {
+                return Err(InvalidParam::new(k, v, "given once"));
+            }
+            keys.push((k, x));
+        }
+        let allowed: &[&str] = match kind.trim() {
+            "obstacle" => &[
+                "link",
+                "angle",
+                "lever",
+                "stiffness",
+                "damping",
+                "at",
+                "for",
+            ],
+            "pulse" => &["link", "force", "at", "for"],
+            other => return Err(InvalidParam::new("contact", other, "obstacle or pulse")),
+        };
+        if let Some((k, _)) = keys.iter().find(|(k, _)| !allowed.contains(k)) {
+            return Err(InvalidParam::new(
+                *k,
+                kind,
+                format!("one of {}", allowed.join(", ")),
+            ));
+        }
+        let get = |k: &str| keys.iter().find(|(key, _)| *key == k).map(|(_, v)| *v);
+        let need = |k: &str| get(k).ok_or_else(|| InvalidParam::new(k, "missing", SPEC_FORM));
+        let link_f = need("link")?;
+        if link_f.fract() != 0.0 || !(1.0..=4.0).contains(&link_f) {
+            return Err(InvalidParam::new("link", link_f, "1 to 4"));
+        }
+        let link = link_f as usize;
+        let start_s = get("at").unwrap_or(0.0);
+        let duration_s = get("for").unwrap_or(f64::INFINITY);
+        let c = if kind.trim() == "obstacle" {
+            Self::Obstacle {
+                link,
+                angle_deg: need("angle")?,
+                lever_m: need("lever")?,
+                stiffness_n_per_mm: need("stiffness")?,
+                damping_n_s_per_m: get("damping").unwrap_or(0.0),
+                start_s,
+                duration_s,
+            }
+        } else {
+            Self::Pulse {
+                link,
+                force_n: need("force")?,
+                start_s,
+                duration_s,
+            }
+        };
+        c.validate()?;
+        Ok(c)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn a_spec_is_read_and_its_errors_name_the_key() {
+        let c: Contact = "pulse:link=4,force=50,at=3,for=0.5".parse().unwrap();
+        assert_eq!(
+            c,
+            Contact::Pulse {
+                link: 4,
+                force_n: 50.0,
+                start_s: 3.0,
+                duration_s: 0.5
+            }
+        );
+        let o: Contact = "obstacle:link=2,angle=-8,lever=0.2,stiffness=20"
+            .parse()
+            .unwrap();
+        assert!(matches!(o, Contact::Obstacle { duration_s, .. } if duration_s.is_infinite()));
+        for (spec, field) in [
+            ("pulse:link=5,force=1", "link"),
+            ("pulse:link=2.5,force=1", "link"),
+            ("pulse:link=2", "force"),
+            ("pulse:link=2,force=x", "force"),
+            ("pulse:link=2,force=1,force=2", "force"),
+            ("pulse:link=2,force=1,angle=3", "angle"),
+            ("wall:link=2", "contact"),
+            ("link=2", "contact"),
+            (
+                "obstacle:link=1,angle=0,lever=0.2,stiffness=20",
+                "angle_deg",
+            ),
+            (
+                "obstacle:link=1,angle=5,lever=0.2,stiffness=-1",
+                "stiffness_n_per_mm",
+            ),
+            ("pulse:link=1,force=1,for=0", "duration_s"),
+        ] {
+            let e = spec.parse::<Contact>().unwrap_err();
+            assert_eq!(e.field, field, "{spec}: {e}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn any_spec_is_read_or_refused_without_a_panic(s in "\\PC{0,60}") {
+            let _ = s.parse::<Contact>();
+        }
+
+        #[test]
+        fn a_pulse_round_trips(link in 1usize..=4, f in -1e4f64..1e4, at in 0.0f64..100.0) {
+            let c: Contact = format!("pulse:link={link},force={f},at={at},for=1").parse().unwrap();
+            prop_assert_eq!(c, Contact::Pulse { link, force_n: f, start_s: at, duration_s: 1.0 });
+        }
+    }
 
     fn geometry(chain: bool) -> ContactGeometry {
         ContactGeometry {

@@ -3,6 +3,7 @@
 
 pub mod closed_loop;
 pub mod config_run;
+pub mod contact_run;
 pub mod fit;
 pub mod ident_run;
 pub mod log_replay;

@@ -7,6 +7,7 @@
 //! an identification experiment offline and `finsim fit` fits a link's hydraulics from its log.
 
 mod can;
+mod contact;
 mod fit_input;
 mod ident;
 mod margins;
@@ -97,6 +98,9 @@ enum Cmd {
     /// and each link's gain margin; with --chirp, a chirp on each link in turn (and each
     /// swimming link's wave alone) and how long the others take to settle after it.
     Margins(Box<margins::MarginsArgs>),
+    /// Run a finforced configuration against its plant with contacts in the tail's way and
+    /// say when and where its contact detection found each, and every false alarm.
+    Contact(Box<contact::ContactArgs>),
     /// Run an identification experiment offline (the daemon's loop against the emulator
     /// in-process, lock-step) and log it as finlog does.
     Ident(Box<ident::IdentArgs>),
@@ -802,6 +806,7 @@ fn main() -> ExitCode {
         Cmd::Scenarios { json } => scenarios(json),
         Cmd::Ident(a) => ident::ident(&a),
         Cmd::Margins(a) => margins::margins(&a),
+        Cmd::Contact(a) => contact::contact(&a),
         Cmd::Fit(a) => ident::fit(&a),
         Cmd::Replay(a) => match replay::replay(&a) {
             Ok(true) => Ok(()),

@@ -16,6 +16,7 @@ use crate::control::swim::SwimParams;
 use crate::control::waveform::{ForceWave, WaveShape};
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
+pub use contact::ContactConfig;
 
 use crate::contract::LinkMode;
 
@@ -196,6 +197,9 @@ pub struct Config {
     /// neighbours' accelerations put on it ([`crate::control::coupling`]).
     #[serde(default = "d_true")]
     pub coupling_feedforward: bool,
+    /// When a link is in contact with something.
+    #[serde(default)]
+    pub contact: ContactConfig,
     /// The four links, tail-root first.
     pub link: Vec<LinkConfig>,
 }
@@ -438,6 +442,7 @@ impl Config {
         self.check_safety()?;
         self.check_faults()?;
         self.swim.validate().map_err(|e| e.within("swim"))?;
+        self.contact.validate()?;
         if self.link.len() != N_LINKS {
             return Err(InvalidParam::new(
                 "link",
@@ -703,5 +708,6 @@ impl LinkConfig {
     }
 }
 
+mod contact;
 #[cfg(test)]
 mod tests;
