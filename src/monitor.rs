@@ -139,6 +139,22 @@ impl Monitor {
                 self.event(k, what);
             }
         }
+        for n in 0..N_LINKS {
+            let (a, b) = (&prev.links[n].contact, &s.links[n].contact);
+            if a.latched != b.latched {
+                let what = if b.latched == 1 {
+                    format!(
+                        "link {}: CONTACT ({:.0} N at the rod, threshold {:.0} N)",
+                        n + 1,
+                        b.force_n,
+                        b.threshold_n
+                    )
+                } else {
+                    format!("link {}: contact cleared", n + 1)
+                };
+                self.event(k, what);
+            }
+        }
         if prev.estop != s.estop {
             let what = if s.estop == 1 {
                 "E-STOP latched"
@@ -214,7 +230,12 @@ mod tests {
         s.estop = 1;
         s.generation = 2;
         m.push(&s);
-        m.push(&sample(6));
+        let mut s = sample(6);
+        s.links[3].contact.latched = 1;
+        s.links[3].contact.force_n = 80.0;
+        s.links[3].contact.threshold_n = 30.0;
+        m.push(&s);
+        m.push(&sample(7));
         m.push(&sample(0));
         let ev: Vec<&String> = m.events().collect();
         let has = |w: &str| ev.iter().any(|e| e.contains(w));
@@ -223,6 +244,11 @@ mod tests {
         assert!(has("configuration generation 2") && has("link 2: fault cleared"));
         assert!(
             has("e-stop cleared") && has("finforced restarted"),
+            "{ev:?}"
+        );
+        assert!(
+            has("link 4: CONTACT (80 N at the rod, threshold 30 N)")
+                && has("link 4: contact cleared"),
             "{ev:?}"
         );
         assert_eq!(m.missed, 3);

@@ -97,7 +97,31 @@ pub fn to_text(s: &CycleState) -> String {
             setpoint_text(l, s.swim_freq_hz)
         ));
     }
+    out.push_str(&contact_text(s));
     out
+}
+
+/// The contact line: which links are in contact, or each link's estimate against its
+/// threshold.
+pub fn contact_text(s: &CycleState) -> String {
+    let latched: Vec<String> = (0..s.links.len())
+        .filter(|&n| s.links[n].contact.latched == 1)
+        .map(|n| (n + 1).to_string())
+        .collect();
+    let est = s
+        .links
+        .iter()
+        .map(|l| format!("{:.0}/{:.0}", l.contact.force_n, l.contact.threshold_n))
+        .collect::<Vec<_>>()
+        .join("  ");
+    if latched.is_empty() {
+        format!("contact: none (estimate/threshold N at each rod: {est})\n")
+    } else {
+        format!(
+            "contact: LATCHED on link {} (estimate/threshold N: {est}); `finctl reset` resumes\n",
+            latched.join(", ")
+        )
+    }
 }
 
 #[cfg(test)]
@@ -132,5 +156,17 @@ mod tests {
             to_text(&s)
         );
         assert_eq!(to_json(&s)["links"][1]["ident"]["status_name"], "running");
+        assert!(to_text(&s).contains("contact: none"), "{}", to_text(&s));
+        s.links[3].contact.latched = 1;
+        s.links[3].contact.force_n = 81.0;
+        s.links[3].contact.threshold_n = 30.0;
+        assert!(
+            to_text(&s).contains(
+                "contact: LATCHED on link 4 (estimate/threshold N: 0/0  0/0  0/0  81/30)"
+            ),
+            "{}",
+            to_text(&s)
+        );
+        assert_eq!(to_json(&s)["links"][3]["contact"]["latched"], 1);
     }
 }

@@ -20,7 +20,7 @@ _cfg = tomllib.loads(pathlib.Path(EXAMPLE).read_text())
 FORCE_LIMIT_N = [2000.0, 2000.0, 450.0, 2000.0]
 
 
-def config(name, freq=1.0, scale=None):
+def config(name, freq=1.0, scale=None, reflex=None):
     """The example configuration with every link in position mode on its wave (link 3, whose
     amplitude is 0 there, holds its centre) at swim frequency `freq`, estimates scaled by (Be, Kt)."""
     path = pathlib.Path(TMP, f"{name}.toml")
@@ -30,6 +30,8 @@ def config(name, freq=1.0, scale=None):
         if line.strip().startswith("freq_hz") and "[swim]" in "\n".join(out[-12:]):
             line = f"freq_hz = {freq!r}"
         out.append(line)
+        if reflex and line.strip() == "[contact]":
+            out.append(f'reflex = ["{reflex}", "{reflex}", "{reflex}", "{reflex}"]')
     for n in range(4):
         out += ["[[link]]", 'mode = "position"', "position_hz = 3.0", f"force_limit_n = {FORCE_LIMIT_N[n]!r}"]
         if scale:
@@ -88,8 +90,8 @@ lines = ["# Contact: what the tail feels", "",
          "enters it, so a wrong bulk modulus or valve gain does not move it. A contact is declared when a link's "
          "estimate stands beyond its threshold (`[contact] threshold_n`, N at the rod) for `cycles` consecutive "
          "cycles (default 1), on the link furthest beyond its threshold; nothing is declared in the first second "
-         "of whole readings or within 0.1 s of a rod at its end stop (a stop's impact is too fast for one sample "
-         "a period).", ""]
+         "of whole readings, or within 0.1 s of a rod at its end stop (a stop's impact is too fast for one "
+         "sample a period) or of a skipped period.", ""]
 
 # 1. false alarms
 hour = {}
@@ -155,17 +157,83 @@ lines += ["",
           "there needs a quieter position sensor (or an accelerometer on the link), not a faster filter, whose "
           "noise would then cross the threshold while the tail swims.", ""]
 
-# 3. a hand on the fin
-hand = "obstacle:link=4,angle=12,lever=0.39,stiffness=20,damping=50,at=8,for=2"
-r = contact(cfg1, "--contact", hand, "--duration", 12)
-f = r["findings"][0]
-lines += ["## A hand on the fin", "",
-          f"`finsim contact --config CFG --contact {hand}`: a 20 N/mm obstacle at the fin's lever (0.39 m "
-          "from link 4's pivot) where the fin reaches at 12 deg of link 4 with the links before it straight, "
-          "from 8 s for 2 s; the tail swims the example's 1 Hz wave into it.", "",
-          "| touched at | found, cycles after the first sample that touched | found on | peak contact force (no reflex) |", "|---|---|---|---|",
-          f"| {f['touched_s']:.3f} s | " + (f"{f['delay_cycles']}" if f["delay_cycles"] is not None else "not found")
-          + f" | {f['found_link'] or '-'} | {f['peak_force_n']:.0f} N |", "",
-          "The reflex that would give way on it is not built yet, so the peak is the position loop's push.", ""]
+# 3. the reflex
+LEVER_M = [0.29, 0.28, 0.26, 0.39]     # each link's length (Table 2.3): the obstacle at its end
+CRANK_M = [l["crank_m"] for l in _plant["links"]]
+ANGLE_DEG = [3.0, 5.0, -2.0, 10.0]     # inside each link's swing (amplitudes 4 / 6 / 0 / 12 deg)
+cfg_report = config("swim-1hz-report", 1.0, reflex="report")
+thr_rod = contact(cfg1, "--duration", "0.01")["thresholds_n"]
+
+
+def obstacle(link, k):
+    return (f"obstacle:link={link},angle={ANGLE_DEG[link - 1]:g},lever={LEVER_M[link - 1]:g},"
+            f"stiffness={k:g},damping=50,at=8,for=2")
+
+
+rows = []
+for link in range(1, 5):
+    for k, what in [(20, "hand, 20 N/mm"), (1000, "wall, 1000 N/mm")]:
+        spec = obstacle(link, k)
+        a = contact(cfg_report, "--contact", spec, "--duration", 12)["findings"][0]
+        b = contact(cfg1, "--contact", spec, "--duration", 12)["findings"][0]
+        at_point = thr_rod[link - 1] * CRANK_M[link - 1] / LEVER_M[link - 1]
+        rows.append((link, what, spec, a, b, at_point))
+lines += ["## The reflex: giving way", "",
+          "Each row is an obstacle at the end of a link, inside its swing (`--contact obstacle:link=N,angle=A,"
+          f"lever=L,stiffness=K,damping=50,at=8,for=2`, angles {' / '.join(f'{a:g}' for a in ANGLE_DEG)} deg), the "
+          "tail swimming into it at 1 Hz for 2 s: without a reflex (`[contact] reflex = \"report\"`: position mode "
+          "pushes on) and with the default (`give`: the link becomes a 2 kN/m spring around where it is, its force "
+          "within its threshold, the others hold where they are). The force is the obstacle's on the tail at its "
+          f"point (truth): the largest, the largest from {100} ms after the first touch, and its impulse. The goal "
+          "is a peak within 1.5 times the threshold; the threshold is a force at the rod, so the column gives it "
+          "at the obstacle's point (times crank over lever).", "",
+          "| link | obstacle | found on, cycles | peak N: no reflex / give | from 0.1 s: no reflex / give | "
+          "impulse N s: no reflex / give | 1.5 x threshold at the point, N | met |",
+          "|---|---|---|---|---|---|---|---|"]
+for link, what, spec, a, b, at_point in rows:
+    found = f"{b['found_link']}, {b['delay_cycles']}" if b["delay_cycles"] is not None else "not found"
+    met = "yes" if b["peak_force_n"] <= 1.5 * at_point else f"no, {b['peak_force_n'] / (1.5 * at_point):.0f} x"
+    lines.append(f"| {link} | {what} | {found} | {a['peak_force_n']:.0f} / {b['peak_force_n']:.0f} | "
+                 f"{a['peak_late_n']:.0f} / {b['peak_late_n']:.0f} | {a['impulse_n_s']:.2f} / {b['impulse_n_s']:.2f} | "
+                 f"{1.5 * at_point:.1f} | {met} |")
+lines += ["",
+          "**Why the peak is the impact's.** The largest force comes in the first cycles of the touch, when the "
+          "link's momentum meets the obstacle: it is `v sqrt(k m)` for the point's speed `v` and the link's mass "
+          "`m` seen at the point, whatever the valve does, because the oil column and the link's inertia take "
+          "longer than the touch to react. The reflex acts on what follows: the push after the impact and its "
+          "impulse. A peak within 1.5 times the threshold needs the tail slower near people, or softer than position "
+          "mode before the touch (a spring on the wave), not a faster reflex.", ""]
+
+# 4. one contact, plotted
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import csv as _csv
+csv_path = pathlib.Path(TMP, "hand.csv")
+contact(cfg1, "--contact", obstacle(4, 20), "--duration", 10, "--csv", str(csv_path))
+rows_t = [r for r in _csv.DictReader(open(csv_path)) if 7.8 <= float(r["t_s"]) <= 9.2]
+t = [float(r["t_s"]) for r in rows_t]
+fig, ax = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+ax[0].plot(t, [float(r["contact_n"]) for r in rows_t], label="obstacle's force at the fin (truth)")
+ax[0].set_ylabel("N")
+ax[0].legend(loc="upper right")
+ax[1].plot(t, [float(r["estimate_n_4"]) for r in rows_t], label="link 4 estimate at the rod")
+for sign in (1, -1):
+    ax[1].axhline(sign * thr_rod[3], color="r", ls="--", lw=0.8)
+ax[1].plot(t, [30 * float(r["latched_4"]) for r in rows_t], color="k", lw=0.8, label="latched (x30)")
+ax[1].set_ylabel("N")
+ax[1].legend(loc="upper right")
+ax[2].plot(t, [float(r["u_4"]) for r in rows_t], label="link 4 valve command")
+ax[2].set_ylabel("fraction")
+ax[2].set_xlabel("t, s")
+ax[2].legend(loc="upper right")
+fig.tight_layout()
+img = pathlib.Path(OUT).parent / "img" / "contact-hand.png"
+img.parent.mkdir(exist_ok=True)
+fig.savefig(img, dpi=90)
+lines += ["## One contact", "",
+          f"The link 4 hand of the table above with the reflex (`finsim contact --contact {obstacle(4, 20)} --csv "
+          "FILE`): the obstacle's force, link 4's estimate against its threshold (dashed) and the latch, and its "
+          "valve command.", "", "![a hand on the fin](img/contact-hand.png)", ""]
 
 pathlib.Path(OUT).write_text("\n".join(lines) + "\n")

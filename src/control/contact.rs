@@ -32,9 +32,10 @@ pub const CONTACT_QD: f64 = 1.0e4;
 pub const ARM_CYCLES: u32 = 400;
 /// A rod this close to its end stop is at it, m.
 pub const STOP_MARGIN_M: f64 = 0.3e-3;
-/// Cycles after every rod has left its end stops before a contact can be declared: a stop's
-/// impact is a force the load cell reads, too fast for one sample a period to follow.
-pub const STOP_HOLDOFF_CYCLES: u32 = 40;
+/// Cycles after a rod was last at its end stop, or periods were skipped, before a contact can
+/// be declared: a stop's impact is a force the load cell reads, too fast for one sample a
+/// period to follow, and skipped periods leave the observer predicting without readings.
+pub const HOLDOFF_CYCLES: u32 = 40;
 
 /// The detector's validated settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,8 +57,8 @@ pub struct ContactState {
     over: [u32; N_LINKS],
     /// Consecutive cycles with every reading.
     healthy: u32,
-    /// Cycles since a rod was last at an end stop.
-    off_stops: u32,
+    /// Cycles since a rod was last at an end stop or periods were skipped.
+    quiet: u32,
 }
 
 /// One cycle's estimate and finding.
@@ -97,8 +98,8 @@ impl ContactParams {
 
     /// One cycle: the four readings (`None` for a link whose frame failed), `gap` periods
     /// skipped since the last. A missing reading disarms the detector until the readings have
-    /// been whole for [`ARM_CYCLES`] again; a rod at its end stop holds it off until every rod
-    /// has been clear of them for [`STOP_HOLDOFF_CYCLES`].
+    /// been whole for [`ARM_CYCLES`] again; a rod at its end stop, or a skipped period, holds it
+    /// off for [`HOLDOFF_CYCLES`].
     #[inline]
     pub fn step(
         &self,
@@ -116,12 +117,12 @@ impl ContactParams {
         st.healthy = st.healthy.saturating_add(1);
         let at_stop = (0..N_LINKS)
             .any(|n| self.stroke_m[n].is_some_and(|s| pos[n].abs() >= s - STOP_MARGIN_M));
-        st.off_stops = if at_stop {
+        st.quiet = if at_stop || gap > 0 {
             0
         } else {
-            st.off_stops.saturating_add(1)
+            st.quiet.saturating_add(1)
         };
-        let armed = st.healthy > ARM_CYCLES && st.off_stops > STOP_HOLDOFF_CYCLES;
+        let armed = st.healthy > ARM_CYCLES && st.quiet > HOLDOFF_CYCLES;
         let mut out = ContactOut {
             force_n: est.map(|e| e.d),
             armed,

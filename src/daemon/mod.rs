@@ -14,6 +14,7 @@ pub mod link;
 pub mod margins;
 pub mod params;
 pub mod reference;
+pub mod reflex;
 pub mod rt;
 pub mod tail;
 pub mod timing;

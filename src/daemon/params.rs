@@ -8,9 +8,10 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-use super::config::Config;
+use super::config::{Config, LinkConfig};
 use super::fault::FaultParams;
 use super::link::{LinkParams, LinkStudy};
+use super::reflex::{self, ReflexLinks};
 use crate::contract::LinkMode;
 use crate::control::contact::ContactParams;
 use crate::control::coupling::CouplingParams;
@@ -47,6 +48,8 @@ pub struct Params {
     pub inverse: InverseDynamics,
     /// Contact detection (`None` on a load without a chain).
     pub contact: Option<ContactParams>,
+    /// Per link, its contact reflexes.
+    pub reflex: [ReflexLinks; N_LINKS],
     /// Which configuration this is: 0 at start, then one more per applied reload or
     /// accepted command (published in every state, returned in command replies).
     pub generation: u64,
@@ -102,6 +105,7 @@ impl Params {
     ) -> Result<Self, BuildError> {
         let dt = cfg.period_s();
         let mut links = Vec::with_capacity(N_LINKS);
+        let mut reflexes = Vec::with_capacity(N_LINKS);
         let mut area = [0.0; N_LINKS];
         for (n, l) in cfg.link.iter().enumerate() {
             let given = l.estimates;
@@ -111,17 +115,25 @@ impl Params {
             let model =
                 given.map_or_else(|| link_model(plant, n), |e| e.model(link_model(plant, n)));
             area[n] = est.area_m2;
-            let p = LinkParams::build(
-                l,
-                &cfg.safety,
-                &est,
-                &model,
-                [position_gains(plant, n), hold_gains(plant, n)],
-                plant.links[n].ka_rad_per_m,
-                dt,
-                &study[n],
-            )
-            .map_err(|e| e.within_link(n))?;
+            let build = |c: &LinkConfig| {
+                LinkParams::build(
+                    c,
+                    &cfg.safety,
+                    &est,
+                    &model,
+                    [position_gains(plant, n), hold_gains(plant, n)],
+                    plant.links[n].ka_rad_per_m,
+                    dt,
+                    &study[n],
+                )
+            };
+            let p = build(l).map_err(|e| e.within_link(n))?;
+            let [give, hold] = reflex::configs(&cfg.contact, &cfg.safety, l, n);
+            reflexes.push(ReflexLinks {
+                give: build(&give).map_err(|e| e.within("contact: give").within_link(n))?,
+                hold: build(&hold).map_err(|e| e.within("contact: hold").within_link(n))?,
+                neutral: reflex::neutral(&p),
+            });
             links.push(p);
         }
         Ok(Self {
@@ -143,6 +155,9 @@ impl Params {
                 .then(|| CouplingParams::for_plant(plant, dt)),
             inverse: InverseDynamics::new(plant),
             contact: ContactParams::new(plant, cfg.contact.threshold_n, cfg.contact.cycles, dt),
+            reflex: reflexes
+                .try_into()
+                .map_err(|_| InvalidParam::new("link", cfg.link.len(), "four links"))?,
             generation: 0,
         })
     }

@@ -15,7 +15,7 @@
 
 use super::fault::Supervisor;
 use super::inputs::CycleInput;
-use super::link::{Feedforward, LinkInput, LinkOut, LinkState, BLEND_S};
+use super::link::{Feedforward, LinkInput, LinkOut, LinkParams, LinkState, BLEND_S};
 use super::params::Params;
 use crate::contract::LinkMode;
 use crate::control::contact::{ContactOut, ContactState};
@@ -47,6 +47,24 @@ pub struct TailController {
     contact: ContactState,
     /// Per link: a contact was found and no reset has cleared it since.
     contact_latched: [bool; N_LINKS],
+    /// Per link: the reflex's parameters in place of the configured ones, while a contact is
+    /// latched.
+    acting: [Option<LinkParams>; N_LINKS],
+    /// Consecutive cycles with every estimate within its threshold, while latched.
+    clear_cycles: u64,
+    /// Per link: what it does about a latched contact.
+    role: [Role; N_LINKS],
+}
+
+/// What a link does about a latched contact.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    /// Its configured parameters (no contact, or others swim on).
+    Configured,
+    /// What the links not in contact do.
+    Beside,
+    /// Its own reflex.
+    Reflex,
 }
 
 /// What one period's control decided.
@@ -84,6 +102,9 @@ impl TailController {
             non_finite: [false; N_LINKS],
             contact: ContactState::default(),
             contact_latched: [false; N_LINKS],
+            acting: [None; N_LINKS],
+            clear_cycles: 0,
+            role: [Role::Configured; N_LINKS],
         }
     }
 
@@ -105,6 +126,17 @@ impl TailController {
     /// Link `n`'s controller state.
     pub fn link(&self, n: usize) -> &LinkState {
         &self.links[n]
+    }
+
+    /// Link `n`'s reflex parameters while it acts on a latched contact (`None`: its
+    /// configured ones).
+    pub fn acting(&self, n: usize) -> Option<&LinkParams> {
+        self.acting[n].as_ref()
+    }
+
+    /// Per link: in contact, latched until a reset of the link.
+    pub fn contact_latched(&self) -> [bool; N_LINKS] {
+        self.contact_latched
     }
 
     /// The swim wave as it runs (bumpless across changes).
@@ -137,7 +169,10 @@ impl TailController {
     /// Swap in new parameters between two cycles, bumplessly; returns the old ones.
     pub fn apply(&mut self, new: Box<Params>) -> Box<Params> {
         for n in 0..N_LINKS {
-            self.links[n].retune(&new.links[n], new.generation);
+            // a link acting on a contact stays on its reflex until the contact is cleared
+            if self.acting[n].is_none() {
+                self.links[n].retune(&new.links[n], new.generation);
+            }
         }
         self.swim.retarget(new.swim);
         self.sup.set_params(new.faults);
@@ -177,7 +212,8 @@ impl TailController {
                 gap: input.gap,
                 ff: ff[n],
             };
-            outs[n] = self.links[n].step(&p.links[n], &self.swim, n, li, p.dt);
+            let lp = self.acting[n].as_ref().unwrap_or(&p.links[n]);
+            outs[n] = self.links[n].step(lp, &self.swim, n, li, p.dt);
             let mode = self.links[n].mode();
             let force_mode = matches!(mode, LinkMode::Force | LinkMode::Spring);
             self.tracking[n] = outs[n].flags.tracking && force_mode && allowed;
@@ -211,10 +247,58 @@ impl TailController {
             return ContactOut::default();
         };
         let out = c.step(&mut self.contact, &input.sensor, input.gap);
+        let clear = out.armed && !out.beyond.iter().any(|b| *b);
+        self.clear_cycles = if clear { self.clear_cycles + 1 } else { 0 };
+        let after = self.params.config.contact.clear_after_s;
+        if after > 0.0 && self.clear_cycles as f64 * self.params.dt >= after {
+            self.contact_latched = [false; N_LINKS];
+        }
         if let Some(n) = out.found {
             self.contact_latched[n] = true;
         }
+        if self.contact_latched.iter().any(|l| *l) {
+            self.react(&out, input);
+        } else {
+            self.resume();
+        }
         out
+    }
+
+    /// While a contact is latched: the link found in contact, and every link whose estimate
+    /// passes its threshold, takes its reflex; every other link not yet acting takes what the
+    /// others do; each around where its rod is now. A force on one link shows on its
+    /// neighbours' estimates too before the observer has placed it, so each link that feels
+    /// one gives way, not only the one it was placed on.
+    fn react(&mut self, out: &ContactOut, input: &CycleInput) {
+        let c = &self.params.config.contact;
+        for m in 0..N_LINKS {
+            let x = input.sensor[m].map_or(self.links[m].last_meas().1, |r| r.1);
+            let r = &self.params.reflex[m];
+            let feels = out.beyond[m] || out.found == Some(m);
+            let next = match self.role[m] {
+                Role::Reflex => continue,
+                // a link configured off stays off: a reflex never energises a valve
+                _ if self.params.links[m].mode == LinkMode::Off => (Role::Reflex, None),
+                _ if feels => (Role::Reflex, r.acting(c.reflex[m], x)),
+                Role::Configured => (Role::Beside, r.beside(c.others, x)),
+                Role::Beside => continue,
+            };
+            self.role[m] = next.0;
+            if let Some(p) = next.1 {
+                self.links[m].retune(&p, self.params.generation);
+                self.acting[m] = Some(p);
+            }
+        }
+    }
+
+    /// No contact is latched: every link acting on one returns to its configured parameters.
+    fn resume(&mut self) {
+        self.role = [Role::Configured; N_LINKS];
+        for n in 0..N_LINKS {
+            if self.acting[n].take().is_some() {
+                self.links[n].retune(&self.params.links[n], self.params.generation);
+            }
+        }
     }
 
     /// The force the neighbours' accelerations put on each link (zero without the coupling
@@ -284,6 +368,112 @@ fn position_feedforward(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::daemon::config::Config;
+    use crate::model::contact::{Contact, Contacts};
+    use crate::model::presets;
+    use crate::model::sensors::Rng;
+
+    /// The example's wave with every link in position mode over `arc`.
+    fn all_position() -> Config {
+        let mut cfg = Config::example();
+        for l in &mut cfg.link {
+            l.mode = LinkMode::Position;
+            l.position_hz = 3.0;
+        }
+        cfg
+    }
+
+    /// 200 N on link 4's rod from 3 s for 0.3 s.
+    fn push() -> Contact {
+        Contact::Pulse {
+            link: 4,
+            force_n: 200.0,
+            start_s: 3.0,
+            duration_s: 0.3,
+        }
+    }
+
+    /// Run `tail` on the vcuuv plant with `contacts` from `from` to `to` cycles, a reset of
+    /// every link at cycle `reset`; the largest valve step of any link.
+    fn run(tail: &mut TailController, contacts: &[Contact], cycles: u64, reset: u64) -> f64 {
+        let mut plant = presets::vcuuv();
+        plant.contacts = Contacts(contacts.to_vec());
+        let mut st = plant.initial_state();
+        let mut rng = Rng::new(5);
+        let (dt, mut last, mut step) = (tail.params().dt, [0.0; N_LINKS], 0.0f64);
+        for k in 0..cycles {
+            let mut input = CycleInput::measured(&plant.measure(&st, &mut rng));
+            if k == reset {
+                input.req.reset = 0x0F;
+            }
+            let u = tail.step(&input).outs.map(|o| o.u);
+            if k > 0 {
+                step = (0..N_LINKS).fold(step, |a, n| a.max((u[n] - last[n]).abs()));
+            }
+            last = u;
+            plant.step(&mut st, &u, dt);
+        }
+        step
+    }
+
+    #[test]
+    fn a_contact_makes_its_link_give_and_the_others_hold_until_a_reset() {
+        let cfg = all_position();
+        let mut tail = TailController::new(Box::new(Params::build(&cfg).unwrap()));
+        let push = push();
+        let slew = cfg.safety.slew_per_s * tail.params().dt;
+        let step = run(&mut tail, &[push], 1600, u64::MAX);
+        assert_eq!(tail.contact_latched(), [false, false, false, true]);
+        let give = tail.acting(3).expect("link 4 gives");
+        assert_eq!(give.mode, LinkMode::Spring);
+        assert_eq!(give.spring.ks_n_per_m, cfg.contact.give_ks_n_per_m[3]);
+        for n in 0..3 {
+            // each holds, or gives where the force showed on it too
+            let ks = tail.acting(n).expect("the others act").spring.ks_n_per_m;
+            let allowed = [cfg.safety.ks_max_n_per_m, cfg.contact.give_ks_n_per_m[n]];
+            assert!(allowed.contains(&ks), "link {}: {ks}", n + 1);
+            assert_eq!(tail.link(n).mode(), LinkMode::Spring);
+        }
+        // no step in any valve command beyond the gate's slew
+        assert!(step <= slew + 1e-12, "{step} > {slew}");
+        // a reset resumes the wave
+        let mut tail2 = TailController::new(Box::new(Params::build(&cfg).unwrap()));
+        run(&mut tail2, &[push], 2000, 1600);
+        assert_eq!(tail2.contact_latched(), [false; N_LINKS]);
+        assert!((0..N_LINKS)
+            .all(|n| tail2.acting(n).is_none() && tail2.link(n).mode() == LinkMode::Position));
+    }
+
+    #[test]
+    fn a_link_configured_off_stays_off_through_a_contact() {
+        let mut cfg = all_position();
+        cfg.link[0].mode = LinkMode::Off;
+        let mut tail = TailController::new(Box::new(Params::build(&cfg).unwrap()));
+        let push = push();
+        run(&mut tail, &[push], 1400, u64::MAX);
+        assert!(tail.contact_latched()[3]);
+        assert!(tail.acting(0).is_none());
+        assert_eq!(tail.link(0).mode(), LinkMode::Off);
+        assert!(tail.acting(1).is_some() && tail.acting(3).is_some());
+    }
+
+    #[test]
+    fn a_report_reflex_changes_nothing_and_a_clear_contact_resumes_by_itself() {
+        let mut cfg = all_position();
+        cfg.contact.reflex = [crate::daemon::config::Reflex::Report; N_LINKS];
+        cfg.contact.others = crate::daemon::config::Others::Swim;
+        let mut tail = TailController::new(Box::new(Params::build(&cfg).unwrap()));
+        let push = push();
+        run(&mut tail, &[push], 1400, u64::MAX);
+        assert!(tail.contact_latched()[3]);
+        assert!((0..N_LINKS).all(|n| tail.acting(n).is_none()));
+        let mut cfg = all_position();
+        cfg.contact.clear_after_s = 0.5;
+        let mut tail = TailController::new(Box::new(Params::build(&cfg).unwrap()));
+        run(&mut tail, &[push], 1800, u64::MAX);
+        assert_eq!(tail.contact_latched(), [false; N_LINKS]);
+        assert!((0..N_LINKS).all(|n| tail.acting(n).is_none()));
+    }
 
     #[test]
     fn a_measured_input_is_a_healthy_cycle_of_the_readings() {

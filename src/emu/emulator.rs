@@ -11,6 +11,8 @@
 //! lock-step) puts every spool to neutral, flagged in `VALVE_STATUS` until valid commands
 //! resume. Pure: no I/O, no clock; the emulator's time is an input.
 
+use std::io::Write as _;
+
 use super::injection::{FaultKind, FaultSpec, Target};
 use crate::can::codec::{
     self, alive_of, check_alive, Hpu, Msg, Sensor, SensorStatus, Sync, ValveCmd, ValveStatus,
@@ -107,6 +109,12 @@ pub struct EmuStats {
     pub diverged: bool,
     /// Real-time mode: wall time the plant could not keep up with and skipped, s.
     pub lost_s: f64,
+    /// Periods in which a contact pushed on the tail (the plant's truth).
+    pub contact_periods: u64,
+    /// The largest normal force of any contact, N.
+    pub contact_peak_n: f64,
+    /// Rows the contact log could not take (it stops at the first).
+    pub contact_log_errors: u64,
 }
 
 /// One frame to send, possibly late.
@@ -128,8 +136,17 @@ struct FaultState {
     stuck: Option<Msg>,
 }
 
+/// A contact log's sink.
+struct ContactLog(Box<dyn std::io::Write + Send>);
+
+impl std::fmt::Debug for ContactLog {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ContactLog")
+    }
+}
+
 /// The emulated vehicle.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Emulator {
     plant: PlantParams,
     st: PlantState,
@@ -148,6 +165,8 @@ pub struct Emulator {
     started: bool,
     cycle_alive: Option<u8>,
     stats: EmuStats,
+    /// Where each period's contact forces go (CSV), when asked for.
+    contact_log: Option<ContactLog>,
 }
 
 impl Emulator {
@@ -172,6 +191,7 @@ impl Emulator {
             started: false,
             cycle_alive: None,
             stats: EmuStats::default(),
+            contact_log: None,
         }
     }
 
@@ -316,10 +336,44 @@ impl Emulator {
         self.stats.watchdog_trips += 1;
     }
 
+    /// Write every period's contact forces (the plant's truth, never sent on the bus) to
+    /// `w` as CSV: `t_s` and one column per contact, N. A write that fails stops the log and
+    /// is counted in [`EmuStats::contact_log_errors`].
+    pub fn log_contacts_to(&mut self, mut w: Box<dyn std::io::Write + Send>) {
+        let cols: Vec<String> = (0..self.plant.contacts.0.len())
+            .map(|i| format!(",contact{i}_n"))
+            .collect();
+        match writeln!(w, "t_s{}", cols.concat()) {
+            Ok(()) => self.contact_log = Some(ContactLog(w)),
+            Err(_) => self.stats.contact_log_errors += 1,
+        }
+    }
+
+    fn log_contacts(&mut self) {
+        if self.plant.contacts.is_empty() {
+            return;
+        }
+        let forces: Vec<f64> = self.plant.contact_forces(&self.st).collect();
+        let peak = forces.iter().fold(0.0f64, |a, f| a.max(f.abs()));
+        self.stats.contact_peak_n = self.stats.contact_peak_n.max(peak);
+        self.stats.contact_periods += u64::from(peak > 0.0);
+        if let Some(ContactLog(w)) = &mut self.contact_log {
+            let row: String = forces.iter().map(|f| format!(",{f:.3}")).collect();
+            if writeln!(w, "{:.4}{row}", self.t)
+                .and_then(|()| w.flush())
+                .is_err()
+            {
+                self.stats.contact_log_errors += 1;
+                self.contact_log = None;
+            }
+        }
+    }
+
     fn step_plant(&mut self, dt: f64) {
         let u = self.applied();
         let rep = self.plant.step(&mut self.st, &u, dt);
         self.t += dt;
+        self.log_contacts();
         if rep.end_stop.iter().any(|&h| h) {
             self.stats.end_stop_periods += 1;
         }

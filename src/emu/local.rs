@@ -11,7 +11,7 @@ use crate::can::bus::{BusError, CanBus, RxEvent};
 use crate::can::Frame;
 
 /// The emulator as a bus.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct LocalBus {
     emu: Emulator,
     rx: VecDeque<Frame>,

@@ -13,7 +13,9 @@
 //! - A **pulse** is a force along link `n`'s rod, N (positive extends), on the load alone: what
 //!   a hand on the rod would do, and the detection goal's "force step at the rod".
 //!
-//! Each is present from `start_s` for `duration_s`. The plant adds their forces as
+//! Each is present from `start_s` for `duration_s`. An obstacle placed where the tail already
+//! is cannot be inside it: it takes hold only once its point is clear of it (a hand put in
+//! the fin's way meets the fin when the fin comes back). The plant adds their forces as
 //! piston-equivalent forces (`tau_j / d_j`) beside the rods'. Pure, no allocation in
 //! [`Contacts::forces`].
 
@@ -150,8 +152,18 @@ impl Contact {
 }
 
 impl Contacts {
+    /// The most contacts a run takes.
+    pub const MAX: usize = 64;
+
     /// Check each; the error names it (`contacts[1].lever_m`).
     pub fn validate(&self) -> Result<(), InvalidParam> {
+        if self.0.len() > Self::MAX {
+            return Err(InvalidParam::new(
+                "contacts",
+                self.0.len(),
+                format!("at most {} contacts", Self::MAX),
+            ));
+        }
         for (i, c) in self.0.iter().enumerate() {
             c.validate()
                 .map_err(|e| e.within(&format!("contacts[{i}]")))?;
@@ -164,18 +176,43 @@ impl Contacts {
         self.0.is_empty()
     }
 
-    /// The piston-equivalent forces of every contact present at `t`, with the joints at
-    /// `theta` turning at `omega`, N (added to the rods' forces on the load).
+    /// Which obstacles hold at `t` (bit `i` for contact `i`), from those that held before
+    /// (`engaged`): one present takes hold once its point is clear of it; one gone lets go.
+    /// Pulses always hold while present.
+    #[inline]
+    pub fn engage(&self, g: &ContactGeometry, t: f64, theta: &Vector4<f64>, engaged: u64) -> u64 {
+        let still = Vector4::zeros();
+        let mut out = 0u64;
+        for (i, c) in self.0.iter().enumerate().take(Self::MAX) {
+            let held = engaged & (1 << i) != 0;
+            let holds = c.present(t)
+                && (held
+                    || matches!(c, Contact::Pulse { .. })
+                    || depth(c, g, theta, &still).0 <= 0.0);
+            out |= u64::from(holds) << i;
+        }
+        out
+    }
+
+    /// The piston-equivalent forces of every contact that holds (`engaged`, from
+    /// [`Self::engage`]) and is present at `t`, with the joints at `theta` turning at `omega`,
+    /// N (added to the rods' forces on the load).
     #[inline]
     pub fn forces(
         &self,
         g: &ContactGeometry,
         t: f64,
-        theta: &Vector4<f64>,
-        omega: &Vector4<f64>,
+        (theta, omega): (&Vector4<f64>, &Vector4<f64>),
+        engaged: u64,
     ) -> Vector4<f64> {
         let mut f = Vector4::zeros();
-        for c in self.0.iter().filter(|c| c.present(t)) {
+        let holds = |i: usize| i < Self::MAX && engaged & (1 << i) != 0;
+        for (_, c) in self
+            .0
+            .iter()
+            .enumerate()
+            .filter(|(i, c)| holds(*i) && c.present(t))
+        {
             let n = c.link();
             match *c {
                 Contact::Pulse { force_n, .. } => f[n] += force_n,
@@ -197,13 +234,14 @@ impl Contacts {
         &self,
         g: &ContactGeometry,
         t: f64,
-        theta: &Vector4<f64>,
-        omega: &Vector4<f64>,
+        (theta, omega): (&Vector4<f64>, &Vector4<f64>),
+        engaged: u64,
     ) -> impl Iterator<Item = f64> + '_ {
         let (g, theta, omega) = (*g, *theta, *omega);
-        self.0.iter().map(move |c| match *c {
+        self.0.iter().enumerate().map(move |(i, c)| match *c {
             _ if !c.present(t) => 0.0,
             Contact::Pulse { force_n, .. } => force_n,
+            _ if i >= Self::MAX || engaged & (1 << i) == 0 => 0.0,
             Contact::Obstacle { .. } => obstacle(c, &g, &theta, &omega).0,
         })
     }
@@ -219,14 +257,36 @@ fn obstacle(
     omega: &Vector4<f64>,
 ) -> (f64, [f64; N_LINKS]) {
     let Contact::Obstacle {
-        angle_deg,
-        lever_m,
         stiffness_n_per_mm,
         damping_n_s_per_m,
         ..
     } = *c
     else {
         return (0.0, [0.0; N_LINKS]);
+    };
+    let (d, jn) = depth(c, g, theta, omega);
+    if d <= 0.0 {
+        return (0.0, [0.0; N_LINKS]);
+    }
+    let rate: f64 = (0..N_LINKS).map(|i| jn[i] * omega[i]).sum();
+    let mag = (stiffness_n_per_mm * 1e3 * d + damping_n_s_per_m * rate).max(0.0);
+    (mag, jn)
+}
+
+/// How far an obstacle's point is past it, m (negative: clear of it), and per joint its
+/// normal's projection on the point's Jacobian column.
+#[inline]
+fn depth(
+    c: &Contact,
+    g: &ContactGeometry,
+    theta: &Vector4<f64>,
+    _omega: &Vector4<f64>,
+) -> (f64, [f64; N_LINKS]) {
+    let Contact::Obstacle {
+        angle_deg, lever_m, ..
+    } = *c
+    else {
+        return (f64::NEG_INFINITY, [0.0; N_LINKS]);
     };
     let n = c.link();
     let e = |p: f64| Vector2::new(p.cos(), p.sin());
@@ -255,18 +315,11 @@ fn obstacle(
         }
         cols[i] = col;
     }
-    let depth = (p - meet).dot(&normal);
     let mut jn = [0.0; N_LINKS];
-    if depth <= 0.0 {
-        return (0.0, jn);
-    }
-    let mut rate = 0.0;
     for i in first..=n {
         jn[i] = cols[i].dot(&normal);
-        rate += jn[i] * omega[i];
     }
-    let mag = (stiffness_n_per_mm * 1e3 * depth + damping_n_s_per_m * rate).max(0.0);
-    (mag, jn)
+    ((p - meet).dot(&normal), jn)
 }
 
 /// The form `--contact` takes, for error messages.
@@ -432,11 +485,11 @@ mod tests {
         let g = geometry(true);
         let z = Vector4::zeros();
         let before = Vector4::new(0.0, 0.0, 0.0, 9.0_f64.to_radians());
-        assert_eq!(c.forces(&g, 1.0, &before, &z), Vector4::zeros());
+        assert_eq!(c.forces(&g, 1.0, (&before, &z), u64::MAX), Vector4::zeros());
         let past = Vector4::new(0.0, 0.0, 0.0, 11.0_f64.to_radians());
-        let f = c.forces(&g, 1.0, &past, &z);
+        let f = c.forces(&g, 1.0, (&past, &z), u64::MAX);
         // 1 deg at 0.3 m is 5.2 mm: 105 N at the point, 0.3 m from joint 4
-        let mag: f64 = c.truth(&g, 1.0, &past, &z).sum();
+        let mag: f64 = c.truth(&g, 1.0, (&past, &z), u64::MAX).sum();
         assert!(
             (mag - 20.0 * 300.0 * (1.0_f64.to_radians()).sin()).abs() < 1.0,
             "{mag}"
@@ -449,12 +502,28 @@ mod tests {
     }
 
     #[test]
+    fn an_obstacle_placed_inside_the_tail_takes_hold_once_the_tail_is_clear_of_it() {
+        let c = Contacts(vec![wall(4, 10.0)]);
+        let g = geometry(true);
+        let past = Vector4::new(0.0, 0.0, 0.0, 11.0_f64.to_radians());
+        let clear = Vector4::new(0.0, 0.0, 0.0, 9.0_f64.to_radians());
+        assert_eq!(c.engage(&g, 1.0, &past, 0), 0);
+        let held = c.engage(&g, 1.0, &clear, 0);
+        assert_eq!(held, 1);
+        assert_eq!(
+            c.engage(&g, 1.0, &past, held),
+            1,
+            "it holds on once it held"
+        );
+    }
+
+    #[test]
     fn the_other_side_and_an_independent_load() {
         let g = geometry(false);
         let c = Contacts(vec![wall(2, -5.0)]);
         let z = Vector4::zeros();
         let past = Vector4::new(0.3, -6.0_f64.to_radians(), 0.0, 0.0);
-        let f = c.forces(&g, 0.0, &past, &z);
+        let f = c.forces(&g, 0.0, (&past, &z), u64::MAX);
         assert!(f[1] > 0.0, "pushes back up: {f}");
         assert_eq!((f[0], f[2], f[3]), (0.0, 0.0, 0.0));
     }
@@ -470,9 +539,9 @@ mod tests {
         let c = Contacts(vec![p]);
         let g = geometry(true);
         let z = Vector4::zeros();
-        assert_eq!(c.forces(&g, 1.9, &z, &z)[2], 0.0);
-        assert_eq!(c.forces(&g, 2.0, &z, &z)[2], 50.0);
-        assert_eq!(c.forces(&g, 2.5, &z, &z)[2], 0.0);
+        assert_eq!(c.forces(&g, 1.9, (&z, &z), u64::MAX)[2], 0.0);
+        assert_eq!(c.forces(&g, 2.0, (&z, &z), u64::MAX)[2], 50.0);
+        assert_eq!(c.forces(&g, 2.5, (&z, &z), u64::MAX)[2], 0.0);
     }
 
     #[test]

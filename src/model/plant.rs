@@ -117,6 +117,8 @@ pub struct PlantState {
     pub hpu: HpuState,
     /// Simulated time, s.
     pub t: f64,
+    /// Which contacts hold (bit `i` for contact `i`, [`Contacts::engage`]).
+    pub engaged: u64,
 }
 
 /// What one call of [`PlantParams::step`] observed.
@@ -259,7 +261,7 @@ impl PlantParams {
     pub fn contact_forces(&self, st: &PlantState) -> impl Iterator<Item = f64> + '_ {
         let (theta, omega) = self.joints(&st.y);
         self.contacts
-            .truth(&self.contact_geometry(), st.t, &theta, &omega)
+            .truth(&self.contact_geometry(), st.t, (&theta, &omega), st.engaged)
     }
 
     #[inline]
@@ -306,6 +308,7 @@ impl PlantParams {
             y: Y::zeros(),
             hpu: self.hpu.initial(),
             t: 0.0,
+            engaged: 0,
         }
     }
 
@@ -377,7 +380,7 @@ impl PlantParams {
     }
 
     /// Time derivative of the continuous state for commands `u` and supply `ps`.
-    fn deriv(&self, y: &Y, u: &[f64; N_LINKS], ps: f64, t: f64) -> Y {
+    fn deriv(&self, y: &Y, u: &[f64; N_LINKS], ps: f64, (t, engaged): (f64, u64)) -> Y {
         let mut dy = Y::zeros();
         let mut force = Vector4::zeros();
         for n in 0..N_LINKS {
@@ -396,7 +399,7 @@ impl PlantParams {
             let (theta, omega) = self.joints(y);
             force += self
                 .contacts
-                .forces(&self.contact_geometry(), t, &theta, &omega);
+                .forces(&self.contact_geometry(), t, (&theta, &omega), engaged);
         }
         match &self.load {
             LoadParams::Independent { meff_kg } => {
@@ -442,10 +445,17 @@ impl PlantParams {
             let ps = self.hpu.supply(&st.hpu);
             let y = st.y;
             let t = st.t + h * f64::from(k);
-            let k1 = self.deriv(&y, u, ps, t);
-            let k2 = self.deriv(&(y + k1 * (h / 2.0)), u, ps, t + h / 2.0);
-            let k3 = self.deriv(&(y + k2 * (h / 2.0)), u, ps, t + h / 2.0);
-            let k4 = self.deriv(&(y + k3 * h), u, ps, t + h);
+            if !self.contacts.is_empty() {
+                let (theta, _) = self.joints(&y);
+                st.engaged = self
+                    .contacts
+                    .engage(&self.contact_geometry(), t, &theta, st.engaged);
+            }
+            let e = st.engaged;
+            let k1 = self.deriv(&y, u, ps, (t, e));
+            let k2 = self.deriv(&(y + k1 * (h / 2.0)), u, ps, (t + h / 2.0, e));
+            let k3 = self.deriv(&(y + k2 * (h / 2.0)), u, ps, (t + h / 2.0, e));
+            let k4 = self.deriv(&(y + k3 * h), u, ps, (t + h, e));
             st.y = y + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
             let drawn: f64 = (0..N_LINKS).map(|n| self.flow(&st.y, n, ps).abs()).sum();
             self.hpu.step(&mut st.hpu, drawn, h);

@@ -46,7 +46,16 @@ pub struct Finding {
     pub peak_force_n: f64,
     /// When it first touched (an obstacle meets the tail only when the tail reaches it), s.
     pub touched_s: Option<f64>,
+    /// Its largest normal force from [`LATE_S`] after the first touch on, N: what the tail
+    /// pushes with once it has had time to react, beside the impact's.
+    pub peak_late_n: f64,
+    /// Its impulse, the integral of its normal force over the run, N s.
+    pub impulse_n_s: f64,
 }
+
+/// How long after the first touch [`Finding::peak_late_n`] starts, s: the impact is over and
+/// the hydraulics have had time to act on a finding.
+pub const LATE_S: f64 = 0.1;
 
 /// One link's estimate over the run.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -75,6 +84,26 @@ pub struct ContactRun {
     pub unarmed_cycles: u64,
     /// No divergence.
     pub stable: bool,
+    /// Every cycle, when asked for.
+    #[serde(skip)]
+    pub trace: Vec<TraceRow>,
+}
+
+/// One cycle of a traced run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceRow {
+    /// Time, s.
+    pub t: f64,
+    /// The contacts' normal forces summed (truth), N.
+    pub contact_n: f64,
+    /// Per link: the estimate at the rod, N.
+    pub estimate_n: [f64; N_LINKS],
+    /// Per link: the true rod position, m.
+    pub x_m: [f64; N_LINKS],
+    /// Per link: the valve command.
+    pub u: [f64; N_LINKS],
+    /// Per link: in contact (latched).
+    pub latched: [bool; N_LINKS],
 }
 
 fn build(cfg: &Config) -> Result<Params, SimError> {
@@ -92,6 +121,7 @@ pub fn run_contacts(
     duration_s: f64,
     seed: u64,
     script: &[(f64, Action)],
+    trace: bool,
 ) -> Result<ContactRun, SimError> {
     plant.validate()?;
     let params = build(cfg)?;
@@ -111,6 +141,7 @@ pub fn run_contacts(
     let mut touched = vec![0u64; findings.len()];
     let mut last_touch: Option<u64> = None;
     let mut unarmed = 0;
+    let mut rows = Vec::new();
     let (mut sum2, mut quiet) = ([0.0; N_LINKS], 0u64);
     let mut links = [LinkNoise::default(); N_LINKS];
     let steps = (duration_s / dt).round() as u64;
@@ -131,6 +162,10 @@ pub fn run_contacts(
             let c = &plant.contacts.0[i];
             if truth[i] != 0.0 {
                 f.peak_force_n = f.peak_force_n.max(truth[i].abs());
+                f.impulse_n_s += truth[i].abs() * dt;
+                if f.touched_s.is_some_and(|t0| t - t0 >= LATE_S) {
+                    f.peak_late_n = f.peak_late_n.max(truth[i].abs());
+                }
                 if f.touched_s.is_none() {
                     f.touched_s = Some(t);
                     touched[i] = k;
@@ -156,6 +191,16 @@ pub fn run_contacts(
             }
         }
         let u = std::array::from_fn(|n| cmds.outs[n].u);
+        if trace {
+            rows.push(TraceRow {
+                t,
+                contact_n: truth.iter().map(|f| f.abs()).sum(),
+                estimate_n: cmds.contact.force_n,
+                x_m: std::array::from_fn(|n| st.x(n)),
+                u,
+                latched: cmds.contact_latched,
+            });
+        }
         if plant.step(&mut st, &u, dt).diverged {
             stable = false;
             break;
@@ -171,6 +216,7 @@ pub fn run_contacts(
         cycles: steps,
         unarmed_cycles: unarmed,
         stable,
+        trace: rows,
     })
 }
 
@@ -185,6 +231,8 @@ fn finding_of(c: &Contact) -> Finding {
         found_link: None,
         peak_force_n: 0.0,
         touched_s: None,
+        peak_late_n: 0.0,
+        impulse_n_s: 0.0,
     }
 }
 
@@ -225,7 +273,7 @@ mod tests {
             start_s: 3.0,
             duration_s: 0.5,
         }]);
-        let r = run_contacts(&cfg, &plant, 5.0, 1, &[]).unwrap();
+        let r = run_contacts(&cfg, &plant, 5.0, 1, &[], false).unwrap();
         assert!(r.stable);
         let f = r.findings[0];
         assert_eq!(f.found_link, Some(4), "{f:?}");
@@ -240,7 +288,7 @@ mod tests {
         let mut bad = cfg.clone();
         bad.contact.cycles = 0;
         let script = [(1.0, Action::Apply(Box::new(bad)))];
-        let e = run_contacts(&cfg, &presets::vcuuv(), 2.0, 1, &script).unwrap_err();
+        let e = run_contacts(&cfg, &presets::vcuuv(), 2.0, 1, &script, false).unwrap_err();
         assert!(e.to_string().contains("contact.cycles"), "{e}");
     }
 }

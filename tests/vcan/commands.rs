@@ -19,7 +19,7 @@ fn text(o: &Output) -> String {
     )
 }
 
-fn ok(args: &[&str]) -> String {
+pub(super) fn ok(args: &[&str]) -> String {
     let o = finctl(args);
     assert!(o.status.success(), "finctl {args:?}: {}", text(&o));
     String::from_utf8_lossy(&o.stdout).into_owned()
@@ -216,7 +216,7 @@ impl Drop for Killed {
 }
 
 /// Wait (bounded) until `finctl status --json` satisfies `ok`.
-fn status_until(what: &str, ok: impl Fn(&Value) -> bool) -> Value {
+pub(super) fn status_until(what: &str, ok: impl Fn(&Value) -> bool) -> Value {
     let end = std::time::Instant::now() + super::WAIT;
     loop {
         let s = status();

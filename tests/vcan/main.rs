@@ -7,6 +7,7 @@
 
 mod bus;
 mod commands;
+mod contact;
 mod daemon;
 mod disk;
 mod emulator;

@@ -294,11 +294,14 @@ fn link_table(m: &Monitor) -> Table<'static> {
         .block(Block::default().borders(Borders::ALL).title("links"))
 }
 
-/// Link `n`'s row of the table, red when it is in fault.
+/// Link `n`'s row of the table, red when it is in fault, yellow in contact.
 fn link_row(n: usize, l: &finforce::ipc::LinkSample, swim_freq_hz: f64) -> Row<'static> {
     let fault = fault_name(l.fault);
+    let contact = l.contact.latched == 1;
     let style = if fault.is_some() {
         Style::new().fg(Color::Red)
+    } else if contact {
+        Style::new().fg(Color::Yellow)
     } else {
         Style::new()
     };
@@ -318,7 +321,9 @@ fn link_row(n: usize, l: &finforce::ipc::LinkSample, swim_freq_hz: f64) -> Row<'
         format!("{:.3}", l.u),
         adapted(l),
         power_text(&l.power),
-        fault.unwrap_or("-").into(),
+        fault
+            .unwrap_or(if contact { "CONTACT" } else { "-" })
+            .into(),
         setpoint_text(l, swim_freq_hz),
     ])
     .style(style)

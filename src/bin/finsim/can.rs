@@ -29,6 +29,12 @@ pub struct CanArgs {
     /// Sensor noise seed (the same as `finsim run --seed` reproduces its noise).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// A contact in the tail's way (repeatable; the plant's truth, never sent on the bus).
+    #[arg(long = "contact", value_name = "SPEC", long_help = finforce::model::contact::SPEC_FORM)]
+    contacts: Vec<finforce::model::contact::Contact>,
+    /// Write every period's contact forces to this CSV file (a new file).
+    #[arg(long, value_name = "FILE")]
+    contact_log: Option<std::path::PathBuf>,
 }
 
 pub fn emulate(a: &CanArgs) -> Result<()> {
@@ -37,7 +43,17 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
         .iter()
         .map(|s| s.parse::<FaultSpec>())
         .collect::<Result<Vec<_>, _>>()?;
-    let plant = presets::load(&a.plant)?;
+    let mut plant = presets::load(&a.plant)?;
+    plant.contacts.0.extend(a.contacts.iter().copied());
+    plant.validate().context("--contact")?;
+    finforce::files::check_new_outputs(&[("--contact-log", a.contact_log.as_deref())])?;
+    let log = match &a.contact_log {
+        Some(p) => Some(
+            std::fs::File::create_new(p)
+                .with_context(|| format!("--contact-log {}", p.display()))?,
+        ),
+        None => None,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("install signal handler")?;
@@ -53,18 +69,22 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
             watchdog: Watchdog::DEFAULT,
         },
     );
+    if let Some(f) = log {
+        emu.log_contacts_to(Box::new(std::io::BufWriter::new(f)));
+    }
     finforce::errln!(
-        "finsim can: ready on {}: plant {}, {}, seed {}, {} fault(s)",
+        "finsim can: ready on {}: plant {}, {}, seed {}, {} fault(s), {} contact(s)",
         a.iface,
         a.plant,
         if a.lockstep { "lock-step" } else { "real time" },
         a.seed,
-        faults.len()
+        faults.len(),
+        a.contacts.len()
     );
     let st = serve::serve(&mut emu, &mut bus, a.lockstep, &stop);
     let e = st.emu;
     finforce::errln!(
-        "finsim can: stopped at t = {:.3} s: {} SYNCs, {} valve commands applied, rejected {} crc / {} counter / {} range / {} other, {} frames sent, {} suppressed, {} altered by faults, {} watchdog trips, {} error frames, {} bus errors, {} socket reopens, {:.3} s behind real time{}",
+        "finsim can: stopped at t = {:.3} s: {} SYNCs, {} valve commands applied, rejected {} crc / {} counter / {} range / {} other, {} frames sent, {} suppressed, {} altered by faults, {} watchdog trips, {} error frames, {} bus errors, {} socket reopens, {:.3} s behind real time, contact in {} periods (peak {:.1} N){}",
         emu.time(),
         e.syncs,
         e.valve_cmds,
@@ -80,6 +100,8 @@ pub fn emulate(a: &CanArgs) -> Result<()> {
         st.bus_errors,
         st.reopened,
         e.lost_s,
+        e.contact_periods,
+        e.contact_peak_n,
         if e.diverged { ", PLANT DIVERGED" } else { "" }
     );
     Ok(())

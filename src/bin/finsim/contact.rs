@@ -10,7 +10,7 @@ use finforce::daemon::config::Config;
 use finforce::model::contact::{Contact, SPEC_FORM};
 use finforce::model::presets;
 use finforce::outln;
-use finforce::sim::contact_run::{run_contacts, Action};
+use finforce::sim::contact_run::{run_contacts, Action, TraceRow, LATE_S};
 
 #[derive(clap::Args)]
 pub struct ContactArgs {
@@ -38,9 +38,49 @@ pub struct ContactArgs {
     /// Apply another configuration at a time, as `finctl set` would: FILE@S (repeatable).
     #[arg(long = "reload", value_name = "FILE@S")]
     reload: Vec<String>,
+    /// Write every cycle to this CSV file (a new file): time, the contacts' force, and per
+    /// link the estimate, the rod position, the valve command and the latched contact.
+    #[arg(long)]
+    csv: Option<PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
+}
+
+fn write_trace(path: &std::path::Path, rows: &[TraceRow]) -> Result<()> {
+    use std::io::Write as _;
+    let f = std::fs::File::create_new(path).with_context(|| format!("--csv {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    let per = |name: &str| {
+        (1..=4)
+            .map(|n| format!("{name}{n}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    writeln!(
+        w,
+        "t_s,contact_n,{},{},{},{}",
+        per("estimate_n_"),
+        per("x_m_"),
+        per("u_"),
+        per("latched_")
+    )?;
+    for r in rows {
+        let join = |v: [String; 4]| v.join(",");
+        writeln!(
+            w,
+            "{:.4},{:.3},{},{},{},{}",
+            r.t,
+            r.contact_n,
+            join(r.estimate_n.map(|v| format!("{v:.3}"))),
+            join(r.x_m.map(|v| format!("{v:.7}"))),
+            join(r.u.map(|v| format!("{v:.5}"))),
+            join(r.latched.map(|b| u8::from(b).to_string()))
+        )?;
+    }
+    w.flush()
+        .with_context(|| format!("--csv {}", path.display()))?;
+    Ok(())
 }
 
 fn time(flag: &str, t: f64, duration: f64) -> Result<f64> {
@@ -79,18 +119,22 @@ pub fn contact(a: &ContactArgs) -> Result<()> {
     if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 7200.0) {
         bail!("--duration {}: must be in (0, 7200] s", a.duration);
     }
+    finforce::files::check_new_outputs(&[("--csv", a.csv.as_deref())])?;
     let cfg = Config::load(&a.config)?;
     let name = a.plant.as_deref().unwrap_or(&cfg.plant);
     let mut plant = presets::load(name).with_context(|| format!("--plant {name}"))?;
     plant.contacts.0.extend(a.contacts.iter().copied());
     let script = script(a)?;
-    let r = run_contacts(&cfg, &plant, a.duration, a.seed, &script)
+    let r = run_contacts(&cfg, &plant, a.duration, a.seed, &script, a.csv.is_some())
         .with_context(|| a.config.display().to_string())?;
     if !r.stable {
         bail!(
             "{}: the run diverged; no figure is valid",
             a.config.display()
         );
+    }
+    if let Some(path) = &a.csv {
+        write_trace(path, &r.trace)?;
     }
     if a.json {
         outln!("{}", serde_json::to_string_pretty(&r)?)?;
@@ -105,10 +149,14 @@ pub fn contact(a: &ContactArgs) -> Result<()> {
             _ => "not found".to_string(),
         };
         outln!(
-            "contact on link {} from {:.3} s (peak {:.1} N): {found}",
+            "contact on link {} from {:.3} s (peak {:.1} N, {:.1} N from {:.0} ms after the \
+             first touch, impulse {:.2} N s): {found}",
             f.link,
             f.start_s,
-            f.peak_force_n
+            f.peak_force_n,
+            f.peak_late_n,
+            LATE_S * 1e3,
+            f.impulse_n_s
         )?;
     }
     for (n, l) in r.links.iter().enumerate() {

@@ -16,7 +16,7 @@ use crate::control::swim::SwimParams;
 use crate::control::waveform::{ForceWave, WaveShape};
 use crate::model::N_LINKS;
 use crate::validate::{in_range, positive, InvalidParam};
-pub use contact::ContactConfig;
+pub use contact::{ContactConfig, Others, Reflex};
 
 use crate::contract::LinkMode;
 
