@@ -167,7 +167,7 @@ fn bus_load_in_the_dbc_comment_is_the_computed_one() {
         can_dbc::Comment::Plain { comment } => comment.clone(),
         c => panic!("first comment is the network's: {c:?}"),
     };
-    // "Total 391050 bit/s = 39.1 % of 1 Mbit/s (limit 50 %)"
+    // "Total 391150 bit/s = 39.1 % of 1 Mbit/s (limit 50 %)"
     let bps = busload::bits_per_second();
     let pct = format!("{:.1} %", 100.0 * busload::load_fraction());
     assert!(
@@ -256,7 +256,7 @@ fn golden() -> Vec<(&'static str, Msg, u8)> {
             7,
         ),
         (
-            "701#0100C922AE",
+            "701#0100C922003C",
             Msg::Heartbeat(Heartbeat {
                 state: DaemonState::Running,
                 fault_code: 0,
@@ -267,12 +267,30 @@ fn golden() -> Vec<(&'static str, Msg, u8)> {
                     WireMode::Position,
                 ],
                 link_fault: [false; 4],
+                contact: [false; 4],
+            }),
+            2,
+        ),
+        // link 4 in contact (schema 8)
+        (
+            "701#0100C92208D4",
+            Msg::Heartbeat(Heartbeat {
+                state: DaemonState::Running,
+                fault_code: 0,
+                modes: [
+                    WireMode::Position,
+                    WireMode::Position,
+                    WireMode::Spring,
+                    WireMode::Position,
+                ],
+                link_fault: [false; 4],
+                contact: [false, false, false, true],
             }),
             2,
         ),
         // 3-bit modes (schema 5): link 3 identifying, link 2 faulted, fault code 7
         (
-            "701#220708578B",
+            "701#2207085700D2",
             Msg::Heartbeat(Heartbeat {
                 state: DaemonState::Fault,
                 fault_code: 7,
@@ -283,6 +301,7 @@ fn golden() -> Vec<(&'static str, Msg, u8)> {
                     WireMode::Spring,
                 ],
                 link_fault: [false, true, false, false],
+                contact: [false; 4],
             }),
             5,
         ),

@@ -20,7 +20,7 @@ _cfg = tomllib.loads(pathlib.Path(EXAMPLE).read_text())
 FORCE_LIMIT_N = [2000.0, 2000.0, 450.0, 2000.0]
 
 
-def config(name, freq=1.0, scale=None, reflex=None):
+def config(name, freq=1.0, scale=None, reflex=None, spring3=None):
     """The example configuration with every link in position mode on its wave (link 3, whose
     amplitude is 0 there, holds its centre) at swim frequency `freq`, estimates scaled by (Be, Kt)."""
     path = pathlib.Path(TMP, f"{name}.toml")
@@ -33,7 +33,11 @@ def config(name, freq=1.0, scale=None, reflex=None):
         if reflex and line.strip() == "[contact]":
             out.append(f'reflex = ["{reflex}", "{reflex}", "{reflex}", "{reflex}"]')
     for n in range(4):
-        out += ["[[link]]", 'mode = "position"', "position_hz = 3.0", f"force_limit_n = {FORCE_LIMIT_N[n]!r}"]
+        if n == 2 and spring3:
+            out += ["[[link]]", 'mode = "spring"', 'controller = "arc"', f"ks_n_per_m = {spring3!r}",
+                    f"force_limit_n = {FORCE_LIMIT_N[n]!r}"]
+        else:
+            out += ["[[link]]", 'mode = "position"', "position_hz = 3.0", f"force_limit_n = {FORCE_LIMIT_N[n]!r}"]
         if scale:
             be, kt = scale
             l = _plant["links"][n]
@@ -95,19 +99,33 @@ lines = ["# Contact: what the tail feels", "",
 
 # 1. false alarms
 hour = {}
-conds = [("1 Hz, nominal estimates", cfg1), ("2 Hz, nominal estimates", cfg2),
-         ("1 Hz, estimates Be -50 %, Kt -30 %", config("swim-1hz-off", 1.0, (0.5, 0.7))),
-         ("2 Hz, estimates Be -50 %, Kt -30 %", config("swim-2hz-off", 2.0, (0.5, 0.7)))]
-script = ["--reset-at", "1200", "--estop-at", "2400", "--reset-at", "2401"]
+SPRING3 = 100000.0
+conds = [("1 Hz, nominal estimates", 1.0, None), ("2 Hz, nominal estimates", 2.0, None),
+         ("1 Hz, estimates Be -50 %, Kt -30 %", 1.0, (0.5, 0.7)),
+         ("2 Hz, estimates Be -50 %, Kt -30 %", 2.0, (0.5, 0.7))]
+
+
+def hour(c):
+    label, freq, scale = c
+    tag = f"{freq:g}hz-{'off' if scale else 'nominal'}"
+    base = config(f"hour-{tag}", freq, scale)
+    spring = config(f"hour-{tag}-spring", freq, scale, spring3=SPRING3)
+    return contact(base, "--duration", HOUR_S, "--seed", 7, "--reset-at", "600",
+                   "--reload", f"{spring}@1200", "--reload", f"{base}@1800",
+                   "--estop-at", "2400", "--reset-at", "2401")
+
+
 with ThreadPoolExecutor(2) as ex:
-    runs = list(ex.map(lambda c: contact(c[1], "--duration", HOUR_S, "--seed", 7, *script), conds))
+    runs = list(ex.map(hour, conds))
 lines += ["## No false alarm over an hour of swimming", "",
-          f"Each row is one hour (`finsim contact --config CFG --duration {HOUR_S:.0f} --seed 7 {' '.join(script)}`): "
-          "the swim from rest, a reset at 20 min, an e-stop at 40 min (the tail coasts to rest, valves neutral) "
-          "and the reset 1 s after it (the swim ramps in again). Largest |estimate| and RMS with nothing touching, "
-          "per link, N at the rod; false alarms counted in cycles.", "",
+          f"Each row is one hour (`finsim contact --config CFG --duration {HOUR_S:.0f} --seed 7 --reset-at 600 "
+          "--reload SPRING@1200 --reload CFG@1800 --estop-at 2400 --reset-at 2401`): the swim from rest, a reset at "
+          f"10 min, at 20 min link 3 changed live from holding position to an `arc` spring of {SPRING3 / 1e3:g} kN/m "
+          "and back at 30 min, an e-stop at 40 min (the tail coasts to rest, valves neutral) and the reset 1 s "
+          "after it (the swim ramps in again). Largest |estimate| and RMS with nothing touching, per link, N at the "
+          "rod; false alarms counted in cycles.", "",
           "| case | link 1 peak / RMS | link 2 | link 3 | link 4 | false alarms |", "|---|---|---|---|---|---|"]
-for (label, _), r in zip(conds, runs):
+for (label, _, _), r in zip(conds, runs):
     cells = [f"{l['peak_n']:.1f} / {l['rms_n']:.1f}" for l in r["links"]]
     fa = sum(l["false_alarms"] for l in r["links"])
     lines.append(f"| {label} | " + " | ".join(cells) + f" | {fa} |")
@@ -148,14 +166,17 @@ for link in range(1, 5):
     lines.append(f"| {link} | {fmt_delays(delays(r1))} | {fmt_delays(delays(r2))} | "
                  f"{', '.join(map(str, on)) or '-'} | {f'{s} N' if s else f'none up to {forces[-1]} N'} |")
 lines += ["",
-          "**Why the heavy links miss.** A force `F` on a rod whose load is the effective mass `m` moves it "
+          "**Why the goal is missed.** A force `F` on a rod whose load is the effective mass `m` moves it "
           "`F t^2 / 2m` in a time `t`, and the DVRT must see that beside its 5 um of noise. In 10 ms a 50 N step "
           "moves link 1's rod (2200 kg effective, Table 2.4 through its crank) 1.1 um, link 2's (570 kg) 4.4 um, "
           "link 3's (342 kg) 7.3 um and link 4's (48 kg) 52 um. The load cell does not see it sooner: it reads "
-          "the rod's force, which the external force changes only as the rod moves against the oil column. So "
-          "50 N in 4 cycles is met on link 4 and out of reach of these sensors on links 1-3; a faster finding "
-          "there needs a quieter position sensor (or an accelerometer on the link), not a faster filter, whose "
-          "noise would then cross the threshold while the tail swims.", ""]
+          "the rod's force, which the external force changes only as the rod moves against the oil column. So the "
+          "estimate of a step rises over several cycles, fastest on link 4, and the thresholds must stand above "
+          "what the swim itself makes of the estimate (the table above: most at 2 Hz with the spring changed "
+          "live, where the rods move fastest and the load cells' force changes within a period most). On links 2 "
+          "and 3 a 50 N step is below the threshold the swim needs; on link 4 it is found one or two cycles late; "
+          "a faster finding needs a quieter position sensor (or an accelerometer on the link), not a faster "
+          "filter, whose noise would cross the threshold while the tail swims.", ""]
 
 # 3. the reflex
 LEVER_M = [0.29, 0.28, 0.26, 0.39]     # each link's length (Table 2.3): the obstacle at its end

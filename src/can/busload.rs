@@ -92,9 +92,9 @@ mod tests {
 
     #[test]
     fn bus_load_as_the_dbc_comment_states() {
-        // "total 975 bits = 390000 bit/s; ... Total 391050 bit/s = 39.1 % of 1 Mbit/s"
+        // "total 975 bits = 390000 bit/s; ... Total 391150 bit/s = 39.1 % of 1 Mbit/s"
         assert_eq!(bits_per_cycle(400), 975);
-        assert_eq!(bits_per_second(), 391_050);
+        assert_eq!(bits_per_second(), 391_150);
         assert!(load_fraction() <= 0.5);
         assert!((load_at(400.0) - load_fraction()).abs() < 1e-12);
         // SYNC (3 bytes) + 4 sensors + HPU + valve status before the deadline

@@ -181,6 +181,8 @@ pub struct Heartbeat {
     pub modes: [WireMode; N_LINKS],
     /// Per-link fault latched.
     pub link_fault: [bool; N_LINKS],
+    /// Per-link contact latched.
+    pub contact: [bool; N_LINKS],
 }
 
 /// Any message of the protocol, in SI.
@@ -401,8 +403,8 @@ fn encode_valve_status(s: &ValveStatus, alive: u8) -> Frame {
     seal!(id::VALVE_STATUS, f)
 }
 
-/// `FINFORCED_STATUS`: the daemon's state, fault code, and each link's mode and fault flag
-/// (nothing to range-check).
+/// `FINFORCED_STATUS`: the daemon's state, fault code, and each link's mode, fault and contact
+/// flags (nothing to range-check).
 fn encode_heartbeat(h: &Heartbeat, alive: u8) -> Frame {
     let mut f =
         m::FinforcedStatus::try_from(&[0u8; m::FinforcedStatus::MESSAGE_SIZE][..]).expect("size");
@@ -418,6 +420,11 @@ fn encode_heartbeat(h: &Heartbeat, alive: u8) -> Frame {
     f.set_link_fault2_raw_val(lf[1]);
     f.set_link_fault3_raw_val(lf[2]);
     f.set_link_fault4_raw_val(lf[3]);
+    let ct = h.contact.map(u8::from);
+    f.set_contact1_raw_val(ct[0]);
+    f.set_contact2_raw_val(ct[1]);
+    f.set_contact3_raw_val(ct[2]);
+    f.set_contact4_raw_val(ct[3]);
     f.set_alive_raw_val(alive);
     seal!(id::FINFORCED_STATUS, f)
 }
@@ -711,6 +718,7 @@ fn decode_heartbeat(id: u16, data: &[u8]) -> Result<Rx, RxError> {
                 f.link_fault3(),
                 f.link_fault4(),
             ],
+            contact: [f.contact1(), f.contact2(), f.contact3(), f.contact4()],
         }),
         alive: f.alive(),
     })

@@ -375,6 +375,7 @@ fn send_heartbeat<B: CanBus>(d: &mut Daemon, bus: &mut B, state: DaemonState) {
             .map_or(0, |c| c as u8),
         modes: std::array::from_fn(|n| LinkMode::wire(d.tail.link(n).mode())),
         link_fault: std::array::from_fn(|n| sup.code(n).is_some()),
+        contact: d.tail.contact_latched(),
     };
     let f = codec::encode(&Msg::Heartbeat(hb), d.heartbeat_alive).expect("heartbeat encodes");
     d.heartbeat_alive = (d.heartbeat_alive + 1) & 0x0F;

@@ -1,14 +1,16 @@
 //! Contact over vcan0: `finsim can --lockstep` pushes on link 4's rod (a force pulse, the
 //! plant's truth, never on the bus), finforced finds it from the load cells and DVRTs alone,
-//! link 4 gives way (a soft spring) and the others hold, `finctl status` and finlog's file
-//! show the latched contact, the emulator's contact log holds the force, and `finctl reset`
-//! returns every link to its configured mode.
+//! link 4 gives way (a soft spring) and the others hold, `finctl status`, the heartbeat frame
+//! and finlog's file show the latched contact, the emulator's contact log holds the force, and
+//! `finctl reset` returns every link to its configured mode.
 
 use std::path::PathBuf;
 
 use super::commands::{ok, status_until};
 use super::daemon::{config_file, daemon, finlog, log_files, still};
-use super::{vcan, Proc};
+use super::{vcan, Proc, Tap};
+use finforce::can::codec::Msg;
+use finforce::can::{decode, Rx};
 
 #[test]
 fn a_contact_in_the_emulator_is_found_shown_logged_and_reset() {
@@ -24,6 +26,7 @@ fn a_contact_in_the_emulator_is_found_shown_logged_and_reset() {
         truth.to_str().unwrap(),
     ]);
     let (dir, log) = finlog("finlog-contact", &[]);
+    let rec = Tap::start();
     let d = daemon(&cfg, &["--lockstep"]);
     d.expect_line("READY");
 
@@ -60,7 +63,24 @@ fn a_contact_in_the_emulator_is_found_shown_logged_and_reset() {
     log.signal(libc::SIGTERM);
     log.expect_line("stopped:");
     log.wait_success();
+    let frames = rec.finish();
     let summary = emu.stop();
+    // the heartbeat said so on the bus
+    let beats: Vec<[bool; 4]> = frames
+        .iter()
+        .filter_map(|f| match decode(f) {
+            Ok(Rx {
+                msg: Msg::Heartbeat(h),
+                ..
+            }) => Some(h.contact),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        beats.contains(&[false, false, false, true]),
+        "{} heartbeats, none with link 4 in contact",
+        beats.len()
+    );
     // the emulator's clock counts periods in floating point: a pulse of 1 s is 400 +- 1
     let periods = super::number_before(&summary, "contact in ", " periods (peak 300.0 N)");
     assert!((399..=401).contains(&periods), "{summary}");

@@ -121,6 +121,9 @@ pub fn contact(a: &ContactArgs) -> Result<()> {
     }
     finforce::files::check_new_outputs(&[("--csv", a.csv.as_deref())])?;
     let cfg = Config::load(&a.config)?;
+    // what finforced refuses at start
+    cfg.refuse_swing()
+        .with_context(|| a.config.display().to_string())?;
     let name = a.plant.as_deref().unwrap_or(&cfg.plant);
     let mut plant = presets::load(name).with_context(|| format!("--plant {name}"))?;
     plant.contacts.0.extend(a.contacts.iter().copied());

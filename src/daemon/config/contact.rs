@@ -76,7 +76,7 @@ pub enum Others {
 pub const MIN_THRESHOLD_N: f64 = 5.0;
 
 fn d_threshold() -> [f64; N_LINKS] {
-    [60.0, 45.0, 45.0, 30.0]
+    [60.0, 70.0, 65.0, 45.0]
 }
 fn d_cycles() -> u32 {
     1
