@@ -114,6 +114,11 @@ impl ContactParams {
         let force = reading.map(|r| r.map_or(0.0, |r| r.0));
         let pos = reading.map(|r| r.map_or(0.0, |r| r.1));
         let est = self.observer.step(&mut st.obs, &force, &pos, gap);
+        if !est.iter().all(|e| e.d.is_finite()) {
+            // the observer lost itself: start it again on the next readings, disarmed
+            *st = ContactState::default();
+            return ContactOut::default();
+        }
         st.healthy = st.healthy.saturating_add(1);
         let at_stop = (0..N_LINKS)
             .any(|n| self.stroke_m[n].is_some_and(|s| pos[n].abs() >= s - STOP_MARGIN_M));
@@ -129,9 +134,7 @@ impl ContactParams {
             ..ContactOut::default()
         };
         for n in 0..N_LINKS {
-            // an estimate that is not a number counts as beyond: fail closed
-            let f = out.force_n[n].abs();
-            let beyond = armed && (f > self.threshold_n[n] || f.is_nan());
+            let beyond = armed && out.force_n[n].abs() > self.threshold_n[n];
             out.beyond[n] = beyond;
             st.over[n] = if beyond {
                 st.over[n].saturating_add(1)
@@ -205,8 +208,7 @@ mod tests {
 
     #[test]
     fn nothing_is_found_without_a_contact_and_a_missing_reading_disarms() {
-        let (cycles, _) = delay(4, 0.0, 40.0);
-        assert_eq!(cycles, None);
+        assert_eq!(delay(4, 0.0, 40.0), (None, None));
         let p = presets::vcuuv();
         let det = ContactParams::new(&p, [1.0; N_LINKS], 1, 0.0025).unwrap();
         let mut st = ContactState::default();

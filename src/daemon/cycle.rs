@@ -466,7 +466,7 @@ fn link_sample(d: &Daemon, input: &CycleInput, cmds: &Commands, n: usize) -> Lin
         power: o.power,
         contact: ContactSample {
             force_n: cmds.contact.force_n[n],
-            threshold_n: p.contact.map_or(0.0, |c| c.threshold_n[n]),
+            threshold_n: p.contact.as_ref().map_or(0.0, |c| c.threshold_n[n]),
             beyond: u8::from(cmds.contact.beyond[n]),
             found: u8::from(cmds.contact.found == Some(n)),
             latched: u8::from(cmds.contact_latched[n]),

@@ -169,7 +169,11 @@ impl TailController {
     /// Swap in new parameters between two cycles, bumplessly; returns the old ones.
     pub fn apply(&mut self, new: Box<Params>) -> Box<Params> {
         for n in 0..N_LINKS {
-            // a link acting on a contact stays on its reflex until the contact is cleared
+            // a link acting on a contact stays on its reflex until the contact is cleared,
+            // unless the new configuration turns it off: that is obeyed at once
+            if self.acting[n].is_some() && new.links[n].mode == LinkMode::Off {
+                self.acting[n] = None;
+            }
             if self.acting[n].is_none() {
                 self.links[n].retune(&new.links[n], new.generation);
             }
@@ -244,6 +248,9 @@ impl TailController {
             }
         }
         let Some(c) = &self.params.contact else {
+            // no detection (a load without a chain): nothing stays latched or acting
+            self.contact_latched = [false; N_LINKS];
+            self.resume();
             return ContactOut::default();
         };
         let out = c.step(&mut self.contact, &input.sensor, input.gap);
@@ -276,9 +283,11 @@ impl TailController {
             let r = &self.params.reflex[m];
             let feels = out.beyond[m] || out.found == Some(m);
             let next = match self.role[m] {
+                // a link that is off stays off: a reflex never energises a valve
+                _ if self.acting[m].is_none() && self.links[m].mode() == LinkMode::Off => {
+                    (Role::Reflex, None)
+                }
                 Role::Reflex => continue,
-                // a link configured off stays off: a reflex never energises a valve
-                _ if self.params.links[m].mode == LinkMode::Off => (Role::Reflex, None),
                 _ if feels => (Role::Reflex, r.acting(c.reflex[m], x)),
                 Role::Configured => (Role::Beside, r.beside(c.others, x)),
                 Role::Beside => continue,
@@ -292,11 +301,17 @@ impl TailController {
     }
 
     /// No contact is latched: every link acting on one returns to its configured parameters.
+    /// An experiment the contact interrupted is not started again: the link resumes in the
+    /// mode its experiment hands over to.
     fn resume(&mut self) {
         self.role = [Role::Configured; N_LINKS];
         for n in 0..N_LINKS {
             if self.acting[n].take().is_some() {
-                self.links[n].retune(&self.params.links[n], self.params.generation);
+                let mut p = self.params.links[n];
+                if p.mode == LinkMode::Ident {
+                    p.mode = p.ident.map_or(LinkMode::Off, |i| i.cfg.then);
+                }
+                self.links[n].retune(&p, self.params.generation);
             }
         }
     }
@@ -438,7 +453,9 @@ mod tests {
         assert!(step <= slew + 1e-12, "{step} > {slew}");
         // a reset resumes the wave
         let mut tail2 = TailController::new(Box::new(Params::build(&cfg).unwrap()));
-        run(&mut tail2, &[push], 2000, 1600);
+        run(&mut tail2, &[push], 1400, u64::MAX);
+        assert!(tail2.contact_latched()[3]);
+        run(&mut tail2, &[], 600, 200);
         assert_eq!(tail2.contact_latched(), [false; N_LINKS]);
         assert!((0..N_LINKS)
             .all(|n| tail2.acting(n).is_none() && tail2.link(n).mode() == LinkMode::Position));
@@ -470,9 +487,26 @@ mod tests {
         let mut cfg = all_position();
         cfg.contact.clear_after_s = 0.5;
         let mut tail = TailController::new(Box::new(Params::build(&cfg).unwrap()));
-        run(&mut tail, &[push], 1800, u64::MAX);
+        run(&mut tail, &[push], 1400, u64::MAX);
+        assert!(tail.contact_latched()[3], "latched while the push lasts");
+        run(&mut tail, &[], 600, u64::MAX);
         assert_eq!(tail.contact_latched(), [false; N_LINKS]);
         assert!((0..N_LINKS).all(|n| tail.acting(n).is_none()));
+    }
+
+    #[test]
+    fn a_reload_that_turns_an_acting_link_off_is_obeyed() {
+        let cfg = all_position();
+        let mut tail = TailController::new(Box::new(Params::build(&cfg).unwrap()));
+        run(&mut tail, &[push()], 1400, u64::MAX);
+        assert!(tail.acting(3).is_some());
+        let mut off = cfg.clone();
+        off.link[3].mode = LinkMode::Off;
+        let _old = tail.apply(Box::new(Params::build(&off).unwrap()));
+        assert!(tail.acting(3).is_none());
+        run(&mut tail, &[], 10, u64::MAX);
+        assert_eq!(tail.link(3).mode(), LinkMode::Off);
+        assert!(tail.acting(0).is_some(), "the others still hold");
     }
 
     #[test]

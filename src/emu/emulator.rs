@@ -139,6 +139,12 @@ struct FaultState {
 /// A contact log's sink.
 struct ContactLog(Box<dyn std::io::Write + Send>);
 
+impl Drop for ContactLog {
+    fn drop(&mut self) {
+        let _ = self.0.flush();
+    }
+}
+
 impl std::fmt::Debug for ContactLog {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str("ContactLog")
@@ -359,10 +365,12 @@ impl Emulator {
         self.stats.contact_periods += u64::from(peak > 0.0);
         if let Some(ContactLog(w)) = &mut self.contact_log {
             let row: String = forces.iter().map(|f| format!(",{f:.3}")).collect();
-            if writeln!(w, "{:.4}{row}", self.t)
-                .and_then(|()| w.flush())
-                .is_err()
-            {
+            // flushed every 40 periods, and when the emulator is dropped
+            let flush = self.stats.syncs.is_multiple_of(40);
+            let wrote =
+                writeln!(w, "{:.4}{row}", self.t)
+                    .and_then(|()| if flush { w.flush() } else { Ok(()) });
+            if wrote.is_err() {
                 self.stats.contact_log_errors += 1;
                 self.contact_log = None;
             }

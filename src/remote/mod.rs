@@ -275,9 +275,13 @@ mod tests {
         };
         s.links[1].force_n = f64::NAN;
         s.links[2].u = -0.25;
+        s.links[3].contact.latched = 1;
+        s.links[3].contact.force_n = 88.0;
         let back = decode_state("v", &encode_state(&s)).unwrap();
         assert!(back.links[1].force_n.is_nan());
         assert_eq!(back.links[2].u, -0.25);
+        // a contact reaches the shore as the vehicle latched it
+        assert_eq!(back.links[3].contact, s.links[3].contact);
         assert_eq!(back.cycle, 77);
         s.schema = SCHEMA_VERSION + 1;
         let e = decode_state("v", &encode_state(&s))

@@ -64,7 +64,8 @@ pub struct LinkNoise {
     pub peak_n: f64,
     /// RMS estimate over the same cycles, N.
     pub rms_n: f64,
-    /// Contacts found on this link while nothing touched the tail.
+    /// Contacts found on this link while nothing touched the tail (each finding once, however
+    /// many cycles it stands).
     pub false_alarms: u64,
 }
 
@@ -142,6 +143,7 @@ pub fn run_contacts(
     let mut last_touch: Option<u64> = None;
     let mut unarmed = 0;
     let mut rows = Vec::new();
+    let mut prev_found: Option<usize> = None;
     let (mut sum2, mut quiet) = ([0.0; N_LINKS], 0u64);
     let mut links = [LinkNoise::default(); N_LINKS];
     let steps = (duration_s / dt).round() as u64;
@@ -186,10 +188,11 @@ pub fn run_contacts(
                 links[n].peak_n = links[n].peak_n.max(e.abs());
                 sum2[n] += e * e;
             }
-            if let Some(n) = cmds.contact.found {
+            if let (Some(n), None) = (cmds.contact.found, prev_found) {
                 links[n].false_alarms += 1;
             }
         }
+        prev_found = cmds.contact.found;
         let u = std::array::from_fn(|n| cmds.outs[n].u);
         if trace {
             rows.push(TraceRow {
