@@ -181,14 +181,12 @@ impl Contacts {
     /// Pulses always hold while present.
     #[inline]
     pub fn engage(&self, g: &ContactGeometry, t: f64, theta: &Vector4<f64>, engaged: u64) -> u64 {
-        let still = Vector4::zeros();
         let mut out = 0u64;
         for (i, c) in self.0.iter().enumerate().take(Self::MAX) {
-            let held = engaged & (1 << i) != 0;
             let holds = c.present(t)
-                && (held
+                && (holds(engaged, i)
                     || matches!(c, Contact::Pulse { .. })
-                    || depth(c, g, theta, &still).0 <= 0.0);
+                    || depth(c, g, theta).0 <= 0.0);
             out |= u64::from(holds) << i;
         }
         out
@@ -206,12 +204,11 @@ impl Contacts {
         engaged: u64,
     ) -> Vector4<f64> {
         let mut f = Vector4::zeros();
-        let holds = |i: usize| i < Self::MAX && engaged & (1 << i) != 0;
         for (_, c) in self
             .0
             .iter()
             .enumerate()
-            .filter(|(i, c)| holds(*i) && c.present(t))
+            .filter(|(i, c)| holds(engaged, *i) && c.present(t))
         {
             let n = c.link();
             match *c {
@@ -241,10 +238,16 @@ impl Contacts {
         self.0.iter().enumerate().map(move |(i, c)| match *c {
             _ if !c.present(t) => 0.0,
             Contact::Pulse { force_n, .. } => force_n,
-            _ if i >= Self::MAX || engaged & (1 << i) == 0 => 0.0,
+            _ if !holds(engaged, i) => 0.0,
             Contact::Obstacle { .. } => obstacle(c, &g, &theta, &omega).0,
         })
     }
+}
+
+/// Whether contact `i` holds in the mask `engaged` ([`Contacts::engage`]).
+#[inline]
+fn holds(engaged: u64, i: usize) -> bool {
+    i < Contacts::MAX && engaged & (1 << i) != 0
 }
 
 /// An obstacle's normal force (>= 0) and, per joint, its normal's projection on the contact
@@ -264,7 +267,7 @@ fn obstacle(
     else {
         return (0.0, [0.0; N_LINKS]);
     };
-    let (d, jn) = depth(c, g, theta, omega);
+    let (d, jn) = depth(c, g, theta);
     if d <= 0.0 {
         return (0.0, [0.0; N_LINKS]);
     }
@@ -276,12 +279,7 @@ fn obstacle(
 /// How far an obstacle's point is past it, m (negative: clear of it), and per joint its
 /// normal's projection on the point's Jacobian column.
 #[inline]
-fn depth(
-    c: &Contact,
-    g: &ContactGeometry,
-    theta: &Vector4<f64>,
-    _omega: &Vector4<f64>,
-) -> (f64, [f64; N_LINKS]) {
+fn depth(c: &Contact, g: &ContactGeometry, theta: &Vector4<f64>) -> (f64, [f64; N_LINKS]) {
     let Contact::Obstacle {
         angle_deg, lever_m, ..
     } = *c
